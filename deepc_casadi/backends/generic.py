@@ -1,0 +1,73 @@
+"""Any other solver known to ``qpsolvers`` (stateless call per step).
+
+Two-sided rows ``l <= Cz <= u`` become ``G z <= h`` rows for their finite sides; the
+multipliers are mapped back to the library's convention (upper side positive).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+
+from .base import BackendResult, QPBackend
+
+__all__ = ["QpsolversBackend"]
+
+# solvers whose qpsolvers interface wants dense matrices
+_DENSE = {"daqp", "quadprog", "qpoases", "cvxopt", "ecos", "hpipm"}
+
+
+class QpsolversBackend(QPBackend):
+    name = "qpsolvers"
+    defaults: dict = {}
+
+    def __init__(self, solver: str, options: dict | None = None) -> None:
+        super().__init__(options)
+        self.solver = solver
+        self.name = solver
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        self._A, self._C = A, C
+        self._dense = self.solver in _DENSE
+
+    def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        C = self._C
+        hi = np.flatnonzero(np.isfinite(u))
+        lo = np.flatnonzero(np.isfinite(l))
+        G = sp.vstack([C[hi], -C[lo]], format="csc")
+        h = np.concatenate([u[hi], -l[lo]])
+        A = self._A if self._A.shape[0] else None
+        mats = [P, G, A]
+        if self._dense:
+            mats = [None if M is None else M.toarray() for M in mats]
+        prob = qpsolvers.Problem(
+            mats[0],
+            q,
+            mats[1] if h.size else None,
+            h if h.size else None,
+            mats[2],
+            b if A is not None else None,
+        )
+        try:
+            sol = qpsolvers.solve_problem(prob, solver=self.solver, **self.options)
+        except Exception as exc:  # noqa: BLE001 - any solver error is a failed step
+            n = P.shape[0]
+            return BackendResult(
+                np.full(n, np.nan),
+                np.zeros(len(b)),
+                np.zeros(C.shape[0]),
+                False,
+                f"{type(exc).__name__}: {exc}",
+            )
+        n = P.shape[0]
+        if not sol.found or sol.x is None:
+            return BackendResult(
+                np.full(n, np.nan), np.zeros(len(b)), np.zeros(C.shape[0]), False, "not found"
+            )
+        w = np.zeros(C.shape[0])
+        z = np.zeros(h.size) if sol.z is None else np.asarray(sol.z)
+        np.add.at(w, hi, z[: hi.size])
+        np.add.at(w, lo, -z[hi.size :])
+        y = np.zeros(len(b)) if sol.y is None else np.asarray(sol.y)
+        return BackendResult(np.asarray(sol.x), y, w, True, "solved")

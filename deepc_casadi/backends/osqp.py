@@ -1,0 +1,63 @@
+"""OSQP, set up once and updated every step (``update`` keeps the factorization when ``P``
+is unchanged; ``warm_starting`` reuses the previous primal-dual pair).
+
+Tight tolerances with solution polishing: the default 1e-3 tolerances give multipliers too
+inaccurate to recover ``g`` of the ℓ1 dual (CASADI-NOTES).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp as _osqp
+import scipy.sparse as sp
+
+from .base import BackendResult, QPBackend
+
+__all__ = ["OSQPBackend"]
+
+
+class OSQPBackend(QPBackend):
+    name = "osqp"
+    defaults = {
+        "eps_abs": 1e-9,
+        "eps_rel": 1e-9,
+        "max_iter": 50000,
+        "polishing": True,
+        "polish_refine_iter": 10,
+        "warm_starting": True,
+        "adaptive_rho": True,
+    }
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        n = P.shape[0]
+        self._n_eq = A.shape[0]
+        # positions in P.data of the upper-triangular nonzeros, in the order OSQP stores them
+        tag = sp.csc_matrix((np.arange(1, P.nnz + 1, dtype=float), P.indices, P.indptr), P.shape)
+        Pu = sp.triu(tag, format="csc")
+        self._triu = Pu.data.astype(int) - 1
+        Pt = sp.csc_matrix((P.data[self._triu], Pu.indices, Pu.indptr), shape=(n, n))
+        K = sp.vstack([A, C], format="csc")
+        self._solver = _osqp.OSQP()
+        self._solver.setup(
+            P=Pt,
+            q=q,
+            A=K,
+            l=np.concatenate([b, l]),
+            u=np.concatenate([b, u]),
+            verbose=False,
+            **self.options,
+        )
+
+    def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        kw = {"q": q, "l": np.concatenate([b, l]), "u": np.concatenate([b, u])}
+        if P_changed:
+            kw["Px"] = P.data[self._triu]
+        self._solver.update(**kw)
+        res = self._solver.solve(raise_error=False)
+        status = str(res.info.status)
+        ok = res.info.status_val == _osqp.SolverStatus.OSQP_SOLVED
+        y_all = np.array(res.y)
+        x = np.array(res.x)
+        return BackendResult(
+            x, y_all[: self._n_eq], y_all[self._n_eq :], ok, status, int(res.info.iter)
+        )

@@ -1,0 +1,73 @@
+"""proxsuite's ProxQP (dense), initialised once and updated every step.
+
+A persistent dense solver is 5x faster than the stateless ``qpsolvers`` call on these
+problems (CASADI-NOTES). Warm start uses ``InitialGuess.WARM_START`` with the previous
+``(x, y, z)`` passed explicitly: ``WARM_START_WITH_PREVIOUS_RESULT`` segfaults or returns
+wrong answers in proxsuite 0.8.0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import proxsuite
+
+from .base import BIG, BackendResult, QPBackend
+
+__all__ = ["ProxQPBackend"]
+
+
+class ProxQPBackend(QPBackend):
+    name = "proxqp"
+    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000, "warm_start": True}
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
+        self._qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
+        s = self._qp.settings
+        s.eps_abs = self.options["eps_abs"]
+        s.eps_rel = self.options["eps_rel"]
+        s.max_iter = self.options["max_iter"]
+        s.verbose = False
+        self._A = A.toarray() if n_eq else None
+        self._C = C.toarray() if n_in else None
+        self._n_eq, self._n_in = n_eq, n_in
+        self._qp.init(
+            P.toarray(),
+            q,
+            self._A,
+            b if n_eq else None,
+            self._C,
+            np.clip(l, -BIG, BIG) if n_in else None,
+            np.clip(u, -BIG, BIG) if n_in else None,
+        )
+        self._warm = None
+
+    def reset(self) -> None:
+        self._warm = None
+
+    def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        qp = self._qp
+        kw = {"g": q}
+        if P_changed:
+            kw["H"] = P.toarray()
+        if self._n_eq:
+            kw["b"] = b
+        if self._n_in:
+            kw["l"] = np.clip(l, -BIG, BIG)
+            kw["u"] = np.clip(u, -BIG, BIG)
+        qp.update(**kw)
+        if self.options["warm_start"] and self._warm is not None:
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            qp.solve(*self._warm)
+        else:
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.solve()
+        r = qp.results
+        status = r.info.status
+        ok = status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        x, y, w = np.array(r.x), np.array(r.y), np.array(r.z)
+        if ok:
+            self._warm = (x, y, w)
+        else:
+            self._warm = None
+        return BackendResult(x, y, w, ok, str(status).split(".")[-1], int(r.info.iter))

@@ -1,0 +1,537 @@
+"""The DeePC controller: build once, then ``solve`` (or ``make_step``) every control step."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .backends import make_backend
+from .codegen import CompiledFunction, compile_function
+from .hankel import as_signal, check_persistency, hankel
+from .polish import polish as polish_active_set
+from .problem import (
+    ProblemSpec,
+    QPForm,
+    _orthonormal_rows,
+    build_qp,
+    deepc_cost,
+    formulation_of,
+)
+
+__all__ = ["DeePC", "DeePCSolution"]
+
+REG_G = ("l1", "l2", "projection")
+REG_Y = ("l1", "l2")
+
+
+@dataclass
+class DeePCSolution:
+    """Result of one :meth:`DeePC.solve`.
+
+    Attributes
+    ----------
+    u : ndarray (horizon, m)
+        Planned inputs ``u_t .. u_{t+N-1}``.
+    y : ndarray (horizon, p)
+        Predicted outputs ``y_t .. y_{t+N-1}``.
+    g : ndarray (Nc,)
+        Hankel combination.
+    sigma_y : ndarray (T_ini, p)
+        Slack on the past outputs.
+    cost : float
+        ``J(g, σ_y)`` of the DeePC problem at the solution (constants included, no ½).
+    status : str
+        ``"solved"`` only when the answer passed every check; otherwise the reason.
+    solve_time : float
+        Seconds spent in the step (data evaluation + solver + recovery + checks).
+    lambda_g, lambda_y : float
+        Weights used.
+    iterations : int
+        Solver iterations.
+    info : dict
+        Check figures: ``eq_residual``, ``bound_violation``, ``gap`` (certified optimality gap,
+        relative), ``solver_status``.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    g: np.ndarray
+    sigma_y: np.ndarray
+    cost: float
+    status: str
+    solve_time: float
+    lambda_g: float
+    lambda_y: float
+    iterations: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def solved(self) -> bool:
+        """True when ``status == "solved"``."""
+        return self.status == "solved"
+
+
+def _weight(W, n: int, name: str) -> np.ndarray:
+    a = np.asarray(W, dtype=float)
+    if a.ndim == 0:
+        a = float(a) * np.eye(n)
+    elif a.ndim == 1 and a.shape == (n,):
+        a = np.diag(a)
+    if a.shape != (n, n):
+        raise ValueError(
+            f"{name} must be a scalar, a ({n},) diagonal or a ({n}, {n}) matrix, "
+            f"got shape {np.shape(W)}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    if not np.allclose(a, a.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(a).max())):
+        raise ValueError(f"{name} must be symmetric")
+    ev = np.linalg.eigvalsh(a)
+    if ev.min() < -1e-10 * max(1.0, ev.max()):
+        raise ValueError(f"{name} must be positive semidefinite, smallest eigenvalue {ev.min():g}")
+    return a
+
+
+def _bound(b, n: int, name: str, sign: float) -> np.ndarray:
+    if b is None:
+        return np.full(n, sign * np.inf)
+    a = np.asarray(b, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(
+            f"{name} must be None, a scalar or a ({n},) per-channel array, got shape {np.shape(b)}"
+        )
+    if np.any(np.isnan(a)):
+        raise ValueError(f"{name} contains NaN")
+    return a
+
+
+def _positive(x, name: str) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a positive number, got {x!r}") from exc
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    return v
+
+
+class DeePC:
+    """Data-enabled Predictive Control built in CasADi (DESIGN §4).
+
+    ``min_g,σ  Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R + λ_g reg_g(g) + λ_y reg_y(σ_y)``
+    subject to ``Up g = u_ini``, ``Yp g = y_ini + σ_y``, ``u = Uf g``, ``y = Yf g`` and the
+    optional box bounds. The QP is written once in CasADi with ``(u_ini, y_ini, y_ref, u_ref,
+    λ_g, λ_y)`` as parameters; its parameter-dependent data are generated as C, compiled and
+    cached; each :meth:`solve` evaluates that code into preallocated arrays and calls a
+    persistent, warm-started QP solver.
+
+    Formulations (both exact): ``reg_g="l1"`` is solved through its Fenchel dual (constant
+    Hessian and constraints, λ_g only in the row bounds), ``"l2"`` and ``"projection"`` in the
+    row space of the data (``g = Vβ``, ``rank ≤ (m+p)L`` variables).
+
+    Parameters
+    ----------
+    u_data : array_like (T, m)
+        Input data.
+    y_data : array_like (T, p)
+        Output data, aligned with ``u_data`` (``y_t`` measured with ``u_t`` applied).
+    T_ini : int
+        Past window length.
+    horizon : int
+        Prediction horizon ``N``.
+    Q, R : float or array_like
+        Output and input weights (scalar, diagonal ``(p,)``/``(m,)`` or matrix).
+    lambda_g, lambda_y : float
+        Default regularization weights (> 0); ``solve`` may override them per call.
+    reg_g : {"l1", "l2", "projection"}
+        Regularizer on ``g``: ``‖g‖₁``, ``‖g‖²``, ``‖(I - Π)g‖²``.
+    reg_y : {"l1", "l2"}
+        Regularizer on the slack ``σ_y``: ``‖σ‖₁`` or ``‖σ‖²``.
+    u_min, u_max, y_min, y_max : float or array_like, optional
+        Box bounds, scalars or per channel, applied at every step of the horizon.
+    solver : str
+        ``"proxqp"`` (default), ``"osqp"`` or any other ``qpsolvers`` name.
+    solver_options : dict, optional
+        Passed to the backend (e.g. ``{"eps_abs": 1e-8}``).
+    order : int, optional
+        State order, if known: tightens the persistency-of-excitation check.
+    codegen : bool
+        Compile the QP data to C (default); False evaluates with CasADi's VM.
+    check_tol : float
+        Relative tolerance of the solution checks (optimality gap, residuals).
+    polish : bool
+        Refine every solver answer on its active set (one small KKT solve); accepted only
+        when it verifies. Makes costs exact to ~1e-12 where the solver stopped at ~1e-6.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from deepc_casadi import DeePC
+    >>> rng = np.random.default_rng(0)
+    >>> A, B = np.array([[0.9, 0.2], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> u = rng.normal(size=(200, 1)); x = np.zeros(2); y = []
+    >>> for uk in u:
+    ...     y.append([x[0]]); x = A @ x + B @ uk
+    >>> ctrl = DeePC(u, np.array(y), T_ini=3, horizon=10, reg_g="l2", lambda_g=1e-3)
+    >>> sol = ctrl.solve(u[-3:], np.array(y)[-3:], y_ref=[1.0])
+    >>> sol.status, sol.u.shape
+    ('solved', (10, 1))
+    """
+
+    def __init__(
+        self,
+        u_data,
+        y_data,
+        T_ini: int = 2,
+        horizon: int = 12,
+        Q=100.0,
+        R=1.0,
+        lambda_g: float = 0.03,
+        lambda_y: float = 1e4,
+        reg_g: str = "l1",
+        reg_y: str = "l1",
+        u_min=None,
+        u_max=None,
+        y_min=None,
+        y_max=None,
+        solver: str = "proxqp",
+        *,
+        solver_options: dict | None = None,
+        order: int | None = None,
+        codegen: bool = True,
+        check_tol: float = 1e-6,
+        polish: bool = True,
+    ) -> None:
+        u = as_signal(u_data, "u_data")
+        y = as_signal(y_data, "y_data")
+        if u.shape[0] != y.shape[0]:
+            raise ValueError(
+                f"u_data and y_data must have the same number of samples, got "
+                f"{u.shape[0]} and {y.shape[0]}"
+            )
+        for nm, v in (("T_ini", T_ini), ("horizon", horizon)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{nm} must be an integer >= 1, got {v!r}")
+        if reg_g not in REG_G:
+            raise ValueError(f"reg_g must be one of {REG_G}, got {reg_g!r}")
+        if reg_y not in REG_Y:
+            raise ValueError(f"reg_y must be one of {REG_Y}, got {reg_y!r}")
+        T, m = u.shape
+        p = y.shape[1]
+        L = int(T_ini) + int(horizon)
+        if L > T:
+            raise ValueError(f"T_ini + horizon = {L} exceeds the data length T = {T}")
+        check_persistency(u, L, order)
+
+        self.m, self.p, self.T_ini, self.horizon = m, p, int(T_ini), int(horizon)
+        self.u_data, self.y_data = u, y
+        self.lambda_g = _positive(lambda_g, "lambda_g")
+        self.lambda_y = _positive(lambda_y, "lambda_y")
+        self.reg_g, self.reg_y = reg_g, reg_y
+        self.solver = solver
+        self.check_tol = float(check_tol)
+        self.polish = bool(polish)
+        Qm, Rm = _weight(Q, p, "Q"), _weight(R, m, "R")
+        bounds = (
+            _bound(u_min, m, "u_min", -1),
+            _bound(u_max, m, "u_max", +1),
+            _bound(y_min, p, "y_min", -1),
+            _bound(y_max, p, "y_max", +1),
+        )
+        for lo, hi, nm in ((bounds[0], bounds[1], "u"), (bounds[2], bounds[3], "y")):
+            if np.any(lo > hi):
+                k = int(np.argmax(lo > hi))
+                raise ValueError(f"{nm}_min > {nm}_max on channel {k}: {lo[k]} > {hi[k]}")
+
+        Hu, Hy = hankel(u, L), hankel(y, L)
+        Ti = self.T_ini
+        self.spec = ProblemSpec(
+            Up=Hu[: m * Ti],
+            Yp=Hy[: p * Ti],
+            Uf=Hu[m * Ti :],
+            Yf=Hy[p * Ti :],
+            m=m,
+            p=p,
+            T_ini=Ti,
+            N=self.horizon,
+            Q=Qm,
+            R=Rm,
+            reg_g=reg_g,
+            reg_y=reg_y,
+            u_min=bounds[0],
+            u_max=bounds[1],
+            y_min=bounds[2],
+            y_max=bounds[3],
+        )
+        self.Nc = self.spec.Nc
+        self._phi_basis = (
+            _orthonormal_rows(
+                np.vstack([self.spec.Up, self.spec.Yp, self.spec.Uf]), self.spec.rank_rtol
+            )
+            if reg_g == "projection"
+            else None
+        )
+        self._scale = max(np.abs(u).max(), np.abs(y).max(), 1e-300)
+
+        self.form: QPForm = build_qp(self.spec)
+        self._formulation = formulation_of(self.form)
+        self.evaluator: CompiledFunction = (
+            compile_function(self.form.data_fn)
+            if codegen
+            else CompiledFunction(
+                self.form.data_fn,
+                False,
+                None,
+                np.zeros(self.form.data_fn.numel_in(0)),
+                np.zeros(self.form.data_fn.numel_out(0)),
+            )
+        )
+        self._params = self.evaluator.arg
+        self._sl = self.spec.param_slices()
+        self._P = self.form.P.copy()
+        self._P_last = None
+        self._backend = make_backend(solver, solver_options)
+        self._fill_params(
+            np.zeros((Ti, m)), np.zeros((Ti, p)), np.zeros(p), None, self.lambda_g, self.lambda_y
+        )
+        out = self.evaluator()
+        q, b, lo, hi = self._unpack(out)
+        self._backend.setup(
+            self._P, q.copy(), self.form.A, b.copy(), self.form.C, lo.copy(), hi.copy()
+        )
+        self._P_last = self._P.data.copy()
+        # dense copies for the active-set polish (small: the reduced/dual forms are small)
+        self._Pd = self._P.toarray()
+        self._Ad = self.form.A.toarray()
+        self._Cd = self.form.C.toarray()
+        Cc = self.form.C.tocsr()
+        single = np.flatnonzero(np.diff(Cc.indptr) == 1)
+        self._unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
+
+    # ------------------------------------------------------------------ helpers
+    def _unpack(self, out: np.ndarray):
+        s = self.form.out_slices
+        if self.form.P_var.size:
+            self._P.data[self.form.P_var] = out[s["P"]]
+        return out[s["q"]], out[s["b"]], out[s["l"]], out[s["u"]]
+
+    def _window(self, w, name: str, channels: int) -> np.ndarray:
+        a = as_signal(w, name, channels)
+        if a.shape[0] != self.T_ini:
+            raise ValueError(
+                f"{name} must have T_ini = {self.T_ini} rows (samples), got shape {a.shape}"
+            )
+        return a
+
+    def _reference(self, r, name: str, channels: int) -> np.ndarray:
+        a = np.asarray(r, dtype=float)
+        N = self.horizon
+        if a.ndim == 0 and channels == 1:
+            a = a.reshape(1)
+        if a.shape == (channels,):
+            a = np.broadcast_to(a, (N, channels))
+        if a.shape != (N, channels):
+            raise ValueError(
+                f"{name} must have shape ({channels},) or (horizon={N}, "
+                f"{channels}), got {np.shape(r)}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or inf")
+        return a
+
+    def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
+        prm, sl = self._params, self._sl
+        prm[sl["u_ini"]] = np.ravel(u_ini)
+        prm[sl["y_ini"]] = np.ravel(y_ini)
+        prm[sl["y_ref"]] = np.ravel(self._reference(y_ref, "y_ref", self.p))
+        prm[sl["u_ref"]] = (
+            0.0 if u_ref is None else np.ravel(self._reference(u_ref, "u_ref", self.m))
+        )
+        prm[sl["lambda_g"]] = lam_g
+        prm[sl["lambda_y"]] = lam_y
+
+    # ------------------------------------------------------------------ public
+    @property
+    def codegen_compiled(self) -> bool:
+        """True when the QP data are evaluated by the compiled C library."""
+        return self.evaluator.compiled
+
+    def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
+        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection)."""
+        self._fill_params(
+            self._window(u_ini, "u_ini", self.m),
+            self._window(y_ini, "y_ini", self.p),
+            y_ref,
+            u_ref,
+            self.lambda_g if lambda_g is None else _positive(lambda_g, "lambda_g"),
+            self.lambda_y if lambda_y is None else _positive(lambda_y, "lambda_y"),
+        )
+        q, b, lo, hi = self._unpack(self.evaluator())
+        return {
+            "P": self._P.copy(),
+            "q": q.copy(),
+            "A": self.form.A.copy(),
+            "b": b.copy(),
+            "C": self.form.C.copy(),
+            "l": lo.copy(),
+            "u": hi.copy(),
+            "params": self._params.copy(),
+        }
+
+    def solve(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> DeePCSolution:
+        """Solve the DeePC problem for one window.
+
+        Parameters
+        ----------
+        u_ini : array_like (T_ini, m)
+            Past inputs ``u_{t-T_ini} .. u_{t-1}``.
+        y_ini : array_like (T_ini, p)
+            Past outputs ``y_{t-T_ini} .. y_{t-1}``.
+        y_ref : array_like (p,) or (horizon, p)
+            Output reference.
+        u_ref : array_like (m,) or (horizon, m), optional
+            Input reference (default 0).
+        lambda_g, lambda_y : float, optional
+            Override the weights for this call.
+
+        Returns
+        -------
+        DeePCSolution
+            ``status == "solved"`` only when the solution passed the checks.
+        """
+        t0 = time.perf_counter()
+        u_ini = self._window(u_ini, "u_ini", self.m)
+        y_ini = self._window(y_ini, "y_ini", self.p)
+        lam_g = self.lambda_g if lambda_g is None else _positive(lambda_g, "lambda_g")
+        lam_y = self.lambda_y if lambda_y is None else _positive(lambda_y, "lambda_y")
+        self._fill_params(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
+        q, b, lo, hi = self._unpack(self.evaluator())
+        P_changed = self.form.P_var.size > 0 and not np.array_equal(
+            self._P.data[self.form.P_var], self._P_last[self.form.P_var]
+        )
+        if P_changed:
+            self._P_last[self.form.P_var] = self._P.data[self.form.P_var]
+            self._Pd = self._P.toarray()
+        res = self._backend.solve(self._P, P_changed, q, b, lo, hi)
+        polished = False
+        if self.polish and np.all(np.isfinite(res.x)):
+            pol = polish_active_set(
+                self._Pd,
+                q,
+                self._Ad,
+                b,
+                self._Cd,
+                lo,
+                hi,
+                res.x,
+                res.w,
+                unit_rows=self._unit_rows,
+            )
+            if pol is not None:
+                res.x, res.y, res.w = pol
+                polished = True
+        prm = self._params
+        g, sigma = self._formulation.recover(self.form, self.spec, res.x, res.y, res.w, prm)
+        cost = (
+            deepc_cost(self.spec, g, sigma, prm, self._phi_basis)
+            if np.all(np.isfinite(g))
+            else np.nan
+        )
+        status, info = self._check(res, g, sigma, q, b, lo, hi, cost)
+        info["polished"] = polished
+        N = self.horizon
+        sol = DeePCSolution(
+            u=(self.spec.Uf @ g).reshape(N, self.m),
+            y=(self.spec.Yf @ g).reshape(N, self.p),
+            g=g,
+            sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
+            cost=float(cost),
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            lambda_g=lam_g,
+            lambda_y=lam_y,
+            iterations=res.iterations,
+            info=info,
+        )
+        if not sol.solved:
+            self._backend.reset()
+        return sol
+
+    def _check(self, res, g, sigma, q, b, lo, hi, cost) -> tuple[str, dict]:
+        info = {"solver_status": res.status}
+        if not res.ok:
+            return f"solver: {res.status}", info
+        if not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(g))):
+            return "solver: non-finite solution", info
+        tol = self.check_tol
+        spec, prm, sl = self.spec, self._params, self._sl
+        atol = tol * self._scale
+        # DeePC-level feasibility of the recovered (g, σ)
+        eq_res = max(
+            np.abs(spec.Up @ g - prm[sl["u_ini"]]).max(initial=0.0),
+            np.abs(spec.Yp @ g - sigma - prm[sl["y_ini"]]).max(initial=0.0),
+        )
+        u_plan, y_plan = spec.Uf @ g, spec.Yf @ g
+        ulo, uhi, ylo, yhi = spec.stacked_bounds()
+        viol = max(
+            np.max(ulo - u_plan, initial=0.0),
+            np.max(u_plan - uhi, initial=0.0),
+            np.max(ylo - y_plan, initial=0.0),
+            np.max(y_plan - yhi, initial=0.0),
+        )
+        info["eq_residual"] = float(eq_res)
+        info["bound_violation"] = float(viol)
+        if eq_res > atol:
+            return f"inaccurate: equality residual {eq_res:.2e} above {atol:.1e}", info
+        if viol > atol:
+            return f"inaccurate: bound violated by {viol:.2e} (tolerance {atol:.1e})", info
+        # QP-level KKT residual of the form actually solved
+        x, y, w = res.x, res.y, res.w
+        F = self.form
+        grad = self._P @ x + q
+        stat = grad + (F.A.T @ y if F.n_eq else 0.0) + (F.C.T @ w if F.n_in else 0.0)
+        scale = 1.0 + max(np.abs(grad).max(initial=0.0), np.abs(q).max(initial=0.0))
+        dres = float(np.abs(stat).max(initial=0.0)) / scale
+        info["dual_residual"] = dres
+        if dres > tol:
+            return f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}", info
+        if F.n_in:
+            Cx = F.C @ x
+            slack_hi = np.where(np.isfinite(hi), hi - Cx, np.inf)
+            slack_lo = np.where(np.isfinite(lo), Cx - lo, np.inf)
+            pviol = max(np.max(-slack_hi, initial=0.0), np.max(-slack_lo, initial=0.0))
+            wp, wm = np.maximum(w, 0.0), np.maximum(-w, 0.0)
+            fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+            comp = float(
+                np.sum(wp[fin_hi] * np.abs(slack_hi[fin_hi]))
+                + np.sum(wm[fin_lo] * np.abs(slack_lo[fin_lo]))
+            )
+            # a multiplier on a side without bound is a sign error of the dual
+            wrong_sign = max(np.max(wp[~fin_hi], initial=0.0), np.max(wm[~fin_lo], initial=0.0))
+            if wrong_sign > tol * scale:
+                return f"inaccurate: multiplier {wrong_sign:.2e} on an unbounded side", info
+            bscale = 1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0)).max(initial=0.0)
+            info["row_violation"] = float(pviol)
+            if pviol > tol * bscale:
+                return f"inaccurate: QP row violation {pviol:.2e}", info
+        else:
+            comp = 0.0
+        if F.n_eq:
+            comp += abs(float(y @ (F.A @ x - b)))
+        if not np.isfinite(cost):
+            return "inaccurate: non-finite cost", info
+        if F.kind == "l1_dual":
+            # certificate: J(g) minus the dual bound -ψ*(ν) is the optimality gap
+            dual_val = -(0.5 * x @ (self._P @ x) + q @ x)
+            gap = (cost - dual_val) / max(abs(cost), 1e-300)
+        else:
+            # Lagrangian gap of the primal QP = complementarity (stationarity holds)
+            gap = comp / max(abs(cost), 1e-300)
+        info["gap"] = float(gap)
+        if not (-tol <= gap <= tol):
+            return f"inaccurate: optimality gap {gap:.2e} above {tol:g}", info
+        return "solved", info

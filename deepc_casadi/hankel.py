@@ -1,0 +1,102 @@
+"""Block-Hankel matrices and the persistency-of-excitation check.
+
+Layout (library-wide, DESIGN §3): time-major blocks, column ``j`` of the depth-``L`` Hankel
+matrix of ``w`` (shape ``(T, c)``) is ``[w_j; w_{j+1}; ...; w_{j+L-1}]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["hankel", "check_persistency", "as_signal"]
+
+
+def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
+    """Return ``w`` as a finite 2-D float array ``(time, channels)``.
+
+    A 1-D array is read as a single channel. Raises ``ValueError`` naming ``name`` when the
+    shape or the values are wrong.
+    """
+    try:
+        a = np.asarray(w, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array, got {type(w).__name__}") from exc
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D array (time, channels), got shape {a.shape}")
+    if channels is not None and a.shape[1] != channels:
+        raise ValueError(f"{name} must have {channels} channel(s) (columns), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"{name} contains NaN or inf (first at row {bad[0]}, column {bad[1]})")
+    return a
+
+
+def hankel(w: np.ndarray, depth: int) -> np.ndarray:
+    """Block-Hankel matrix of depth ``depth`` of the signal ``w``.
+
+    Parameters
+    ----------
+    w : array_like, shape (T, c)
+        Signal, time along the rows (a 1-D array is one channel).
+    depth : int
+        Number of block rows ``L``; ``1 <= L <= T``.
+
+    Returns
+    -------
+    H : ndarray, shape (L*c, T-L+1)
+        Column ``j`` is ``[w_j; w_{j+1}; ...; w_{j+L-1}]`` (time-major).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from deepc_casadi import hankel
+    >>> hankel(np.arange(5.0), 3)
+    array([[0., 1., 2.],
+           [1., 2., 3.],
+           [2., 3., 4.]])
+    """
+    a = as_signal(w, "w")
+    T, c = a.shape
+    if not isinstance(depth, (int, np.integer)) or isinstance(depth, bool):
+        raise TypeError(f"depth must be an int, got {type(depth).__name__}")
+    if not 1 <= depth <= T:
+        raise ValueError(f"depth must satisfy 1 <= depth <= T = {T}, got {depth}")
+    cols = T - depth + 1
+    # A strided view of the (T, c) array gives (cols, depth, c); its time-major flatten is
+    # exactly one Hankel column per row.
+    view = np.lib.stride_tricks.sliding_window_view(a, (depth, c))[:, 0]
+    return np.ascontiguousarray(view.reshape(cols, depth * c).T)
+
+
+def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) -> int:
+    """Check that ``u_data`` is persistently exciting of order ``depth`` (+ ``order``).
+
+    Requires ``rank(H_L(u)) = m·L`` (the rank of ``[Up; Uf]``), and with a known state order
+    ``n`` also ``rank(H_{L+n}(u)) = m·(L+n)`` (Willems' fundamental lemma).
+
+    Returns the rank found. Raises ``ValueError`` with the rank found, the rank needed and the
+    minimum data length ``(m+1)·L - 1`` (``(m+1)·(L+n) - 1`` with the order) otherwise.
+    """
+    u = as_signal(u_data, "u_data")
+    T, m = u.shape
+    L = depth + (order or 0)
+    need_T = (m + 1) * L - 1
+    label = f"L = {depth}" + (f" + n = {order}" if order else "")
+    if T < L or T - L + 1 < m * L:
+        raise ValueError(
+            f"u_data has {T} samples, too short for persistency of excitation of order {label}: "
+            f"the Hankel matrix needs at least m·L = {m * L} columns, i.e. T >= {need_T} samples"
+        )
+    H = hankel(u, L)
+    s = np.linalg.svd(H, compute_uv=False)
+    tol = max(H.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
+    rank = int(np.sum(s > tol))
+    if rank < m * L:
+        raise ValueError(
+            f"u_data is not persistently exciting of order {label}: rank of the input Hankel "
+            f"matrix is {rank}, needed m·L = {m * L}; use a richer excitation and at least "
+            f"T = (m+1)·L - 1 = {need_T} samples (got T = {T})"
+        )
+    return rank

@@ -1,0 +1,457 @@
+"""The DeePC problem of DESIGN §4 written once in CasADi, in standard QP form.
+
+Two exact formulations are built, both with the parameter vector
+
+    p = [vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref); lambda_g; lambda_y]
+
+(``vec`` is time-major: the row-major flatten of a ``(time, channels)`` array).
+
+``ReducedPrimal`` (``reg_g`` in {"l2", "projection"}) — the optimal ``g`` lies in the row
+space of ``M = [Up; Yp; Uf; Yf]`` (any component in ``null(M)`` only adds to the
+regularizer), so ``g = V β`` with ``V`` an orthonormal basis of that row space solves the same
+problem with ``rank(M) <= (m+p)L`` variables instead of ``Nc``.
+
+``L1Dual`` (``reg_g = "l1"``) — the Fenchel dual of ``min_g λ_g‖g‖₁ + ψ(Mg)``, whose Hessian
+and constraint matrix are constant and in which λ_g enters only the row bounds
+``|Mᵀν| <= λ_g``; ``g`` is recovered from the multipliers of those rows.
+
+Both are turned into ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` with
+``ca.hessian``/``ca.jacobian``; ``A`` and ``C`` are constant, ``P`` has a few
+parameter-dependent nonzeros, ``q, b, l, u`` depend on ``p``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["ProblemSpec", "QPForm", "ReducedPrimal", "L1Dual", "build_qp", "deepc_cost"]
+
+INF = np.inf
+
+
+@dataclass
+class ProblemSpec:
+    """Numeric description of one DeePC problem (data matrices, weights, bounds).
+
+    Attributes
+    ----------
+    Up, Yp, Uf, Yf : ndarray
+        Hankel blocks, shapes ``(m·T_ini, Nc)``, ``(p·T_ini, Nc)``, ``(m·N, Nc)``, ``(p·N, Nc)``.
+    m, p, T_ini, N : int
+        Inputs, outputs, past window and horizon.
+    Q, R : ndarray
+        Stage weights ``(p, p)`` and ``(m, m)``, symmetric positive semidefinite.
+    reg_g, reg_y : str
+        ``"l1" | "l2" | "projection"`` and ``"l1" | "l2"``.
+    u_min, u_max, y_min, y_max : ndarray
+        Per-channel bounds ``(m,)``/``(p,)``; ``±inf`` where absent.
+    rank_rtol : float
+        Relative singular-value tolerance for ranks and projectors.
+    """
+
+    Up: np.ndarray
+    Yp: np.ndarray
+    Uf: np.ndarray
+    Yf: np.ndarray
+    m: int
+    p: int
+    T_ini: int
+    N: int
+    Q: np.ndarray
+    R: np.ndarray
+    reg_g: str = "l1"
+    reg_y: str = "l1"
+    u_min: np.ndarray = field(default_factory=lambda: np.array([]))
+    u_max: np.ndarray = field(default_factory=lambda: np.array([]))
+    y_min: np.ndarray = field(default_factory=lambda: np.array([]))
+    y_max: np.ndarray = field(default_factory=lambda: np.array([]))
+    rank_rtol: float = 1e-10
+
+    @property
+    def Nc(self) -> int:
+        return self.Up.shape[1]
+
+    @property
+    def n_params(self) -> int:
+        return (self.m + self.p) * (self.T_ini + self.N) + 2
+
+    def param_slices(self) -> dict[str, slice]:
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.N
+        sizes = [("u_ini", m * Ti), ("y_ini", p * Ti), ("y_ref", p * N), ("u_ref", m * N)]
+        out, k = {}, 0
+        for name, n in sizes:
+            out[name] = slice(k, k + n)
+            k += n
+        out["lambda_g"] = slice(k, k + 1)
+        out["lambda_y"] = slice(k + 1, k + 2)
+        return out
+
+    def stacked_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds over the horizon, time-major: ``(u_lo, u_hi, y_lo, y_hi)``."""
+        N = self.N
+        return (
+            np.tile(self.u_min, N),
+            np.tile(self.u_max, N),
+            np.tile(self.y_min, N),
+            np.tile(self.y_max, N),
+        )
+
+
+def _orthonormal_rows(X: np.ndarray, rtol: float) -> np.ndarray:
+    """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD."""
+    _, s, Vt = np.linalg.svd(X, full_matrices=False)
+    if s.size == 0 or s[0] == 0.0:
+        return np.zeros((X.shape[1], 0))
+    r = int(np.sum(s > rtol * s[0]))
+    return Vt[:r].T
+
+
+def _psd_factor(W: np.ndarray) -> np.ndarray:
+    """``F`` with ``FᵀF = W`` and full row rank, for a symmetric PSD ``W``."""
+    w, V = np.linalg.eigh(0.5 * (W + W.T))
+    keep = w > 1e-14 * max(w.max(initial=0.0), 1e-300)
+    return np.sqrt(w[keep])[:, None] * V[:, keep].T
+
+
+@dataclass
+class QPForm:
+    """A DeePC problem in the solver-ready form of this library.
+
+    ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u``. ``P, A, C`` are scipy CSC matrices
+    (``P`` full symmetric); the nonzeros ``P.data[P_var]`` and the vectors ``q, b, l, u``
+    are the output of ``data_fn(p)``, concatenated in that order (see ``out_slices``).
+    """
+
+    kind: str
+    n: int
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    C: sp.csc_matrix
+    P_var: np.ndarray
+    data_fn: ca.Function
+    out_slices: dict[str, slice]
+    z_slices: dict[str, slice]
+    extra: dict
+
+    @property
+    def n_eq(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_in(self) -> int:
+        return self.C.shape[0]
+
+
+def _sym_params(spec: ProblemSpec) -> tuple[ca.MX, dict[str, ca.MX]]:
+    p = ca.MX.sym("p", spec.n_params)
+    parts = {k: p[s] for k, s in spec.param_slices().items()}
+    return p, parts
+
+
+def _finalize(
+    kind: str,
+    spec: ProblemSpec,
+    z: ca.MX,
+    p: ca.MX,
+    f: ca.MX,
+    eq: ca.MX,
+    ineq: ca.MX,
+    lo: ca.MX,
+    hi: ca.MX,
+    z_slices: dict,
+    extra: dict,
+) -> QPForm:
+    """Extract ``P, q, A, b, C, l, u`` from cost/constraint expressions and split constant
+    from parameter-dependent parts."""
+    n = z.numel()
+    P_expr, grad = ca.hessian(f, z)
+    zero = ca.DM.zeros(n, 1)
+    grad_fn = ca.Function("grad", [z, p], [grad])
+    q_expr = grad_fn(zero, p)
+    A_expr = ca.jacobian(eq, z)
+    C_expr = ca.jacobian(ineq, z)
+    eq_fn = ca.Function("eq", [z, p], [eq])
+    b_expr = -eq_fn(zero, p)
+    in_fn = ca.Function("ineq", [z, p], [ineq])
+    off = in_fn(zero, p)  # constant offset of the rows, moved into the bounds
+    l_expr, u_expr = lo - off, hi - off
+
+    for name, ex in (("A", A_expr), ("C", C_expr)):
+        if ca.jacobian(ca.vec(ex), p).nnz() != 0:
+            raise AssertionError(f"internal error: constraint matrix {name} depends on parameters")
+
+    P_sp = P_expr.sparsity()
+    P_var_mask = np.zeros(P_sp.nnz(), dtype=bool)
+    P_nz = P_expr.nz[:] if P_sp.nnz() else ca.MX(0, 1)
+    if P_sp.nnz():
+        Jp = ca.jacobian(ca.vertcat(*[P_expr.nz[k] for k in range(P_sp.nnz())]), p).sparsity()
+        rows = np.array(Jp.get_triplet()[0], dtype=int)
+        P_var_mask[np.unique(rows)] = True
+    P_var = np.flatnonzero(P_var_mask)
+
+    const_fn = ca.Function("const", [p], [P_expr, A_expr, C_expr])
+    P0, A0, C0 = const_fn(np.zeros(spec.n_params))
+
+    def csc(M: ca.DM, shape: tuple[int, int]) -> sp.csc_matrix:
+        # CasADi stores compressed columns with sorted rows: the same nonzero order as CSC,
+        # so nonzero k of the CasADi matrix is data[k] of this one (explicit zeros kept).
+        s = M.sparsity()
+        return sp.csc_matrix(
+            (np.array(M.nonzeros(), dtype=float), np.array(s.row()), np.array(s.colind())),
+            shape=shape,
+        )
+
+    P = csc(P0, (n, n))
+    if P0.sparsity() != P_sp:
+        raise AssertionError("internal error: Hessian pattern differs between evaluations")
+    P_var_data = P_var
+
+    A = csc(A0, (eq.numel(), n))
+    C = csc(C0, (ineq.numel(), n))
+
+    outs = [P_nz[P_var.tolist()] if P_var.size else ca.MX(0, 1), q_expr, b_expr, l_expr, u_expr]
+    names = ["P", "q", "b", "l", "u"]
+    out_slices, k = {}, 0
+    for nm, ex in zip(names, outs, strict=True):
+        out_slices[nm] = slice(k, k + ex.numel())
+        k += ex.numel()
+    data_mx = ca.Function("deepc_qp_data", [p], [ca.vertcat(*outs)], ["p"], ["data"])
+    data_fn = data_mx.expand()
+    return QPForm(kind, n, P, A, C, P_var_data, data_fn, out_slices, z_slices, extra)
+
+
+class ReducedPrimal:
+    """Exact subspace form for ``reg_g`` in {"l2", "projection"}: ``g = V β``."""
+
+    @staticmethod
+    def build(spec: ProblemSpec) -> QPForm:
+        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        V = _orthonormal_rows(M, spec.rank_rtol)
+        r = V.shape[1]
+        Ti, N, pp = spec.T_ini, spec.N, spec.p
+        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
+        if spec.reg_g == "l2":
+            W = None
+        else:
+            Vphi = _orthonormal_rows(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+            G = V.T @ Vphi
+            W = np.eye(r) - G @ G.T
+            W = 0.5 * (W + W.T)
+        Qb = np.kron(np.eye(N), spec.Q)
+        Rb = np.kron(np.eye(N), spec.R)
+
+        p, par = _sym_params(spec)
+        beta = ca.MX.sym("beta", r)
+        ns = pp * Ti
+        if spec.reg_y == "l1":
+            sp_, sm_ = ca.MX.sym("s_plus", ns), ca.MX.sym("s_minus", ns)
+            z = ca.vertcat(beta, sp_, sm_)
+            sigma = sp_ - sm_
+            reg_y = ca.sum1(sp_ + sm_)
+            z_slices = {
+                "beta": slice(0, r),
+                "s_plus": slice(r, r + ns),
+                "s_minus": slice(r + ns, r + 2 * ns),
+            }
+        else:
+            sig = ca.MX.sym("sigma", ns)
+            z = ca.vertcat(beta, sig)
+            sigma = sig
+            reg_y = ca.dot(sig, sig)
+            z_slices = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
+        # ‖Vβ‖² = ‖β‖²: keep the l2 term diagonal so only P's diagonal depends on λ_g
+        reg_g = ca.dot(beta, beta) if W is None else ca.bilin(ca.DM(W), beta, beta)
+        ey = ca.mtimes(ca.DM(YfV), beta) - par["y_ref"]
+        eu = ca.mtimes(ca.DM(UfV), beta) - par["u_ref"]
+        f = (
+            ca.bilin(ca.DM(Qb), ey, ey)
+            + ca.bilin(ca.DM(Rb), eu, eu)
+            + par["lambda_g"] * reg_g
+            + par["lambda_y"] * reg_y
+        )
+        eq = ca.vertcat(
+            ca.mtimes(ca.DM(UpV), beta) - par["u_ini"],
+            ca.mtimes(ca.DM(YpV), beta) - sigma - par["y_ini"],
+        )
+        rows, lo, hi = [], [], []
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
+            keep = np.isfinite(blo) | np.isfinite(bhi)
+            if keep.any():
+                rows.append(ca.mtimes(ca.DM(mat[keep]), beta))
+                lo.append(blo[keep])
+                hi.append(bhi[keep])
+        if spec.reg_y == "l1":
+            rows.append(ca.vertcat(sp_, sm_))
+            lo.append(np.zeros(2 * ns))
+            hi.append(np.full(2 * ns, INF))
+        ineq = ca.vertcat(*rows) if rows else ca.MX(0, 1)
+        lo_v = ca.DM(np.concatenate(lo)) if lo else ca.DM(0, 1)
+        hi_v = ca.DM(np.concatenate(hi)) if hi else ca.DM(0, 1)
+        extra = {"V": V, "rank": r}
+        return _finalize("reduced", spec, z, p, f, eq, ineq, lo_v, hi_v, z_slices, extra)
+
+    @staticmethod
+    def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
+        V = form.extra["V"]
+        g = V @ x[form.z_slices["beta"]]
+        if "sigma" in form.z_slices:
+            sigma = x[form.z_slices["sigma"]]
+        else:
+            sigma = x[form.z_slices["s_plus"]] - x[form.z_slices["s_minus"]]
+        return g, sigma
+
+
+class L1Dual:
+    """Fenchel dual of the ℓ1-regularized problem (``reg_g = "l1"``).
+
+    Variables ``ν1`` (u_ini rows), ``ν2`` (y_ini rows), ``η_u``, ``η_y`` (factors of the
+    tracking terms, ``ν3 = F_uᵀη_u + μ_u``, ``ν4 = F_yᵀη_y + μ_y``) and ``μ ≥ 0`` for every
+    finite bound. ``J* = -min ψ*(ν)`` over ``|Mᵀν| <= λ_g`` (and ``|ν2| <= λ_y`` for an ℓ1
+    slack); ``g`` is minus the multiplier of the ``|Mᵀν| <= λ_g`` rows.
+    """
+
+    @staticmethod
+    def build(spec: ProblemSpec) -> QPForm:
+        Ti, N, m, pp = spec.T_ini, spec.N, spec.m, spec.p
+        Qb = np.kron(np.eye(N), spec.Q)
+        Rb = np.kron(np.eye(N), spec.R)
+        Fu, Fy = _psd_factor(Rb), _psd_factor(Qb)
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        p, par = _sym_params(spec)
+
+        blocks = [
+            ("nu_up", m * Ti),
+            ("nu_yp", pp * Ti),
+            ("eta_u", Fu.shape[0]),
+            ("eta_y", Fy.shape[0]),
+        ]
+        sel = {}
+        for nm, b in (("mu_u_hi", u_hi), ("mu_u_lo", u_lo), ("mu_y_hi", y_hi), ("mu_y_lo", y_lo)):
+            sel[nm] = np.flatnonzero(np.isfinite(b))
+            blocks.append((nm, sel[nm].size))
+        z_slices, k = {}, 0
+        for nm, n in blocks:
+            z_slices[nm] = slice(k, k + n)
+            k += n
+        n = k
+        z = ca.MX.sym("z", n)
+        v = {nm: z[s] for nm, s in z_slices.items()}
+
+        def embed(idx: np.ndarray, size: int) -> ca.DM:
+            E = np.zeros((size, idx.size))
+            E[idx, np.arange(idx.size)] = 1.0
+            return ca.DM(E)
+
+        nu3 = (
+            ca.mtimes(ca.DM(Fu.T), v["eta_u"])
+            + ca.mtimes(embed(sel["mu_u_hi"], m * N), v["mu_u_hi"])
+            - ca.mtimes(embed(sel["mu_u_lo"], m * N), v["mu_u_lo"])
+        )
+        nu4 = (
+            ca.mtimes(ca.DM(Fy.T), v["eta_y"])
+            + ca.mtimes(embed(sel["mu_y_hi"], pp * N), v["mu_y_hi"])
+            - ca.mtimes(embed(sel["mu_y_lo"], pp * N), v["mu_y_lo"])
+        )
+        f = (
+            ca.dot(v["nu_up"], par["u_ini"])
+            + ca.dot(v["nu_yp"], par["y_ini"])
+            + ca.dot(v["eta_u"], ca.mtimes(ca.DM(Fu), par["u_ref"]))
+            + 0.25 * ca.dot(v["eta_u"], v["eta_u"])
+            + ca.dot(v["eta_y"], ca.mtimes(ca.DM(Fy), par["y_ref"]))
+            + 0.25 * ca.dot(v["eta_y"], v["eta_y"])
+            + ca.dot(v["mu_u_hi"], ca.DM(u_hi[sel["mu_u_hi"]]))
+            - ca.dot(v["mu_u_lo"], ca.DM(u_lo[sel["mu_u_lo"]]))
+            + ca.dot(v["mu_y_hi"], ca.DM(y_hi[sel["mu_y_hi"]]))
+            - ca.dot(v["mu_y_lo"], ca.DM(y_lo[sel["mu_y_lo"]]))
+        )
+        if spec.reg_y == "l2":
+            f += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
+        lam_g = par["lambda_g"]
+        Mt_nu = (
+            ca.mtimes(ca.DM(spec.Up.T), v["nu_up"])
+            + ca.mtimes(ca.DM(spec.Yp.T), v["nu_yp"])
+            + ca.mtimes(ca.DM(spec.Uf.T), nu3)
+            + ca.mtimes(ca.DM(spec.Yf.T), nu4)
+        )
+        Nc = spec.Nc
+        rows = [Mt_nu]
+        lo = [-lam_g * ca.DM.ones(Nc)]
+        hi = [lam_g * ca.DM.ones(Nc)]
+        if spec.reg_y == "l1":
+            rows.append(v["nu_yp"])
+            lo.append(-par["lambda_y"] * ca.DM.ones(pp * Ti))
+            hi.append(par["lambda_y"] * ca.DM.ones(pp * Ti))
+        n_mu = sum(sel[k].size for k in sel)
+        if n_mu:
+            mu = ca.vertcat(*[v[k] for k in ("mu_u_hi", "mu_u_lo", "mu_y_hi", "mu_y_lo")])
+            rows.append(mu)
+            lo.append(ca.DM.zeros(n_mu))
+            hi.append(ca.DM.inf(n_mu))
+        ineq = ca.vertcat(*rows)
+        extra = {"Fu": Fu, "Fy": Fy, "g_rows": slice(0, Nc)}
+        return _finalize(
+            "l1_dual",
+            spec,
+            z,
+            p,
+            f,
+            ca.MX(0, 1),
+            ineq,
+            ca.vertcat(*lo),
+            ca.vertcat(*hi),
+            z_slices,
+            extra,
+        )
+
+    @staticmethod
+    def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
+        g = -zin[form.extra["g_rows"]]
+        sl = spec.param_slices()
+        sigma = spec.Yp @ g - params[sl["y_ini"]]
+        return g, sigma
+
+
+def build_qp(spec: ProblemSpec) -> QPForm:
+    """Build the exact QP form that suits ``spec.reg_g``."""
+    if spec.reg_g == "l1":
+        return L1Dual.build(spec)
+    return ReducedPrimal.build(spec)
+
+
+def formulation_of(form: QPForm):
+    return L1Dual if form.kind == "l1_dual" else ReducedPrimal
+
+
+def deepc_cost(
+    spec: ProblemSpec,
+    g: np.ndarray,
+    sigma: np.ndarray,
+    params: np.ndarray,
+    phi_basis: np.ndarray | None = None,
+) -> float:
+    """``J(g, σ_y)`` of DESIGN §4, constants included, no factor ½ (numpy, for checks).
+
+    ``phi_basis`` is an orthonormal basis of the row space of ``[Up; Yp; Uf]``, needed for
+    ``reg_g = "projection"`` (``‖(I - Π)g‖² = ‖g - VVᵀg‖²``).
+    """
+    sl = spec.param_slices()
+    N = spec.N
+    ey = (spec.Yf @ g - params[sl["y_ref"]]).reshape(N, spec.p)
+    eu = (spec.Uf @ g - params[sl["u_ref"]]).reshape(N, spec.m)
+    J = float(np.einsum("ki,ij,kj->", ey, spec.Q, ey) + np.einsum("ki,ij,kj->", eu, spec.R, eu))
+    lam_g = float(params[sl["lambda_g"]][0])
+    lam_y = float(params[sl["lambda_y"]][0])
+    if spec.reg_g == "l1":
+        J += lam_g * float(np.abs(g).sum())
+    elif spec.reg_g == "l2":
+        J += lam_g * float(g @ g)
+    else:
+        h = g - phi_basis @ (phi_basis.T @ g)
+        J += lam_g * float(h @ h)
+    J += lam_y * float(np.abs(sigma).sum() if spec.reg_y == "l1" else sigma @ sigma)
+    return J

@@ -1,0 +1,265 @@
+"""Closed-loop simulation of a plant (a CasADi Function) under a DeePC controller.
+
+Timeline of step ``t``: the controller sees ``u_{t-T_ini..t-1}`` and the measured
+``y_{t-T_ini..t-1}``, the tuner proposes λ_g, the plan's first input ``u_t`` is applied,
+the plant moves ``x_t -> x_{t+1}`` and ``y_t = h(x_t, u_t)`` is measured with noise.
+Before ``control_start`` (and while fewer than ``T_ini`` samples exist) the input is 0.
+
+Fallback when a step is not solved (status recorded): the previous plan shifted by one step,
+clipped to the input bounds; with no plan left, 0 clipped to the bounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import DeePC
+
+__all__ = ["ClosedLoopHistory", "SimulationResult", "simulate"]
+
+
+@dataclass
+class ClosedLoopHistory:
+    """Signals of a closed-loop run, filled step by step (what tuners see).
+
+    Attributes
+    ----------
+    dt : float
+        Sample time (s).
+    y : ndarray (steps, p)
+        Measured (noisy) outputs.
+    u : ndarray (steps, m)
+        Applied inputs.
+    r : ndarray (steps, p)
+        Output reference at each step.
+    lambda_g : ndarray (steps,)
+        λ_g used at each step (NaN before control starts).
+    t : int
+        Number of completed steps (``y[:t]`` is valid).
+    Q, R : ndarray
+        The controller's weights, for tuners that score the run.
+    """
+
+    dt: float
+    y: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    lambda_g: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    t: int = 0
+    control_start: int = 0
+
+
+@dataclass
+class SimulationResult:
+    """Outcome of :func:`simulate` (arrays over ``steps``).
+
+    Attributes
+    ----------
+    time : ndarray (steps,)
+        ``t·dt``.
+    y, y_true : ndarray (steps, p)
+        Measured and noise-free outputs.
+    x : ndarray (steps + 1, nx)
+        Plant states.
+    u, r : ndarray
+        Applied inputs and references.
+    lambda_g : ndarray
+        λ_g per step (NaN while not controlling).
+    solve_time : ndarray
+        Seconds per controller call (NaN while not controlling).
+    status : list of str
+        ``"open-loop"``, ``"solved"`` or the reason plus ``" -> fallback"``.
+    stage_cost : ndarray
+        ``(y - r)ᵀQ(y - r) + uᵀRu`` per step with the controller's ``Q``, ``R``.
+    """
+
+    time: np.ndarray
+    y: np.ndarray
+    y_true: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    lambda_g: np.ndarray
+    solve_time: np.ndarray
+    status: list
+    stage_cost: np.ndarray
+    control_start: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_failed(self) -> int:
+        """Number of controlled steps that were not solved."""
+        return sum(1 for s in self.status if s not in ("solved", "open-loop"))
+
+
+def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
+    total = steps + horizon
+    if callable(reference):
+        r = np.array([np.ravel(reference(k * dt)) for k in range(total)], dtype=float)
+    else:
+        r = np.asarray(reference, dtype=float)
+        if r.ndim <= 1:
+            r = np.broadcast_to(
+                r.reshape(1, -1) if r.size > 1 else np.full((1, p), float(r)), (total, p)
+            ).copy()
+        elif r.shape[0] < total:
+            r = np.vstack([r, np.repeat(r[-1:], total - r.shape[0], axis=0)])
+    if r.ndim != 2 or r.shape[1] != p:
+        raise ValueError(
+            f"reference must be a scalar, a ({p},) vector, a (steps, {p}) array or "
+            f"a function of time returning ({p},), got shape {np.shape(r)}"
+        )
+    if not np.all(np.isfinite(r[:total])):
+        raise ValueError("reference contains NaN or inf")
+    return r[:total]
+
+
+def simulate(
+    plant,
+    controller: DeePC,
+    tuner=None,
+    *,
+    steps: int,
+    reference=0.0,
+    noise=None,
+    x0=None,
+    seed: int | np.random.Generator | None = None,
+    control_start: int = 0,
+    u_ref=None,
+    progress: bool = False,
+    callback: Callable | None = None,
+) -> SimulationResult:
+    """Run ``plant`` in closed loop with ``controller`` for ``steps`` samples.
+
+    Parameters
+    ----------
+    plant : plants.Plant
+        Anything with ``step`` (a ``casadi.Function`` ``(x, u) -> (x_next, y)``), ``nx``,
+        ``nu``, ``ny``, ``dt`` and ``x0``.
+    controller : DeePC
+        Built on data of the same plant.
+    tuner : Tuner, optional
+        Chooses λ_g each step; ``None`` uses the controller's own ``lambda_g``.
+    steps : int
+        Number of samples.
+    reference : float, array_like or callable
+        Output reference: constant, ``(steps, p)`` array or ``f(time) -> (p,)``.
+    noise : noise model, optional
+        ``noise.sample(n, ny, dt, rng)`` gives the additive output noise.
+    x0 : array_like, optional
+        Initial state (default ``plant.x0``).
+    seed : int or Generator, optional
+        Seeds the noise.
+    control_start : int
+        First step at which the controller acts.
+    u_ref : array_like, optional
+        Input reference passed to the controller.
+    progress : bool
+        Show a progress bar (tqdm).
+    callback : callable, optional
+        ``callback(t, solution)`` after each controller call.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    m, p, N, Ti = controller.m, controller.p, controller.horizon, controller.T_ini
+    if plant.nu != m or plant.ny != p:
+        raise ValueError(
+            f"plant has nu={plant.nu}, ny={plant.ny} but the controller was built for m={m}, p={p}"
+        )
+    dt = float(plant.dt)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    r = _reference_array(reference, steps, N, p, dt)
+    v = np.zeros((steps, p)) if noise is None else np.asarray(noise.sample(steps, p, dt, rng))
+    x = np.zeros((steps + 1, plant.nx))
+    x[0] = np.ravel(plant.x0 if x0 is None else x0)
+    y, y_true, u = np.zeros((steps, p)), np.zeros((steps, p)), np.zeros((steps, m))
+    lam = np.full(steps, np.nan)
+    times = np.full(steps, np.nan)
+    status: list[str] = []
+    spec = controller.spec
+    ulo, uhi = spec.u_min, spec.u_max
+    hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, control_start)
+    if tuner is not None:
+        tuner.reset()
+
+    # the plant step through a buffer: no DM conversion per step
+    buf, trig = plant.step.buffer()
+    xk, uk = np.zeros(plant.nx), np.zeros(m)
+    xn, yk = np.zeros(plant.nx), np.zeros(p)
+    for i, a in enumerate((xk, uk)):
+        buf.set_arg(i, memoryview(a))
+    for i, a in enumerate((xn, yk)):
+        buf.set_res(i, memoryview(a))
+
+    plan, plan_age = None, 0
+    start = max(int(control_start), Ti)
+    it = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc="closed loop", unit="step")
+    for t in it:
+        hist.t = t
+        if t < start:
+            u_t = np.clip(np.zeros(m), ulo, uhi)
+            status.append("open-loop")
+        else:
+            lam_t = controller.lambda_g if tuner is None else float(tuner.propose(t, hist))
+            if not np.isfinite(lam_t) or lam_t <= 0:
+                raise ValueError(
+                    f"tuner proposed lambda_g = {lam_t!r} at step {t}; it must be "
+                    f"a finite number > 0"
+                )
+            lam[t] = lam_t
+            sol = controller.solve(
+                u[t - Ti : t], y[t - Ti : t], r[t : t + N], u_ref=u_ref, lambda_g=lam_t
+            )
+            times[t] = sol.solve_time
+            if callback is not None:
+                callback(t, sol)
+            if sol.solved:
+                plan, plan_age = sol.u, 0
+                u_t = sol.u[0]
+                status.append("solved")
+            else:
+                plan_age += 1
+                if plan is not None and plan_age < plan.shape[0]:
+                    u_t = np.clip(plan[plan_age], ulo, uhi)
+                else:
+                    u_t = np.clip(np.zeros(m), ulo, uhi)
+                status.append(f"{sol.status} -> fallback")
+        xk[:] = x[t]
+        uk[:] = u_t
+        trig()
+        x[t + 1] = xn
+        y_true[t] = yk
+        y[t] = yk + v[t]
+        u[t] = u_t
+        hist.t = t + 1
+        if tuner is not None and t >= start:
+            tuner.observe(t, hist)
+
+    e = y - r[:steps]
+    stage = np.einsum("ti,ij,tj->t", e, spec.Q, e) + np.einsum("ti,ij,tj->t", u, spec.R, u)
+    return SimulationResult(
+        time=np.arange(steps) * dt,
+        y=y,
+        y_true=y_true,
+        x=x,
+        u=u,
+        r=r[:steps],
+        lambda_g=lam,
+        solve_time=times,
+        status=status,
+        stage_cost=stage,
+        control_start=start,
+    )

@@ -1,0 +1,1005 @@
+"""Independent reference formulations for the deepc-casadi tests.
+
+Nothing here imports ``deepc_casadi``: every quantity is recomputed from the definitions of
+``shared/DESIGN.md`` §3 (conventions) and §4 (the DeePC problem), with plain loops where the
+library is vectorised, and with cvxpy + Clarabel (tight tolerances) as the optimiser.
+
+Contents
+--------
+* :func:`block_hankel` -- time-major block Hankel matrix, written with explicit loops.
+* :func:`projection_matrix` -- ``Pi = pinv(Phi) Phi`` by an SVD with an explicit rank tolerance.
+* :func:`reference_deepc` -- the DeePC problem of DESIGN.md §4 solved by cvxpy/Clarabel.
+* :func:`deepc_cost` -- J(g, sigma_y) of DESIGN.md §4 evaluated in numpy.
+* :func:`mpc_reference` -- the model-based (condensed) MPC plan from the true state.
+* :func:`state_from_window` -- the true state after an online window, by least squares.
+* :func:`random_system`, :func:`random_data`, :func:`window_from_sim` -- test data.
+
+Solver tolerances (Clarabel, see :data:`CLARABEL_OPTIONS`): ``tol_gap_abs = tol_gap_rel =
+tol_feas = 1e-10``, ``tol_ktratio = 1e-8``, ``max_iter = 500``. Only the cvxpy status
+``"optimal"`` is accepted (``"optimal_inaccurate"`` raises).
+
+Rank tolerance for the projection regulariser (and every rank decision in this module):
+a singular value ``s_i`` counts when ``s_i > max(shape) * eps * s_max`` (``eps`` = float64
+machine epsilon), the default of ``numpy.linalg.matrix_rank``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import cvxpy as cp
+import numpy as np
+
+__all__ = [
+    "CLARABEL_OPTIONS",
+    "block_hankel",
+    "rank_tolerance",
+    "numerical_rank",
+    "projection_matrix",
+    "deepc_cost",
+    "reference_deepc",
+    "mpc_reference",
+    "condensed_prediction",
+    "observability_matrix",
+    "observability_index",
+    "state_from_window",
+    "random_system",
+    "random_data",
+    "window_from_sim",
+]
+
+#: Clarabel settings used by every cvxpy solve of this module.
+CLARABEL_OPTIONS = {
+    "tol_gap_abs": 1e-10,
+    "tol_gap_rel": 1e-10,
+    "tol_feas": 1e-10,
+    "tol_ktratio": 1e-8,
+    "max_iter": 500,
+}
+
+#: Relative agreement required between J recomputed in numpy and cvxpy's reported value.
+COST_AGREEMENT_RTOL = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _as_signal(w, name: str) -> np.ndarray:
+    """(T,) or (T, c) -> float (T, c)."""
+    a = np.asarray(w, dtype=float)
+    if a.ndim == 1:
+        a = a.reshape(-1, 1)
+    if a.ndim != 2:
+        raise ValueError(f"{name} must be a (time, channels) array, got shape {a.shape}")
+    return a
+
+
+def _weight(W, dim: int, name: str) -> np.ndarray:
+    """Scalar or (dim, dim) weight -> symmetric PSD (dim, dim) matrix."""
+    a = np.asarray(W, dtype=float)
+    if a.ndim == 0:
+        if a < 0:
+            raise ValueError(f"{name} must be >= 0, got {float(a)}")
+        return float(a) * np.eye(dim)
+    if a.shape != (dim, dim):
+        raise ValueError(f"{name} must be a scalar or ({dim}, {dim}), got shape {a.shape}")
+    if not np.allclose(a, a.T, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max())):
+        raise ValueError(f"{name} must be symmetric")
+    a = 0.5 * (a + a.T)
+    if np.linalg.eigvalsh(a).min() < -1e-12 * max(1.0, np.abs(a).max()):
+        raise ValueError(f"{name} must be positive semidefinite")
+    return a
+
+
+def _sqrt_factor(W: np.ndarray) -> np.ndarray:
+    """F with F.T @ F = W for a symmetric PSD W (eigendecomposition, clips tiny negatives)."""
+    w, V = np.linalg.eigh(W)
+    w = np.clip(w, 0.0, None)
+    return np.sqrt(w)[:, None] * V.T
+
+
+def _trajectory(r, N: int, c: int, name: str, default_zero: bool = False) -> np.ndarray:
+    """None (-> 0 if allowed), (c,) or (N, c) -> (N, c)."""
+    if r is None:
+        if default_zero:
+            return np.zeros((N, c))
+        raise ValueError(f"{name} is required")
+    a = np.asarray(r, dtype=float)
+    if a.ndim == 0 and c == 1:
+        a = a.reshape(1)
+    if a.shape == (c,):
+        return np.tile(a, (N, 1))
+    if a.shape == (N, c):
+        return a.copy()
+    if c == 1 and a.shape == (N,):
+        return a.reshape(N, 1)
+    raise ValueError(f"{name} must have shape ({c},) or ({N}, {c}), got {a.shape}")
+
+
+def _bound(b, c: int, name: str, sign: float) -> np.ndarray | None:
+    """None, scalar or (c,) -> (c,) with +-inf for missing entries, or None."""
+    if b is None:
+        return None
+    a = np.asarray(b, dtype=float)
+    if a.ndim == 0:
+        a = np.full(c, float(a))
+    if a.shape != (c,):
+        raise ValueError(f"{name} must be a scalar or have shape ({c},), got {a.shape}")
+    a = np.where(np.isnan(a), sign * np.inf, a)
+    return a
+
+
+def _check_bounds(lo, hi, name: str) -> None:
+    if lo is not None and hi is not None and np.any(lo > hi):
+        raise ValueError(f"{name}_min > {name}_max: {lo} > {hi}")
+
+
+def _box_constraints(expr_rows: np.ndarray, x, lo, hi, N: int, c: int) -> list:
+    """Rows (N*c, n) of a time-major stacked signal; lo/hi per channel, every step."""
+    cons = []
+    if lo is not None:
+        lo_full = np.tile(lo, N)
+        idx = np.flatnonzero(np.isfinite(lo_full))
+        if idx.size:
+            cons.append(expr_rows[idx] @ x >= lo_full[idx])
+    if hi is not None:
+        hi_full = np.tile(hi, N)
+        idx = np.flatnonzero(np.isfinite(hi_full))
+        if idx.size:
+            cons.append(expr_rows[idx] @ x <= hi_full[idx])
+    return cons
+
+
+def _solve(
+    prob: cp.Problem, solver: str, solver_opts: dict | None, require_optimal: bool = True
+) -> str:
+    """Solve with the module's tolerances; return the cvxpy status.
+
+    With ``require_optimal`` anything but ``"optimal"`` raises ``RuntimeError``; without it the
+    caller decides (used when the solution is polished and certified afterwards), and cvxpy's
+    "inaccurate" warning is silenced because the caller handles that status.
+    """
+    opts = {}
+    if solver.upper() == "CLARABEL":
+        opts.update(CLARABEL_OPTIONS)
+    if solver_opts:
+        opts.update(solver_opts)
+    with warnings.catch_warnings():
+        if not require_optimal:
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+        try:
+            prob.solve(solver=solver, **opts)
+        except cp.SolverError as exc:
+            if require_optimal:
+                raise RuntimeError(f"reference solve failed: {exc}") from exc
+            return "solver_error"
+    if require_optimal and prob.status != cp.OPTIMAL:
+        raise RuntimeError(f"reference solve not optimal: status={prob.status!r}")
+    return prob.status
+
+
+# --------------------------------------------------------------------------------------------
+# Hankel and projection
+# --------------------------------------------------------------------------------------------
+
+
+def block_hankel(w, depth: int) -> np.ndarray:
+    """Time-major block Hankel matrix of depth ``L`` (DESIGN.md §3), written with loops.
+
+    ``w`` is ``(T, c)`` (a 1-D array is one channel). Column ``j`` (``j = 0 .. T-L``) is
+    ``[w_j; w_{j+1}; ...; w_{j+L-1}]`` (each ``w_k`` a length-``c`` block), so the result is
+    ``(L*c, T-L+1)``.
+    """
+    w = _as_signal(w, "w")
+    T, c = w.shape
+    L = int(depth)
+    if L < 1 or L > T:
+        raise ValueError(f"depth must be in 1..{T}, got {depth}")
+    ncol = T - L + 1
+    H = np.zeros((L * c, ncol))
+    for j in range(ncol):
+        for i in range(L):
+            for ch in range(c):
+                H[i * c + ch, j] = w[j + i, ch]
+    return H
+
+
+def rank_tolerance(M: np.ndarray, s: np.ndarray | None = None) -> float:
+    """The rank tolerance of this module: ``max(M.shape) * eps * s_max``."""
+    if s is None:
+        s = np.linalg.svd(M, compute_uv=False)
+    smax = float(s[0]) if s.size else 0.0
+    return max(M.shape) * np.finfo(float).eps * smax
+
+
+def numerical_rank(M) -> int:
+    """Number of singular values above :func:`rank_tolerance`."""
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    if M.size == 0:
+        return 0
+    s = np.linalg.svd(M, compute_uv=False)
+    return int(np.sum(s > rank_tolerance(M, s)))
+
+
+def projection_matrix(Phi) -> tuple[np.ndarray, int]:
+    """``Pi = pinv(Phi) Phi`` (orthogonal projector onto the row space of ``Phi``).
+
+    Computed from a thin SVD ``Phi = U S V^T``: ``Pi = V_r V_r^T`` with ``V_r`` the right
+    singular vectors whose singular values exceed ``max(Phi.shape) * eps * s_max``.
+    Returns ``(Pi, rank)``.
+    """
+    Phi = np.asarray(Phi, dtype=float)
+    _, s, Vt = np.linalg.svd(Phi, full_matrices=False)
+    r = int(np.sum(s > rank_tolerance(Phi, s)))
+    Vr = Vt[:r].T
+    return Vr @ Vr.T, r
+
+
+def _null_basis(Phi: np.ndarray, rank: int) -> np.ndarray:
+    """Orthonormal basis (columns) of the null space of Phi, from a full SVD."""
+    _, _, Vt = np.linalg.svd(Phi, full_matrices=True)
+    return Vt[rank:].T
+
+
+# --------------------------------------------------------------------------------------------
+# DeePC reference
+# --------------------------------------------------------------------------------------------
+
+
+def deepc_cost(
+    g, sigma_y, Uf, Yf, y_ref, u_ref, Q, R, lambda_g, lambda_y, reg_g, reg_y, Pi=None
+) -> dict:
+    """J(g, sigma_y) of DESIGN.md §4 evaluated in numpy, term by term (plain loop over k).
+
+    ``y_ref``, ``u_ref`` are ``(N, p)``, ``(N, m)``; ``Q``, ``R`` matrices. Returns a dict with
+    ``tracking``, ``input``, ``reg_g``, ``reg_y`` (unweighted regulariser values) and ``cost``.
+    """
+    N, p = y_ref.shape
+    m = u_ref.shape[1]
+    u = (Uf @ g).reshape(N, m)
+    y = (Yf @ g).reshape(N, p)
+    track = 0.0
+    inp = 0.0
+    for k in range(N):
+        ey = y[k] - y_ref[k]
+        eu = u[k] - u_ref[k]
+        track += float(ey @ Q @ ey)
+        inp += float(eu @ R @ eu)
+    if reg_g == "l1":
+        rg = float(np.sum(np.abs(g)))
+    elif reg_g == "l2":
+        rg = float(g @ g)
+    elif reg_g == "projection":
+        e = g - Pi @ g
+        rg = float(e @ e)
+    else:
+        raise ValueError(f"unknown reg_g {reg_g!r}")
+    s = np.ravel(sigma_y)
+    if reg_y == "l1":
+        ry = float(np.sum(np.abs(s)))
+    elif reg_y == "l2":
+        ry = float(s @ s)
+    else:
+        raise ValueError(f"unknown reg_y {reg_y!r}")
+    cost = track + inp + lambda_g * rg + lambda_y * ry
+    return {"tracking": track, "input": inp, "reg_g": rg, "reg_y": ry, "cost": cost}
+
+
+def _null_space_lstsq(Cm: np.ndarray, d: np.ndarray, nx: int):
+    """Minimum-norm solution of ``Cm x = d`` (least squares) and an orthonormal null basis."""
+    if Cm.shape[0] == 0:
+        return np.zeros(nx), np.eye(nx)
+    U, s, Vt = np.linalg.svd(Cm, full_matrices=True)
+    r = int(np.sum(s > rank_tolerance(Cm, s)))
+    xp = Vt[:r].T @ ((U[:, :r].T @ d) / s[:r])
+    return xp, Vt[r:].T
+
+
+def _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale) -> dict:
+    """KKT conditions of ``min ||Mx-b||^2 + sum w_i|x_i|  s.t. Ex = e, Gx <= h`` at ``x``.
+
+    ``zero``/``sign`` describe the l1 components (a zero set and the signs of the others),
+    ``active`` the inequalities treated as equalities. Multipliers by least squares on the
+    stationarity equation ``grad + C' mult = 0``, ``C = [E; I_zero; G_active]``.
+    """
+    nx = x.size
+    nz_mask = (l1_w > 0) & ~zero
+    c = np.where(nz_mask, l1_w * sign, 0.0)
+    Zi = np.flatnonzero(zero)
+    IZ = np.zeros((Zi.size, nx))
+    IZ[np.arange(Zi.size), Zi] = 1.0
+    act = np.flatnonzero(active)
+    Cm = np.vstack([E, IZ, G[act]])
+    grad = 2.0 * M.T @ (M @ x - b) + c
+    mult = np.linalg.lstsq(Cm.T, -grad, rcond=None)[0] if Cm.shape[0] else np.zeros(0)
+    nE = E.shape[0]
+    xi = mult[nE : nE + Zi.size]
+    eta = mult[nE + Zi.size :]
+    gscale = max(
+        1.0,
+        float(np.max(np.abs(c), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ b), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ (M @ x)), initial=0.0)),
+    )
+    return {
+        "stationarity_residual": float(np.max(np.abs(grad + Cm.T @ mult), initial=0.0)),
+        "gradient_scale": gscale,
+        "eq_residual": float(np.max(np.abs(E @ x - e), initial=0.0)) if nE else 0.0,
+        "eq_scale": 1.0 + float(np.max(np.abs(e), initial=0.0)),
+        "zero_residual": float(np.max(np.abs(x[Zi]), initial=0.0)),
+        "ineq_violation": float(np.max(G @ x - h, initial=0.0)) if G.shape[0] else 0.0,
+        "ineq_scale": 1.0 + float(np.max(np.abs(h), initial=0.0)),
+        "sign_violation": float(np.max(-sign[nz_mask] * x[nz_mask], initial=0.0)),
+        "xscale": xscale,
+        "xi": xi,
+        "xi_index": Zi,
+        "eta": eta,
+        "eta_index": act,
+        "subgradient_violation": float(np.max(np.abs(xi) - l1_w[Zi], initial=0.0)),
+        "multiplier_violation": float(np.max(-eta, initial=0.0)),
+    }
+
+
+def _certified(k: dict, tol: float = 1e-9) -> bool:
+    return (
+        k["stationarity_residual"] <= tol * k["gradient_scale"]
+        and k["eq_residual"] <= tol * k["eq_scale"]
+        and k["zero_residual"] <= 1e-12 * k["xscale"]
+        and k["ineq_violation"] <= tol * k["ineq_scale"]
+        and k["sign_violation"] <= 1e-12 * k["xscale"]
+        and k["subgradient_violation"] <= tol * k["gradient_scale"]
+        and k["multiplier_violation"] <= tol * k["gradient_scale"]
+    )
+
+
+def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 500):
+    """Primal active-set refinement, with a KKT certificate, of a convex l1 QP.
+
+    Problem: ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h`` (``w_i = 0``
+    for the components without an l1 term). Start: the interior-point point ``x0``; l1
+    components with ``|x_i| <= thr * max(1, |x0|_inf)`` form the zero set, the others keep
+    their signs, inequalities with slack ``<= thr * (1 + |h|)`` are active. Each iteration
+    solves the equality-constrained least-squares problem of the current working set exactly
+    (null-space method with SVDs, no normal equations: accurate for lambda_y = 1e8 next to
+    lambda_g = 1e-8), steps towards it until a sign change or an inactive inequality blocks
+    (which then joins the working set), and at a working-set optimum releases the worst
+    multiplier (|xi_i| > w_i for a zero l1 component, eta_j < 0 for an inequality). The KKT
+    conditions (:func:`_kkt_check`) are sufficient for optimality of this convex problem, so
+    a returned point is a certified optimum. Returns ``(x, info)`` or ``(None, info)``.
+    """
+    nx = x0.size
+    is_l1 = l1_w > 0
+    xscale = max(1.0, float(np.max(np.abs(x0))) if nx else 1.0)
+    zero = np.zeros(nx, dtype=bool)
+    active = np.zeros(G.shape[0], dtype=bool)
+    # Initial working set: E, then the zero candidates (smallest first), then the active
+    # candidates (smallest slack first), each only if linearly independent of the rows already
+    # taken (Gram-Schmidt), so that the multipliers are unique. Rows added later by blocking
+    # are independent automatically (a'dx != 0 while C dx = 0).
+    basis = []
+
+    def independent(row):
+        v = row.astype(float).copy()
+        for _ in range(2):  # twice for numerical orthogonality
+            for qv in basis:
+                v -= (qv @ v) * qv
+        nv = np.linalg.norm(v)
+        if nv > 1e-9 * max(np.linalg.norm(row), 1e-300):
+            basis.append(v / nv)
+            return True
+        return False
+
+    for row in E:
+        independent(row)
+    cand = np.flatnonzero(is_l1 & (np.abs(x0) <= thr * xscale))
+    for i in cand[np.argsort(np.abs(x0[cand]), kind="stable")]:
+        unit = np.zeros(nx)
+        unit[i] = 1.0
+        zero[i] = independent(unit)
+    if G.shape[0]:
+        slack = h - G @ x0
+        cand = np.flatnonzero(slack <= thr * (1.0 + np.abs(h)))
+        for j in cand[np.argsort(slack[cand], kind="stable")]:
+            active[j] = independent(G[j])
+    sign = np.where(is_l1 & ~zero, np.sign(x0), 0.0)
+    sign[is_l1 & ~zero & (sign == 0)] = 1.0
+    del basis
+
+    def working_set():
+        Zi = np.flatnonzero(zero)
+        IZ = np.zeros((Zi.size, nx))
+        IZ[np.arange(Zi.size), Zi] = 1.0
+        act = np.flatnonzero(active)
+        return (
+            np.vstack([E, IZ, G[act]]),
+            np.concatenate([e, np.zeros(Zi.size), h[act]]),
+        )
+
+    # start: the nearest point of x0 satisfying the working set's equalities
+    Cm, d = working_set()
+    x = x0 - np.linalg.lstsq(Cm, Cm @ x0 - d, rcond=None)[0] if Cm.shape[0] else x0.copy()
+    x[zero] = 0.0
+    info = {"threshold": thr, "iterations": 0, "releases": 0, "blocks": 0}
+    for it in range(max_iter):
+        info["iterations"] = it + 1
+        Cm, d = working_set()
+        c = np.where(is_l1 & ~zero, l1_w * sign, 0.0)
+        xp, Zb = _null_space_lstsq(Cm, d, nx)
+        if Zb.shape[1]:
+            A = M @ Zb
+            bp = b - M @ xp
+            cz = Zb.T @ c
+            Ua, sa, Vta = np.linalg.svd(A, full_matrices=False)
+            ra = int(np.sum(sa > rank_tolerance(A, sa))) if sa.size else 0
+            Ua, sa, Va = Ua[:, :ra], sa[:ra], Vta[:ra].T
+            z_cur = Zb.T @ (x - xp)
+            flat = cz - Va @ (Va.T @ cz)  # linear cost along the flat directions null(A)
+            if np.linalg.norm(flat) > 1e-12 * max(1.0, np.linalg.norm(cz)):
+                dx = -Zb @ flat  # descent ray: the working-set problem is unbounded
+                ray = True
+            else:
+                z = Va @ ((Ua.T @ bp) / sa) - 0.5 * Va @ ((Va.T @ cz) / sa**2)
+                # along the flat directions stay where the current point is
+                z = z + (z_cur - Va @ (Va.T @ z_cur))
+                dx = (xp + Zb @ z) - x
+                ray = False
+        else:
+            dx = xp - x
+            ray = False
+        # ratio test: signs of the non-zero l1 components and inactive inequalities
+        alpha = np.inf if ray else 1.0
+        block = None
+        nzl = np.flatnonzero(is_l1 & ~zero)
+        dec = nzl[sign[nzl] * dx[nzl] < 0]
+        if dec.size:
+            steps = np.clip(sign[dec] * x[dec], 0.0, None) / (-sign[dec] * dx[dec])
+            j = int(np.argmin(steps))
+            if steps[j] < alpha:
+                alpha, block = float(steps[j]), ("l1", int(dec[j]))
+        if G.shape[0]:
+            inact = np.flatnonzero(~active)
+            Gd = G[inact] @ dx
+            inc = inact[Gd > 0]
+            if inc.size:
+                steps = np.clip(h[inc] - G[inc] @ x, 0.0, None) / (G[inc] @ dx)
+                j = int(np.argmin(steps))
+                if steps[j] < alpha:
+                    alpha, block = float(steps[j]), ("ineq", int(inc[j]))
+        if not np.isfinite(alpha):
+            info["failure"] = "unbounded working-set problem"
+            return None, info
+        x = x + alpha * dx
+        if block is not None:
+            info["blocks"] += 1
+            if block[0] == "l1":
+                zero[block[1]] = True
+                sign[block[1]] = 0.0
+            else:
+                active[block[1]] = True
+            x[zero] = 0.0
+            continue
+        x[zero] = 0.0
+        k = _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale)
+        tol = 1e-9 * k["gradient_scale"]
+        worst_xi = (
+            int(np.argmax(np.abs(k["xi"]) - l1_w[k["xi_index"]])) if k["xi"].size else None
+        )
+        worst_eta = int(np.argmin(k["eta"])) if k["eta"].size else None
+        v_xi = k["subgradient_violation"]
+        v_eta = k["multiplier_violation"]
+        if v_xi <= tol and v_eta <= tol:
+            info.update({key: v for key, v in k.items() if not isinstance(v, np.ndarray)})
+            info["certified"] = _certified(k)
+            return (x, info) if info["certified"] else (None, info)
+        info["releases"] += 1
+        if v_xi >= v_eta:
+            i = int(k["xi_index"][worst_xi])
+            zero[i] = False
+            sign[i] = np.sign(k["xi"][worst_xi])
+        else:
+            active[int(k["eta_index"][worst_eta])] = False
+    info["failure"] = "iteration limit"
+    return None, info
+
+
+def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0):
+    """Run :func:`_active_set_l1_qp` from ``x0`` with a few zero-set thresholds."""
+    tried = []
+    for thr in (1e-7, 1e-5, 1e-9):
+        x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr)
+        tried.append(info)
+        if x is not None:
+            info["tried"] = tried[:-1]
+            return x, info
+    return None, {"tried": tried}
+
+
+def reference_deepc(
+    u_data,
+    y_data,
+    T_ini: int,
+    N: int,
+    u_ini,
+    y_ini,
+    y_ref,
+    *,
+    Q=100.0,
+    R=1.0,
+    lambda_g: float = 0.03,
+    lambda_y: float = 1e4,
+    reg_g: str = "l1",
+    reg_y: str = "l1",
+    u_ref=None,
+    u_min=None,
+    u_max=None,
+    y_min=None,
+    y_max=None,
+    solver: str = "CLARABEL",
+    solver_opts: dict | None = None,
+    polish: bool = True,
+) -> dict:
+    """Solve the DeePC problem of DESIGN.md §4 exactly as written, with cvxpy.
+
+    Decision ``g`` (``Nc``), ``sigma_y`` (``p*T_ini``); ``u = Uf g``, ``y = Yf g`` (time-major,
+    reshaped ``(N, m)``, ``(N, p)``)::
+
+        J = sum_k (y_k - r_k)' Q (y_k - r_k) + (u_k - u_r,k)' R (u_k - u_r,k)
+            + lambda_g reg_g(g) + lambda_y reg_y(sigma_y)
+        s.t. Up g = vec(u_ini), Yp g = vec(y_ini) + sigma_y, box bounds on u_k, y_k.
+
+    No factor 1/2, constants included, no epsilon regularisation.
+
+    Numerics: cvxpy + Clarabel with :data:`CLARABEL_OPTIONS`. With ``reg_y="l1"`` the slack is
+    solved for as ``s = lambda_y * sigma_y`` (same problem, a change of variable that keeps
+    Clarabel's KKT system well scaled). With ``polish=True`` (default) the interior-point
+    solution is then polished by an exact active-set KKT solve and accepted only with a KKT
+    certificate (:func:`_polish_l1_qp`); this also rescues Clarabel's "AlmostSolved"
+    (``optimal_inaccurate``) on the degenerate l1 problems. The result is ``optimal`` if
+    cvxpy says so or the certificate holds; otherwise ``RuntimeError``.
+
+    Returns a dict with ``cost`` (J recomputed in numpy from the solution, checked against
+    cvxpy's value to :data:`COST_AGREEMENT_RTOL`), ``g``, ``sigma_y`` ``(T_ini, p)``, ``u``
+    ``(N, m)``, ``y`` ``(N, p)``, ``status``, ``solver_status`` (cvxpy's), ``polished``,
+    the cost ``terms``, ``cvxpy_value`` and ``polish_info``.
+    """
+    u_data = _as_signal(u_data, "u_data")
+    y_data = _as_signal(y_data, "y_data")
+    if u_data.shape[0] != y_data.shape[0]:
+        raise ValueError("u_data and y_data must have the same length")
+    m = u_data.shape[1]
+    p = y_data.shape[1]
+    T_ini = int(T_ini)
+    N = int(N)
+    L = T_ini + N
+
+    Hu = block_hankel(u_data, L)
+    Hy = block_hankel(y_data, L)
+    Up, Uf = Hu[: m * T_ini], Hu[m * T_ini :]
+    Yp, Yf = Hy[: p * T_ini], Hy[p * T_ini :]
+    Nc = Hu.shape[1]
+    ns = p * T_ini
+
+    u_ini = np.asarray(u_ini, dtype=float).reshape(T_ini, m)
+    y_ini = np.asarray(y_ini, dtype=float).reshape(T_ini, p)
+    uini_vec = u_ini.reshape(-1)  # time-major vec
+    yini_vec = y_ini.reshape(-1)
+
+    Qm = _weight(Q, p, "Q")
+    Rm = _weight(R, m, "R")
+    r = _trajectory(y_ref, N, p, "y_ref")
+    ur = _trajectory(u_ref, N, m, "u_ref", default_zero=True)
+    umin = _bound(u_min, m, "u_min", -1.0)
+    umax = _bound(u_max, m, "u_max", +1.0)
+    ymin = _bound(y_min, p, "y_min", -1.0)
+    ymax = _bound(y_max, p, "y_max", +1.0)
+    _check_bounds(umin, umax, "u")
+    _check_bounds(ymin, ymax, "y")
+    lambda_g = float(lambda_g)
+    lambda_y = float(lambda_y)
+    if lambda_g < 0 or lambda_y < 0:
+        raise ValueError("lambda_g and lambda_y must be >= 0")
+    if reg_g not in ("l1", "l2", "projection"):
+        raise ValueError(f"reg_g must be 'l1', 'l2' or 'projection', got {reg_g!r}")
+    if reg_y not in ("l1", "l2"):
+        raise ValueError(f"reg_y must be 'l1' or 'l2', got {reg_y!r}")
+
+    # sum_k e_k' Q e_k = || (I_N kron F_Q) e ||^2 with F_Q' F_Q = Q (constants kept).
+    FQ = np.kron(np.eye(N), _sqrt_factor(Qm))
+    FR = np.kron(np.eye(N), _sqrt_factor(Rm))
+    r_vec = r.reshape(-1)
+    ur_vec = ur.reshape(-1)
+
+    Pi = None
+    Nb = None
+    if reg_g == "projection":
+        Phi = np.vstack([Up, Yp, Uf])
+        Pi, rank_phi = projection_matrix(Phi)
+        # ||(I - Pi) g||^2 = ||N' g||^2 with N an orthonormal basis of null(Phi): the same
+        # function, but far better conditioned for the interior-point solver than (I - Pi).
+        Nb = _null_basis(Phi, rank_phi)
+
+    # ---- cvxpy formulation (as written in §4) -------------------------------------------
+    kappa = lambda_y if (reg_y == "l1" and lambda_y > 1.0) else 1.0
+    g = cp.Variable(Nc, name="g")
+    s_hat = cp.Variable(ns, name="sigma_y_scaled")  # sigma_y = s_hat / kappa
+    sigma = s_hat / kappa
+
+    tracking = cp.sum_squares(FQ @ Yf @ g - FQ @ r_vec)
+    effort = cp.sum_squares(FR @ Uf @ g - FR @ ur_vec)
+    if reg_g == "l1":
+        rg = cp.norm1(g)
+    elif reg_g == "l2":
+        rg = cp.sum_squares(g)
+    else:
+        rg = cp.sum_squares(Nb.T @ g) if Nb.shape[1] else cp.Constant(0.0)
+    ry = cp.norm1(sigma) if reg_y == "l1" else cp.sum_squares(sigma)
+
+    objective = tracking + effort + lambda_g * rg + lambda_y * ry
+    constraints = [Up @ g == uini_vec, Yp @ g == yini_vec + sigma]
+    constraints += _box_constraints(Uf, g, umin, umax, N, m)
+    constraints += _box_constraints(Yf, g, ymin, ymax, N, p)
+
+    prob = cp.Problem(cp.Minimize(objective), constraints)
+    solver_status = _solve(prob, solver, solver_opts, require_optimal=not polish)
+    have_point = g.value is not None and s_hat.value is not None
+    if not have_point:
+        raise RuntimeError(f"reference solve returned no point: status={solver_status!r}")
+
+    g_ipm = np.asarray(g.value, dtype=float).copy()
+    s_ipm = np.asarray(s_hat.value, dtype=float) / kappa
+    terms_ipm = deepc_cost(
+        g_ipm, s_ipm, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
+    )
+    # cvxpy's objective evaluated at the returned point: the same function, to rounding.
+    J_expr = float(prob.objective.value)
+    if not np.isclose(terms_ipm["cost"], J_expr, rtol=1e-9, atol=1e-12):
+        raise RuntimeError(
+            f"numpy cost {terms_ipm['cost']!r} != cvxpy objective at the solution {J_expr!r}"
+        )
+
+    # ---- exact polish + KKT certificate (numpy data of the same problem, x = [g; sigma]) --
+    g_val, s_val = g_ipm, s_ipm
+    polished = False
+    polish_info = None
+    if polish:
+        nx = Nc + ns
+        blocks_M = [np.hstack([FQ @ Yf, np.zeros((FQ.shape[0], ns))])]
+        blocks_b = [FQ @ r_vec]
+        blocks_M.append(np.hstack([FR @ Uf, np.zeros((FR.shape[0], ns))]))
+        blocks_b.append(FR @ ur_vec)
+        if reg_g == "l2":
+            blocks_M.append(np.hstack([np.sqrt(lambda_g) * np.eye(Nc), np.zeros((Nc, ns))]))
+            blocks_b.append(np.zeros(Nc))
+        elif reg_g == "projection" and Nb.shape[1]:
+            k = Nb.shape[1]
+            blocks_M.append(np.hstack([np.sqrt(lambda_g) * Nb.T, np.zeros((k, ns))]))
+            blocks_b.append(np.zeros(k))
+        if reg_y == "l2":
+            blocks_M.append(np.hstack([np.zeros((ns, Nc)), np.sqrt(lambda_y) * np.eye(ns)]))
+            blocks_b.append(np.zeros(ns))
+        M = np.vstack(blocks_M)
+        bvec = np.concatenate(blocks_b)
+        l1_w = np.zeros(nx)
+        if reg_g == "l1":
+            l1_w[:Nc] = lambda_g
+        if reg_y == "l1":
+            l1_w[Nc:] = lambda_y
+        E = np.block([[Up, np.zeros((Up.shape[0], ns))], [Yp, -np.eye(ns)]])
+        e = np.concatenate([uini_vec, yini_vec])
+        G_rows, h_rows = [], []
+        for rows, lo, hi, c in ((Uf, umin, umax, m), (Yf, ymin, ymax, p)):
+            rows_x = np.hstack([rows, np.zeros((rows.shape[0], ns))])
+            if hi is not None:
+                hv = np.tile(hi, N)
+                idx = np.flatnonzero(np.isfinite(hv))
+                G_rows.append(rows_x[idx])
+                h_rows.append(hv[idx])
+            if lo is not None:
+                lv = np.tile(lo, N)
+                idx = np.flatnonzero(np.isfinite(lv))
+                G_rows.append(-rows_x[idx])
+                h_rows.append(-lv[idx])
+        G = np.vstack(G_rows) if G_rows else np.zeros((0, nx))
+        h = np.concatenate(h_rows) if h_rows else np.zeros(0)
+        x0 = np.concatenate([g_ipm, s_ipm])
+        x_pol, polish_info = _polish_l1_qp(M, bvec, l1_w, E, e, G, h, x0)
+        if x_pol is not None:
+            g_val, s_val = x_pol[:Nc].copy(), x_pol[Nc:].copy()
+            polished = True
+
+    if solver_status == cp.OPTIMAL or polished:
+        status = "optimal"
+    else:
+        raise RuntimeError(
+            f"reference solve not optimal: status={solver_status!r}, polish certificate failed"
+            f" ({polish_info})"
+        )
+
+    terms = deepc_cost(
+        g_val, s_val, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
+    )
+    J = terms["cost"]
+    # the solver's optimal value agrees with J at the (polished) solution to solver accuracy.
+    if not np.isclose(J, float(prob.value), rtol=COST_AGREEMENT_RTOL, atol=1e-9):
+        raise RuntimeError(f"numpy cost {J!r} != cvxpy optimal value {prob.value!r}")
+
+    return {
+        "cost": J,
+        "g": g_val,
+        "sigma_y": s_val.reshape(T_ini, p),
+        "u": (Uf @ g_val).reshape(N, m),
+        "y": (Yf @ g_val).reshape(N, p),
+        "status": status,
+        "solver_status": solver_status,
+        "polished": polished,
+        "terms": terms,
+        "cvxpy_value": float(prob.value),
+        "polish_info": polish_info,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# model-based references
+# --------------------------------------------------------------------------------------------
+
+
+def observability_matrix(A, C, k: int) -> np.ndarray:
+    """``[C; CA; ...; CA^{k-1}]``."""
+    A = np.asarray(A, dtype=float)
+    C = np.asarray(C, dtype=float)
+    rows = []
+    Ak = np.eye(A.shape[0])
+    for _ in range(k):
+        rows.append(C @ Ak)
+        Ak = Ak @ A
+    return np.vstack(rows)
+
+
+def observability_index(A, C) -> int:
+    """Smallest ``k`` with ``rank [C; ...; CA^{k-1}] = n``; raises if (A, C) is unobservable."""
+    n = np.asarray(A).shape[0]
+    for k in range(1, n + 1):
+        if numerical_rank(observability_matrix(A, C, k)) == n:
+            return k
+    raise ValueError("(A, C) is not observable")
+
+
+def condensed_prediction(A, B, C, D, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(O, Gamma)`` with ``vec(y_{0..k-1}) = O x_0 + Gamma vec(u_{0..k-1})`` (time-major).
+
+    ``y_i = C A^i x_0 + sum_{j<i} C A^{i-1-j} B u_j + D u_i``; built with loops.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    D = np.asarray(D, dtype=float)
+    p, m = D.shape
+    O = observability_matrix(A, C, k)
+    G = np.zeros((k * p, k * m))
+    for i in range(k):
+        G[i * p : (i + 1) * p, i * m : (i + 1) * m] = D
+        for j in range(i):
+            G[i * p : (i + 1) * p, j * m : (j + 1) * m] = (
+                C @ np.linalg.matrix_power(A, i - 1 - j) @ B
+            )
+    return O, G
+
+
+def mpc_reference(
+    A,
+    B,
+    C,
+    D,
+    x0,
+    N: int,
+    y_ref,
+    Q,
+    R,
+    u_ref=None,
+    u_min=None,
+    u_max=None,
+    y_min=None,
+    y_max=None,
+) -> dict:
+    """Model-based MPC plan from the true state (condensed least squares).
+
+    ``y = O x0 + Gamma u``; minimises ``sum_k (y_k - r_k)'Q(y_k - r_k) + (u_k - u_r,k)'R(...)``
+    (the tracking part of DESIGN.md §4, no 1/2, constants included). Without bounds: closed form
+    by ``numpy.linalg.lstsq`` on the stacked weighted residual (minimum-norm ``u`` if not
+    unique); with bounds: cvxpy/Clarabel. Returns ``dict(u (N, m), y (N, p), cost)``.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    D = np.asarray(D, dtype=float)
+    p, m = D.shape
+    N = int(N)
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    Qm = _weight(Q, p, "Q")
+    Rm = _weight(R, m, "R")
+    r = _trajectory(y_ref, N, p, "y_ref")
+    ur = _trajectory(u_ref, N, m, "u_ref", default_zero=True)
+    umin = _bound(u_min, m, "u_min", -1.0)
+    umax = _bound(u_max, m, "u_max", +1.0)
+    ymin = _bound(y_min, p, "y_min", -1.0)
+    ymax = _bound(y_max, p, "y_max", +1.0)
+    _check_bounds(umin, umax, "u")
+    _check_bounds(ymin, ymax, "y")
+
+    O, G = condensed_prediction(A, B, C, D, N)
+    free = O @ x0
+    FQ = np.kron(np.eye(N), _sqrt_factor(Qm))
+    FR = np.kron(np.eye(N), _sqrt_factor(Rm))
+    M = np.vstack([FQ @ G, FR])
+    b = np.concatenate([FQ @ (r.reshape(-1) - free), FR @ ur.reshape(-1)])
+
+    bounded = any(v is not None for v in (umin, umax, ymin, ymax))
+    if not bounded:
+        u_vec = np.linalg.lstsq(M, b, rcond=None)[0]
+        status = "closed_form"
+    else:
+        u = cp.Variable(N * m, name="u")
+        cons = _box_constraints(np.eye(N * m), u, umin, umax, N, m)
+        # y = free + G u: shift bounds by the free response.
+        if ymin is not None:
+            lo = np.tile(ymin, N) - free
+            idx = np.flatnonzero(np.isfinite(lo))
+            if idx.size:
+                cons.append(G[idx] @ u >= lo[idx])
+        if ymax is not None:
+            hi = np.tile(ymax, N) - free
+            idx = np.flatnonzero(np.isfinite(hi))
+            if idx.size:
+                cons.append(G[idx] @ u <= hi[idx])
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(M @ u - b)), cons)
+        _solve(prob, "CLARABEL", None)
+        u_vec = np.asarray(u.value, dtype=float).copy()
+        status = prob.status
+
+    y_vec = free + G @ u_vec
+    U = u_vec.reshape(N, m)
+    Y = y_vec.reshape(N, p)
+    cost = 0.0
+    for k in range(N):
+        ey = Y[k] - r[k]
+        eu = U[k] - ur[k]
+        cost += float(ey @ Qm @ ey + eu @ Rm @ eu)
+    return {"u": U, "y": Y, "cost": cost, "status": status}
+
+
+def state_from_window(A, B, C, D, u_ini, y_ini) -> np.ndarray:
+    """The true state ``x_t`` after the window ``u_{t-T_ini..t-1}``, ``y_{t-T_ini..t-1}``.
+
+    Least squares on the observability matrix for ``x_{t-T_ini}``, then propagated through the
+    window's inputs. Requires ``T_ini >=`` the observability index (raises ``ValueError``).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    D = np.asarray(D, dtype=float)
+    p, m = D.shape
+    n = A.shape[0]
+    u_ini = _as_signal(u_ini, "u_ini").reshape(-1, m)
+    y_ini = _as_signal(y_ini, "y_ini").reshape(-1, p)
+    T_ini = u_ini.shape[0]
+    if y_ini.shape[0] != T_ini:
+        raise ValueError("u_ini and y_ini must have the same length")
+    O, G = condensed_prediction(A, B, C, D, T_ini)
+    rk = numerical_rank(O)
+    if rk < n:
+        raise ValueError(
+            f"T_ini={T_ini} is shorter than the observability index "
+            f"(rank of the observability matrix {rk} < n={n})"
+        )
+    x_start = np.linalg.lstsq(O, y_ini.reshape(-1) - G @ u_ini.reshape(-1), rcond=None)[0]
+    x = x_start
+    for k in range(T_ini):
+        x = A @ x + B @ u_ini[k]
+    return x
+
+
+# --------------------------------------------------------------------------------------------
+# random systems and data
+# --------------------------------------------------------------------------------------------
+
+
+def _ctrb(A, B) -> np.ndarray:
+    n = A.shape[0]
+    blocks = []
+    M = B
+    for _ in range(n):
+        blocks.append(M)
+        M = A @ M
+    return np.hstack(blocks)
+
+
+def _well_conditioned_rank(M: np.ndarray, n: int, min_ratio: float = 1e-4) -> bool:
+    s = np.linalg.svd(M, compute_uv=False)
+    return s.size >= n and s[n - 1] > min_ratio * s[0]
+
+
+def random_system(n: int, m: int, p: int, rng: np.random.Generator, stable: bool = True):
+    """Random discrete ``(A, B, C, D=0)``, controllable and observable (well conditioned).
+
+    ``stable=True``: spectral radius drawn in [0.5, 0.95]; ``stable=False``: in [1.02, 1.2].
+    """
+    for _ in range(1000):
+        A0 = rng.standard_normal((n, n))
+        rho0 = np.max(np.abs(np.linalg.eigvals(A0)))
+        if rho0 < 1e-8:
+            continue
+        rho = rng.uniform(0.5, 0.95) if stable else rng.uniform(1.02, 1.2)
+        A = A0 * (rho / rho0)
+        B = rng.standard_normal((n, m))
+        C = rng.standard_normal((p, n))
+        D = np.zeros((p, m))
+        if _well_conditioned_rank(_ctrb(A, B), n) and _well_conditioned_rank(
+            observability_matrix(A, C, n), n
+        ):
+            return A, B, C, D
+    raise RuntimeError("could not draw a controllable and observable system")
+
+
+def _simulate(A, B, C, D, x0, u) -> tuple[np.ndarray, np.ndarray]:
+    """States (T+1, n) and noise-free outputs (T, p): y_t = C x_t + D u_t."""
+    T = u.shape[0]
+    n = A.shape[0]
+    p = C.shape[0]
+    x = np.zeros((T + 1, n))
+    y = np.zeros((T, p))
+    x[0] = x0
+    for t in range(T):
+        y[t] = C @ x[t] + D @ u[t]
+        x[t + 1] = A @ x[t] + B @ u[t]
+    return x, y
+
+
+def random_data(
+    A,
+    B,
+    C,
+    D,
+    T: int,
+    rng: np.random.Generator,
+    u_std: float = 1.0,
+    noise_std: float = 0.0,
+    x0=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian input ``u (T, m)`` and output ``y (T, p)`` (additive Gaussian output noise).
+
+    ``x_{t+1} = A x_t + B u_t``, ``y_t = C x_t + D u_t (+ noise)``, ``x_0`` standard normal
+    unless given.
+    """
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if x0 is None:
+        x0 = rng.standard_normal(n)
+    u = u_std * rng.standard_normal((T, m))
+    _, y = _simulate(A, B, C, D, np.asarray(x0, dtype=float), u)
+    if noise_std > 0:
+        y = y + noise_std * rng.standard_normal((T, p))
+    return u, y
+
+
+def window_from_sim(
+    A,
+    B,
+    C,
+    D,
+    T_ini: int,
+    rng: np.random.Generator,
+    u_std: float = 1.0,
+    x0=None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A fresh noise-free trajectory: ``(u_ini (T_ini, m), y_ini (T_ini, p), x_t)``.
+
+    ``x_t`` is the true state right after the window (the state the plan starts from).
+    """
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+    n, m = A.shape[0], B.shape[1]
+    if x0 is None:
+        x0 = rng.standard_normal(n)
+    u = u_std * rng.standard_normal((T_ini, m))
+    x, y = _simulate(A, B, C, D, np.asarray(x0, dtype=float), u)
+    return u, y, x[-1].copy()
