@@ -163,6 +163,10 @@ class DeePC:
         Compile the QP data to C (default); False evaluates with CasADi's VM.
     check_tol : float
         Relative tolerance of the solution checks (optimality gap, residuals).
+    fallback_solver : str or None
+        Solver asked for a second opinion when the first answer fails its checks (default
+        ``"daqp"``, an active-set solver that handles the degenerate ℓ1 dual well); the
+        outcome of both is kept in ``DeePCSolution.info``. ``None`` disables it.
     polish : bool
         Refine every solver answer on its active set (one small KKT solve); accepted only
         when it verifies. Makes costs exact to ~1e-12 where the solver stopped at ~1e-6.
@@ -205,6 +209,7 @@ class DeePC:
         codegen: bool = True,
         check_tol: float = 1e-6,
         polish: bool = True,
+        fallback_solver: str | None = "daqp",
     ) -> None:
         u = as_signal(u_data, "u_data")
         y = as_signal(y_data, "y_data")
@@ -294,15 +299,20 @@ class DeePC:
         self._sl = self.spec.param_slices()
         self._P = self.form.P.copy()
         self._P_last = None
-        self._backend = make_backend(solver, solver_options)
+        self.fallback_solver = fallback_solver if fallback_solver != solver else None
+        self._backends = [[make_backend(solver, solver_options), 0]]
+        if self.fallback_solver:
+            self._backends.append([make_backend(self.fallback_solver), 0])
+        self._P_version = 0
         self._fill_params(
             np.zeros((Ti, m)), np.zeros((Ti, p)), np.zeros(p), None, self.lambda_g, self.lambda_y
         )
         out = self.evaluator()
         q, b, lo, hi = self._unpack(out)
-        self._backend.setup(
-            self._P, q.copy(), self.form.A, b.copy(), self.form.C, lo.copy(), hi.copy()
-        )
+        for backend, _ in self._backends:
+            backend.setup(
+                self._P, q.copy(), self.form.A, b.copy(), self.form.C, lo.copy(), hi.copy()
+            )
         self._P_last = self._P.data.copy()
         # dense copies for the active-set polish (small: the reduced/dual forms are small)
         self._Pd = self._P.toarray()
@@ -416,7 +426,34 @@ class DeePC:
         if P_changed:
             self._P_last[self.form.P_var] = self._P.data[self.form.P_var]
             self._Pd = self._P.toarray()
-        res = self._backend.solve(self._P, P_changed, q, b, lo, hi)
+            self._P_version += 1
+        res, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
+        if status != "solved" and len(self._backends) > 1:
+            first = (status, info)
+            res, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
+            info["primary"] = {"status": first[0], **first[1]}
+            info["fallback_solver"] = self.fallback_solver
+        N = self.horizon
+        sol = DeePCSolution(
+            u=(self.spec.Uf @ g).reshape(N, self.m),
+            y=(self.spec.Yf @ g).reshape(N, self.p),
+            g=g,
+            sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
+            cost=float(cost),
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            lambda_g=lam_g,
+            lambda_y=lam_y,
+            iterations=res.iterations,
+            info=info,
+        )
+        return sol
+
+    def _attempt(self, k: int, q, b, lo, hi):
+        """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
+        backend, seen = self._backends[k]
+        res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
+        self._backends[k][1] = self._P_version
         polished = False
         if self.polish and np.all(np.isfinite(res.x)):
             pol = polish_active_set(
@@ -441,29 +478,18 @@ class DeePC:
             if np.all(np.isfinite(g))
             else np.nan
         )
-        status, info = self._check(res, g, sigma, q, b, lo, hi, cost)
+        status, info = self._check(res, g, sigma, q, b, lo, hi, cost, polished)
         info["polished"] = polished
-        N = self.horizon
-        sol = DeePCSolution(
-            u=(self.spec.Uf @ g).reshape(N, self.m),
-            y=(self.spec.Yf @ g).reshape(N, self.p),
-            g=g,
-            sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
-            cost=float(cost),
-            status=status,
-            solve_time=time.perf_counter() - t0,
-            lambda_g=lam_g,
-            lambda_y=lam_y,
-            iterations=res.iterations,
-            info=info,
-        )
-        if not sol.solved:
-            self._backend.reset()
-        return sol
+        info["solver"] = backend.name
+        if status != "solved":
+            backend.reset()
+        return res, g, sigma, cost, status, info
 
-    def _check(self, res, g, sigma, q, b, lo, hi, cost) -> tuple[str, dict]:
+    def _check(self, res, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
         info = {"solver_status": res.status}
-        if not res.ok:
+        if not res.ok and not polished:
+            # a failed solve whose active set still gives a verified KKT point is kept: the
+            # checks below certify it (gap, residuals) independently of the solver's flag
             return f"solver: {res.status}", info
         if not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(g))):
             return "solver: non-finite solution", info

@@ -357,21 +357,24 @@ class L1Dual:
             + ca.mtimes(embed(sel["mu_y_hi"], pp * N), v["mu_y_hi"])
             - ca.mtimes(embed(sel["mu_y_lo"], pp * N), v["mu_y_lo"])
         )
-        f = (
+        # Not rescaled by λ_g on purpose: with z = ν/λ_g the tracking terms get weight λ_g and
+        # noise-free (rank-deficient) data leave almost-unbounded directions for small λ_g
+        # (proxsuite and daqp then report dual infeasibility); unscaled, λ_g stays in the bounds.
+        lam_g = par["lambda_g"]
+        lin = (
             ca.dot(v["nu_up"], par["u_ini"])
             + ca.dot(v["nu_yp"], par["y_ini"])
             + ca.dot(v["eta_u"], ca.mtimes(ca.DM(Fu), par["u_ref"]))
-            + 0.25 * ca.dot(v["eta_u"], v["eta_u"])
             + ca.dot(v["eta_y"], ca.mtimes(ca.DM(Fy), par["y_ref"]))
-            + 0.25 * ca.dot(v["eta_y"], v["eta_y"])
             + ca.dot(v["mu_u_hi"], ca.DM(u_hi[sel["mu_u_hi"]]))
             - ca.dot(v["mu_u_lo"], ca.DM(u_lo[sel["mu_u_lo"]]))
             + ca.dot(v["mu_y_hi"], ca.DM(y_hi[sel["mu_y_hi"]]))
             - ca.dot(v["mu_y_lo"], ca.DM(y_lo[sel["mu_y_lo"]]))
         )
+        quad = 0.25 * ca.dot(v["eta_u"], v["eta_u"]) + 0.25 * ca.dot(v["eta_y"], v["eta_y"])
         if spec.reg_y == "l2":
-            f += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
-        lam_g = par["lambda_g"]
+            quad += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
+        f = lin + quad
         Mt_nu = (
             ca.mtimes(ca.DM(spec.Up.T), v["nu_up"])
             + ca.mtimes(ca.DM(spec.Yp.T), v["nu_yp"])

@@ -57,6 +57,9 @@ CLARABEL_OPTIONS = {
     "max_iter": 500,
 }
 
+#: PROXQP settings of the second-opinion solve (used only with ``polish=True``).
+PROXQP_OPTIONS = {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 100_000}
+
 #: Relative agreement required between J recomputed in numpy and cvxpy's reported value.
 COST_AGREEMENT_RTOL = 1e-6
 
@@ -342,16 +345,74 @@ def _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale) -> dict:
     }
 
 
-def _certified(k: dict, tol: float = 1e-9) -> bool:
-    return (
-        k["stationarity_residual"] <= tol * k["gradient_scale"]
-        and k["eq_residual"] <= tol * k["eq_scale"]
-        and k["zero_residual"] <= 1e-12 * k["xscale"]
-        and k["ineq_violation"] <= tol * k["ineq_scale"]
-        and k["sign_violation"] <= 1e-12 * k["xscale"]
-        and k["subgradient_violation"] <= tol * k["gradient_scale"]
-        and k["multiplier_violation"] <= tol * k["gradient_scale"]
+def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
+    """KKT certificate of optimality of ``x`` for the convex problem
+
+    ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h``  (``w = l1_w >= 0``).
+
+    Checks primal feasibility, then looks for multipliers by bounded least squares
+    (``scipy.optimize.lsq_linear``, BVLS): ``nu`` free for ``E``; ``xi_i in [-w_i, w_i]`` for
+    every l1 component at zero (``|x_i| <= 1e-12 max(1, |x|_inf)``); ``eta_j >= 0`` for every
+    inequality at its bound (slack ``<= 1e-10 (1 + |h_j|)``); the smooth gradient plus
+    ``w_i sign(x_i)`` on the other l1 components must be cancelled:
+    ``2M'(Mx - b) + c + E' nu + xi + G_A' eta = 0``. Bounded multipliers handle degenerate
+    working sets (dependent zero/active rows) exactly. ``ok`` means every residual is below
+    ``tol`` relative to its scale; the conditions are sufficient for optimality.
+    """
+    from scipy.optimize import lsq_linear
+
+    nx = x.size
+    is_l1 = l1_w > 0
+    xscale = max(1.0, float(np.max(np.abs(x))) if nx else 1.0)
+    at_zero = is_l1 & (np.abs(x) <= 1e-12 * xscale)
+    nonzero = is_l1 & ~at_zero
+    c = np.where(nonzero, l1_w * np.sign(x), 0.0)
+    grad = 2.0 * M.T @ (M @ x - b) + c
+    gscale = max(
+        1.0,
+        float(np.max(np.abs(c), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ b), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ (M @ x)), initial=0.0)),
     )
+    eq_res = float(np.max(np.abs(E @ x - e), initial=0.0)) if E.shape[0] else 0.0
+    eq_scale = 1.0 + float(np.max(np.abs(e), initial=0.0))
+    if G.shape[0]:
+        slack = h - G @ x
+        ineq_viol = float(np.max(-slack, initial=0.0))
+        act = np.flatnonzero(slack <= 1e-10 * (1.0 + np.abs(h)))
+    else:
+        ineq_viol = 0.0
+        act = np.zeros(0, dtype=int)
+    ineq_scale = 1.0 + float(np.max(np.abs(h), initial=0.0))
+    Zi = np.flatnonzero(at_zero)
+    IZ = np.zeros((nx, Zi.size))
+    IZ[Zi, np.arange(Zi.size)] = 1.0
+    K = np.hstack([E.T, IZ, G[act].T])
+    lb = np.concatenate([np.full(E.shape[0], -np.inf), -l1_w[Zi], np.zeros(act.size)])
+    ub = np.concatenate([np.full(E.shape[0], np.inf), l1_w[Zi], np.full(act.size, np.inf)])
+    if K.shape[1]:
+        # column scaling for BVLS; the residual is evaluated unscaled
+        cs = np.maximum(np.linalg.norm(K, axis=0), 1e-300)
+        res = lsq_linear(K / cs, -grad, bounds=(lb * cs, ub * cs), method="bvls", tol=1e-15)
+        mult = res.x / cs
+        stat_res = float(np.max(np.abs(grad + K @ mult), initial=0.0))
+    else:
+        mult = np.zeros(0)
+        stat_res = float(np.max(np.abs(grad), initial=0.0))
+    out = {
+        "stationarity_residual": stat_res,
+        "gradient_scale": gscale,
+        "eq_residual": eq_res,
+        "eq_scale": eq_scale,
+        "ineq_violation": ineq_viol,
+        "ineq_scale": ineq_scale,
+        "n_zero": int(Zi.size),
+        "n_active": int(act.size),
+    }
+    out["ok"] = bool(
+        stat_res <= tol * gscale and eq_res <= tol * eq_scale and ineq_viol <= tol * ineq_scale
+    )
+    return out
 
 
 def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 500):
@@ -366,7 +427,7 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
     lambda_g = 1e-8), steps towards it until a sign change or an inactive inequality blocks
     (which then joins the working set), and at a working-set optimum releases the worst
     multiplier (|xi_i| > w_i for a zero l1 component, eta_j < 0 for an inequality). The KKT
-    conditions (:func:`_kkt_check`) are sufficient for optimality of this convex problem, so
+    conditions (:func:`kkt_certificate`) are sufficient for optimality of this convex problem, so
     a returned point is a certified optimum. Returns ``(x, info)`` or ``(None, info)``.
     """
     nx = x0.size
@@ -461,9 +522,11 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
         if G.shape[0]:
             inact = np.flatnonzero(~active)
             Gd = G[inact] @ dx
-            inc = inact[Gd > 0]
+            # moving towards the bound (ignore rounding-level components of the direction)
+            towards = Gd > 1e-14 * np.linalg.norm(G[inact], axis=1) * np.linalg.norm(dx)
+            inc = inact[towards]
             if inc.size:
-                steps = np.clip(h[inc] - G[inc] @ x, 0.0, None) / (G[inc] @ dx)
+                steps = np.clip(h[inc] - G[inc] @ x, 0.0, None) / Gd[towards]
                 j = int(np.argmin(steps))
                 if steps[j] < alpha:
                     alpha, block = float(steps[j]), ("ineq", int(inc[j]))
@@ -481,6 +544,11 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
             x[zero] = 0.0
             continue
         x[zero] = 0.0
+        cert = kkt_certificate(M, b, l1_w, E, e, G, h, x)
+        if cert["ok"]:
+            info.update(cert)
+            info["certified"] = True
+            return x, info
         k = _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale)
         tol = 1e-9 * k["gradient_scale"]
         worst_xi = (
@@ -490,9 +558,11 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
         v_xi = k["subgradient_violation"]
         v_eta = k["multiplier_violation"]
         if v_xi <= tol and v_eta <= tol:
-            info.update({key: v for key, v in k.items() if not isinstance(v, np.ndarray)})
-            info["certified"] = _certified(k)
-            return (x, info) if info["certified"] else (None, info)
+            # working-set optimum with valid multipliers but no certificate: numerical failure
+            info.update(cert)
+            info["certified"] = False
+            info["failure"] = "working-set optimum not certified"
+            return None, info
         info["releases"] += 1
         if v_xi >= v_eta:
             i = int(k["xi_index"][worst_xi])
@@ -504,16 +574,65 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
     return None, info
 
 
-def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0):
+def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 30):
     """Run :func:`_active_set_l1_qp` from ``x0`` with a few zero-set thresholds."""
     tried = []
-    for thr in (1e-7, 1e-5, 1e-9):
-        x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr)
+    for thr in (1e-7, 1e-5):
+        x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr, max_iter=max_iter)
         tried.append(info)
         if x is not None:
             info["tried"] = tried[:-1]
             return x, info
     return None, {"tried": tried}
+
+
+def _deepc_qp_data(
+    Up, Yp, Uf, Yf, FQ, FR, r_vec, ur_vec, uini_vec, yini_vec, Nb, lambda_g, lambda_y, reg_g,
+    reg_y, umin, umax, ymin, ymax, N,
+):
+    """§4 as ``min ||M x - b||^2 + sum w_i |x_i|  s.t.  E x = e, G x <= h``, x = [g; sigma_y]."""
+    Nc = Up.shape[1]
+    ns = Yp.shape[0]
+    nx = Nc + ns
+    blocks_M = [np.hstack([FQ @ Yf, np.zeros((FQ.shape[0], ns))])]
+    blocks_b = [FQ @ r_vec]
+    blocks_M.append(np.hstack([FR @ Uf, np.zeros((FR.shape[0], ns))]))
+    blocks_b.append(FR @ ur_vec)
+    if reg_g == "l2":
+        blocks_M.append(np.hstack([np.sqrt(lambda_g) * np.eye(Nc), np.zeros((Nc, ns))]))
+        blocks_b.append(np.zeros(Nc))
+    elif reg_g == "projection" and Nb.shape[1]:
+        k = Nb.shape[1]
+        blocks_M.append(np.hstack([np.sqrt(lambda_g) * Nb.T, np.zeros((k, ns))]))
+        blocks_b.append(np.zeros(k))
+    if reg_y == "l2":
+        blocks_M.append(np.hstack([np.zeros((ns, Nc)), np.sqrt(lambda_y) * np.eye(ns)]))
+        blocks_b.append(np.zeros(ns))
+    M = np.vstack(blocks_M)
+    b = np.concatenate(blocks_b)
+    l1_w = np.zeros(nx)
+    if reg_g == "l1":
+        l1_w[:Nc] = lambda_g
+    if reg_y == "l1":
+        l1_w[Nc:] = lambda_y
+    E = np.block([[Up, np.zeros((Up.shape[0], ns))], [Yp, -np.eye(ns)]])
+    e = np.concatenate([uini_vec, yini_vec])
+    G_rows, h_rows = [], []
+    for rows, lo, hi in ((Uf, umin, umax), (Yf, ymin, ymax)):
+        rows_x = np.hstack([rows, np.zeros((rows.shape[0], ns))])
+        if hi is not None:
+            hv = np.tile(hi, N)
+            idx = np.flatnonzero(np.isfinite(hv))
+            G_rows.append(rows_x[idx])
+            h_rows.append(hv[idx])
+        if lo is not None:
+            lv = np.tile(lo, N)
+            idx = np.flatnonzero(np.isfinite(lv))
+            G_rows.append(-rows_x[idx])
+            h_rows.append(-lv[idx])
+    G = np.vstack(G_rows) if G_rows else np.zeros((0, nx))
+    h = np.concatenate(h_rows) if h_rows else np.zeros(0)
+    return M, b, l1_w, E, e, G, h
 
 
 def reference_deepc(
@@ -642,88 +761,90 @@ def reference_deepc(
     constraints += _box_constraints(Yf, g, ymin, ymax, N, p)
 
     prob = cp.Problem(cp.Minimize(objective), constraints)
-    solver_status = _solve(prob, solver, solver_opts, require_optimal=not polish)
-    have_point = g.value is not None and s_hat.value is not None
-    if not have_point:
-        raise RuntimeError(f"reference solve returned no point: status={solver_status!r}")
 
-    g_ipm = np.asarray(g.value, dtype=float).copy()
-    s_ipm = np.asarray(s_hat.value, dtype=float) / kappa
-    terms_ipm = deepc_cost(
-        g_ipm, s_ipm, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
-    )
-    # cvxpy's objective evaluated at the returned point: the same function, to rounding.
-    J_expr = float(prob.objective.value)
-    if not np.isclose(terms_ipm["cost"], J_expr, rtol=1e-9, atol=1e-12):
-        raise RuntimeError(
-            f"numpy cost {terms_ipm['cost']!r} != cvxpy objective at the solution {J_expr!r}"
-        )
-
-    # ---- exact polish + KKT certificate (numpy data of the same problem, x = [g; sigma]) --
-    g_val, s_val = g_ipm, s_ipm
-    polished = False
-    polish_info = None
+    # ---- numpy data of the same problem, x = [g; sigma_y], for the polish/certificate ------
     if polish:
-        nx = Nc + ns
-        blocks_M = [np.hstack([FQ @ Yf, np.zeros((FQ.shape[0], ns))])]
-        blocks_b = [FQ @ r_vec]
-        blocks_M.append(np.hstack([FR @ Uf, np.zeros((FR.shape[0], ns))]))
-        blocks_b.append(FR @ ur_vec)
-        if reg_g == "l2":
-            blocks_M.append(np.hstack([np.sqrt(lambda_g) * np.eye(Nc), np.zeros((Nc, ns))]))
-            blocks_b.append(np.zeros(Nc))
-        elif reg_g == "projection" and Nb.shape[1]:
-            k = Nb.shape[1]
-            blocks_M.append(np.hstack([np.sqrt(lambda_g) * Nb.T, np.zeros((k, ns))]))
-            blocks_b.append(np.zeros(k))
-        if reg_y == "l2":
-            blocks_M.append(np.hstack([np.zeros((ns, Nc)), np.sqrt(lambda_y) * np.eye(ns)]))
-            blocks_b.append(np.zeros(ns))
-        M = np.vstack(blocks_M)
-        bvec = np.concatenate(blocks_b)
-        l1_w = np.zeros(nx)
-        if reg_g == "l1":
-            l1_w[:Nc] = lambda_g
-        if reg_y == "l1":
-            l1_w[Nc:] = lambda_y
-        E = np.block([[Up, np.zeros((Up.shape[0], ns))], [Yp, -np.eye(ns)]])
-        e = np.concatenate([uini_vec, yini_vec])
-        G_rows, h_rows = [], []
-        for rows, lo, hi, c in ((Uf, umin, umax, m), (Yf, ymin, ymax, p)):
-            rows_x = np.hstack([rows, np.zeros((rows.shape[0], ns))])
-            if hi is not None:
-                hv = np.tile(hi, N)
-                idx = np.flatnonzero(np.isfinite(hv))
-                G_rows.append(rows_x[idx])
-                h_rows.append(hv[idx])
-            if lo is not None:
-                lv = np.tile(lo, N)
-                idx = np.flatnonzero(np.isfinite(lv))
-                G_rows.append(-rows_x[idx])
-                h_rows.append(-lv[idx])
-        G = np.vstack(G_rows) if G_rows else np.zeros((0, nx))
-        h = np.concatenate(h_rows) if h_rows else np.zeros(0)
-        x0 = np.concatenate([g_ipm, s_ipm])
-        x_pol, polish_info = _polish_l1_qp(M, bvec, l1_w, E, e, G, h, x0)
-        if x_pol is not None:
-            g_val, s_val = x_pol[:Nc].copy(), x_pol[Nc:].copy()
-            polished = True
-
-    if solver_status == cp.OPTIMAL or polished:
-        status = "optimal"
-    else:
-        raise RuntimeError(
-            f"reference solve not optimal: status={solver_status!r}, polish certificate failed"
-            f" ({polish_info})"
+        M, bvec, l1_w, E, e, G, h = _deepc_qp_data(
+            Up, Yp, Uf, Yf, FQ, FR, r_vec, ur_vec, uini_vec, yini_vec, Nb, lambda_g,
+            lambda_y, reg_g, reg_y, umin, umax, ymin, ymax, N,
         )
 
+    # Attempts: the requested solver; then (only with polish, i.e. with a certificate to
+    # decide) Clarabel without dynamic regularisation and PROXQP as second opinions. Whatever
+    # solver produced the starting point, an accepted polished point carries a KKT
+    # certificate computed here in numpy, so the answer does not depend on the solver.
+    attempts = [(solver, solver_opts)]
+    if polish:
+        if solver.upper() == "CLARABEL":
+            attempts.append((solver, {**(solver_opts or {}), "dynamic_regularization_enable": False}))
+        attempts.append(("PROXQP", dict(PROXQP_OPTIONS)))
+    history = []
+    result = None
+    fallback = None
+    for solver_name, opts in attempts:
+        solver_status = _solve(prob, solver_name, opts, require_optimal=not polish)
+        record = {"solver": solver_name, "solver_status": solver_status}
+        history.append(record)
+        if g.value is None or s_hat.value is None:
+            continue
+        g_ipm = np.asarray(g.value, dtype=float).copy()
+        s_ipm = np.asarray(s_hat.value, dtype=float) / kappa
+        J_ipm = deepc_cost(
+            g_ipm, s_ipm, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
+        )["cost"]
+        # cvxpy's objective evaluated at the returned point: the same function, to rounding.
+        J_expr = float(prob.objective.value)
+        if not np.isclose(J_ipm, J_expr, rtol=1e-9, atol=1e-12):
+            raise RuntimeError(
+                f"numpy cost {J_ipm!r} != cvxpy objective at the solution {J_expr!r}"
+            )
+        point = {
+            "g": g_ipm,
+            "s": s_ipm,
+            "J_ipm": J_ipm,
+            "value": float(prob.value),
+            "solver": solver_name,
+            "solver_status": solver_status,
+            "polished": False,
+            "polish_info": None,
+        }
+        if not polish:
+            result = point
+            break
+        x_pol, polish_info = _polish_l1_qp(
+            M, bvec, l1_w, E, e, G, h, np.concatenate([g_ipm, s_ipm])
+        )
+        record["polish"] = polish_info
+        if x_pol is not None:
+            point.update(g=x_pol[:Nc].copy(), s=x_pol[Nc:].copy(), polished=True)
+            point["polish_info"] = polish_info
+            result = point
+            break
+        if solver_status == cp.OPTIMAL and fallback is None:
+            point["polish_info"] = polish_info
+            fallback = point
+    if result is None:
+        result = fallback
+    if result is None:
+        raise RuntimeError(f"reference solve not optimal and no KKT certificate: {history}")
+
+    g_val, s_val = result["g"], result["s"]
     terms = deepc_cost(
         g_val, s_val, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
     )
     J = terms["cost"]
-    # the solver's optimal value agrees with J at the (polished) solution to solver accuracy.
-    if not np.isclose(J, float(prob.value), rtol=COST_AGREEMENT_RTOL, atol=1e-9):
-        raise RuntimeError(f"numpy cost {J!r} != cvxpy optimal value {prob.value!r}")
+    cvx_value = result["value"]
+    if result["solver_status"] == cp.OPTIMAL:
+        # the solver's optimal value agrees with J at the (polished) solution.
+        if not np.isclose(J, cvx_value, rtol=COST_AGREEMENT_RTOL, atol=1e-9):
+            raise RuntimeError(
+                f"numpy cost {J!r} != {result['solver']} optimal value {cvx_value!r}"
+            )
+    elif J > result["J_ipm"] + COST_AGREEMENT_RTOL * max(1.0, abs(result["J_ipm"])):
+        # the solver was inaccurate (Clarabel: seen 0.5 % on l1 problems) but the polished
+        # point carries a KKT certificate; it cannot be worse than the nearly feasible start.
+        raise RuntimeError(f"certified cost {J!r} above the solver's point {result['J_ipm']!r}")
+    status = "optimal"
 
     return {
         "cost": J,
@@ -732,11 +853,14 @@ def reference_deepc(
         "u": (Uf @ g_val).reshape(N, m),
         "y": (Yf @ g_val).reshape(N, p),
         "status": status,
-        "solver_status": solver_status,
-        "polished": polished,
+        "solver": result["solver"],
+        "solver_status": result["solver_status"],
+        "polished": result["polished"],
+        "certified": result["polished"],
         "terms": terms,
-        "cvxpy_value": float(prob.value),
-        "polish_info": polish_info,
+        "cvxpy_value": cvx_value,
+        "polish_info": result["polish_info"],
+        "attempts": history,
     }
 
 

@@ -1,8 +1,9 @@
 """OSQP, set up once and updated every step (``update`` keeps the factorization when ``P``
 is unchanged; ``warm_starting`` reuses the previous primal-dual pair).
 
-Tight tolerances with solution polishing: the default 1e-3 tolerances give multipliers too
-inaccurate to recover ``g`` of the ℓ1 dual (CASADI-NOTES).
+Tolerances 1e-8 with OSQP's own polishing: the default 1e-3 gives multipliers too inaccurate
+to find the active set. On the ℓ1 dual OSQP often stops at its iteration limit; the library's
+active-set polish then still certifies the answer when the active set is right.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ __all__ = ["OSQPBackend"]
 class OSQPBackend(QPBackend):
     name = "osqp"
     defaults = {
-        "eps_abs": 1e-9,
-        "eps_rel": 1e-9,
-        "max_iter": 50000,
+        "eps_abs": 1e-8,
+        "eps_rel": 1e-8,
+        "max_iter": 20000,
         "polishing": True,
         "polish_refine_iter": 10,
         "warm_starting": True,

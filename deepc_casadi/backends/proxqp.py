@@ -18,15 +18,27 @@ __all__ = ["ProxQPBackend"]
 
 class ProxQPBackend(QPBackend):
     name = "proxqp"
-    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000, "warm_start": True}
+    defaults = {
+        "eps_abs": 1e-9,
+        "eps_rel": 0.0,
+        "max_iter": 50,
+        "max_iter_in": 100,
+        "warm_start": True,
+        "dense_backend": "Automatic",
+    }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
-        self._qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
+        backend = getattr(proxsuite.proxqp.dense.DenseBackend, self.options["dense_backend"])
+        dense = proxsuite.proxqp.dense
+        self._qp = dense.QP(n, n_eq, n_in, False, dense.HessianType.Dense, backend)
         s = self._qp.settings
         s.eps_abs = self.options["eps_abs"]
         s.eps_rel = self.options["eps_rel"]
+        # max_iter bounds the outer (proximal) loop only; without a small bound a degenerate
+        # problem ran 356 505 inner iterations (60 s) at λ_g = 1e-5; the fallback solver takes over
         s.max_iter = self.options["max_iter"]
+        s.max_iter_in = self.options["max_iter_in"]
         s.verbose = False
         self._A = A.toarray() if n_eq else None
         self._C = C.toarray() if n_in else None

@@ -1,0 +1,252 @@
+"""DeePC.solve against independent formulations of DESIGN §4."""
+
+import numpy as np
+import pytest
+
+from deepc_casadi import DeePC
+from deepc_casadi.backends import BackendResult
+from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
+
+REGS = [(g, y) for g in ("l1", "l2", "projection") for y in ("l1", "l2")]
+
+
+def _system(seed, n=3, m=2, p=2, T=120, noise=0.02):
+    rng = np.random.default_rng(seed)
+    A, B, C, D = random_system(n, m, p, rng)
+    u, y = random_data(A, B, C, D, T, rng, u_std=1.0, noise_std=noise)
+    return rng, (A, B, C, D), u, y
+
+
+@pytest.mark.parametrize("reg_g,reg_y", REGS)
+@pytest.mark.parametrize("bounded", [False, True], ids=["free", "bounds"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_matches_cvxpy_reference(reg_g, reg_y, bounded, seed):
+    rng, sys_, u, y = _system(seed, m=1 + seed, p=2 - seed)
+    m, p = u.shape[1], y.shape[1]
+    Ti, N = 3, 6
+    kw = dict(
+        Q=np.diag(np.linspace(1.0, 3.0, p)),
+        R=0.5,
+        lambda_g=0.2,
+        lambda_y=50.0,
+        reg_g=reg_g,
+        reg_y=reg_y,
+    )
+    if bounded:
+        kw.update(u_min=-0.4, u_max=0.5, y_min=-1.5 * np.ones(p), y_max=2.0)
+    ctrl = DeePC(u, y, T_ini=Ti, horizon=N, **kw)
+    for k in range(3):
+        u_ini, y_ini = u[20 + 7 * k : 20 + 7 * k + Ti], y[20 + 7 * k : 20 + 7 * k + Ti]
+        y_ref = rng.normal(size=p)
+        sol = ctrl.solve(u_ini, y_ini, y_ref)
+        ref = reference_deepc(u, y, Ti, N, u_ini, y_ini, y_ref, **kw)
+        assert sol.status == "solved", sol.info
+        assert sol.cost == pytest.approx(ref["cost"], rel=1e-5)
+        if bounded:
+            assert np.all(sol.u >= -0.4 - 1e-9) and np.all(sol.u <= 0.5 + 1e-9)
+        if reg_g == "l2":  # strictly convex in g: the plans are unique
+            np.testing.assert_allclose(sol.g, ref["g"], atol=1e-5 * np.abs(ref["g"]).max())
+        if reg_g != "l1":
+            np.testing.assert_allclose(sol.u, ref["u"], atol=1e-4 * (1 + np.abs(ref["u"]).max()))
+            np.testing.assert_allclose(sol.y, ref["y"], atol=1e-4 * (1 + np.abs(ref["y"]).max()))
+
+
+def test_cost_is_J_at_returned_point(paper_data):
+    """cost = J(g, σ) recomputed from the returned trajectories (no ½, constants included)."""
+    _, u, y = paper_data
+    Q, R = 100.0, 1.0
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, Q=Q, R=R, lambda_g=0.03, lambda_y=1e4)
+    r = np.array([0.02, -0.01])
+    sol = ctrl.solve(u[50:52], y[50:52], r)
+    J = Q * np.sum((sol.y - r) ** 2) + R * np.sum(sol.u**2)
+    J += 0.03 * np.abs(sol.g).sum() + 1e4 * np.abs(sol.sigma_y).sum()
+    assert sol.cost == pytest.approx(J, rel=1e-12)
+    np.testing.assert_allclose(ctrl.spec.Up @ sol.g, u[50:52].ravel(), atol=1e-12)
+    np.testing.assert_allclose(
+        ctrl.spec.Yp @ sol.g, y[50:52].ravel() + sol.sigma_y.ravel(), atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
+def test_coulson_equivalence_with_model_based_mpc(reg_g):
+    """Noise-free LTI data, λ_g → 0, no bounds: DeePC plan = MPC plan from the true model."""
+    rng = np.random.default_rng(7)
+    n, m, p = 3, 1, 2
+    A, B, C, D = random_system(n, m, p, rng)
+    u, y = random_data(A, B, C, D, 150, rng)
+    Ti, N = 4, 8
+    Q, R = np.diag([2.0, 1.0]), 0.3
+    lam = {"l1": 1e-9, "l2": 1e-10, "projection": 1e-6}[reg_g]
+    ctrl = DeePC(
+        u,
+        y,
+        T_ini=Ti,
+        horizon=N,
+        Q=Q,
+        R=R,
+        lambda_g=lam,
+        lambda_y=1e6,
+        reg_g=reg_g,
+        reg_y="l2",
+        order=n,
+    )
+    for _ in range(3):
+        u_ini, y_ini, x_t = window_from_sim(A, B, C, D, Ti, rng)
+        y_ref = rng.normal(size=p)
+        mpc = mpc_reference(A, B, C, D, x_t, N, y_ref, Q, R)
+        sol = ctrl.solve(u_ini, y_ini, y_ref)
+        assert sol.solved, sol.status
+        np.testing.assert_allclose(sol.u, mpc["u"], atol=1e-6)
+        np.testing.assert_allclose(sol.y, mpc["y"], atol=1e-6)
+
+
+@pytest.mark.parametrize("reg_g,reg_y", REGS)
+def test_proxqp_and_osqp_agree(paper_data, reg_g, reg_y):
+    _, u, y = paper_data
+    kw = dict(T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, u_min=-0.05, u_max=0.05)
+    cp, co = DeePC(u, y, solver="proxqp", **kw), DeePC(u, y, solver="osqp", **kw)
+    r = np.array([0.03, 0.0])
+    for k in (10, 200):
+        a = cp.solve(u[k : k + 2], y[k : k + 2], r)
+        b = co.solve(u[k : k + 2], y[k : k + 2], r)
+        assert a.solved and b.solved, (a.status, b.status)
+        assert a.cost == pytest.approx(b.cost, rel=1e-6)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-6 * 0.05)
+
+
+def test_other_qpsolvers_name_passes_through(paper_data):
+    _, u, y = paper_data
+    c1 = DeePC(u, y, reg_g="l2", solver="clarabel")
+    c2 = DeePC(u, y, reg_g="l2")
+    a = c1.solve(u[:2], y[:2], [0.01, 0])
+    b = c2.solve(u[:2], y[:2], [0.01, 0])
+    assert a.solved and a.cost == pytest.approx(b.cost, rel=1e-6)
+
+
+class _LyingBackend:
+    """Returns the true solution slightly perturbed, and claims success."""
+
+    name = "liar"
+
+    def __init__(self, inner, rel):
+        self.inner, self.rel = inner, rel
+
+    def setup(self, *a):
+        self.inner.setup(*a)
+
+    def reset(self):
+        self.inner.reset()
+
+    def solve(self, *a):
+        r = self.inner.solve(*a)
+        x = r.x * (1 + self.rel) + self.rel * np.abs(r.x).max()
+        # multipliers that say "nothing active": the polish cannot repair the answer
+        return BackendResult(x, r.y, np.zeros_like(r.w), True, "solved", r.iterations)
+
+
+@pytest.mark.parametrize("reg_g", ["l1", "l2"])
+def test_wrong_answer_reported_as_solved_is_caught(paper_data, reg_g):
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g=reg_g, reg_y="l1", fallback_solver=None)
+    assert ctrl.solve(u[:2], y[:2], [0.01, 0.0]).solved
+    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
+    bad = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
+    assert not bad.solved and bad.status.startswith("inaccurate"), bad.status
+
+
+def test_fallback_solver_gives_second_opinion(paper_data):
+    _, u, y = paper_data
+    ref = DeePC(u, y, fallback_solver=None).solve(u[:2], y[:2], [0.01, 0.0])
+    ctrl = DeePC(u, y, fallback_solver="daqp")
+    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
+    sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
+    assert sol.solved and sol.info["fallback_solver"] == "daqp"
+    assert sol.info["primary"]["status"].startswith("inaccurate")
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
+def test_solver_failure_is_reported(paper_data):
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u, y, reg_g="l2", solver_options={"max_iter": 1}, polish=False, fallback_solver=None
+    )
+    sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0], lambda_g=3.0)
+    assert not sol.solved and sol.status.startswith(("solver", "inaccurate")), sol.status
+
+
+def test_infeasible_bounds_not_solved():
+    """Noise-free data: outputs cannot stay in a 1e-3 band for 12 steps with |u| <= 1e-6."""
+    from plants import collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=300, variance=1e-3, seed=0)
+    ctrl = DeePC(u, y, reg_g="l2", y_min=1.0, y_max=1.001, u_min=-1e-6, u_max=1e-6)
+    assert ctrl.fallback_solver == "daqp"
+    sol = ctrl.solve(u[:2], y[:2], [1.0, 1.0])
+    assert not sol.solved
+    assert "primary" in sol.info  # the fallback was asked too
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(T_ini=0), "T_ini"),
+        (dict(horizon=700), "exceeds the data length"),
+        (dict(reg_g="l3"), "reg_g"),
+        (dict(reg_y="huber"), "reg_y"),
+        (dict(lambda_g=-1.0), "lambda_g"),
+        (dict(lambda_y=np.nan), "lambda_y"),
+        (dict(Q=np.ones((3, 3))), "Q must be"),
+        (dict(R=-1.0), "R must be positive semidefinite"),
+        (dict(u_min=1.0, u_max=0.0), "u_min > u_max"),
+        (dict(y_min=[0.0, 0.0, 0.0]), "y_min must be"),
+        (dict(solver="nosuchsolver"), "unknown solver 'nosuchsolver'; available"),
+    ],
+)
+def test_bad_construction_arguments(paper_data, kwargs, match):
+    _, u, y = paper_data
+    with pytest.raises((ValueError, TypeError), match=match):
+        DeePC(u, y, **kwargs)
+
+
+def test_bad_online_arguments(paper_data):
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l2")
+    with pytest.raises(ValueError, match=r"u_ini must have T_ini = 2 rows"):
+        ctrl.solve(u[:3], y[:2], [0, 0])
+    with pytest.raises(ValueError, match=r"y_ini must have 2 channel"):
+        ctrl.solve(u[:2], y[:2, :1], [0, 0])
+    bad = y[:2].copy()
+    bad[1, 0] = np.inf
+    with pytest.raises(ValueError, match="y_ini contains NaN or inf"):
+        ctrl.solve(u[:2], bad, [0, 0])
+    with pytest.raises(ValueError, match=r"y_ref must have shape \(2,\) or \(horizon=12, 2\)"):
+        ctrl.solve(u[:2], y[:2], np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
+        ctrl.solve(u[:2], y[:2], [0, 0], lambda_g=0.0)
+    with pytest.raises(ValueError, match="same number of samples"):
+        DeePC(u, y[:-1])
+
+
+def test_reference_trajectory_and_u_ref(paper_data):
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l2", reg_y="l2", lambda_g=1e-3)
+    r = np.linspace([0, 0], [0.05, -0.02], 12)
+    ur = np.full((12, 2), 0.01)
+    sol = ctrl.solve(u[:2], y[:2], r, u_ref=ur)
+    ref = reference_deepc(
+        u,
+        y,
+        2,
+        12,
+        u[:2],
+        y[:2],
+        r,
+        Q=100.0,
+        R=1.0,
+        lambda_g=1e-3,
+        lambda_y=1e4,
+        reg_g="l2",
+        reg_y="l2",
+        u_ref=ur,
+    )
+    assert sol.solved and sol.cost == pytest.approx(ref["cost"], rel=1e-5)
