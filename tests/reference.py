@@ -300,16 +300,14 @@ def _null_space_lstsq(Cm: np.ndarray, d: np.ndarray, nx: int):
     return xp, Vt[r:].T
 
 
-def _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale) -> dict:
-    """KKT conditions of ``min ||Mx-b||^2 + sum w_i|x_i|  s.t. Ex = e, Gx <= h`` at ``x``.
+def _working_set_multipliers(M, b, l1_w, E, G, x, zero, sign, active) -> dict:
+    """Multipliers of the working set at ``x`` (unique: the working set is independent).
 
-    ``zero``/``sign`` describe the l1 components (a zero set and the signs of the others),
-    ``active`` the inequalities treated as equalities. Multipliers by least squares on the
-    stationarity equation ``grad + C' mult = 0``, ``C = [E; I_zero; G_active]``.
+    Stationarity ``grad + C' mult = 0``, ``C = [E; I_zero; G_active]``, solved by least
+    squares; ``xi`` are the multipliers of the zero rows, ``eta`` of the active inequalities.
     """
     nx = x.size
-    nz_mask = (l1_w > 0) & ~zero
-    c = np.where(nz_mask, l1_w * sign, 0.0)
+    c = np.where((l1_w > 0) & ~zero, l1_w * sign, 0.0)
     Zi = np.flatnonzero(zero)
     IZ = np.zeros((Zi.size, nx))
     IZ[np.arange(Zi.size), Zi] = 1.0
@@ -320,22 +318,7 @@ def _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale) -> dict:
     nE = E.shape[0]
     xi = mult[nE : nE + Zi.size]
     eta = mult[nE + Zi.size :]
-    gscale = max(
-        1.0,
-        float(np.max(np.abs(c), initial=0.0)),
-        float(np.max(np.abs(2.0 * M.T @ b), initial=0.0)),
-        float(np.max(np.abs(2.0 * M.T @ (M @ x)), initial=0.0)),
-    )
     return {
-        "stationarity_residual": float(np.max(np.abs(grad + Cm.T @ mult), initial=0.0)),
-        "gradient_scale": gscale,
-        "eq_residual": float(np.max(np.abs(E @ x - e), initial=0.0)) if nE else 0.0,
-        "eq_scale": 1.0 + float(np.max(np.abs(e), initial=0.0)),
-        "zero_residual": float(np.max(np.abs(x[Zi]), initial=0.0)),
-        "ineq_violation": float(np.max(G @ x - h, initial=0.0)) if G.shape[0] else 0.0,
-        "ineq_scale": 1.0 + float(np.max(np.abs(h), initial=0.0)),
-        "sign_violation": float(np.max(-sign[nz_mask] * x[nz_mask], initial=0.0)),
-        "xscale": xscale,
         "xi": xi,
         "xi_index": Zi,
         "eta": eta,
@@ -390,7 +373,11 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
     K = np.hstack([E.T, IZ, G[act].T])
     lb = np.concatenate([np.full(E.shape[0], -np.inf), -l1_w[Zi], np.zeros(act.size)])
     ub = np.concatenate([np.full(E.shape[0], np.inf), l1_w[Zi], np.full(act.size, np.inf)])
-    if K.shape[1]:
+    if K.shape[1] and K.shape[1] == E.shape[0]:
+        # no bounded multiplier: plain least squares
+        mult = np.linalg.lstsq(K, -grad, rcond=None)[0]
+        stat_res = float(np.max(np.abs(grad + K @ mult), initial=0.0))
+    elif K.shape[1]:
         # column scaling for BVLS; the residual is evaluated unscaled
         cs = np.maximum(np.linalg.norm(K, axis=0), 1e-300)
         res = lsq_linear(K / cs, -grad, bounds=(lb * cs, ub * cs), method="bvls", tol=1e-15)
@@ -549,8 +536,8 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
             info.update(cert)
             info["certified"] = True
             return x, info
-        k = _kkt_check(M, b, l1_w, E, e, G, h, x, zero, sign, active, xscale)
-        tol = 1e-9 * k["gradient_scale"]
+        k = _working_set_multipliers(M, b, l1_w, E, G, x, zero, sign, active)
+        tol = 1e-9 * cert["gradient_scale"]
         worst_xi = (
             int(np.argmax(np.abs(k["xi"]) - l1_w[k["xi_index"]])) if k["xi"].size else None
         )

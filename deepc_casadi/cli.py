@@ -1,0 +1,160 @@
+"""Command line: ``deepc-casadi demo`` (a short closed loop on the paper's 2×2 system).
+
+This module is the one place that wires ``deepc_casadi``, ``plants`` (and later ``tuners``)
+together.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "run_demo"]
+
+
+def _table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
+    head = [h for _, h in cols]
+    body = [[r[k] if isinstance(r[k], str) else f"{r[k]:.4g}" for k, _ in cols] for r in rows]
+    w = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    line = "  ".join(h.ljust(w[i]) for i, h in enumerate(head))
+    sep = "  ".join("-" * x for x in w)
+    return "\n".join(
+        [line, sep, *("  ".join(c.ljust(w[i]) for i, c in enumerate(b)) for b in body)]
+    )
+
+
+def run_demo(
+    steps: int = 600,
+    out: str | os.PathLike = "deepc_demo",
+    solver: str = "proxqp",
+    seed: int = 0,
+    quiet: bool = False,
+) -> list[dict]:
+    """Closed loop on ``paper_lti()``: the paper's settings vs. open loop; table + plot.
+
+    Scenario: data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600; the plant starts at
+    x0 = [0.05, 0] and is regulated to 0 under the same noise (dt = 0.01 s).
+
+    Returns the table rows (one dict per controller).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    from .controller import DeePC
+    from .simulate import simulate
+
+    plant = paper_lti()
+    noise = GaussianNoise(1e-6)
+    u_d, y_d = collect_data(plant, T=600, variance=1e-3, noise=noise, seed=seed)
+    x0 = np.array([0.05, 0.0])
+    configs = {
+        "open loop (u = 0)": None,
+        "DeePC, paper settings (N=12, l1, lambda_g=0.03)": dict(
+            T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e4, reg_g="l1"
+        ),
+    }
+    rows, results = [], {}
+    for name, kw in configs.items():
+        if kw is None:
+            x = np.zeros((steps + 1, 2))
+            x[0] = x0
+            A = plant.matrices[0]
+            for t in range(steps):
+                x[t + 1] = A @ x[t]
+            v = noise.sample(steps, 2, plant.dt, np.random.default_rng(seed + 1))
+            y = x[:-1] + v
+            res = {"y": y, "u": np.zeros((steps, 2)), "time": np.arange(steps) * plant.dt}
+            solve_ms, failed = float("nan"), 0
+        else:
+            ctrl = DeePC(u_d, y_d, solver=solver, **kw)
+            sim = simulate(
+                plant,
+                ctrl,
+                steps=steps,
+                reference=[0.0, 0.0],
+                noise=noise,
+                x0=x0,
+                seed=seed + 1,
+                progress=not quiet and sys.stderr.isatty(),
+            )
+            res = {"y": sim.y, "u": sim.u, "time": sim.time}
+            solve_ms = float(np.nanmedian(sim.solve_time) * 1e3)
+            failed = sim.n_failed
+        results[name] = res
+        rows.append(
+            {
+                "controller": name,
+                "rmse_y": float(np.sqrt(np.mean(res["y"] ** 2))),
+                "max_abs_y": float(np.abs(res["y"]).max()),
+                "norm_u": float(np.linalg.norm(res["u"])),
+                "solve_ms": solve_ms,
+                "failed": failed,
+            }
+        )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for name, res in results.items():
+        axes[0].plot(res["time"], res["y"][:, 0], label=name)
+        axes[1].plot(res["time"], res["y"][:, 1], label=name)
+        axes[2].plot(res["time"], res["u"][:, 1], label=name)
+    for ax, lab in zip(axes, ["y1", "y2", "u2"], strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("paper_lti: x0 = [0.05, 0], reference 0, output noise N(0, 1e-6)")
+    fig.tight_layout()
+    png = out / "demo.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    if not quiet:
+        print(
+            _table(
+                rows,
+                [
+                    ("controller", "controller"),
+                    ("rmse_y", "RMSE y"),
+                    ("max_abs_y", "max |y|"),
+                    ("norm_u", "||u||2"),
+                    ("solve_ms", "median solve [ms]"),
+                    ("failed", "failed steps"),
+                ],
+            )
+        )
+        print(f"\nplot written to {png}")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``deepc-casadi`` console script."""
+    parser = argparse.ArgumentParser(prog="deepc-casadi", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="short closed loop on the paper's 2x2 system")
+    d.add_argument("--steps", type=int, default=600, help="closed-loop samples (default 600)")
+    d.add_argument("--out", default="deepc_demo", help="output folder for the plot")
+    d.add_argument("--solver", default="proxqp", help="QP solver (proxqp, osqp, daqp, ...)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            if args.steps < 10:
+                raise ValueError(f"--steps must be at least 10, got {args.steps}")
+            run_demo(args.steps, args.out, args.solver, args.seed, args.quiet)
+    except (ValueError, OSError) as exc:
+        print(f"deepc-casadi: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
