@@ -10,7 +10,7 @@ import numpy as np
 from .backends import make_backend
 from .codegen import CompiledFunction, compile_function
 from .hankel import as_signal, check_persistency, hankel
-from .polish import polish as polish_active_set
+from .polish import ActiveSetPolisher
 from .problem import (
     ProblemSpec,
     QPForm,
@@ -320,7 +320,11 @@ class DeePC:
         self._Cd = self.form.C.toarray()
         Cc = self.form.C.tocsr()
         single = np.flatnonzero(np.diff(Cc.indptr) == 1)
-        self._unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
+        unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
+        self._polisher = ActiveSetPolisher(self._Ad, self._Cd, unit_rows)
+        self._AdT, self._CdT = self._Ad.T.copy(), self._Cd.T.copy()
+        self._fin_hi, self._fin_lo = np.isfinite(hi), np.isfinite(lo)
+        self._horizon_bounds = self.spec.stacked_bounds()
 
     # ------------------------------------------------------------------ helpers
     def _unpack(self, out: np.ndarray):
@@ -452,22 +456,13 @@ class DeePC:
     def _attempt(self, k: int, q, b, lo, hi):
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
         backend, seen = self._backends[k]
+        t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
+        t_solver = time.perf_counter() - t0
         self._backends[k][1] = self._P_version
         polished = False
         if self.polish and np.all(np.isfinite(res.x)):
-            pol = polish_active_set(
-                self._Pd,
-                q,
-                self._Ad,
-                b,
-                self._Cd,
-                lo,
-                hi,
-                res.x,
-                res.w,
-                unit_rows=self._unit_rows,
-            )
+            pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
             if pol is not None:
                 res.x, res.y, res.w = pol
                 polished = True
@@ -481,11 +476,15 @@ class DeePC:
         status, info = self._check(res, g, sigma, q, b, lo, hi, cost, polished)
         info["polished"] = polished
         info["solver"] = backend.name
+        info["solver_time"] = t_solver
         if status != "solved":
             backend.reset()
         return res, g, sigma, cost, status, info
 
     def _check(self, res, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
+        """Independent checks of one answer: DeePC-level feasibility of ``(g, σ)``, the KKT
+        residuals of the QP actually solved, and the optimality gap (a certificate for the
+        ℓ1 dual, complementarity for the primal forms), all relative to ``check_tol``."""
         info = {"solver_status": res.status}
         if not res.ok and not polished:
             # a failed solve whose active set still gives a verified KKT point is kept: the
@@ -496,13 +495,12 @@ class DeePC:
         tol = self.check_tol
         spec, prm, sl = self.spec, self._params, self._sl
         atol = tol * self._scale
-        # DeePC-level feasibility of the recovered (g, σ)
         eq_res = max(
             np.abs(spec.Up @ g - prm[sl["u_ini"]]).max(initial=0.0),
             np.abs(spec.Yp @ g - sigma - prm[sl["y_ini"]]).max(initial=0.0),
         )
+        ulo, uhi, ylo, yhi = self._horizon_bounds
         u_plan, y_plan = spec.Uf @ g, spec.Yf @ g
-        ulo, uhi, ylo, yhi = spec.stacked_bounds()
         viol = max(
             np.max(ulo - u_plan, initial=0.0),
             np.max(u_plan - uhi, initial=0.0),
@@ -515,45 +513,37 @@ class DeePC:
             return f"inaccurate: equality residual {eq_res:.2e} above {atol:.1e}", info
         if viol > atol:
             return f"inaccurate: bound violated by {viol:.2e} (tolerance {atol:.1e})", info
-        # QP-level KKT residual of the form actually solved
+        # KKT residuals of the QP form actually solved
         x, y, w = res.x, res.y, res.w
-        F = self.form
-        grad = self._P @ x + q
-        stat = grad + (F.A.T @ y if F.n_eq else 0.0) + (F.C.T @ w if F.n_in else 0.0)
+        Px = self._Pd @ x
+        grad = Px + q
+        stat = grad + self._AdT @ y + self._CdT @ w
         scale = 1.0 + max(np.abs(grad).max(initial=0.0), np.abs(q).max(initial=0.0))
         dres = float(np.abs(stat).max(initial=0.0)) / scale
         info["dual_residual"] = dres
         if dres > tol:
             return f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}", info
-        if F.n_in:
-            Cx = F.C @ x
-            slack_hi = np.where(np.isfinite(hi), hi - Cx, np.inf)
-            slack_lo = np.where(np.isfinite(lo), Cx - lo, np.inf)
-            pviol = max(np.max(-slack_hi, initial=0.0), np.max(-slack_lo, initial=0.0))
-            wp, wm = np.maximum(w, 0.0), np.maximum(-w, 0.0)
-            fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
-            comp = float(
-                np.sum(wp[fin_hi] * np.abs(slack_hi[fin_hi]))
-                + np.sum(wm[fin_lo] * np.abs(slack_lo[fin_lo]))
-            )
-            # a multiplier on a side without bound is a sign error of the dual
-            wrong_sign = max(np.max(wp[~fin_hi], initial=0.0), np.max(wm[~fin_lo], initial=0.0))
-            if wrong_sign > tol * scale:
-                return f"inaccurate: multiplier {wrong_sign:.2e} on an unbounded side", info
-            bscale = 1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0)).max(initial=0.0)
-            info["row_violation"] = float(pviol)
-            if pviol > tol * bscale:
-                return f"inaccurate: QP row violation {pviol:.2e}", info
-        else:
-            comp = 0.0
-        if F.n_eq:
-            comp += abs(float(y @ (F.A @ x - b)))
+        fh, fl = self._fin_hi, self._fin_lo
+        Cx = self._Cd @ x
+        s_hi, s_lo = hi[fh] - Cx[fh], Cx[fl] - lo[fl]
+        pviol = max(np.max(-s_hi, initial=0.0), np.max(-s_lo, initial=0.0))
+        bscale = 1.0 + np.abs(hi[fh]).max(initial=0.0)
+        info["row_violation"] = float(pviol)
+        if pviol > tol * bscale:
+            return f"inaccurate: QP row violation {pviol:.2e}", info
+        wp, wm = np.maximum(w, 0.0), np.maximum(-w, 0.0)
+        # a multiplier on a side without bound is a sign error of the dual
+        wrong = max(np.max(wp[~fh], initial=0.0), np.max(wm[~fl], initial=0.0))
+        if wrong > tol * scale:
+            return f"inaccurate: multiplier {wrong:.2e} on an unbounded side", info
+        comp = float(wp[fh] @ np.abs(s_hi) + wm[fl] @ np.abs(s_lo))
+        if y.size:
+            comp += abs(float(y @ (self._Ad @ x - b)))
         if not np.isfinite(cost):
             return "inaccurate: non-finite cost", info
-        if F.kind == "l1_dual":
+        if self.form.kind == "l1_dual":
             # certificate: J(g) minus the dual bound -ψ*(ν) is the optimality gap
-            dual_val = -(0.5 * x @ (self._P @ x) + q @ x)
-            gap = (cost - dual_val) / max(abs(cost), 1e-300)
+            gap = (cost + 0.5 * (x @ Px) + q @ x) / max(abs(cost), 1e-300)
         else:
             # Lagrangian gap of the primal QP = complementarity (stationarity holds)
             gap = comp / max(abs(cost), 1e-300)

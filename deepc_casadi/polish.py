@@ -3,106 +3,126 @@
 First-order solvers stop at residuals of 1e-9..1e-5, which on the ℓ1 dual and on ℓ1 slacks
 with λ_y = 1e4 still moves the cost by up to 1 % (CASADI-NOTES). Given the active set read from
 the multipliers, the exact solution solves one linear KKT system; it is accepted only when it
-is primal feasible and its multipliers have the right signs, otherwise the solver's answer is
-kept (and judged by the checks as it is).
+is primal feasible and its multipliers have the right signs (then it is the optimum of the
+convex QP), otherwise the solver's answer is kept and judged by the checks as it is.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["polish"]
-
-DEBUG = False
+__all__ = ["ActiveSetPolisher"]
 
 
-def _fail(reason: str) -> None:
-    if DEBUG:
-        print("polish rejected:", reason)
-    return None
+class ActiveSetPolisher:
+    """Exact KKT solve on the active set of ``min ½xᵀPx + qᵀx, Ax = b, lo <= Cx <= hi``.
 
+    The factorization is cached per (Hessian version, active set): in a closed loop the
+    active set of consecutive steps is often the same, and then a polish is two triangular
+    solves.
 
-def polish(
-    P: np.ndarray,
-    q: np.ndarray,
-    A: np.ndarray,
-    b: np.ndarray,
-    C: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    x: np.ndarray,
-    w: np.ndarray,
-    tol: float = 1e-9,
-    unit_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Exact solution on the active set of ``(x, w)``, or None when it does not verify.
-
-    Problem: ``min ½xᵀPx + qᵀx  s.t.  Ax = b,  lo <= Cx <= hi`` (dense arrays); ``w`` are the
-    row multipliers of the approximate solution (upper side positive). Returns ``(x, y, w)``.
-    ``unit_rows = (rows, cols, coefs)`` lists rows of ``C`` that bound one variable
-    (``C[row] = coef·e_col``): active ones are set exactly on their bound, so that e.g. an
-    ℓ1 slack at zero is exactly zero and not 1e-13 (which λ_y = 1e4 would turn into cost).
+    Parameters
+    ----------
+    A, C : ndarray
+        Dense constraint matrices (constant).
+    unit_rows : tuple of ndarray, optional
+        ``(rows, cols, coefs)`` of rows of ``C`` that bound one variable
+        (``C[row] = coef·e_col``): active ones are set exactly on their bound, so that an ℓ1
+        slack at zero is exactly zero and not 1e-13 (which λ_y = 1e4 would turn into cost).
+    tol : float
+        Relative tolerance of the verification.
     """
-    n = P.shape[0]
-    wmax = max(np.abs(w).max(initial=0.0), 1e-300)
-    up = (w > 1e-9 * wmax) & np.isfinite(hi)
-    dn = (w < -1e-9 * wmax) & np.isfinite(lo)
-    Cu, Cd = C[up], C[dn]
-    E = np.vstack([A, Cu, Cd])
-    rhs_e = np.concatenate([b, hi[up], lo[dn]])
-    k = E.shape[0]
-    K = np.zeros((n + k, n + k))
-    K[:n, :n] = P
-    K[:n, n:] = E.T
-    K[n:, :n] = E
-    rhs = np.concatenate([-q, rhs_e])
-    # regularized factorization + iterative refinement on the exact system (OSQP's polish)
-    scale = max(np.abs(K).max(initial=0.0), 1.0)
-    delta = 1e-11 * scale
-    Kreg = K.copy()
-    Kreg[:n, :n] += delta * np.eye(n)
-    Kreg[n:, n:] -= delta * np.eye(k)
-    try:
+
+    def __init__(
+        self, A: np.ndarray, C: np.ndarray, unit_rows=None, tol: float = 1e-9, cache_size: int = 8
+    ) -> None:
+        self.A, self.C = A, C
+        self.unit_rows = unit_rows
+        self.tol = tol
+        self._cache: OrderedDict = OrderedDict()
+        self._cache_size = cache_size
+        self.last_reason = ""
+
+    def _factor(self, key, P: np.ndarray, up: np.ndarray, dn: np.ndarray):
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        n = P.shape[0]
+        E = np.vstack([self.A, self.C[up], self.C[dn]])
+        k = E.shape[0]
+        K = np.zeros((n + k, n + k))
+        K[:n, :n] = P
+        K[:n, n:] = E.T
+        K[n:, :n] = E
+        # regularized factorization + iterative refinement on the exact system (OSQP's polish)
+        delta = 1e-11 * max(np.abs(K).max(initial=0.0), 1.0)
+        Kreg = K.copy()
+        Kreg[np.arange(n), np.arange(n)] += delta
+        Kreg[np.arange(n, n + k), np.arange(n, n + k)] -= delta
         lu = sla.lu_factor(Kreg, check_finite=False)
-    except (ValueError, sla.LinAlgError):
+        entry = (K, lu)
+        self._cache[key] = entry
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return entry
+
+    def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0):
+        """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``)."""
+        A, C, tol = self.A, self.C, self.tol
+        n = P.shape[0]
+        wmax = max(np.abs(w).max(initial=0.0), 1e-300)
+        up = (w > 1e-9 * wmax) & np.isfinite(hi)
+        dn = (w < -1e-9 * wmax) & np.isfinite(lo)
+        try:
+            K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
+        except (ValueError, sla.LinAlgError):
+            return self._fail("singular KKT system")
+        rhs = np.concatenate([-q, b, hi[up], lo[dn]])
+        sol = sla.lu_solve(lu, rhs, check_finite=False)
+        rscale = 1e-14 * (1.0 + np.abs(rhs).max(initial=0.0))
+        for _ in range(5):
+            res = rhs - K @ sol
+            if np.abs(res).max(initial=0.0) <= rscale:
+                break
+            sol += sla.lu_solve(lu, res, check_finite=False)
+        if not np.all(np.isfinite(sol)):
+            return self._fail("non-finite KKT solution")
+        xp, lam = sol[:n], sol[n:]
+        if self.unit_rows is not None:
+            rows, cols, coefs = self.unit_rows
+            at_hi, at_lo = up[rows], dn[rows]
+            xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
+            xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
+        n_eq, n_up = A.shape[0], int(up.sum())
+        y = lam[:n_eq]
+        wp = np.zeros(C.shape[0])
+        wp[up] = lam[n_eq : n_eq + n_up]
+        wp[dn] = lam[n_eq + n_up :]
+        # verification: stationarity, primal feasibility, multiplier signs
+        grad = P @ xp + q
+        stat = grad + A.T @ y + C.T @ wp
+        gscale = 1.0 + np.abs(grad).max(initial=0.0) + np.abs(q).max(initial=0.0)
+        if np.abs(stat).max(initial=0.0) > tol * gscale:
+            return self._fail(f"stationarity {np.abs(stat).max():.2e}")
+        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+        bscale = 1.0 + max(
+            np.abs(hi[fin_hi]).max(initial=0.0),
+            np.abs(lo[fin_lo]).max(initial=0.0),
+            np.abs(b).max(initial=0.0),
+        )
+        if n_eq and np.abs(A @ xp - b).max() > tol * bscale:
+            return self._fail("equality residual")
+        Cx = C @ xp
+        if np.any(Cx > hi + tol * bscale) or np.any(Cx < lo - tol * bscale):
+            return self._fail(f"row violation {max(np.max(Cx - hi), np.max(lo - Cx)):.2e}")
+        if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
+            return self._fail("multiplier sign")
+        return xp, y, wp
+
+    def _fail(self, reason: str) -> None:
+        self.last_reason = reason
         return None
-    sol = sla.lu_solve(lu, rhs, check_finite=False)
-    for _ in range(5):
-        res = rhs - K @ sol
-        if np.abs(res).max() <= 1e-14 * (1.0 + np.abs(rhs).max()):
-            break
-        sol = sol + sla.lu_solve(lu, res, check_finite=False)
-    if not np.all(np.isfinite(sol)):
-        return _fail("non-finite KKT solution")
-    xp = sol[:n]
-    lam = sol[n:]
-    if unit_rows is not None:
-        rows, cols, coefs = unit_rows
-        at_hi, at_lo = up[rows], dn[rows]
-        xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
-        xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
-    y = lam[: A.shape[0]]
-    lu_, ld_ = lam[A.shape[0] : A.shape[0] + Cu.shape[0]], lam[A.shape[0] + Cu.shape[0] :]
-    wp = np.zeros(C.shape[0])
-    wp[up] = lu_
-    wp[dn] = ld_
-    # verification: stationarity, primal feasibility, multiplier signs
-    grad = P @ xp + q
-    stat = grad + A.T @ y + C.T @ wp
-    gscale = 1.0 + np.abs(grad).max(initial=0.0) + np.abs(q).max(initial=0.0)
-    if np.abs(stat).max(initial=0.0) > tol * gscale:
-        return _fail(f"stationarity {np.abs(stat).max():.2e}")
-    Cx = C @ xp
-    bscale = 1.0 + max(
-        np.abs(np.where(np.isfinite(hi), hi, 0)).max(initial=0.0),
-        np.abs(np.where(np.isfinite(lo), lo, 0)).max(initial=0.0),
-        np.abs(b).max(initial=0.0),
-    )
-    if A.shape[0] and np.abs(A @ xp - b).max() > tol * bscale:
-        return _fail("equality residual")
-    if np.any(Cx > hi + tol * bscale) or np.any(Cx < lo - tol * bscale):
-        return _fail(f"row violation {max(np.max(Cx - hi), np.max(lo - Cx)):.2e}")
-    if np.any(lu_ < -tol * wmax) or np.any(ld_ > tol * wmax):
-        return _fail("multiplier sign")
-    return xp, y, wp

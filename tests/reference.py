@@ -15,8 +15,19 @@ Contents
 * :func:`random_system`, :func:`random_data`, :func:`window_from_sim` -- test data.
 
 Solver tolerances (Clarabel, see :data:`CLARABEL_OPTIONS`): ``tol_gap_abs = tol_gap_rel =
-tol_feas = 1e-10``, ``tol_ktratio = 1e-8``, ``max_iter = 500``. Only the cvxpy status
-``"optimal"`` is accepted (``"optimal_inaccurate"`` raises).
+tol_feas = 1e-10``, ``tol_ktratio = 1e-8``, ``max_iter = 500``.
+
+Clarabel alone is *not* reliable on the l1 problems: with these (and the default) tolerances
+it often stops at "AlmostSolved" (cvxpy ``optimal_inaccurate``), and it has been seen there
+0.5-0.7 % above the true optimum on l1/l1 problems with bounds. Hence, by default
+(``polish=True``), every solver point is refined by an exact active-set method on the same
+problem written in numpy, and accepted with a KKT certificate (:func:`kkt_certificate`:
+primal feasibility, stationarity with bounded l1 subgradients and nonnegative inequality
+multipliers, all to 1e-9 relative). If Clarabel's point cannot be certified, Clarabel without
+dynamic regularisation and then PROXQP (:data:`PROXQP_OPTIONS`) provide other starting
+points. A result is returned only if it is certified, or (uncertified) if cvxpy reported
+``"optimal"``; otherwise ``RuntimeError``. With ``polish=False`` only cvxpy's ``"optimal"``
+is accepted.
 
 Rank tolerance for the projection regulariser (and every rank decision in this module):
 a singular value ``s_i`` counts when ``s_i > max(shape) * eps * s_max`` (``eps`` = float64
@@ -58,7 +69,7 @@ CLARABEL_OPTIONS = {
 }
 
 #: PROXQP settings of the second-opinion solve (used only with ``polish=True``).
-PROXQP_OPTIONS = {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 100_000}
+PROXQP_OPTIONS = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 20_000}
 
 #: Relative agreement required between J recomputed in numpy and cvxpy's reported value.
 COST_AGREEMENT_RTOL = 1e-6
@@ -119,6 +130,16 @@ def _trajectory(r, N: int, c: int, name: str, default_zero: bool = False) -> np.
     if c == 1 and a.shape == (N,):
         return a.reshape(N, 1)
     raise ValueError(f"{name} must have shape ({c},) or ({N}, {c}), got {a.shape}")
+
+
+def _window(w, T: int, c: int, name: str) -> np.ndarray:
+    """(T, c), or (T*c,) already time-major vectorised (or (T,) when c == 1) -> (T, c)."""
+    a = np.asarray(w, dtype=float)
+    if a.shape == (T, c):
+        return a.copy()
+    if a.shape == (T * c,):
+        return a.reshape(T, c)
+    raise ValueError(f"{name} must have shape ({T}, {c}), got {a.shape}")
 
 
 def _bound(b, c: int, name: str, sign: float) -> np.ndarray | None:
@@ -300,32 +321,24 @@ def _null_space_lstsq(Cm: np.ndarray, d: np.ndarray, nx: int):
     return xp, Vt[r:].T
 
 
-def _working_set_multipliers(M, b, l1_w, E, G, x, zero, sign, active) -> dict:
-    """Multipliers of the working set at ``x`` (unique: the working set is independent).
+def _gradient_scale(M, b, c, x) -> float:
+    return max(
+        1.0,
+        float(np.max(np.abs(c), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ b), initial=0.0)),
+        float(np.max(np.abs(2.0 * M.T @ (M @ x)), initial=0.0)),
+    )
 
-    Stationarity ``grad + C' mult = 0``, ``C = [E; I_zero; G_active]``, solved by least
-    squares; ``xi`` are the multipliers of the zero rows, ``eta`` of the active inequalities.
-    """
-    nx = x.size
-    c = np.where((l1_w > 0) & ~zero, l1_w * sign, 0.0)
-    Zi = np.flatnonzero(zero)
-    IZ = np.zeros((Zi.size, nx))
-    IZ[np.arange(Zi.size), Zi] = 1.0
-    act = np.flatnonzero(active)
-    Cm = np.vstack([E, IZ, G[act]])
-    grad = 2.0 * M.T @ (M @ x - b) + c
-    mult = np.linalg.lstsq(Cm.T, -grad, rcond=None)[0] if Cm.shape[0] else np.zeros(0)
-    nE = E.shape[0]
-    xi = mult[nE : nE + Zi.size]
-    eta = mult[nE + Zi.size :]
-    return {
-        "xi": xi,
-        "xi_index": Zi,
-        "eta": eta,
-        "eta_index": act,
-        "subgradient_violation": float(np.max(np.abs(xi) - l1_w[Zi], initial=0.0)),
-        "multiplier_violation": float(np.max(-eta, initial=0.0)),
-    }
+
+def _multipliers(grad, E, Ga, F):
+    """``(nu, eta)`` minimising ``||(grad + E' nu + Ga' eta)_F||`` (least squares), and the
+    full residual vector ``grad + E' nu + Ga' eta`` (its entries outside ``F`` are ``-xi``)."""
+    K = np.vstack([E, Ga])
+    if K.shape[0] == 0:
+        return np.zeros(0), np.zeros(0), grad.copy()
+    mult = np.linalg.lstsq(K[:, F].T, -grad[F], rcond=None)[0]
+    res = grad + K.T @ mult
+    return mult[: E.shape[0]], mult[E.shape[0] :], res
 
 
 def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
@@ -333,17 +346,15 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
 
     ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h``  (``w = l1_w >= 0``).
 
-    Checks primal feasibility, then looks for multipliers by bounded least squares
-    (``scipy.optimize.lsq_linear``, BVLS): ``nu`` free for ``E``; ``xi_i in [-w_i, w_i]`` for
-    every l1 component at zero (``|x_i| <= 1e-12 max(1, |x|_inf)``); ``eta_j >= 0`` for every
-    inequality at its bound (slack ``<= 1e-10 (1 + |h_j|)``); the smooth gradient plus
-    ``w_i sign(x_i)`` on the other l1 components must be cancelled:
-    ``2M'(Mx - b) + c + E' nu + xi + G_A' eta = 0``. Bounded multipliers handle degenerate
-    working sets (dependent zero/active rows) exactly. ``ok`` means every residual is below
-    ``tol`` relative to its scale; the conditions are sufficient for optimality.
+    Checks primal feasibility, then looks for multipliers: ``nu`` free for ``E``;
+    ``xi_i in [-w_i, w_i]`` for every l1 component at zero (``|x_i| <= 1e-12 max(1, |x|)``);
+    ``eta_j >= 0`` for every inequality at its bound (slack ``<= 1e-10 (1 + |h_j|)``), with
+    ``2M'(Mx - b) + c + E' nu + xi + G_A' eta = 0`` where ``c = w_i sign(x_i)`` on the other
+    l1 components. First by least squares (unique multipliers); if that choice violates a
+    bound (possible only for degenerate, i.e. dependent, zero/active sets), by bounded least
+    squares (``scipy.optimize.lsq_linear``, BVLS). ``ok`` means every residual is below ``tol``
+    relative to its scale; the conditions are sufficient for optimality.
     """
-    from scipy.optimize import lsq_linear
-
     nx = x.size
     is_l1 = l1_w > 0
     xscale = max(1.0, float(np.max(np.abs(x))) if nx else 1.0)
@@ -351,12 +362,7 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
     nonzero = is_l1 & ~at_zero
     c = np.where(nonzero, l1_w * np.sign(x), 0.0)
     grad = 2.0 * M.T @ (M @ x - b) + c
-    gscale = max(
-        1.0,
-        float(np.max(np.abs(c), initial=0.0)),
-        float(np.max(np.abs(2.0 * M.T @ b), initial=0.0)),
-        float(np.max(np.abs(2.0 * M.T @ (M @ x)), initial=0.0)),
-    )
+    gscale = _gradient_scale(M, b, c, x)
     eq_res = float(np.max(np.abs(E @ x - e), initial=0.0)) if E.shape[0] else 0.0
     eq_scale = 1.0 + float(np.max(np.abs(e), initial=0.0))
     if G.shape[0]:
@@ -368,24 +374,30 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
         act = np.zeros(0, dtype=int)
     ineq_scale = 1.0 + float(np.max(np.abs(h), initial=0.0))
     Zi = np.flatnonzero(at_zero)
-    IZ = np.zeros((nx, Zi.size))
-    IZ[Zi, np.arange(Zi.size)] = 1.0
-    K = np.hstack([E.T, IZ, G[act].T])
-    lb = np.concatenate([np.full(E.shape[0], -np.inf), -l1_w[Zi], np.zeros(act.size)])
-    ub = np.concatenate([np.full(E.shape[0], np.inf), l1_w[Zi], np.full(act.size, np.inf)])
-    if K.shape[1] and K.shape[1] == E.shape[0]:
-        # no bounded multiplier: plain least squares
-        mult = np.linalg.lstsq(K, -grad, rcond=None)[0]
+    F = np.flatnonzero(~at_zero)
+    # 1. least squares on the free components; xi = -residual on the zero components
+    _, eta, res = _multipliers(grad, E, G[act], F)
+    stat_res = float(np.max(np.abs(res[F]), initial=0.0))
+    bound_viol = max(
+        float(np.max(np.abs(res[Zi]) - l1_w[Zi], initial=0.0)),
+        float(np.max(-eta, initial=0.0)),
+    )
+    method = "lstsq"
+    if bound_viol > tol * gscale:
+        # 2. bounded least squares over all multipliers (degenerate working sets)
+        from scipy.optimize import lsq_linear
+
+        IZ = np.zeros((nx, Zi.size))
+        IZ[Zi, np.arange(Zi.size)] = 1.0
+        K = np.hstack([E.T, IZ, G[act].T])
+        lb = np.concatenate([np.full(E.shape[0], -np.inf), -l1_w[Zi], np.zeros(act.size)])
+        ub = np.concatenate([np.full(E.shape[0], np.inf), l1_w[Zi], np.full(act.size, np.inf)])
+        cs = np.maximum(np.linalg.norm(K, axis=0), 1e-300)  # column scaling
+        sol = lsq_linear(K / cs, -grad, bounds=(lb * cs, ub * cs), method="bvls", tol=1e-15)
+        mult = sol.x / cs
         stat_res = float(np.max(np.abs(grad + K @ mult), initial=0.0))
-    elif K.shape[1]:
-        # column scaling for BVLS; the residual is evaluated unscaled
-        cs = np.maximum(np.linalg.norm(K, axis=0), 1e-300)
-        res = lsq_linear(K / cs, -grad, bounds=(lb * cs, ub * cs), method="bvls", tol=1e-15)
-        mult = res.x / cs
-        stat_res = float(np.max(np.abs(grad + K @ mult), initial=0.0))
-    else:
-        mult = np.zeros(0)
-        stat_res = float(np.max(np.abs(grad), initial=0.0))
+        bound_viol = 0.0
+        method = "bvls"
     out = {
         "stationarity_residual": stat_res,
         "gradient_scale": gscale,
@@ -395,9 +407,13 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
         "ineq_scale": ineq_scale,
         "n_zero": int(Zi.size),
         "n_active": int(act.size),
+        "multiplier_method": method,
     }
     out["ok"] = bool(
-        stat_res <= tol * gscale and eq_res <= tol * eq_scale and ineq_viol <= tol * ineq_scale
+        stat_res <= tol * gscale
+        and bound_viol <= tol * gscale
+        and eq_res <= tol * eq_scale
+        and ineq_viol <= tol * ineq_scale
     )
     return out
 
@@ -406,96 +422,92 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
     """Primal active-set refinement, with a KKT certificate, of a convex l1 QP.
 
     Problem: ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h`` (``w_i = 0``
-    for the components without an l1 term). Start: the interior-point point ``x0``; l1
-    components with ``|x_i| <= thr * max(1, |x0|_inf)`` form the zero set, the others keep
-    their signs, inequalities with slack ``<= thr * (1 + |h|)`` are active. Each iteration
-    solves the equality-constrained least-squares problem of the current working set exactly
+    for the components without an l1 term). Start: the solver's point ``x0``; l1 components
+    with ``|x_i| <= thr * max(1, |x0|_inf)`` form the zero set, the others keep their signs,
+    inequalities with slack ``<= thr * (1 + |h|)`` are active (each only if independent of
+    the working set, so that multipliers are unique). Each iteration solves the equality-
+    constrained least-squares problem of the working set exactly, in the free components
     (null-space method with SVDs, no normal equations: accurate for lambda_y = 1e8 next to
     lambda_g = 1e-8), steps towards it until a sign change or an inactive inequality blocks
-    (which then joins the working set), and at a working-set optimum releases the worst
-    multiplier (|xi_i| > w_i for a zero l1 component, eta_j < 0 for an inequality). The KKT
-    conditions (:func:`kkt_certificate`) are sufficient for optimality of this convex problem, so
-    a returned point is a certified optimum. Returns ``(x, info)`` or ``(None, info)``.
+    (which then joins the working set; such a row is independent automatically), and at a
+    working-set optimum either certifies (:func:`kkt_certificate`, sufficient for optimality
+    of this convex problem) or releases the worst multiplier (``|xi_i| > w_i`` for a zero l1
+    component, ``eta_j < 0`` for an inequality). Returns ``(x, info)`` or ``(None, info)``.
     """
     nx = x0.size
     is_l1 = l1_w > 0
     xscale = max(1.0, float(np.max(np.abs(x0))) if nx else 1.0)
-    zero = np.zeros(nx, dtype=bool)
+    rank_E = numerical_rank(E) if E.shape[0] else 0
+
+    # --- initial working set ------------------------------------------------------------
+    zero = is_l1 & (np.abs(x0) <= thr * xscale)
+    # fixing x_Z = 0 must leave E[:, F] its full rank (else the zero rows are dependent):
+    # while not, free the candidate whose column restores rank, the largest |x0_i| first.
+    for _ in range(nx):
+        F = np.flatnonzero(~zero)
+        EF = E[:, F]
+        if E.shape[0] == 0 or numerical_rank(EF) == rank_E:
+            break
+        U, s, _ = np.linalg.svd(EF, full_matrices=True)
+        rk = int(np.sum(s > rank_tolerance(EF, s))) if s.size else 0
+        W = U[:, rk:]  # left null vectors of E[:, F]
+        Zi = np.flatnonzero(zero)
+        fixes = Zi[np.linalg.norm(W.T @ E[:, Zi], axis=0) > 1e-9 * max(1.0, np.abs(E).max())]
+        if fixes.size == 0:
+            break
+        zero[fixes[np.argmax(np.abs(x0[fixes]))]] = False
     active = np.zeros(G.shape[0], dtype=bool)
-    # Initial working set: E, then the zero candidates (smallest first), then the active
-    # candidates (smallest slack first), each only if linearly independent of the rows already
-    # taken (Gram-Schmidt), so that the multipliers are unique. Rows added later by blocking
-    # are independent automatically (a'dx != 0 while C dx = 0).
-    basis = []
-
-    def independent(row):
-        v = row.astype(float).copy()
-        for _ in range(2):  # twice for numerical orthogonality
-            for qv in basis:
-                v -= (qv @ v) * qv
-        nv = np.linalg.norm(v)
-        if nv > 1e-9 * max(np.linalg.norm(row), 1e-300):
-            basis.append(v / nv)
-            return True
-        return False
-
-    for row in E:
-        independent(row)
-    cand = np.flatnonzero(is_l1 & (np.abs(x0) <= thr * xscale))
-    for i in cand[np.argsort(np.abs(x0[cand]), kind="stable")]:
-        unit = np.zeros(nx)
-        unit[i] = 1.0
-        zero[i] = independent(unit)
     if G.shape[0]:
+        F = np.flatnonzero(~zero)
+        basis = []
+        for row in E[:, F]:
+            _gram_schmidt_add(basis, row)
         slack = h - G @ x0
         cand = np.flatnonzero(slack <= thr * (1.0 + np.abs(h)))
         for j in cand[np.argsort(slack[cand], kind="stable")]:
-            active[j] = independent(G[j])
+            active[j] = _gram_schmidt_add(basis, G[j, F])
     sign = np.where(is_l1 & ~zero, np.sign(x0), 0.0)
     sign[is_l1 & ~zero & (sign == 0)] = 1.0
-    del basis
 
-    def working_set():
-        Zi = np.flatnonzero(zero)
-        IZ = np.zeros((Zi.size, nx))
-        IZ[np.arange(Zi.size), Zi] = 1.0
+    def reduced_working_set():
+        F = np.flatnonzero(~zero)
         act = np.flatnonzero(active)
-        return (
-            np.vstack([E, IZ, G[act]]),
-            np.concatenate([e, np.zeros(Zi.size), h[act]]),
-        )
+        return F, act, np.vstack([E[:, F], G[act][:, F]]), np.concatenate([e, h[act]])
 
     # start: the nearest point of x0 satisfying the working set's equalities
-    Cm, d = working_set()
-    x = x0 - np.linalg.lstsq(Cm, Cm @ x0 - d, rcond=None)[0] if Cm.shape[0] else x0.copy()
-    x[zero] = 0.0
+    F, act, CF, d = reduced_working_set()
+    x = np.zeros(nx)
+    x[F] = x0[F]
+    if CF.shape[0]:
+        x[F] -= np.linalg.lstsq(CF, CF @ x0[F] - d, rcond=None)[0]
     info = {"threshold": thr, "iterations": 0, "releases": 0, "blocks": 0}
     for it in range(max_iter):
         info["iterations"] = it + 1
-        Cm, d = working_set()
+        F, act, CF, d = reduced_working_set()
         c = np.where(is_l1 & ~zero, l1_w * sign, 0.0)
-        xp, Zb = _null_space_lstsq(Cm, d, nx)
+        xp, Zb = _null_space_lstsq(CF, d, F.size)
+        dx = np.zeros(nx)
+        ray = False
         if Zb.shape[1]:
-            A = M @ Zb
-            bp = b - M @ xp
-            cz = Zb.T @ c
+            MF = M[:, F]
+            A = MF @ Zb
+            bp = b - MF @ xp
+            cz = Zb.T @ c[F]
             Ua, sa, Vta = np.linalg.svd(A, full_matrices=False)
             ra = int(np.sum(sa > rank_tolerance(A, sa))) if sa.size else 0
             Ua, sa, Va = Ua[:, :ra], sa[:ra], Vta[:ra].T
-            z_cur = Zb.T @ (x - xp)
+            z_cur = Zb.T @ (x[F] - xp)
             flat = cz - Va @ (Va.T @ cz)  # linear cost along the flat directions null(A)
             if np.linalg.norm(flat) > 1e-12 * max(1.0, np.linalg.norm(cz)):
-                dx = -Zb @ flat  # descent ray: the working-set problem is unbounded
+                dx[F] = -Zb @ flat  # descent ray: the working-set problem is unbounded
                 ray = True
             else:
                 z = Va @ ((Ua.T @ bp) / sa) - 0.5 * Va @ ((Va.T @ cz) / sa**2)
                 # along the flat directions stay where the current point is
                 z = z + (z_cur - Va @ (Va.T @ z_cur))
-                dx = (xp + Zb @ z) - x
-                ray = False
+                dx[F] = (xp + Zb @ z) - x[F]
         else:
-            dx = xp - x
-            ray = False
+            dx[F] = xp - x[F]
         # ratio test: signs of the non-zero l1 components and inactive inequalities
         alpha = np.inf if ray else 1.0
         block = None
@@ -521,48 +533,61 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
             info["failure"] = "unbounded working-set problem"
             return None, info
         x = x + alpha * dx
+        x[zero] = 0.0
         if block is not None:
             info["blocks"] += 1
             if block[0] == "l1":
                 zero[block[1]] = True
                 sign[block[1]] = 0.0
+                x[block[1]] = 0.0
             else:
                 active[block[1]] = True
-            x[zero] = 0.0
             continue
-        x[zero] = 0.0
         cert = kkt_certificate(M, b, l1_w, E, e, G, h, x)
         if cert["ok"]:
             info.update(cert)
             info["certified"] = True
             return x, info
-        k = _working_set_multipliers(M, b, l1_w, E, G, x, zero, sign, active)
+        # working-set multipliers (unique): release the worst violation
+        grad = 2.0 * M.T @ (M @ x - b) + c
+        _, eta, res = _multipliers(grad, E, G[act], F)
+        Zi = np.flatnonzero(zero)
+        xi = -res[Zi]
+        v_xi = np.abs(xi) - l1_w[Zi]
         tol = 1e-9 * cert["gradient_scale"]
-        worst_xi = (
-            int(np.argmax(np.abs(k["xi"]) - l1_w[k["xi_index"]])) if k["xi"].size else None
-        )
-        worst_eta = int(np.argmin(k["eta"])) if k["eta"].size else None
-        v_xi = k["subgradient_violation"]
-        v_eta = k["multiplier_violation"]
-        if v_xi <= tol and v_eta <= tol:
-            # working-set optimum with valid multipliers but no certificate: numerical failure
+        worst_xi = float(np.max(v_xi, initial=-np.inf))
+        worst_eta = float(np.max(-eta, initial=-np.inf))
+        if max(worst_xi, worst_eta) <= tol:
             info.update(cert)
             info["certified"] = False
             info["failure"] = "working-set optimum not certified"
             return None, info
         info["releases"] += 1
-        if v_xi >= v_eta:
-            i = int(k["xi_index"][worst_xi])
-            zero[i] = False
-            sign[i] = np.sign(k["xi"][worst_xi])
+        if worst_xi >= worst_eta:
+            k = int(np.argmax(v_xi))
+            zero[Zi[k]] = False
+            sign[Zi[k]] = np.sign(xi[k])
         else:
-            active[int(k["eta_index"][worst_eta])] = False
+            active[act[int(np.argmax(-eta))]] = False
     info["failure"] = "iteration limit"
     return None, info
 
 
-def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 30):
-    """Run :func:`_active_set_l1_qp` from ``x0`` with a few zero-set thresholds."""
+def _gram_schmidt_add(basis: list, row: np.ndarray) -> bool:
+    """Append ``row`` (orthonormalised) to ``basis`` if it is independent of it."""
+    v = np.asarray(row, dtype=float).copy()
+    for _ in range(2):  # twice for numerical orthogonality
+        for q in basis:
+            v -= (q @ v) * q
+    nv = np.linalg.norm(v)
+    if nv > 1e-9 * max(float(np.linalg.norm(row)), 1e-300):
+        basis.append(v / nv)
+        return True
+    return False
+
+
+def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 50):
+    """Run :func:`_active_set_l1_qp` from ``x0`` with two zero-set thresholds."""
     tried = []
     for thr in (1e-7, 1e-5):
         x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr, max_iter=max_iter)
@@ -573,9 +598,37 @@ def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 30):
     return None, {"tried": tried}
 
 
+def _nearly_feasible(x, E, e, G, h, tol: float = 1e-9) -> bool:
+    """``E x = e`` and ``G x <= h`` to ``tol`` relative (scale ``1 + max|e|``, ``1 + max|h|``)."""
+    ok = True
+    if E.shape[0]:
+        ok &= float(np.max(np.abs(E @ x - e))) <= tol * (1.0 + float(np.max(np.abs(e))))
+    if G.shape[0]:
+        ok &= float(np.max(G @ x - h)) <= tol * (1.0 + float(np.max(np.abs(h))))
+    return bool(ok)
+
+
 def _deepc_qp_data(
-    Up, Yp, Uf, Yf, FQ, FR, r_vec, ur_vec, uini_vec, yini_vec, Nb, lambda_g, lambda_y, reg_g,
-    reg_y, umin, umax, ymin, ymax, N,
+    Up,
+    Yp,
+    Uf,
+    Yf,
+    FQ,
+    FR,
+    r_vec,
+    ur_vec,
+    uini_vec,
+    yini_vec,
+    Nb,
+    lambda_g,
+    lambda_y,
+    reg_g,
+    reg_y,
+    umin,
+    umax,
+    ymin,
+    ymax,
+    N,
 ):
     """§4 as ``min ||M x - b||^2 + sum w_i |x_i|  s.t.  E x = e, G x <= h``, x = [g; sigma_y]."""
     Nc = Up.shape[1]
@@ -657,18 +710,29 @@ def reference_deepc(
 
     No factor 1/2, constants included, no epsilon regularisation.
 
-    Numerics: cvxpy + Clarabel with :data:`CLARABEL_OPTIONS`. With ``reg_y="l1"`` the slack is
-    solved for as ``s = lambda_y * sigma_y`` (same problem, a change of variable that keeps
-    Clarabel's KKT system well scaled). With ``polish=True`` (default) the interior-point
-    solution is then polished by an exact active-set KKT solve and accepted only with a KKT
-    certificate (:func:`_polish_l1_qp`); this also rescues Clarabel's "AlmostSolved"
-    (``optimal_inaccurate``) on the degenerate l1 problems. The result is ``optimal`` if
-    cvxpy says so or the certificate holds; otherwise ``RuntimeError``.
+    Numerics: cvxpy + Clarabel with :data:`CLARABEL_OPTIONS`. The slack is solved for as
+    ``s = kappa * sigma_y`` with ``kappa = lambda_y`` ("l1") or ``sqrt(lambda_y)`` ("l2")
+    when ``lambda_y > 1`` (the same problem; a change of variable that keeps Clarabel's KKT
+    system better scaled). The projection regulariser enters as ``||N' g||^2`` with ``N`` an
+    orthonormal basis of ``null(Phi)`` (equal to ``||(I - Pi) g||^2``).
 
-    Returns a dict with ``cost`` (J recomputed in numpy from the solution, checked against
-    cvxpy's value to :data:`COST_AGREEMENT_RTOL`), ``g``, ``sigma_y`` ``(T_ini, p)``, ``u``
-    ``(N, m)``, ``y`` ``(N, p)``, ``status``, ``solver_status`` (cvxpy's), ``polished``,
-    the cost ``terms``, ``cvxpy_value`` and ``polish_info``.
+    With ``polish=True`` (default) the solver's point is refined by an exact active-set method
+    on the same problem written in numpy and accepted only with a KKT certificate
+    (:func:`kkt_certificate`, 1e-9 relative). Starting points, in order, until one is
+    certified: the requested solver; Clarabel without dynamic regularisation; PROXQP
+    (:data:`PROXQP_OPTIONS`). For problems without l1 terms and without bounds the exact
+    equality-constrained least-squares solution is computed directly if the solver fails
+    (seen with lambda_g = 1e-8 on noise-free data: Clarabel reports "infeasible"). An
+    uncertified point is returned only if cvxpy reported ``"optimal"``; otherwise
+    ``RuntimeError``. With ``polish=False`` only cvxpy's ``"optimal"`` is accepted.
+
+    Returns a dict with ``cost`` (J recomputed in numpy from the returned solution; when the
+    solver reported "optimal" it must agree with cvxpy's optimal value to
+    :data:`COST_AGREEMENT_RTOL`, and cvxpy's objective expression evaluated at the solver's
+    point must agree with the numpy J to 1e-9), ``g``, ``sigma_y`` ``(T_ini, p)``, ``u``
+    ``(N, m)``, ``y`` ``(N, p)``, ``status`` (always ``"optimal"``), ``solver`` and
+    ``solver_status`` (of the accepted starting point), ``polished``/``certified``, the cost
+    ``terms``, ``cvxpy_value``, ``polish_info`` and the ``attempts`` history.
     """
     u_data = _as_signal(u_data, "u_data")
     y_data = _as_signal(y_data, "y_data")
@@ -687,8 +751,8 @@ def reference_deepc(
     Nc = Hu.shape[1]
     ns = p * T_ini
 
-    u_ini = np.asarray(u_ini, dtype=float).reshape(T_ini, m)
-    y_ini = np.asarray(y_ini, dtype=float).reshape(T_ini, p)
+    u_ini = _window(u_ini, T_ini, m, "u_ini")
+    y_ini = _window(y_ini, T_ini, p, "y_ini")
     uini_vec = u_ini.reshape(-1)  # time-major vec
     yini_vec = y_ini.reshape(-1)
 
@@ -727,7 +791,8 @@ def reference_deepc(
         Nb = _null_basis(Phi, rank_phi)
 
     # ---- cvxpy formulation (as written in §4) -------------------------------------------
-    kappa = lambda_y if (reg_y == "l1" and lambda_y > 1.0) else 1.0
+    # change of variable sigma_y = s_hat / kappa so that lambda_y * reg_y(sigma_y) is reg_y(s_hat)
+    kappa = (lambda_y if reg_y == "l1" else np.sqrt(lambda_y)) if lambda_y > 1.0 else 1.0
     g = cp.Variable(Nc, name="g")
     s_hat = cp.Variable(ns, name="sigma_y_scaled")  # sigma_y = s_hat / kappa
     sigma = s_hat / kappa
@@ -752,8 +817,26 @@ def reference_deepc(
     # ---- numpy data of the same problem, x = [g; sigma_y], for the polish/certificate ------
     if polish:
         M, bvec, l1_w, E, e, G, h = _deepc_qp_data(
-            Up, Yp, Uf, Yf, FQ, FR, r_vec, ur_vec, uini_vec, yini_vec, Nb, lambda_g,
-            lambda_y, reg_g, reg_y, umin, umax, ymin, ymax, N,
+            Up,
+            Yp,
+            Uf,
+            Yf,
+            FQ,
+            FR,
+            r_vec,
+            ur_vec,
+            uini_vec,
+            yini_vec,
+            Nb,
+            lambda_g,
+            lambda_y,
+            reg_g,
+            reg_y,
+            umin,
+            umax,
+            ymin,
+            ymax,
+            N,
         )
 
     # Attempts: the requested solver; then (only with polish, i.e. with a certificate to
@@ -761,14 +844,20 @@ def reference_deepc(
     # solver produced the starting point, an accepted polished point carries a KKT
     # certificate computed here in numpy, so the answer does not depend on the solver.
     attempts = [(solver, solver_opts)]
-    if polish:
+    # all-quadratic and equality-constrained: the polish below is the exact closed form
+    closed_form = polish and not np.any(l1_w > 0) and G.shape[0] == 0
+    if polish and not closed_form:
         if solver.upper() == "CLARABEL":
-            attempts.append((solver, {**(solver_opts or {}), "dynamic_regularization_enable": False}))
+            attempts.append(
+                (solver, {**(solver_opts or {}), "dynamic_regularization_enable": False})
+            )
         attempts.append(("PROXQP", dict(PROXQP_OPTIONS)))
     history = []
     result = None
     fallback = None
     for solver_name, opts in attempts:
+        g.value = None  # no stale point from a previous attempt
+        s_hat.value = None
         solver_status = _solve(prob, solver_name, opts, require_optimal=not polish)
         record = {"solver": solver_name, "solver_status": solver_status}
         history.append(record)
@@ -789,6 +878,8 @@ def reference_deepc(
             "g": g_ipm,
             "s": s_ipm,
             "J_ipm": J_ipm,
+            "start_feasible": polish
+            and _nearly_feasible(np.concatenate([g_ipm, s_ipm]), E, e, G, h),
             "value": float(prob.value),
             "solver": solver_name,
             "solver_status": solver_status,
@@ -812,13 +903,32 @@ def reference_deepc(
             fallback = point
     if result is None:
         result = fallback
+    if result is None and closed_form:
+        # all-quadratic, equality-constrained: the polish is the exact closed form (a null-space
+        # least-squares solve) and needs no starting point; seen needed for lambda_g = 1e-8 with
+        # noise-free data, where Clarabel reports "infeasible" and PROXQP hits its limit.
+        x_pol, polish_info = _polish_l1_qp(M, bvec, l1_w, E, e, G, h, np.zeros(Nc + ns))
+        history.append({"solver": "numpy-kkt", "polish": polish_info})
+        if x_pol is not None:
+            J0 = deepc_cost(
+                x_pol[:Nc], x_pol[Nc:], Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y,
+                Pi=Pi,
+            )["cost"]  # fmt: skip
+            result = {
+                "g": x_pol[:Nc].copy(),
+                "s": x_pol[Nc:].copy(),
+                "J_ipm": J0,
+                "value": J0,
+                "solver": "numpy-kkt",
+                "solver_status": "closed_form",
+                "polished": True,
+                "polish_info": polish_info,
+            }
     if result is None:
         raise RuntimeError(f"reference solve not optimal and no KKT certificate: {history}")
 
     g_val, s_val = result["g"], result["s"]
-    terms = deepc_cost(
-        g_val, s_val, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi
-    )
+    terms = deepc_cost(g_val, s_val, Uf, Yf, r, ur, Qm, Rm, lambda_g, lambda_y, reg_g, reg_y, Pi=Pi)
     J = terms["cost"]
     cvx_value = result["value"]
     if result["solver_status"] == cp.OPTIMAL:
@@ -827,9 +937,11 @@ def reference_deepc(
             raise RuntimeError(
                 f"numpy cost {J!r} != {result['solver']} optimal value {cvx_value!r}"
             )
-    elif J > result["J_ipm"] + COST_AGREEMENT_RTOL * max(1.0, abs(result["J_ipm"])):
+    elif result.get("start_feasible") and J > result["J_ipm"] + COST_AGREEMENT_RTOL * max(
+        1.0, abs(result["J_ipm"])
+    ):
         # the solver was inaccurate (Clarabel: seen 0.5 % on l1 problems) but the polished
-        # point carries a KKT certificate; it cannot be worse than the nearly feasible start.
+        # point carries a KKT certificate; it cannot be worse than a feasible start.
         raise RuntimeError(f"certified cost {J!r} above the solver's point {result['J_ipm']!r}")
     status = "optimal"
 
@@ -887,7 +999,7 @@ def condensed_prediction(A, B, C, D, k: int) -> tuple[np.ndarray, np.ndarray]:
     C = np.asarray(C, dtype=float)
     D = np.asarray(D, dtype=float)
     p, m = D.shape
-    O = observability_matrix(A, C, k)
+    Ob = observability_matrix(A, C, k)
     G = np.zeros((k * p, k * m))
     for i in range(k):
         G[i * p : (i + 1) * p, i * m : (i + 1) * m] = D
@@ -895,7 +1007,7 @@ def condensed_prediction(A, B, C, D, k: int) -> tuple[np.ndarray, np.ndarray]:
             G[i * p : (i + 1) * p, j * m : (j + 1) * m] = (
                 C @ np.linalg.matrix_power(A, i - 1 - j) @ B
             )
-    return O, G
+    return Ob, G
 
 
 def mpc_reference(
@@ -919,7 +1031,9 @@ def mpc_reference(
     ``y = O x0 + Gamma u``; minimises ``sum_k (y_k - r_k)'Q(y_k - r_k) + (u_k - u_r,k)'R(...)``
     (the tracking part of DESIGN.md §4, no 1/2, constants included). Without bounds: closed form
     by ``numpy.linalg.lstsq`` on the stacked weighted residual (minimum-norm ``u`` if not
-    unique); with bounds: cvxpy/Clarabel. Returns ``dict(u (N, m), y (N, p), cost)``.
+    unique); with bounds (``u_min``/``u_max``, and ``y_min``/``y_max`` as extras): cvxpy/Clarabel,
+    then the exact active-set polish with a KKT certificate used by :func:`reference_deepc`.
+    Returns ``dict(u (N, m), y (N, p), cost, status, certified)``.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -939,35 +1053,52 @@ def mpc_reference(
     _check_bounds(umin, umax, "u")
     _check_bounds(ymin, ymax, "y")
 
-    O, G = condensed_prediction(A, B, C, D, N)
-    free = O @ x0
+    Ob, G = condensed_prediction(A, B, C, D, N)
+    free = Ob @ x0
     FQ = np.kron(np.eye(N), _sqrt_factor(Qm))
     FR = np.kron(np.eye(N), _sqrt_factor(Rm))
     M = np.vstack([FQ @ G, FR])
     b = np.concatenate([FQ @ (r.reshape(-1) - free), FR @ ur.reshape(-1)])
 
     bounded = any(v is not None for v in (umin, umax, ymin, ymax))
+    certified = False
     if not bounded:
         u_vec = np.linalg.lstsq(M, b, rcond=None)[0]
         status = "closed_form"
     else:
+        # inequality rows Gi u <= hi: input bounds, and output bounds shifted by y_free
+        Gi_rows, hi_rows = [], []
+        Iu = np.eye(N * m)
+        for rows, lo, hi, shift in ((Iu, umin, umax, np.zeros(N * m)), (G, ymin, ymax, free)):
+            if hi is not None:
+                hv = np.tile(hi, N) - shift
+                idx = np.flatnonzero(np.isfinite(hv))
+                Gi_rows.append(rows[idx])
+                hi_rows.append(hv[idx])
+            if lo is not None:
+                lv = np.tile(lo, N) - shift
+                idx = np.flatnonzero(np.isfinite(lv))
+                Gi_rows.append(-rows[idx])
+                hi_rows.append(-lv[idx])
+        Gi = np.vstack(Gi_rows)
+        hi_vec = np.concatenate(hi_rows)
         u = cp.Variable(N * m, name="u")
-        cons = _box_constraints(np.eye(N * m), u, umin, umax, N, m)
-        # y = free + G u: shift bounds by the free response.
-        if ymin is not None:
-            lo = np.tile(ymin, N) - free
-            idx = np.flatnonzero(np.isfinite(lo))
-            if idx.size:
-                cons.append(G[idx] @ u >= lo[idx])
-        if ymax is not None:
-            hi = np.tile(ymax, N) - free
-            idx = np.flatnonzero(np.isfinite(hi))
-            if idx.size:
-                cons.append(G[idx] @ u <= hi[idx])
+        cons = [Gi @ u <= hi_vec] if Gi.shape[0] else []
         prob = cp.Problem(cp.Minimize(cp.sum_squares(M @ u - b)), cons)
-        _solve(prob, "CLARABEL", None)
+        status = _solve(prob, "CLARABEL", None, require_optimal=False)
+        if u.value is None:
+            raise RuntimeError(f"MPC reference solve failed: status={status!r}")
         u_vec = np.asarray(u.value, dtype=float).copy()
-        status = prob.status
+        # exact active-set polish with a KKT certificate (no l1 terms, no equalities)
+        x_pol, _ = _polish_l1_qp(
+            M, b, np.zeros(N * m), np.zeros((0, N * m)), np.zeros(0), Gi, hi_vec, u_vec
+        )
+        if x_pol is not None:
+            u_vec = x_pol
+            certified = True
+        elif status != cp.OPTIMAL:
+            raise RuntimeError(f"MPC reference not optimal: status={status!r}, no certificate")
+        status = "optimal"
 
     y_vec = free + G @ u_vec
     U = u_vec.reshape(N, m)
@@ -977,7 +1108,7 @@ def mpc_reference(
         ey = Y[k] - r[k]
         eu = U[k] - ur[k]
         cost += float(ey @ Qm @ ey + eu @ Rm @ eu)
-    return {"u": U, "y": Y, "cost": cost, "status": status}
+    return {"u": U, "y": Y, "cost": cost, "status": status, "certified": certified}
 
 
 def state_from_window(A, B, C, D, u_ini, y_ini) -> np.ndarray:
@@ -996,14 +1127,14 @@ def state_from_window(A, B, C, D, u_ini, y_ini) -> np.ndarray:
     T_ini = u_ini.shape[0]
     if y_ini.shape[0] != T_ini:
         raise ValueError("u_ini and y_ini must have the same length")
-    O, G = condensed_prediction(A, B, C, D, T_ini)
-    rk = numerical_rank(O)
+    Ob, G = condensed_prediction(A, B, C, D, T_ini)
+    rk = numerical_rank(Ob)
     if rk < n:
         raise ValueError(
             f"T_ini={T_ini} is shorter than the observability index "
             f"(rank of the observability matrix {rk} < n={n})"
         )
-    x_start = np.linalg.lstsq(O, y_ini.reshape(-1) - G @ u_ini.reshape(-1), rcond=None)[0]
+    x_start = np.linalg.lstsq(Ob, y_ini.reshape(-1) - G @ u_ini.reshape(-1), rcond=None)[0]
     x = x_start
     for k in range(T_ini):
         x = A @ x + B @ u_ini[k]

@@ -76,7 +76,7 @@ def test_coulson_equivalence_with_model_based_mpc(reg_g):
     u, y = random_data(A, B, C, D, 150, rng)
     Ti, N = 4, 8
     Q, R = np.diag([2.0, 1.0]), 0.3
-    lam = {"l1": 1e-9, "l2": 1e-10, "projection": 1e-6}[reg_g]
+    lam = {"l1": 1e-7, "l2": 1e-10, "projection": 1e-6}[reg_g]
     ctrl = DeePC(
         u,
         y,

@@ -1,6 +1,7 @@
 """QP solver backends behind one interface, selected by name.
 
-``"proxqp"`` (default) and ``"osqp"`` are persistent native solvers; any other name known to
+``"proxqp"`` (default), ``"osqp"`` and ``"daqp"`` are called natively (persistent or
+warm-started with the previous multipliers); any other name known to
 ``qpsolvers`` (e.g. ``"daqp"``, ``"clarabel"``) is called through ``qpsolvers.solve_problem``.
 """
 
@@ -9,13 +10,14 @@ from __future__ import annotations
 import qpsolvers
 
 from .base import BackendResult, QPBackend
+from .daqp import DAQPBackend
 from .generic import QpsolversBackend
 from .osqp import OSQPBackend
 from .proxqp import ProxQPBackend
 
 __all__ = ["BackendResult", "QPBackend", "make_backend", "available_solvers"]
 
-_NATIVE = {"proxqp": ProxQPBackend, "osqp": OSQPBackend}
+_NATIVE = {"proxqp": ProxQPBackend, "osqp": OSQPBackend, "daqp": DAQPBackend}
 
 
 def available_solvers() -> list[str]:

@@ -21,7 +21,7 @@ class ProxQPBackend(QPBackend):
     defaults = {
         "eps_abs": 1e-9,
         "eps_rel": 0.0,
-        "max_iter": 50,
+        "max_iter": 1000,
         "max_iter_in": 100,
         "warm_start": True,
         "dense_backend": "Automatic",
