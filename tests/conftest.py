@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 # keep the code-generation cache of the test run out of the user's cache
-os.environ.setdefault("DEEPC_CASADI_CACHE", os.path.join(tempfile.gettempdir(), "deepc_cache_tests"))
+_CACHE = os.path.join(tempfile.gettempdir(), "deepc_cache_tests")
+os.environ.setdefault("DEEPC_CASADI_CACHE", _CACHE)
 
 
 @pytest.fixture(scope="session")

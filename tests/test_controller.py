@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
 
 from deepc_casadi import DeePC
 from deepc_casadi.backends import BackendResult
-from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
 
 REGS = [(g, y) for g in ("l1", "l2", "projection") for y in ("l1", "l2")]
 
@@ -22,7 +22,7 @@ def _system(seed, n=3, m=2, p=2, T=120, noise=0.02):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_matches_cvxpy_reference(reg_g, reg_y, bounded, seed):
     rng, sys_, u, y = _system(seed, m=1 + seed, p=2 - seed)
-    m, p = u.shape[1], y.shape[1]
+    p = y.shape[1]
     Ti, N = 3, 6
     kw = dict(
         Q=np.diag(np.linspace(1.0, 3.0, p)),

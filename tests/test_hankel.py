@@ -40,7 +40,8 @@ def test_persistency_pass_and_fail(rng):
     with pytest.raises(ValueError) as e:
         check_persistency(u, L)
     msg = str(e.value)
-    assert "rank" in msg and "is 4" in msg and "needed m·L = 6" in msg and "T = (m+1)·L - 1 = 11" in msg
+    assert "rank" in msg and "is 4" in msg and "needed m·L = 6" in msg
+    assert "T = (m+1)·L - 1 = 11" in msg
 
 
 def test_persistency_too_short(rng):
