@@ -167,9 +167,12 @@ class DeePC:
         Solver asked for a second opinion when the first answer fails its checks (default
         ``"daqp"``, an active-set solver that handles the degenerate ℓ1 dual well); the
         outcome of both is kept in ``DeePCSolution.info``. ``None`` disables it.
-    polish : bool
-        Refine every solver answer on its active set (one small KKT solve); accepted only
-        when it verifies. Makes costs exact to ~1e-12 where the solver stopped at ~1e-6.
+    polish : {"auto", "always", "never"} or bool
+        Refine a solver answer on its active set (one small KKT solve), accepted only when it
+        verifies; it makes costs exact to ~1e-12 where a first-order solver stopped at ~1e-6.
+        ``"auto"`` (default) polishes every answer when ``reg_y="l1"`` (its slacks must be
+        exactly 0) and otherwise only answers that fail a check as returned; ``True`` means
+        ``"always"``, ``False`` ``"never"``.
 
     Examples
     --------
@@ -208,7 +211,7 @@ class DeePC:
         order: int | None = None,
         codegen: bool = True,
         check_tol: float = 1e-6,
-        polish: bool = True,
+        polish: bool | str = "auto",
         fallback_solver: str | None = "daqp",
     ) -> None:
         u = as_signal(u_data, "u_data")
@@ -239,7 +242,13 @@ class DeePC:
         self.reg_g, self.reg_y = reg_g, reg_y
         self.solver = solver
         self.check_tol = float(check_tol)
-        self.polish = bool(polish)
+        if polish is True:
+            polish = "always"
+        elif polish is False:
+            polish = "never"
+        if polish not in ("auto", "always", "never"):
+            raise ValueError(f"polish must be 'auto', 'always', 'never' or a bool, got {polish!r}")
+        self.polish = polish
         Qm, Rm = _weight(Q, p, "Q"), _weight(R, m, "R")
         bounds = (
             _bound(u_min, m, "u_min", -1),
@@ -460,26 +469,45 @@ class DeePC:
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0
         self._backends[k][1] = self._P_version
+        raw = (res.x, res.y, res.w)
         polished = False
-        if self.polish and np.all(np.isfinite(res.x)):
-            pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
-            if pol is not None:
-                res.x, res.y, res.w = pol
+        if self.polish == "always" or (self.polish == "auto" and self.reg_y == "l1"):
+            # with an ℓ1 slack the raw answers carry σ ≈ 1e-13 instead of 0, which λ_y turns
+            # into a visible cost error: polish first
+            polished = self._polish(res, q, b, lo, hi)
+        g, sigma, cost, status, info = self._evaluate(res, q, b, lo, hi, polished)
+        retry = status != "solved" and self.polish == "auto" and not polished
+        if retry and self._polish(res, q, b, lo, hi):
+            # the answer as returned failed a check: its active-set solution may not
+            second = self._evaluate(res, q, b, lo, hi, True)
+            if second[3] == "solved":
+                g, sigma, cost, status, info = second
                 polished = True
-        prm = self._params
-        g, sigma = self._formulation.recover(self.form, self.spec, res.x, res.y, res.w, prm)
-        cost = (
-            deepc_cost(self.spec, g, sigma, prm, self._phi_basis)
-            if np.all(np.isfinite(g))
-            else np.nan
-        )
-        status, info = self._check(res, g, sigma, q, b, lo, hi, cost, polished)
+            else:
+                res.x, res.y, res.w = raw
         info["polished"] = polished
         info["solver"] = backend.name
         info["solver_time"] = t_solver
         if status != "solved":
             backend.reset()
         return res, g, sigma, cost, status, info
+
+    def _polish(self, res, q, b, lo, hi) -> bool:
+        if not np.all(np.isfinite(res.x)):
+            return False
+        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
+        if pol is None:
+            return False
+        res.x, res.y, res.w = pol
+        return True
+
+    def _evaluate(self, res, q, b, lo, hi, polished):
+        prm = self._params
+        g, sigma = self._formulation.recover(self.form, self.spec, res.x, res.y, res.w, prm)
+        finite = np.all(np.isfinite(g))
+        cost = deepc_cost(self.spec, g, sigma, prm, self._phi_basis) if finite else np.nan
+        status, info = self._check(res, g, sigma, q, b, lo, hi, cost, polished)
+        return g, sigma, cost, status, info
 
     def _check(self, res, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
         """Independent checks of one answer: DeePC-level feasibility of ``(g, σ)``, the KKT

@@ -9,7 +9,9 @@ Contents
 * :func:`block_hankel` -- time-major block Hankel matrix, written with explicit loops.
 * :func:`projection_matrix` -- ``Pi = pinv(Phi) Phi`` by an SVD with an explicit rank tolerance.
 * :func:`reference_deepc` -- the DeePC problem of DESIGN.md §4 solved by cvxpy/Clarabel.
-* :func:`deepc_cost` -- J(g, sigma_y) of DESIGN.md §4 evaluated in numpy.
+* :func:`deepc_cost` -- J(g, sigma_y) of DESIGN.md §4 evaluated in numpy (from Uf, Yf).
+* :func:`evaluate_deepc` -- J and the constraint residuals at any given g (from the data).
+* :func:`kkt_certificate` -- KKT optimality certificate of the problem in numpy form.
 * :func:`mpc_reference` -- the model-based (condensed) MPC plan from the true state.
 * :func:`state_from_window` -- the true state after an online window, by least squares.
 * :func:`random_system`, :func:`random_data`, :func:`window_from_sim` -- test data.
@@ -25,8 +27,10 @@ problem written in numpy, and accepted with a KKT certificate (:func:`kkt_certif
 primal feasibility, stationarity with bounded l1 subgradients and nonnegative inequality
 multipliers, all to 1e-9 relative). If Clarabel's point cannot be certified, Clarabel without
 dynamic regularisation and then PROXQP (:data:`PROXQP_OPTIONS`) provide other starting
-points. A result is returned only if it is certified, or (uncertified) if cvxpy reported
-``"optimal"``; otherwise ``RuntimeError``. With ``polish=False`` only cvxpy's ``"optimal"``
+points; for problems without l1 terms and bounds the exact equality-constrained least-squares
+solution is used if the solver fails (Clarabel reports "infeasible" for lambda_g = 1e-8 on
+noise-free data). A result is returned only if it is certified, or (uncertified) if cvxpy
+reported ``"optimal"``; otherwise ``RuntimeError``. With ``polish=False`` only cvxpy's ``"optimal"``
 is accepted.
 
 Rank tolerance for the projection regulariser (and every rank decision in this module):
@@ -47,7 +51,11 @@ __all__ = [
     "rank_tolerance",
     "numerical_rank",
     "projection_matrix",
+    "PROXQP_OPTIONS",
+    "COST_AGREEMENT_RTOL",
     "deepc_cost",
+    "evaluate_deepc",
+    "kkt_certificate",
     "reference_deepc",
     "mpc_reference",
     "condensed_prediction",
@@ -960,6 +968,78 @@ def reference_deepc(
         "cvxpy_value": cvx_value,
         "polish_info": result["polish_info"],
         "attempts": history,
+    }
+
+
+def evaluate_deepc(
+    u_data,
+    y_data,
+    T_ini: int,
+    N: int,
+    u_ini,
+    y_ini,
+    y_ref,
+    g,
+    sigma_y=None,
+    *,
+    Q=100.0,
+    R=1.0,
+    lambda_g: float = 0.03,
+    lambda_y: float = 1e4,
+    reg_g: str = "l1",
+    reg_y: str = "l1",
+    u_ref=None,
+) -> dict:
+    """J of DESIGN.md §4 and the constraint residuals at a given ``g`` (e.g. a library's).
+
+    ``sigma_y`` defaults to ``Yp g - vec(y_ini)`` (the value the equality constraint forces).
+    Returns ``dict(cost, terms, u (N, m), y (N, p), sigma_y (T_ini, p), eq_u = Up g - vec(u_ini),
+    eq_y = Yp g - vec(y_ini) - sigma_y)``.
+    """
+    u_data = _as_signal(u_data, "u_data")
+    y_data = _as_signal(y_data, "y_data")
+    m = u_data.shape[1]
+    p = y_data.shape[1]
+    T_ini = int(T_ini)
+    N = int(N)
+    L = T_ini + N
+    Hu = block_hankel(u_data, L)
+    Hy = block_hankel(y_data, L)
+    Up, Uf = Hu[: m * T_ini], Hu[m * T_ini :]
+    Yp, Yf = Hy[: p * T_ini], Hy[p * T_ini :]
+    g = np.asarray(g, dtype=float).reshape(-1)
+    if g.size != Hu.shape[1]:
+        raise ValueError(f"g must have {Hu.shape[1]} entries, got {g.size}")
+    uini_vec = _window(u_ini, T_ini, m, "u_ini").reshape(-1)
+    yini_vec = _window(y_ini, T_ini, p, "y_ini").reshape(-1)
+    if sigma_y is None:
+        s = Yp @ g - yini_vec
+    else:
+        s = _window(sigma_y, T_ini, p, "sigma_y").reshape(-1)
+    Pi = projection_matrix(np.vstack([Up, Yp, Uf]))[0] if reg_g == "projection" else None
+    terms = deepc_cost(
+        g,
+        s,
+        Uf,
+        Yf,
+        _trajectory(y_ref, N, p, "y_ref"),
+        _trajectory(u_ref, N, m, "u_ref", default_zero=True),
+        _weight(Q, p, "Q"),
+        _weight(R, m, "R"),
+        float(lambda_g),
+        float(lambda_y),
+        reg_g,
+        reg_y,
+        Pi=Pi,
+    )
+    return {
+        "cost": terms["cost"],
+        "terms": terms,
+        "u": (Uf @ g).reshape(N, m),
+        "y": (Yf @ g).reshape(N, p),
+        "sigma_y": s.reshape(T_ini, p),
+        "eq_u": Up @ g - uini_vec,
+        "eq_y": Yp @ g - yini_vec - s,
     }
 
 

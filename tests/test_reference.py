@@ -17,6 +17,7 @@ import pytest
 try:
     from reference import (
         block_hankel,
+        evaluate_deepc,
         mpc_reference,
         observability_index,
         projection_matrix,
@@ -29,6 +30,7 @@ try:
 except ImportError:  # collected as part of a ``tests`` package
     from tests.reference import (
         block_hankel,
+        evaluate_deepc,
         mpc_reference,
         observability_index,
         projection_matrix,
@@ -362,6 +364,10 @@ def test_bounds_respected_l1(noisy):
     Q, R = 100.0 * np.eye(p_), np.eye(m_)
     J = _cost_from_solution(ref, r, 0.0, Q, R, 0.03, 1e4, "l1", "l1")
     assert ref["cost"] == pytest.approx(J, rel=1e-10)
+    ev = evaluate_deepc(u, y, T_INI, N_H, u_ini, y_ini, r, ref["g"], ref["sigma_y"])
+    assert ev["cost"] == pytest.approx(ref["cost"], rel=1e-12)
+    assert np.max(np.abs(ev["eq_u"])) < 1e-9 and np.max(np.abs(ev["eq_y"])) < 1e-9
+    np.testing.assert_allclose(ev["u"], ref["u"], atol=1e-12)
 
 
 def test_mpc_bounds_respected(system):

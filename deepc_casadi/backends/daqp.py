@@ -29,8 +29,10 @@ _MESSAGES = {
 
 class DAQPBackend(QPBackend):
     name = "daqp"
+    # eps_prox > 0 forces proximal-point iterations: on the paper system 0.4 ms per ℓ1 step
+    # against 13 ms with the automatic choice (-1); the fixed point is the exact solution
     defaults = {
-        "eps_prox": -1.0,
+        "eps_prox": 1e-6,
         "primal_tol": 1e-9,
         "dual_tol": 1e-12,
         "iter_limit": 2000,
