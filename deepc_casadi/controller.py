@@ -33,7 +33,8 @@ class DeePCSolution:
     Attributes
     ----------
     u : ndarray (horizon, m)
-        Planned inputs ``u_t .. u_{t+N-1}``.
+        Planned inputs ``u_t .. u_{t+N-1}`` (``Uf g``, clipped onto the input bounds, which the
+        checks let it exceed by at most ``check_tol·max|data|``).
     y : ndarray (horizon, p)
         Predicted outputs ``y_t .. y_{t+N-1}``.
     g : ndarray (Nc,)
@@ -334,6 +335,7 @@ class DeePC:
         self._AdT, self._CdT = self._Ad.T.copy(), self._Cd.T.copy()
         self._fin_hi, self._fin_lo = np.isfinite(hi), np.isfinite(lo)
         self._horizon_bounds = self.spec.stacked_bounds()
+        self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
 
     # ------------------------------------------------------------------ helpers
     def _unpack(self, out: np.ndarray):
@@ -447,8 +449,12 @@ class DeePC:
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
         N = self.horizon
+        u_plan = (self.spec.Uf @ g).reshape(N, self.m)
+        if self._bounded_u:
+            # the checks allow a violation of check_tol·max|data|; an actuator allows none
+            u_plan = np.clip(u_plan, self.spec.u_min, self.spec.u_max)
         sol = DeePCSolution(
-            u=(self.spec.Uf @ g).reshape(N, self.m),
+            u=u_plan,
             y=(self.spec.Yf @ g).reshape(N, self.p),
             g=g,
             sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),

@@ -793,10 +793,13 @@ def reference_deepc(
     Nb = None
     if reg_g == "projection":
         Phi = np.vstack([Up, Yp, Uf])
-        Pi, rank_phi = projection_matrix(Phi)
-        # ||(I - Pi) g||^2 = ||N' g||^2 with N an orthonormal basis of null(Phi): the same
-        # function, but far better conditioned for the interior-point solver than (I - Pi).
-        Nb = _null_basis(Phi, rank_phi)
+        # one full SVD: Pi = V_r V_r' (as projection_matrix) and N = V_0, an orthonormal basis of
+        # null(Phi); ||(I - Pi) g||^2 = ||N' g||^2 = ||g - V_r V_r' g||^2.
+        _, s_phi, Vt_phi = np.linalg.svd(Phi, full_matrices=True)
+        rank_phi = int(np.sum(s_phi > rank_tolerance(Phi, s_phi)))
+        Vr = Vt_phi[:rank_phi].T
+        Pi = Vr @ Vr.T
+        Nb = Vt_phi[rank_phi:].T
 
     # ---- cvxpy formulation (as written in §4) -------------------------------------------
     # change of variable sigma_y = s_hat / kappa so that lambda_y * reg_y(sigma_y) is reg_y(s_hat)

@@ -1,0 +1,142 @@
+"""simulate(): timeline, tuner calls, fallbacks — against an independent numpy loop."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from deepc_casadi import DeePC, Tuner, simulate
+from plants import GaussianNoise, collect_data, paper_lti
+
+
+@pytest.fixture(scope="module")
+def setup():
+    plant = paper_lti()
+    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=1e-2, u_min=-0.5, u_max=0.5
+    )
+    return plant, ctrl
+
+
+class RecordingTuner:
+    def __init__(self):
+        self.calls = []
+
+    def reset(self):
+        self.calls.clear()
+
+    def propose(self, t, history):
+        self.calls.append(("propose", t, history.t))
+        assert np.all(np.isfinite(history.y[:t]))
+        return 0.01 + 0.001 * (t % 3)
+
+    def observe(self, t, history):
+        self.calls.append(("observe", t, history.t))
+
+
+def test_plant_trajectory_matches_numpy_loop(setup):
+    plant, ctrl = setup
+    A, B, C, _ = plant.matrices
+    res = simulate(
+        plant,
+        ctrl,
+        steps=60,
+        reference=[0.01, 0.0],
+        noise=GaussianNoise(1e-6),
+        x0=[0.02, 0.001],
+        seed=3,
+        control_start=5,
+    )
+    x = np.array([0.02, 0.001])
+    for t in range(60):
+        np.testing.assert_allclose(res.y_true[t], C @ x, atol=1e-15)
+        x = A @ x + B @ res.u[t]
+    np.testing.assert_allclose(res.x[-1], x, atol=1e-14)
+    # noise is additive on the measurement only, and reproducible from the seed
+    v = GaussianNoise(1e-6).sample(60, 2, plant.dt, np.random.default_rng(3))
+    np.testing.assert_allclose(res.y - res.y_true, v, atol=1e-15)
+    assert res.status[:5] == ["open-loop"] * 5 and np.all(res.u[:5] == 0)
+    assert all(s == "solved" for s in res.status[5:])
+    assert np.all(np.abs(res.u) <= 0.5 + 1e-12)
+
+
+def test_controller_sees_the_coulson_window(setup):
+    plant, ctrl = setup
+    seen = []
+    orig = ctrl.solve
+
+    def spy(u_ini, y_ini, y_ref, **kw):
+        seen.append((np.array(u_ini), np.array(y_ini), np.array(y_ref)))
+        return orig(u_ini, y_ini, y_ref, **kw)
+
+    ctrl.solve = spy
+    try:
+        res = simulate(plant, ctrl, steps=12, reference=lambda t: [t, 0.0], x0=[0.01, 0.0])
+    finally:
+        del ctrl.solve
+    t = 7
+    u_ini, y_ini, y_ref = seen[t - 2]
+    np.testing.assert_array_equal(u_ini, res.u[t - 2 : t])
+    np.testing.assert_array_equal(y_ini, res.y[t - 2 : t])
+    np.testing.assert_allclose(y_ref[:, 0], (t + np.arange(12)) * plant.dt)
+
+
+def test_tuner_call_order_and_lambda_record(setup):
+    plant, ctrl = setup
+    tuner = RecordingTuner()
+    assert isinstance(tuner, Tuner)
+    res = simulate(plant, ctrl, tuner, steps=10, reference=[0.0, 0.0], x0=[0.01, 0.0])
+    # first controlled step is T_ini = 2; propose sees t samples, observe t + 1
+    assert tuner.calls[:4] == [
+        ("propose", 2, 2),
+        ("observe", 2, 3),
+        ("propose", 3, 3),
+        ("observe", 3, 4),
+    ]
+    np.testing.assert_allclose(res.lambda_g[2:], [0.01 + 0.001 * (t % 3) for t in range(2, 10)])
+    assert np.all(np.isnan(res.lambda_g[:2]))
+
+
+def test_bad_tuner_value_is_refused(setup):
+    plant, ctrl = setup
+
+    class Bad(RecordingTuner):
+        def propose(self, t, history):
+            return -1.0
+
+    with pytest.raises(ValueError, match="tuner proposed lambda_g = -1.0 at step 2"):
+        simulate(plant, ctrl, Bad(), steps=5)
+
+
+def test_fallback_uses_shifted_previous_plan(setup):
+    plant, ctrl = setup
+    orig = ctrl.solve
+    plans = {}
+
+    def flaky(u_ini, y_ini, y_ref, **kw):
+        sol = orig(u_ini, y_ini, y_ref, **kw)
+        k = len(plans)
+        plans[k] = sol.u.copy()
+        if k in (3, 4):
+            return dataclasses.replace(sol, status="inaccurate: injected")
+        return sol
+
+    ctrl.solve = flaky
+    try:
+        res = simulate(plant, ctrl, steps=12, reference=[0.02, 0.0], x0=[0.01, 0.0])
+    finally:
+        del ctrl.solve
+    # controller call k happens at step t = k + 2
+    assert res.status[5] == "inaccurate: injected -> fallback"
+    np.testing.assert_allclose(res.u[5], np.clip(plans[2][1], -0.5, 0.5))
+    np.testing.assert_allclose(res.u[6], np.clip(plans[2][2], -0.5, 0.5))
+    assert res.status[7] == "solved" and res.n_failed == 2
+
+
+def test_bad_arguments(setup):
+    plant, ctrl = setup
+    with pytest.raises(ValueError, match="steps must be"):
+        simulate(plant, ctrl, steps=0)
+    with pytest.raises(ValueError, match="reference must be"):
+        simulate(plant, ctrl, steps=5, reference=np.zeros((5, 3)))
