@@ -269,12 +269,6 @@ def projection_matrix(Phi) -> tuple[np.ndarray, int]:
     return Vr @ Vr.T, r
 
 
-def _null_basis(Phi: np.ndarray, rank: int) -> np.ndarray:
-    """Orthonormal basis (columns) of the null space of Phi, from a full SVD."""
-    _, _, Vt = np.linalg.svd(Phi, full_matrices=True)
-    return Vt[rank:].T
-
-
 # --------------------------------------------------------------------------------------------
 # DeePC reference
 # --------------------------------------------------------------------------------------------
