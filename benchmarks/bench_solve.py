@@ -97,6 +97,26 @@ def main() -> None:
                     f"fallbacks {fb}, max |J - J_cvxpy|/J {max(dev):.1e}",
                 )
             )
+    # the generated C against CasADi's virtual machine, same function, through buffers
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
+    ev = ctrl.evaluator
+    vm_buf, vm_trig = ctrl.form.data_fn.buffer()
+    out = np.zeros_like(ev.res)
+    vm_buf.set_arg(0, memoryview(ev.arg))
+    vm_buf.set_res(0, memoryview(out))
+    times = {}
+    for name, fn in (("compiled C", ev.__call__), ("CasADi VM", vm_trig)):
+        for _ in range(100):
+            fn()
+        t0 = time.perf_counter()
+        for _ in range(5000):
+            fn()
+        times[name] = (time.perf_counter() - t0) / 5000
+    print(
+        f"QP data evaluation per step (l1 dual, {ev.res.size} outputs): "
+        + ", ".join(f"{k} {v * 1e6:.2f} us" for k, v in times.items())
+    )
+    print()
     print(
         f"{'reg_g':6} {'solver':16} {'step ms':>9} {'solver ms':>9} {'overhead':>8} "
         f"{'x cvxpy':>8} {'n':>4} {'unsolved':>8}  notes"
