@@ -171,9 +171,11 @@ class DeePC:
     polish : {"auto", "always", "never"} or bool
         Refine a solver answer on its active set (one small KKT solve), accepted only when it
         verifies; it makes costs exact to ~1e-12 where a first-order solver stopped at ~1e-6.
-        ``"auto"`` (default) polishes every answer when ``reg_y="l1"`` (its slacks must be
-        exactly 0) and otherwise only answers that fail a check as returned; ``True`` means
-        ``"always"``, ``False`` ``"never"``.
+        ``"always"`` (default): every answer, so plans are exact to ~1e-10 and
+        :meth:`sensitivity` differentiates the exact solution (a raw first-order answer that
+        passes the 1e-6 cost check can still be 1e-4 off in ``u``). ``"auto"`` polishes every
+        answer when ``reg_y="l1"`` (its slacks must be exactly 0) and otherwise only answers
+        that fail a check (faster); ``True`` means ``"always"``, ``False`` ``"never"``.
 
     Examples
     --------
@@ -212,7 +214,7 @@ class DeePC:
         order: int | None = None,
         codegen: bool = True,
         check_tol: float = 1e-6,
-        polish: bool | str = "auto",
+        polish: bool | str = "always",
         fallback_solver: str | None = "daqp",
     ) -> None:
         u = as_signal(u_data, "u_data")
@@ -335,6 +337,8 @@ class DeePC:
         self._AdT, self._CdT = self._Ad.T.copy(), self._Cd.T.copy()
         self._fin_hi, self._fin_lo = np.isfinite(hi), np.isfinite(lo)
         self._horizon_bounds = self.spec.stacked_bounds()
+        self._last = None
+        self._data_jac = None
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
 
     # ------------------------------------------------------------------ helpers
@@ -443,11 +447,21 @@ class DeePC:
             self._Pd = self._P.toarray()
             self._P_version += 1
         res, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
+        self._last = None
         if status != "solved" and len(self._backends) > 1:
             first = (status, info)
             res, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
+        if status == "solved":
+            self._last = (
+                res.x.copy(),
+                res.w.copy(),
+                q.copy(),
+                lo.copy(),
+                hi.copy(),
+                self._params.copy(),
+            )
         N = self.horizon
         u_plan = (self.spec.Uf @ g).reshape(N, self.m)
         if self._bounded_u:
@@ -467,6 +481,57 @@ class DeePC:
             info=info,
         )
         return sol
+
+    def sensitivity(self) -> dict:
+        """Derivatives of the last solved plan with respect to the parameters.
+
+        Implicit differentiation of the KKT conditions of the QP at its solution, on the
+        active set read from the multipliers (weakly active rows make the solution map only
+        piecewise smooth: the derivative is then one-sided). The data Jacobian
+        ``∂(P, q, b, l, u)/∂p`` comes from CasADi (the same symbolic function that is
+        compiled).
+
+        Returns
+        -------
+        dict
+            ``"u"``: ``(horizon·m, n_p)`` Jacobian of ``vec(u_plan)``, ``"y"``:
+            ``(horizon·p, n_p)``, ``"g"``: ``(Nc, n_p)``, ``"slices"``: where each parameter
+            block (``u_ini``, ``y_ini``, ``y_ref``, ``u_ref``, ``lambda_g``, ``lambda_y``)
+            sits among the ``n_p`` columns.
+
+        Raises
+        ------
+        RuntimeError
+            If the last call of :meth:`solve` did not return a solved plan.
+        """
+        if self._last is None:
+            raise RuntimeError("sensitivity() needs a preceding solve() with status 'solved'")
+        x, w, q, lo, hi, prm = self._last
+        if self._data_jac is None:
+            import casadi as ca
+
+            psym = ca.SX.sym("p", self.spec.n_params)
+            out = self.form.data_fn(psym)
+            self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
+        J = np.asarray(self._data_jac(prm))
+        s = self.form.out_slices
+        n = self.form.n
+        # d(P z)/dp from the varying nonzeros of P
+        Pc = self._P
+        cols = np.repeat(np.arange(n), np.diff(Pc.indptr))
+        rows = Pc.indices
+        k = self.form.P_var
+        dPz = np.zeros((n, J.shape[1]))
+        if k.size:
+            np.add.at(dPz, rows[k], x[cols[k], None] * J[s["P"]])
+        up, dn = self._polisher.active_sets(w, lo, hi)
+        rhs = np.vstack([-(dPz + J[s["q"]]), J[s["b"]], J[s["u"]][up], J[s["l"]][dn]])
+        dx, _, dw = self._polisher.kkt_solve(self._Pd, w, lo, hi, rhs, self._P_version)
+        if self.form.kind == "l1_dual":
+            dg = -dw[self.form.extra["g_rows"]]
+        else:
+            dg = self.form.extra["V"] @ dx[self.form.z_slices["beta"]]
+        return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
 
     def _attempt(self, k: int, q, b, lo, hi):
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""

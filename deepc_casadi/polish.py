@@ -75,8 +75,7 @@ class ActiveSetPolisher:
         A, C, tol = self.A, self.C, self.tol
         n = P.shape[0]
         wmax = max(np.abs(w).max(initial=0.0), 1e-300)
-        up = (w > 1e-9 * wmax) & np.isfinite(hi)
-        dn = (w < -1e-9 * wmax) & np.isfinite(lo)
+        up, dn = self.active_sets(w, lo, hi)
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
         except (ValueError, sla.LinAlgError):
@@ -122,6 +121,29 @@ class ActiveSetPolisher:
         if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
             return self._fail("multiplier sign")
         return xp, y, wp
+
+    def active_sets(self, w, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+        """Rows active at their upper / lower bound, read from the multipliers ``w``."""
+        wmax = max(np.abs(w).max(initial=0.0), 1e-300)
+        return (w > 1e-9 * wmax) & np.isfinite(hi), (w < -1e-9 * wmax) & np.isfinite(lo)
+
+    def kkt_solve(self, P, w, lo, hi, rhs: np.ndarray, P_version: int = 0):
+        """Solve the KKT system of the active set of ``w`` for several right-hand sides.
+
+        ``rhs`` has ``n + n_eq + n_active`` rows (stationarity, equalities, active rows in the
+        order upper then lower). Returns ``(dx, dy, dw)`` with ``dw`` scattered back onto all
+        rows of ``C`` (zero on inactive rows). Used for the sensitivities of the solution.
+        """
+        up, dn = self.active_sets(w, lo, hi)
+        K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
+        sol = sla.lu_solve(lu, rhs, check_finite=False)
+        for _ in range(3):
+            sol += sla.lu_solve(lu, rhs - K @ sol, check_finite=False)
+        n, n_eq, n_up = P.shape[0], self.A.shape[0], int(up.sum())
+        dw = np.zeros((self.C.shape[0],) + rhs.shape[1:])
+        dw[up] = sol[n + n_eq : n + n_eq + n_up]
+        dw[dn] = sol[n + n_eq + n_up :]
+        return sol[:n], sol[n : n + n_eq], dw
 
     def _fail(self, reason: str) -> None:
         self.last_reason = reason
