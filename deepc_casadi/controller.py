@@ -339,6 +339,7 @@ class DeePC:
         self._horizon_bounds = self.spec.stacked_bounds()
         self._last = None
         self._data_jac = None
+        self._data_jac_cache = (None, None)
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
 
     # ------------------------------------------------------------------ helpers
@@ -513,7 +514,11 @@ class DeePC:
             psym = ca.SX.sym("p", self.spec.n_params)
             out = self.form.data_fn(psym)
             self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
-        J = np.asarray(self._data_jac(prm))
+        # the QP data are affine in the online data: their Jacobian depends on (λ_g, λ_y) only
+        key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
+        if self._data_jac_cache[0] != key:
+            self._data_jac_cache = (key, self._data_jac(prm).full())
+        J = self._data_jac_cache[1]
         s = self.form.out_slices
         n = self.form.n
         # d(P z)/dp from the varying nonzeros of P

@@ -1,0 +1,60 @@
+"""DeePC-Hunt: episode gradient against central finite differences, and training lowers cost."""
+
+import numpy as np
+import pytest
+
+from deepc_casadi import DeePC, simulate
+from plants import GaussianNoise, collect_data, paper_lti
+from tuners.deepc_hunt import DeePCHuntTuner
+
+
+@pytest.fixture(scope="module")
+def plant_data():
+    plant = paper_lti()
+    u, y = collect_data(plant, T=400, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    return plant, u, y
+
+
+@pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2")])
+def test_gradient_matches_central_differences(plant_data, reg_g, reg_y):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, lambda_g=0.03)
+    hunt = DeePCHuntTuner(plant, tune=("lambda_g", "lambda_y"), steps=20)
+    lam = {"lambda_g": 0.03, "lambda_y": 1e4}
+    x0 = np.array([0.05, 0.0])
+    _, grad = hunt.episode(ctrl, lam, x0)
+    for j, name in enumerate(hunt.tune):
+        e = 1e-6  # in log λ
+        hi, lo = dict(lam), dict(lam)
+        hi[name] *= np.exp(e)
+        lo[name] *= np.exp(-e)
+        fd = (
+            hunt.episode(ctrl, hi, x0, gradient=False)[0]
+            - hunt.episode(ctrl, lo, x0, gradient=False)[0]
+        ) / (2 * e)
+        scale = max(abs(fd), abs(grad[0]) * 1e-6, 1e-12)
+        assert abs(grad[j] - fd) <= 1e-4 * scale, (name, grad[j], fd)
+
+
+def test_few_epochs_lower_the_cost(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", lambda_g=0.03)
+    hunt = DeePCHuntTuner(plant, epochs=4, steps=20, x0=[0.05, 0.0], lr=0.3)
+    lam = hunt.fit(ctrl)
+    costs = [h.cost for h in hunt.history]
+    assert min(costs[1:]) < costs[0] * 0.999
+    assert lam == min(hunt.history, key=lambda h: h.cost).lambdas["lambda_g"]
+    assert 1e-5 <= lam <= 1e5 and hunt.fit_time > 0
+    # as a Tuner it proposes the tuned value
+    res = simulate(plant, ctrl, hunt, steps=8, x0=[0.05, 0.0])
+    np.testing.assert_array_equal(res.lambda_g[2:], lam)
+
+
+def test_bad_options_and_unfitted(plant_data):
+    plant, _, _ = plant_data
+    with pytest.raises(ValueError, match="tune must name"):
+        DeePCHuntTuner(plant, tune=("lambda_q",))
+    with pytest.raises(ValueError, match="optimizer"):
+        DeePCHuntTuner(plant, optimizer="sgd")
+    with pytest.raises(RuntimeError, match="before fit"):
+        DeePCHuntTuner(plant).propose(0, None)
