@@ -185,13 +185,10 @@ def _finalize(
             raise AssertionError(f"internal error: constraint matrix {name} depends on parameters")
 
     P_sp = P_expr.sparsity()
-    P_var_mask = np.zeros(P_sp.nnz(), dtype=bool)
+    # nonzeros of P that depend on p: only these are generated and updated per step
     P_nz = P_expr.nz[:] if P_sp.nnz() else ca.MX(0, 1)
-    if P_sp.nnz():
-        Jp = ca.jacobian(ca.vertcat(*[P_expr.nz[k] for k in range(P_sp.nnz())]), p).sparsity()
-        rows = np.array(Jp.get_triplet()[0], dtype=int)
-        P_var_mask[np.unique(rows)] = True
-    P_var = np.flatnonzero(P_var_mask)
+    dep_rows = ca.jacobian(P_nz, p).sparsity().get_triplet()[0] if P_sp.nnz() else []
+    P_var = np.unique(np.array(dep_rows, dtype=int))
 
     const_fn = ca.Function("const", [p], [P_expr, A_expr, C_expr])
     P0, A0, C0 = const_fn(np.zeros(spec.n_params))
@@ -208,7 +205,6 @@ def _finalize(
     P = csc(P0, (n, n))
     if P0.sparsity() != P_sp:
         raise AssertionError("internal error: Hessian pattern differs between evaluations")
-    P_var_data = P_var
 
     A = csc(A0, (eq.numel(), n))
     C = csc(C0, (ineq.numel(), n))
@@ -221,7 +217,7 @@ def _finalize(
         k += ex.numel()
     data_mx = ca.Function("deepc_qp_data", [p], [ca.vertcat(*outs)], ["p"], ["data"])
     data_fn = data_mx.expand()
-    return QPForm(kind, n, P, A, C, P_var_data, data_fn, out_slices, z_slices, extra)
+    return QPForm(kind, n, P, A, C, P_var, data_fn, out_slices, z_slices, extra)
 
 
 class ReducedPrimal:
