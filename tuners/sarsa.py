@@ -1,0 +1,852 @@
+"""The S-DeePC tuner: λ_g chosen by a SARSA Q-table (Wang et al., arXiv 2505.24572, §3).
+
+The closed loop is summarised over a window of the last ``n`` samples by two features, the
+input energy ``‖u‖₂`` and the tracking RMSE ``M`` of ``y - r``. Their bins form the state, the
+λ_g grid the actions, and ``R = -|a‖u‖₂ - b M|`` the reward; the table is learned offline on
+a simulator (:meth:`SarsaTuner.train`) and then deployed, optionally still learning.
+
+Choices this module makes where the paper is silent (see DESIGN.md §6, TUNERS.md §3):
+
+* one decision per control step on a sliding window (``decide_every`` changes the period);
+* before a full window exists the features use the samples available so far;
+* MIMO RMSE is ``sqrt(mean over samples and channels)``;
+* bin ranges ``[0, U_max]``, ``[0, M_max]`` are the 99th percentiles of the features seen in
+  a first training pass, then fixed;
+* the first decision of a run is ε-greedy on the current table (uniformly random on the
+  all-zero initial table, since all actions tie).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import warnings
+import zipfile
+import zlib
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from deepc_casadi import ClosedLoopHistory, DeePC
+
+__all__ = ["SarsaTuner", "PAPER_ACTIONS"]
+
+#: The paper's action set ``{0.006 j, j = 1..101}`` = ``[0.006, 0.012, ..., 0.606]``.
+#: Rounded to 12 decimals so that every value is the double nearest to its decimal (0.03 is
+#: the same number as the fixed baseline's 0.03).
+PAPER_ACTIONS = np.round(0.006 * np.arange(1, 102), 12)
+
+_FORMAT = "deepc-casadi/sarsa-qtable"
+_VERSION = 1
+_ARRAYS = ("format", "version", "q", "visits", "u_edges", "m_edges", "actions", "hyper")
+_HYPER_KEYS = (
+    "window",
+    "epsilon",
+    "alpha",
+    "gamma",
+    "a",
+    "b",
+    "decide_every",
+    "explore",
+    "learn",
+    "seed",
+    "reward",
+)
+
+
+def _pos_int(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _unit(value: object, name: str, low_open: bool = False) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or v > 1 or (low_open and v == 0):
+        interval = "(0, 1]" if low_open else "[0, 1]"
+        raise ValueError(f"{name} must lie in {interval}, got {value!r}")
+    return v
+
+
+def _finite(value: object, name: str) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+class SarsaTuner:
+    """S-DeePC: choose λ_g from a SARSA Q-table over window features of the closed loop.
+
+    At each decision the tuner computes, over the last ``window`` samples of the history,
+
+    * ``‖u‖₂ = sqrt(Σ_t ‖u_t‖²)`` (the 2-norm of the stacked inputs) and
+    * ``M = sqrt(mean_{t, i} (y_{t,i} - r_{t,i})²)`` (RMSE over samples *and* channels),
+
+    bins them into the state ``s = (bin(‖u‖₂), bin(M))``, scores the window with the reward
+    ``R = reward(‖u‖₂, M)`` (default ``-|a‖u‖₂ - b M|``), picks the next action ``a'``
+    ε-greedily from ``Q(s, ·)`` and, when learning, applies the SARSA update to the previous
+    decision::
+
+        Q(s_prev, a_prev) += alpha * (R + gamma * Q(s, a') - Q(s_prev, a_prev))
+
+    so the reward of a window is credited to the action chosen at its start (the paper's
+    ``Q(x_{k-1}, λ_{g,k})`` update with ``R_k`` and ``Q(x_k, λ_{g,k+1})``).
+
+    Parameters
+    ----------
+    window : int
+        Window length ``n`` in samples (paper: 40).
+    epsilon : float
+        Exploration probability in [0, 1] (paper: 0.35).
+    alpha : float
+        Learning rate in (0, 1] (paper: 0.53).
+    gamma : float
+        Discount factor in [0, 1] (paper: 0.86).
+    a, b : float
+        Weights of ``‖u‖₂`` and ``M`` in the default reward (paper: 1, 1).
+    reward : callable, optional
+        ``reward(norm_u, rmse) -> float`` replacing the default ``-|a norm_u - b rmse|``.
+    actions : array_like, optional
+        The λ_g grid, finite and > 0 (default :data:`PAPER_ACTIONS`, 101 values).
+    bins : int or (int, int)
+        Number of uniform bins of ``‖u‖₂`` and of ``M`` (default 101 each).
+    ranges : (float, float), optional
+        ``(U_max, M_max)``: fix the bin ranges ``[0, U_max]`` and ``[0, M_max]`` now instead of
+        learning them in :meth:`train`. Values beyond a range fall into its end bin.
+    decide_every : int
+        Decide every this many control steps and hold λ_g in between (default 1: every step,
+        on a sliding window).
+    explore : bool
+        ε-greedy when True, greedy when False (ties are always broken uniformly at random).
+    learn : bool
+        Apply the SARSA update online.
+    seed : int, optional
+        Seed of the tuner's generator (exploration and tie breaks). :meth:`reset`, called by
+        :func:`deepc_casadi.simulate` at the start of each run, re-seeds it, so two runs with
+        the same table and seed make the same choices.
+
+    Attributes
+    ----------
+    q : ndarray (bins_u, bins_m, n_actions)
+        The Q-table, initially 0.
+    visits : ndarray of int, same shape
+        How often each state-action pair was taken at a decision (training and deployment).
+    u_edges, m_edges : ndarray or None
+        Bin edges (``bins + 1`` values), ``None`` until the ranges are known.
+    actions : ndarray
+        The λ_g grid.
+    training_log : dict or None
+        What the last :meth:`train` did (see there).
+
+    Notes
+    -----
+    Features before a full window exists use the samples available so far (``min(window,
+    history.t)`` of them, including open-loop samples before ``control_start``); ``‖u‖₂`` is
+    not rescaled, so early windows read as low-effort states. Training and deployment go
+    through the same code, so the table has seen such states too.
+
+    The first decision of a run has no previous pair to update; its action is ε-greedy on
+    the current table, which on the all-zero initial table is uniformly random (all tie).
+
+    ``‖u‖₂`` is a sum over the window and ``M`` a mean, so their ratio depends on ``window``.
+    On the paper's plant regulated near the origin (N(0, 1e-6) noise) ``‖u‖₂ ≈ 0.07`` and
+    ``M ≈ 0.002``: with ``a = b = 1`` the reward is essentially ``-‖u‖₂``. Choose ``a``, ``b``
+    so that both terms have similar magnitudes if the balance is meant.
+
+    The state grid is large (101² states): most cells are never visited, and unvisited
+    states have an all-zero row whose greedy choice is a uniformly random action. Inspect
+    ``visits`` before trusting the greedy policy.
+
+    Examples
+    --------
+    Learn a small table on the paper's plant from the "λ_g stepped over its grid" data set,
+    then deploy it greedily:
+
+    >>> import numpy as np
+    >>> from deepc_casadi import DeePC, simulate
+    >>> from plants import GaussianNoise, collect_data, paper_lti
+    >>> from tuners import SarsaTuner
+    >>> plant = paper_lti()
+    >>> u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    >>> ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", lambda_g=0.03)
+    >>> tuner = SarsaTuner(window=20, actions=[0.006, 0.03, 0.3], bins=11, seed=0)
+    >>> log = tuner.train(plant, ctrl, mode="grid", samples_per_action=40,
+    ...                   noise=GaussianNoise(1e-6), seed=1, progress=False)
+    >>> tuner.explore = tuner.learn = False
+    >>> res = simulate(plant, ctrl, tuner, steps=40, noise=GaussianNoise(1e-6), seed=2)
+    >>> bool(np.isin(res.lambda_g[2:], tuner.actions).all())
+    True
+    >>> np.array_equal(tuner.lambda_history, res.lambda_g[2:])
+    True
+    """
+
+    def __init__(
+        self,
+        window: int = 40,
+        epsilon: float = 0.35,
+        alpha: float = 0.53,
+        gamma: float = 0.86,
+        a: float = 1.0,
+        b: float = 1.0,
+        *,
+        reward: Callable[[float, float], float] | None = None,
+        actions: ArrayLike | None = None,
+        bins: int | Sequence[int] = 101,
+        ranges: Sequence[float] | None = None,
+        decide_every: int = 1,
+        explore: bool = True,
+        learn: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        self.window = _pos_int(window, "window")
+        self.epsilon = _unit(epsilon, "epsilon")
+        self.alpha = _unit(alpha, "alpha", low_open=True)
+        self.gamma = _unit(gamma, "gamma")
+        self.a = _finite(a, "a")
+        self.b = _finite(b, "b")
+        if reward is not None and not callable(reward):
+            raise TypeError(f"reward must be a callable (norm_u, rmse) -> float, got {reward!r}")
+        self.reward_fn = reward
+        acts = PAPER_ACTIONS.copy() if actions is None else np.array(actions, dtype=float)
+        if acts.ndim != 1 or acts.size == 0 or not np.all(np.isfinite(acts)) or acts.min() <= 0:
+            raise ValueError(f"actions must be a non-empty 1-D array of finite λ_g > 0, got {acts}")
+        self.actions = acts
+        nb = (bins, bins) if isinstance(bins, (int, np.integer)) else tuple(bins)
+        if len(nb) != 2:
+            raise ValueError(f"bins must be an int or a pair of ints, got {bins!r}")
+        self.bins = (_pos_int(nb[0], "bins"), _pos_int(nb[1], "bins"))
+        self.decide_every = _pos_int(decide_every, "decide_every")
+        self.explore = bool(explore)
+        self.learn = bool(learn)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise TypeError(f"seed must be an int or None, got {seed!r}")
+        self.seed = None if seed is None else int(seed)
+
+        shape = (*self.bins, self.actions.size)
+        self.q = np.zeros(shape)
+        self.visits = np.zeros(shape, dtype=np.int64)
+        self.u_edges: np.ndarray | None = None
+        self.m_edges: np.ndarray | None = None
+        if ranges is not None:
+            if len(ranges) != 2:
+                raise ValueError(f"ranges must be (U_max, M_max), got {ranges!r}")
+            self._set_ranges(*ranges)
+        self.training_log: dict | None = None
+        # training internals: a seed override per episode and a recorder that bypasses the table
+        self._run_seed: Any = None
+        self._collect: list | None = None
+        self._behaviour: int | None = None
+        self.reset()
+
+    # ------------------------------------------------------------------ Tuner protocol
+    def reset(self) -> None:
+        """Start a new run: forget the previous decision and the run's diagnostics, re-seed.
+
+        The table, the visit counts and the bin edges are kept.
+        """
+        seed = self._run_seed if self._run_seed is not None else self.seed
+        self.rng = np.random.default_rng(seed)
+        self._prev: tuple[tuple[int, int], int] | None = None
+        self._action: int | None = None
+        self._n_proposed = 0
+        self._lam: list[float] = []
+        self._steps: list[int] = []
+        self._rewards: list[float] = []
+        self._features: list[tuple[float, float]] = []
+        self._states: list[tuple[int, int]] = []
+        self._actions: list[int] = []
+
+    def propose(self, t: int, history: ClosedLoopHistory) -> float:
+        """λ_g for step ``t``: a new decision every ``decide_every`` calls, else the last one.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            Signals up to step ``t - 1`` (``history.t == t``).
+
+        Returns
+        -------
+        float
+            A value of :attr:`actions` (> 0).
+        """
+        if self._n_proposed % self.decide_every == 0:
+            norm_u, rmse = self.window_features(history)
+            self._steps.append(int(t))
+            if self._collect is not None:
+                self._action = self._behaviour_action()
+                self._collect.append((norm_u, rmse, self._action))
+                self._features.append((norm_u, rmse))
+                self._actions.append(self._action)
+            else:
+                self._action = self._decide(norm_u, rmse)
+        self._n_proposed += 1
+        lam = float(self.actions[self._action])
+        self._lam.append(lam)
+        return lam
+
+    def observe(self, t: int, history: ClosedLoopHistory) -> None:
+        """Nothing to do: SARSA needs the next action, so the update for a window happens at
+        the next decision (in :meth:`propose`), when ``a'`` is chosen."""
+
+    # ------------------------------------------------------------------ the learning rule
+    def window_features(self, history: ClosedLoopHistory) -> tuple[float, float]:
+        """``(‖u‖₂, RMSE of y - r)`` over the last ``min(window, history.t)`` samples.
+
+        Parameters
+        ----------
+        history : ClosedLoopHistory
+            Uses ``u``, ``y`` and ``r`` up to (not including) index ``history.t``.
+
+        Returns
+        -------
+        norm_u : float
+            ``sqrt(Σ u²)`` over the window's samples and input channels.
+        rmse : float
+            ``sqrt(mean (y - r)²)`` over the window's samples and output channels.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from deepc_casadi import ClosedLoopHistory
+        >>> h = ClosedLoopHistory(0.01, y=np.ones((5, 2)), u=np.full((5, 1), 2.0),
+        ...                       r=np.zeros((5, 2)), lambda_g=np.zeros(5),
+        ...                       Q=np.eye(2), R=np.eye(1), t=4)
+        >>> SarsaTuner(window=3).window_features(h)
+        (3.4641016151377544, 1.0)
+        """
+        t = int(history.t)
+        n = min(self.window, t)
+        if n <= 0:
+            return 0.0, 0.0
+        u = np.asarray(history.u[t - n : t], dtype=float)
+        e = np.asarray(history.y[t - n : t], dtype=float) - np.asarray(history.r[t - n : t])
+        return float(np.sqrt(np.sum(u * u))), float(np.sqrt(np.mean(e * e)))
+
+    def reward(self, norm_u: float, rmse: float) -> float:
+        """Reward of a window: ``reward(norm_u, rmse)`` if given, else ``-|a norm_u - b rmse|``."""
+        if self.reward_fn is not None:
+            return float(self.reward_fn(norm_u, rmse))
+        return -abs(self.a * norm_u - self.b * rmse)
+
+    def state(self, norm_u: float, rmse: float) -> tuple[int, int]:
+        """Bin indices of the features; values outside the ranges go to the end bins.
+
+        Bins are half-open ``[e_i, e_{i+1})``.
+        """
+        if self.u_edges is None or self.m_edges is None:
+            raise RuntimeError(
+                "SarsaTuner has no bin ranges yet: call train() first, load a trained table, "
+                "or pass ranges=(U_max, M_max)"
+            )
+        iu = int(np.searchsorted(self.u_edges[1:-1], norm_u, side="right"))
+        im = int(np.searchsorted(self.m_edges[1:-1], rmse, side="right"))
+        return iu, im
+
+    def greedy_action(self, state: tuple[int, int]) -> int:
+        """Index of a maximiser of ``Q(state, ·)``, ties broken uniformly at random."""
+        row = self.q[state]
+        best = np.flatnonzero(row == row.max())
+        return int(best[0] if best.size == 1 else self.rng.choice(best))
+
+    def select_action(self, state: tuple[int, int]) -> int:
+        """ε-greedy action index (greedy when ``explore`` is False)."""
+        if self.explore and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.actions.size))
+        return self.greedy_action(state)
+
+    def update(
+        self,
+        state: tuple[int, int],
+        action: int,
+        reward: float,
+        next_state: tuple[int, int],
+        next_action: int,
+    ) -> float:
+        """One SARSA update ``Q(s,a) += alpha (R + gamma Q(s',a') - Q(s,a))``.
+
+        Parameters
+        ----------
+        state, next_state : (int, int)
+            Bin indices ``(i_u, i_m)`` of ``s`` and ``s'``.
+        action, next_action : int
+            Action indices of ``a`` and ``a'``.
+        reward : float
+            ``R`` observed after taking ``a`` in ``s``.
+
+        Returns
+        -------
+        float
+            The new ``Q(s, a)``.
+        """
+        if not math.isfinite(reward):
+            raise ValueError(f"reward must be finite, got {reward!r} (diverged closed loop?)")
+        sa = (*state, action)
+        target = reward + self.gamma * self.q[(*next_state, next_action)]
+        self.q[sa] += self.alpha * (target - self.q[sa])
+        return float(self.q[sa])
+
+    def decide(self, norm_u: float, rmse: float, action: int | None = None) -> float:
+        """Feed the features of the window just observed; return the λ_g to apply next.
+
+        This is the whole per-decision step of :meth:`propose` without a history: bin,
+        score, choose ``a'`` (or take ``action``, an index, if given), update the previous
+        decision when ``learn`` is on, count the visit.
+
+        Parameters
+        ----------
+        norm_u, rmse : float
+            Window features (see :meth:`window_features`).
+        action : int, optional
+            Force this action index instead of the ε-greedy choice.
+
+        Returns
+        -------
+        float
+        """
+        self._action = self._decide(norm_u, rmse, action)
+        return float(self.actions[self._action])
+
+    def _decide(self, norm_u: float, rmse: float, forced: int | None = None) -> int:
+        s = self.state(norm_u, rmse)
+        r = self.reward(norm_u, rmse)
+        if not math.isfinite(r):
+            raise ValueError(
+                f"the reward of the window (norm_u={norm_u!r}, rmse={rmse!r}) is {r!r}; "
+                "it must be finite (diverged closed loop?)"
+            )
+        a = self.select_action(s) if forced is None else int(forced)
+        if self.learn and self._prev is not None:
+            self.update(self._prev[0], self._prev[1], r, s, a)
+        self.visits[(*s, a)] += 1
+        self._prev = (s, a)
+        self._features.append((norm_u, rmse))
+        self._rewards.append(r)
+        self._states.append(s)
+        self._actions.append(a)
+        return a
+
+    def _behaviour_action(self) -> int:
+        if self._behaviour is not None:
+            return self._behaviour
+        return int(self.rng.integers(self.actions.size))
+
+    def _set_ranges(self, u_max: float, m_max: float) -> None:
+        for name, v in (("U_max", u_max), ("M_max", m_max)):
+            if not (math.isfinite(float(v)) and float(v) > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        self.u_edges = np.linspace(0.0, float(u_max), self.bins[0] + 1)
+        self.m_edges = np.linspace(0.0, float(m_max), self.bins[1] + 1)
+
+    # ------------------------------------------------------------------ diagnostics
+    @property
+    def ranges(self) -> tuple[float, float] | None:
+        """``(U_max, M_max)``, or None before they are known."""
+        if self.u_edges is None or self.m_edges is None:
+            return None
+        return float(self.u_edges[-1]), float(self.m_edges[-1])
+
+    @property
+    def lambda_g(self) -> float | None:
+        """The λ_g of the last decision (None before the first)."""
+        return None if self._action is None else float(self.actions[self._action])
+
+    @property
+    def lambda_history(self) -> np.ndarray:
+        """λ_g proposed at each controlled step of the current run."""
+        return np.asarray(self._lam, dtype=float)
+
+    @property
+    def decision_steps(self) -> np.ndarray:
+        """Steps ``t`` at which a decision was made in the current run."""
+        return np.asarray(self._steps, dtype=int)
+
+    @property
+    def reward_history(self) -> np.ndarray:
+        """Reward of the window seen at each decision of the current run."""
+        return np.asarray(self._rewards, dtype=float)
+
+    @property
+    def feature_history(self) -> np.ndarray:
+        """``(‖u‖₂, M)`` at each decision of the current run, shape (k, 2)."""
+        return np.asarray(self._features, dtype=float).reshape(-1, 2)
+
+    @property
+    def state_history(self) -> np.ndarray:
+        """Bin indices ``(i_u, i_m)`` at each decision of the current run, shape (k, 2)."""
+        return np.asarray(self._states, dtype=int).reshape(-1, 2)
+
+    @property
+    def action_history(self) -> np.ndarray:
+        """Action index chosen at each decision of the current run."""
+        return np.asarray(self._actions, dtype=int)
+
+    @property
+    def hyperparameters(self) -> dict:
+        """The settings saved with the table (``reward`` is the name of the reward)."""
+        return {
+            "window": self.window,
+            "epsilon": self.epsilon,
+            "alpha": self.alpha,
+            "gamma": self.gamma,
+            "a": self.a,
+            "b": self.b,
+            "decide_every": self.decide_every,
+            "explore": self.explore,
+            "learn": self.learn,
+            "seed": self.seed,
+            "reward": _reward_name(self.reward_fn),
+        }
+
+    # ------------------------------------------------------------------ offline stage
+    def train(
+        self,
+        plant,
+        controller: DeePC,
+        *,
+        episodes: int | None = None,
+        steps: int | None = None,
+        reference: Any = 0.0,
+        noise: Any = None,
+        x0: ArrayLike | Callable[[np.random.Generator], ArrayLike] | None = None,
+        seed: int | None = None,
+        mode: str = "episodes",
+        samples_per_action: int | None = None,
+        percentile: float = 99.0,
+        control_start: int = 0,
+        progress: bool = True,
+    ) -> dict:
+        """Learn the table offline in closed loop on a simulator (Algorithm 1, offline stage).
+
+        ``mode="episodes"``: ``episodes`` closed-loop runs of ``steps`` samples with ε-greedy
+        exploration and learning on. ``mode="grid"``: the paper's data set, "λ_g stepped over
+        its grid, N samples per value": for each action one run of ``samples_per_action``
+        samples with λ_g held at that value, whose transitions (with ``a' = a``) are fed to
+        the SARSA update; ``episodes`` repeats the sweep.
+
+        Bin ranges: if they are not known yet, they are learned from a first pass and then
+        fixed: ``U_max``, ``M_max`` = the ``percentile``-th percentile of the window features
+        seen at its decisions (the maximum if that is 0, and 1 if all are 0). In "episodes"
+        mode the first pass is the first episode, run with uniformly random λ_g; in "grid"
+        mode it is the whole first sweep. The transitions of the first pass are then replayed
+        through the update in their order, so no simulation is wasted. Known ranges (from
+        ``ranges=``, a loaded table or an earlier ``train``) are kept.
+
+        Every run starts from ``x0`` with its own noise and exploration streams drawn from
+        ``seed``; the tuner's ``explore``/``learn`` switches are restored afterwards and its
+        run diagnostics are cleared.
+
+        Parameters
+        ----------
+        plant : plants.Plant
+            The simulator.
+        controller : DeePC
+            The controller whose λ_g is tuned.
+        episodes : int, optional
+            Runs ("episodes", default 20) or sweeps over the grid ("grid", default 1).
+        steps : int, optional
+            Samples per run in "episodes" mode (default 2200, the paper's run length).
+        reference, noise, control_start
+            Passed to :func:`deepc_casadi.simulate`.
+        x0 : array_like or callable, optional
+            Initial state, or ``x0(rng) -> state`` to vary it per run.
+        seed : int, optional
+            Seed of the whole training.
+        mode : {"episodes", "grid"}
+        samples_per_action : int, optional
+            Samples per λ_g value in "grid" mode (default 1000, the paper's).
+        percentile : float
+            Percentile in (0, 100] that sets the bin ranges (default 99).
+        progress : bool
+            Show a tqdm progress bar over the runs.
+
+        Returns
+        -------
+        dict
+            ``mode``, ``runs``, ``ranges`` (U_max, M_max), ``ranges_learned`` (bool),
+            ``range_features`` (the ``(‖u‖₂, M)`` of the first pass, or None when the ranges
+            were already known), ``mean_reward`` (per run), ``decisions`` (total),
+            ``visited_states`` (fraction of states with at least one visit). Also stored as
+            :attr:`training_log`.
+        """
+        from deepc_casadi import simulate
+
+        if mode not in ("episodes", "grid"):
+            raise ValueError(f"mode must be 'episodes' or 'grid', got {mode!r}")
+        if mode == "episodes":
+            if samples_per_action is not None:
+                raise ValueError("samples_per_action is for mode='grid'; use steps= here")
+            episodes = _pos_int(20 if episodes is None else episodes, "episodes")
+            run_steps = _pos_int(2200 if steps is None else steps, "steps")
+        else:
+            if steps is not None:
+                raise ValueError("steps is for mode='episodes'; use samples_per_action= here")
+            episodes = _pos_int(1 if episodes is None else episodes, "episodes")
+            run_steps = _pos_int(
+                1000 if samples_per_action is None else samples_per_action, "samples_per_action"
+            )
+        percentile = float(percentile)
+        if not 0 < percentile <= 100:
+            raise ValueError(f"percentile must lie in (0, 100], got {percentile!r}")
+
+        # behaviour per run: None = the live ε-greedy tuner, -1 = uniform random, j = hold j
+        if mode == "episodes":
+            plan = [None] * episodes
+        else:
+            plan = list(range(self.actions.size)) * episodes
+        learn_ranges = self.ranges is None
+        n_first = (1 if mode == "episodes" else self.actions.size) if learn_ranges else 0
+        if mode == "episodes" and learn_ranges:
+            plan[0] = -1
+
+        root = np.random.SeedSequence(seed)
+        saved = (self.explore, self.learn)
+        pending: list[list] = []
+        range_features = None
+        mean_reward: list[float] = []
+        decisions = 0
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(plan), desc=f"SARSA training ({mode})", unit="run")
+        try:
+            self.explore, self.learn = True, True
+            for k, (behaviour, child) in enumerate(zip(plan, root.spawn(len(plan)), strict=True)):
+                s_tuner, s_noise, s_x0 = child.spawn(3)
+                start = x0(np.random.default_rng(s_x0)) if callable(x0) else x0
+                self._run_seed = s_tuner
+                collecting = behaviour is not None
+                if collecting:
+                    self._collect = []
+                    self._behaviour = None if behaviour < 0 else behaviour
+                simulate(
+                    plant,
+                    controller,
+                    self,
+                    steps=run_steps,
+                    reference=reference,
+                    noise=noise,
+                    x0=start,
+                    seed=np.random.default_rng(s_noise),
+                    control_start=control_start,
+                )
+                if collecting:
+                    records, self._collect, self._behaviour = self._collect, None, None
+                    rewards = [self.reward(nu, m) for nu, m, _ in records]
+                    if self.ranges is None:
+                        pending.append(records)
+                    else:
+                        self._replay(records)
+                else:
+                    rewards = list(self._rewards)
+                decisions += len(rewards)
+                mean_reward.append(float(np.mean(rewards)) if rewards else float("nan"))
+                if learn_ranges and k == n_first - 1:
+                    range_features = self._learn_ranges(pending, percentile)
+                    for records in pending:
+                        self._replay(records)
+                    pending = []
+                if bar is not None:
+                    bar.update()
+                    bar.set_postfix(mean_reward=f"{mean_reward[-1]:.3g}")
+        finally:
+            if bar is not None:
+                bar.close()
+            self.explore, self.learn = saved
+            self._run_seed, self._collect, self._behaviour = None, None, None
+            self.reset()
+        states_seen = np.count_nonzero(self.visits.sum(axis=2))
+        self.training_log = {
+            "mode": mode,
+            "runs": len(plan),
+            "ranges": self.ranges,
+            "ranges_learned": learn_ranges,
+            "range_features": range_features,
+            "mean_reward": np.asarray(mean_reward),
+            "decisions": decisions,
+            "visited_states": float(states_seen / (self.bins[0] * self.bins[1])),
+        }
+        return self.training_log
+
+    def _learn_ranges(self, runs: list[list], percentile: float) -> np.ndarray:
+        feats = np.array([(nu, m) for rec in runs for nu, m, _ in rec], dtype=float).reshape(-1, 2)
+        highs = []
+        for col in feats.T:
+            col = col[np.isfinite(col)]
+            hi = float(np.percentile(col, percentile)) if col.size else 0.0
+            if not hi > 0:
+                hi = float(col.max()) if col.size else 0.0
+            highs.append(hi if hi > 0 else 1.0)
+        self._set_ranges(*highs)
+        return feats
+
+    def _replay(self, records: list) -> None:
+        # the recorded actions are what was applied, so a' is the next recorded action (SARSA)
+        learn, self.learn = self.learn, True
+        try:
+            self._prev = None
+            for norm_u, rmse, a in records:
+                self._decide(norm_u, rmse, a)
+        finally:
+            self.learn = learn
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> str:
+        """Write the table and its metadata to a versioned ``.npz`` file, atomically.
+
+        The file holds ``q``, ``visits``, ``u_edges``, ``m_edges``, ``actions``, the
+        :attr:`hyperparameters` (as JSON), a format tag and the format version. It is written
+        to a temporary file in the same folder and moved over ``path`` with ``os.replace``, so
+        a reader never sees a half-written file and a failed write leaves ``path`` untouched.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            Destination, used as given (``.npz`` is the conventional suffix).
+
+        Returns
+        -------
+        str
+            The path written.
+        """
+        if self.u_edges is None or self.m_edges is None:
+            raise ValueError("nothing to save: the bin ranges are unknown (train first)")
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez_compressed(
+                    f,
+                    format=np.array(_FORMAT),
+                    version=np.array(_VERSION),
+                    q=self.q,
+                    visits=self.visits,
+                    u_edges=self.u_edges,
+                    m_edges=self.m_edges,
+                    actions=self.actions,
+                    hyper=np.array(json.dumps(self.hyperparameters)),
+                )
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        *,
+        reward: Callable[[float, float], float] | None = None,
+        seed: int | None = None,
+    ) -> SarsaTuner:
+        """Read a table written by :meth:`save`, checking it first.
+
+        Parameters
+        ----------
+        path : str or PathLike
+        reward : callable, optional
+            The reward function, if the table was trained with a custom one (callables are not
+            stored; a warning is issued when the file names one and none is given).
+        seed : int, optional
+            Replace the stored seed.
+
+        Returns
+        -------
+        SarsaTuner
+
+        Raises
+        ------
+        ValueError
+            When the file is truncated or corrupt, is not a SARSA table, has another format
+            version, or its arrays do not fit together (shapes, edges, actions).
+        """
+        path = os.fspath(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = [k for k in _ARRAYS if k not in z.files]
+                data = {k: z[k] for k in _ARRAYS if k in z.files}
+        except FileNotFoundError:
+            raise
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as err:
+            # a cut-off zip loses its central directory (BadZipFile); a damaged member fails
+            # its CRC or decompression; a non-zip file is read as a bare .npy and fails there
+            raise ValueError(
+                f"cannot read {path!r}: the file is truncated or corrupt ({err})"
+            ) from err
+        if missing:
+            raise ValueError(f"{path!r} is not a SarsaTuner table: missing {', '.join(missing)}")
+
+        if data["format"].shape != () or str(data["format"]) != _FORMAT:
+            raise ValueError(f"{path!r} is not a SarsaTuner table (format tag {data['format']!r})")
+        try:
+            version = int(data["version"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path!r}: unreadable format version {data['version']!r}") from err
+        if version != _VERSION:
+            raise ValueError(
+                f"{path!r} has format version {version}; this library reads version {_VERSION}"
+            )
+        try:
+            hyper = json.loads(str(data["hyper"]))
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path!r}: the hyperparameters are not valid JSON ({err})") from err
+        missing = [k for k in _HYPER_KEYS if k not in hyper]
+        if missing:
+            raise ValueError(f"{path!r}: hyperparameters lack {', '.join(missing)}")
+
+        q, visits = data["q"], data["visits"]
+        u_edges, m_edges, actions = data["u_edges"], data["m_edges"], data["actions"]
+        for name, arr in (("u_edges", u_edges), ("m_edges", m_edges), ("actions", actions)):
+            if arr.ndim != 1 or arr.dtype.kind != "f":
+                raise ValueError(f"{path!r}: {name} must be a 1-D float array, got {arr.shape}")
+        expected = (u_edges.size - 1, m_edges.size - 1, actions.size)
+        for name, arr in (("q", q), ("visits", visits)):
+            if arr.shape != expected:
+                raise ValueError(
+                    f"{path!r}: {name} has shape {arr.shape} but the edges and the action grid "
+                    f"give {expected}"
+                )
+        if q.dtype.kind != "f" or not np.all(np.isfinite(q)):
+            raise ValueError(f"{path!r}: q must hold finite floats")
+        if visits.dtype.kind not in "iu" or (visits.size and visits.min() < 0):
+            raise ValueError(f"{path!r}: visits must hold non-negative integers")
+        for name, e in (("u_edges", u_edges), ("m_edges", m_edges)):
+            if e.size < 2 or not np.all(np.isfinite(e)) or not np.all(np.diff(e) > 0):
+                raise ValueError(f"{path!r}: {name} must be finite and strictly increasing")
+
+        name = hyper.pop("reward")
+        if name != "default" and reward is None:
+            warnings.warn(
+                f"{path!r} was trained with the reward {name!r}, which is not stored; "
+                "the default -|a‖u‖ - bM| is used (pass reward= to load)",
+                stacklevel=2,
+            )
+        if seed is not None:
+            hyper["seed"] = seed
+        try:
+            tuner = cls(**hyper, reward=reward, actions=actions, bins=expected[:2])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path!r}: invalid hyperparameters ({err})") from err
+        tuner.q = q.astype(float, copy=False)
+        tuner.visits = visits.astype(np.int64, copy=False)
+        tuner.u_edges, tuner.m_edges = u_edges, m_edges
+        return tuner
+
+
+def _reward_name(fn: Callable | None) -> str:
+    if fn is None:
+        return "default"
+    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
