@@ -41,6 +41,11 @@ class ClosedLoopHistory:
         Number of completed steps (``y[:t]`` is valid).
     Q, R : ndarray
         The controller's weights, for tuners that score the run.
+    control_start : int
+        First step at which the controller acts (``max(control_start, T_ini)``).
+    status : list of str
+        Status of each completed step (``"open-loop"``, ``"solved"`` or the reason plus
+        ``" -> fallback"``), so a tuner can see failed or fallback steps.
     """
 
     dt: float
@@ -52,6 +57,7 @@ class ClosedLoopHistory:
     R: np.ndarray
     t: int = 0
     control_start: int = 0
+    status: list = field(default_factory=list)
 
 
 @dataclass
@@ -187,7 +193,7 @@ def simulate(
     status: list[str] = []
     spec = controller.spec
     ulo, uhi = spec.u_min, spec.u_max
-    hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, control_start)
+    hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, 0, status)
     if tuner is not None:
         tuner.reset()
 
@@ -202,6 +208,7 @@ def simulate(
 
     plan, plan_age = None, 0
     start = max(int(control_start), Ti)
+    hist.control_start = start
     it = range(steps)
     if progress:
         from tqdm.auto import tqdm
