@@ -9,12 +9,12 @@ import numpy as np
 
 from .backends import make_backend
 from .codegen import CompiledFunction, compile_function
-from .hankel import as_signal, check_persistency, hankel
+from .hankel import as_signal, as_trajectory, check_persistency, hankel
 from .polish import ActiveSetPolisher
 from .problem import (
     ProblemSpec,
     QPForm,
-    _orthonormal_rows,
+    row_space_basis,
     build_qp,
     deepc_cost,
     formulation_of,
@@ -286,7 +286,7 @@ class DeePC:
         )
         self.Nc = self.spec.Nc
         self._phi_basis = (
-            _orthonormal_rows(
+            row_space_basis(
                 np.vstack([self.spec.Up, self.spec.Yp, self.spec.Uf]), self.spec.rank_rtol
             )
             if reg_g == "projection"
@@ -358,20 +358,7 @@ class DeePC:
         return a
 
     def _reference(self, r, name: str, channels: int) -> np.ndarray:
-        a = np.asarray(r, dtype=float)
-        N = self.horizon
-        if a.ndim == 0 and channels == 1:
-            a = a.reshape(1)
-        if a.shape == (channels,):
-            a = np.broadcast_to(a, (N, channels))
-        if a.shape != (N, channels):
-            raise ValueError(
-                f"{name} must have shape ({channels},) or (horizon={N}, "
-                f"{channels}), got {np.shape(r)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} contains NaN or inf")
-        return a
+        return as_trajectory(r, self.horizon, channels, name)
 
     def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
         prm, sl = self._params, self._sl

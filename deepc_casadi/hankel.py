@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hankel", "check_persistency", "as_signal"]
+__all__ = ["hankel", "check_persistency", "as_signal", "as_trajectory"]
 
 
 def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
@@ -30,6 +30,27 @@ def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(f"{name} contains NaN or inf (first at row {bad[0]}, column {bad[1]})")
+    return a
+
+
+def as_trajectory(r: object, horizon: int, channels: int, name: str) -> np.ndarray:
+    """A reference over the horizon, ``(horizon, channels)``.
+
+    ``r`` is ``(channels,)`` (held over the horizon), ``(horizon, channels)``, or a scalar
+    for one channel. Raises ``ValueError`` naming ``name`` otherwise or on NaN/inf.
+    """
+    a = np.asarray(r, dtype=float)
+    if a.ndim == 0 and channels == 1:
+        a = a.reshape(1)
+    if a.shape == (channels,):
+        a = np.broadcast_to(a, (horizon, channels))
+    if a.shape != (horizon, channels):
+        raise ValueError(
+            f"{name} must have shape ({channels},) or (horizon={horizon}, {channels}), "
+            f"got {np.shape(r)}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
     return a
 
 

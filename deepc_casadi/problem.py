@@ -28,7 +28,15 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["ProblemSpec", "QPForm", "ReducedPrimal", "L1Dual", "build_qp", "deepc_cost"]
+__all__ = [
+    "ProblemSpec",
+    "QPForm",
+    "ReducedPrimal",
+    "L1Dual",
+    "build_qp",
+    "deepc_cost",
+    "row_space_basis",
+]
 
 INF = np.inf
 
@@ -101,7 +109,7 @@ class ProblemSpec:
         )
 
 
-def _orthonormal_rows(X: np.ndarray, rtol: float) -> np.ndarray:
+def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD."""
     _, s, Vt = np.linalg.svd(X, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:
@@ -226,14 +234,14 @@ class ReducedPrimal:
     @staticmethod
     def build(spec: ProblemSpec) -> QPForm:
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = _orthonormal_rows(M, spec.rank_rtol)
+        V = row_space_basis(M, spec.rank_rtol)
         r = V.shape[1]
         Ti, N, pp = spec.T_ini, spec.N, spec.p
         UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
         if spec.reg_g == "l2":
             W = None
         else:
-            Vphi = _orthonormal_rows(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
             G = V.T @ Vphi
             W = np.eye(r) - G @ G.T
             W = 0.5 * (W + W.T)

@@ -39,7 +39,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from deepc_casadi.problem import _orthonormal_rows
+from deepc_casadi.hankel import as_trajectory
+from deepc_casadi.problem import row_space_basis
 
 if TYPE_CHECKING:
     from deepc_casadi import ClosedLoopHistory, DeePC
@@ -65,18 +66,7 @@ def _stacked(ref: ArrayLike | None, N: int, ch: int, name: str) -> np.ndarray:
     """A ``(ch,)`` or ``(N, ch)`` reference stacked time-major into ``(N·ch,)``."""
     if ref is None:
         return np.zeros(N * ch)
-    a = np.asarray(ref, dtype=float)
-    if a.ndim == 0 and ch == 1:
-        a = a.reshape(1)
-    if a.shape == (ch,):
-        a = np.broadcast_to(a, (N, ch))
-    if a.shape != (N, ch):
-        raise ValueError(
-            f"{name} must have shape ({ch},) or (horizon={N}, {ch}), got {np.shape(ref)}"
-        )
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return np.ravel(a)
+    return np.ravel(as_trajectory(ref, N, ch, name))
 
 
 def _tikhonov(spec, y_ref, u_ref, regularizer: str) -> tuple[np.ndarray, np.ndarray, float]:
@@ -89,7 +79,7 @@ def _tikhonov(spec, y_ref, u_ref, regularizer: str) -> tuple[np.ndarray, np.ndar
     b = np.concatenate(
         [FQ @ _stacked(y_ref, N, spec.p, "y_ref"), FR @ _stacked(u_ref, N, spec.m, "u_ref")]
     )
-    V = _orthonormal_rows(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+    V = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
     # Π⊥ is applied through the row basis V of Φ; the Nc×Nc projector is never formed
     Ay_perp = Ay - (Ay @ V) @ V.T
     scale = math.hypot(np.linalg.norm(Ay), np.linalg.norm(Au))
