@@ -14,10 +14,10 @@ from .polish import ActiveSetPolisher
 from .problem import (
     ProblemSpec,
     QPForm,
-    row_space_basis,
     build_qp,
     deepc_cost,
     formulation_of,
+    row_space_basis,
 )
 
 __all__ = ["DeePC", "DeePCSolution"]
@@ -339,6 +339,9 @@ class DeePC:
         self._horizon_bounds = self.spec.stacked_bounds()
         self._last = None
         self._data_jac = None
+        self._plan, self._plan_age = None, 0
+        self.last_solution: DeePCSolution | None = None
+        self.last_step_status = ""
         self._data_jac_cache = (None, None)
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
 
@@ -469,6 +472,40 @@ class DeePC:
             info=info,
         )
         return sol
+
+    def make_step(
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None
+    ) -> np.ndarray:
+        """The input to apply now, ``(m,)``: the first input of the solved plan.
+
+        When the step is not solved the fallback applies: the previous solved plan shifted by
+        the number of steps since it was made, clipped to the input bounds; once that plan is
+        used up, 0 clipped to the bounds. ``last_solution`` keeps the :class:`DeePCSolution`
+        and ``last_step_status`` says ``"solved"`` or ``"<reason> -> fallback"``.
+
+        Parameters are those of :meth:`solve`.
+        """
+        sol = self.solve(u_ini, y_ini, y_ref, u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y)
+        self.last_solution = sol
+        lo, hi = self.spec.u_min, self.spec.u_max
+        if sol.solved:
+            self._plan, self._plan_age = sol.u, 0
+            self.last_step_status = "solved"
+            return sol.u[0].copy()
+        self._plan_age += 1
+        if self._plan is not None and self._plan_age < self._plan.shape[0]:
+            u0 = np.clip(self._plan[self._plan_age], lo, hi)
+        else:
+            u0 = np.clip(np.zeros(self.m), lo, hi)
+        self.last_step_status = f"{sol.status} -> fallback"
+        return u0
+
+    def reset(self) -> None:
+        """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
+        self._plan, self._plan_age = None, 0
+        self.last_solution, self.last_step_status = None, ""
+        for backend, _ in self._backends:
+            backend.reset()
 
     def sensitivity(self) -> dict:
         """Derivatives of the last solved plan with respect to the parameters.

@@ -5,8 +5,9 @@ Timeline of step ``t``: the controller sees ``u_{t-T_ini..t-1}`` and the measure
 the plant moves ``x_t -> x_{t+1}`` and ``y_t = h(x_t, u_t)`` is measured with noise.
 Before ``control_start`` (and while fewer than ``T_ini`` samples exist) the input is 0.
 
-Fallback when a step is not solved (status recorded): the previous plan shifted by one step,
-clipped to the input bounds; with no plan left, 0 clipped to the bounds.
+Each controlled step calls :meth:`DeePC.make_step`, which applies the controller's documented
+fallback when a step is not solved (the previous plan shifted, clipped to the input bounds;
+with no plan left, 0 clipped to the bounds); the status records it.
 """
 
 from __future__ import annotations
@@ -206,7 +207,7 @@ def simulate(
     for i, a in enumerate((xn, yk)):
         buf.set_res(i, memoryview(a))
 
-    plan, plan_age = None, 0
+    controller.reset()
     start = max(int(control_start), Ti)
     hist.control_start = start
     it = range(steps)
@@ -227,23 +228,14 @@ def simulate(
                     f"a finite number > 0"
                 )
             lam[t] = lam_t
-            sol = controller.solve(
+            u_t = controller.make_step(
                 u[t - Ti : t], y[t - Ti : t], r[t : t + N], u_ref=u_ref, lambda_g=lam_t
             )
+            sol = controller.last_solution
             times[t] = sol.solve_time
             if callback is not None:
                 callback(t, sol)
-            if sol.solved:
-                plan, plan_age = sol.u, 0
-                u_t = sol.u[0]
-                status.append("solved")
-            else:
-                plan_age += 1
-                if plan is not None and plan_age < plan.shape[0]:
-                    u_t = np.clip(plan[plan_age], ulo, uhi)
-                else:
-                    u_t = np.clip(np.zeros(m), ulo, uhi)
-                status.append(f"{sol.status} -> fallback")
+            status.append(controller.last_step_status)
         xk[:] = x[t]
         uk[:] = u_t
         trig()

@@ -250,3 +250,21 @@ def test_reference_trajectory_and_u_ref(paper_data):
         u_ref=ur,
     )
     assert sol.solved and sol.cost == pytest.approx(ref["cost"], rel=1e-5)
+
+
+def test_make_step_returns_first_input_and_falls_back(paper_data):
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l2", u_min=-0.01, u_max=0.01, fallback_solver=None)
+    u0 = ctrl.make_step(u[:2], y[:2], [0.01, 0.0])
+    sol = ctrl.last_solution
+    assert ctrl.last_step_status == "solved"
+    np.testing.assert_array_equal(u0, sol.u[0])
+    # a failing solver: the shifted plan, then 0 once the plan is used up
+    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-2)
+    for k in range(1, 14):
+        uk = ctrl.make_step(u[:2], y[:2], [0.01, 0.0])
+        assert ctrl.last_step_status.endswith("-> fallback")
+        expect = sol.u[k] if k < 12 else np.zeros(2)
+        np.testing.assert_array_equal(uk, expect)
+    ctrl.reset()
+    assert ctrl.last_solution is None
