@@ -664,9 +664,10 @@ class DeePC:
         wrong = max(np.max(wp[~fh], initial=0.0), np.max(wm[~fl], initial=0.0))
         if wrong > tol * scale:
             return f"inaccurate: multiplier {wrong:.2e} on an unbounded side", info
+        # complementarity of the inequality rows; the equality rows' feasibility is checked
+        # above (eq_residual): their multipliers are O(λ_y), so y·(Ax - b) would turn a
+        # 5e-10 residual into a spurious "gap" when J is small
         comp = float(wp[fh] @ np.abs(s_hi) + wm[fl] @ np.abs(s_lo))
-        if y.size:
-            comp += abs(float(y @ (self._Ad @ x - b)))
         if not np.isfinite(cost):
             return "inaccurate: non-finite cost", info
         if self.form.kind == "l1_dual":

@@ -12,6 +12,7 @@ with no plan left, 0 clipped to the bounds); the status records it.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -83,6 +84,11 @@ class SimulationResult:
         ``"open-loop"``, ``"solved"`` or the reason plus ``" -> fallback"``.
     stage_cost : ndarray
         ``(y - r)ᵀQ(y - r) + uᵀRu`` per step with the controller's ``Q``, ``R``.
+    control_start : int
+        The step at which the controller started.
+    info : dict
+        ``saturated_steps``: steps whose input the plant's own limits (``plant.u_min``,
+        ``plant.u_max``) clipped.
     """
 
     time: np.ndarray
@@ -97,6 +103,11 @@ class SimulationResult:
     stage_cost: np.ndarray
     control_start: int = 0
     info: dict = field(default_factory=dict)
+
+    @property
+    def fallback(self) -> np.ndarray:
+        """Boolean per step: the controller's answer was not used (a fallback input was)."""
+        return np.array([s.endswith("-> fallback") for s in self.status])
 
     @property
     def n_failed(self) -> int:
@@ -163,7 +174,8 @@ def simulate(
     seed : int or Generator, optional
         Seeds the noise.
     control_start : int
-        First step at which the controller acts.
+        First step at which the controller acts. It cannot act before ``T_ini`` samples
+        exist: a smaller value is raised to ``T_ini`` (with a warning).
     u_ref : array_like, optional
         Input reference passed to the controller.
     progress : bool
@@ -209,6 +221,17 @@ def simulate(
 
     controller.reset()
     start = max(int(control_start), Ti)
+    if 0 < control_start < Ti:
+        warnings.warn(
+            f"control_start={control_start} is shorter than T_ini={Ti}: the controller needs "
+            f"T_ini past samples and starts at step {Ti}",
+            stacklevel=2,
+        )
+    # the plant's actuators saturate whatever the controller asks (counted in the result)
+    p_lo = np.full(m, -np.inf) if getattr(plant, "u_min", None) is None else plant.u_min
+    p_hi = np.full(m, np.inf) if getattr(plant, "u_max", None) is None else plant.u_max
+    p_lo, p_hi = np.broadcast_to(p_lo, (m,)), np.broadcast_to(p_hi, (m,))
+    saturated = 0
     hist.control_start = start
     it = range(steps)
     if progress:
@@ -236,6 +259,9 @@ def simulate(
             if callback is not None:
                 callback(t, sol)
             status.append(controller.last_step_status)
+        if np.any(u_t < p_lo) or np.any(u_t > p_hi):
+            saturated += 1
+            u_t = np.clip(u_t, p_lo, p_hi)
         xk[:] = x[t]
         uk[:] = u_t
         trig()
@@ -261,4 +287,5 @@ def simulate(
         status=status,
         stage_cost=stage,
         control_start=start,
+        info={"saturated_steps": saturated},
     )

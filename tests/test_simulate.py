@@ -140,3 +140,23 @@ def test_bad_arguments(setup):
         simulate(plant, ctrl, steps=0)
     with pytest.raises(ValueError, match="reference must be"):
         simulate(plant, ctrl, steps=5, reference=np.zeros((5, 3)))
+
+
+def test_plant_limits_saturate_and_are_counted(setup):
+    plant, _ = setup
+    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
+    free = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=1e-2)
+    limited = dataclasses.replace(
+        plant, u_min=np.array([-0.05, -0.05]), u_max=np.array([0.05, 0.05])
+    )
+    res = simulate(limited, free, steps=30, reference=[0.02, 0.0], x0=[0.05, 0.0])
+    assert np.all(np.abs(res.u) <= 0.05)
+    assert res.info["saturated_steps"] > 0
+    assert not res.fallback.any()
+
+
+def test_short_control_start_warns(setup):
+    plant, ctrl = setup
+    with pytest.warns(UserWarning, match="control_start=1 is shorter than T_ini=2"):
+        res = simulate(plant, ctrl, steps=5, control_start=1)
+    assert res.control_start == 2
