@@ -9,6 +9,7 @@ convex QP), otherwise the solver's answer is kept and judged by the checks as it
 
 from __future__ import annotations
 
+import warnings
 from collections import OrderedDict
 
 import numpy as np
@@ -58,12 +59,21 @@ class ActiveSetPolisher:
         K[:n, :n] = P
         K[:n, n:] = E.T
         K[n:, :n] = E
-        # regularized factorization + iterative refinement on the exact system (OSQP's polish)
-        delta = 1e-11 * max(np.abs(K).max(initial=0.0), 1.0)
-        Kreg = K.copy()
-        Kreg[np.arange(n), np.arange(n)] += delta
-        Kreg[np.arange(n, n + k), np.arange(n, n + k)] -= delta
-        lu = sla.lu_factor(Kreg, check_finite=False)
+        # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
+        # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
+        # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
+        # residuals that refinement could not remove.
+        Kmax = max(np.abs(K).max(initial=0.0), 1.0)
+        with warnings.catch_warnings():
+            # a singular K is expected (degenerate active sets) and handled just below
+            warnings.simplefilter("ignore", sla.LinAlgWarning)
+            lu = sla.lu_factor(K, check_finite=False)
+        if np.abs(np.diag(lu[0])).min(initial=np.inf) < 1e-13 * Kmax:
+            delta = 1e-11 * Kmax
+            Kreg = K.copy()
+            Kreg[np.arange(n), np.arange(n)] += delta
+            Kreg[np.arange(n, n + k), np.arange(n, n + k)] -= delta
+            lu = sla.lu_factor(Kreg, check_finite=False)
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
