@@ -34,7 +34,8 @@ def run_demo(
     seed: int = 0,
     quiet: bool = False,
 ) -> list[dict]:
-    """Closed loop on ``paper_lti()``: the paper's settings vs. open loop; table + plot.
+    """Closed loop on ``paper_lti()``: open loop, the paper's settings and the settings that
+    work (``docs/closed_loop.md``); prints a table, writes ``demo.png``.
 
     Scenario: data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600; the plant starts at
     x0 = [0.05, 0] and is regulated to 0 under the same noise (dt = 0.01 s).
@@ -59,6 +60,10 @@ def run_demo(
         "open loop (u = 0)": None,
         "DeePC, paper settings (N=12, l1, lambda_g=0.03)": dict(
             T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e4, reg_g="l1"
+        ),
+        # docs/closed_loop.md: the consistent (SPC-like) predictor regulates this plant
+        "DeePC, projection lambda_g=1e6, R=10": dict(
+            T_ini=2, horizon=12, Q=100.0, R=10.0, lambda_g=1e6, lambda_y=1e4, reg_g="projection"
         ),
     }
     rows, results = [], {}
