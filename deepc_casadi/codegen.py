@@ -83,6 +83,11 @@ class CompiledFunction:
         self._trigger()
         return self.res
 
+    @classmethod
+    def virtual_machine(cls, fn: ca.Function) -> CompiledFunction:
+        """The same interface around CasADi's own evaluator (no compilation)."""
+        return cls(fn, False, None, np.zeros(fn.numel_in(0)), np.zeros(fn.numel_out(0)))
+
 
 def _key(fn: ca.Function, cc: str) -> str:
     h = hashlib.sha256()
@@ -111,8 +116,6 @@ def compile_function(
     """
     if fn.n_in() != 1 or fn.n_out() != 1:
         raise ValueError(f"expected a function with 1 input and 1 output, got {fn}")
-    arg = np.zeros(fn.numel_in(0))
-    res = np.zeros(fn.numel_out(0))
     cc = find_compiler()
     if cc is None:
         warnings.warn(
@@ -121,7 +124,7 @@ def compile_function(
             RuntimeWarning,
             stacklevel=3,
         )
-        return CompiledFunction(fn, False, None, arg, res)
+        return CompiledFunction.virtual_machine(fn)
 
     name = fn.name()
     root = Path(directory) if directory is not None else cache_dir()
@@ -135,7 +138,7 @@ def compile_function(
         # A damaged cache entry is rebuilt, never trusted.
         lib = _build(fn, cc, root / key if use_cache else None)
         ext = ca.external(name, str(lib))
-    return CompiledFunction(ext, True, lib, arg, res)
+    return CompiledFunction(ext, True, lib, np.zeros(fn.numel_in(0)), np.zeros(fn.numel_out(0)))
 
 
 def _build(fn: ca.Function, cc: str, target: Path | None) -> Path:

@@ -299,13 +299,7 @@ class DeePC:
         self.evaluator: CompiledFunction = (
             compile_function(self.form.data_fn)
             if codegen
-            else CompiledFunction(
-                self.form.data_fn,
-                False,
-                None,
-                np.zeros(self.form.data_fn.numel_in(0)),
-                np.zeros(self.form.data_fn.numel_out(0)),
-            )
+            else CompiledFunction.virtual_machine(self.form.data_fn)
         )
         self._params = self.evaluator.arg
         self._sl = self.spec.param_slices()
