@@ -43,11 +43,34 @@ def test_few_epochs_lower_the_cost(plant_data):
     lam = hunt.fit(ctrl)
     costs = [h.cost for h in hunt.history]
     assert min(costs[1:]) < costs[0] * 0.999
-    assert lam == min(hunt.history, key=lambda h: h.cost).lambdas["lambda_g"]
+    assert all(h.failed_steps == 0 for h in hunt.history)
     assert 1e-5 <= lam <= 1e5 and hunt.fit_time > 0
     # as a Tuner it proposes the tuned value
     res = simulate(plant, ctrl, hunt, steps=8, x0=[0.05, 0.0])
     np.testing.assert_array_equal(res.lambda_g[2:], lam)
+
+
+def test_episode_noise_is_a_fixed_realisation(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.1)
+    hunt = DeePCHuntTuner(plant, steps=15)
+    lam = {"lambda_g": 0.1, "lambda_y": 1e4}
+    v = np.random.default_rng(0).normal(0, 1e-3, (17, 2))
+    J1, g1 = hunt.episode(ctrl, lam, np.array([0.02, 0.0]), noise=v)
+    J2, g2 = hunt.episode(ctrl, lam, np.array([0.02, 0.0]), noise=v)
+    J0, _ = hunt.episode(ctrl, lam, np.array([0.02, 0.0]))
+    assert J1 == J2 and np.array_equal(g1, g2) and J1 != J0
+    e = 1e-6
+    hi, lo = dict(lam), dict(lam)
+    hi["lambda_g"] *= np.exp(e)
+    lo["lambda_g"] *= np.exp(-e)
+    fd = (
+        hunt.episode(ctrl, hi, np.array([0.02, 0.0]), noise=v, gradient=False)[0]
+        - hunt.episode(ctrl, lo, np.array([0.02, 0.0]), noise=v, gradient=False)[0]
+    ) / (2 * e)
+    assert abs(g1[0] - fd) <= 1e-4 * abs(fd)
+    with pytest.raises(ValueError, match="noise must have shape"):
+        hunt.episode(ctrl, lam, np.zeros(2), noise=np.zeros((3, 2)))
 
 
 def test_bad_options_and_unfitted(plant_data):

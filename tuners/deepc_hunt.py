@@ -32,6 +32,7 @@ class HuntEpoch:
     cost: float
     gradient: dict
     seconds: float
+    failed_steps: int = 0
 
 
 @dataclass
@@ -105,14 +106,20 @@ class DeePCHuntTuner:
     reference : array_like, optional
         Output reference ``(p,)`` (default 0).
     seed : int, optional
-        Seeds the initial-state sampler.
+        Seeds the initial-state sampler and the episode noise.
+    noise_variance : float
+        Variance of Gaussian output noise in the training episodes (a new fixed realisation
+        per epoch). 0 (default) trains on noise-free episodes, which drives λ_g towards the
+        lower clamp; the noise the controller will meet is the sensible choice.
 
     Attributes
     ----------
     history : list of HuntEpoch
         The training curve.
     lambda_g, lambda_y : float
-        The result of :meth:`fit`.
+        The result of :meth:`fit`: the last iterate.
+    last_episode_failures : int
+        Steps of the last episode whose QP was not solved (fallback input, no derivative).
 
     Notes
     -----
@@ -143,10 +150,12 @@ class DeePCHuntTuner:
     x0: object = None
     reference: object = None
     seed: int | None = None
+    noise_variance: float = 0.0
     history: list = field(default_factory=list)
     lambda_g: float | None = None
     lambda_y: float | None = None
     fit_time: float = 0.0
+    last_episode_failures: int = 0
 
     def __post_init__(self) -> None:
         bad = set(self.tune) - {"lambda_g", "lambda_y"}
@@ -193,9 +202,19 @@ class DeePCHuntTuner:
         return np.asarray(self.surrogate.x0 if self.x0 is None else self.x0, float).ravel()
 
     def episode(
-        self, controller, lambdas: dict, x0: np.ndarray, *, gradient: bool = True
+        self,
+        controller,
+        lambdas: dict,
+        x0: np.ndarray,
+        *,
+        gradient: bool = True,
+        noise: np.ndarray | None = None,
     ) -> tuple[float, np.ndarray]:
         """Episode cost and its gradient with respect to log λ (order of ``tune``).
+
+        A step whose QP is not solved applies the controller's fallback input
+        (:meth:`DeePC.make_step`) and contributes no derivative through the QP; such steps
+        are counted in ``last_episode_failures``.
 
         Parameters
         ----------
@@ -207,6 +226,10 @@ class DeePCHuntTuner:
             Initial surrogate state.
         gradient : bool
             Skip the sensitivities when False (cost only).
+        noise : ndarray (T_ini + steps, p), optional
+            Output noise added to the measurements the controller sees and the cost is
+            evaluated on (a fixed realisation: the episode stays a deterministic function
+            of λ). Without it, noise-free surrogate episodes favour ever smaller λ_g.
         """
         c = controller
         m, p, Ti = c.m, c.p, c.T_ini
@@ -218,26 +241,37 @@ class DeePCHuntTuner:
         dx = np.zeros((nx, nt))
         u_win, y_win = np.zeros((Ti, m)), np.zeros((Ti, p))
         du_win, dy_win = np.zeros((Ti, m, nt)), np.zeros((Ti, p, nt))
+        v = np.zeros((Ti + self.steps, p)) if noise is None else np.asarray(noise, float)
+        if v.shape != (Ti + self.steps, p):
+            raise ValueError(
+                f"noise must have shape (T_ini + steps, p) = {(Ti + self.steps, p)}, got {v.shape}"
+            )
         # fill the first window with zero input (its derivative w.r.t. λ is zero)
         for k in range(Ti):
             xn, yk, *_ = self._jac(x, np.zeros(m))
-            y_win[k] = yk.full().ravel()
+            y_win[k] = yk.full().ravel() + v[k]
             x = xn.full().ravel()
         J, dJ = 0.0, np.zeros(nt)
         lam_g, lam_y = lambdas["lambda_g"], lambdas["lambda_y"]
-        for _ in range(self.steps):
-            sol = c.solve(u_win, y_win, r, lambda_g=lam_g, lambda_y=lam_y)
-            if not sol.solved:
-                raise RuntimeError(
-                    f"DeePC step not solved during a DeePC-Hunt episode "
-                    f"(lambda_g={lam_g:g}, lambda_y={lam_y:g}): {sol.status}"
-                )
-            u0 = sol.u[0]
-            xn, yk, Fx, Fu, Hx, Hu = (v.full() for v in self._jac(x, u0))
-            yk = yk.ravel()
+        c.reset()
+        self.last_episode_failures = 0
+        for k in range(self.steps):
+            u0 = c.make_step(u_win, y_win, r, lambda_g=lam_g, lambda_y=lam_y)
+            solved = c.last_solution.solved
+            self.last_episode_failures += not solved
+            xn, yk, Fx, Fu, Hx, Hu = (w.full() for w in self._jac(x, u0))
+            yk = yk.ravel() + v[Ti + k]
             e = yk - r
             J += float(e @ Q @ e + u0 @ R @ u0)
-            if gradient:
+            if gradient and not solved:
+                # the fallback input does not depend on this step's QP
+                du = np.zeros((m, nt))
+                dy = Hx @ dx + Hu @ du
+                dJ += 2 * (e @ Q) @ dy
+                dx = Fx @ dx
+                du_win = np.concatenate([du_win[1:], du[None]], axis=0)
+                dy_win = np.concatenate([dy_win[1:], dy[None]], axis=0)
+            elif gradient:
                 S = c.sensitivity()
                 sl = S["slices"]
                 Su = S["u"][:m]
@@ -290,20 +324,27 @@ class DeePCHuntTuner:
             t0 = time.perf_counter()
             for j, n in enumerate(self.tune):
                 lam[n] = float(np.exp(theta[j]))
-            J, dJ = self.episode(controller, lam, self._x0(rng))
+            v = None
+            if self.noise_variance:
+                n_v = controller.T_ini + self.steps
+                v = rng.normal(0.0, np.sqrt(self.noise_variance), (n_v, controller.p))
+            J, dJ = self.episode(controller, lam, self._x0(rng), noise=v)
             rec = HuntEpoch(
                 ep,
                 dict(lam),
                 J,
                 dict(zip(self.tune, dJ.tolist(), strict=True)),
                 time.perf_counter() - t0,
+                self.last_episode_failures,
             )
             self.history.append(rec)
             if callback is not None:
                 callback(rec)
             theta = np.clip(opt.update(theta, dJ), LOG_MIN, LOG_MAX)
-        # keep the best weights seen (the last step may have overshot)
-        best = min(self.history, key=lambda h: h.cost)
-        self.lambda_g, self.lambda_y = best.lambdas["lambda_g"], best.lambdas["lambda_y"]
+        # the result is the last iterate: epochs start from different states, so their
+        # costs are not comparable enough to pick a "best" one
+        for j, n in enumerate(self.tune):
+            lam[n] = float(np.exp(theta[j]))
+        self.lambda_g, self.lambda_y = lam["lambda_g"], lam["lambda_y"]
         self.fit_time = time.perf_counter() - t_start
         return self.lambda_g
