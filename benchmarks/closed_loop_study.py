@@ -56,12 +56,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from deepc_casadi import DeePC, simulate  # noqa: E402
+from deepc_casadi.presets import FIEDLER_SPRING, PAPER_LTI
 from plants import GaussianNoise, collect_data, paper_lti, triple_mass_spring  # noqa: E402
 
 # ----------------------------------------------------------------------------- paper_lti setup
 LTI_NOISE_VAR = 1e-6
 LTI_DATA = dict(T=600, variance=1e-3)  # the paper's data set
-PAPER = dict(T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, reg_g="l1")
+PAPER = PAPER_LTI
 # the settings this study recommends for paper_lti (see docs/closed_loop.md)
 BEST = dict(T_ini=2, horizon=12, Q=100.0, R=10.0, lambda_g=1e6, reg_g="projection")
 SCENARIOS = {"noise": [0.0, 0.0], "offset": [0.05, 0.0]}
@@ -101,18 +102,7 @@ SPRING_DATA_SEED, SPRING_NOISE_SEED = 11, 12
 SPRING_STEPS = 150  # 15 s
 SPRING_CONTROL_START = 3  # t = 0.3 s; simulate starts at max(control_start, T_ini)
 SPRING_REST_TOL = 0.05  # rad
-FIEDLER = dict(
-    T_ini=4,
-    horizon=40,
-    Q=1.0,
-    R=0.1,
-    lambda_g=1.0,
-    reg_g="l2",
-    lambda_y=1e4,
-    reg_y="l2",
-    u_min=-SPRING_LIMIT,
-    u_max=SPRING_LIMIT,
-)
+FIEDLER = FIEDLER_SPRING
 SPRING_VARIANTS = [
     ("Fiedler & Lucia (T_ini=4, N=40, l2)", {}, {}),
     ("  data collected at 10 rad", {}, dict(x0="plant")),

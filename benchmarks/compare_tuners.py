@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from deepc_casadi import DeePC, simulate  # noqa: E402
+from deepc_casadi.presets import PAPER_LTI
 from plants import (  # noqa: E402
     GaussianNoise,
     collect_data,
@@ -59,20 +60,7 @@ DT = 0.01
 T_CHANGE = 6.0
 WINDOW = 40
 NOISE_VAR = 1e-6
-DEEPC = dict(
-    T_ini=2,
-    horizon=12,
-    Q=100.0,
-    R=1.0,
-    lambda_g=0.03,
-    lambda_y=1e4,
-    reg_g="l1",
-    reg_y="l1",
-    solver="daqp",
-    # daqp alone fails the certified-gap check on ~1 % of the steps at λ_g >= 0.1 (gaps of
-    # 1-20 %); those steps get a second opinion from proxqp instead of a fallback input
-    fallback_solver="proxqp",
-)
+DEEPC = PAPER_LTI
 SCENARIOS = {"noise": [0.0, 0.0], "offset": [0.02, 0.0]}
 HR_REF = [1.0, 0.5]
 TRAIN_SEED = 12345

@@ -50,6 +50,7 @@ def run_demo(
     from plants import GaussianNoise, collect_data, paper_lti
 
     from .controller import DeePC
+    from .presets import PAPER_LTI, RECOMMENDED_LTI
     from .simulate import simulate
 
     plant = paper_lti()
@@ -58,13 +59,9 @@ def run_demo(
     x0 = np.array([0.05, 0.0])
     configs = {
         "open loop (u = 0)": None,
-        "DeePC, paper settings (N=12, l1, lambda_g=0.03)": dict(
-            T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e4, reg_g="l1"
-        ),
+        "DeePC, paper settings (N=12, l1, lambda_g=0.03)": PAPER_LTI,
         # docs/closed_loop.md: the consistent (SPC-like) predictor regulates this plant
-        "DeePC, projection lambda_g=1e6, R=10": dict(
-            T_ini=2, horizon=12, Q=100.0, R=10.0, lambda_g=1e6, lambda_y=1e4, reg_g="projection"
-        ),
+        "DeePC, projection lambda_g=1e6, R=10": RECOMMENDED_LTI,
     }
     rows, results = [], {}
     for name, kw in configs.items():
