@@ -451,13 +451,24 @@ def main() -> None:
     ap.add_argument("--grid-samples", type=int, default=1000, help="S-DeePC grid: per λ_g")
     ap.add_argument("--sarsa-episodes", type=int, default=10, help="S-DeePC episodes mode")
     ap.add_argument("--hunt-epochs", type=int, default=20)
-    ap.add_argument("--figdir", default=os.path.join("docs", "figures"))
+    ap.add_argument(
+        "--figdir",
+        default=None,
+        help="PNG folder (default docs/figures; a temporary one with --quick)",
+    )
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--sweep", action="store_true", help="only a fixed-λ_g sweep (x0 = 0) instead")
     args = ap.parse_args()
     if args.quick:
         args.seeds, args.steps = min(args.seeds, 2), min(args.steps, 800)
         args.grid_samples, args.sarsa_episodes, args.hunt_epochs = 100, 2, 4
+    if args.figdir is None:
+        # a smoke run must not overwrite the documented figures
+        args.figdir = (
+            tempfile.mkdtemp(prefix="compare_tuners_")
+            if args.quick
+            else os.path.join("docs", "figures")
+        )
     scenarios = [s for s in args.scenarios.split(",") if s]
     k_change = int(round(T_CHANGE / DT))
     t_all = time.perf_counter()
