@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
-from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
 
 from deepc_casadi import DeePC
 from deepc_casadi.backends import BackendResult
+
+from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
 
 REGS = [(g, y) for g in ("l1", "l2", "projection") for y in ("l1", "l2")]
 
