@@ -374,6 +374,12 @@ class DeePC:
         """True when the QP data are evaluated by the compiled C library."""
         return self.evaluator.compiled
 
+    def export_c(self, directory, name: str = "deepc_qp", solver: str | None = None) -> dict:
+        """Write the QP data as standalone C (see :func:`deepc_casadi.export.export_c`)."""
+        from .export import export_c
+
+        return export_c(self, directory, name=name, solver=solver)
+
     def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
         """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection)."""
         self._fill_params(
