@@ -380,6 +380,14 @@ class DeePC:
 
         return export_c(self, directory, name=name, solver=solver)
 
+    def to_function(self, solver: str = "daqp", **kwargs):
+        """This controller as a ``casadi.Function`` ``(u_ini, y_ini, y_ref, lambda_g) ->
+        (u_plan, y_plan)`` on CasADi's ``conic`` (see
+        :func:`deepc_casadi.casadi_function.to_function` for the options)."""
+        from .casadi_function import to_function
+
+        return to_function(self, solver, **kwargs)
+
     def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
         """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection)."""
         self._fill_params(

@@ -1,0 +1,248 @@
+"""The DeePC controller as one ``casadi.Function`` built on CasADi's own QP interface.
+
+:func:`to_function` (and its thin wrapper :meth:`DeePC.to_function`) turns a built controller
+into ``casadi.Function("deepc", [u_ini, y_ini, y_ref, lambda_g], [u_plan, y_plan])``. Inside,
+the QP data function of the controller (``form.data_fn``, a CasADi SX Function) is called on
+the MX inputs, the Hessian is assembled with the constant sparsity of ``form.P`` (constant
+nonzeros plus the parameter-dependent ones), the constraint matrix ``[A; C]`` is constant, and
+the QP is solved by ``casadi.conic``. The result can be used anywhere in a CasADi graph:
+``map``, ``mapaccum`` closed loops, and derivatives (``ca.jacobian``, ``ca.gradient``) where
+the QP solver supports them.
+
+Derivatives through ``conic`` (CasADi >= 3.8) are exact with ``daqp``, ``osqp``, ``qrqp`` and
+``qpoases``, but wrong with ``proxqp``, ``piqp`` and ``ipqp``: those return small nonzero
+multipliers for inactive constraints and CasADi treats every nonzero multiplier as an active
+constraint (errors 0.25-1.1 measured, see ``reference/CASADI-NOTES.md``). Those solvers are
+refused by default; ``differentiable=False`` builds the function with every derivative
+disabled, so a derivative request fails instead of returning wrong numbers.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .controller import DeePC
+
+__all__ = [
+    "to_function",
+    "DIFFERENTIABLE_SOLVERS",
+    "NON_DIFFERENTIABLE_SOLVERS",
+]
+
+#: conic plugins whose AD through ``conic`` matches finite differences (CASADI-NOTES.md)
+DIFFERENTIABLE_SOLVERS = ("daqp", "osqp", "qrqp", "qpoases")
+#: conic plugins whose AD is wrong (nonzero multipliers on inactive constraints)
+NON_DIFFERENTIABLE_SOLVERS = ("proxqp", "piqp", "ipqp")
+
+_REFERENCE = ("constant", "trajectory")
+
+
+def _default_options(solver: str, singular_hessian: bool) -> dict:
+    """Quiet, tight options for the conic plugin ``solver``."""
+    opts: dict = {"print_time": False, "error_on_fail": False}
+    if solver == "daqp":
+        opts["daqp"] = {"primal_tol": 1e-10, "dual_tol": 1e-12}
+        if singular_hessian:
+            # ℓ1 slacks have no curvature: DAQP needs proximal-point iterations; their fixed
+            # point is the exact solution, reached to ~1e-10 with eta_prox = 1e-12
+            opts["daqp"].update({"eps_prox": 1e-2, "eta_prox": 1e-12})
+    elif solver == "osqp":
+        # tight tolerances and polishing give the exact active set that derivatives need
+        opts["osqp"] = {
+            "eps_abs": 1e-10,
+            "eps_rel": 1e-10,
+            "max_iter": 200000,
+            "polishing": True,
+            "verbose": False,
+        }
+    elif solver == "qrqp":
+        opts.update({"print_iter": False, "print_header": False, "print_info": False})
+    elif solver == "qpoases":
+        opts.update({"printLevel": "none"})
+    elif solver == "proxqp":
+        opts["proxqp"] = {"eps_abs": 1e-9, "verbose": False}
+    elif solver == "piqp":
+        opts["piqp"] = {"verbose": False}
+    return opts
+
+
+def _merge(base: dict, extra: dict | None) -> dict:
+    out = dict(base)
+    for k, v in (extra or {}).items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+def to_function(
+    ctrl: DeePC,
+    solver: str = "daqp",
+    *,
+    reference: str = "constant",
+    differentiable: bool = True,
+    solver_options: dict | None = None,
+    name: str = "deepc",
+) -> ca.Function:
+    """The controller ``ctrl`` as a ``casadi.Function`` solving its QP with ``casadi.conic``.
+
+    Parameters
+    ----------
+    ctrl : DeePC
+        A built controller; its data, weights, bounds, ``reg_g``, ``reg_y`` and ``lambda_y``
+        are frozen into the function. ``u_ref`` is fixed to 0.
+    solver : str
+        A CasADi ``conic`` plugin: ``"daqp"`` (default), ``"osqp"``, ``"qrqp"``,
+        ``"qpoases"`` (all differentiable), or ``"proxqp"``, ``"piqp"``, ``"ipqp"`` (only with
+        ``differentiable=False``).
+    reference : {"constant", "trajectory"}
+        ``"constant"``: ``y_ref`` is one ``(p, 1)`` output held over the horizon;
+        ``"trajectory"``: ``y_ref`` is ``(N, p)``, one row per step of the horizon.
+    differentiable : bool
+        True (default) refuses the solvers whose derivatives CasADi computes wrongly. False
+        accepts every solver and disables all derivatives of the function (a derivative
+        request then raises instead of returning wrong values).
+    solver_options : dict, optional
+        Merged into the defaults (one level deep, e.g. ``{"daqp": {"iter_limit": 500}}``).
+    name : str
+        Name of the returned Function.
+
+    Returns
+    -------
+    casadi.Function
+        ``name(u_ini, y_ini, y_ref, lambda_g) -> (u_plan, y_plan)`` with ``u_ini (T_ini, m)``,
+        ``y_ini (T_ini, p)``, ``y_ref (p, 1)`` or ``(N, p)``, ``lambda_g (1, 1)``,
+        ``u_plan (N, m)``, ``y_plan (N, p)``; rows are time steps (the library's time-major
+        convention), flattened row by row inside. The plan is ``Uf g`` and ``Yf g`` of the QP
+        solution (not clipped: with exact solvers it satisfies the bounds to solver
+        tolerance). No status is returned: a failed solve does not raise
+        (``error_on_fail=False``); check with :meth:`DeePC.solve` if in doubt.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``reference``, or a solver in ``NON_DIFFERENTIABLE_SOLVERS`` with
+        ``differentiable=True``.
+    """
+    if reference not in _REFERENCE:
+        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
+    if not isinstance(solver, str):
+        raise TypeError(f"solver must be the name of a casadi conic plugin, got {solver!r}")
+    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
+        raise ValueError(
+            f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
+            f"through conic are wrong with {', '.join(NON_DIFFERENTIABLE_SOLVERS)} (these "
+            "solvers return small nonzero multipliers for inactive constraints and CasADi "
+            "treats every nonzero multiplier as active). Use one of "
+            f"{', '.join(DIFFERENTIABLE_SOLVERS)}, or pass differentiable=False to get a "
+            "function whose derivatives are disabled."
+        )
+    form, spec = ctrl.form, ctrl.spec
+    if form.kind == "l1_dual" and solver == "daqp":
+        raise ValueError(
+            "to_function(solver='daqp') does not support reg_g='l1' (solved through its "
+            "Fenchel dual): CasADi 3.8.2's daqp plugin segfaults on that QP inside an MX "
+            "Function with eps_prox > 0, which its singular Hessian needs, and is wrong "
+            "without it. Use solver='qpoases' (exact, ~0.5-2 ms per call), or "
+            "reg_g='l2'/'projection'."
+        )
+    if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
+        raise ValueError(
+            "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
+            "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
+            "(CASADI-NOTES.md, Traps). Use solver='qpoases' or 'daqp'."
+        )
+    m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
+
+    u_ini = ca.MX.sym("u_ini", Ti, m)
+    y_ini = ca.MX.sym("y_ini", Ti, p)
+    y_ref = ca.MX.sym("y_ref", p, 1) if reference == "constant" else ca.MX.sym("y_ref", N, p)
+    lam_g = ca.MX.sym("lambda_g")
+
+    def vec_time_major(X: ca.MX) -> ca.MX:
+        # row-major flatten of a (time, channels) matrix
+        return ca.vec(X.T)
+
+    y_ref_vec = ca.repmat(y_ref, N, 1) if reference == "constant" else vec_time_major(y_ref)
+    par = ca.vertcat(
+        vec_time_major(u_ini),
+        vec_time_major(y_ini),
+        y_ref_vec,
+        ca.DM.zeros(m * N),
+        lam_g,
+        ca.DM(ctrl.lambda_y),
+    )
+    data = form.data_fn(par)
+    s = form.out_slices
+    q, b, lo, hi = (data[s[k]] for k in ("q", "b", "l", "u"))
+
+    # Hessian with P's (constant) sparsity: constant nonzeros + the parameter-dependent ones
+    P = form.P
+    H_sp = ca.Sparsity(
+        P.shape[0], P.shape[1], P.indptr.astype(int).tolist(), P.indices.astype(int).tolist()
+    )
+    nnz = P.nnz
+    base = np.array(P.data, dtype=float)
+    var = np.asarray(form.P_var, dtype=int)
+    if var.size:
+        base[var] = 0.0
+        E = ca.DM(
+            ca.Sparsity.triplet(nnz, var.size, var.tolist(), list(range(var.size))),
+            np.ones(var.size),
+        )
+        nz = ca.DM(base) + ca.mtimes(E, data[s["P"]])
+    else:
+        nz = ca.MX(ca.DM(base))
+    H = ca.MX(H_sp, nz)
+
+    n_eq = form.n_eq
+    K = ca.DM(ca.vertcat(_to_dm(form.A), _to_dm(form.C)))
+    lba = ca.vertcat(b, lo)
+    uba = ca.vertcat(b, hi)
+
+    opts = _merge(_default_options(solver, spec.reg_y == "l1"), solver_options)
+    S = ca.conic(f"{name}_qp", solver, {"h": H_sp, "a": K.sparsity()}, opts)
+    sol = S(h=H, g=q, a=K, lba=lba, uba=uba)
+
+    if form.kind == "reduced":
+        V = form.extra["V"]
+        g = ca.mtimes(ca.DM(V), sol["x"][form.z_slices["beta"]])
+    elif form.kind == "l1_dual":
+        rows = form.extra["g_rows"]
+        # CasADi's Lagrangian is f + lam_aᵀ(Kx): the same sign as the library's multipliers
+        g = -sol["lam_a"][n_eq + rows.start : n_eq + rows.stop]
+    else:  # pragma: no cover
+        raise NotImplementedError(f"QP form {form.kind!r} is not supported by to_function")
+
+    u_plan = ca.reshape(ca.mtimes(ca.DM(spec.Uf), g), m, N).T
+    y_plan = ca.reshape(ca.mtimes(ca.DM(spec.Yf), g), p, N).T
+    fopts: dict = {}
+    if not differentiable:
+        fopts = {
+            "enable_forward": False,
+            "enable_reverse": False,
+            "enable_jacobian": False,
+            "enable_fd": False,
+        }
+    return ca.Function(
+        name,
+        [u_ini, y_ini, y_ref, lam_g],
+        [u_plan, y_plan],
+        ["u_ini", "y_ini", "y_ref", "lambda_g"],
+        ["u_plan", "y_plan"],
+        fopts,
+    )
+
+
+def _to_dm(M) -> ca.DM:
+    """A scipy CSC matrix as a sparse DM with the same pattern (explicit zeros kept)."""
+    M = M.tocsc()
+    sp_ = ca.Sparsity(
+        M.shape[0], M.shape[1], M.indptr.astype(int).tolist(), M.indices.astype(int).tolist()
+    )
+    return ca.DM(sp_, np.asarray(M.data, dtype=float))
