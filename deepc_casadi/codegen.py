@@ -141,16 +141,25 @@ def compile_function(
     return CompiledFunction(ext, True, lib, np.zeros(fn.numel_in(0)), np.zeros(fn.numel_out(0)))
 
 
+def generate_source(fn: ca.Function, directory: Path, filename: str) -> Path:
+    """Write ``fn``'s C source (and header) as ``directory/filename``; returns the .c path.
+
+    ``Function.generate`` refuses a path in the file name, so it is run inside the directory
+    (changing the working directory meanwhile: not thread-safe).
+    """
+    cwd = os.getcwd()
+    try:
+        os.chdir(directory)
+        fn.generate(filename, {"with_header": True})
+    finally:
+        os.chdir(cwd)
+    return Path(directory) / filename
+
+
 def _build(fn: ca.Function, cc: str, target: Path | None) -> Path:
     name = fn.name()
     work = Path(tempfile.mkdtemp(prefix="deepc_cg_"))
-    cwd = os.getcwd()
-    try:
-        # Function.generate refuses a path in the file name: generate inside the directory.
-        os.chdir(work)
-        fn.generate(f"{name}.c", {"with_header": True})
-    finally:
-        os.chdir(cwd)
+    generate_source(fn, work, f"{name}.c")
     out = work / f"{name}.so"
     src = work / f"{name}.c"
     cmd = [cc, _opt_level(src.stat().st_size), *CFLAGS, str(src), "-o", str(out), "-lm"]

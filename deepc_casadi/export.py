@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from .codegen import generate_source
+
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import DeePC
 
@@ -495,13 +497,7 @@ def export_c(
     fn = _renamed_data_fn(form.data_fn, f"{name}_data")
 
     work = Path(tempfile.mkdtemp(prefix=".export_", dir=d))
-    cwd = os.getcwd()
-    try:
-        # Function.generate refuses a path in the file name: generate inside the directory.
-        os.chdir(work)
-        fn.generate(f"{name}_data.c", {"with_header": True})
-    finally:
-        os.chdir(cwd)
+    generate_source(fn, work, f"{name}_data.c")
     written: dict[str, Path] = {}
     try:
         for fname in (f"{name}_data.c", f"{name}_data.h"):
