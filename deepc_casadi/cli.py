@@ -1,4 +1,5 @@
-"""Command line: ``deepc-casadi demo`` (a short closed loop on the paper's 2×2 system).
+"""Command line: ``deepc-casadi demo`` (a short closed loop on the paper's 2×2 system) and
+``deepc-casadi export`` (a controller's QP data as standalone C).
 
 This module is the one place that wires ``deepc_casadi``, ``plants`` (and later ``tuners``)
 together.
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "run_demo"]
+__all__ = ["main", "run_demo", "run_export"]
 
 
 def _table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
@@ -136,6 +137,59 @@ def run_demo(
     return rows
 
 
+def run_export(
+    out: str | os.PathLike,
+    name: str = "deepc_qp",
+    data: str | None = None,
+    inputs: int | None = None,
+    preset: str = "paper",
+    seed: int = 0,
+    quiet: bool = False,
+) -> dict:
+    """Build a controller and write its QP data as standalone C (:meth:`DeePC.export_c`).
+
+    ``data`` is a CSV file with one sample per row, the ``inputs`` input columns first and
+    the outputs after them (a header row is skipped); without it the paper's data set of
+    ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
+    (:mod:`deepc_casadi.presets`).
+    """
+    from .controller import DeePC
+    from .presets import PAPER_LTI, RECOMMENDED_LTI
+
+    presets = {"paper": PAPER_LTI, "recommended": RECOMMENDED_LTI}
+    if preset not in presets:
+        raise ValueError(f"--preset must be one of {sorted(presets)}, got {preset!r}")
+    if data is None:
+        from plants import GaussianNoise, collect_data, paper_lti
+
+        u, y = collect_data(paper_lti(), T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=seed)
+    else:
+        if inputs is None or inputs < 1:
+            raise ValueError("--inputs M (the number of input columns) is needed with --data")
+        try:
+            w = np.genfromtxt(data, delimiter=",", skip_header=0, dtype=float)
+        except OSError as exc:
+            raise OSError(f"cannot read --data {data}: {exc}") from exc
+        if w.ndim == 2 and np.all(np.isnan(w[0])):
+            w = w[1:]  # a header row
+        if w.ndim != 2 or w.shape[1] <= inputs:
+            raise ValueError(
+                f"--data {data}: expected rows of {inputs} inputs followed by at "
+                f"least one output, got an array of shape {w.shape}"
+            )
+        u, y = w[:, :inputs], w[:, inputs:]
+    ctrl = DeePC(u, y, **presets[preset])
+    files = ctrl.export_c(out, name=name)
+    if not quiet:
+        print(
+            f"exported {ctrl.form.kind} QP ({ctrl.form.n} variables, {ctrl.form.n_eq} "
+            f"equalities, {ctrl.form.n_in} rows) to {out}:"
+        )
+        for f in files:
+            print(f"  {f}")
+    return files
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``deepc-casadi`` console script."""
     parser = argparse.ArgumentParser(prog="deepc-casadi", description=__doc__.splitlines()[0])
@@ -146,12 +200,24 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--solver", default="proxqp", help="QP solver (proxqp, osqp, daqp, ...)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--quiet", action="store_true")
+    e = sub.add_parser("export", help="write a controller's QP data as standalone C")
+    e.add_argument("--out", default="deepc_c", help="output folder (default deepc_c)")
+    e.add_argument("--name", default="deepc_qp", help="C prefix (default deepc_qp)")
+    e.add_argument("--data", help="CSV: inputs then outputs per row (default: paper data)")
+    e.add_argument("--inputs", type=int, help="number of input columns in --data")
+    e.add_argument("--preset", default="paper", help="paper (default) or recommended")
+    e.add_argument("--seed", type=int, default=0, help="seed of the default data set")
+    e.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     try:
         if args.command == "demo":
             if args.steps < 10:
                 raise ValueError(f"--steps must be at least 10, got {args.steps}")
             run_demo(args.steps, args.out, args.solver, args.seed, args.quiet)
+        elif args.command == "export":
+            run_export(
+                args.out, args.name, args.data, args.inputs, args.preset, args.seed, args.quiet
+            )
     except (ValueError, OSError) as exc:
         print(f"deepc-casadi: error: {exc}", file=sys.stderr)
         return 2

@@ -22,3 +22,48 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["demo", "--steps", "3", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("deepc-casadi: error: --steps must be at least 10")
+
+
+def test_export_from_csv_data(tmp_path, capsys):
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=3)
+    csv = tmp_path / "data.csv"
+    np.savetxt(csv, np.hstack([u, y]), delimiter=",", header="u1,u2,y1,y2", comments="")
+    out = tmp_path / "c"
+    assert (
+        main(
+            [
+                "export",
+                "--out",
+                str(out),
+                "--data",
+                str(csv),
+                "--inputs",
+                "2",
+                "--preset",
+                "recommended",
+                "--name",
+                "ctl",
+            ]
+        )
+        == 0
+    )
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "Makefile",
+        "README.md",
+        "ctl_data.c",
+        "ctl_data.h",
+        "ctl_structure.h",
+        "main.c",
+    ]
+    assert "reduced QP" in capsys.readouterr().out
+    # wrong column count and a missing --inputs give one clear line each
+    assert main(["export", "--out", str(out), "--data", str(csv), "--inputs", "4"]) == 2
+    assert main(["export", "--out", str(out), "--data", str(csv)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("deepc-casadi: error: --data") and "shape" in err[0]
+    assert err[1] == (
+        "deepc-casadi: error: --inputs M (the number of input columns) is needed with --data"
+    )
