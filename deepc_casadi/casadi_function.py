@@ -217,7 +217,7 @@ def to_function(
         # CasADi's Lagrangian is f + lam_aᵀ(Kx): the same sign as the library's multipliers
         g = -sol["lam_a"][n_eq + rows.start : n_eq + rows.stop]
     else:  # pragma: no cover
-        raise NotImplementedError(f"QP form {form.kind!r} is not supported by to_function")
+        raise ValueError(f"QP form {form.kind!r} is not supported by to_function")
 
     u_plan = ca.reshape(ca.mtimes(ca.DM(spec.Uf), g), m, N).T
     y_plan = ca.reshape(ca.mtimes(ca.DM(spec.Yf), g), p, N).T

@@ -8,6 +8,7 @@ and ``w_i < 0`` where the lower bound is (proxsuite's and OSQP's convention).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +32,7 @@ class BackendResult:
     iterations: int = 0
 
 
-class QPBackend:
+class QPBackend(ABC):
     """Base class: a persistent solver for one QP structure.
 
     Subclasses implement :meth:`setup` (first numbers, build the solver once) and
@@ -46,11 +47,13 @@ class QPBackend:
     def __init__(self, options: dict | None = None) -> None:
         self.options = {**self.defaults, **(options or {})}
 
+    @abstractmethod
     def setup(self, P: sp.csc_matrix, q, A: sp.csc_matrix, b, C: sp.csc_matrix, l, u) -> None:
-        raise NotImplementedError
+        """Build the solver for this structure with the first numbers."""
 
+    @abstractmethod
     def solve(self, P: sp.csc_matrix, P_changed: bool, q, b, l, u) -> BackendResult:
-        raise NotImplementedError
+        """Solve with new numbers (same sparsity), warm-started where supported."""
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Forget the warm start."""
