@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from deepc_casadi import DeePC, simulate
+from deepc_casadi.presets import FIEDLER_SPRING
 from plants import GaussianNoise, collect_data, triple_mass_spring
 
 PAPER = dict(T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, reg_g="l1")
@@ -97,20 +98,7 @@ def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
         seed=11,
     )
     assert np.abs(u).max() <= 0.7
-    ctrl = DeePC(
-        u,
-        y,
-        T_ini=4,
-        horizon=40,
-        Q=1.0,
-        R=0.1,
-        lambda_g=1.0,
-        reg_g="l2",
-        lambda_y=1e4,
-        reg_y="l2",
-        u_min=-0.7,
-        u_max=0.7,
-    )
+    ctrl = DeePC(u, y, **FIEDLER_SPRING)  # T_ini=4, N=40, Q=1, R=0.1, l2 λ_g=1, |u| <= 0.7
     steps = 150  # 15 s
     # the paper starts control at t = 0.3 s (3 samples); with T_ini = 4 it can start at 4 only
     with pytest.warns(UserWarning, match="control_start=3 is shorter than T_ini=4"):
