@@ -1,8 +1,10 @@
-"""Command line: ``deepc-casadi demo`` (a short closed loop on the paper's 2×2 system) and
-``deepc-casadi export`` (a controller's QP data as standalone C).
+"""Command line ``deepc-casadi``: the paper's evaluation and the C export.
 
-This module is the one place that wires ``deepc_casadi``, ``plants`` (and later ``tuners``)
-together.
+Subcommands: ``compare`` (the tuners on one of the paper's scenarios), ``sweep`` (‖u‖ and M
+against λ_g), ``sensitivity`` (S-DeePC hyperparameters), ``train`` (S-DeePC offline training),
+``demo`` (a short closed loop on the paper's 2×2 system) and ``export`` (a controller as
+standalone C). With :mod:`deepc_casadi.experiments` this module is the one place that wires
+``deepc_casadi``, ``plants`` and ``tuners`` together.
 """
 
 from __future__ import annotations
@@ -11,8 +13,12 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .experiments import RunOptions
 
 __all__ = ["main", "run_demo", "run_export"]
 
@@ -190,10 +196,76 @@ def run_export(
     return files
 
 
+def _experiment_options(args, default_out: str) -> RunOptions:
+    from .experiments import RunOptions
+
+    if args.quick and args.full:
+        raise ValueError("--quick and --full exclude each other")
+    size = "smoke" if args.quick else "full" if args.full else "quick"
+    return RunOptions(
+        out=args.out or default_out,
+        size=size,
+        seeds=args.seeds,
+        steps=args.steps,
+        workers=args.workers,
+        dask=args.dask,
+        data_seed=args.data_seed,
+        solver=args.solver,
+        progress=not args.quiet and sys.stderr.isatty(),
+        command="deepc-casadi " + " ".join(args.argv),
+    )
+
+
+def _add_run_options(p: argparse.ArgumentParser, scenario: bool = True) -> None:
+    if scenario:
+        p.add_argument(
+            "--scenario",
+            default="gaussian",
+            help="gaussian (default), uniform or spring (the paper's §4.2-4.3)",
+        )
+    p.add_argument("--seeds", type=int, help="evaluation noise seeds 0..K-1")
+    p.add_argument("--steps", type=int, help="closed-loop samples per run")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", help="send the tasks to this Dask scheduler")
+    p.add_argument("--out", help="output folder (default results/<command>_<scenario>)")
+    p.add_argument("--data-seed", type=int, default=1, help="seed of the data set (default 1)")
+    p.add_argument("--solver", default="daqp", help="QP solver of the controllers (daqp)")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="smoke-test sizes (seconds)")
+    size.add_argument("--full", action="store_true", help="the paper's sizes (10 seeds)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def _report(path: Path, quiet: bool) -> None:
+    if not quiet:
+        print(path.read_text())
+        print(f"files written to {path.parent}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``deepc-casadi`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="deepc-casadi", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
+    c.add_argument(
+        "--tuners", default="fixed,sarsa,hanke,hunt", help="comma list (default: all four)"
+    )
+    c.add_argument("--sarsa-samples", type=int, help="S-DeePC training: samples per λ_g value")
+    c.add_argument("--hunt-epochs", type=int, help="DeePC-Hunt training epochs")
+    _add_run_options(c)
+    s = sub.add_parser("sweep", help="||u|| and M against a fixed λ_g (the paper's Fig. 3)")
+    s.add_argument("--lambdas", help="comma list of λ_g values (default 1e-3..10, log grid)")
+    _add_run_options(s)
+    n = sub.add_parser("sensitivity", help="S-DeePC sensitivity to one hyperparameter (§4.1)")
+    n.add_argument("--param", required=True, help="window, epsilon, alpha or gamma")
+    n.add_argument("--values", help="comma list of values (default: a grid around the paper's)")
+    n.add_argument("--sarsa-samples", type=int, help="training samples per λ_g value")
+    _add_run_options(n)
+    t = sub.add_parser("train", help="S-DeePC offline training alone; saves the Q-table")
+    t.add_argument("--samples", type=int, help="samples per λ_g value (default 60; --full 1000)")
+    t.add_argument("--table", help="where to save the table (default <out>/qtable_<scenario>.npz)")
+    _add_run_options(t)
     d = sub.add_parser("demo", help="short closed loop on the paper's 2x2 system")
     d.add_argument("--steps", type=int, default=600, help="closed-loop samples (default 600)")
     d.add_argument("--out", default="deepc_demo", help="output folder for the plot")
@@ -209,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--seed", type=int, default=0, help="seed of the default data set")
     e.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         if args.command == "demo":
             if args.steps < 10:
@@ -218,10 +291,57 @@ def main(argv: list[str] | None = None) -> int:
             run_export(
                 args.out, args.name, args.data, args.inputs, args.preset, args.seed, args.quiet
             )
+        else:
+            _run_experiment(args)
     except (ValueError, OSError) as exc:
         print(f"deepc-casadi: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # result files are written atomically at the end: nothing half-written is left
+        print("deepc-casadi: interrupted; no result file was written", file=sys.stderr)
+        return 130
     return 0
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{what} must be a comma list of numbers, got {text!r}") from None
+
+
+def _run_experiment(args) -> None:
+    from . import experiments as ex
+    from .experiments.commands import parse_tuners
+
+    ex.get_scenario(args.scenario)  # unknown scenario: one clear line before any work
+    if args.command == "compare":
+        opts = _experiment_options(args, f"results/compare_{args.scenario}")
+        path = ex.compare(
+            args.scenario,
+            parse_tuners(args.tuners),
+            opts,
+            sarsa_samples=args.sarsa_samples,
+            hunt_epochs=args.hunt_epochs,
+        )
+    elif args.command == "sweep":
+        opts = _experiment_options(args, f"results/sweep_{args.scenario}")
+        lambdas = _floats(args.lambdas, "--lambdas") if args.lambdas else None
+        path = ex.sweep(args.scenario, lambdas, opts)
+    elif args.command == "sensitivity":
+        opts = _experiment_options(args, f"results/sensitivity_{args.param}_{args.scenario}")
+        values = _floats(args.values, "--values") if args.values else None
+        path = ex.sensitivity(
+            args.param, args.scenario, values, opts, sarsa_samples=args.sarsa_samples
+        )
+    else:  # train
+        opts = _experiment_options(args, f"results/train_{args.scenario}")
+        table = ex.train_sarsa(args.scenario, opts, samples=args.samples, table=args.table)
+        if not args.quiet:
+            info = (table.with_suffix(".json")).read_text()
+            print(f"Q-table written to {table}\n{info}")
+        return
+    _report(path, args.quiet)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,670 @@
+"""The experiments behind ``deepc-casadi compare | sweep | sensitivity | train``.
+
+Each function takes its settings, runs its tasks through :func:`run_tasks` and writes its
+files into ``out``; it returns the path of the summary. Sizes come in three presets: the
+quick default (about a minute on 2 cores), ``"smoke"`` (seconds, for tests) and ``"full"``
+(the paper's training budgets, 10 seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import knee_index, mean_ci95, run_metrics, window_features, window_objective
+from .output import check_out_dir, write_csv, write_json
+from .runner import run_tasks
+from .scenarios import Scenario, get_scenario
+from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
+
+__all__ = [
+    "TUNERS",
+    "SIZES",
+    "RunOptions",
+    "compare",
+    "sweep",
+    "sensitivity",
+    "train_sarsa",
+    "parse_tuners",
+]
+
+#: Tuner keys and their labels in tables and plots.
+TUNERS = {
+    "fixed": "fixed λ_g",
+    "sarsa": "S-DeePC (SARSA)",
+    "hanke": "Hanke-Raus",
+    "hunt": "DeePC-Hunt",
+}
+
+#: Size presets: evaluation seeds, S-DeePC samples per λ_g value, DeePC-Hunt epochs, and the
+#: cap on run length (None: the scenario's own length).
+SIZES = {
+    "smoke": dict(seeds=1, sarsa_samples=45, hunt_epochs=2, steps={"lti": 800, "spring": 60}),
+    "quick": dict(seeds=2, sarsa_samples=60, hunt_epochs=5, steps=None),
+    "full": dict(seeds=10, sarsa_samples=1000, hunt_epochs=20, steps=None),
+}
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options shared by the experiment commands.
+
+    Attributes
+    ----------
+    out : str
+        Output folder (created; trained tuners are kept in ``out/tuners`` and reused when
+        their settings match).
+    size : {"quick", "smoke", "full"}
+        Size preset (:data:`SIZES`); explicit ``seeds``/``steps`` override it.
+    seeds : int or None
+        Evaluation noise seeds ``0 .. seeds-1``.
+    steps : int or None
+        Closed-loop samples per run.
+    workers : int
+        Parallel local processes.
+    dask : str or None
+        Address of a Dask scheduler to send the tasks to instead.
+    data_seed : int
+        Seed of the data set every controller is built on.
+    solver : str
+        QP solver of the controllers (daqp: the fastest certified one on these problems).
+    progress : bool
+        Show progress bars.
+    command : str
+        The command line, recorded in the summary.
+    """
+
+    out: str = "deepc_results"
+    size: str = "quick"
+    seeds: int | None = None
+    steps: int | None = None
+    workers: int = 1
+    dask: str | None = None
+    data_seed: int = 1
+    solver: str = "daqp"
+    progress: bool = False
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        if self.size not in SIZES:
+            raise ValueError(f"size must be one of {', '.join(SIZES)}, got {self.size!r}")
+        for name in ("seeds", "steps"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"--{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise ValueError(f"--workers must be a positive integer, got {self.workers!r}")
+
+    @property
+    def n_seeds(self) -> int:
+        """Evaluation seeds to run."""
+        return self.seeds if self.seeds is not None else SIZES[self.size]["seeds"]
+
+    def scenario(self, name: str) -> Scenario:
+        """The scenario with this run's length."""
+        sc = get_scenario(name)
+        cap = SIZES[self.size]["steps"]
+        steps = self.steps
+        if steps is None and cap is not None:
+            steps = min(sc.steps, cap["spring" if sc.plant == "triple_mass_spring" else "lti"])
+        if steps is not None:
+            window = sc.window
+            if steps < window + max(sc.control_start, sc.controller["T_ini"]):
+                raise ValueError(
+                    f"--steps {steps} is too short for scenario {name!r}: a run needs at least "
+                    f"{window + max(sc.control_start, sc.controller['T_ini'])} steps (one "
+                    f"{window}-sample window after control starts)"
+                )
+            sc = sc.with_steps(steps)
+        return sc
+
+    def run(self, fn, tasks, desc: str) -> list:
+        """Run tasks with this run's parallelism."""
+        return run_tasks(
+            fn, tasks, workers=self.workers, dask=self.dask, progress=self.progress, desc=desc
+        )
+
+
+def parse_tuners(text: str) -> tuple[str, ...]:
+    """``"fixed,sarsa"`` -> ``("fixed", "sarsa")`` (clear error for unknown names)."""
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in names if t not in TUNERS]
+    if bad or not names:
+        raise ValueError(
+            f"unknown tuner(s) {', '.join(bad) or '(none given)'}; expected a comma list of "
+            f"{', '.join(TUNERS)}"
+        )
+    return tuple(dict.fromkeys(names))
+
+
+# ----------------------------------------------------------------------------- training
+def _train_key(task: TrainTask) -> str:
+    import hashlib
+
+    blob = json.dumps(
+        dict(
+            scenario=replace(task.scenario, steps=0).key(),
+            kind=task.kind,
+            budget=task.budget,
+            data_seed=task.data_seed,
+            solver=task.solver,
+            seed=task.seed,
+            sarsa=task.sarsa,
+            version=1,
+        ),
+        sort_keys=True,
+    ).encode()
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _log(msg: str, opts: RunOptions) -> None:
+    if opts.progress or sys.stderr.isatty():
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[dict]:
+    """Train what is not in ``folder`` yet (same settings), load the rest."""
+    if not tasks:
+        return []
+    folder.mkdir(parents=True, exist_ok=True)
+    results: list[dict | None] = [None] * len(tasks)
+    todo = []
+    for i, task in enumerate(tasks):
+        key = _train_key(task)
+        meta = folder / f"{task.kind}_{task.scenario.name}_{key}.json"
+        task = replace(task, path=str(folder / f"sarsa_{task.scenario.name}_{key}.npz"))
+        tasks[i] = task
+        if meta.exists():
+            try:
+                info = json.loads(meta.read_text())
+                ok = info.get("key") == key and (
+                    task.kind != "sarsa" or Path(info.get("path", "")).exists()
+                )
+            except (OSError, ValueError):
+                ok = False
+            if ok:
+                info["loaded"] = True
+                results[i] = info
+                continue
+        todo.append((i, task, meta, key))
+    if todo:
+        done = opts.run(train, [t for _, t, _, _ in todo], desc="training")
+        for (i, _task, meta, key), info in zip(todo, done, strict=True):
+            info = dict(info, key=key, loaded=False)
+            write_json(meta, info)
+            results[i] = info
+    return results  # type: ignore[return-value]
+
+
+# ----------------------------------------------------------------------------- compare
+def compare(
+    scenario: str = "gaussian",
+    tuners: tuple[str, ...] = ("fixed", "sarsa", "hanke", "hunt"),
+    opts: RunOptions | None = None,
+    *,
+    sarsa_samples: int | None = None,
+    hunt_epochs: int | None = None,
+    plots: bool = True,
+) -> Path:
+    """Compare tuners on one scenario over seeds; write results, summary and plots.
+
+    Files in ``opts.out``: ``results.csv`` (one row per tuner × seed × step: λ_g, J,
+    outputs, inputs, status), ``runs.csv`` (one row per tuner × seed: the figures of
+    :func:`~deepc_casadi.experiments.metrics.run_metrics`), ``timings.csv`` (solve and wall
+    times: the only file that differs between identical runs), ``summary.md``, and
+    ``J.png``, ``lambda.png``, ``outputs.png``.
+
+    Returns
+    -------
+    Path
+        ``summary.md``.
+    """
+    opts = opts or RunOptions()
+    t_start = time.perf_counter()
+    sc = opts.scenario(scenario)
+    out = check_out_dir(opts.out)
+    size = SIZES[opts.size]
+    sarsa_samples = sarsa_samples or sc.sarsa_samples.get(opts.size, size["sarsa_samples"])
+    hunt_epochs = hunt_epochs or size["hunt_epochs"]
+    if "sarsa" in tuners and sarsa_samples <= sc.window:
+        raise ValueError(
+            f"--sarsa-samples must exceed the {sc.window}-sample window, got {sarsa_samples}"
+        )
+
+    train_tasks = []
+    if "sarsa" in tuners:
+        train_tasks.append(TrainTask(sc, "sarsa", sarsa_samples, solver=opts.solver))
+    if "hanke" in tuners:
+        train_tasks.append(TrainTask(sc, "hanke", 0, solver=opts.solver))
+    if "hunt" in tuners:
+        train_tasks.append(TrainTask(sc, "hunt", hunt_epochs, solver=opts.solver))
+    for t in train_tasks:
+        if t.data_seed != opts.data_seed:
+            train_tasks[train_tasks.index(t)] = replace(t, data_seed=opts.data_seed)
+    trained = {
+        t.kind: info
+        for t, info in zip(train_tasks, _train_all(train_tasks, out / "tuners", opts), strict=True)
+    }
+
+    specs = {}
+    for tu in tuners:
+        if tu == "fixed":
+            specs[tu] = TunerSpec("fixed", sc.baseline_lambda)
+        elif tu == "sarsa":
+            specs[tu] = TunerSpec("sarsa", path=trained["sarsa"]["path"])
+        else:
+            specs[tu] = TunerSpec(tu, trained[tu]["lambda_g"])
+    labels = {tu: TUNERS[tu] for tu in tuners}
+    labels["fixed"] = f"fixed λ_g = {sc.baseline_lambda:g}" if "fixed" in tuners else ""
+    labels = {k: v for k, v in labels.items() if k in tuners}
+    for tu in ("hanke", "hunt"):
+        if tu in tuners:
+            labels[tu] += f" (λ_g = {trained[tu]['lambda_g']:.3g})"
+
+    tasks = [
+        RunTask(sc, tu, specs[tu], seed, data_seed=opts.data_seed, solver=opts.solver)
+        for seed in range(opts.n_seeds)
+        for tu in tuners
+    ]
+    results = opts.run(evaluate, tasks, desc=f"{scenario}: closed loops")
+
+    runs: dict[str, list] = {tu: [] for tu in tuners}
+    for res in results:
+        runs[res["tuner"]].append(res)
+    metrics_rows, step_rows, timing_rows = [], [], []
+    J_all: dict[str, np.ndarray] = {}
+    per: dict[str, list[dict]] = {tu: [] for tu in tuners}
+    p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
+    for tu in tuners:
+        Js = []
+        for res in runs[tu]:
+            J = window_objective(res["y"], res["u"], res["r"], sc.window)
+            Js.append(J)
+            met = run_metrics(
+                res["y"],
+                res["u"],
+                res["r"],
+                window=sc.window,
+                change_step=sc.change_step,
+                settle=sc.settle,
+                y_true=res["y_true"],
+                control_start=res["control_start"],
+            )
+            controlled = [s for s in res["status"] if s != "open-loop"]
+            met["solved_share"] = sum(s == "solved" for s in controlled) / max(len(controlled), 1)
+            met["fallbacks"] = sum("fallback" in s for s in controlled)
+            per[tu].append(met)
+            metrics_rows.append([sc.name, tu, res["seed"], *met.values()])
+            timing_rows.append(
+                [tu, res["seed"], float(np.nanmedian(res["solve_time"]) * 1e3), res["wall_time"]]
+            )
+            for k in range(J.size):
+                step_rows.append(
+                    [
+                        sc.name,
+                        tu,
+                        res["seed"],
+                        k,
+                        k * sc.dt,
+                        res["lambda_g"][k],
+                        J[k],
+                        *res["y"][k],
+                        *res["u"][k],
+                        res["status"][k],
+                    ]
+                )
+        J_all[tu] = np.array(Js)
+    metric_names = list(per[tuners[0]][0])
+    write_csv(
+        out / "results.csv",
+        ["scenario", "tuner", "seed", "step", "time", "lambda_g", "J"]
+        + [f"y{i + 1}" for i in range(p)]
+        + [f"u{i + 1}" for i in range(m)]
+        + ["status"],
+        step_rows,
+    )
+    write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
+    write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
+    summary = _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start)
+    if plots:
+        from .plots import plot_compare
+
+        plot_compare(out, sc, labels, runs, J_all)
+    from .output import atomic_write
+
+    return atomic_write(out / "summary.md", summary)
+
+
+def _fmt(mu: float, h: float, digits: str = ".3g") -> str:
+    if math.isnan(mu):
+        return "—"
+    return f"{mu:{digits}}" + ("" if math.isnan(h) else f" ± {h:.2g}")
+
+
+SUMMARY_COLUMNS = [
+    ("J_mean_before", "mean J before"),
+    ("J_peak_before", "peak J before"),
+    ("J_mean_after", "mean J after"),
+    ("J_peak_after", "peak J after"),
+    ("rmse", "RMSE y"),
+    ("u_norm", "‖u‖₂"),
+    ("settling_step", "settling step"),
+]
+
+
+def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> list[str]:
+    """Markdown rows: per tuner the mean ± 95 % interval over seeds of each figure."""
+    head = "| tuner | " + " | ".join(h for _, h in SUMMARY_COLUMNS)
+    head += " | median solve (ms) | solved |"
+    lines = [head, "|" + "---|" * (len(SUMMARY_COLUMNS) + 3)]
+    for tu in tuners:
+        cells = [_fmt(*mean_ci95([r[k] for r in per[tu]])) for k, _ in SUMMARY_COLUMNS]
+        solve = np.median([t[2] for t in timing_rows if t[0] == tu])
+        solved = 100 * np.mean([r["solved_share"] for r in per[tu]])
+        lines.append(
+            f"| {labels[tu]} | " + " | ".join(cells) + f" | {solve:.2f} | {solved:.1f} % |"
+        )
+    return lines
+
+
+def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start) -> str:
+    n = opts.n_seeds
+    lines = [
+        f"# Tuner comparison: scenario `{sc.name}`",
+        "",
+        f"{sc.title}. {sc.steps} steps of {sc.dt:g} s, data seed {opts.data_seed}, "
+        f"evaluation seeds 0..{n - 1} (the same noise for every tuner), solver {opts.solver}, "
+        f"size preset `{opts.size}`.",
+        "",
+    ]
+    if opts.command:
+        lines += [f"Command: `{opts.command}`", ""]
+    ch = sc.change_step
+    lines += [
+        f"J is the paper's window objective |‖u‖₂ − M| on {sc.window}-sample windows "
+        + (
+            f"('before' = windows ending before the noise change at step {ch}, 'after' = "
+            "windows lying entirely after it). "
+            if ch is not None
+            else "(no noise change in this scenario: 'before' = the whole run). "
+        )
+        + f"Settling step: {_settle_text(sc)}. Mean ± 95 % t-interval over seeds.",
+        "",
+        *summary_table(tuners, labels, per, timing_rows),
+        "",
+    ]
+    key = "J_mean_after" if ch is not None else "J_mean_before"
+    means = {tu: mean_ci95([r[key] for r in per[tu]])[0] for tu in tuners}
+    finite = {k: v for k, v in means.items() if not math.isnan(v)}
+    if finite:
+        best = min(finite, key=finite.get)
+        lines.append(
+            f"Lowest mean J{' after the change' if ch is not None else ''}: **{labels[best]}** "
+            f"({finite[best]:.3g})."
+        )
+    if "fixed" in tuners and len(tuners) > 1:
+        base = np.array([r[key] for r in per["fixed"]])
+        lines += ["", f"Paired difference of {key} against the fixed baseline (same noise):", ""]
+        for tu in tuners:
+            if tu == "fixed":
+                continue
+            d = np.array([r[key] for r in per[tu]]) - base
+            mu, h = mean_ci95(d)
+            lines.append(
+                f"- {labels[tu]}: {_fmt(mu, h, '+.3g')} (lower on {int(np.sum(d < 0))}/{d.size} "
+                "seeds)"
+            )
+    if trained:
+        lines += ["", "## Training", ""]
+        for kind, info in trained.items():
+            src = "loaded from the output folder" if info.get("loaded") else "trained now"
+            if kind == "sarsa":
+                lines.append(
+                    f"- S-DeePC: grid mode, {info['budget']} samples per λ_g value, "
+                    f"{info['decisions']} decisions, {100 * info['visited_states']:.2f} % of "
+                    f"the states visited, {info['train_time']:.1f} s ({src})."
+                )
+            elif kind == "hanke":
+                lines.append(
+                    f"- Hanke-Raus: λ_g = {info['lambda_g']:.4g} in {info['train_time']:.2f} s "
+                    f"({src})."
+                )
+            else:
+                lines.append(
+                    f"- DeePC-Hunt: λ_g = {info['lambda_g']:.4g} after {info['budget']} epochs "
+                    f"on a perturbed model, {info['train_time']:.1f} s ({src})."
+                )
+    lines += ["", f"Wall time {time.perf_counter() - t_start:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def _settle_text(sc: Scenario) -> str:
+    kind, tol = sc.settle
+    if kind == "J":
+        return f"first step after which J stays ≤ {tol:g} until the noise change"
+    if kind == "Jrel":
+        return (
+            f"first step after which J stays ≤ {tol:g} × its steady level (median over the "
+            "second half of the segment before the change) until the change"
+        )
+    return f"first step after which every noise-free output stays within {tol:g} of the reference"
+
+
+# ----------------------------------------------------------------------------- sweep
+def sweep(
+    scenario: str = "gaussian",
+    lambdas: np.ndarray | None = None,
+    opts: RunOptions | None = None,
+    plots: bool = True,
+) -> Path:
+    """The paper's Fig. 3: mean window ‖u‖₂ and M against a fixed λ_g, knee marked.
+
+    Files: ``sweep.csv`` (one row per λ_g × seed), ``summary.md``, ``sweep.png``.
+    """
+    opts = opts or RunOptions()
+    t_start = time.perf_counter()
+    sc = opts.scenario(scenario)
+    out = check_out_dir(opts.out)
+    if lambdas is None:
+        lambdas = np.geomspace(1e-3, 10.0, 9 if opts.size == "smoke" else 17)
+    lambdas = np.asarray(lambdas, float)
+    if lambdas.size < 3 or not np.all(np.isfinite(lambdas) & (lambdas > 0)):
+        raise ValueError("the sweep needs at least 3 positive, finite λ_g values")
+    lambdas = np.unique(lambdas)
+    tasks = [
+        RunTask(sc, f"{lam!r}", TunerSpec("fixed", float(lam)), seed, opts.data_seed, opts.solver)
+        for lam in lambdas
+        for seed in range(opts.n_seeds)
+    ]
+    results = opts.run(evaluate, tasks, desc=f"{scenario}: λ_g sweep")
+    rows = []
+    nu = np.zeros((lambdas.size, opts.n_seeds))
+    mm = np.zeros_like(nu)
+    jj = np.zeros_like(nu)
+    for task, res in zip(tasks, results, strict=True):
+        i = int(np.searchsorted(lambdas, task.spec.value))
+        a, b = window_features(res["y"], res["u"], res["r"], sc.window)
+        start = res["control_start"] + sc.window - 1
+        nu[i, task.seed] = np.nanmean(a[start:])
+        mm[i, task.seed] = np.nanmean(b[start:])
+        jj[i, task.seed] = np.nanmean(np.abs(a - b)[start:])
+        fails = sum("fallback" in s for s in res["status"])
+        rows.append(
+            [
+                task.spec.value,
+                task.seed,
+                nu[i, task.seed],
+                mm[i, task.seed],
+                jj[i, task.seed],
+                fails,
+            ]
+        )
+    write_csv(out / "sweep.csv", ["lambda_g", "seed", "u_norm", "M", "J", "fallbacks"], rows)
+    nu_m, mm_m, jj_m = nu.mean(axis=1), mm.mean(axis=1), jj.mean(axis=1)
+    knee = knee_index(lambdas, nu_m)
+    lines = [
+        f"# λ_g sweep: scenario `{sc.name}`",
+        "",
+        f"{sc.title}. Fixed λ_g, {sc.steps} steps, seeds 0..{opts.n_seeds - 1}, data seed "
+        f"{opts.data_seed}, solver {opts.solver}. Means over the windows after control "
+        f"starts and over seeds.",
+        "",
+    ]
+    if opts.command:
+        lines += [f"Command: `{opts.command}`", ""]
+    lines += ["| λ_g | mean ‖u‖₂ | mean M | mean J |", "|---|---|---|---|"]
+    for k, lam in enumerate(lambdas):
+        mark = " **(knee)**" if k == knee else ""
+        lines.append(f"| {lam:.4g}{mark} | {nu_m[k]:.4g} | {mm_m[k]:.4g} | {jj_m[k]:.4g} |")
+    lines += [
+        "",
+        f"Knee of ‖u‖₂(λ_g) (farthest point from the chord on log-log axes): λ_g = "
+        f"{lambdas[knee]:.4g}. Lowest mean J at λ_g = {lambdas[int(np.argmin(jj_m))]:.4g}.",
+        "",
+        f"Wall time {time.perf_counter() - t_start:.0f} s.",
+        "",
+    ]
+    if plots:
+        from .plots import plot_sweep
+
+        plot_sweep(out, lambdas, nu_m, mm_m, knee)
+    from .output import atomic_write
+
+    return atomic_write(out / "summary.md", "\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- sensitivity
+SENSITIVITY_VALUES = {
+    "window": [10, 20, 40, 60, 80, 100],
+    "epsilon": [0.0, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0],
+    "alpha": [0.1, 0.3, 0.53, 0.7, 0.9],
+    "gamma": [0.5, 0.7, 0.86, 0.95],
+}
+
+
+def sensitivity(
+    param: str,
+    scenario: str = "gaussian",
+    values: list[float] | None = None,
+    opts: RunOptions | None = None,
+    *,
+    sarsa_samples: int | None = None,
+    plots: bool = True,
+) -> Path:
+    """The paper's §4.1 studies: S-DeePC trained and deployed with one hyperparameter varied.
+
+    For each value of ``param`` (window ``n``, ``epsilon``, ``alpha`` or ``gamma``; the others
+    at the paper's 40, 0.35, 0.53, 0.86) a table is trained in grid mode and deployed on every
+    seed; the score is the mean window J over the run (windows of the varied length for
+    ``window``). Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
+    """
+    if param not in SENSITIVITY_VALUES:
+        raise ValueError(f"--param must be one of {', '.join(SENSITIVITY_VALUES)}, got {param!r}")
+    opts = opts or RunOptions()
+    t_start = time.perf_counter()
+    sc = opts.scenario(scenario)
+    out = check_out_dir(opts.out)
+    values = list(SENSITIVITY_VALUES[param] if values is None else values)
+    if param == "window":
+        values = [int(v) for v in values]
+        if min(values) < 1 or max(values) >= sc.steps - sc.control_start:
+            raise ValueError(f"window values must lie in [1, {sc.steps - sc.control_start})")
+    samples = sarsa_samples or sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
+    need = max(values) if param == "window" else sc.window
+    samples = max(samples, need + 5)
+    trains = [
+        TrainTask(
+            sc,
+            "sarsa",
+            samples,
+            data_seed=opts.data_seed,
+            solver=opts.solver,
+            sarsa={param: v},
+        )
+        for v in values
+    ]
+    infos = _train_all(trains, out / "tuners", opts)
+    tasks = [
+        RunTask(
+            sc, repr(v), TunerSpec("sarsa", path=info["path"]), seed, opts.data_seed, opts.solver
+        )
+        for v, info in zip(values, infos, strict=True)
+        for seed in range(opts.n_seeds)
+    ]
+    results = opts.run(evaluate, tasks, desc=f"{param} sensitivity")
+    J = np.zeros((len(values), opts.n_seeds))
+    rows = []
+    for k, v in enumerate(values):
+        for s in range(opts.n_seeds):
+            res = results[k * opts.n_seeds + s]
+            w = int(v) if param == "window" else sc.window
+            Jr = window_objective(res["y"], res["u"], res["r"], w)
+            J[k, s] = np.nanmean(Jr[res["control_start"] + w - 1 :])
+            rows.append([param, v, s, J[k, s]])
+    write_csv(out / "sensitivity.csv", ["param", "value", "seed", "J"], rows)
+    best = int(np.argmin(J.mean(axis=1)))
+    paper = {"window": 40, "epsilon": 0.35, "alpha": 0.53, "gamma": 0.86}[param]
+    lines = [
+        f"# S-DeePC sensitivity to `{param}`: scenario `{sc.name}`",
+        "",
+        f"{sc.title}. Grid-mode training with {samples} samples per λ_g value, deployed with "
+        f"learning on; {sc.steps} steps, seeds 0..{opts.n_seeds - 1}. Score: mean window J over "
+        "the run after control starts.",
+        "",
+    ]
+    if opts.command:
+        lines += [f"Command: `{opts.command}`", ""]
+    lines += [f"| {param} | mean J | ± 95 % |", "|---|---|---|"]
+    for k, v in enumerate(values):
+        mu, h = mean_ci95(J[k])
+        lines.append(f"| {v:g} | {mu:.4g} | {'—' if math.isnan(h) else f'{h:.2g}'} |")
+    lines += [
+        "",
+        f"Lowest mean J at {param} = {values[best]:g} (the paper chose {paper:g}).",
+        "",
+        f"Wall time {time.perf_counter() - t_start:.0f} s.",
+        "",
+    ]
+    if plots:
+        from .plots import plot_sensitivity
+
+        plot_sensitivity(out, param, np.asarray(values, float), J)
+    from .output import atomic_write
+
+    return atomic_write(out / "summary.md", "\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- train
+def train_sarsa(
+    scenario: str = "gaussian",
+    opts: RunOptions | None = None,
+    *,
+    samples: int | None = None,
+    table: str | None = None,
+) -> Path:
+    """S-DeePC offline training alone (grid mode); saves the Q-table.
+
+    Returns the path of the table (``table`` or ``out/qtable_<scenario>.npz``); a
+    ``training.json`` beside it records the training figures.
+    """
+    opts = opts or RunOptions()
+    sc = opts.scenario(scenario)
+    out = check_out_dir(opts.out)
+    samples = samples or sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
+    if samples <= sc.window:
+        raise ValueError(f"--samples must exceed the {sc.window}-sample window, got {samples}")
+    path = Path(table) if table else out / f"qtable_{sc.name}.npz"
+    check_out_dir(path.parent)
+    task = TrainTask(
+        sc, "sarsa", samples, path=str(path), data_seed=opts.data_seed, solver=opts.solver
+    )
+    info = opts.run(train, [task], desc="S-DeePC training")[0]
+    info["scenario"] = asdict(sc)
+    write_json(path.with_suffix(".json"), info)
+    return path

@@ -1,0 +1,157 @@
+"""Scores of a closed-loop run: the paper's window objective and the summary figures.
+
+The S-DeePC paper scores a run by ``J_t = |a‖u‖₂ − b·M|`` on the window of the last ``n``
+samples (``a = b = 1``, ``n = 40``), with ``‖u‖₂`` the 2-norm of the stacked inputs of the
+window and ``M`` the RMSE of ``y − r`` over its samples and channels.
+
+>>> import numpy as np
+>>> y = np.zeros((5, 1)); u = np.ones((5, 1)); r = np.zeros((5, 1))
+>>> window_objective(y, u, r, window=4)[3:]      # ‖(1, 1, 1, 1)‖₂ = 2, M = 0
+array([2., 2.])
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+__all__ = ["window_objective", "window_features", "run_metrics", "mean_ci95", "knee_index"]
+
+
+def window_features(
+    y: np.ndarray, u: np.ndarray, r: np.ndarray, window: int = 40
+) -> tuple[np.ndarray, np.ndarray]:
+    """``‖u‖₂`` and ``M`` on the window of ``window`` samples ending at each step.
+
+    Both are NaN for the first ``window - 1`` steps (no full window yet).
+    """
+    y, u, r = (np.atleast_2d(np.asarray(a, float)) for a in (y, u, r))
+    steps, p = y.shape
+    if window < 1 or window > steps:
+        raise ValueError(f"window must be in [1, {steps}] samples, got {window}")
+    # cumulative sums: every window in O(steps)
+    ce = np.concatenate([[0.0], np.cumsum(np.sum((y - r) ** 2, axis=1))])
+    cu = np.concatenate([[0.0], np.cumsum(np.sum(u**2, axis=1))])
+    norm_u = np.full(steps, np.nan)
+    rmse = np.full(steps, np.nan)
+    t = np.arange(window - 1, steps)
+    norm_u[t] = np.sqrt(np.maximum(cu[t + 1] - cu[t + 1 - window], 0.0))
+    rmse[t] = np.sqrt(np.maximum(ce[t + 1] - ce[t + 1 - window], 0.0) / (window * p))
+    return norm_u, rmse
+
+
+def window_objective(
+    y: np.ndarray, u: np.ndarray, r: np.ndarray, window: int = 40, a: float = 1.0, b: float = 1.0
+) -> np.ndarray:
+    """The paper's ``J_t = |a‖u‖₂ − b·M|`` per step (NaN before the first full window)."""
+    norm_u, rmse = window_features(y, u, r, window)
+    return np.abs(a * norm_u - b * rmse)
+
+
+def _settling_step(values: np.ndarray, tol: float, end: int) -> float:
+    """First step ``k`` with ``values[k:end] <= tol`` (NaN: never, or not before ``end``)."""
+    v = values[:end]
+    bad = np.flatnonzero(~(v <= tol))  # NaN counts as not settled
+    if bad.size == 0:
+        return 0.0
+    k = bad[-1] + 1
+    return float(k) if k < end else math.nan
+
+
+def run_metrics(
+    y: np.ndarray,
+    u: np.ndarray,
+    r: np.ndarray,
+    *,
+    window: int,
+    change_step: int | None,
+    settle: tuple,
+    y_true: np.ndarray | None = None,
+    control_start: int = 0,
+) -> dict:
+    """The summary figures of one run.
+
+    Returns
+    -------
+    dict
+        ``J_mean_before``, ``J_peak_before`` (windows that end before the noise change),
+        ``J_mean_after``, ``J_peak_after`` (windows lying entirely after it; NaN without a
+        change), ``rmse`` (of ``y − r`` from ``control_start`` on), ``u_norm`` (‖u‖₂ of the
+        whole stacked input sequence), ``settling_step`` (see
+        :attr:`Scenario.settle <deepc_casadi.experiments.Scenario>`; NaN if it never settles).
+    """
+    J = window_objective(y, u, r, window)
+    steps = len(J)
+    change = steps if change_step is None else min(int(change_step), steps)
+    before = J[window - 1 : change]
+    after = J[change + window - 1 :] if change_step is not None else np.array([])
+
+    def _stat(v, fn):
+        v = v[np.isfinite(v)]
+        return float(fn(v)) if v.size else math.nan
+
+    kind, tol = settle
+    if kind in ("J", "Jrel"):
+        if kind == "Jrel":
+            # relative to the run's own steady level: the median J of the second half of the
+            # segment before the noise change
+            tail = J[max(window - 1, change // 2) : change]
+            tail = tail[np.isfinite(tail)]
+            tol = tol * float(np.median(tail)) if tail.size else math.nan
+        settling = _settling_step(np.where(np.arange(steps) < window - 1, np.inf, J), tol, change)
+    elif kind == "y":
+        dev = np.abs((y if y_true is None else y_true) - r).max(axis=1)
+        settling = _settling_step(dev, tol, steps)
+    else:
+        raise ValueError(f"settle kind must be 'J', 'Jrel' or 'y', got {kind!r}")
+    e = (y - r)[control_start:]
+    return dict(
+        J_mean_before=_stat(before, np.mean),
+        J_peak_before=_stat(before, np.max),
+        J_mean_after=_stat(after, np.mean),
+        J_peak_after=_stat(after, np.max),
+        rmse=float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
+        u_norm=float(np.linalg.norm(u)),
+        settling_step=settling,
+    )
+
+
+def mean_ci95(values) -> tuple[float, float]:
+    """Mean and half-width of the 95 % Student-t interval (NaN half-width for < 2 values).
+
+    >>> mean_ci95([1.0, 2.0, 3.0])[0]
+    2.0
+    """
+    x = np.asarray(values, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return math.nan, math.nan
+    if x.size < 2:
+        return float(x.mean()), math.nan
+    h = stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size)
+    return float(x.mean()), float(h)
+
+
+def knee_index(x: np.ndarray, y: np.ndarray) -> int:
+    """Index of the knee of a decreasing curve ``y(x)`` on log-log axes.
+
+    The point farthest from the chord joining the first and the last point (after scaling
+    both log axes to [0, 1]): where the steep fall turns into the flat tail (the paper's
+    point C in its Fig. 3).
+
+    >>> import numpy as np
+    >>> x = np.logspace(-3, 1, 41)
+    >>> knee_index(x, 1.0 / (1.0 + (x / 0.01) ** 2) + 1e-3)  # the knee sits just above 0.01
+    19
+    """
+    lx, ly = np.log10(np.asarray(x, float)), np.log10(np.asarray(y, float))
+    if lx.size < 3 or not (np.all(np.isfinite(lx)) and np.all(np.isfinite(ly))):
+        raise ValueError("knee_index needs at least 3 positive, finite points")
+    sx = (lx - lx[0]) / (lx[-1] - lx[0])
+    span = ly.max() - ly.min()
+    sy = (ly - ly.min()) / span if span > 0 else np.zeros_like(ly)
+    dx, dy = sx[-1] - sx[0], sy[-1] - sy[0]
+    dist = np.abs(dy * (sx - sx[0]) - dx * (sy - sy[0])) / math.hypot(dx, dy)
+    return int(np.argmax(dist))

@@ -1,0 +1,128 @@
+"""Figures of the experiments, in the spirit of the paper's (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .output import save_figure
+
+__all__ = ["plot_compare", "plot_sweep", "plot_sensitivity"]
+
+COLORS = {"fixed": "k", "sarsa": "tab:red", "hanke": "tab:blue", "hunt": "tab:green"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list[Path]:
+    """``J.png``, ``lambda.png`` and ``outputs.png`` of a comparison.
+
+    ``runs[tuner]`` is the list of run dicts (one per seed), ``J[tuner]`` the matching
+    ``(seeds, steps)`` array of window objectives.
+    """
+    plt = _plt()
+    dt = scenario.dt
+    change = scenario.change_step
+    files = []
+
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    for tu, Jt in J.items():
+        t = np.arange(Jt.shape[1]) * dt
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # no full window yet: NaN
+            mean = np.nanmean(Jt, axis=0)
+        ax.semilogy(t, mean, color=COLORS.get(tu), lw=1.0, label=labels[tu])
+    if change is not None and change < Jt.shape[1]:
+        ax.axvline(change * dt, color="0.4", ls="--", lw=0.8, label="noise change")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"J = |‖u‖₂ − M| ({scenario.window}-sample windows)")
+    ax.set_title(f"{scenario.name}: window objective, mean over {Jt.shape[0]} seed(s)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(save_figure(fig, out / "J.png"))
+
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    for tu, rs in runs.items():
+        lam = rs[0]["lambda_g"]
+        ax.semilogy(np.arange(lam.size) * dt, lam, color=COLORS.get(tu), lw=0.8, label=labels[tu])
+    if change is not None:
+        ax.axvline(change * dt, color="0.4", ls="--", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("λ_g")
+    ax.set_title(f"{scenario.name}: λ_g over time (seed {runs[next(iter(runs))][0]['seed']})")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(save_figure(fig, out / "lambda.png"))
+
+    # the spring's middle disc lags most (the paper plots it); the 2×2 plant: both outputs
+    channels = [1] if scenario.plant == "triple_mass_spring" else [0, 1]
+    fig, axes = plt.subplots(len(channels) + 1, 1, figsize=(9, 2.4 * (len(channels) + 1)))
+    for tu, rs in runs.items():
+        r0 = rs[0]
+        t = np.arange(r0["y"].shape[0]) * dt
+        for ax, ch in zip(axes, channels, strict=False):
+            ax.plot(t, r0["y"][:, ch], color=COLORS.get(tu), lw=0.8, label=labels[tu])
+            ax.set_ylabel(f"y{ch + 1}")
+        axes[-1].step(t, r0["u"][:, 0], where="post", color=COLORS.get(tu), lw=0.8)
+        axes[-1].set_ylabel("u1")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if change is not None:
+            ax.axvline(change * dt, color="0.4", ls="--", lw=0.8)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{scenario.name}: outputs and first input (seed {r0['seed']})")
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    files.append(save_figure(fig, out / "outputs.png"))
+    return files
+
+
+def plot_sweep(out: Path, lam: np.ndarray, norm_u: np.ndarray, rmse: np.ndarray, knee: int):
+    """``sweep.png``: mean ‖u‖₂ and M against λ_g (the paper's Fig. 3), knee marked."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.loglog(lam, norm_u, "o-", color="tab:red", label="‖u‖₂ (window)")
+    ax.set_xlabel("λ_g")
+    ax.set_ylabel("‖u‖₂", color="tab:red")
+    ax2 = ax.twinx()
+    ax2.loglog(lam, rmse, "s-", color="tab:blue", label="M = RMSE (window)")
+    ax2.set_ylabel("M", color="tab:blue")
+    ax.axvline(lam[knee], color="k", ls=":", lw=1.0)
+    ax.annotate(
+        f"knee (C): λ_g = {lam[knee]:.3g}",
+        (lam[knee], norm_u[knee]),
+        xytext=(8, 12),
+        textcoords="offset points",
+        fontsize=8,
+    )
+    ax.grid(alpha=0.3, which="both")
+    fig.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out / "sweep.png")
+
+
+def plot_sensitivity(out: Path, param: str, values: np.ndarray, J: np.ndarray):
+    """``sensitivity.png``: mean J of each run (dots) and the mean over seeds (line)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for k, v in enumerate(values):
+        ax.plot(np.full(J.shape[1], v), J[k], ".", color="tab:blue", alpha=0.5)
+    ax.plot(values, np.nanmean(J, axis=1), "o-", color="tab:red", label="mean over seeds")
+    ax.set_xlabel(param)
+    ax.set_ylabel("mean J over the run")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out / "sensitivity.png")

@@ -1,0 +1,234 @@
+"""The paper's evaluation scenarios as data (S-DeePC paper §4; DESIGN.md §8).
+
+A :class:`Scenario` fixes everything a run depends on except the tuner and the seed: the plant,
+the data set, the controller settings, the noise schedule, the initial state and the scoring.
+Builders turn it into objects; everything is rebuilt from these numbers in every worker, so
+serial, multi-process and Dask runs see the same problem.
+
+>>> from deepc_casadi.experiments import SCENARIOS
+>>> sorted(SCENARIOS)
+['gaussian', 'spring', 'uniform']
+>>> SCENARIOS["gaussian"].change_step
+600
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..presets import FIEDLER_SPRING, PAPER_LTI
+
+__all__ = ["Scenario", "SCENARIOS", "get_scenario"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop evaluation setting.
+
+    Attributes
+    ----------
+    name : str
+        Key in :data:`SCENARIOS`.
+    title : str
+        One line for tables and plots.
+    plant : {"paper_lti", "triple_mass_spring"}
+        Plant constructor in :mod:`plants`.
+    data : dict
+        Keywords of :func:`plants.collect_data` (``T``, ``variance``, ``excitation``).
+    data_noise : tuple
+        Output noise during data collection: ``("gaussian", variance)`` or
+        ``("uniform", variance)`` (zero mean).
+    controller : dict
+        :class:`deepc_casadi.DeePC` keywords (a preset).
+    noise : tuple
+        Evaluation noise: ``(kind, variance, t_change)``, the variance doubled at ``t_change``
+        seconds (``t_change = None``: no change).
+    steps : int
+        Closed-loop samples per run.
+    x0 : tuple or None
+        Initial state (``None``: the plant's own ``x0``).
+    control_start : int
+        First controlled step.
+    actions : tuple
+        ``(first, step, count)`` of the S-DeePC λ_g grid.
+    settle : tuple
+        ``("J", tol)``: settling step = first step after which the window objective stays at
+        or below ``tol`` until the noise change; ``("Jrel", f)``: the same with ``tol = f ×``
+        the run's steady level (median J over the second half of the segment before the
+        change; the paper's absolute J values depend on scalings it does not state);
+        ``("y", tol)``: first step after which every noise-free output stays within ``tol``
+        of the reference.
+    hanke_ref : tuple
+        Output reference used by the Hanke-Raus fit (the rule needs a nonzero right side).
+    hunt_x0_std : float
+        Spread of the random initial states of DeePC-Hunt's training episodes (around
+        ``x0``).
+    hunt_steps : int
+        Samples per DeePC-Hunt training episode.
+    window : int
+        Samples per window of the paper's objective ``J = |‖u‖₂ − M|``.
+    sarsa_samples : dict
+        S-DeePC training samples per λ_g value by size preset, where they differ from
+        :data:`deepc_casadi.experiments.SIZES` (the spring runs last 150 samples, not 2200).
+    """
+
+    name: str
+    title: str
+    plant: str
+    data: dict
+    data_noise: tuple
+    controller: dict
+    noise: tuple
+    steps: int
+    x0: tuple | None = None
+    control_start: int = 0
+    actions: tuple = (0.006, 0.006, 101)
+    settle: tuple = ("Jrel", 2.0)
+    hanke_ref: tuple = (1.0, 0.5)
+    hunt_x0_std: float = 0.01
+    hunt_steps: int = 40
+    window: int = 40
+    sarsa_samples: dict = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        """Sample time of the plant (s)."""
+        return 0.1 if self.plant == "triple_mass_spring" else 0.01
+
+    @property
+    def change_step(self) -> int | None:
+        """Index of the first sample with the changed noise (``None`` without a change)."""
+        t_change = self.noise[2]
+        return None if t_change is None else int(round(t_change / self.dt))
+
+    @property
+    def action_grid(self) -> np.ndarray:
+        """The S-DeePC λ_g grid."""
+        first, step, count = self.actions
+        return first + step * np.arange(count)
+
+    @property
+    def baseline_lambda(self) -> float:
+        """The λ_g of the fixed baseline (the preset's)."""
+        return float(self.controller["lambda_g"])
+
+    def key(self) -> str:
+        """A short hash of every setting (names trained tuners and cache entries)."""
+        blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+    def with_steps(self, steps: int) -> Scenario:
+        """The same scenario with another run length (the noise change stays in place)."""
+        return replace(self, steps=int(steps))
+
+    def make_plant(self):
+        """The plant (a :class:`plants.Plant`)."""
+        import plants
+
+        return getattr(plants, self.plant)()
+
+    def make_data(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The data set ``(u_data, y_data)`` drawn with ``seed``."""
+        from plants import collect_data
+
+        plant = self.make_plant()
+        kind, variance = self.data_noise
+        return collect_data(plant, noise=_noise(kind, variance), seed=seed, **self.data)
+
+    def make_noise(self):
+        """The evaluation noise model."""
+        from plants import ScheduledNoise
+
+        kind, variance, t_change = self.noise
+        first = _noise(kind, variance)
+        if t_change is None:
+            return first
+        return ScheduledNoise([(0.0, first), (float(t_change), _noise(kind, 2.0 * variance))])
+
+    def initial_state(self) -> np.ndarray:
+        """The initial state of every evaluation run."""
+        if self.x0 is None:
+            return np.asarray(self.make_plant().x0, float)
+        return np.asarray(self.x0, float)
+
+    def make_controller(self, data_seed: int, solver: str = "daqp", **overrides: Any):
+        """A :class:`deepc_casadi.DeePC` on the data set ``data_seed``."""
+        from ..controller import DeePC
+
+        u_d, y_d = self.make_data(data_seed)
+        kw = dict(self.controller, **overrides)
+        kw.setdefault("fallback_solver", "proxqp" if solver == "daqp" else "daqp")
+        return DeePC(u_d, y_d, solver=solver, **kw)
+
+
+def _noise(kind: str, variance: float):
+    from plants import GaussianNoise, UniformNoise
+
+    if kind == "gaussian":
+        return GaussianNoise(variance)
+    if kind == "uniform":
+        return UniformNoise(mean=0.0, variance=variance)
+    raise ValueError(f"noise kind must be 'gaussian' or 'uniform', got {kind!r}")
+
+
+#: The three scenarios of the paper (§4.2 Gaussian, §4.2 uniform, §4.3 spring).
+SCENARIOS: dict[str, Scenario] = {
+    "gaussian": Scenario(
+        name="gaussian",
+        title="paper_lti, N(0, 1e-6) output noise, variance doubled at t = 6 s",
+        plant="paper_lti",
+        data=dict(T=600, variance=1e-3),
+        data_noise=("gaussian", 1e-6),
+        controller=dict(PAPER_LTI),
+        noise=("gaussian", 1e-6, 6.0),
+        steps=2200,
+        x0=(0.0, 0.0),
+    ),
+    "uniform": Scenario(
+        name="uniform",
+        title="paper_lti, U(0, 1e-5) output noise (mean, variance), doubled at t = 15 s",
+        plant="paper_lti",
+        data=dict(T=600, variance=1e-3),
+        data_noise=("uniform", 1e-5),
+        controller=dict(PAPER_LTI),
+        noise=("uniform", 1e-5, 15.0),
+        steps=2200,
+        x0=(0.0, 0.0),
+    ),
+    "spring": Scenario(
+        name="spring",
+        title="triple-mass-spring from 10 rad, N(0, 2.5e-9) noise, control from t = 0.4 s",
+        plant="triple_mass_spring",
+        # data from rest (the discs start at 10 rad only in the evaluation runs)
+        data=dict(T=400, excitation="uniform", variance=0.7**2 / 3, x0=(0.0,) * 8),
+        data_noise=("gaussian", 2.5e-9),
+        controller=dict(FIEDLER_SPRING),
+        noise=("gaussian", 2.5e-9, None),
+        steps=150,
+        x0=None,
+        # the paper starts control at t = 0.3 s; T_ini = 4 past samples are needed first
+        control_start=4,
+        actions=(0.01, 0.01, 100),
+        settle=("y", 0.05),
+        hanke_ref=(1.0, 0.5, 0.25),
+        hunt_x0_std=0.5,
+        hunt_steps=60,
+        window=10,
+        sarsa_samples={"smoke": 15, "quick": 30, "full": 150},
+    ),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name`` (clear error for an unknown one)."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown scenario {name!r}; expected one of {', '.join(sorted(SCENARIOS))}"
+        ) from None
