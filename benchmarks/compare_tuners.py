@@ -43,9 +43,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
 
 from deepc_casadi import DeePC, simulate  # noqa: E402
+from deepc_casadi.experiments import mean_ci95, window_objective
 from deepc_casadi.presets import PAPER_LTI
 from plants import (  # noqa: E402
     GaussianNoise,
@@ -74,16 +74,7 @@ def log(msg: str) -> None:
 # ----------------------------------------------------------------------------- metrics
 def window_J(y: np.ndarray, u: np.ndarray, r: np.ndarray, n: int = WINDOW) -> np.ndarray:
     """J_t = |‖u‖₂ - M| on the window of the n samples ending at t (NaN for t < n - 1)."""
-    steps, p = y.shape
-    e2 = np.sum((y - r) ** 2, axis=1)
-    u2 = np.sum(u**2, axis=1)
-    ce, cu = np.concatenate([[0.0], np.cumsum(e2)]), np.concatenate([[0.0], np.cumsum(u2)])
-    J = np.full(steps, np.nan)
-    t = np.arange(n - 1, steps)
-    su = np.sqrt(np.maximum(cu[t + 1] - cu[t + 1 - n], 0.0))
-    M = np.sqrt(np.maximum(ce[t + 1] - ce[t + 1 - n], 0.0) / (n * p))
-    J[t] = np.abs(su - M)
-    return J
+    return window_objective(y, u, r, n)
 
 
 def metrics(y, u, r, status, k_change: int, Q=100.0, R=1.0) -> dict:
@@ -106,11 +97,7 @@ def metrics(y, u, r, status, k_change: int, Q=100.0, R=1.0) -> dict:
 
 
 def ci95(x) -> tuple[float, float]:
-    x = np.asarray(x, float)
-    if x.size < 2:
-        return float(x.mean()), float("nan")
-    h = stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)
-    return float(x.mean()), float(h)
+    return mean_ci95(x)
 
 
 # ----------------------------------------------------------------------------- runs

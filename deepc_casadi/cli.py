@@ -151,13 +151,15 @@ def run_export(
     preset: str = "paper",
     seed: int = 0,
     quiet: bool = False,
+    solver: str | None = None,
 ) -> dict:
     """Build a controller and write its QP data as standalone C (:meth:`DeePC.export_c`).
 
     ``data`` is a CSV file with one sample per row, the ``inputs`` input columns first and
     the outputs after them (a header row is skipped); without it the paper's data set of
     ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
-    (:mod:`deepc_casadi.presets`).
+    (:mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"`` or ``"qrqp"``) adds
+    the QP solver: a complete C controller.
     """
     from .controller import DeePC
     from .presets import PAPER_LTI, RECOMMENDED_LTI
@@ -185,7 +187,7 @@ def run_export(
             )
         u, y = w[:, :inputs], w[:, inputs:]
     ctrl = DeePC(u, y, **presets[preset])
-    files = ctrl.export_c(out, name=name)
+    files = ctrl.export_c(out, name=name, solver=solver)
     if not quiet:
         print(
             f"exported {ctrl.form.kind} QP ({ctrl.form.n} variables, {ctrl.form.n_eq} "
@@ -279,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--inputs", type=int, help="number of input columns in --data")
     e.add_argument("--preset", default="paper", help="paper (default) or recommended")
     e.add_argument("--seed", type=int, default=0, help="seed of the default data set")
+    e.add_argument(
+        "--solver", help="daqp, osqp or qrqp: a complete C controller (default: QP data only)"
+    )
     e.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.argv = argv
@@ -289,7 +294,14 @@ def main(argv: list[str] | None = None) -> int:
             run_demo(args.steps, args.out, args.solver, args.seed, args.quiet)
         elif args.command == "export":
             run_export(
-                args.out, args.name, args.data, args.inputs, args.preset, args.seed, args.quiet
+                args.out,
+                args.name,
+                args.data,
+                args.inputs,
+                args.preset,
+                args.seed,
+                args.quiet,
+                solver=args.solver,
             )
         else:
             _run_experiment(args)

@@ -60,6 +60,13 @@ def test_run_metrics_closed_forms():
     assert m["u_norm"] == pytest.approx(np.sqrt(change + 4.0 * (steps - change)))
     # J = 2 <= 2.5 from the first full window (step n - 1) to the change
     assert m["settling_step"] == n - 1
+    # J rises from 1 to a plateau of 4 at step 15 (change at 40): settled there
+    Jrise = np.concatenate([np.linspace(1.0, 4.0, 16), np.full(34, 4.0)])
+    u3 = np.zeros((50, 1))
+    u3[:, 0] = Jrise  # window 1: J = |u|
+    m3 = run_metrics(0 * u3, u3, 0 * u3, window=1, change_step=40, settle=("Jrel", 1.1))
+    first_within = np.flatnonzero(Jrise >= 4.0 / 1.1)[0]
+    assert m3["settling_step"] == first_within
     # y settles: deviation below the tolerance from step 12 on
     y2 = np.ones((steps, 1))
     y2[12:] = 0.01

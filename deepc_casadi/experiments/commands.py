@@ -450,8 +450,9 @@ def _settle_text(sc: Scenario) -> str:
         return f"first step after which J stays ≤ {tol:g} until the noise change"
     if kind == "Jrel":
         return (
-            f"first step after which J stays ≤ {tol:g} × its steady level (median over the "
-            "second half of the segment before the change) until the change"
+            f"first step after which J stays within a factor {tol:g} of its steady level "
+            "(the median over the second half of the segment before the change) until the "
+            "change"
         )
     return f"first step after which every noise-free output stays within {tol:g} of the reference"
 

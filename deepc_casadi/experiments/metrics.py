@@ -93,14 +93,18 @@ def run_metrics(
         return float(fn(v)) if v.size else math.nan
 
     kind, tol = settle
-    if kind in ("J", "Jrel"):
-        if kind == "Jrel":
-            # relative to the run's own steady level: the median J of the second half of the
-            # segment before the noise change
-            tail = J[max(window - 1, change // 2) : change]
-            tail = tail[np.isfinite(tail)]
-            tol = tol * float(np.median(tail)) if tail.size else math.nan
+    if kind == "J":
         settling = _settling_step(np.where(np.arange(steps) < window - 1, np.inf, J), tol, change)
+    elif kind == "Jrel":
+        # J within a factor `tol` of the run's own steady level (the median J of the second
+        # half of the segment before the noise change), from below or above: a run that
+        # drifts to a higher level settles when the drift ends
+        tail = J[max(window - 1, change // 2) : change]
+        tail = tail[np.isfinite(tail)]
+        level = float(np.median(tail)) if tail.size else math.nan
+        dev = np.abs(np.log(np.maximum(J, 1e-300) / level))
+        dev[: window - 1] = np.inf
+        settling = _settling_step(dev, math.log(tol), change)
     elif kind == "y":
         dev = np.abs((y if y_true is None else y_true) - r).max(axis=1)
         settling = _settling_step(dev, tol, steps)

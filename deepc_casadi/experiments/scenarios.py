@@ -58,9 +58,10 @@ class Scenario:
         ``(first, step, count)`` of the S-DeePC λ_g grid.
     settle : tuple
         ``("J", tol)``: settling step = first step after which the window objective stays at
-        or below ``tol`` until the noise change; ``("Jrel", f)``: the same with ``tol = f ×``
-        the run's steady level (median J over the second half of the segment before the
-        change; the paper's absolute J values depend on scalings it does not state);
+        or below ``tol`` until the noise change; ``("Jrel", f)``: first step after which J stays
+        within a factor ``f`` (above or below) of the run's steady level, the median J over
+        the second half of the segment before the change (the paper's absolute J values
+        depend on scalings it does not state);
         ``("y", tol)``: first step after which every noise-free output stays within ``tol``
         of the reference.
     hanke_ref : tuple
