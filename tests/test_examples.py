@@ -1,0 +1,83 @@
+"""Every script in examples/ runs and does what its docs page says (so the examples never rot).
+
+Each runs in a subprocess from a temporary directory, with the Agg backend and small sizes.
+"""
+
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+
+def run_example(name: str, *args: str, cwd: pathlib.Path) -> str:
+    env = dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
+    return proc.stdout
+
+
+def numbers(line: str) -> list[float]:
+    return [float(v) for v in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", line)]
+
+
+def test_every_example_has_a_test():
+    tested = {"first_controller.py", "custom_plant.py", "custom_tuner.py"}
+    tested |= {"compare_tuners_small.py"}
+    assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_first_controller(tmp_path):
+    out = run_example("first_controller.py", "--steps", "250", "--out", str(tmp_path), cwd=tmp_path)
+    lines = out.splitlines()
+    assert numbers(lines[0])[0] == 0  # failed steps
+    y_final, r_final = numbers(lines[1].split("reference")[0]), numbers(lines[1].split(":")[-1])
+    assert r_final == [0.05, 0.0064]  # the set-point step of the script, reached
+    assert abs(y_final[0] - 0.05) < 5e-3 and abs(y_final[1] - 0.0064) < 2e-3
+    png = (tmp_path / "first_controller.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_custom_plant(tmp_path):
+    out = run_example("custom_plant.py", "--steps", "200", cwd=tmp_path)
+    lines = out.splitlines()
+    assert lines[0] == "2 1 1 0.1"  # nx, nu, ny, dt of the discretised mass-spring-damper
+    for line, plant in zip(lines[1:], ("mass_spring", "pendulum"), strict=True):
+        assert line.startswith(plant)
+        failed, err = numbers(line.split(":", 1)[1])[0], numbers(line)[-1]
+        assert failed == 0
+        assert err < 1e-2  # settled at the set-point (0.5 and 0) to within 1 % / 0.01 rad
+
+
+def test_custom_tuner(tmp_path):
+    out = run_example("custom_tuner.py", "--steps", "250", cwd=tmp_path)
+    first, second = out.splitlines()
+    failed, n_small, n_large = numbers(first)
+    assert failed == 0
+    # the transient from x0 = [0.05, 0] uses the small weight, the settled loop the large one
+    assert n_small >= 5 and n_large >= 100 and n_small + n_large == 248
+    assert numbers(second)[-1] < 1e-2  # regulated to the noise level
+
+
+@pytest.mark.slow
+def test_compare_tuners_small(tmp_path):
+    out = run_example("compare_tuners_small.py", "--steps", "200", cwd=tmp_path)
+    rows = out.splitlines()[1:]
+    assert [r.split()[0] for r in rows] == ["fixed", "Hanke-Raus", "DeePC-Hunt", "S-DeePC"]
+    fixed = numbers(rows[0].split(None, 2)[2])
+    assert fixed[0] == 0.03  # mean λ_g of FixedTuner(0.03)
+    for row in rows:
+        assert numbers(row)[-1] == 0  # no unsolved step
