@@ -3,6 +3,11 @@ site_description: Data-enabled Predictive Control (DeePC) built in CasADi, with 
 docs_dir: docs
 site_dir: site
 strict: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
 
 theme:
   name: material
