@@ -14,8 +14,32 @@ __all__ = ["hankel", "check_persistency", "as_signal", "as_trajectory"]
 def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
     """Return ``w`` as a finite 2-D float array ``(time, channels)``.
 
-    A 1-D array is read as a single channel. Raises ``ValueError`` naming ``name`` when the
-    shape or the values are wrong.
+    Parameters
+    ----------
+    w : array_like
+        The signal, time along the rows; a 1-D array is read as a single channel.
+    name : str
+        Name used in error messages (e.g. ``"u_data"``).
+    channels : int, optional
+        Required number of channels (columns); not checked when omitted.
+
+    Returns
+    -------
+    ndarray, shape (T, channels)
+        A float copy (or view) of ``w``.
+
+    Raises
+    ------
+    TypeError
+        If ``w`` is not numeric.
+    ValueError
+        If ``w`` is not 1-D or 2-D, has the wrong number of channels, or contains NaN/inf
+        (the message gives the first bad row and column).
+
+    Examples
+    --------
+    >>> as_signal([1.0, 2.0, 3.0], "y").shape
+    (3, 1)
     """
     try:
         a = np.asarray(w, dtype=float)
@@ -36,8 +60,34 @@ def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
 def as_trajectory(r: object, horizon: int, channels: int, name: str) -> np.ndarray:
     """A reference over the horizon, ``(horizon, channels)``.
 
-    ``r`` is ``(channels,)`` (held over the horizon), ``(horizon, channels)``, or a scalar
-    for one channel. Raises ``ValueError`` naming ``name`` otherwise or on NaN/inf.
+    Parameters
+    ----------
+    r : array_like
+        ``(channels,)`` (held over the horizon), ``(horizon, channels)``, or a scalar when
+        ``channels == 1``.
+    horizon : int
+        Number of steps ``N``.
+    channels : int
+        Number of channels.
+    name : str
+        Name used in error messages (e.g. ``"y_ref"``).
+
+    Returns
+    -------
+    ndarray, shape (horizon, channels)
+        The reference at every step (a read-only broadcast view for a held ``r``).
+
+    Raises
+    ------
+    ValueError
+        On any other shape, or NaN/inf entries.
+
+    Examples
+    --------
+    >>> as_trajectory([1.0, 0.5], 3, 2, "y_ref")
+    array([[1. , 0.5],
+           [1. , 0.5],
+           [1. , 0.5]])
     """
     a = np.asarray(r, dtype=float)
     if a.ndim == 0 and channels == 1:
@@ -95,10 +145,40 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
     """Check that ``u_data`` is persistently exciting of order ``depth`` (+ ``order``).
 
     Requires ``rank(H_L(u)) = m·L`` (the rank of ``[Up; Uf]``), and with a known state order
-    ``n`` also ``rank(H_{L+n}(u)) = m·(L+n)`` (Willems' fundamental lemma).
+    ``n`` the rank ``m·(L+n)`` of the depth-``L+n`` Hankel matrix instead (Willems'
+    fundamental lemma). The rank uses the SVD with NumPy's default tolerance
+    (``max(shape)·eps·s_max``).
 
-    Returns the rank found. Raises ``ValueError`` with the rank found, the rank needed and the
-    minimum data length ``(m+1)·L - 1`` (``(m+1)·(L+n) - 1`` with the order) otherwise.
+    Parameters
+    ----------
+    u_data : array_like, shape (T, m)
+        Input data.
+    depth : int
+        ``L = T_ini + N``.
+    order : int, optional
+        State order ``n``, when known.
+
+    Returns
+    -------
+    int
+        The rank found (``m·L``, or ``m·(L+n)`` with the order).
+
+    Raises
+    ------
+    ValueError
+        With the rank found, the rank needed and the minimum data length ``(m+1)·L - 1``
+        (``(m+1)·(L+n) - 1`` with the order) when the data are too short or not exciting.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> u = np.random.default_rng(0).normal(size=(50, 2))
+    >>> check_persistency(u, 5)
+    10
+    >>> check_persistency(np.ones((50, 2)), 5)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: u_data is not persistently exciting ... matrix is 1, needed m·L = 10; ...
     """
     u = as_signal(u_data, "u_data")
     T, m = u.shape

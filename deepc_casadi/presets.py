@@ -12,17 +12,16 @@ from __future__ import annotations
 
 __all__ = ["PAPER_LTI", "RECOMMENDED_LTI", "FIEDLER_SPRING"]
 
-#: The S-DeePC paper's settings for its 2×2 system (T_ini = 2, N = 12, Q = 100, R = 1,
-#: ℓ1 with λ_g = 0.03; λ_y = 1e4 with an ℓ1 slack).
 PAPER_LTI = dict(
     T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e4, reg_g="l1", reg_y="l1"
 )
+"""The S-DeePC paper's settings for its 2×2 system (T_ini = 2, N = 12, Q = 100, R = 1,
+ℓ1 with λ_g = 0.03; λ_y = 1e4 with an ℓ1 slack)."""
 
-#: Settings that regulate ``paper_lti()`` on the paper's data (docs/closed_loop.md §2): the
-#: projection regularizer with a large weight, i.e. close to the least-squares predictor.
 RECOMMENDED_LTI = dict(PAPER_LTI, R=10.0, lambda_g=1e6, reg_g="projection")
+"""Settings that regulate ``paper_lti()`` on the paper's data (docs/closed_loop.md §2): the
+projection regularizer with a large weight, i.e. close to the least-squares predictor."""
 
-#: Fiedler & Lucia (ECC 2021) for the triple-mass-spring, motors bounded to ±0.7 rad.
 FIEDLER_SPRING = dict(
     T_ini=4,
     horizon=40,
@@ -35,3 +34,4 @@ FIEDLER_SPRING = dict(
     u_min=-0.7,
     u_max=0.7,
 )
+"""Fiedler & Lucia (ECC 2021) for the triple-mass-spring, motors bounded to ±0.7 rad."""

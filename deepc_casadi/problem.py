@@ -45,7 +45,10 @@ INF = np.inf
 class ProblemSpec:
     """Numeric description of one DeePC problem (data matrices, weights, bounds).
 
-    Attributes
+    :class:`deepc_casadi.DeePC` builds it from the data (``controller.spec``); the QP forms
+    are built from it by :func:`build_qp`.
+
+    Parameters
     ----------
     Up, Yp, Uf, Yf : ndarray
         Hankel blocks, shapes ``(m·T_ini, Nc)``, ``(p·T_ini, Nc)``, ``(m·N, Nc)``, ``(p·N, Nc)``.
@@ -81,13 +84,33 @@ class ProblemSpec:
 
     @property
     def Nc(self) -> int:
+        """Number of Hankel columns ``T - L + 1`` (the length of ``g``)."""
         return self.Up.shape[1]
 
     @property
     def n_params(self) -> int:
+        """Length of the parameter vector ``p``: ``(m + p)·(T_ini + N) + 2``."""
         return (self.m + self.p) * (self.T_ini + self.N) + 2
 
     def param_slices(self) -> dict[str, slice]:
+        """Where each part of the parameter vector lies.
+
+        Returns
+        -------
+        dict of str to slice
+            ``u_ini``, ``y_ini``, ``y_ref``, ``u_ref`` (each time-major), ``lambda_g``,
+            ``lambda_y``, in that order, covering ``p = [vec(u_ini); vec(y_ini);
+            vec(y_ref); vec(u_ref); λ_g; λ_y]``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> z = np.zeros((0, 5))
+        >>> spec = ProblemSpec(z, z, z, z, m=1, p=2, T_ini=2, N=3, Q=np.eye(2), R=np.eye(1))
+        >>> sl = spec.param_slices()
+        >>> sl["y_ini"], sl["lambda_y"], spec.n_params
+        (slice(2, 6, None), slice(16, 17, None), 17)
+        """
         m, p, Ti, N = self.m, self.p, self.T_ini, self.N
         sizes = [("u_ini", m * Ti), ("y_ini", p * Ti), ("y_ref", p * N), ("u_ref", m * N)]
         out, k = {}, 0
@@ -99,7 +122,15 @@ class ProblemSpec:
         return out
 
     def stacked_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Bounds over the horizon, time-major: ``(u_lo, u_hi, y_lo, y_hi)``."""
+        """Bounds over the horizon, time-major.
+
+        Returns
+        -------
+        u_lo, u_hi : ndarray, shape (m·N,)
+            Input bounds repeated at every step (``±inf`` where absent).
+        y_lo, y_hi : ndarray, shape (p·N,)
+            Output bounds likewise.
+        """
         N = self.N
         return (
             np.tile(self.u_min, N),
@@ -110,7 +141,28 @@ class ProblemSpec:
 
 
 def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
-    """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD."""
+    """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD.
+
+    Parameters
+    ----------
+    X : ndarray, shape (r, c)
+        The matrix.
+    rtol : float
+        Singular values ``s > rtol·s_max`` count towards the rank.
+
+    Returns
+    -------
+    ndarray, shape (c, rank)
+        ``V`` with ``VᵀV = I``; ``V Vᵀ`` is the projector onto the row space
+        (``pinv(X) X``). Zero columns for an all-zero ``X``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = row_space_basis(np.array([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0]]), 1e-10)
+    >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
+    ((3, 1), True)
+    """
     _, s, Vt = np.linalg.svd(X, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:
         return np.zeros((X.shape[1], 0))
@@ -132,6 +184,30 @@ class QPForm:
     ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u``. ``P, A, C`` are scipy CSC matrices
     (``P`` full symmetric); the nonzeros ``P.data[P_var]`` and the vectors ``q, b, l, u``
     are the output of ``data_fn(p)``, concatenated in that order (see ``out_slices``).
+
+    Parameters
+    ----------
+    kind : str
+        ``"reduced"`` (:class:`ReducedPrimal`) or ``"l1_dual"`` (:class:`L1Dual`).
+    n : int
+        Number of QP variables ``z``.
+    P : scipy.sparse.csc_matrix, shape (n, n)
+        Hessian with its constant nonzeros filled in (the ``P_var`` entries are overwritten
+        per step).
+    A : scipy.sparse.csc_matrix, shape (n_eq, n)
+        Equality constraint matrix (constant).
+    C : scipy.sparse.csc_matrix, shape (n_in, n)
+        Inequality row matrix (constant).
+    P_var : ndarray of int
+        Indices into ``P.data`` of the nonzeros that depend on the parameters.
+    data_fn : casadi.Function
+        ``p -> [P.data[P_var]; q; b; l; u]`` (the function that is code-generated).
+    out_slices : dict of str to slice
+        Position of ``"P"``, ``"q"``, ``"b"``, ``"l"``, ``"u"`` in the output of ``data_fn``.
+    z_slices : dict of str to slice
+        Named blocks of ``z`` (e.g. ``"beta"``, ``"sigma"``; the dual's multipliers).
+    extra : dict
+        Form-specific data needed to recover ``g`` (e.g. the basis ``V``, the ``g`` rows).
     """
 
     kind: str
@@ -147,10 +223,12 @@ class QPForm:
 
     @property
     def n_eq(self) -> int:
+        """Number of equality rows (of ``A``)."""
         return self.A.shape[0]
 
     @property
     def n_in(self) -> int:
+        """Number of inequality rows (of ``C``)."""
         return self.C.shape[0]
 
 
@@ -233,6 +311,17 @@ class ReducedPrimal:
 
     @staticmethod
     def build(spec: ProblemSpec) -> QPForm:
+        """Write the problem in this form and extract its QP data.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        QPForm
+        """
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
         V = row_space_basis(M, spec.rank_rtol)
         r = V.shape[1]
@@ -301,6 +390,29 @@ class ReducedPrimal:
 
     @staticmethod
     def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
+        """``(g, σ_y)`` of the DeePC problem from a solution of this form.
+
+        Parameters
+        ----------
+        form : QPForm
+            The form that was solved.
+        spec : ProblemSpec
+            The problem it was built from.
+        x : ndarray, shape (n,)
+            Primal solution ``z``.
+        y : ndarray, shape (n_eq,)
+            Multipliers of the equality rows.
+        zin : ndarray, shape (n_in,)
+            Multipliers of the inequality rows (positive at an active upper bound).
+        params : ndarray, shape (n_params,)
+            The parameter vector the QP data were evaluated at.
+
+        Returns
+        -------
+        g : ndarray, shape (Nc,)
+        sigma : ndarray, shape (p·T_ini,)
+            Time-major slack on ``y_ini``.
+        """
         V = form.extra["V"]
         g = V @ x[form.z_slices["beta"]]
         if "sigma" in form.z_slices:
@@ -321,6 +433,17 @@ class L1Dual:
 
     @staticmethod
     def build(spec: ProblemSpec) -> QPForm:
+        """Write the problem in this form and extract its QP data.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        QPForm
+        """
         Ti, N, m, pp = spec.T_ini, spec.N, spec.m, spec.p
         Qb = np.kron(np.eye(N), spec.Q)
         Rb = np.kron(np.eye(N), spec.R)
@@ -417,6 +540,29 @@ class L1Dual:
 
     @staticmethod
     def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
+        """``(g, σ_y)`` of the DeePC problem from a solution of this form.
+
+        Parameters
+        ----------
+        form : QPForm
+            The form that was solved.
+        spec : ProblemSpec
+            The problem it was built from.
+        x : ndarray, shape (n,)
+            Primal solution ``z``.
+        y : ndarray, shape (n_eq,)
+            Multipliers of the equality rows.
+        zin : ndarray, shape (n_in,)
+            Multipliers of the inequality rows (positive at an active upper bound).
+        params : ndarray, shape (n_params,)
+            The parameter vector the QP data were evaluated at.
+
+        Returns
+        -------
+        g : ndarray, shape (Nc,)
+        sigma : ndarray, shape (p·T_ini,)
+            Time-major slack on ``y_ini``.
+        """
         g = -zin[form.extra["g_rows"]]
         sl = spec.param_slices()
         sigma = spec.Yp @ g - params[sl["y_ini"]]
@@ -424,7 +570,18 @@ class L1Dual:
 
 
 def build_qp(spec: ProblemSpec) -> QPForm:
-    """Build the exact QP form that suits ``spec.reg_g``."""
+    """Build the exact QP form that suits ``spec.reg_g``.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem.
+
+    Returns
+    -------
+    QPForm
+        :class:`L1Dual` for ``reg_g = "l1"``, :class:`ReducedPrimal` otherwise.
+    """
     if spec.reg_g == "l1":
         return L1Dual.build(spec)
     return ReducedPrimal.build(spec)
@@ -443,8 +600,24 @@ def deepc_cost(
 ) -> float:
     """``J(g, σ_y)`` of DESIGN §4, constants included, no factor ½ (numpy, for checks).
 
-    ``phi_basis`` is an orthonormal basis of the row space of ``[Up; Yp; Uf]``, needed for
-    ``reg_g = "projection"`` (``‖(I - Π)g‖² = ‖g - VVᵀg‖²``).
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem (data blocks, weights, regularizers).
+    g : ndarray, shape (Nc,)
+        Hankel combination.
+    sigma : ndarray, shape (p·T_ini,)
+        Slack on the past outputs, time-major.
+    params : ndarray, shape (n_params,)
+        Parameter vector (references and weights; see :meth:`ProblemSpec.param_slices`).
+    phi_basis : ndarray, shape (Nc, r), optional
+        Orthonormal basis of the row space of ``[Up; Yp; Uf]``, needed for
+        ``reg_g = "projection"`` (``‖(I - Π)g‖² = ‖g - VVᵀg‖²``).
+
+    Returns
+    -------
+    float
+        ``Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R + λ_g reg_g(g) + λ_y reg_y(σ_y)``.
     """
     sl = spec.param_slices()
     N = spec.N

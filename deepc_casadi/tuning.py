@@ -24,13 +24,52 @@ __all__ = ["Tuner"]
 
 @runtime_checkable
 class Tuner(Protocol):
-    """Chooses λ_g online. See the module docstring for the call order."""
+    """Chooses λ_g online. See the module docstring for the call order.
+
+    A structural protocol: any object with these three methods is a tuner (no base class
+    needed), and ``isinstance(obj, Tuner)`` checks that the methods exist.
+
+    Examples
+    --------
+    >>> from deepc_casadi import Tuner
+    >>> class Constant:
+    ...     def reset(self): pass
+    ...     def propose(self, t, history): return 0.1
+    ...     def observe(self, t, history): pass
+    >>> isinstance(Constant(), Tuner), isinstance(object(), Tuner)
+    (True, False)
+    """
 
     def reset(self) -> None:
-        """Forget the state of a previous run (not the learned tables)."""
+        """Forget the state of a previous run (not the learned tables).
+
+        Called by :func:`deepc_casadi.simulate` once at the start of every run.
+        """
 
     def propose(self, t: int, history: ClosedLoopHistory) -> float:
-        """λ_g (> 0) to use for the solve at step ``t``."""
+        """λ_g to use for the solve at step ``t``.
+
+        Parameters
+        ----------
+        t : int
+            The step about to be controlled.
+        history : ClosedLoopHistory
+            The run so far: samples ``0 .. t-1`` are valid (``history.t == t``).
+
+        Returns
+        -------
+        float
+            λ_g, finite and > 0 (``simulate`` raises ``ValueError`` otherwise).
+        """
 
     def observe(self, t: int, history: ClosedLoopHistory) -> None:
-        """Learn from step ``t`` (a no-op is fine)."""
+        """Learn from step ``t`` (a no-op is fine).
+
+        Parameters
+        ----------
+        t : int
+            The step just completed.
+        history : ClosedLoopHistory
+            Now including step ``t`` (``history.t == t + 1``): ``u[t]``, ``y[t]``,
+            ``lambda_g[t]`` and ``status[t]``.
+        """

@@ -107,6 +107,25 @@ class NoNoise(NoiseModel):
     def sample(
         self, n_steps: int, ny: int, dt: float, rng: np.random.Generator, t0: int = 0
     ) -> np.ndarray:
+        """Zeros; ``rng`` is not advanced.
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of samples (rows).
+        ny : int
+            Number of output channels (columns).
+        dt : float
+            Sampling time in seconds.
+        rng : numpy.random.Generator
+            Source of randomness.
+        t0 : int, optional
+            Index of the first sample (default 0).
+
+        Returns
+        -------
+        ndarray, shape (n_steps, ny)
+        """
         n_steps, ny, _, _ = _check_sample_args(n_steps, ny, dt, rng, t0)
         return np.zeros((n_steps, ny))
 
@@ -139,6 +158,25 @@ class GaussianNoise(NoiseModel):
     def sample(
         self, n_steps: int, ny: int, dt: float, rng: np.random.Generator, t0: int = 0
     ) -> np.ndarray:
+        """Gaussian samples ``mean + sqrt(variance)·N(0, 1)``, per channel.
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of samples (rows).
+        ny : int
+            Number of output channels (columns).
+        dt : float
+            Sampling time in seconds.
+        rng : numpy.random.Generator
+            Source of randomness.
+        t0 : int, optional
+            Index of the first sample (default 0).
+
+        Returns
+        -------
+        ndarray, shape (n_steps, ny)
+        """
         n_steps, ny, _, _ = _check_sample_args(n_steps, ny, dt, rng, t0)
         std = np.sqrt(_per_channel(self.variance, ny, "variance"))
         mean = _per_channel(self.mean, ny, "mean")
@@ -194,6 +232,25 @@ class UniformNoise(NoiseModel):
     def sample(
         self, n_steps: int, ny: int, dt: float, rng: np.random.Generator, t0: int = 0
     ) -> np.ndarray:
+        """Uniform samples on ``mean ± sqrt(3 variance)``, per channel.
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of samples (rows).
+        ny : int
+            Number of output channels (columns).
+        dt : float
+            Sampling time in seconds.
+        rng : numpy.random.Generator
+            Source of randomness.
+        t0 : int, optional
+            Index of the first sample (default 0).
+
+        Returns
+        -------
+        ndarray, shape (n_steps, ny)
+        """
         n_steps, ny, _, _ = _check_sample_args(n_steps, ny, dt, rng, t0)
         half = _per_channel(self.half_width, ny, "variance")
         mean = _per_channel(self.mean, ny, "mean")
@@ -258,6 +315,18 @@ class ScheduledNoise(NoiseModel):
     def switch_index(self, t_start: float, dt: float) -> int:
         """Index of the first sample at or after ``t_start`` seconds.
 
+        Parameters
+        ----------
+        t_start : float
+            Time in seconds.
+        dt : float
+            Sampling time in seconds.
+
+        Returns
+        -------
+        int
+            ``ceil(t_start / dt)``, with a 1e-9-sample tolerance against rounding.
+
         Examples
         --------
         >>> gaussian_doubling().switch_index(6.0, 0.01)
@@ -272,6 +341,26 @@ class ScheduledNoise(NoiseModel):
     def sample(
         self, n_steps: int, ny: int, dt: float, rng: np.random.Generator, t0: int = 0
     ) -> np.ndarray:
+        """Samples of the model in force at each sample's time ``(t0 + k)·dt`` (0 before the
+        first start).
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of samples (rows).
+        ny : int
+            Number of output channels (columns).
+        dt : float
+            Sampling time in seconds.
+        rng : numpy.random.Generator
+            Source of randomness.
+        t0 : int, optional
+            Index of the first sample (default 0).
+
+        Returns
+        -------
+        ndarray, shape (n_steps, ny)
+        """
         n_steps, ny, dt, t0 = _check_sample_args(n_steps, ny, dt, rng, t0)
         out = np.zeros((n_steps, ny))
         bounds = [self.switch_index(t, dt) for t in self._starts] + [None]
@@ -296,6 +385,17 @@ def _check_change(t_change: object) -> float:
 def gaussian_doubling(variance: float = 1e-6, t_change: float = 6.0) -> ScheduledNoise:
     """The paper's Gaussian scenario: ``N(0, variance)``, variance doubled at ``t_change`` s.
 
+    Parameters
+    ----------
+    variance : float, optional
+        Variance before the change (default 1e-6, the paper's).
+    t_change : float, optional
+        Time of the change in seconds (default 6.0).
+
+    Returns
+    -------
+    ScheduledNoise
+
     Examples
     --------
     >>> gaussian_doubling().schedule[1][1]
@@ -312,6 +412,19 @@ def uniform_doubling(
 ) -> ScheduledNoise:
     """The paper's uniform scenario: ``U(mean, variance)`` -> ``U(mean, 2 variance)`` at
     ``t_change`` s (mean/variance reading, see `UniformNoise`).
+
+    Parameters
+    ----------
+    variance : float, optional
+        Variance before the change (default 1e-5, the paper's).
+    t_change : float, optional
+        Time of the change in seconds (default 15.0).
+    mean : float, optional
+        Mean of both segments (default 0).
+
+    Returns
+    -------
+    ScheduledNoise
 
     Examples
     --------

@@ -7,6 +7,7 @@ example scripts, run by tests/test_examples.py.
 
 import pathlib
 import re
+import sys
 
 import pytest
 
@@ -54,3 +55,152 @@ def test_included_files_exist_and_are_examples():
     for name in included:
         assert (ROOT / name).is_file(), f"{name} is included in the docs but does not exist"
         assert name.startswith("examples/"), f"{name}: only examples/ scripts are run by tests"
+
+
+# ---------------------------------------------------------------- numpydoc docstrings
+
+# Checked for every public name (each module's ``__all__``, where it is defined, and the
+# public methods and properties of its classes): a docstring exists (GL08), every parameter
+# is documented (PR01; for a dataclass its Attributes count) and no unknown one is (PR02),
+# and a function that returns a value has a Returns section (RT01).
+CHECKS = {"GL08", "PR01", "PR02", "RT01"}
+
+# Known gaps in modules that were being edited elsewhere when this check was added. Fix the
+# docstring, then delete its line: the test fails on a listed entry that passes, too.
+PENDING = {
+    ("deepc_casadi.backends.make_backend", "PR01"),
+    ("deepc_casadi.backends.make_backend", "RT01"),
+    ("deepc_casadi.backends.available_solvers", "RT01"),
+    ("deepc_casadi.backends.base.BackendResult", "PR01"),
+    ("deepc_casadi.backends.base.QPBackend", "PR01"),
+    ("deepc_casadi.backends.base.QPBackend.setup", "PR01"),
+    ("deepc_casadi.backends.base.QPBackend.solve", "PR01"),
+    ("deepc_casadi.backends.daqp.DAQPBackend", "GL08"),
+    ("deepc_casadi.backends.daqp.DAQPBackend.setup", "GL08"),
+    ("deepc_casadi.backends.daqp.DAQPBackend.reset", "GL08"),
+    ("deepc_casadi.backends.daqp.DAQPBackend.solve", "GL08"),
+    ("deepc_casadi.backends.generic.QpsolversBackend", "GL08"),
+    ("deepc_casadi.backends.generic.QpsolversBackend.setup", "GL08"),
+    ("deepc_casadi.backends.generic.QpsolversBackend.solve", "GL08"),
+    ("deepc_casadi.backends.osqp.OSQPBackend", "GL08"),
+    ("deepc_casadi.backends.osqp.OSQPBackend.setup", "GL08"),
+    ("deepc_casadi.backends.osqp.OSQPBackend.solve", "GL08"),
+    ("deepc_casadi.backends.proxqp.ProxQPBackend", "GL08"),
+    ("deepc_casadi.backends.proxqp.ProxQPBackend.setup", "GL08"),
+    ("deepc_casadi.backends.proxqp.ProxQPBackend.reset", "GL08"),
+    ("deepc_casadi.backends.proxqp.ProxQPBackend.solve", "GL08"),
+    ("deepc_casadi.cli.main", "PR01"),
+    ("deepc_casadi.cli.main", "RT01"),
+    ("deepc_casadi.cli.run_demo", "PR01"),
+    ("deepc_casadi.cli.run_demo", "RT01"),
+    ("deepc_casadi.cli.run_export", "PR01"),
+    ("deepc_casadi.cli.run_export", "RT01"),
+    ("deepc_casadi.codegen.CompiledFunction.virtual_machine", "PR01"),
+    ("deepc_casadi.codegen.cache_dir", "RT01"),
+    ("deepc_casadi.codegen.find_compiler", "RT01"),
+    ("deepc_casadi.controller.DeePC.export_c", "PR01"),
+    ("deepc_casadi.controller.DeePC.export_c", "RT01"),
+    ("deepc_casadi.controller.DeePC.to_function", "PR01"),
+    ("deepc_casadi.controller.DeePC.to_function", "RT01"),
+    ("deepc_casadi.controller.DeePC.qp_data", "PR01"),
+    ("deepc_casadi.controller.DeePC.qp_data", "RT01"),
+    ("deepc_casadi.controller.DeePC.make_step", "PR01"),
+    ("deepc_casadi.controller.DeePC.make_step", "RT01"),
+    ("deepc_casadi.polish.ActiveSetPolisher", "PR01"),
+    ("deepc_casadi.polish.ActiveSetPolisher.active_sets", "PR01"),
+    ("deepc_casadi.polish.ActiveSetPolisher.active_sets", "RT01"),
+    ("deepc_casadi.polish.ActiveSetPolisher.kkt_solve", "PR01"),
+    ("deepc_casadi.polish.ActiveSetPolisher.kkt_solve", "RT01"),
+}
+
+
+def _modules():
+    import importlib
+    import pkgutil
+
+    for pkg in ("deepc_casadi", "plants", "tuners"):
+        mod = importlib.import_module(pkg)
+        yield mod
+        for info in pkgutil.walk_packages(mod.__path__, pkg + "."):
+            if not info.name.endswith("__main__"):
+                yield importlib.import_module(info.name)
+
+
+def _public_objects():
+    import inspect
+
+    for mod in _modules():
+        for name in getattr(mod, "__all__", []):
+            obj = getattr(mod, name)
+            if getattr(obj, "__module__", None) != mod.__name__:
+                continue  # a re-export, audited where it is defined
+            if not (inspect.isclass(obj) or inspect.isfunction(obj)):
+                continue  # constants carry attribute docstrings, not numpydoc sections
+            yield f"{mod.__name__}.{name}", obj
+            if inspect.isclass(obj):
+                for attr, v in vars(obj).items():
+                    if attr.startswith("_"):
+                        continue
+                    v = v.__func__ if isinstance(v, (staticmethod, classmethod)) else v
+                    if inspect.isfunction(v) or isinstance(v, property):
+                        yield f"{mod.__name__}.{name}.{attr}", v
+
+
+def _documented_fields(obj) -> set[str]:
+    import inspect
+
+    from numpydoc.docscrape import NumpyDocString
+
+    doc = NumpyDocString(inspect.getdoc(obj) or "")
+    return {
+        n.strip()
+        for section in ("Parameters", "Attributes", "Other Parameters")
+        for prm in doc[section]
+        for n in prm.name.split(",")
+    }
+
+
+def docstring_problems() -> dict[tuple[str, str], str]:
+    import dataclasses
+    import inspect
+
+    from numpydoc.validate import validate
+
+    found = {}
+    for path, obj in _public_objects():
+        for code, msg in validate(path)["errors"]:
+            if code not in CHECKS:
+                continue
+            if code == "PR01":
+                missing = set(re.findall(r"'([^']+)'", msg))
+                missing = {n for n in missing if not n.startswith("*")}  # Protocol's *args
+                if inspect.isclass(obj) and dataclasses.is_dataclass(obj):
+                    missing -= _documented_fields(obj)
+                if not missing:
+                    continue
+                msg = f"parameters {sorted(missing)} not documented"
+            found[(path, code)] = msg
+    return found
+
+
+def test_public_names_have_numpydoc_docstrings():
+    found = docstring_problems()
+    new = {k: v for k, v in found.items() if k not in PENDING}
+    assert not new, "docstring problems:\n" + "\n".join(
+        f"{p} {c}: {m}" for (p, c), m in new.items()
+    )
+    fixed = PENDING - set(found)
+    assert not fixed, f"fixed, delete from PENDING in tests/test_docs.py: {sorted(fixed)}"
+
+
+def test_docstring_check_can_fail(tmp_path, monkeypatch):
+    # the checker itself: a function with an undocumented parameter and no Returns is caught
+    from numpydoc.validate import validate
+
+    (tmp_path / "_docs_probe.py").write_text('def f(x):\n    """Summary."""\n    return x\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        codes = {c for c, _ in validate("_docs_probe.f")["errors"]}
+    finally:
+        sys.modules.pop("_docs_probe", None)
+    assert {"PR01", "RT01"} <= codes

@@ -25,7 +25,23 @@ LOG_MIN, LOG_MAX = math.log(1e-5), math.log(1e5)
 
 @dataclass
 class HuntEpoch:
-    """One training epoch: the weights used, the episode cost and its gradient."""
+    """One training epoch: the weights used, the episode cost and its gradient.
+
+    Parameters
+    ----------
+    epoch : int
+        Epoch number, from 0.
+    lambdas : dict
+        ``{"lambda_g": ..., "lambda_y": ...}`` used in the epoch's episode.
+    cost : float
+        Episode cost.
+    gradient : dict
+        Derivative of the cost with respect to ``log λ`` of each tuned weight.
+    seconds : float
+        Wall time of the epoch.
+    failed_steps : int
+        Steps of the episode whose QP was not solved.
+    """
 
     epoch: int
     lambdas: dict
@@ -120,6 +136,8 @@ class DeePCHuntTuner:
         The result of :meth:`fit`: the last iterate.
     last_episode_failures : int
         Steps of the last episode whose QP was not solved (fallback input, no derivative).
+    fit_time : float
+        Seconds spent in the last :meth:`fit`.
 
     Notes
     -----
@@ -188,12 +206,39 @@ class DeePCHuntTuner:
         """Nothing to reset online: the tuned λ is fixed."""
 
     def propose(self, t: int, history) -> float:
+        """The tuned λ_g.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+
+        Returns
+        -------
+        float
+            :attr:`lambda_g`.
+
+        Raises
+        ------
+        RuntimeError
+            Before :meth:`fit`.
+        """
         if self.lambda_g is None:
             raise RuntimeError("DeePCHuntTuner.propose called before fit()")
         return self.lambda_g
 
     def observe(self, t: int, history) -> None:
-        """Offline tuner: nothing to learn online."""
+        """Offline tuner: nothing to learn online.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+        """
 
     # ---------------------------------------------------------------- episodes
     def _x0(self, rng: np.random.Generator) -> np.ndarray:
@@ -230,6 +275,13 @@ class DeePCHuntTuner:
             Output noise added to the measurements the controller sees and the cost is
             evaluated on (a fixed realisation: the episode stays a deterministic function
             of λ). Without it, noise-free surrogate episodes favour ever smaller λ_g.
+
+        Returns
+        -------
+        cost : float
+            ``Σ_k (y_k - r)ᵀQ(y_k - r) + u_kᵀRu_k`` over the episode.
+        gradient : ndarray, shape (len(tune),)
+            Its derivative with respect to ``log λ`` (zeros when ``gradient=False``).
         """
         c = controller
         m, p, Ti = c.m, c.p, c.T_ini
@@ -303,6 +355,16 @@ class DeePCHuntTuner:
             Show a progress bar.
         callback : callable, optional
             ``callback(HuntEpoch)`` after each epoch.
+
+        Returns
+        -------
+        float
+            The tuned λ_g (the last iterate; ``lambda_y`` is stored too).
+
+        Raises
+        ------
+        ValueError
+            If the surrogate's input/output dimensions differ from the controller's.
         """
         if controller.m != self.surrogate.nu or controller.p != self.surrogate.ny:
             raise ValueError(

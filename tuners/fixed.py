@@ -33,14 +33,37 @@ class FixedTuner:
         self.history: list[float] = []
 
     def reset(self) -> None:
+        """Forget the proposals of a previous run."""
         self.history = []
 
     def propose(self, t: int, history) -> float:
+        """The fixed λ_g (recorded in :attr:`lambda_history`).
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+
+        Returns
+        -------
+        float
+            ``lambda_g``.
+        """
         self.history.append(self.lambda_g)
         return self.lambda_g
 
     def observe(self, t: int, history) -> None:
-        """Nothing to learn."""
+        """Nothing to learn.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+        """
 
     @property
     def lambda_history(self) -> np.ndarray:

@@ -375,6 +375,25 @@ class HankeRausTuner:
         """Fit λ for a given Tikhonov problem ``min ‖Ax - b‖² + λ‖x‖²`` (same rules as
         :meth:`fit`, without the DeePC mapping and its noise-free test).
 
+        Parameters
+        ----------
+        A : array_like, shape (k, n)
+            The Tikhonov matrix.
+        b : array_like, shape (k,)
+            The right-hand side.
+
+        Returns
+        -------
+        float
+            λ (also kept in ``lambda_g``).
+
+        Raises
+        ------
+        ValueError
+            If the shapes do not match or an entry is not finite.
+        RuntimeError
+            When no λ satisfies the selection rule (as in :meth:`fit`).
+
         Examples
         --------
         >>> rng = np.random.default_rng(0)
@@ -478,14 +497,40 @@ class HankeRausTuner:
         self.history = []
 
     def propose(self, t: int, history: ClosedLoopHistory | None) -> float:
-        """The fitted λ_g."""
+        """The fitted λ_g (recorded in :attr:`lambda_history`).
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+
+        Returns
+        -------
+        float
+            :attr:`lambda_g`.
+
+        Raises
+        ------
+        RuntimeError
+            Before :meth:`fit`.
+        """
         if self.lambda_g is None:
             raise RuntimeError("HankeRausTuner is not fitted: call fit(controller, y_ref) first")
         self.history.append(self.lambda_g)
         return self.lambda_g
 
     def observe(self, t: int, history: ClosedLoopHistory | None) -> None:
-        """Nothing to learn online: the choice is offline."""
+        """Nothing to learn online: the choice is offline.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+        """
 
 
 def _interior_min(psi: np.ndarray) -> int:

@@ -294,7 +294,15 @@ class SarsaTuner:
 
     def observe(self, t: int, history: ClosedLoopHistory) -> None:
         """Nothing to do: SARSA needs the next action, so the update for a window happens at
-        the next decision (in :meth:`propose`), when ``a'`` is chosen."""
+        the next decision (in :meth:`propose`), when ``a'`` is chosen.
+
+        Parameters
+        ----------
+        t : int
+            Current step.
+        history : ClosedLoopHistory
+            The run so far (not used).
+        """
 
     # ------------------------------------------------------------------ the learning rule
     def window_features(self, history: ClosedLoopHistory) -> tuple[float, float]:
@@ -331,7 +339,22 @@ class SarsaTuner:
         return float(np.sqrt(np.sum(u * u))), float(np.sqrt(np.mean(e * e)))
 
     def reward(self, norm_u: float, rmse: float) -> float:
-        """Reward of a window: ``reward(norm_u, rmse)`` if given, else ``-|a norm_u - b rmse|``."""
+        """Reward of a window: ``reward(norm_u, rmse)`` if given, else ``-|a norm_u - b rmse|``.
+
+        Parameters
+        ----------
+        norm_u, rmse : float
+            Window features (see :meth:`window_features`).
+
+        Returns
+        -------
+        float
+
+        Examples
+        --------
+        >>> SarsaTuner(a=1.0, b=2.0).reward(0.5, 0.1)
+        -0.3
+        """
         if self.reward_fn is not None:
             return float(self.reward_fn(norm_u, rmse))
         return -abs(self.a * norm_u - self.b * rmse)
@@ -340,6 +363,26 @@ class SarsaTuner:
         """Bin indices of the features; values outside the ranges go to the end bins.
 
         Bins are half-open ``[e_i, e_{i+1})``.
+
+        Parameters
+        ----------
+        norm_u, rmse : float
+            Window features (see :meth:`window_features`).
+
+        Returns
+        -------
+        (int, int)
+            ``(i_u, i_m)``, each in ``[0, bins)``.
+
+        Raises
+        ------
+        RuntimeError
+            While the bin ranges are unknown (before training, loading or ``ranges=``).
+
+        Examples
+        --------
+        >>> SarsaTuner(bins=10, ranges=(1.0, 0.1)).state(0.25, 5.0)
+        (2, 9)
         """
         if self.u_edges is None or self.m_edges is None:
             raise RuntimeError(
@@ -351,13 +394,36 @@ class SarsaTuner:
         return iu, im
 
     def greedy_action(self, state: tuple[int, int]) -> int:
-        """Index of a maximiser of ``Q(state, ·)``, ties broken uniformly at random."""
+        """Index of a maximiser of ``Q(state, ·)``, ties broken uniformly at random.
+
+        Parameters
+        ----------
+        state : (int, int)
+            Bin indices ``(i_u, i_m)``.
+
+        Returns
+        -------
+        int
+            An index into :attr:`actions`.
+        """
         row = self.q[state]
         best = np.flatnonzero(row == row.max())
         return int(best[0] if best.size == 1 else self.rng.choice(best))
 
     def select_action(self, state: tuple[int, int]) -> int:
-        """ε-greedy action index (greedy when ``explore`` is False)."""
+        """ε-greedy action index (greedy when ``explore`` is False).
+
+        Parameters
+        ----------
+        state : (int, int)
+            Bin indices ``(i_u, i_m)``.
+
+        Returns
+        -------
+        int
+            An index into :attr:`actions`: uniformly random with probability ``epsilon``,
+            else :meth:`greedy_action`.
+        """
         if self.explore and self.rng.random() < self.epsilon:
             return int(self.rng.integers(self.actions.size))
         return self.greedy_action(state)
