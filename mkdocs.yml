@@ -9,6 +9,9 @@ validation:
   unrecognized_links: warn
   anchors: warn
 
+hooks:
+  - mkdocs_hooks.py
+
 theme:
   name: material
   features:

@@ -33,10 +33,10 @@ __all__ = [
     "NON_DIFFERENTIABLE_SOLVERS",
 ]
 
-#: conic plugins whose AD through ``conic`` matches finite differences (CASADI-NOTES.md)
 DIFFERENTIABLE_SOLVERS = ("daqp", "osqp", "qrqp", "qpoases")
-#: conic plugins whose AD is wrong (nonzero multipliers on inactive constraints)
+"""Conic plugins whose AD through ``conic`` matches finite differences (CASADI-NOTES.md)."""
 NON_DIFFERENTIABLE_SOLVERS = ("proxqp", "piqp", "ipqp")
+"""Conic plugins whose AD is wrong (nonzero multipliers on inactive constraints)."""
 
 _REFERENCE = ("constant", "trajectory")
 
