@@ -6,6 +6,7 @@ Each runs in a subprocess from a temporary directory, with the Agg backend and s
 import os
 import pathlib
 import re
+import shutil
 import subprocess
 import sys
 
@@ -36,7 +37,7 @@ def numbers(line: str) -> list[float]:
 
 def test_every_example_has_a_test():
     tested = {"first_controller.py", "custom_plant.py", "custom_tuner.py"}
-    tested |= {"compare_tuners_small.py"}
+    tested |= {"compare_tuners_small.py", "measure_export.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -81,3 +82,16 @@ def test_compare_tuners_small(tmp_path):
     assert fixed[0] == 0.03  # mean λ_g of FixedTuner(0.03)
     for row in rows:
         assert numbers(row)[-1] == 0  # no unsolved step
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc (as tests/test_export.py)")
+def test_measure_export_quick(tmp_path):
+    out = run_example("measure_export.py", str(tmp_path / "m"), "--quick", cwd=tmp_path)
+    header, row = out.splitlines()
+    assert header.startswith("reg_g bounds n n_in")
+    reg, bounded, n, n_in = row.split()[:4]
+    assert (reg, bounded) == ("l2", "False")
+    # reduced primal of the paper system: rank [Up; Yp; Uf; Yf] = (m+p)L = 56 β, σ⁺, σ⁻ (8) ≥ 0
+    assert int(n) == 64 and int(n_in) == 8
+    exported = {p.name for p in (tmp_path / "m" / "l2").iterdir()}
+    assert {"main.c", "deepc_qp_data.c", "prog-O0"} <= exported
