@@ -107,7 +107,25 @@ class RunOptions:
         return self.seeds if self.seeds is not None else SIZES[self.size]["seeds"]
 
     def scenario(self, name: str) -> Scenario:
-        """The scenario with this run's length."""
+        """The scenario with this run's length.
+
+        Parameters
+        ----------
+        name : str
+            A key of :data:`~deepc_casadi.experiments.SCENARIOS`.
+
+        Returns
+        -------
+        Scenario
+            The scenario, its ``steps`` replaced by :attr:`steps` when given, else capped by
+            the size preset's run length (``"smoke"``), else unchanged.
+
+        Raises
+        ------
+        ValueError
+            For an unknown scenario, or a run too short for one full window after control
+            starts (``window + max(control_start, T_ini)`` steps).
+        """
         sc = get_scenario(name)
         cap = SIZES[self.size]["steps"]
         steps = self.steps
@@ -125,14 +143,52 @@ class RunOptions:
         return sc
 
     def run(self, fn, tasks, desc: str) -> list:
-        """Run tasks with this run's parallelism."""
+        """Run tasks with this run's parallelism.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function of one task (pickled by name for other processes).
+        tasks : sequence
+            Its arguments, one per call.
+        desc : str
+            Label of the progress bar.
+
+        Returns
+        -------
+        list
+            ``[fn(t) for t in tasks]`` in order, computed by :func:`run_tasks` with
+            :attr:`workers`, :attr:`dask` and :attr:`progress`.
+        """
         return run_tasks(
             fn, tasks, workers=self.workers, dask=self.dask, progress=self.progress, desc=desc
         )
 
 
 def parse_tuners(text: str) -> tuple[str, ...]:
-    """``"fixed,sarsa"`` -> ``("fixed", "sarsa")`` (clear error for unknown names)."""
+    """``"fixed,sarsa"`` -> ``("fixed", "sarsa")`` (clear error for unknown names).
+
+    Parameters
+    ----------
+    text : str
+        Comma-separated keys of :data:`TUNERS`; blanks around names and empty items are
+        ignored.
+
+    Returns
+    -------
+    tuple of str
+        The names in the order given, repeats dropped.
+
+    Raises
+    ------
+    ValueError
+        If a name is not a key of :data:`TUNERS`, or no name is given.
+
+    Examples
+    --------
+    >>> parse_tuners(" sarsa, fixed,,sarsa")
+    ('sarsa', 'fixed')
+    """
     names = tuple(t.strip() for t in text.split(",") if t.strip())
     bad = [t for t in names if t not in TUNERS]
     if bad or not names:
@@ -220,10 +276,38 @@ def compare(
     times: the only file that differs between identical runs), ``summary.md``, and
     ``J.png``, ``lambda.png``, ``outputs.png``.
 
+    The offline tuners are trained first, in ``opts.out/tuners`` (an earlier training with
+    the same settings is loaded instead); the fixed baseline uses the preset's λ_g. Every
+    tuner then runs on the same noise seeds ``0 .. opts.n_seeds - 1``.
+
+    Parameters
+    ----------
+    scenario : str, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    tuners : tuple of str, optional
+        Keys of :data:`TUNERS` to compare (default all four; :func:`parse_tuners` checks a
+        user's list).
+    opts : RunOptions, optional
+        Output folder, size preset, seeds, run length, parallelism and solver (default
+        ``RunOptions()``).
+    sarsa_samples : int, optional
+        S-DeePC training samples per λ_g value (default: the scenario's value for the size
+        preset, else :data:`SIZES`); must exceed the scenario's window.
+    hunt_epochs : int, optional
+        DeePC-Hunt training epochs (default: :data:`SIZES`).
+    plots : bool, optional
+        Write the three figures (default True).
+
     Returns
     -------
     Path
         ``summary.md``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown scenario, a run too short for a window, ``sarsa_samples`` not above
+        the window, or an output folder that cannot be created or written.
     """
     opts = opts or RunOptions()
     t_start = time.perf_counter()
@@ -467,6 +551,35 @@ def sweep(
     """The paper's Fig. 3: mean window ‖u‖₂ and M against a fixed λ_g, knee marked.
 
     Files: ``sweep.csv`` (one row per λ_g × seed), ``summary.md``, ``sweep.png``.
+
+    Each λ_g runs as a fixed tuner on every seed; ‖u‖₂, ``M`` and ``J`` are averaged over the
+    full windows after control starts, then over seeds, and the knee of the mean ‖u‖₂ curve
+    is found with :func:`~deepc_casadi.experiments.knee_index`.
+
+    Parameters
+    ----------
+    scenario : str, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    lambdas : array_like, optional
+        The λ_g values, at least 3, positive and finite; sorted and deduplicated before use.
+        Default: 17 values from 1e-3 to 10, evenly spaced on a log scale (9 with the
+        ``"smoke"`` preset).
+    opts : RunOptions, optional
+        Output folder, size preset, seeds, run length, parallelism and solver (default
+        ``RunOptions()``).
+    plots : bool, optional
+        Write ``sweep.png`` (default True).
+
+    Returns
+    -------
+    Path
+        ``summary.md``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown scenario, a run too short for a window, invalid ``lambdas``, or an
+        output folder that cannot be created or written.
     """
     opts = opts or RunOptions()
     t_start = time.perf_counter()
@@ -564,6 +677,35 @@ def sensitivity(
     at the paper's 40, 0.35, 0.53, 0.86) a table is trained in grid mode and deployed on every
     seed; the score is the mean window J over the run (windows of the varied length for
     ``window``). Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
+
+    Parameters
+    ----------
+    param : {"window", "epsilon", "alpha", "gamma"}
+        The varied :class:`~tuners.SarsaTuner` hyperparameter.
+    scenario : str, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    values : list of float, optional
+        Values of ``param`` (default: the grid in ``SENSITIVITY_VALUES``). Window values
+        are converted to ``int`` and must lie in ``[1, steps − control_start)``.
+    opts : RunOptions, optional
+        Output folder, size preset, seeds, run length, parallelism and solver (default
+        ``RunOptions()``).
+    sarsa_samples : int, optional
+        Training samples per λ_g value (default: the scenario's value for the size preset,
+        else :data:`SIZES`); raised to 5 more than the longest window if it is shorter.
+    plots : bool, optional
+        Write ``sensitivity.png`` (default True).
+
+    Returns
+    -------
+    Path
+        ``summary.md``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``param`` or scenario, a run too short for a window, window values
+        out of range, or an output folder that cannot be created or written.
     """
     if param not in SENSITIVITY_VALUES:
         raise ValueError(f"--param must be one of {', '.join(SENSITIVITY_VALUES)}, got {param!r}")
@@ -651,8 +793,34 @@ def train_sarsa(
 ) -> Path:
     """S-DeePC offline training alone (grid mode); saves the Q-table.
 
-    Returns the path of the table (``table`` or ``out/qtable_<scenario>.npz``); a
-    ``training.json`` beside it records the training figures.
+    Returns the path of the table (``table`` or ``out/qtable_<scenario>.npz``); a JSON
+    file of the same name beside it (suffix ``.json``) records the training figures and the
+    scenario.
+
+    Parameters
+    ----------
+    scenario : str, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    opts : RunOptions, optional
+        Output folder, size preset, run length, data seed and solver (default
+        ``RunOptions()``); the training is always a single task.
+    samples : int, optional
+        Training samples per λ_g value (default: the scenario's value for the size preset,
+        else :data:`SIZES`); must exceed the scenario's window.
+    table : str, optional
+        Where to save the table (its folder is created); default
+        ``opts.out/qtable_<scenario>.npz``.
+
+    Returns
+    -------
+    Path
+        The table file, loadable with :meth:`tuners.SarsaTuner.load`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown scenario, a run too short for a window, ``samples`` not above the
+        window, or a folder that cannot be created or written.
     """
     opts = opts or RunOptions()
     sc = opts.scenario(scenario)

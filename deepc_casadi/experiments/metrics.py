@@ -26,6 +26,36 @@ def window_features(
     """``‖u‖₂`` and ``M`` on the window of ``window`` samples ending at each step.
 
     Both are NaN for the first ``window - 1`` steps (no full window yet).
+
+    Parameters
+    ----------
+    y : array_like, shape (steps, p)
+        Measured outputs, one row per sample (a 1-D array is read as a single sample).
+    u : array_like, shape (steps, m)
+        Applied inputs, the same number of rows as ``y``.
+    r : array_like, shape (steps, p)
+        References of ``y`` (anything that broadcasts against ``y``).
+    window : int, optional
+        Samples per window (default 40, the paper's ``n``), in ``[1, steps]``.
+
+    Returns
+    -------
+    norm_u : ndarray, shape (steps,)
+        2-norm of the stacked inputs of the window ending at each step.
+    rmse : ndarray, shape (steps,)
+        RMSE ``M`` of ``y − r`` over the samples and the ``p`` channels of that window.
+
+    Raises
+    ------
+    ValueError
+        If ``window`` is not in ``[1, steps]``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> norm_u, rmse = window_features(np.ones((3, 1)), np.ones((3, 1)), np.zeros((3, 1)), 2)
+    >>> norm_u**2, rmse          # ‖(1, 1)‖₂² = 2; M = 1
+    (array([nan,  2.,  2.]), array([nan,  1.,  1.]))
     """
     y, u, r = (np.atleast_2d(np.asarray(a, float)) for a in (y, u, r))
     steps, p = y.shape
@@ -45,7 +75,37 @@ def window_features(
 def window_objective(
     y: np.ndarray, u: np.ndarray, r: np.ndarray, window: int = 40, a: float = 1.0, b: float = 1.0
 ) -> np.ndarray:
-    """The paper's ``J_t = |a‖u‖₂ − b·M|`` per step (NaN before the first full window)."""
+    """The paper's ``J_t = |a‖u‖₂ − b·M|`` per step (NaN before the first full window).
+
+    Parameters
+    ----------
+    y : array_like, shape (steps, p)
+        Measured outputs, one row per sample.
+    u : array_like, shape (steps, m)
+        Applied inputs, the same number of rows as ``y``.
+    r : array_like, shape (steps, p)
+        References of ``y``.
+    window : int, optional
+        Samples per window (default 40), in ``[1, steps]``.
+    a : float, optional
+        Weight of the input norm ``‖u‖₂`` (default 1, as in the paper).
+    b : float, optional
+        Weight of the tracking RMSE ``M`` (default 1, as in the paper).
+
+    Returns
+    -------
+    ndarray, shape (steps,)
+        ``J_t`` of the window ending at step ``t``; NaN for ``t < window - 1``.
+
+    Raises
+    ------
+    ValueError
+        If ``window`` is not in ``[1, steps]``.
+
+    See Also
+    --------
+    window_features : The two terms ``‖u‖₂`` and ``M`` separately.
+    """
     norm_u, rmse = window_features(y, u, r, window)
     return np.abs(a * norm_u - b * rmse)
 
@@ -73,6 +133,29 @@ def run_metrics(
 ) -> dict:
     """The summary figures of one run.
 
+    Parameters
+    ----------
+    y : array_like, shape (steps, p)
+        Measured outputs of the run.
+    u : array_like, shape (steps, m)
+        Applied inputs.
+    r : array_like, shape (steps, p)
+        References.
+    window : int
+        Samples per window of the objective ``J`` (:func:`window_objective`), in
+        ``[1, steps]``.
+    change_step : int or None
+        Index of the first sample with the changed noise (``Scenario.change_step``); ``None``:
+        no change, every full window counts as 'before'.
+    settle : tuple
+        ``(kind, tol)`` of the settling rule, ``kind`` one of ``"J"``, ``"Jrel"`` (``tol``
+        a factor > 1) or ``"y"``, as described in :class:`~deepc_casadi.experiments.Scenario`.
+        The ``"J"`` and ``"Jrel"`` rules look only at the steps before the noise change.
+    y_true : array_like, shape (steps, p), optional
+        Noise-free outputs, used by the ``"y"`` rule instead of ``y`` when given.
+    control_start : int, optional
+        First step counted in ``rmse`` (default 0); earlier, open-loop samples are left out.
+
     Returns
     -------
     dict
@@ -81,6 +164,12 @@ def run_metrics(
         change), ``rmse`` (of ``y − r`` from ``control_start`` on), ``u_norm`` (‖u‖₂ of the
         whole stacked input sequence), ``settling_step`` (see
         :attr:`Scenario.settle <deepc_casadi.experiments.Scenario>`; NaN if it never settles).
+        All values are Python floats.
+
+    Raises
+    ------
+    ValueError
+        If the settle kind is unknown or ``window`` is not in ``[1, steps]``.
     """
     J = window_objective(y, u, r, window)
     steps = len(J)
@@ -125,6 +214,21 @@ def run_metrics(
 def mean_ci95(values) -> tuple[float, float]:
     """Mean and half-width of the 95 % Student-t interval (NaN half-width for < 2 values).
 
+    Parameters
+    ----------
+    values : array_like of float
+        The sample, e.g. one figure over seeds. NaN and infinite entries are dropped first.
+
+    Returns
+    -------
+    mean : float
+        Mean of the finite values (NaN if there are none).
+    half_width : float
+        Half-width ``t₀.₉₇₅(n − 1)·s/√n`` of the two-sided 95 % interval of the mean, with
+        ``s`` the sample standard deviation of the ``n`` finite values (NaN for ``n < 2``).
+
+    Examples
+    --------
     >>> mean_ci95([1.0, 2.0, 3.0])[0]
     2.0
     """
@@ -145,10 +249,31 @@ def knee_index(x: np.ndarray, y: np.ndarray) -> int:
     both log axes to [0, 1]): where the steep fall turns into the flat tail (the paper's
     point C in its Fig. 3).
 
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+        Abscissae, positive and finite, ordered (the first and the last span the curve).
+    y : array_like, shape (n,)
+        Ordinates, positive and finite.
+
+    Returns
+    -------
+    int
+        Index into ``x`` of the knee, in ``[0, n)``.
+
+    Raises
+    ------
+    ValueError
+        With fewer than 3 points or a value whose logarithm is not finite (zero, negative,
+        NaN or infinite).
+
+    Examples
+    --------
     >>> import numpy as np
     >>> x = np.logspace(-3, 1, 41)
-    >>> knee_index(x, 1.0 / (1.0 + (x / 0.01) ** 2) + 1e-3)  # the knee sits just above 0.01
-    19
+    >>> k = knee_index(x, 1.0 / (1.0 + (x / 0.01) ** 2) + 1e-3)
+    >>> k, round(float(x[k]), 2)  # where the x⁻² fall meets the 1e-3 floor (near x = 0.32)
+    (26, 0.4)
     """
     lx, ly = np.log10(np.asarray(x, float)), np.log10(np.asarray(y, float))
     if lx.size < 3 or not (np.all(np.isfinite(lx)) and np.all(np.isfinite(ly))):

@@ -28,6 +28,32 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
 
     ``runs[tuner]`` is the list of run dicts (one per seed), ``J[tuner]`` the matching
     ``(seeds, steps)`` array of window objectives.
+
+    ``J.png`` shows the mean over seeds of J against time, ``lambda.png`` the λ_g of each
+    tuner's first run, ``outputs.png`` that run's outputs (the middle disc of the spring, both
+    outputs otherwise) and first input; the noise change is marked in each.
+
+    Parameters
+    ----------
+    out : Path
+        Existing folder to write the three files into (replaced if present).
+    scenario : Scenario
+        The scenario of the runs (its ``name``, ``plant``, ``dt``, ``change_step`` and
+        ``window`` label the axes).
+    labels : dict of str to str
+        Legend label per tuner key.
+    runs : dict of str to list of dict
+        Per tuner key, the results of :func:`~deepc_casadi.experiments.tasks.evaluate`, one
+        per seed (only the first is drawn; it needs ``y``, ``u``, ``lambda_g`` and ``seed``).
+    J : dict of str to ndarray
+        Per tuner key, the ``(seeds, steps)`` window objectives
+        (:func:`~deepc_casadi.experiments.window_objective`), NaN before the first full
+        window.
+
+    Returns
+    -------
+    list of Path
+        The files written: ``out/J.png``, ``out/lambda.png``, ``out/outputs.png``.
     """
     plt = _plt()
     dt = scenario.dt
@@ -89,7 +115,26 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
 
 
 def plot_sweep(out: Path, lam: np.ndarray, norm_u: np.ndarray, rmse: np.ndarray, knee: int):
-    """``sweep.png``: mean ‖u‖₂ and M against λ_g (the paper's Fig. 3), knee marked."""
+    """``sweep.png``: mean ‖u‖₂ and M against λ_g (the paper's Fig. 3), knee marked.
+
+    Parameters
+    ----------
+    out : Path
+        Existing folder to write ``sweep.png`` into.
+    lam : ndarray, shape (n,)
+        The fixed λ_g values, positive.
+    norm_u : ndarray, shape (n,)
+        Mean window ‖u‖₂ per λ_g value (left log axis), positive.
+    rmse : ndarray, shape (n,)
+        Mean window RMSE ``M`` per λ_g value (right log axis), positive.
+    knee : int
+        Index into ``lam`` of the knee to mark (:func:`~deepc_casadi.experiments.knee_index`).
+
+    Returns
+    -------
+    Path
+        ``out/sweep.png``.
+    """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.loglog(lam, norm_u, "o-", color="tab:red", label="‖u‖₂ (window)")
@@ -113,7 +158,25 @@ def plot_sweep(out: Path, lam: np.ndarray, norm_u: np.ndarray, rmse: np.ndarray,
 
 
 def plot_sensitivity(out: Path, param: str, values: np.ndarray, J: np.ndarray):
-    """``sensitivity.png``: mean J of each run (dots) and the mean over seeds (line)."""
+    """``sensitivity.png``: mean J of each run (dots) and the mean over seeds (line).
+
+    Parameters
+    ----------
+    out : Path
+        Existing folder to write ``sensitivity.png`` into.
+    param : str
+        Name of the varied hyperparameter (the x-axis label).
+    values : ndarray, shape (n,)
+        Its values.
+    J : ndarray, shape (n, seeds)
+        Mean window objective of each run, one row per value (log axis: positive; NaN
+        entries are left out of the mean).
+
+    Returns
+    -------
+    Path
+        ``out/sensitivity.png``.
+    """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for k, v in enumerate(values):

@@ -18,7 +18,18 @@ __all__ = ["run_tasks", "show_progress"]
 
 
 def show_progress(quiet: bool) -> bool:
-    """A progress bar only for a person watching: not with ``--quiet``, not into a pipe."""
+    """A progress bar only for a person watching: not with ``--quiet``, not into a pipe.
+
+    Parameters
+    ----------
+    quiet : bool
+        The command's ``--quiet`` flag.
+
+    Returns
+    -------
+    bool
+        True when ``quiet`` is false and stderr is a terminal.
+    """
     return not quiet and sys.stderr.isatty()
 
 

@@ -119,22 +119,68 @@ class Scenario:
         return float(self.controller["lambda_g"])
 
     def key(self) -> str:
-        """A short hash of every setting (names trained tuners and cache entries)."""
+        """A short hash of every setting (names trained tuners and cache entries).
+
+        Returns
+        -------
+        str
+            The first 12 hex digits of the SHA-256 of the scenario's fields as sorted JSON:
+            equal for equal settings, in every process and on every run.
+
+        Examples
+        --------
+        >>> sc = SCENARIOS["gaussian"]
+        >>> len(sc.key()), sc.key() == sc.with_steps(100).key()
+        (12, False)
+        """
         blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 
     def with_steps(self, steps: int) -> Scenario:
-        """The same scenario with another run length (the noise change stays in place)."""
+        """The same scenario with another run length (the noise change stays in place).
+
+        Parameters
+        ----------
+        steps : int
+            Closed-loop samples per run (converted with ``int``; not checked here, the
+            caller keeps it long enough for a window after control starts).
+
+        Returns
+        -------
+        Scenario
+            A copy with ``steps`` replaced; the noise change keeps its time in seconds, so a
+            run shorter than it has no change in it.
+        """
         return replace(self, steps=int(steps))
 
     def make_plant(self):
-        """The plant (a :class:`plants.Plant`)."""
+        """The plant (a :class:`plants.Plant`).
+
+        Returns
+        -------
+        plants.Plant
+            A new instance of the constructor named by :attr:`plant`.
+        """
         import plants
 
         return getattr(plants, self.plant)()
 
     def make_data(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
-        """The data set ``(u_data, y_data)`` drawn with ``seed``."""
+        """The data set ``(u_data, y_data)`` drawn with ``seed``.
+
+        Parameters
+        ----------
+        seed : int
+            Seed of :func:`plants.collect_data` (excitation and noise; the same seed gives the
+            same data).
+
+        Returns
+        -------
+        u_data : ndarray, shape (T, m)
+            The excitation applied, ``T = data["T"]``.
+        y_data : ndarray, shape (T, p)
+            The outputs measured with the :attr:`data_noise`.
+        """
         from plants import collect_data
 
         plant = self.make_plant()
@@ -142,7 +188,20 @@ class Scenario:
         return collect_data(plant, noise=_noise(kind, variance), seed=seed, **self.data)
 
     def make_noise(self):
-        """The evaluation noise model."""
+        """The evaluation noise model.
+
+        Returns
+        -------
+        plants.NoiseModel
+            A zero-mean :class:`plants.GaussianNoise` or :class:`plants.UniformNoise` with the
+            variance of :attr:`noise`, or, with a change time, a :class:`plants.ScheduledNoise`
+            that switches to twice that variance at ``t_change`` seconds.
+
+        Raises
+        ------
+        ValueError
+            If the noise kind is neither ``"gaussian"`` nor ``"uniform"``.
+        """
         from plants import ScheduledNoise
 
         kind, variance, t_change = self.noise
@@ -152,13 +211,36 @@ class Scenario:
         return ScheduledNoise([(0.0, first), (float(t_change), _noise(kind, 2.0 * variance))])
 
     def initial_state(self) -> np.ndarray:
-        """The initial state of every evaluation run."""
+        """The initial state of every evaluation run.
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+            :attr:`x0` as floats, or the plant's own ``x0`` when it is ``None``.
+        """
         if self.x0 is None:
             return np.asarray(self.make_plant().x0, float)
         return np.asarray(self.x0, float)
 
     def make_controller(self, data_seed: int, solver: str = "daqp", **overrides: Any):
-        """A :class:`deepc_casadi.DeePC` on the data set ``data_seed``."""
+        """A :class:`deepc_casadi.DeePC` on the data set ``data_seed``.
+
+        Parameters
+        ----------
+        data_seed : int
+            Seed of the data set (:meth:`make_data`).
+        solver : str, optional
+            QP solver (default ``"daqp"``). Unless ``overrides`` names one, the fallback
+            solver is ``"proxqp"`` for DAQP and ``"daqp"`` for any other.
+        **overrides : Any
+            :class:`~deepc_casadi.DeePC` keywords that replace the scenario's preset ones.
+
+        Returns
+        -------
+        DeePC
+            A new controller (building it may generate and compile C, or load it from the
+            disk cache).
+        """
         from ..controller import DeePC
 
         u_d, y_d = self.make_data(data_seed)
@@ -226,7 +308,29 @@ SCENARIOS: dict[str, Scenario] = {
 
 
 def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name`` (clear error for an unknown one)."""
+    """The scenario called ``name`` (clear error for an unknown one).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SCENARIOS`.
+
+    Returns
+    -------
+    Scenario
+        The stored scenario (frozen, shared: derive variants with
+        :func:`dataclasses.replace` or :meth:`Scenario.with_steps`).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a key of :data:`SCENARIOS`.
+
+    Examples
+    --------
+    >>> get_scenario("spring").plant
+    'triple_mass_spring'
+    """
     try:
         return SCENARIOS[name]
     except KeyError:

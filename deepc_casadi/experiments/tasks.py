@@ -37,6 +37,19 @@ class TunerSpec:
     ``kind`` is ``"fixed"`` (λ_g = ``value``), ``"hanke"`` and ``"hunt"`` (their fitted λ_g in
     ``value``: both are offline tuners whose online behaviour is that constant), or
     ``"sarsa"`` (the table saved at ``path``, deployed with ``explore``/``learn``).
+
+    Attributes
+    ----------
+    kind : {"fixed", "hanke", "hunt", "sarsa"}
+        Tuner kind.
+    value : float
+        λ_g of the constant kinds (NaN by default: it must be given for them).
+    path : str
+        SARSA table file written by :meth:`tuners.SarsaTuner.save` (``"sarsa"`` only).
+    explore : bool
+        Deploy the SARSA tuner with ε-greedy exploration on (default True, as in the paper).
+    learn : bool
+        Deploy the SARSA tuner with online updates of its table on (default True).
     """
 
     kind: str
@@ -46,7 +59,28 @@ class TunerSpec:
     learn: bool = True
 
     def build(self, seed: int):
-        """The tuner object for one run seeded by ``seed``."""
+        """The tuner object for one run seeded by ``seed``.
+
+        Parameters
+        ----------
+        seed : int
+            Seed of the SARSA tuner's exploration draws (unused by the constant kinds).
+
+        Returns
+        -------
+        tuners.FixedTuner or tuners.SarsaTuner
+            A new tuner: a :class:`~tuners.FixedTuner` at :attr:`value` for ``"fixed"``,
+            ``"hanke"`` and ``"hunt"``, the table at :attr:`path` loaded as a
+            :class:`~tuners.SarsaTuner` for ``"sarsa"``.
+
+        Raises
+        ------
+        ValueError
+            For an unknown :attr:`kind`, a :attr:`value` that is not a finite number > 0
+            (constant kinds), or a file that is not a valid SARSA table.
+        FileNotFoundError
+            If the SARSA table file does not exist.
+        """
         from tuners import FixedTuner, SarsaTuner
 
         if self.kind in ("fixed", "hanke", "hunt"):
@@ -60,7 +94,27 @@ class TunerSpec:
 
 @dataclass(frozen=True)
 class RunTask:
-    """One closed-loop run: a tuner on a scenario with one noise seed."""
+    """One closed-loop run: a tuner on a scenario with one noise seed.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The evaluation setting (plant, data, controller, noise, run length).
+    tuner : str
+        Label of the run, returned with its results (a tuner key of
+        :data:`~deepc_casadi.experiments.TUNERS`, or the swept value).
+    spec : TunerSpec
+        How to build the tuner.
+    seed : int
+        Seed of the evaluation noise and of the tuner's own draws.
+    data_seed : int
+        Seed of the controller's data set (default 1).
+    solver : str
+        QP solver of the controller (default ``"daqp"``).
+    overrides : dict
+        :class:`~deepc_casadi.DeePC` keywords replacing the scenario's; when not empty, a
+        fresh controller is built for this run instead of the per-process one.
+    """
 
     scenario: Scenario
     tuner: str  # label
@@ -72,7 +126,25 @@ class RunTask:
 
 
 def evaluate(task: RunTask) -> dict:
-    """Run ``task`` and return its signals (plain arrays) and timings."""
+    """Run ``task`` and return its signals (plain arrays) and timings.
+
+    Solver warnings are silenced during the run: each step's outcome is in ``status``.
+
+    Parameters
+    ----------
+    task : RunTask
+        The run to do.
+
+    Returns
+    -------
+    dict
+        ``tuner`` (the label) and ``seed`` of the task; the signals of
+        :class:`~deepc_casadi.SimulationResult` over the ``steps`` samples: ``y``,
+        ``y_true`` and ``r`` of shape ``(steps, p)``, ``u`` of shape ``(steps, m)``,
+        ``lambda_g`` and ``solve_time`` (s) of shape ``(steps,)`` (NaN while not
+        controlling), ``status`` (list of str) and ``control_start`` (int); and
+        ``wall_time``, the seconds the closed loop took.
+    """
     from .. import simulate
 
     sc = task.scenario
@@ -114,7 +186,29 @@ def evaluate(task: RunTask) -> dict:
 
 @dataclass(frozen=True)
 class TrainTask:
-    """Offline training of one tuner on a scenario (``kind`` sarsa, hanke or hunt)."""
+    """Offline training of one tuner on a scenario (``kind`` sarsa, hanke or hunt).
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The setting to train on (its controller, noise and initial state).
+    kind : {"sarsa", "hanke", "hunt"}
+        Tuner to train.
+    budget : int
+        SARSA: samples per λ_g value of the grid-mode training; DeePC-Hunt: epochs;
+        Hanke-Raus: unused (0 by convention).
+    path : str
+        File the SARSA table is saved to (``"sarsa"`` only; its folder must exist).
+    data_seed : int
+        Seed of the controller's data set (default 1).
+    solver : str
+        QP solver of the controller (default ``"daqp"``).
+    seed : int
+        Seed of the training draws (default 12345).
+    sarsa : dict
+        :class:`~tuners.SarsaTuner` keywords (``window``, ``epsilon``, ``alpha``, ...) over
+        the defaults, which take the window and the λ_g grid from the scenario.
+    """
 
     scenario: Scenario
     kind: str
@@ -137,8 +231,33 @@ def _surrogate(plant, seed: int = 7):
 
 
 def train(task: TrainTask) -> dict:
-    """Train one tuner; returns ``lambda_g`` (offline tuners) or the table's ``path``, and
-    the training figures."""
+    """Train one tuner; return its ``lambda_g`` or its table's ``path``, and the figures.
+
+    Hanke-Raus fits λ_g on the controller for the reference ``Scenario.hanke_ref``;
+    DeePC-Hunt trains on a perturbed model of the plant (A by 1 % noise, B by +5 %), from
+    random initial states, retrying with another seed (up to 5 attempts) when an episode's
+    QP fails; SARSA trains in grid mode and saves its table to ``task.path``.
+
+    Parameters
+    ----------
+    task : TrainTask
+        The training to do.
+
+    Returns
+    -------
+    dict
+        Always ``kind``, ``budget`` and ``train_time`` (s). Hanke-Raus and DeePC-Hunt:
+        ``lambda_g``; DeePC-Hunt also ``epochs`` (λ_g after each epoch), ``costs`` and
+        ``attempts``. SARSA: ``path``, ``runs``, ``decisions``, ``visited_states`` (the
+        share of visited table states) and ``ranges`` (the learned bin ranges).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``task.kind``.
+    RuntimeError
+        If every DeePC-Hunt attempt fails.
+    """
     sc = task.scenario
     ctrl = controller_for(sc, task.data_seed, task.solver)
     plant = sc.make_plant()
