@@ -310,6 +310,7 @@ def compare(
         the window, or an output folder that cannot be created or written.
     """
     opts = opts or RunOptions()
+    tuners = parse_tuners(",".join(tuners))
     t_start = time.perf_counter()
     sc = opts.scenario(scenario)
     out = check_out_dir(opts.out)

@@ -30,7 +30,7 @@ def window_features(
     Parameters
     ----------
     y : array_like, shape (steps, p)
-        Measured outputs, one row per sample (a 1-D array is read as a single sample).
+        Measured outputs, one row per sample (a 1-D array is one channel over time).
     u : array_like, shape (steps, m)
         Applied inputs, the same number of rows as ``y``.
     r : array_like, shape (steps, p)
@@ -57,7 +57,8 @@ def window_features(
     >>> norm_u**2, rmse          # ‖(1, 1)‖₂² = 2; M = 1
     (array([nan,  2.,  2.]), array([nan,  1.,  1.]))
     """
-    y, u, r = (np.atleast_2d(np.asarray(a, float)) for a in (y, u, r))
+    # a 1-D signal is one channel over time
+    y, u, r = (np.asarray(a, float).reshape(len(a), -1) for a in (y, u, r))
     steps, p = y.shape
     if window < 1 or window > steps:
         raise ValueError(f"window must be in [1, {steps}] samples, got {window}")
