@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .backends import make_backend
+from .backends import BackendResult, make_backend
 from .codegen import CompiledFunction, compile_function
 from .hankel import as_signal, as_trajectory, check_persistency, hankel
 from .polish import ActiveSetPolisher
@@ -15,7 +15,6 @@ from .problem import (
     ProblemSpec,
     QPForm,
     build_qp,
-    deepc_cost,
     formulation_of,
     row_space_basis,
 )
@@ -192,6 +191,12 @@ class DeePC:
     ('solved', (10, 1))
     """
 
+    #: Try the previous solved step's active set before calling the solver: one KKT solve
+    #: with a cached factorization; the result is kept only when it verifies as a KKT point
+    #: and passes every check (then it is the optimum of the convex QP). Set to False on an
+    #: instance to send every step through the solver.
+    reuse_active_set: bool = True
+
     def __init__(
         self,
         u_data,
@@ -338,6 +343,8 @@ class DeePC:
         self.last_step_status = ""
         self._data_jac_cache = (None, None)
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
+        self._prepare_checks(lo, hi)
+        self._active = None  # active set (up, dn) of the last solved step
 
     # ------------------------------------------------------------------ helpers
     def _unpack(self, out: np.ndarray):
@@ -445,11 +452,11 @@ class DeePC:
             self._P_last[self.form.P_var] = self._P.data[self.form.P_var]
             self._Pd = self._P.toarray()
             self._P_version += 1
-        res, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
+        res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
         if status != "solved" and len(self._backends) > 1:
             first = (status, info)
-            res, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
+            res, Mg, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
         if status == "solved":
@@ -461,14 +468,17 @@ class DeePC:
                 hi.copy(),
                 self._params.copy(),
             )
+            self._active = self._polisher.active_sets(res.w, lo, hi)
+        else:
+            self._active = None
         N = self.horizon
-        u_plan = (self.spec.Uf @ g).reshape(N, self.m)
+        u_plan = Mg[self._Msl[2]].reshape(N, self.m)
         if self._bounded_u:
             # the checks allow a violation of check_tol·max|data|; an actuator allows none
             u_plan = np.clip(u_plan, self.spec.u_min, self.spec.u_max)
         sol = DeePCSolution(
             u=u_plan,
-            y=(self.spec.Yf @ g).reshape(N, self.p),
+            y=Mg[self._Msl[3]].reshape(N, self.p),
             g=g,
             sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
             cost=float(cost),
@@ -512,6 +522,7 @@ class DeePC:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
         self._plan, self._plan_age = None, 0
         self.last_solution, self.last_step_status = None, ""
+        self._active = None
         for backend, _ in self._backends:
             backend.reset()
 
@@ -570,9 +581,41 @@ class DeePC:
             dg = self.form.extra["V"] @ dx[self.form.z_slices["beta"]]
         return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
 
+    def _prepare_checks(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Constant arrays of the per-step checks, so a step does few numpy calls."""
+        spec = self.spec
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.horizon
+        # one product M g gives the past-window residuals, the plans and the cost terms
+        self._M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+        k1, k2, k3 = m * Ti, (m + p) * Ti, (m + p) * Ti + m * N
+        self._Msl = (slice(0, k1), slice(k1, k2), slice(k2, k3), slice(k3, k3 + p * N))
+        self._Qb = np.kron(np.eye(N), spec.Q)
+        self._Rb = np.kron(np.eye(N), spec.R)
+        ulo, uhi, ylo, yhi = self._horizon_bounds
+        self._plan_lo = np.concatenate([ulo, ylo])
+        self._plan_hi = np.concatenate([uhi, yhi])
+        self._plan_bounded = bool(np.any(np.isfinite(self._plan_lo) | np.isfinite(self._plan_hi)))
+        # rows with a missing side (their multiplier must not point at it)
+        self._no_hi = np.flatnonzero(~self._fin_hi)
+        self._no_lo = np.flatnonzero(~self._fin_lo)
+        self._has_eq = self.form.n_eq > 0
+
     def _attempt(self, k: int, q, b, lo, hi):
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
         backend, seen = self._backends[k]
+        if k == 0 and self.reuse_active_set and self._active is not None and self.polish != "never":
+            t0 = time.perf_counter()
+            pol = self._polisher(
+                self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
+            )
+            t_kkt = time.perf_counter() - t0
+            if pol is not None:
+                res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
+                out = self._evaluate(res, q, b, lo, hi, True)
+                if out[4] == "solved":
+                    info = out[5]
+                    info.update(polished=True, solver="reused active set", solver_time=t_kkt)
+                    return (res, *out[:5], info)
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0
@@ -583,13 +626,13 @@ class DeePC:
             # with an ℓ1 slack the raw answers carry σ ≈ 1e-13 instead of 0, which λ_y turns
             # into a visible cost error: polish first
             polished = self._polish(res, q, b, lo, hi)
-        g, sigma, cost, status, info = self._evaluate(res, q, b, lo, hi, polished)
+        Mg, g, sigma, cost, status, info = self._evaluate(res, q, b, lo, hi, polished)
         retry = status != "solved" and self.polish == "auto" and not polished
         if retry and self._polish(res, q, b, lo, hi):
             # the answer as returned failed a check: its active-set solution may not
             second = self._evaluate(res, q, b, lo, hi, True)
-            if second[3] == "solved":
-                g, sigma, cost, status, info = second
+            if second[4] == "solved":
+                Mg, g, sigma, cost, status, info = second
                 polished = True
             else:
                 res.x, res.y, res.w = raw
@@ -598,7 +641,7 @@ class DeePC:
         info["solver_time"] = t_solver
         if status != "solved":
             backend.reset()
-        return res, g, sigma, cost, status, info
+        return res, Mg, g, sigma, cost, status, info
 
     def _polish(self, res, q, b, lo, hi) -> bool:
         if not np.all(np.isfinite(res.x)):
@@ -610,14 +653,39 @@ class DeePC:
         return True
 
     def _evaluate(self, res, q, b, lo, hi, polished):
-        prm = self._params
-        g, sigma = self._formulation.recover(self.form, self.spec, res.x, res.y, res.w, prm)
-        finite = np.all(np.isfinite(g))
-        cost = deepc_cost(self.spec, g, sigma, prm, self._phi_basis) if finite else np.nan
-        status, info = self._check(res, g, sigma, q, b, lo, hi, cost, polished)
-        return g, sigma, cost, status, info
+        """Recover ``(g, σ)``, the DeePC cost and the checks; ``Mg = [Up; Yp; Uf; Yf] g``."""
+        prm, sl = self._params, self._sl
+        if self.form.kind == "l1_dual":
+            g = -res.w[self.form.extra["g_rows"]]
+        else:
+            g = self.form.extra["V"] @ res.x[self.form.z_slices["beta"]]
+        Mg = self._M @ g
+        s_up, s_yp, s_uf, s_yf = self._Msl
+        if self.form.kind == "l1_dual":
+            sigma = Mg[s_yp] - prm[sl["y_ini"]]
+        elif "sigma" in self.form.z_slices:
+            sigma = res.x[self.form.z_slices["sigma"]]
+        else:
+            sigma = res.x[self.form.z_slices["s_plus"]] - res.x[self.form.z_slices["s_minus"]]
+        cost = np.nan
+        if np.isfinite(Mg).all():
+            # J(g, σ) of DESIGN §4 from the same products (deepc_cost computes it afresh)
+            ey = Mg[s_yf] - prm[sl["y_ref"]]
+            eu = Mg[s_uf] - prm[sl["u_ref"]]
+            lam_g, lam_y = prm[sl["lambda_g"]][0], prm[sl["lambda_y"]][0]
+            if self.reg_g == "l1":
+                rg = np.abs(g).sum()
+            elif self.reg_g == "l2":
+                rg = g @ g
+            else:
+                h = g - self._phi_basis @ (self._phi_basis.T @ g)
+                rg = h @ h
+            ry = np.abs(sigma).sum() if self.reg_y == "l1" else sigma @ sigma
+            cost = float(ey @ (self._Qb @ ey) + eu @ (self._Rb @ eu) + lam_g * rg + lam_y * ry)
+        status, info = self._check(res, Mg, g, sigma, q, b, lo, hi, cost, polished)
+        return Mg, g, sigma, cost, status, info
 
-    def _check(self, res, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
+    def _check(self, res, Mg, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
         """Independent checks of one answer: DeePC-level feasibility of ``(g, σ)``, the KKT
         residuals of the QP actually solved, and the optimality gap (a certificate for the
         ℓ1 dual, complementarity for the primal forms), all relative to ``check_tol``."""
@@ -626,63 +694,67 @@ class DeePC:
             # a failed solve whose active set still gives a verified KKT point is kept: the
             # checks below certify it (gap, residuals) independently of the solver's flag
             return f"solver: {res.status}", info
-        if not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(g))):
+        x, y, w = res.x, res.y, res.w
+        if not (np.isfinite(x).all() and np.isfinite(Mg).all()):
             return "solver: non-finite solution", info
         tol = self.check_tol
-        spec, prm, sl = self.spec, self._params, self._sl
+        prm, sl = self._params, self._sl
         atol = tol * self._scale
+        s_up, s_yp, s_uf, s_yf = self._Msl
         eq_res = max(
-            np.abs(spec.Up @ g - prm[sl["u_ini"]]).max(initial=0.0),
-            np.abs(spec.Yp @ g - sigma - prm[sl["y_ini"]]).max(initial=0.0),
-        )
-        ulo, uhi, ylo, yhi = self._horizon_bounds
-        u_plan, y_plan = spec.Uf @ g, spec.Yf @ g
-        viol = max(
-            np.max(ulo - u_plan, initial=0.0),
-            np.max(u_plan - uhi, initial=0.0),
-            np.max(ylo - y_plan, initial=0.0),
-            np.max(y_plan - yhi, initial=0.0),
+            np.abs(Mg[s_up] - prm[sl["u_ini"]]).max(initial=0.0),
+            np.abs(Mg[s_yp] - sigma - prm[sl["y_ini"]]).max(initial=0.0),
         )
         info["eq_residual"] = float(eq_res)
+        if self._plan_bounded:
+            plan = Mg[s_uf.start :]
+            viol = max(0.0, np.maximum(self._plan_lo - plan, plan - self._plan_hi).max())
+        else:
+            viol = 0.0
         info["bound_violation"] = float(viol)
         if eq_res > atol:
             return f"inaccurate: equality residual {eq_res:.2e} above {atol:.1e}", info
         if viol > atol:
             return f"inaccurate: bound violated by {viol:.2e} (tolerance {atol:.1e})", info
         # KKT residuals of the QP form actually solved
-        x, y, w = res.x, res.y, res.w
         Px = self._Pd @ x
         grad = Px + q
-        stat = grad + self._AdT @ y + self._CdT @ w
+        stat = grad + self._CdT @ w
+        if self._has_eq:
+            stat += self._AdT @ y
         scale = 1.0 + max(np.abs(grad).max(initial=0.0), np.abs(q).max(initial=0.0))
         dres = float(np.abs(stat).max(initial=0.0)) / scale
         info["dual_residual"] = dres
         if dres > tol:
             return f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}", info
-        fh, fl = self._fin_hi, self._fin_lo
         Cx = self._Cd @ x
-        s_hi, s_lo = hi[fh] - Cx[fh], Cx[fl] - lo[fl]
-        pviol = max(np.max(-s_hi, initial=0.0), np.max(-s_lo, initial=0.0))
-        bscale = 1.0 + np.abs(hi[fh]).max(initial=0.0)
+        # inf - finite stays inf: the rows' violation without masks
+        pviol = max(0.0, np.maximum(Cx - hi, lo - Cx).max(initial=0.0))
+        bscale = 1.0 + np.abs(hi[self._fin_hi]).max(initial=0.0)
         info["row_violation"] = float(pviol)
         if pviol > tol * bscale:
             return f"inaccurate: QP row violation {pviol:.2e}", info
-        wp, wm = np.maximum(w, 0.0), np.maximum(-w, 0.0)
         # a multiplier on a side without bound is a sign error of the dual
-        wrong = max(np.max(wp[~fh], initial=0.0), np.max(wm[~fl], initial=0.0))
+        wrong = max(
+            np.max(w[self._no_hi], initial=0.0) if self._no_hi.size else 0.0,
+            np.max(-w[self._no_lo], initial=0.0) if self._no_lo.size else 0.0,
+        )
         if wrong > tol * scale:
             return f"inaccurate: multiplier {wrong:.2e} on an unbounded side", info
-        # complementarity of the inequality rows; the equality rows' feasibility is checked
-        # above (eq_residual): their multipliers are O(λ_y), so y·(Ax - b) would turn a
-        # 5e-10 residual into a spurious "gap" when J is small
-        comp = float(wp[fh] @ np.abs(s_hi) + wm[fl] @ np.abs(s_lo))
         if not np.isfinite(cost):
             return "inaccurate: non-finite cost", info
         if self.form.kind == "l1_dual":
             # certificate: J(g) minus the dual bound -ψ*(ν) is the optimality gap
             gap = (cost + 0.5 * (x @ Px) + q @ x) / max(abs(cost), 1e-300)
         else:
-            # Lagrangian gap of the primal QP = complementarity (stationarity holds)
+            # Lagrangian gap of the primal QP = complementarity of the inequality rows
+            # (stationarity holds); the equality rows' feasibility is checked above
+            # (eq_residual): their multipliers are O(λ_y), so y·(Ax - b) would turn a 5e-10
+            # residual into a spurious "gap" when J is small
+            fh, fl = self._fin_hi, self._fin_lo
+            comp = np.maximum(w[fh], 0.0) @ np.abs(hi[fh] - Cx[fh]) + np.maximum(
+                -w[fl], 0.0
+            ) @ np.abs(Cx[fl] - lo[fl])
             gap = comp / max(abs(cost), 1e-300)
         info["gap"] = float(gap)
         if not (-tol <= gap <= tol):

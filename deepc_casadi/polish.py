@@ -14,6 +14,7 @@ from collections import OrderedDict
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dgetrs
 
 __all__ = ["ActiveSetPolisher"]
 
@@ -80,54 +81,70 @@ class ActiveSetPolisher:
             self._cache.popitem(last=False)
         return entry
 
-    def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0):
-        """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``)."""
+    def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0, active=None):
+        """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``).
+
+        ``active`` is an optional ``(up, dn)`` pair of boolean row masks to use instead of the
+        active set read from ``w`` (e.g. the previous step's): a verified KKT point of the
+        convex QP is its optimum whichever way the active set was guessed.
+        """
         A, C, tol = self.A, self.C, self.tol
         n = P.shape[0]
-        wmax = max(np.abs(w).max(initial=0.0), 1e-300)
-        up, dn = self.active_sets(w, lo, hi)
+        if active is None:
+            up, dn = self.active_sets(w, lo, hi)
+        else:
+            up, dn = active
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
         except (ValueError, sla.LinAlgError):
             return self._fail("singular KKT system")
         rhs = np.concatenate([-q, b, hi[up], lo[dn]])
-        sol = sla.lu_solve(lu, rhs, check_finite=False)
+        # LAPACK's getrs directly: scipy's lu_solve wrapper costs more than the solve here
+        sol = dgetrs(lu[0], lu[1], rhs)[0]
         rscale = 1e-14 * (1.0 + np.abs(rhs).max(initial=0.0))
+        # iterative refinement on the exact system; its last residual is the verification of
+        # stationarity and of the active rows (no second product with P, A and C needed)
         for _ in range(5):
             res = rhs - K @ sol
-            if np.abs(res).max(initial=0.0) <= rscale:
+            rmax = np.abs(res).max(initial=0.0)
+            if not rmax > rscale:  # also leaves the loop on NaN, caught just below
                 break
-            sol += sla.lu_solve(lu, res, check_finite=False)
+            sol += dgetrs(lu[0], lu[1], res)[0]
+        else:
+            res = rhs - K @ sol
         if not np.all(np.isfinite(sol)):
             return self._fail("non-finite KKT solution")
         xp, lam = sol[:n], sol[n:]
-        if self.unit_rows is not None:
-            rows, cols, coefs = self.unit_rows
-            at_hi, at_lo = up[rows], dn[rows]
-            xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
-            xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
-        n_eq, n_up = A.shape[0], int(up.sum())
-        y = lam[:n_eq]
-        wp = np.zeros(C.shape[0])
-        wp[up] = lam[n_eq : n_eq + n_up]
-        wp[dn] = lam[n_eq + n_up :]
-        # verification: stationarity, primal feasibility, multiplier signs
-        grad = P @ xp + q
-        stat = grad + A.T @ y + C.T @ wp
-        gscale = 1.0 + np.abs(grad).max(initial=0.0) + np.abs(q).max(initial=0.0)
-        if np.abs(stat).max(initial=0.0) > tol * gscale:
-            return self._fail(f"stationarity {np.abs(stat).max():.2e}")
+        # stationarity of the returned point is checked again by the caller; here the KKT
+        # residual only has to show that the linear solve is accurate
+        gscale = 1.0 + np.abs(rhs).max(initial=0.0)
+        stat = np.abs(res[:n]).max(initial=0.0)
+        if stat > tol * gscale:
+            return self._fail(f"stationarity {stat:.2e}")
         fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
         bscale = 1.0 + max(
             np.abs(hi[fin_hi]).max(initial=0.0),
             np.abs(lo[fin_lo]).max(initial=0.0),
             np.abs(b).max(initial=0.0),
         )
-        if n_eq and np.abs(A @ xp - b).max() > tol * bscale:
-            return self._fail("equality residual")
+        if np.abs(res[n:]).max(initial=0.0) > tol * bscale:
+            return self._fail("equality / active-row residual")
+        if self.unit_rows is not None:
+            rows, cols, coefs = self.unit_rows
+            at_hi, at_lo = up[rows], dn[rows]
+            xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
+            xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
+        n_eq, n_up = A.shape[0], int(np.count_nonzero(up))
+        y = lam[:n_eq]
+        wp = np.zeros(C.shape[0])
+        wp[up] = lam[n_eq : n_eq + n_up]
+        wp[dn] = lam[n_eq + n_up :]
+        # primal feasibility of all rows (inf - finite stays inf: no masks needed)
         Cx = C @ xp
-        if np.any(Cx > hi + tol * bscale) or np.any(Cx < lo - tol * bscale):
-            return self._fail(f"row violation {max(np.max(Cx - hi), np.max(lo - Cx)):.2e}")
+        viol = np.maximum(Cx - hi, lo - Cx).max(initial=-np.inf)
+        if viol > tol * bscale:
+            return self._fail(f"row violation {viol:.2e}")
+        wmax = max(np.abs(lam[n_eq:]).max(initial=0.0), 1e-300)
         if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
             return self._fail("multiplier sign")
         return xp, y, wp

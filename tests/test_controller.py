@@ -106,6 +106,7 @@ def test_proxqp_and_osqp_agree(paper_data, reg_g, reg_y):
     _, u, y = paper_data
     kw = dict(T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, u_min=-0.05, u_max=0.05)
     cp, co = DeePC(u, y, solver="proxqp", **kw), DeePC(u, y, solver="osqp", **kw)
+    cp.reuse_active_set = co.reuse_active_set = False  # every window through the solvers
     r = np.array([0.03, 0.0])
     for k in (10, 200):
         a = cp.solve(u[k : k + 2], y[k : k + 2], r)
@@ -150,6 +151,7 @@ def test_wrong_answer_reported_as_solved_is_caught(paper_data, reg_g):
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g=reg_g, reg_y="l1", fallback_solver=None)
     assert ctrl.solve(u[:2], y[:2], [0.01, 0.0]).solved
+    ctrl.reuse_active_set = False  # the same window again would not reach the solver
     ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
     bad = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
     assert not bad.solved and bad.status.startswith("inaccurate"), bad.status
@@ -159,6 +161,7 @@ def test_fallback_solver_gives_second_opinion(paper_data):
     _, u, y = paper_data
     ref = DeePC(u, y, fallback_solver=None).solve(u[:2], y[:2], [0.01, 0.0])
     ctrl = DeePC(u, y, fallback_solver="daqp")
+    ctrl.reuse_active_set = False
     ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
     sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
     assert sol.solved and sol.info["fallback_solver"] == "daqp"
@@ -261,6 +264,7 @@ def test_make_step_returns_first_input_and_falls_back(paper_data):
     assert ctrl.last_step_status == "solved"
     np.testing.assert_array_equal(u0, sol.u[0])
     # a failing solver: the shifted plan, then 0 once the plan is used up
+    ctrl.reuse_active_set = False
     ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-2)
     for k in range(1, 14):
         uk = ctrl.make_step(u[:2], y[:2], [0.01, 0.0])
