@@ -311,7 +311,9 @@ class DeePC:
         self._P = self.form.P.copy()
         self._P_last = None
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
-        self._backends = [[make_backend(solver, solver_options), 0]]
+        g_rows = self.form.extra.get("g_rows")
+        screen = np.arange(g_rows.start, g_rows.stop) if g_rows is not None else None
+        self._backends = [[make_backend(solver, solver_options, screen_rows=screen), 0]]
         if self.fallback_solver:
             self._backends.append([make_backend(self.fallback_solver), 0])
         self._P_version = 0
@@ -345,6 +347,7 @@ class DeePC:
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
         self._prepare_checks(lo, hi)
         self._active = None  # active set (up, dn) of the last solved step
+        self._reuse_misses, self._step = 0, 0
 
     # ------------------------------------------------------------------ helpers
     def _unpack(self, out: np.ndarray):
@@ -522,7 +525,7 @@ class DeePC:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
         self._plan, self._plan_age = None, 0
         self.last_solution, self.last_step_status = None, ""
-        self._active = None
+        self._active, self._reuse_misses = None, 0
         for backend, _ in self._backends:
             backend.reset()
 
@@ -603,7 +606,16 @@ class DeePC:
     def _attempt(self, k: int, q, b, lo, hi):
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
         backend, seen = self._backends[k]
-        if k == 0 and self.reuse_active_set and self._active is not None and self.polish != "never":
+        self._step += k == 0
+        if (
+            k == 0
+            and self.reuse_active_set
+            and self._active is not None
+            and self.polish != "never"
+            # after two misses in a row (an active set that moves every step), try only
+            # every 8th step: a miss costs a KKT solve
+            and (self._reuse_misses < 2 or self._step % 8 == 0)
+        ):
             t0 = time.perf_counter()
             pol = self._polisher(
                 self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
@@ -613,9 +625,11 @@ class DeePC:
                 res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
                 out = self._evaluate(res, q, b, lo, hi, True)
                 if out[4] == "solved":
+                    self._reuse_misses = 0
                     info = out[5]
                     info.update(polished=True, solver="reused active set", solver_time=t_kkt)
                     return (res, *out[:5], info)
+            self._reuse_misses += 1
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0

@@ -273,3 +273,124 @@ def test_make_step_returns_first_input_and_falls_back(paper_data):
         np.testing.assert_array_equal(uk, expect)
     ctrl.reset()
     assert ctrl.last_solution is None
+
+
+def _windows(u, y, starts, Ti=2):
+    return [(u[k : k + Ti], y[k : k + Ti]) for k in starts]
+
+
+@pytest.mark.parametrize("bounded", [False, True], ids=["free", "bounds"])
+def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
+    """The screened ℓ1 dual (working set of rows, all rows checked) gives the optimum of the
+    full problem: same cost as the unscreened solve and as the cvxpy reference."""
+    _, u, y = paper_data
+    kw = dict(T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
+    if bounded:
+        kw.update(u_min=-0.05, u_max=0.05)
+    scr = DeePC(u, y, **kw, fallback_solver=None)
+    full = DeePC(u, y, **kw, fallback_solver=None, solver_options={"screening": False})
+    scr.reuse_active_set = full.reuse_active_set = False
+    be = scr._backends[0][0]
+    assert type(be).__name__ == "ScreenedBackend"
+    n_rows = scr.form.n_in
+    used = []
+    r = np.array([0.03, -0.01])
+    for u_ini, y_ini in _windows(u, y, [10, 11, 12, 40, 41, 300]):
+        a, b = scr.solve(u_ini, y_ini, r), full.solve(u_ini, y_ini, r)
+        assert a.solved and b.solved, (a.status, b.status)
+        used.append(be.last_info["rows"])
+        ref = reference_deepc(
+            u,
+            y,
+            2,
+            12,
+            u_ini,
+            y_ini,
+            r,
+            Q=100.0,
+            R=1.0,
+            lambda_g=0.03,
+            lambda_y=1e4,
+            reg_g="l1",
+            reg_y="l1",
+            **({"u_min": -0.05, "u_max": 0.05} if bounded else {}),
+        )
+        assert a.cost == pytest.approx(b.cost, rel=1e-8)
+        assert a.cost == pytest.approx(ref["cost"], rel=1e-5)
+        # the checks are those of the full problem: every row of the dual holds
+        Cx = scr._Cd @ scr._last[0]
+        assert np.all(Cx <= scr._last[4] + 1e-9) and np.all(Cx >= scr._last[3] - 1e-9)
+    # the working set really was smaller than the problem in most steps
+    assert sum(n < n_rows for n in used) >= 3, used
+
+
+def test_screening_adds_violated_rows(paper_data):
+    """A working set that misses active rows is repaired: the rows violated at the reduced
+    solution are added (or the full problem is solved), never returned as they are."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    be = ctrl._backends[0][0]
+    assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
+    # a far-away window and reference: the previous solution predicts the rows badly
+    sol = ctrl.solve(u[400:402], y[400:402], [0.05, -0.05])
+    ref = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
+    assert sol.solved and sol.cost == pytest.approx(
+        ref.solve(u[400:402], y[400:402], [0.05, -0.05]).cost, rel=1e-8
+    )
+    assert be.last_info["rounds"] >= 2 or be.last_info.get("full"), be.last_info
+
+
+def test_screening_option_is_validated(paper_data):
+    _, u, y = paper_data
+    with pytest.raises(TypeError, match="screening"):
+        DeePC(u, y, solver_options={"screening": "yes"})
+
+
+@pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l1"), ("projection", "l2")])
+def test_active_set_reuse_equals_solver_path(paper_data, reg_g, reg_y):
+    """Steps answered from the previous active set equal the steps solved by the solver."""
+    _, u, y = paper_data
+    kw = dict(reg_g=reg_g, reg_y=reg_y, u_min=-0.05, u_max=0.05, fallback_solver=None)
+    fast, slow = DeePC(u, y, **kw), DeePC(u, y, **kw)
+    slow.reuse_active_set = False
+    r = np.array([0.02, 0.0])
+    reused = 0
+    # consecutive windows of one record, each solved twice (the repeat must be reused)
+    for u_ini, y_ini in _windows(u, y, [100, 100, 101, 101, 102, 102]):
+        a, b = fast.solve(u_ini, y_ini, r), slow.solve(u_ini, y_ini, r)
+        assert a.solved and b.solved, (a.status, b.status)
+        reused += a.info["solver"] == "reused active set"
+        assert b.info["solver"] != "reused active set"
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
+        if reg_g != "l1":  # unique plans
+            np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    assert reused >= 2
+
+
+def test_stale_active_set_is_rejected(paper_data):
+    """The previous active set is used only when it verifies: after a jump of the reference
+    the step goes to the solver and still matches an independent solve."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l2", reg_y="l1", u_min=-0.01, u_max=0.01, fallback_solver=None)
+    assert ctrl.solve(u[50:52], y[50:52], [0.0, 0.0]).solved
+    sol = ctrl.solve(u[50:52], y[50:52], [0.5, -0.5])  # saturates the inputs
+    assert sol.solved and sol.info["solver"] != "reused active set"
+    ref = reference_deepc(
+        u,
+        y,
+        2,
+        12,
+        u[50:52],
+        y[50:52],
+        np.array([0.5, -0.5]),
+        Q=100.0,
+        R=1.0,
+        lambda_g=0.03,
+        lambda_y=1e4,
+        reg_g="l2",
+        reg_y="l1",
+        u_min=-0.01,
+        u_max=0.01,
+    )
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-5)

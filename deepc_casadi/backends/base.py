@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BackendResult", "QPBackend", "BIG"]
+__all__ = ["BackendResult", "QPBackend", "BIG", "dense"]
 
 # proxsuite treats magnitudes >= 1e20 as "no bound"; the other backends accept ±inf.
 BIG = 1e20
@@ -57,3 +57,13 @@ class QPBackend(ABC):
 
     def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Forget the warm start."""
+
+    def warm_start(self, x, y, w) -> None:  # noqa: B027 - optional hook, a no-op by default
+        """Use ``(x, y, w)`` (this structure's sizes) as the warm start of the next solve."""
+
+
+def dense(M) -> np.ndarray | None:
+    """A dense float array of a scipy sparse or array-like matrix."""
+    if M is None:
+        return None
+    return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import daqp as _daqp
 import numpy as np
 
-from .base import BackendResult, QPBackend
+from .base import BackendResult, QPBackend, dense
 
 __all__ = ["DAQPBackend"]
 
@@ -41,16 +41,19 @@ class DAQPBackend(QPBackend):
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         self._n_eq = A.shape[0]
-        self._K = np.ascontiguousarray(np.vstack([A.toarray(), C.toarray()]))
+        self._K = np.ascontiguousarray(np.vstack([dense(A), dense(C)]))
         self._sense = np.concatenate(
             [np.full(self._n_eq, _EQUALITY, dtype=np.int32), np.zeros(C.shape[0], np.int32)]
         )
-        self._H = np.ascontiguousarray(P.toarray())
+        self._H = np.ascontiguousarray(dense(P))
         self._lam = None
         self._settings = {k: v for k, v in self.options.items() if k != "warm_start"}
 
     def reset(self) -> None:
         self._lam = None
+
+    def warm_start(self, x, y, w) -> None:
+        self._lam = np.concatenate([y, w]).astype(float)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         if P_changed:

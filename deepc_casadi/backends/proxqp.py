@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import proxsuite
 
-from .base import BIG, BackendResult, QPBackend
+from .base import BIG, BackendResult, QPBackend, dense
 
 __all__ = ["ProxQPBackend"]
 
@@ -24,14 +24,22 @@ class ProxQPBackend(QPBackend):
         "max_iter": 1000,
         "max_iter_in": 100,
         "warm_start": True,
-        "dense_backend": "Automatic",
+        # PrimalDualLDLT: on the ℓ1 dual (56 × 591) 1.2 ms per warm solve against 5.7 ms with
+        # PrimalLDLT, which "Automatic" picks there; on the ℓ2 form it is what Automatic picks
+        "dense_backend": "PrimalDualLDLT",
+        # Ruiz equilibration in init: 1.6 ms of a 2.9 ms cold init + solve of the ℓ1 dual;
+        # the screened working sets (re-initialised every step) skip it
+        "preconditioner": True,
     }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
         backend = getattr(proxsuite.proxqp.dense.DenseBackend, self.options["dense_backend"])
-        dense = proxsuite.proxqp.dense
-        self._qp = dense.QP(n, n_eq, n_in, False, dense.HessianType.Dense, backend)
+        pq = proxsuite.proxqp.dense
+        if getattr(self, "_dims", None) != (n, n_eq, n_in):
+            # a setup with the same sizes (the screened ℓ1 dual's working sets) reuses the object
+            self._qp = pq.QP(n, n_eq, n_in, False, pq.HessianType.Dense, backend)
+            self._dims = (n, n_eq, n_in)
         s = self._qp.settings
         s.eps_abs = self.options["eps_abs"]
         s.eps_rel = self.options["eps_rel"]
@@ -40,22 +48,26 @@ class ProxQPBackend(QPBackend):
         s.max_iter = self.options["max_iter"]
         s.max_iter_in = self.options["max_iter_in"]
         s.verbose = False
-        self._A = A.toarray() if n_eq else None
-        self._C = C.toarray() if n_in else None
+        self._A = dense(A) if n_eq else None
+        self._C = dense(C) if n_in else None
         self._n_eq, self._n_in = n_eq, n_in
         self._qp.init(
-            P.toarray(),
+            dense(P),
             q,
             self._A,
             b if n_eq else None,
             self._C,
             np.clip(l, -BIG, BIG) if n_in else None,
             np.clip(u, -BIG, BIG) if n_in else None,
+            compute_preconditioner=bool(self.options["preconditioner"]),
         )
         self._warm = None
 
     def reset(self) -> None:
         self._warm = None
+
+    def warm_start(self, x, y, w) -> None:
+        self._warm = (np.asarray(x, float), np.asarray(y, float), np.asarray(w, float))
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         qp = self._qp

@@ -1,0 +1,170 @@
+"""Exact working-set screening of rows that are mostly inactive at the solution.
+
+The ℓ1 dual has ``Nc`` two-sided rows ``|Mᵀν| <= λ_g`` (one per Hankel column) of which only
+the support of ``g`` (a few dozen) is active. Dropping rows gives a relaxation of the QP: if
+its solution satisfies every dropped row, it is feasible for the full QP and optimal for a
+problem with a larger feasible set, hence optimal for the full QP, with zero multipliers on
+the dropped rows (they are inactive). So the backend solves with a working set only,
+
+1. the rows active at the previous solution, and the rows closest to their bounds there
+   (the constraint matrix is constant: the previous ``x`` predicts well which rows matter),
+   padded to one of a few fixed sizes so that a dense solver object per size is reused;
+2. checks all rows at the reduced solution and, if any is violated, adds the violated rows
+   and solves again (warm-started), up to ``max_rounds`` times;
+3. solves the full problem when that does not settle it or the reduced solve fails.
+
+The answer (``x`` and the multipliers scattered onto all rows) is then judged by the
+controller's checks exactly like an answer of the full problem.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import BackendResult, QPBackend
+
+__all__ = ["ScreenedBackend"]
+
+
+def _active(w: np.ndarray) -> np.ndarray:
+    """Rows with a multiplier that is not round-off (proxsuite leaves ~1e-12 on inactive rows;
+    the same relative threshold as the polish's active set)."""
+    return np.abs(w) > 1e-9 * max(np.abs(w).max(initial=0.0), 1e-300)
+
+
+class ScreenedBackend(QPBackend):
+    """Wrap a backend factory so that only a working set of ``rows`` reaches the solver.
+
+    Parameters
+    ----------
+    factory : callable
+        ``factory() -> QPBackend``, a fresh backend of the solver to use (one per working-set
+        size).
+    rows : ndarray of int
+        Indices of the rows of ``C`` that may be left out (two-sided, finite bounds); the
+        other rows are always kept.
+    margin : float
+        A screenable row joins the working set when its value at the previous solution is
+        within this fraction of its bound (``|Cx - mid| >= margin·half-width``).
+    sizes : sequence of int, optional
+        Working-set sizes (counting the kept rows too); larger sets go to the full problem.
+    max_rounds : int
+        Reduced solves per step before the full problem is solved.
+    tol : float
+        Absolute (scaled by ``1 + |bound|``) violation that sends a dropped row back in.
+    full : QPBackend, optional
+        Backend for the full problem (default ``factory()``).
+    """
+
+    def __init__(
+        self,
+        factory,
+        rows: np.ndarray,
+        *,
+        margin: float = 0.75,
+        sizes=(64, 96, 128, 192, 256),
+        max_rounds: int = 3,
+        tol: float = 1e-9,
+        full: QPBackend | None = None,
+    ) -> None:
+        super().__init__(None)
+        self._factory = factory
+        self._rows = np.asarray(rows, dtype=int)
+        self.margin = float(margin)
+        self._sizes = tuple(sorted(int(s) for s in sizes))
+        self.max_rounds = int(max_rounds)
+        self.tol = float(tol)
+        self._full = factory() if full is None else full
+        self.name = self._full.name
+        self._by_size: dict[int, QPBackend] = {}
+        self._prev = None
+        self.last_info: dict = {}
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        self._Cd = np.ascontiguousarray(C.toarray() if hasattr(C, "toarray") else C)
+        self._A = A
+        n_in = self._Cd.shape[0]
+        keep = np.ones(n_in, dtype=bool)
+        keep[self._rows] = False
+        self._always = np.flatnonzero(keep)
+        self._Cs = self._Cd[self._rows]
+        self._sizes_ok = tuple(s for s in self._sizes if s < n_in)
+        self._full.setup(P, q, A, b, C, l, u)
+        self._P_dirty = False
+        self._prev = None
+
+    def reset(self) -> None:
+        self._prev = None
+        self._full.reset()
+
+    def _closeness(self, x, l, u) -> np.ndarray:
+        lo, hi = l[self._rows], u[self._rows]
+        mid, half = 0.5 * (hi + lo), np.maximum(0.5 * (hi - lo), 1e-300)
+        return np.abs(self._Cs @ x - mid) / half
+
+    def _pick(self, score: np.ndarray, must: np.ndarray) -> np.ndarray | None:
+        """Working set: kept rows, ``must`` rows and the highest scores, padded to a size."""
+        n_need = self._always.size + must.size + int(np.count_nonzero(score >= self.margin))
+        size = next((s for s in self._sizes_ok if s >= n_need + 4), None)
+        if size is None:
+            return None
+        s = score.copy()
+        s[must] = np.inf
+        k = size - self._always.size
+        top = np.argpartition(-s, k - 1)[:k]
+        return np.concatenate([np.sort(self._rows[top]), self._always])
+
+    def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason):
+        if self._prev is not None:
+            self._full.warm_start(*self._prev)
+        res = self._full.solve(P, P_changed or self._P_dirty, q, b, l, u)
+        self._P_dirty = False
+        self.last_info = {"rounds": rounds, "rows": self._Cd.shape[0], "full": reason}
+        return res
+
+    def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        self._P_dirty |= P_changed
+        if self._prev is None:
+            res = self._solve_full(P, False, q, b, l, u, 0, "no previous solution")
+            self._prev = (res.x, res.y, res.w) if res.ok else None
+            return res
+        x0, y0, w0 = self._prev
+        score = self._closeness(x0, l, u)
+        must = np.flatnonzero(_active(w0[self._rows]))
+        iters = 0
+        for rounds in range(1, self.max_rounds + 1):
+            W = self._pick(score, must)
+            if W is None:
+                break
+            be = self._by_size.get(W.size)
+            if be is None:
+                be = self._by_size[W.size] = self._factory()
+            be.setup(P, q, self._A, b, self._Cd[W], l[W], u[W])
+            be.warm_start(x0, y0, w0[W])
+            r = be.solve(P, False, q, b, l[W], u[W])
+            iters += r.iterations
+            if not (r.ok and np.isfinite(r.x).all()):
+                break
+            Cx = self._Cd @ r.x
+            slack = self.tol * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
+            bad = (Cx > u + slack) | (Cx < l - slack)
+            w = np.zeros(self._Cd.shape[0])
+            w[W] = r.w
+            if not bad.any():
+                self._prev = (r.x, r.y, w)
+                self.last_info = {"rounds": rounds, "rows": int(W.size)}
+                return BackendResult(r.x, r.y, w, True, r.status, iters)
+            # violated rows (and the active ones) must be in the next working set
+            in_rows = np.zeros(self._Cd.shape[0], dtype=bool)
+            in_rows[W[_active(r.w)]] = True
+            in_rows |= bad
+            must = np.flatnonzero(in_rows[self._rows])
+            score = self._closeness(r.x, l, u)
+            x0, y0, w0 = r.x, r.y, w
+        else:
+            rounds = self.max_rounds
+        self._prev = (x0, y0, w0)
+        res = self._solve_full(P, False, q, b, l, u, rounds, "working set did not settle")
+        res.iterations += iters
+        self._prev = (res.x, res.y, res.w) if res.ok else None
+        return res
