@@ -2,10 +2,14 @@
 
 Problem: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, T_ini = 2, N = 12,
 Q = 100, R = 1, λ_g = 0.03, λ_y = 1e4 (Nc = 587 Hankel columns). For each regularizer and
-solver: the median over W windows of the whole ``DeePC.solve`` (data evaluation, solver,
-polish, checks), of the solver call alone, and of the same problem solved by cvxpy → Clarabel
-(as the peers do; parameters as ``cp.Parameter`` so cvxpy compiles once). Prints one table;
-ratios are against the cvxpy time of the same regularizer in this run.
+solver: the median over W windows of the whole ``DeePC.solve`` (data evaluation, QP solution,
+polish, checks), of the QP solution alone (the backend call, or the KKT solve when the previous
+step's active set is reused), the overhead split (parameter filling + generated C, polish,
+recovery + cost + checks, the rest) and the same problem solved by cvxpy → Clarabel (as the
+peers do; parameters as ``cp.Parameter`` so cvxpy compiles once). Each solver runs with the
+defaults and, as variants, with every step sent through the solver (no active-set reuse) and,
+for proxqp on ℓ1, also without the row screening (the configuration before both existed).
+Ratios are against the cvxpy time of the same regularizer in this run.
 
 Run:  python benchmarks/bench_solve.py [--windows 200] [--solvers proxqp,osqp,daqp]
 """
@@ -41,12 +45,57 @@ def cvxpy_problem(ctrl: DeePC, reg_g: str, reg_y: str):
     return prob, (u_ini, y_ini, r, lam)
 
 
+VARIANTS = {
+    # name suffix -> (reuse_active_set, extra solver_options)
+    "": (True, {}),
+    " every step": (False, {}),
+    " every step, unscreened": (False, {"screening": False}),
+}
+
+
+def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx) -> dict:
+    """Solve all windows; medians of the step, of each phase and the checks' outcome."""
+    steps, phases, bad, fb, reused, dev = [], [], 0, 0, 0, []
+    for k in range(windows):
+        sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], r)
+        steps.append(sol.solve_time)
+        t = sol.info["times"]
+        phases.append([t["data"], t["kkt_reuse"] + t["solver"], t["polish"], t["checks"]])
+        bad += not sol.solved
+        fb += "primary" in sol.info
+        reused += sol.info.get("solver") == "reused active set"
+        if k < len(costs_cvx):
+            dev.append(abs(sol.cost - costs_cvx[k]) / abs(costs_cvx[k]))
+    ph = np.array(phases)
+    step = np.array(steps)
+    return {
+        "step": float(np.median(step)),
+        # the QP solution: the backend call, or the KKT solve on the reused active set
+        "solver": float(np.median(ph[:, 1])),
+        # overhead = everything else, per step, then the median of its share
+        "overhead": float(np.median((step - ph[:, 1]) / step)),
+        "split": np.median(ph[:, [0, 2, 3]], axis=0),
+        "rest": float(np.median(step - ph.sum(axis=1))),
+        "bad": bad,
+        "fb": fb,
+        "reused": reused,
+        "dev": max(dev) if dev else float("nan"),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=200)
     ap.add_argument("--cvxpy-windows", type=int, default=30)
     ap.add_argument("--solvers", default="proxqp,osqp,daqp")
+    ap.add_argument("--osqp-l1-windows", type=int, default=10, help="OSQP needs ~1 s per l1 step")
     ap.add_argument("--regs", default="l1,l2")
+    ap.add_argument(
+        "--variants",
+        default="all",
+        help="'all' or 'default': also run every step through the solver (no active-set "
+        "reuse) and, for proxqp on l1, without the row screening",
+    )
     args = ap.parse_args()
 
     plant = paper_lti()
@@ -69,34 +118,28 @@ def main() -> None:
             tc.append(time.perf_counter() - t0)
             costs_cvx.append(prob.value)
         t_cvx = float(np.median(tc[1:]))  # the first call compiles
-        rows.append((reg, "cvxpy+Clarabel", t_cvx, float("nan"), 1.0, args.cvxpy_windows, 0, ""))
+        rows.append((reg, "cvxpy+Clarabel", t_cvx, None, args.cvxpy_windows))
         for solver in args.solvers.split(","):
-            ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1", solver=solver)
-            ts, tsol, bad, fb, dev = [], [], 0, 0, []
-            for k in range(args.windows):
-                sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], r)
-                ts.append(sol.solve_time)
-                tsol.append(
-                    sum(v for kk, v in sol.info.items() if kk == "solver_time")
-                    + sol.info.get("primary", {}).get("solver_time", 0.0)
+            for suffix, (reuse, extra) in VARIANTS.items():
+                if args.variants == "default" and suffix:
+                    continue
+                if "unscreened" in suffix and not (reg == "l1" and solver == "proxqp"):
+                    continue
+                ctrl = DeePC(
+                    u,
+                    y,
+                    T_ini=2,
+                    horizon=12,
+                    reg_g=reg,
+                    reg_y="l1",
+                    solver=solver,
+                    solver_options=extra or None,
                 )
-                bad += not sol.solved
-                fb += "primary" in sol.info
-                if k < args.cvxpy_windows:
-                    dev.append(abs(sol.cost - costs_cvx[k]) / abs(costs_cvx[k]))
-            tm = float(np.median(ts))
-            rows.append(
-                (
-                    reg,
-                    solver,
-                    tm,
-                    float(np.median(tsol)),
-                    t_cvx / tm,
-                    args.windows,
-                    bad,
-                    f"fallbacks {fb}, max |J - J_cvxpy|/J {max(dev):.1e}",
-                )
-            )
+                ctrl.reuse_active_set = reuse
+                nw = args.osqp_l1_windows if (solver, reg) == ("osqp", "l1") else args.windows
+                res = run_solver(ctrl, uw, yw, r, nw, costs_cvx)
+                res["ratio"] = t_cvx / res["step"]
+                rows.append((reg, solver + suffix, res["step"], res, nw))
     # the generated C against CasADi's virtual machine, same function, through buffers
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
     ev = ctrl.evaluator
@@ -118,14 +161,20 @@ def main() -> None:
     )
     print()
     print(
-        f"{'reg_g':6} {'solver':16} {'step ms':>9} {'solver ms':>9} {'overhead':>8} "
-        f"{'x cvxpy':>8} {'n':>4} {'unsolved':>8}  notes"
+        f"{'reg_g':6} {'solver':32} {'step ms':>8} {'QP ms':>7} {'overh.':>6} {'x cvxpy':>7} "
+        f"{'data us':>7} {'polish us':>9} {'checks us':>9} {'rest us':>7} {'reused':>6} "
+        f"{'unsolved':>8}  notes"
     )
-    for reg, s, tm, tsv, ratio, n, bad, note in rows:
-        ov = "" if np.isnan(tsv) else f"{(tm - tsv) / tm:8.0%}"
+    for reg, name, tm, res, n in rows:
+        if res is None:
+            print(f"{reg:6} {name:32} {tm * 1e3:8.2f} {'':>7} {'':>6} {1.0:7.1f}   ({n} windows)")
+            continue
+        d, pol, chk = res["split"] * 1e6
         print(
-            f"{reg:6} {s:16} {tm * 1e3:9.2f} {tsv * 1e3:9.2f} {ov:>8} {ratio:8.1f} {n:4d} "
-            f"{bad:8d}  {note}"
+            f"{reg:6} {name:32} {tm * 1e3:8.3f} {res['solver'] * 1e3:7.3f} "
+            f"{res['overhead']:6.0%} {res['ratio']:7.1f} {d:7.1f} {pol:9.1f} {chk:9.1f} "
+            f"{res['rest'] * 1e6:7.1f} {res['reused']:6d} {res['bad']:5d}/{n:<3d}  fallbacks "
+            f"{res['fb']}, max |J - J_cvxpy|/J {res['dev']:.1e}"
         )
 
 

@@ -52,7 +52,10 @@ class DeePCSolution:
         Solver iterations.
     info : dict
         Check figures: ``eq_residual``, ``bound_violation``, ``gap`` (certified optimality gap,
-        relative), ``solver_status``.
+        relative), ``solver_status``; ``solver`` (``"reused active set"`` when the previous
+        step's active set gave a verified answer without a solver call), ``solver_time`` and
+        ``times`` (seconds per phase: ``data``, ``kkt_reuse``, ``solver``, ``polish``,
+        ``checks``).
     """
 
     u: np.ndarray
@@ -348,6 +351,7 @@ class DeePC:
         self._prepare_checks(lo, hi)
         self._active = None  # active set (up, dn) of the last solved step
         self._reuse_misses, self._step = 0, 0
+        self._times: dict = {}
 
     # ------------------------------------------------------------------ helpers
     def _unpack(self, out: np.ndarray):
@@ -455,6 +459,9 @@ class DeePC:
             self._P_last[self.form.P_var] = self._P.data[self.form.P_var]
             self._Pd = self._P.toarray()
             self._P_version += 1
+        # seconds per phase of this step, for the benchmark's overhead split
+        self._times = times = {"data": time.perf_counter() - t0, "kkt_reuse": 0.0}
+        times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
         if status != "solved" and len(self._backends) > 1:
@@ -492,6 +499,7 @@ class DeePC:
             iterations=res.iterations,
             info=info,
         )
+        info["times"] = times
         return sol
 
     def make_step(
@@ -592,6 +600,8 @@ class DeePC:
         self._M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
         k1, k2, k3 = m * Ti, (m + p) * Ti, (m + p) * Ti + m * N
         self._Msl = (slice(0, k1), slice(k1, k2), slice(k2, k3), slice(k3, k3 + p * N))
+        # reduced forms: M g = (M V) β, a 56 x r product instead of 56 x Nc
+        self._MV = self._M @ self.form.extra["V"] if "V" in self.form.extra else None
         self._Qb = np.kron(np.eye(N), spec.Q)
         self._Rb = np.kron(np.eye(N), spec.R)
         ulo, uhi, ylo, yhi = self._horizon_bounds
@@ -621,6 +631,7 @@ class DeePC:
                 self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
             )
             t_kkt = time.perf_counter() - t0
+            self._times["kkt_reuse"] += t_kkt
             if pol is not None:
                 res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
                 out = self._evaluate(res, q, b, lo, hi, True)
@@ -633,6 +644,7 @@ class DeePC:
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0
+        self._times["solver"] += t_solver
         self._backends[k][1] = self._P_version
         raw = (res.x, res.y, res.w)
         polished = False
@@ -660,7 +672,9 @@ class DeePC:
     def _polish(self, res, q, b, lo, hi) -> bool:
         if not np.all(np.isfinite(res.x)):
             return False
+        t0 = time.perf_counter()
         pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
+        self._times["polish"] += time.perf_counter() - t0
         if pol is None:
             return False
         res.x, res.y, res.w = pol
@@ -668,12 +682,15 @@ class DeePC:
 
     def _evaluate(self, res, q, b, lo, hi, polished):
         """Recover ``(g, σ)``, the DeePC cost and the checks; ``Mg = [Up; Yp; Uf; Yf] g``."""
+        t0 = time.perf_counter()
         prm, sl = self._params, self._sl
         if self.form.kind == "l1_dual":
             g = -res.w[self.form.extra["g_rows"]]
+            Mg = self._M @ g
         else:
-            g = self.form.extra["V"] @ res.x[self.form.z_slices["beta"]]
-        Mg = self._M @ g
+            beta = res.x[self.form.z_slices["beta"]]
+            g = self.form.extra["V"] @ beta
+            Mg = self._MV @ beta
         s_up, s_yp, s_uf, s_yf = self._Msl
         if self.form.kind == "l1_dual":
             sigma = Mg[s_yp] - prm[sl["y_ini"]]
@@ -697,6 +714,7 @@ class DeePC:
             ry = np.abs(sigma).sum() if self.reg_y == "l1" else sigma @ sigma
             cost = float(ey @ (self._Qb @ ey) + eu @ (self._Rb @ eu) + lam_g * rg + lam_y * ry)
         status, info = self._check(res, Mg, g, sigma, q, b, lo, hi, cost, polished)
+        self._times["checks"] += time.perf_counter() - t0
         return Mg, g, sigma, cost, status, info
 
     def _check(self, res, Mg, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:

@@ -9,12 +9,11 @@ convex QP), otherwise the solver's answer is kept and judged by the checks as it
 
 from __future__ import annotations
 
-import warnings
 from collections import OrderedDict
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg.lapack import dgetrs
+from scipy.linalg.lapack import dgetrf, dgetrs
 
 __all__ = ["ActiveSetPolisher"]
 
@@ -65,16 +64,19 @@ class ActiveSetPolisher:
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
         Kmax = max(np.abs(K).max(initial=0.0), 1.0)
-        with warnings.catch_warnings():
-            # a singular K is expected (degenerate active sets) and handled just below
-            warnings.simplefilter("ignore", sla.LinAlgWarning)
-            lu = sla.lu_factor(K, check_finite=False)
-        if np.abs(np.diag(lu[0])).min(initial=np.inf) < 1e-13 * Kmax:
+        # LAPACK's getrf directly (scipy's lu_factor wrapper and its warning filter cost more
+        # than the factorization of these ~80 x 80 systems); a singular K is expected
+        # (degenerate active sets) and handled just below
+        lu, piv, _ = dgetrf(K)
+        if not np.abs(np.diag(lu)).min(initial=np.inf) >= 1e-13 * Kmax:
             delta = 1e-11 * Kmax
             Kreg = K.copy()
             Kreg[np.arange(n), np.arange(n)] += delta
             Kreg[np.arange(n, n + k), np.arange(n, n + k)] -= delta
-            lu = sla.lu_factor(Kreg, check_finite=False)
+            lu, piv, info = dgetrf(Kreg)
+            if info != 0:
+                raise sla.LinAlgError("singular regularized KKT matrix")
+        lu = (lu, piv)
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
