@@ -9,7 +9,8 @@ recovery + cost + checks, the rest) and the same problem solved by cvxpy → Cla
 peers do; parameters as ``cp.Parameter`` so cvxpy compiles once). Each solver runs with the
 defaults and, as variants, with every step sent through the solver (no active-set reuse) and,
 for proxqp on ℓ1, also without the row screening (the configuration before both existed).
-Ratios are against the cvxpy time of the same regularizer in this run.
+"x cvxpy" is the ratio of the medians of a cvxpy block (the first ``--cvxpy-windows`` windows)
+run just before each solver's block, so that both see the same load of the shared cores.
 
 Run:  python benchmarks/bench_solve.py [--windows 200] [--solvers proxqp,osqp,daqp]
 """
@@ -22,7 +23,8 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from deepc_casadi import DeePC
+from deepc_casadi import DeePC, simulate
+from deepc_casadi.presets import PAPER_LTI
 from plants import GaussianNoise, collect_data, paper_lti
 
 
@@ -53,8 +55,14 @@ VARIANTS = {
 }
 
 
-def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx) -> dict:
-    """Solve all windows; medians of the step, of each phase and the checks' outcome."""
+def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx, cvx) -> dict:
+    """Solve all windows; medians of the step, of each phase and the checks' outcome.
+
+    cvxpy solves the first ``len(costs_cvx)`` windows again just before (a block of its own,
+    so both loops run with warm caches), and the ratio is taken between these two medians:
+    the load of the shared cores drifts over a run, and both blocks see the same.
+    """
+    t_cvx = float(np.median([cvx(k) for k in range(len(costs_cvx))]))
     steps, phases, bad, fb, reused, dev = [], [], 0, 0, 0, []
     for k in range(windows):
         sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], r)
@@ -80,45 +88,49 @@ def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx) -> dict:
         "fb": fb,
         "reused": reused,
         "dev": max(dev) if dev else float("nan"),
+        "t_cvx": t_cvx,
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--windows", type=int, default=200)
-    ap.add_argument("--cvxpy-windows", type=int, default=30)
-    ap.add_argument("--solvers", default="proxqp,osqp,daqp")
-    ap.add_argument("--osqp-l1-windows", type=int, default=10, help="OSQP needs ~1 s per l1 step")
-    ap.add_argument("--regs", default="l1,l2")
-    ap.add_argument(
-        "--variants",
-        default="all",
-        help="'all' or 'default': also run every step through the solver (no active-set "
-        "reuse) and, for proxqp on l1, without the row screening",
+def closed_loop_windows(plant, u, y, steps: int):
+    """``(u, y)`` of a closed loop with the paper's settings (ℓ1, solved by daqp) from the
+    offset x0 = (0.05, 0), reference 0: the windows a controller really meets (outside the
+    data's range once the loop drifts, docs/closed_loop.md)."""
+    ctrl = DeePC(u, y, **PAPER_LTI, solver="daqp")
+    res = simulate(
+        plant,
+        ctrl,
+        steps=steps + 2,
+        reference=0.0,
+        noise=GaussianNoise(1e-6),
+        x0=[0.05, 0.0],
+        seed=2,
     )
-    args = ap.parse_args()
+    return res.u, res.y
 
-    plant = paper_lti()
-    u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
-    # windows of a closed-loop-like trajectory: a second noisy data record
-    uw, yw = collect_data(
-        plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
-    )
+
+def table(u, y, uw, yw, args) -> list:
+    """One row per (regularizer, solver, variant) on the windows ``(uw, yw)``."""
     r = np.zeros(2)
+    n_win = min(args.windows, uw.shape[0] - 2)
     rows = []
     for reg in args.regs.split(","):
         ctrl0 = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1")
         prob, (pu, py, pr, pl) = cvxpy_problem(ctrl0, reg, "l1")
-        tc, costs_cvx = [], []
-        for k in range(args.cvxpy_windows):
+
+        def cvx(k, prob=prob, pu=pu, py=py, pr=pr, pl=pl, lam=ctrl0.lambda_g):
             pu.value, py.value = uw[k : k + 2].ravel(), yw[k : k + 2].ravel()
-            pr.value, pl.value = np.tile(r, 12), ctrl0.lambda_g
+            pr.value, pl.value = np.tile(r, 12), lam
             t0 = time.perf_counter()
             prob.solve(solver=cp.CLARABEL)
-            tc.append(time.perf_counter() - t0)
+            return time.perf_counter() - t0
+
+        cvx(0)  # the first call compiles
+        tc, costs_cvx = [], []
+        for k in range(args.cvxpy_windows):
+            tc.append(cvx(k))
             costs_cvx.append(prob.value)
-        t_cvx = float(np.median(tc[1:]))  # the first call compiles
-        rows.append((reg, "cvxpy+Clarabel", t_cvx, None, args.cvxpy_windows))
+        rows.append((reg, "cvxpy+Clarabel", float(np.median(tc)), None, args.cvxpy_windows))
         for solver in args.solvers.split(","):
             for suffix, (reuse, extra) in VARIANTS.items():
                 if args.variants == "default" and suffix:
@@ -136,10 +148,57 @@ def main() -> None:
                     solver_options=extra or None,
                 )
                 ctrl.reuse_active_set = reuse
-                nw = args.osqp_l1_windows if (solver, reg) == ("osqp", "l1") else args.windows
-                res = run_solver(ctrl, uw, yw, r, nw, costs_cvx)
-                res["ratio"] = t_cvx / res["step"]
+                nw = args.osqp_l1_windows if (solver, reg) == ("osqp", "l1") else n_win
+                res = run_solver(ctrl, uw, yw, r, nw, costs_cvx, cvx)
+                res["ratio"] = res["t_cvx"] / res["step"]
                 rows.append((reg, solver + suffix, res["step"], res, nw))
+    return rows
+
+
+def print_rows(rows) -> None:
+    print(
+        f"{'reg_g':6} {'solver':32} {'step ms':>8} {'QP ms':>7} {'overh.':>6} {'x cvxpy':>7} "
+        f"{'data us':>7} {'polish us':>9} {'checks us':>9} {'rest us':>7} {'reused':>6} "
+        f"{'unsolved':>8}  notes"
+    )
+    for reg, name, tm, res, n in rows:
+        if res is None:
+            print(f"{reg:6} {name:32} {tm * 1e3:8.2f} {'':>7} {'':>6} {1.0:7.1f}   ({n} windows)")
+            continue
+        d, pol, chk = res["split"] * 1e6
+        print(
+            f"{reg:6} {name:32} {tm * 1e3:8.3f} {res['solver'] * 1e3:7.3f} "
+            f"{res['overhead']:6.0%} {res['ratio']:7.1f} {d:7.1f} {pol:9.1f} {chk:9.1f} "
+            f"{res['rest'] * 1e6:7.1f} {res['reused']:6d} {res['bad']:5d}/{n:<3d}  cvxpy "
+            f"{res['t_cvx'] * 1e3:.1f} ms, fallbacks {res['fb']}, "
+            f"max |J - J_cvxpy|/J {res['dev']:.1e}"
+        )
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", type=int, default=200)
+    ap.add_argument("--cvxpy-windows", type=int, default=30)
+    ap.add_argument("--solvers", default="proxqp,osqp,daqp")
+    ap.add_argument("--osqp-l1-windows", type=int, default=10, help="OSQP needs ~1 s per l1 step")
+    ap.add_argument("--regs", default="l1,l2")
+    ap.add_argument(
+        "--scenarios",
+        default="record,closed-loop",
+        help="windows of a second data record and/or of a closed loop with the paper settings",
+    )
+    ap.add_argument(
+        "--variants",
+        default="all",
+        help="'all' or 'default': also run every step through the solver (no active-set "
+        "reuse) and, for proxqp on l1, without the row screening",
+    )
+    args = ap.parse_args()
+
+    plant = paper_lti()
+    u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+
     # the generated C against CasADi's virtual machine, same function, through buffers
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
     ev = ctrl.evaluator
@@ -160,22 +219,18 @@ def main() -> None:
         + ", ".join(f"{k} {v * 1e6:.2f} us" for k, v in times.items())
     )
     print()
-    print(
-        f"{'reg_g':6} {'solver':32} {'step ms':>8} {'QP ms':>7} {'overh.':>6} {'x cvxpy':>7} "
-        f"{'data us':>7} {'polish us':>9} {'checks us':>9} {'rest us':>7} {'reused':>6} "
-        f"{'unsolved':>8}  notes"
-    )
-    for reg, name, tm, res, n in rows:
-        if res is None:
-            print(f"{reg:6} {name:32} {tm * 1e3:8.2f} {'':>7} {'':>6} {1.0:7.1f}   ({n} windows)")
-            continue
-        d, pol, chk = res["split"] * 1e6
-        print(
-            f"{reg:6} {name:32} {tm * 1e3:8.3f} {res['solver'] * 1e3:7.3f} "
-            f"{res['overhead']:6.0%} {res['ratio']:7.1f} {d:7.1f} {pol:9.1f} {chk:9.1f} "
-            f"{res['rest'] * 1e6:7.1f} {res['reused']:6d} {res['bad']:5d}/{n:<3d}  fallbacks "
-            f"{res['fb']}, max |J - J_cvxpy|/J {res['dev']:.1e}"
-        )
+    for scenario in args.scenarios.split(","):
+        if scenario == "record":
+            print("windows of a second noisy data record (u ~ N(0, 1e-3), seed 1):")
+            uw, yw = collect_data(
+                plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
+            )
+        elif scenario == "closed-loop":
+            print("windows of a closed loop with the paper settings from x0 = (0.05, 0):")
+            uw, yw = closed_loop_windows(plant, u, y, args.windows)
+        else:
+            raise SystemExit(f"unknown scenario {scenario!r}: use record and/or closed-loop")
+        print_rows(table(u, y, uw, yw, args))
 
 
 if __name__ == "__main__":
