@@ -159,7 +159,8 @@ class DeePC:
     solver : str
         ``"proxqp"`` (default), ``"osqp"`` or any other ``qpsolvers`` name.
     solver_options : dict, optional
-        Passed to the backend (e.g. ``{"eps_abs": 1e-8}``).
+        Passed to the backend (e.g. ``{"eps_abs": 1e-8}``); ``{"screening": False}`` turns off
+        the exact row screening that proxqp gets on the ℓ1 dual (docs/performance.md).
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
     codegen : bool
