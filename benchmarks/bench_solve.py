@@ -176,6 +176,44 @@ def print_rows(rows) -> None:
     print()
 
 
+AB_CONFIGS = {
+    "screened, Automatic (default)": {},
+    "unscreened, Automatic (before)": {"screening": False},
+    "screened, PrimalDualLDLT": {"dense_backend": "PrimalDualLDLT"},
+    "unscreened, PrimalDualLDLT": {"screening": False, "dense_backend": "PrimalDualLDLT"},
+    "screened, PrimalLDLT": {"dense_backend": "PrimalLDLT"},
+}
+
+
+def ab_proxqp(plant, u, y, windows: int) -> None:
+    """Interleaved A/B of proxqp configurations on the ℓ1 dual: every configuration solves
+    window k before any solves window k+1, so all see the same load; per-window ratios."""
+    scenarios = {
+        "record": collect_data(
+            plant, T=windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
+        ),
+        "closed loop": closed_loop_windows(plant, u, y, windows),
+    }
+    print(f"interleaved A/B, proxqp on l1, every step through the solver, {windows} windows:")
+    for name, (uw, yw) in scenarios.items():
+        ctrls = {}
+        for cfg, opts in AB_CONFIGS.items():
+            ctrls[cfg] = DeePC(u, y, **PAPER_LTI, solver_options=opts)
+            ctrls[cfg].reuse_active_set = False
+        times = {cfg: [] for cfg in ctrls}
+        for k in range(windows):
+            for cfg, ctrl in ctrls.items():
+                times[cfg].append(ctrl.solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2)).solve_time)
+        base = np.array(times["unscreened, Automatic (before)"])
+        for cfg in ctrls:
+            t = np.array(times[cfg])
+            print(
+                f"  {name:12} {cfg:36} step {np.median(t) * 1e3:7.2f} ms, "
+                f"x vs unscreened Automatic {np.median(base / t):5.2f}"
+            )
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=200)
@@ -194,10 +232,20 @@ def main() -> None:
         help="'all' or 'default': also run every step through the solver (no active-set "
         "reuse) and, for proxqp on l1, without the row screening",
     )
+    ap.add_argument(
+        "--ab-proxqp",
+        type=int,
+        default=0,
+        metavar="WINDOWS",
+        help="only run the interleaved A/B of proxqp configurations on l1 (docs/performance.md)",
+    )
     args = ap.parse_args()
 
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    if args.ab_proxqp:
+        ab_proxqp(plant, u, y, args.ab_proxqp)
+        return
 
     # the generated C against CasADi's virtual machine, same function, through buffers
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", reg_y="l1")

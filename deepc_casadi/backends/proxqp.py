@@ -24,9 +24,10 @@ class ProxQPBackend(QPBackend):
         "max_iter": 1000,
         "max_iter_in": 100,
         "warm_start": True,
-        # PrimalDualLDLT: on the ℓ1 dual (56 × 591) 1.2 ms per warm solve against 5.7 ms with
-        # PrimalLDLT, which "Automatic" picks there; on the ℓ2 form it is what Automatic picks
-        "dense_backend": "PrimalDualLDLT",
+        # "Automatic": on the ℓ1 dual PrimalDualLDLT is faster on windows inside the data's
+        # range and PrimalLDLT in the closed loop's drift; proxsuite's own choice was the best
+        # compromise with the screening (docs/performance.md, interleaved A/B)
+        "dense_backend": "Automatic",
         # Ruiz equilibration in init: 1.6 ms of a 2.9 ms cold init + solve of the ℓ1 dual;
         # the screened working sets (re-initialised every step) skip it
         "preconditioner": True,
