@@ -3,7 +3,7 @@
 ``"proxqp"`` (default), ``"osqp"`` and ``"daqp"`` are called natively (persistent or
 warm-started with the previous multipliers); any other name known to
 ``qpsolvers`` (e.g. ``"clarabel"``) is called through ``qpsolvers.solve_problem``. For the ℓ1
-dual, proxqp and daqp are wrapped in the exact row screening of :mod:`.screening` (option
+dual, proxqp is wrapped in the exact row screening of :mod:`.screening` (option
 ``"screening": False`` turns it off).
 """
 
