@@ -2,10 +2,15 @@
 
 Problem: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, T_ini = 2, N = 12,
 Q = 100, R = 1, λ_g = 0.03, λ_y = 1e4 (Nc = 587 Hankel columns). For each regularizer and
-solver: the median over W windows of the whole ``DeePC.solve`` (data evaluation, solver,
-polish, checks), of the solver call alone, and of the same problem solved by cvxpy → Clarabel
-(as the peers do; parameters as ``cp.Parameter`` so cvxpy compiles once). Prints one table;
-ratios are against the cvxpy time of the same regularizer in this run.
+solver: the median over W windows of the whole ``DeePC.solve`` (data evaluation, QP solution,
+polish, checks), of the QP solution alone (the backend call, or the KKT solve when the previous
+step's active set is reused), the overhead split (parameter filling + generated C, polish,
+recovery + cost + checks, the rest) and the same problem solved by cvxpy → Clarabel (as the
+peers do; parameters as ``cp.Parameter`` so cvxpy compiles once). Each solver runs with the
+defaults and, as variants, with every step sent through the solver (no active-set reuse) and,
+for proxqp on ℓ1, also without the row screening (the configuration before both existed).
+"x cvxpy" is the ratio of the medians of a cvxpy block (the first ``--cvxpy-windows`` windows)
+run just before each solver's block, so that both see the same load of the shared cores.
 
 Run:  python benchmarks/bench_solve.py [--windows 200] [--solvers proxqp,osqp,daqp]
 """
@@ -18,7 +23,8 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from deepc_casadi import DeePC
+from deepc_casadi import DeePC, simulate
+from deepc_casadi.presets import PAPER_LTI
 from plants import GaussianNoise, collect_data, paper_lti
 
 
@@ -41,62 +47,206 @@ def cvxpy_problem(ctrl: DeePC, reg_g: str, reg_y: str):
     return prob, (u_ini, y_ini, r, lam)
 
 
+VARIANTS = {
+    # name suffix -> (reuse_active_set, extra solver_options)
+    "": (True, {}),
+    " every step": (False, {}),
+    " every step, unscreened": (False, {"screening": False}),
+}
+
+
+def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx, cvx) -> dict:
+    """Solve all windows; medians of the step, of each phase and the checks' outcome.
+
+    cvxpy solves the first ``len(costs_cvx)`` windows again just before (a block of its own,
+    so both loops run with warm caches), and the ratio is taken between these two medians:
+    the load of the shared cores drifts over a run, and both blocks see the same.
+    """
+    t_cvx = float(np.median([cvx(k) for k in range(len(costs_cvx))]))
+    steps, phases, bad, fb, reused, dev = [], [], 0, 0, 0, []
+    for k in range(windows):
+        sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], r)
+        steps.append(sol.solve_time)
+        t = sol.info["times"]
+        phases.append([t["data"], t["kkt_reuse"] + t["solver"], t["polish"], t["checks"]])
+        bad += not sol.solved
+        fb += "primary" in sol.info
+        reused += sol.info.get("solver") == "reused active set"
+        if k < len(costs_cvx):
+            dev.append(abs(sol.cost - costs_cvx[k]) / abs(costs_cvx[k]))
+    ph = np.array(phases)
+    step = np.array(steps)
+    return {
+        "step": float(np.median(step)),
+        # the QP solution: the backend call, or the KKT solve on the reused active set
+        "solver": float(np.median(ph[:, 1])),
+        # overhead = everything else, per step, then the median of its share
+        "overhead": float(np.median((step - ph[:, 1]) / step)),
+        "split": np.median(ph[:, [0, 2, 3]], axis=0),
+        "rest": float(np.median(step - ph.sum(axis=1))),
+        "bad": bad,
+        "fb": fb,
+        "reused": reused,
+        "dev": max(dev) if dev else float("nan"),
+        "t_cvx": t_cvx,
+    }
+
+
+def closed_loop_windows(plant, u, y, steps: int):
+    """``(u, y)`` of a closed loop with the paper's settings (ℓ1, solved by daqp) from the
+    offset x0 = (0.05, 0), reference 0: the windows a controller really meets (outside the
+    data's range once the loop drifts, docs/closed_loop.md)."""
+    ctrl = DeePC(u, y, **PAPER_LTI, solver="daqp")
+    res = simulate(
+        plant,
+        ctrl,
+        steps=steps + 2,
+        reference=0.0,
+        noise=GaussianNoise(1e-6),
+        x0=[0.05, 0.0],
+        seed=2,
+    )
+    return res.u, res.y
+
+
+def table(u, y, uw, yw, args) -> list:
+    """One row per (regularizer, solver, variant) on the windows ``(uw, yw)``."""
+    r = np.zeros(2)
+    n_win = min(args.windows, uw.shape[0] - 2)
+    rows = []
+    for reg in args.regs.split(","):
+        ctrl0 = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1")
+        prob, (pu, py, pr, pl) = cvxpy_problem(ctrl0, reg, "l1")
+
+        def cvx(k, prob=prob, pu=pu, py=py, pr=pr, pl=pl, lam=ctrl0.lambda_g):
+            pu.value, py.value = uw[k : k + 2].ravel(), yw[k : k + 2].ravel()
+            pr.value, pl.value = np.tile(r, 12), lam
+            t0 = time.perf_counter()
+            prob.solve(solver=cp.CLARABEL)
+            return time.perf_counter() - t0
+
+        cvx(0)  # the first call compiles
+        tc, costs_cvx = [], []
+        for k in range(args.cvxpy_windows):
+            tc.append(cvx(k))
+            costs_cvx.append(prob.value)
+        rows.append((reg, "cvxpy+Clarabel", float(np.median(tc)), None, args.cvxpy_windows))
+        for solver in args.solvers.split(","):
+            for suffix, (reuse, extra) in VARIANTS.items():
+                if args.variants == "default" and suffix:
+                    continue
+                if "unscreened" in suffix and not (reg == "l1" and solver == "proxqp"):
+                    continue
+                ctrl = DeePC(
+                    u,
+                    y,
+                    T_ini=2,
+                    horizon=12,
+                    reg_g=reg,
+                    reg_y="l1",
+                    solver=solver,
+                    solver_options=extra or None,
+                )
+                ctrl.reuse_active_set = reuse
+                nw = args.osqp_l1_windows if (solver, reg) == ("osqp", "l1") else n_win
+                res = run_solver(ctrl, uw, yw, r, nw, costs_cvx, cvx)
+                res["ratio"] = res["t_cvx"] / res["step"]
+                rows.append((reg, solver + suffix, res["step"], res, nw))
+    return rows
+
+
+def print_rows(rows) -> None:
+    print(
+        f"{'reg_g':6} {'solver':32} {'step ms':>8} {'QP ms':>7} {'overh.':>6} {'x cvxpy':>7} "
+        f"{'data us':>7} {'polish us':>9} {'checks us':>9} {'rest us':>7} {'reused':>6} "
+        f"{'unsolved':>8}  notes"
+    )
+    for reg, name, tm, res, n in rows:
+        if res is None:
+            print(f"{reg:6} {name:32} {tm * 1e3:8.2f} {'':>7} {'':>6} {1.0:7.1f}   ({n} windows)")
+            continue
+        d, pol, chk = res["split"] * 1e6
+        print(
+            f"{reg:6} {name:32} {tm * 1e3:8.3f} {res['solver'] * 1e3:7.3f} "
+            f"{res['overhead']:6.0%} {res['ratio']:7.1f} {d:7.1f} {pol:9.1f} {chk:9.1f} "
+            f"{res['rest'] * 1e6:7.1f} {res['reused']:6d} {res['bad']:5d}/{n:<3d}  cvxpy "
+            f"{res['t_cvx'] * 1e3:.1f} ms, fallbacks {res['fb']}, "
+            f"max |J - J_cvxpy|/J {res['dev']:.1e}"
+        )
+    print()
+
+
+AB_CONFIGS = {
+    "screened, Automatic (default)": {},
+    "unscreened, Automatic (before)": {"screening": False},
+    "screened, PrimalDualLDLT": {"dense_backend": "PrimalDualLDLT"},
+    "unscreened, PrimalDualLDLT": {"screening": False, "dense_backend": "PrimalDualLDLT"},
+    "screened, PrimalLDLT": {"dense_backend": "PrimalLDLT"},
+}
+
+
+def ab_proxqp(plant, u, y, windows: int) -> None:
+    """Interleaved A/B of proxqp configurations on the ℓ1 dual: every configuration solves
+    window k before any solves window k+1, so all see the same load; per-window ratios."""
+    scenarios = {
+        "record": collect_data(
+            plant, T=windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
+        ),
+        "closed loop": closed_loop_windows(plant, u, y, windows),
+    }
+    print(f"interleaved A/B, proxqp on l1, every step through the solver, {windows} windows:")
+    for name, (uw, yw) in scenarios.items():
+        ctrls = {}
+        for cfg, opts in AB_CONFIGS.items():
+            ctrls[cfg] = DeePC(u, y, **PAPER_LTI, solver_options=opts)
+            ctrls[cfg].reuse_active_set = False
+        times = {cfg: [] for cfg in ctrls}
+        for k in range(windows):
+            for cfg, ctrl in ctrls.items():
+                times[cfg].append(ctrl.solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2)).solve_time)
+        base = np.array(times["unscreened, Automatic (before)"])
+        for cfg in ctrls:
+            t = np.array(times[cfg])
+            print(
+                f"  {name:12} {cfg:36} step {np.median(t) * 1e3:7.2f} ms, "
+                f"x vs unscreened Automatic {np.median(base / t):5.2f}"
+            )
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=200)
     ap.add_argument("--cvxpy-windows", type=int, default=30)
     ap.add_argument("--solvers", default="proxqp,osqp,daqp")
+    ap.add_argument("--osqp-l1-windows", type=int, default=10, help="OSQP needs ~1 s per l1 step")
     ap.add_argument("--regs", default="l1,l2")
+    ap.add_argument(
+        "--scenarios",
+        default="record,closed-loop",
+        help="windows of a second data record and/or of a closed loop with the paper settings",
+    )
+    ap.add_argument(
+        "--variants",
+        default="all",
+        help="'all' or 'default': also run every step through the solver (no active-set "
+        "reuse) and, for proxqp on l1, without the row screening",
+    )
+    ap.add_argument(
+        "--ab-proxqp",
+        type=int,
+        default=0,
+        metavar="WINDOWS",
+        help="only run the interleaved A/B of proxqp configurations on l1 (docs/performance.md)",
+    )
     args = ap.parse_args()
 
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
-    # windows of a closed-loop-like trajectory: a second noisy data record
-    uw, yw = collect_data(
-        plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
-    )
-    r = np.zeros(2)
-    rows = []
-    for reg in args.regs.split(","):
-        ctrl0 = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1")
-        prob, (pu, py, pr, pl) = cvxpy_problem(ctrl0, reg, "l1")
-        tc, costs_cvx = [], []
-        for k in range(args.cvxpy_windows):
-            pu.value, py.value = uw[k : k + 2].ravel(), yw[k : k + 2].ravel()
-            pr.value, pl.value = np.tile(r, 12), ctrl0.lambda_g
-            t0 = time.perf_counter()
-            prob.solve(solver=cp.CLARABEL)
-            tc.append(time.perf_counter() - t0)
-            costs_cvx.append(prob.value)
-        t_cvx = float(np.median(tc[1:]))  # the first call compiles
-        rows.append((reg, "cvxpy+Clarabel", t_cvx, float("nan"), 1.0, args.cvxpy_windows, 0, ""))
-        for solver in args.solvers.split(","):
-            ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1", solver=solver)
-            ts, tsol, bad, fb, dev = [], [], 0, 0, []
-            for k in range(args.windows):
-                sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], r)
-                ts.append(sol.solve_time)
-                tsol.append(
-                    sum(v for kk, v in sol.info.items() if kk == "solver_time")
-                    + sol.info.get("primary", {}).get("solver_time", 0.0)
-                )
-                bad += not sol.solved
-                fb += "primary" in sol.info
-                if k < args.cvxpy_windows:
-                    dev.append(abs(sol.cost - costs_cvx[k]) / abs(costs_cvx[k]))
-            tm = float(np.median(ts))
-            rows.append(
-                (
-                    reg,
-                    solver,
-                    tm,
-                    float(np.median(tsol)),
-                    t_cvx / tm,
-                    args.windows,
-                    bad,
-                    f"fallbacks {fb}, max |J - J_cvxpy|/J {max(dev):.1e}",
-                )
-            )
+    if args.ab_proxqp:
+        ab_proxqp(plant, u, y, args.ab_proxqp)
+        return
+
     # the generated C against CasADi's virtual machine, same function, through buffers
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
     ev = ctrl.evaluator
@@ -117,16 +267,18 @@ def main() -> None:
         + ", ".join(f"{k} {v * 1e6:.2f} us" for k, v in times.items())
     )
     print()
-    print(
-        f"{'reg_g':6} {'solver':16} {'step ms':>9} {'solver ms':>9} {'overhead':>8} "
-        f"{'x cvxpy':>8} {'n':>4} {'unsolved':>8}  notes"
-    )
-    for reg, s, tm, tsv, ratio, n, bad, note in rows:
-        ov = "" if np.isnan(tsv) else f"{(tm - tsv) / tm:8.0%}"
-        print(
-            f"{reg:6} {s:16} {tm * 1e3:9.2f} {tsv * 1e3:9.2f} {ov:>8} {ratio:8.1f} {n:4d} "
-            f"{bad:8d}  {note}"
-        )
+    for scenario in args.scenarios.split(","):
+        if scenario == "record":
+            print("windows of a second noisy data record (u ~ N(0, 1e-3), seed 1):")
+            uw, yw = collect_data(
+                plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
+            )
+        elif scenario == "closed-loop":
+            print("windows of a closed loop with the paper settings from x0 = (0.05, 0):")
+            uw, yw = closed_loop_windows(plant, u, y, args.windows)
+        else:
+            raise SystemExit(f"unknown scenario {scenario!r}: use record and/or closed-loop")
+        print_rows(table(u, y, uw, yw, args))
 
 
 if __name__ == "__main__":
