@@ -622,7 +622,11 @@ def sweep(
         )
     write_csv(out / "sweep.csv", ["lambda_g", "seed", "u_norm", "M", "J", "fallbacks"], rows)
     nu_m, mm_m, jj_m = nu.mean(axis=1), mm.mean(axis=1), jj.mean(axis=1)
-    knee = knee_index(lambdas, nu_m)
+    # the knee of the falling branch: with small λ_g the paper's settings can drift (‖u‖
+    # grows with λ_g there), so the search starts at the largest ‖u‖
+    top = int(np.argmax(nu_m))
+    top = top if lambdas.size - top >= 3 else 0
+    knee = top + knee_index(lambdas[top:], nu_m[top:])
     lines = [
         f"# λ_g sweep: scenario `{sc.name}`",
         "",
@@ -639,8 +643,10 @@ def sweep(
         lines.append(f"| {lam:.4g}{mark} | {nu_m[k]:.4g} | {mm_m[k]:.4g} | {jj_m[k]:.4g} |")
     lines += [
         "",
-        f"Knee of ‖u‖₂(λ_g) (farthest point from the chord on log-log axes): λ_g = "
-        f"{lambdas[knee]:.4g}. Lowest mean J at λ_g = {lambdas[int(np.argmin(jj_m))]:.4g}.",
+        "Knee of ‖u‖₂(λ_g) (farthest point from the chord on log-log axes"
+        + (f", on the falling branch from λ_g = {lambdas[top]:.4g} on" if top else "")
+        + f"): λ_g = {lambdas[knee]:.4g}. Lowest mean J at λ_g = "
+        + f"{lambdas[int(np.argmin(jj_m))]:.4g}.",
         "",
         f"Wall time {time.perf_counter() - t_start:.0f} s.",
         "",

@@ -65,13 +65,18 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
         t = np.arange(Jt.shape[1]) * dt
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # no full window yet: NaN
-            mean = np.nanmean(Jt, axis=0)
-        ax.semilogy(t, mean, color=COLORS.get(tu), lw=1.0, label=labels[tu])
+            # median and quartiles: a few seeds that blow up must not hide the typical run
+            lo, mid, hi = np.nanpercentile(Jt, [25, 50, 75], axis=0)
+        ax.semilogy(t, mid, color=COLORS.get(tu), lw=1.0, label=labels[tu])
+        if Jt.shape[0] > 2:
+            ax.fill_between(t, lo, hi, color=COLORS.get(tu), alpha=0.15, lw=0)
     if change is not None and change < Jt.shape[1]:
         ax.axvline(change * dt, color="0.4", ls="--", lw=0.8, label="noise change")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"J = |‖u‖₂ − M| ({scenario.window}-sample windows)")
-    ax.set_title(f"{scenario.name}: window objective, mean over {Jt.shape[0]} seed(s)")
+    ax.set_title(
+        f"{scenario.name}: window objective, median (band: quartiles) over {Jt.shape[0]} seed(s)"
+    )
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
