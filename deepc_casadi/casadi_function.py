@@ -29,6 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "to_function",
+    "conic_qp",
     "DIFFERENTIABLE_SOLVERS",
     "NON_DIFFERENTIABLE_SOLVERS",
 ]
@@ -177,37 +178,8 @@ def to_function(
         lam_g,
         ca.DM(ctrl.lambda_y),
     )
-    data = form.data_fn(par)
-    s = form.out_slices
-    q, b, lo, hi = (data[s[k]] for k in ("q", "b", "l", "u"))
-
-    # Hessian with P's (constant) sparsity: constant nonzeros + the parameter-dependent ones
-    P = form.P
-    H_sp = ca.Sparsity(
-        P.shape[0], P.shape[1], P.indptr.astype(int).tolist(), P.indices.astype(int).tolist()
-    )
-    nnz = P.nnz
-    base = np.array(P.data, dtype=float)
-    var = np.asarray(form.P_var, dtype=int)
-    if var.size:
-        base[var] = 0.0
-        E = ca.DM(
-            ca.Sparsity.triplet(nnz, var.size, var.tolist(), list(range(var.size))),
-            np.ones(var.size),
-        )
-        nz = ca.DM(base) + ca.mtimes(E, data[s["P"]])
-    else:
-        nz = ca.MX(ca.DM(base))
-    H = ca.MX(H_sp, nz)
-
-    n_eq = form.n_eq
-    K = ca.DM(ca.vertcat(_to_dm(form.A), _to_dm(form.C)))
-    lba = ca.vertcat(b, lo)
-    uba = ca.vertcat(b, hi)
-
-    opts = _merge(_default_options(solver, spec.reg_y == "l1"), solver_options)
-    S = ca.conic(f"{name}_qp", solver, {"h": H_sp, "a": K.sparsity()}, opts)
-    sol = S(h=H, g=q, a=K, lba=lba, uba=uba)
+    qp = conic_qp(ctrl, par, solver, solver_options, name)
+    sol, n_eq = qp["sol"], form.n_eq
 
     if form.kind == "reduced":
         V = form.extra["V"]
@@ -237,6 +209,72 @@ def to_function(
         ["u_plan", "y_plan"],
         fopts,
     )
+
+
+def conic_qp(
+    ctrl: DeePC,
+    par: ca.MX,
+    solver: str,
+    solver_options: dict | None = None,
+    name: str = "deepc",
+) -> dict:
+    """The controller's QP at the symbolic parameters ``par``, solved by ``casadi.conic``.
+
+    Shared by :func:`to_function` and the C export (:mod:`deepc_casadi.export`). No solver
+    restriction is applied here; callers refuse the combinations they cannot support.
+
+    Parameters
+    ----------
+    ctrl : DeePC
+        A built controller.
+    par : casadi.MX
+        The full parameter vector ``(n_params, 1)``, layout of ``ProblemSpec.param_slices``.
+    solver : str
+        A ``conic`` plugin name.
+    solver_options : dict, optional
+        Merged one level deep into :func:`_default_options`.
+    name : str
+        Prefix of the conic instance (``<name>_qp``).
+
+    Returns
+    -------
+    dict
+        ``sol`` (the conic outputs ``x``, ``lam_a``, ...), the QP ``H`` (MX with ``P``'s
+        sparsity), ``q``, ``K = [A; C]`` (constant DM), ``lba = [b; l]``, ``uba = [b; u]``
+        and ``b``, ``l``, ``u``.
+    """
+    form, spec = ctrl.form, ctrl.spec
+    data = form.data_fn(par)
+    s = form.out_slices
+    q, b, lo, hi = (data[s[k]] for k in ("q", "b", "l", "u"))
+
+    # Hessian with P's (constant) sparsity: constant nonzeros + the parameter-dependent ones
+    P = form.P
+    H_sp = ca.Sparsity(
+        P.shape[0], P.shape[1], P.indptr.astype(int).tolist(), P.indices.astype(int).tolist()
+    )
+    nnz = P.nnz
+    base = np.array(P.data, dtype=float)
+    var = np.asarray(form.P_var, dtype=int)
+    if var.size:
+        base[var] = 0.0
+        E = ca.DM(
+            ca.Sparsity.triplet(nnz, var.size, var.tolist(), list(range(var.size))),
+            np.ones(var.size),
+        )
+        nz = ca.DM(base) + ca.mtimes(E, data[s["P"]])
+    else:
+        nz = ca.MX(ca.DM(base))
+    H = ca.MX(H_sp, nz)
+
+    K = ca.DM(ca.vertcat(_to_dm(form.A), _to_dm(form.C)))
+    lba = ca.vertcat(b, lo)
+    uba = ca.vertcat(b, hi)
+
+    opts = _merge(_default_options(solver, spec.reg_y == "l1"), solver_options)
+    S = ca.conic(f"{name}_qp", solver, {"h": H_sp, "a": K.sparsity()}, opts)
+    sol = S(h=H, g=q, a=K, lba=lba, uba=uba)
+    return {"sol": sol, "H": H, "q": q, "K": K, "lba": lba, "uba": uba, "b": b, "l": lo, "u": hi}
 
 
 def _to_dm(M) -> ca.DM:

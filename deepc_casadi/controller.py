@@ -374,11 +374,20 @@ class DeePC:
         """True when the QP data are evaluated by the compiled C library."""
         return self.evaluator.compiled
 
-    def export_c(self, directory, name: str = "deepc_qp", solver: str | None = None) -> dict:
-        """Write the QP data as standalone C (see :func:`deepc_casadi.export.export_c`)."""
+    def export_c(
+        self,
+        directory,
+        name: str | None = None,
+        solver: str | None = None,
+        **kwargs,
+    ) -> dict:
+        """Write the QP data (``solver=None``) or a complete controller ``<name>_step`` with
+        the QP solver ``"daqp"``, ``"osqp"`` or ``"qrqp"`` as standalone C (see
+        :func:`deepc_casadi.export.export_c`; default name ``"deepc_qp"``, or ``"deepc"``
+        with a solver)."""
         from .export import export_c
 
-        return export_c(self, directory, name=name, solver=solver)
+        return export_c(self, directory, name=name, solver=solver, **kwargs)
 
     def to_function(self, solver: str = "daqp", **kwargs):
         """This controller as a ``casadi.Function`` ``(u_ini, y_ini, y_ref, lambda_g) ->

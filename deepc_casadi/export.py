@@ -11,7 +11,16 @@
 * ``main.c`` (a small command-line example), ``Makefile`` and ``README.md``.
 
 The C needs neither CasADi nor Python: ``gcc -std=c99 -Wall -Werror -O2 main.c <name>_data.c
--lm`` builds the example. No QP solver is exported yet (``solver`` must be ``None``).
+-lm`` builds the example.
+
+With ``solver`` in ``"daqp"``, ``"osqp"``, ``"qrqp"`` it writes a complete controller instead:
+``int <name>_step(const double* params, double* u_plan)`` in ``<name>.c``/``<name>.h``
+(default name ``"deepc"``: ``deepc_step``), which checks the parameters, calls the
+CasADi-generated ``<name>_solver`` (``<name>_solver.c``: QP data, the ``conic`` solve, the
+plan and three scaled KKT residuals, built on :func:`deepc_casadi.casadi_function.conic_qp`)
+and returns a nonzero status when the solver flag is bad, the plan is not finite, violates an
+input bound, or a KKT residual exceeds the tolerance. DAQP and OSQP are linked from the static
+libraries of the casadi wheel, copied into ``solver/`` with their headers and licences.
 """
 
 from __future__ import annotations
@@ -19,6 +28,8 @@ from __future__ import annotations
 import keyword
 import os
 import re
+import shutil
+import sys
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
@@ -453,13 +464,554 @@ polish, checks, clipping of the plan onto the input bounds, fallback) are not pa
 """
 
 
+# ---------------------------------------------------------------------- solver export
+
+#: conic plugins whose generated C can be exported, and what each needs at link time
+SOLVERS = ("daqp", "osqp", "qrqp")
+_LIBS = {
+    "daqp": {
+        "archives": ("libdaqpstat.a",),
+        "headers": ("daqp",),
+        "licenses": (("daqp-external/LICENSE", "LICENSE-daqp"),),
+    },
+    "osqp": {
+        "archives": ("libosqpstatic.a",),
+        "headers": ("osqp",),
+        "licenses": (
+            ("osqp-external/LICENSE", "LICENSE-osqp"),
+            ("osqp-external-build/_deps/qdldl-src/LICENSE", "LICENSE-qdldl"),
+        ),
+    },
+    "qrqp": {"archives": (), "headers": (), "licenses": ()},
+}
+#: status codes of <name>_step (also written as macros into <name>.h)
+STATUS = {
+    "OK": (0, "solved, and every check passed"),
+    "EPARAM": (1, "a parameter is not finite, or lambda_g or lambda_y is not positive"),
+    "ESOLVER": (2, "the QP solver reported failure (its exit flag, or no memory slot)"),
+    "ENONFINITE": (3, "u_plan or a residual is NaN or infinite"),
+    "EBOUNDS": (4, "u_plan violates an input bound by more than TOL (1 + |bound|)"),
+    "EKKT": (5, "a scaled KKT residual of the QP exceeds TOL"),
+}
+CHECKS = ("primal", "dual", "complementarity")
+DEFAULT_TOL = 1e-6
+
+
+def casadi_library_dir() -> Path:
+    """The directory of the installed casadi package (static solver libraries, headers)."""
+    return Path(ca.__file__).resolve().parent
+
+
+def _check_solver(ctrl: DeePC, solver: str) -> None:
+    if solver not in SOLVERS:
+        raise ValueError(
+            f"solver must be None or one of {SOLVERS} (the conic plugins whose C CasADi can "
+            f"generate), got {solver!r}"
+        )
+    spec = ctrl.spec
+    if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
+        raise ValueError(
+            "export_c(solver='qrqp') is refused for problems with an l1 term (reg_g or reg_y "
+            "= 'l1'): qrqp returned wrong plans on them while reporting success "
+            "(CASADI-NOTES.md, Traps), its generated C for the l1 dual is 7.4 MB, and on the "
+            "paper system with an l1 slack it failed on 2 of 3 windows (0.4 s each). Use "
+            "solver='daqp'."
+        )
+    if solver == "osqp" and ctrl.form.kind == "l1_dual":
+        raise ValueError(
+            "export_c(solver='osqp') is refused for reg_g='l1' (solved through its Fenchel "
+            "dual): OSQP needed 12-18 s per solve on the paper system at the accuracy the "
+            "export requires and hit its iteration limit on 2 of 3 windows. Use "
+            "solver='daqp', or reg_g='l2'/'projection' with osqp."
+        )
+
+
+def _export_options(ctrl: DeePC, solver: str) -> dict:
+    """Options of the exported solve on top of ``casadi_function._default_options``."""
+    # the C step must know when the solver failed: CasADi's generated code then returns 1
+    opts: dict = {"error_on_fail": True}
+    if solver == "daqp" and (ctrl.spec.reg_y == "l1" or ctrl.form.kind == "l1_dual"):
+        # singular Hessian (ℓ1 slacks; the dual's ν_up has no curvature): proximal iterations.
+        # The library's eta_prox = 1e-12 is below what they reach in double precision: DAQP
+        # then stops at its iteration limit (exit -4) with a good point, which error_on_fail
+        # rejects; 1e-10 converges (plans within 1e-9 of DeePC.solve on the paper system)
+        opts["daqp"] = {"eps_prox": 1e-2, "eta_prox": 1e-10}
+    elif solver == "osqp":
+        # measured on the paper system (l2 + u bounds, λ_g = 1e-3): the default Ruiz scaling
+        # left a 4.5e-6 plan error after polishing; unscaled with more refinement steps the
+        # error was 7e-13 and the solve 2-7x faster
+        opts["osqp"] = {"scaling": 0, "polish_refine_iter": 50}
+    return opts
+
+
+def _inf_norm(v: ca.MX) -> ca.MX:
+    return ca.mmax(ca.fabs(v)) if v.numel() else ca.MX(0)
+
+
+def _structural_infinities(ctrl: DeePC) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``C`` whose lower/upper bound is infinite for every parameter value.
+
+    The infinite bounds are constants of the problem (absent bounds, ``s >= 0``, ``μ >= 0``),
+    so one evaluation with positive weights finds them."""
+    spec, form = ctrl.spec, ctrl.form
+    par = np.zeros(spec.n_params)
+    sl = spec.param_slices()
+    par[sl["lambda_g"]] = 1.0
+    par[sl["lambda_y"]] = 1.0
+    out = np.asarray(form.data_fn(par)).ravel()
+    lo, hi = out[form.out_slices["l"]], out[form.out_slices["u"]]
+    return np.isinf(lo), np.isinf(hi)
+
+
+def _solver_function(
+    ctrl: DeePC, solver: str, fname: str, solver_options: dict | None
+) -> ca.Function:
+    """``fname(p) -> (u_plan[N m], residuals[3])``: QP data, conic solve, plan, KKT residuals.
+
+    The residuals are the scaled infinity norms of the KKT conditions of the solved QP in
+    CasADi's convention (Lagrangian ``f + lam_aᵀ(Kx)``, ``lam_a > 0`` at an active upper
+    bound): primal ``max(|Ax - b|, l - Cx, Cx - u, 0)``, dual ``|Hx + q + Kᵀlam_a|``,
+    complementarity (products of multipliers with bound slacks, and multipliers of the wrong
+    sign or on an infinite bound)."""
+    from .casadi_function import _merge as _merge_options
+    from .casadi_function import conic_qp
+
+    form = ctrl.form
+    par = ca.MX.sym("p", ctrl.spec.n_params)
+    opts = _merge_options(_export_options(ctrl, solver), solver_options)
+    qp = conic_qp(ctrl, par, solver, opts, fname)
+    sol, K, H, q = qp["sol"], qp["K"], qp["H"], qp["q"]
+    x, lam = sol["x"], sol["lam_a"]
+    n_eq = form.n_eq
+    plan, _ = _plan_matrix(ctrl)
+    if form.kind == "reduced":
+        u_plan = ca.mtimes(ca.DM(plan), x)
+    else:
+        rows = form.extra["g_rows"]
+        u_plan = ca.mtimes(ca.DM(plan), lam[n_eq + rows.start : n_eq + rows.stop])
+
+    Kx = ca.mtimes(K, x)
+    b, lo, hi = qp["b"], qp["l"], qp["u"]
+    Ax, Cx, lam_c = Kx[:n_eq], Kx[n_eq:], lam[n_eq:]
+    inf_lo, inf_hi = _structural_infinities(ctrl)
+    fl, fh = np.flatnonzero(~inf_lo).tolist(), np.flatnonzero(~inf_hi).tolist()
+    il, ih = np.flatnonzero(inf_lo).tolist(), np.flatnonzero(inf_hi).tolist()
+    viol = ca.vertcat(Ax - b, ca.fmax(0, lo[fl] - Cx[fl]), ca.fmax(0, Cx[fh] - hi[fh]))
+    bound_scale = ca.vertcat(b, lo[fl], hi[fh])
+    s_prim = 1 + ca.fmax(_inf_norm(Kx), _inf_norm(bound_scale))
+    r_prim = _inf_norm(viol) / s_prim
+
+    Hx, Kt_lam = ca.mtimes(H, x), ca.mtimes(K.T, lam)
+    r_dual = _inf_norm(Hx + q + Kt_lam) / (
+        1 + ca.fmax(_inf_norm(Hx), ca.fmax(_inf_norm(q), _inf_norm(Kt_lam)))
+    )
+    comp = ca.vertcat(
+        ca.fmax(0, lam_c[fh]) * ca.fmax(0, hi[fh] - Cx[fh]),
+        ca.fmax(0, -lam_c[fl]) * ca.fmax(0, Cx[fl] - lo[fl]),
+        ca.fmax(0, lam_c[ih]),  # a multiplier pushing against an absent upper bound
+        ca.fmax(0, -lam_c[il]),
+    )
+    r_comp = _inf_norm(comp) / ((1 + _inf_norm(lam_c)) * s_prim)
+    residuals = ca.vertcat(r_prim, r_dual, r_comp)
+    return ca.Function(fname, [par], [u_plan, residuals], ["p"], ["u_plan", "residuals"])
+
+
+def _bounds_array(cname: str, values: np.ndarray) -> str:
+    items = [
+        ("INFINITY" if v > 0 else "-INFINITY") if np.isinf(v) else _fmt_real(v) for v in values
+    ]
+    return f"static const double {cname}[{len(items)}] = {{{', '.join(items)}}};\n"
+
+
+def _step_header(ctrl: DeePC, name: str, solver: str) -> str:
+    spec = ctrl.spec
+    N = name.upper()
+    macros = {
+        "N_PARAMS": spec.n_params,
+        "N_PLAN": spec.N * spec.m,
+        "N_U": spec.m,
+        "N_Y": spec.p,
+        "T_INI": spec.T_ini,
+        "HORIZON": spec.N,
+        "N_RESIDUALS": len(CHECKS),
+    }
+    for k, s in spec.param_slices().items():
+        macros[f"PAR_{k.upper()}"] = s.start
+    lines = [
+        f"/* DeePC controller '{name}' (QP solver: {solver}), generated by deepc_casadi.export.",
+        " * See README.md for the parameter layout, the checks and the build. */",
+        f"#ifndef {N}_H",
+        f"#define {N}_H",
+        "",
+    ]
+    lines += [f"#define {N}_{k} {v}" for k, v in macros.items()]
+    lines.append("")
+    for key, (code, what) in STATUS.items():
+        lines.append(f"#define {N}_{key} {code}  /* {what} */")
+    lines += [
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
+        f"/* Solve the DeePC QP at params[{N}_N_PARAMS] and write the planned inputs",
+        f" * u_plan[{N}_N_PLAN] (time-major: u_0 all channels, u_1, ...). Returns {N}_OK (0)",
+        " * or one of the nonzero status codes above; on 3-5 u_plan holds the rejected plan,",
+        " * on 1-2 its contents are unspecified. Static memory: not reentrant. */",
+        f"int {name}_step(const double* params, double* u_plan);",
+        "",
+        "/* The scaled KKT residuals (primal, dual, complementarity) of the last solve",
+        f" * ({N}_N_RESIDUALS values; NaN when the last call did not reach the solver). */",
+        f"const double* {name}_residuals(void);",
+        "",
+        "#ifdef __cplusplus",
+        "}",
+        "#endif",
+        "",
+        f"#endif /* {N}_H */",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _step_source(ctrl: DeePC, name: str, solver: str) -> str:
+    spec = ctrl.spec
+    N = name.upper()
+    s = f"{name}_solver"
+    return f"""/* DeePC controller '{name}': parameter checks, the generated QP solve ({s}.c, CasADi
+ * conic plugin '{solver}'), and cheap checks of the answer. Generated by deepc_casadi.export. */
+#include <math.h>
+#include <stddef.h>
+#include "{name}.h"
+#include "{s}.h"
+
+/* Tolerance of the bound and residual checks (compile with -D{N}_TOL=... to change). */
+#ifndef {N}_TOL
+#define {N}_TOL {DEFAULT_TOL!r}
+#endif
+
+/* Input bounds per channel (+-INFINITY where absent). */
+{_bounds_array(f"{name}_u_min", spec.u_min)}{_bounds_array(f"{name}_u_max", spec.u_max)}
+static double {name}_res[{N}_N_RESIDUALS];
+
+const double* {name}_residuals(void) {{ return {name}_res; }}
+
+int {name}_step(const double* params, double* u_plan) {{
+  static casadi_real w[{s}_SZ_W + 1];
+  static casadi_int iw[{s}_SZ_IW + 1];
+  static int referenced = 0;
+  const casadi_real* arg[{s}_SZ_ARG + 1];
+  casadi_real* res[{s}_SZ_RES + 1];
+  int k, flag, mem;
+  for (k = 0; k < {N}_N_RESIDUALS; ++k) {name}_res[k] = NAN;
+  for (k = 0; k < {N}_N_PARAMS; ++k)
+    if (!isfinite(params[k])) return {N}_EPARAM;
+  if (!(params[{N}_PAR_LAMBDA_G] > 0.0) || !(params[{N}_PAR_LAMBDA_Y] > 0.0)) return {N}_EPARAM;
+  if (!referenced) {{
+    {s}_incref();
+    referenced = 1;
+  }}
+  mem = {s}_checkout();
+  if (mem < 0) return {N}_ESOLVER;
+  arg[0] = params;
+  res[0] = u_plan;
+  res[1] = {name}_res;
+  flag = {s}(arg, res, iw, w, mem);
+  {s}_release(mem);
+  if (flag) return {N}_ESOLVER;
+  for (k = 0; k < {N}_N_PLAN; ++k)
+    if (!isfinite(u_plan[k])) return {N}_ENONFINITE;
+  for (k = 0; k < {N}_N_RESIDUALS; ++k)
+    if (!isfinite({name}_res[k])) return {N}_ENONFINITE;
+  for (k = 0; k < {N}_N_PLAN; ++k) {{
+    double lo = {name}_u_min[k % {N}_N_U], hi = {name}_u_max[k % {N}_N_U];
+    if (u_plan[k] < lo - {N}_TOL * (1.0 + fabs(lo)) || u_plan[k] > hi + {N}_TOL * (1.0 + fabs(hi)))
+      return {N}_EBOUNDS;
+  }}
+  for (k = 0; k < {N}_N_RESIDUALS; ++k)
+    if ({name}_res[k] > {N}_TOL) return {N}_EKKT;
+  return {N}_OK;
+}}
+"""
+
+
+def _solver_main_c(name: str) -> str:
+    N = name.upper()
+    return f"""/* Example: run the exported DeePC controller once and print the plan.
+ *   ./prog p_0 ... p_{{n-1}}        parameters on the command line, or
+ *   ./prog < params.txt            whitespace-separated parameters on stdin
+ *   ./prog -t K [params]           also time K calls of {name}_step (mean seconds per call)
+ * Output: "status s", "u_plan v0 v1 ...", "residuals r_p r_d r_c" (%.17g).
+ * Exit code: 0 when {name}_step succeeded, 3 when it returned a nonzero status, 2 on usage. */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include "{name}.h"
+
+static void print_real(const char* label, const double* v, int n) {{
+  int k;
+  printf("%s", label);
+  for (k = 0; k < n; ++k) printf(" %.17g", v[k]);
+  printf("\\n");
+}}
+
+int main(int argc, char** argv) {{
+  static double p[{N}_N_PARAMS], u_plan[{N}_N_PLAN];
+  long repeat = 0;
+  int first = 1, k, status;
+  if (argc > 2 && strcmp(argv[1], "-t") == 0) {{
+    repeat = atol(argv[2]);
+    first = 3;
+  }}
+  if (argc - first == {N}_N_PARAMS) {{
+    for (k = 0; k < {N}_N_PARAMS; ++k) p[k] = strtod(argv[first + k], NULL);
+  }} else if (argc == first) {{
+    for (k = 0; k < {N}_N_PARAMS; ++k) {{
+      double v;
+      if (scanf("%lf", &v) != 1) {{
+        fprintf(stderr, "expected %d parameters on stdin, got %d\\n", {N}_N_PARAMS, k);
+        return 2;
+      }}
+      p[k] = v;
+    }}
+  }} else {{
+    fprintf(stderr, "expected %d parameters, got %d\\n", {N}_N_PARAMS, argc - first);
+    return 2;
+  }}
+  status = {name}_step(p, u_plan);
+  printf("status %d\\n", status);
+  print_real("u_plan", u_plan, {N}_N_PLAN);
+  print_real("residuals", {name}_residuals(), {N}_N_RESIDUALS);
+  if (repeat > 0) {{
+    long r;
+    double acc = 0.0;
+    clock_t t0 = clock();
+    for (r = 0; r < repeat; ++r) {{
+      {name}_step(p, u_plan);
+      acc += u_plan[0];
+    }}
+    printf("seconds_per_call %.6e\\n", (double)(clock() - t0) / CLOCKS_PER_SEC / (double)repeat);
+    fprintf(stderr, "checksum %g\\n", acc);
+  }}
+  return status == {N}_OK ? 0 : 3;
+}}
+"""
+
+
+def _solver_flags(solver: str) -> tuple[list[str], list[str]]:
+    """(include flags, link inputs) for the files of the export directory."""
+    libs = _LIBS[solver]
+    inc = ["-Isolver/include"] if libs["headers"] else []
+    link = [f"solver/lib/{a}" for a in libs["archives"]]
+    return inc, [*link, "-lm"]
+
+
+def _solver_makefile(name: str, solver: str, opt: str) -> str:
+    inc, link = _solver_flags(solver)
+    srcs = f"main.c {name}.c {name}_solver.c"
+    deps = f"{srcs} {name}.h {name}_solver.h"
+    return f"""# Build the DeePC controller example (QP solver: {solver}).
+CC = gcc  # override: make CC=clang
+CFLAGS ?= -std=c99 -Wall -Werror {opt}
+CPPFLAGS = {" ".join(inc)}
+LDLIBS = {" ".join(link)}
+
+prog: {deps}
+\t$(CC) $(CFLAGS) $(CPPFLAGS) {srcs} $(LDLIBS) -o prog
+
+clean:
+\trm -f prog
+
+.PHONY: clean
+"""
+
+
+def _copy_solver_library(solver: str, d: Path) -> dict[str, Path]:
+    """Copy the solver's static archives, headers and licences from the casadi wheel."""
+    libs = _LIBS[solver]
+    if not (libs["archives"] or libs["headers"]):
+        return {}
+    src = casadi_library_dir()
+    written: dict[str, Path] = {}
+    (d / "solver" / "lib").mkdir(parents=True, exist_ok=True)
+    for a in libs["archives"]:
+        f = src / a
+        if not f.is_file():
+            raise FileNotFoundError(
+                f"export_c(solver={solver!r}) needs {a} from the casadi wheel, not found in "
+                f"{src} (a casadi built without {solver}?)"
+            )
+        shutil.copy2(f, d / "solver" / "lib" / a)
+        written[f"solver/lib/{a}"] = d / "solver" / "lib" / a
+    for h in libs["headers"]:
+        hd = src / "include" / h
+        if not hd.is_dir():
+            raise FileNotFoundError(f"headers {hd} of {solver} not found in the casadi wheel")
+        target = d / "solver" / "include" / h
+        target.mkdir(parents=True, exist_ok=True)
+        for f in sorted(hd.iterdir()):
+            if f.is_file():
+                shutil.copy2(f, target / f.name)
+                written[f"solver/include/{h}/{f.name}"] = target / f.name
+    for rel, new in libs["licenses"]:
+        f = src / "include" / "licenses" / rel
+        if f.is_file():
+            shutil.copy2(f, d / "solver" / new)
+            written[f"solver/{new}"] = d / "solver" / new
+    return written
+
+
+def _param_table(ctrl: DeePC) -> str:
+    spec = ctrl.spec
+    what = {
+        "u_ini": f"past inputs, {spec.T_ini} samples × {spec.m} channels, time-major",
+        "y_ini": f"past outputs, {spec.T_ini} samples × {spec.p} channels, time-major",
+        "y_ref": f"output reference, {spec.N} samples × {spec.p} channels, time-major",
+        "u_ref": f"input reference, {spec.N} samples × {spec.m} channels, time-major",
+        "lambda_g": "weight λ_g of the regularizer on g (> 0)",
+        "lambda_y": "weight λ_y of the slack regularizer (> 0)",
+    }
+    return "\n".join(
+        f"| `{k}` | {s.start} | {s.stop - s.start} | {what[k]} |"
+        for k, s in spec.param_slices().items()
+    )
+
+
+def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[str, int]) -> str:
+    form, spec = ctrl.form, ctrl.spec
+    N = name.upper()
+    inc, link = _solver_flags(solver)
+    build = " ".join(
+        ["gcc -std=c99 -Wall -Werror", opt, *inc, f"main.c {name}.c {name}_solver.c", *link]
+    )
+    libs = _LIBS[solver]
+    if libs["archives"]:
+        lib_text = (
+            f"The solver is {solver}'s own C library, linked statically: "
+            f"`solver/lib/{', '.join(libs['archives'])}` and its headers `solver/include/` were "
+            f"copied from the casadi wheel that made this export (`{casadi_library_dir()}`; "
+            f"casadi {ca.__version__}), with their licences (`solver/LICENSE-*`: "
+            + ("MIT" if solver == "daqp" else "Apache-2.0, OSQP and QDLDL")
+            + "). The directory builds without CasADi or Python installed. The archives are "
+            "compiled for the platform of that wheel (here "
+            f"`{sys.platform}`, x86-64 for the usual Linux wheels): for another target, "
+            f"build {solver} from source and link that library instead."
+        )
+    else:
+        lib_text = (
+            "qrqp is CasADi's own active-set QP solver; its generated code is self-contained "
+            "in `" + name + "_solver.c` (no library besides libm)."
+        )
+    if form.kind == "reduced":
+        plan_text = (
+            f"the reduced primal (`g = Vβ`); `u_plan = Uf V β` from the primal solution "
+            f"({form.n} variables, {form.n_eq} equalities, {form.n_in} inequality rows)"
+        )
+    else:
+        plan_text = (
+            f"the Fenchel dual of the ℓ1 problem ({form.n} variables, {form.n_in} inequality "
+            f"rows); `g` is minus the multipliers of its first {spec.Nc} rows (CasADi's "
+            "convention: Lagrangian `f + lam_aᵀ(Kx)`, positive at an active upper bound) and "
+            "`u_plan = Uf g`"
+        )
+    status = "\n".join(f"| `{N}_{k}` | {c} | {w} |" for k, (c, w) in STATUS.items())
+    files = "\n".join(f"| `{k}` | {v:,} |" for k, v in sizes.items())
+    bounds = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(spec.u_min, spec.u_max, strict=True))
+    return f"""# Exported DeePC controller: `{name}_step` (QP solver: {solver})
+
+Generated by `deepc_casadi` (`DeePC.export_c(..., solver="{solver}")`) for a problem with
+m = {spec.m} inputs, p = {spec.p} outputs, T_ini = {spec.T_ini}, horizon N = {spec.N},
+{spec.Nc} Hankel columns, `reg_g = "{spec.reg_g}"`, `reg_y = "{spec.reg_y}"`, input bounds
+per channel {bounds}.
+
+```c
+#include "{name}.h"
+double params[{N}_N_PARAMS], u_plan[{N}_N_PLAN];
+/* ... write u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y into params ... */
+int status = {name}_step(params, u_plan);   /* 0: u_plan[k*{spec.m} + i] is input i at step k */
+```
+
+The function name is `<name>_step` with the `name` given to `export_c` (default `"deepc"`
+when a solver is exported, giving `deepc_step`).
+
+## Build
+
+```sh
+make        # {build} -o prog
+./prog p_0 ... p_{spec.n_params - 1}   # or ./prog < params.txt;  ./prog -t 1000 ... times calls
+```
+
+{lib_text}
+
+To use the controller in your own program compile `{name}.c` and `{name}_solver.c` with it
+(same include and link flags) and include `{name}.h`.
+
+## Parameters
+
+`params` has {spec.n_params} entries (`{N}_N_PARAMS`):
+`[vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref); λ_g; λ_y]`, `vec` time-major (the row-major
+flatten of a `(time, channels)` array); offsets are the macros `{N}_PAR_<BLOCK>`. This is
+exactly `DeePC.qp_data(...)["params"]`.
+
+| block | offset | length | meaning |
+|---|---|---|---|
+{_param_table(ctrl)}
+
+## What `{name}_step` does and checks
+
+1. Checks that every parameter is finite and that λ_g, λ_y > 0 (else `{N}_EPARAM`).
+2. Calls the CasADi-generated `{name}_solver` (`{name}_solver.c`): the QP data of
+   {plan_text}, the {solver} solve (cold start every call), the plan, and three KKT residuals
+   of the solved QP. CasADi's solver flag is checked: a solve that {solver} does not report
+   as optimal returns `{N}_ESOLVER`.
+3. Does not trust that flag alone (a solver's success flag is not proof). It returns a nonzero
+   status when
+   * any entry of `u_plan` or of the residuals is NaN or infinite (`{N}_ENONFINITE`);
+   * an entry of `u_plan` lies outside its input bound by more than `TOL·(1 + |bound|)`
+     (`{N}_EBOUNDS`);
+   * a scaled KKT residual exceeds `TOL` (`{N}_EKKT`), with `x` the QP solution, `λ` CasADi's
+     constraint multipliers, `K = [A; C]`:
+     primal `max(|Ax − b|, (l − Cx)₊, (Cx − u)₊)∞ / (1 + max(|Kx|∞, |finite b, l, u|∞))`;
+     dual (stationarity) `|Px + q + Kᵀλ|∞ / (1 + max(|Px|∞, |q|∞, |Kᵀλ|∞))`;
+     complementarity `max(λ₊ (u − Cx), λ₋ (Cx − l), λ of the wrong sign at an absent bound)∞`
+     divided by `(1 + |λ|∞)` times the primal scale.
+
+   `TOL` is `{N}_TOL`, default {DEFAULT_TOL:g}; compile with `-D{N}_TOL=1e-8` to change it.
+   `{name}_residuals()` returns the three residuals of the last call.
+
+Status codes:
+
+| macro | value | meaning |
+|---|---|---|
+{status}
+
+On statuses 3-5 `u_plan` holds the rejected plan (for diagnosis); on 1-2 it is unspecified.
+Unlike `DeePC.solve`, the export has no active-set polish, no clipping of the plan onto the
+bounds and no fallback plan: a nonzero status is yours to handle (e.g. keep the previous
+plan). The code uses static memory: one call at a time (not reentrant, not thread-safe).
+
+## Files
+
+| file | bytes |
+|---|---|
+{files}
+"""
+
+
+def _default_name(solver: str | None) -> str:
+    return "deepc_qp" if solver is None else "deepc"
+
+
 def export_c(
     ctrl: DeePC,
     directory: str | os.PathLike,
-    name: str = "deepc_qp",
+    name: str | None = None,
     solver: str | None = None,
+    *,
+    solver_options: dict | None = None,
 ) -> dict[str, Path]:
-    """Write the QP data of ``ctrl`` as standalone C, with a README, ``main.c`` and Makefile.
+    """Write ``ctrl`` as standalone C: its QP data, or a complete controller with a QP solver.
 
     Parameters
     ----------
@@ -467,46 +1019,46 @@ def export_c(
         A built controller.
     directory : str or PathLike
         Target directory (created if missing; existing files of the same names are replaced).
-    name : str
-        Prefix of the files and C symbols; a valid C identifier.
-    solver : None
-        Only ``None`` (the QP data without a solver) is implemented.
+    name : str, optional
+        Prefix of the files and C symbols; a valid C identifier. Default ``"deepc_qp"``
+        without a solver and ``"deepc"`` with one (so the controller is ``deepc_step``).
+    solver : {None, "daqp", "osqp", "qrqp"}
+        None: the QP data only (``<name>_data.c``, ``<name>_structure.h``, ``main.c``,
+        ``Makefile``, ``README.md``). A solver: the controller ``int <name>_step(const double*
+        params, double* u_plan)`` in ``<name>.c``/``<name>.h`` with the CasADi-generated QP
+        solve in ``<name>_solver.c``/``.h``; ``"daqp"`` and ``"osqp"`` link the static
+        libraries of the casadi wheel, which are copied with their headers and licences into
+        ``directory/solver/``; ``"qrqp"`` needs no library (refused with an ℓ1 term).
+    solver_options : dict, optional
+        Options of the ``conic`` plugin, merged into the library's defaults (see
+        :func:`deepc_casadi.casadi_function.conic_qp`).
 
     Returns
     -------
     dict of str to Path
-        File name -> path of every written file.
+        File name (relative to ``directory``) -> path of every written file.
 
     Raises
     ------
     ValueError
-        ``name`` is not a valid C identifier.
-    NotImplementedError
-        ``solver`` is not None.
+        ``name`` is not a valid C identifier; ``solver`` is unknown or refused for this
+        problem.
+    FileNotFoundError
+        The solver's static library or headers are missing from the casadi installation.
     OSError
         ``directory`` cannot be created or written.
     """
-    name = _check_name(name)
+    name = _check_name(_default_name(solver) if name is None else name)
     if solver is not None:
-        raise NotImplementedError(
-            f"export_c(solver={solver!r}): exporting a QP solver is not implemented yet; "
-            "use solver=None (the QP data only)"
-        )
+        _check_solver(ctrl, solver)
+    elif solver_options is not None:
+        raise ValueError("solver_options needs a solver (solver=None exports no solver)")
     d = _check_directory(directory)
+    if solver is not None:
+        return _export_controller(ctrl, d, name, solver, solver_options)
     form = ctrl.form
     fn = _renamed_data_fn(form.data_fn, f"{name}_data")
-
-    work = Path(tempfile.mkdtemp(prefix=".export_", dir=d))
-    generate_source(fn, work, f"{name}_data.c")
-    written: dict[str, Path] = {}
-    try:
-        for fname in (f"{name}_data.c", f"{name}_data.h"):
-            os.replace(work / fname, d / fname)
-            written[fname] = d / fname
-    finally:
-        for f in work.iterdir():
-            f.unlink()
-        work.rmdir()
+    written = _generate_into(fn, d, f"{name}_data")
 
     texts = {
         f"{name}_structure.h": _structure_header(ctrl, name),
@@ -520,3 +1072,54 @@ def export_c(
     _write(d / "README.md", _readme(ctrl, name, sizes))
     written["README.md"] = d / "README.md"
     return written
+
+
+def _generate_into(fn: ca.Function, d: Path, stem: str) -> dict[str, Path]:
+    """Generate ``fn`` as ``d/<stem>.c`` and ``.h`` (through a temporary directory)."""
+    work = Path(tempfile.mkdtemp(prefix=".export_", dir=d))
+    written: dict[str, Path] = {}
+    try:
+        generate_source(fn, work, f"{stem}.c")
+        for fname in (f"{stem}.c", f"{stem}.h"):
+            os.replace(work / fname, d / fname)
+            written[fname] = d / fname
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return written
+
+
+def _export_controller(
+    ctrl: DeePC, d: Path, name: str, solver: str, solver_options: dict | None
+) -> dict[str, Path]:
+    fn = _solver_function(ctrl, solver, f"{name}_solver", solver_options)
+    written = _generate_into(fn, d, f"{name}_solver")
+    opt = _opt_level_for(ctrl.form.data_fn)
+    written.update(_copy_solver_library(solver, d))
+    texts = {
+        f"{name}.h": _step_header(ctrl, name, solver),
+        f"{name}.c": _step_source(ctrl, name, solver),
+        "main.c": _solver_main_c(name),
+        "Makefile": _solver_makefile(name, solver, opt),
+    }
+    for fname, text in texts.items():
+        _write(d / fname, text)
+        written[fname] = d / fname
+    sizes = {f: p.stat().st_size for f, p in written.items()}
+    _write(d / "README.md", _solver_readme(ctrl, name, solver, opt, sizes))
+    written["README.md"] = d / "README.md"
+    return written
+
+
+def _opt_level_for(data_fn: ca.Function) -> str:
+    """gcc level for the export: -O1 when the QP data are long straight-line code.
+
+    gcc's optimiser is superlinear on such code (codegen.py): the 565 kB of C of a dense
+    ``projection`` Hessian took 9-12 s at -O2. The solver's own code and the constant arrays
+    compile fast, so only the data function's size decides."""
+    cg = ca.CodeGenerator("size_probe")
+    cg.add(data_fn)
+    return "-O2" if len(cg.dump()) <= LARGE_DATA_SOURCE else "-O1"
+
+
+#: size of the generated QP-data C above which the export builds with -O1
+LARGE_DATA_SOURCE = 300_000

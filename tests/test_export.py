@@ -143,10 +143,172 @@ def test_export_argument_errors(paper_data, tmp_path):
     for bad in ("1abc", "a-b", "int", "main", "", "casadi_x"):
         with pytest.raises(ValueError, match="name"):
             ctrl.export_c(tmp_path, name=bad)
-    with pytest.raises(NotImplementedError, match="solver"):
-        ctrl.export_c(tmp_path, solver="daqp")
+    with pytest.raises(ValueError, match="solver must be None or one of"):
+        ctrl.export_c(tmp_path, solver="proxqp")
+    with pytest.raises(ValueError, match="solver_options needs a solver"):
+        ctrl.export_c(tmp_path, solver_options={"osqp": {}})
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(NotADirectoryError):
         ctrl.export_c(f)
     assert list(tmp_path.iterdir()) == [f]  # nothing written on failure
+
+
+# ------------------------------------------------------------------ exported controllers
+
+STATUS_OK, STATUS_EPARAM, STATUS_ESOLVER = 0, 1, 2
+STATUS_EBOUNDS, STATUS_EKKT = 4, 5
+U_BOUND = 0.5
+
+# (solver, reg_g, reg_y): one build each, every one with input bounds |u| <= 0.5, which are
+# active in some of the windows below and inactive in others
+SOLVER_CASES = [
+    ("daqp", "l2", "l1"),
+    ("daqp", "l1", "l1"),  # the ℓ1 dual
+    ("osqp", "l2", "l1"),
+    ("qrqp", "l2", "l2"),
+]
+# (window start, y_ref, λ_g or None for the controller's, u_ref scale)
+WINDOWS = [
+    (50, [1.0, 0.5], None, 0.0),
+    (233, [3.0, -2.0], 1e-3, 0.0),
+    (410, [-0.2, 0.4], 10.0, 0.05),
+    (120, [0.3, 0.1], 0.3, 0.0),
+]
+
+
+def _build_cmd(d, *defines, out="prog"):
+    """The Makefile's compile command (for builds with extra -D flags, or without make)."""
+    makefile = (d / "Makefile").read_text()
+
+    def var(key):
+        return makefile.split(f"{key} = ")[1].split("\n")[0].split()
+
+    cflags = makefile.split("CFLAGS ?= ")[1].split("\n")[0].split()
+    srcs = ["main.c", "deepc.c", "deepc_solver.c"]
+    return [GCC, *cflags, *defines, *var("CPPFLAGS"), *srcs, *var("LDLIBS"), "-o", out]
+
+
+def _run(d, params, *extra, timeout=120, prog="./prog"):
+    run = subprocess.run(
+        [prog, *extra, *map(repr, np.asarray(params, float).tolist())],
+        cwd=d,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    out = _parse(run.stdout)
+    return run.returncode, int(out["status"][0]), out
+
+
+@pytest.fixture(scope="module", params=SOLVER_CASES, ids=lambda c: "-".join(c))
+def exported(request, paper_data, tmp_path_factory):
+    solver, reg_g, reg_y = request.param
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, u_min=-U_BOUND, u_max=U_BOUND)
+    d = tmp_path_factory.mktemp(f"ctl_{solver}_{reg_g}_{reg_y}")
+    files = ctrl.export_c(d, solver=solver)
+    if GCC is not None:
+        if shutil.which("make"):
+            proc = subprocess.run(["make"], cwd=d, capture_output=True, text=True)
+        else:
+            proc = subprocess.run(_build_cmd(d), cwd=d, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return solver, ctrl, d, files, u, y
+
+
+@needs_gcc
+def test_controller_matches_python(exported):
+    """The C step's u_plan equals DeePC.solve's plan to 1e-6 whenever it reports success."""
+    solver, ctrl, d, _, u, y = exported
+    rng = np.random.default_rng(3)
+    n_ok, active = 0, []
+    for k, y_ref, lam, u_ref_scale in WINDOWS:
+        u_ref = rng.normal(scale=u_ref_scale, size=(12, 2)) if u_ref_scale else None
+        ini = (u[k : k + 2], y[k : k + 2])
+        sol = ctrl.solve(*ini, y_ref, u_ref=u_ref, lambda_g=lam)
+        params = ctrl.qp_data(*ini, y_ref, u_ref=u_ref, lambda_g=lam)["params"]
+        rc, status, out = _run(d, params)
+        assert status in range(6), out
+        assert rc == (0 if status == STATUS_OK else 3)
+        if status != STATUS_OK:
+            continue  # a reported failure is allowed; a wrong plan reported as success is not
+        n_ok += 1
+        assert sol.status == "solved"
+        plan = out["u_plan"].reshape(12, 2)
+        np.testing.assert_allclose(plan, sol.u, rtol=0, atol=1e-6, err_msg=f"window {k}")
+        assert np.all(np.abs(plan) <= U_BOUND * (1 + 1e-6) + 1e-6)
+        assert np.all(out["residuals"] <= 1e-6)
+        active.append(bool(np.any(np.isclose(np.abs(sol.u), U_BOUND, atol=1e-9))))
+    if (solver, ctrl.reg_g) == ("daqp", "l1"):
+        # DAQP on the ℓ1 dual: documented to fail (status 2) at some λ_g; it must at least
+        # solve at the paper's λ_g (the first window)
+        assert n_ok >= 1 and active
+    else:
+        assert n_ok == len(WINDOWS)
+        assert any(active) and not all(active)  # bounds active in some windows only
+
+
+@needs_gcc
+def test_controller_status_checks(exported):
+    """Bad parameters give EPARAM; with a zero tolerance the bound/KKT checks fire."""
+    solver, ctrl, d, _, u, y = exported
+    params = ctrl.qp_data(u[50:52], y[50:52], [1.0, 0.5])["params"]
+    sl = ctrl.spec.param_slices()
+    for bad_index, bad_value in ((sl["lambda_g"].start, -1.0), (0, float("nan"))):
+        bad = params.copy()
+        bad[bad_index] = bad_value
+        rc, status, out = _run(d, bad)
+        assert (rc, status) == (3, STATUS_EPARAM)
+        assert np.all(np.isnan(out["residuals"]))  # the solver was not reached
+    if (solver, ctrl.reg_g) != ("daqp", "l2"):
+        return  # one recompilation suffices to show that the checks are live
+    proc = subprocess.run(
+        _build_cmd(d, "-DDEEPC_TOL=0", out="prog_tol0"), cwd=d, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rc, status, out = _run(d, params, prog="./prog_tol0")
+    # residuals of a floating-point solve are tiny but not all exactly zero
+    assert rc == 3 and status in (STATUS_EBOUNDS, STATUS_EKKT), out
+    assert np.any(out["residuals"] > 0)
+    _, status, out_ok = _run(d, params)
+    assert status == STATUS_OK
+    np.testing.assert_array_equal(out["u_plan"], out_ok["u_plan"])  # the rejected plan
+
+
+@needs_gcc
+def test_controller_export_files(exported):
+    solver, ctrl, d, files, u, y = exported
+    assert {"deepc.c", "deepc.h", "deepc_solver.c", "deepc_solver.h", "main.c"} <= set(files)
+    assert {"Makefile", "README.md"} <= set(files)
+    header = (d / "deepc.h").read_text()
+    assert "int deepc_step(const double* params, double* u_plan);" in header
+    makefile = (d / "Makefile").read_text()
+    assert "-std=c99 -Wall -Werror" in makefile
+    assert "casadi" not in makefile  # builds from the directory alone
+    readme = (d / "README.md").read_text()
+    assert "deepc_step" in readme and "DEEPC_EKKT" in readme
+    if solver == "qrqp":
+        assert not (d / "solver").exists()
+    else:
+        lib = {"daqp": "libdaqpstat.a", "osqp": "libosqpstatic.a"}[solver]
+        assert (d / "solver" / "lib" / lib).stat().st_size > 10_000
+        assert f"solver/lib/{lib}" in makefile and lib in readme
+        assert any(f.startswith("solver/LICENSE-") for f in files)
+    # -t K mode: the timing line is printed
+    params = ctrl.qp_data(u[120:122], y[120:122], [0.3, 0.1], lambda_g=0.3)["params"]
+    rc, status, out = _run(d, params, "-t", "3")
+    assert out["seconds_per_call"][0] > 0
+
+
+def test_solver_refusals(paper_data, tmp_path):
+    _, u, y = paper_data
+    l1 = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", codegen=False)
+    l2_slack_l1 = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l1", codegen=False)
+    with pytest.raises(ValueError, match="qrqp.*l1"):
+        l1.export_c(tmp_path, solver="qrqp")
+    with pytest.raises(ValueError, match="qrqp.*l1"):
+        l2_slack_l1.export_c(tmp_path, solver="qrqp")
+    with pytest.raises(ValueError, match="osqp.*reg_g='l1'"):
+        l1.export_c(tmp_path, solver="osqp")
+    assert list(tmp_path.iterdir()) == []  # refused before writing anything
