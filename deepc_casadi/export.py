@@ -916,6 +916,13 @@ def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[st
             "`u_plan = Uf g`"
         )
     status = "\n".join(f"| `{N}_{k}` | {c} | {w} |" for k, (c, w) in STATUS.items())
+    note = ""
+    if solver == "daqp" and form.kind == "l1_dual":
+        note = (
+            "\n**DAQP on the ℓ1 dual is not reliable:** on the paper system it solved 5 of 8 "
+            "windows (λ_g from 1e-3 to 10) and returned status 2 (iteration limit) on the "
+            "others, at 5-17 ms per call. Handle status 2 (keep the previous plan).\n"
+        )
     files = "\n".join(f"| `{k}` | {v:,} |" for k, v in sizes.items())
     bounds = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(spec.u_min, spec.u_max, strict=True))
     return f"""# Exported DeePC controller: `{name}_step` (QP solver: {solver})
@@ -978,8 +985,10 @@ exactly `DeePC.qp_data(...)["params"]`.
      divided by `(1 + |λ|∞)` times the primal scale.
 
    `TOL` is `{N}_TOL`, default {DEFAULT_TOL:g}; compile with `-D{N}_TOL=1e-8` to change it.
-   `{name}_residuals()` returns the three residuals of the last call.
-
+   `{name}_residuals()` returns the three residuals of the last call. They certify that the
+   QP answer is optimal to that tolerance, not that the plan is that close to the exact one
+   (that also depends on the conditioning of the problem).
+{note}
 Status codes:
 
 | macro | value | meaning |

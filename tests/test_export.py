@@ -222,7 +222,7 @@ def test_controller_matches_python(exported):
     """The C step's u_plan equals DeePC.solve's plan to 1e-6 whenever it reports success."""
     solver, ctrl, d, _, u, y = exported
     rng = np.random.default_rng(3)
-    n_ok, active = 0, []
+    n_ok, active, statuses = 0, [], []
     for k, y_ref, lam, u_ref_scale in WINDOWS:
         u_ref = rng.normal(scale=u_ref_scale, size=(12, 2)) if u_ref_scale else None
         ini = (u[k : k + 2], y[k : k + 2])
@@ -231,6 +231,7 @@ def test_controller_matches_python(exported):
         rc, status, out = _run(d, params)
         assert status in range(6), out
         assert rc == (0 if status == STATUS_OK else 3)
+        statuses.append(status)
         if status != STATUS_OK:
             continue  # a reported failure is allowed; a wrong plan reported as success is not
         n_ok += 1
@@ -242,8 +243,9 @@ def test_controller_matches_python(exported):
         active.append(bool(np.any(np.isclose(np.abs(sol.u), U_BOUND, atol=1e-9))))
     if (solver, ctrl.reg_g) == ("daqp", "l1"):
         # DAQP on the ℓ1 dual: documented to fail (status 2) at some λ_g; it must at least
-        # solve at the paper's λ_g (the first window)
-        assert n_ok >= 1 and active
+        # solve at the controller's default λ_g (the first window), and fail only with 2
+        assert statuses[0] == STATUS_OK
+        assert set(statuses) <= {STATUS_OK, STATUS_ESOLVER}
     else:
         assert n_ok == len(WINDOWS)
         assert any(active) and not all(active)  # bounds active in some windows only

@@ -1,0 +1,119 @@
+"""Exported C controllers (``DeePC.export_c(..., solver=...)``): sizes, build and call times.
+
+Problem: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, T_ini = 2, N = 12,
+default weights (Q = 100, R = 1, λ_y = 1e4). For each (solver, reg_g, reg_y, bounds) case the
+script exports the controller, builds it with its own Makefile (``make``, wall time), and runs
+``./prog -t K`` on W windows of the data (y_ref in [-1, 1]², λ_g log-uniform in [1e-3, 10]
+drawn per window; K chosen for about 0.3 s of calls): the per-call time (``clock()``, CPU) is
+the median over the windows of the mean over K calls. It also counts the windows whose status
+is 0 and the largest |u_plan - DeePC.solve(...).u| over them. Prints one Markdown table.
+
+Run:  python benchmarks/bench_export.py [--out /tmp/bench_export] [--windows 8] [--budget 0.3]
+      [--cases daqp:l2:l1:b,osqp:l2:l2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepc_casadi import DeePC
+from plants import GaussianNoise, collect_data, paper_lti
+
+CASES = [
+    "daqp:l2:l2",
+    "daqp:l2:l1:b",
+    "daqp:projection:l2",
+    "daqp:l1:l1",
+    "daqp:l1:l1:b",
+    "osqp:l2:l2",
+    "osqp:l2:l1:b",
+    "qrqp:l2:l2",
+    "qrqp:l2:l2:b",
+]
+
+
+def _prog(d: Path, params: np.ndarray, reps: int) -> dict:
+    run = subprocess.run(
+        ["./prog", "-t", str(reps), *map(repr, params.tolist())],
+        cwd=d,
+        capture_output=True,
+        text=True,
+    )
+    return {ln.split()[0]: ln.split()[1:] for ln in run.stdout.splitlines()}
+
+
+def run_case(case: str, u, y, root: Path, windows: int, budget: float) -> dict:
+    solver, reg_g, reg_y, *flag = case.split(":")
+    bounds = {"u_min": -0.5, "u_max": 0.5} if flag == ["b"] else {}
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, **bounds)
+    d = root / case.replace(":", "_")
+    t = time.perf_counter()
+    files = ctrl.export_c(d, solver=solver)
+    t_export = time.perf_counter() - t
+    t = time.perf_counter()
+    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
+    t_build = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    per_call, errors, n_ok = [], [], 0
+    for k in rng.choice(np.arange(20, 580), size=windows, replace=False):
+        y_ref = rng.uniform(-1.0, 1.0, size=2)
+        lam = float(10 ** rng.uniform(-3, 1))
+        ini = (u[k : k + 2], y[k : k + 2])
+        params = ctrl.qp_data(*ini, y_ref, lambda_g=lam)["params"]
+        out = _prog(d, params, 3)
+        # about `budget` seconds of calls per window, at least 3
+        reps = int(np.clip(budget / max(float(out["seconds_per_call"][0]), 1e-7), 3, 20000))
+        out = _prog(d, params, reps)
+        per_call.append(float(out["seconds_per_call"][0]))
+        if int(out["status"][0]) == 0:
+            n_ok += 1
+            plan = np.array(out["u_plan"], float)
+            errors.append(np.abs(plan - ctrl.solve(*ini, y_ref, lambda_g=lam).u.ravel()).max())
+    src = files["deepc_solver.c"].stat().st_size
+    lib = sum(p.stat().st_size for k, p in files.items() if k.startswith("solver/lib/"))
+    return {
+        "case": case,
+        "n": ctrl.form.n,
+        "solver_c_kB": src / 1e3,
+        "lib_kB": lib / 1e3,
+        "export_s": t_export,
+        "build_s": t_build,
+        "opt": (d / "Makefile").read_text().split("-Werror ")[1].split()[0],
+        "call_ms": 1e3 * float(np.median(per_call)),
+        "ok": f"{n_ok}/{windows}",
+        "max_err": max(errors) if errors else float("nan"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="/tmp/bench_export")
+    ap.add_argument("--windows", type=int, default=8)
+    ap.add_argument("--budget", type=float, default=0.3, help="seconds of calls per window")
+    ap.add_argument("--cases", default=",".join(CASES))
+    args = ap.parse_args()
+    plant = paper_lti()
+    u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    root = Path(args.out)
+    print(
+        "| solver:reg_g:reg_y[:b] | n | `deepc_solver.c` [kB] | static lib [kB] | export [s] "
+        "| make [s] | gcc opt | per call [ms] | status 0 | max err vs solve |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---|---:|---:|---:|")
+    for case in args.cases.split(","):
+        r = run_case(case, u, y, root, args.windows, args.budget)
+        print(
+            f"| {r['case']} | {r['n']} | {r['solver_c_kB']:.0f} | {r['lib_kB']:.0f} | "
+            f"{r['export_s']:.2f} | {r['build_s']:.1f} | {r['opt']} | {r['call_ms']:.3g} | "
+            f"{r['ok']} | {r['max_err']:.1e} |",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
