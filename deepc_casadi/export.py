@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import keyword
 import os
+import platform
 import re
 import shutil
 import sys
@@ -490,7 +491,7 @@ STATUS = {
     "EPARAM": (1, "a parameter is not finite, or lambda_g or lambda_y is not positive"),
     "ESOLVER": (2, "the QP solver reported failure (its exit flag, or no memory slot)"),
     "ENONFINITE": (3, "u_plan or a residual is NaN or infinite"),
-    "EBOUNDS": (4, "u_plan violates an input bound by more than TOL (1 + |bound|)"),
+    "EBOUNDS": (4, "u_plan violates an input bound by more than TOL (1 + abs(bound))"),
     "EKKT": (5, "a scaled KKT residual of the QP exceeds TOL"),
 }
 CHECKS = ("primal", "dual", "complementarity")
@@ -895,7 +896,7 @@ def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[st
             + ("MIT" if solver == "daqp" else "Apache-2.0, OSQP and QDLDL")
             + "). The directory builds without CasADi or Python installed. The archives are "
             "compiled for the platform of that wheel (here "
-            f"`{sys.platform}`, x86-64 for the usual Linux wheels): for another target, "
+            f"`{sys.platform}`, `{platform.machine()}`): for another target, "
             f"build {solver} from source and link that library instead."
         )
     else:
