@@ -531,11 +531,16 @@ def _export_options(ctrl: DeePC, solver: str) -> dict:
     """Options of the exported solve on top of ``casadi_function._default_options``."""
     # the C step must know when the solver failed: CasADi's generated code then returns 1
     opts: dict = {"error_on_fail": True}
-    if solver == "daqp" and (ctrl.spec.reg_y == "l1" or ctrl.form.kind == "l1_dual"):
-        # singular Hessian (ℓ1 slacks; the dual's ν_up has no curvature): proximal iterations.
-        # The library's eta_prox = 1e-12 is below what they reach in double precision: DAQP
-        # then stops at its iteration limit (exit -4) with a good point, which error_on_fail
-        # rejects; 1e-10 converges (plans within 1e-9 of DeePC.solve on the paper system)
+    if solver == "daqp" and ctrl.form.kind == "l1_dual":
+        # the dual's ν blocks have no curvature: proximal iterations. Swept on 8 windows of
+        # the paper system (λ_g 1e-3..10): eps_prox 1e-2 with the default 1000 iterations hit
+        # the limit on 3; eps_prox 1e-3 and 5000 iterations solved all 8 (plans within 6e-9)
+        opts["daqp"] = {"eps_prox": 1e-3, "eta_prox": 1e-10, "iter_limit": 5000}
+    elif solver == "daqp" and ctrl.spec.reg_y == "l1":
+        # singular Hessian (ℓ1 slacks): proximal iterations. The library's eta_prox = 1e-12
+        # is below what they reach in double precision: DAQP then stops at its iteration
+        # limit (exit -4) with a good point, which error_on_fail rejects; 1e-10 converges
+        # (plans within 1e-9 of DeePC.solve on the paper system)
         opts["daqp"] = {"eps_prox": 1e-2, "eta_prox": 1e-10}
     elif solver == "osqp":
         # measured on the paper system (l2 + u bounds, λ_g = 1e-3): the default Ruiz scaling
@@ -920,9 +925,10 @@ def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[st
     note = ""
     if solver == "daqp" and form.kind == "l1_dual":
         note = (
-            "\n**DAQP on the ℓ1 dual is not reliable:** on the paper system it solved 5 of 8 "
-            "windows (λ_g from 1e-3 to 10) and returned status 2 (iteration limit) on the "
-            "others, at 5-17 ms per call. Handle status 2 (keep the previous plan).\n"
+            "\n**DAQP on the ℓ1 dual is not fully reliable:** on the paper system it solved "
+            "8 of 8 benchmark windows (λ_g from 1e-3 to 10, 5-13 ms per call), but reported "
+            "a window with λ_g = 1e-3 and a far reference infeasible (status 2) that the "
+            "library's own solve handles. Handle status 2 (e.g. keep the previous plan).\n"
         )
     files = "\n".join(f"| `{k}` | {v:,} |" for k, v in sizes.items())
     bounds = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(spec.u_min, spec.u_max, strict=True))

@@ -242,9 +242,9 @@ def test_controller_matches_python(exported):
         assert np.all(out["residuals"] <= 1e-6)
         active.append(bool(np.any(np.isclose(np.abs(sol.u), U_BOUND, atol=1e-9))))
     if (solver, ctrl.reg_g) == ("daqp", "l1"):
-        # DAQP on the ℓ1 dual: documented to fail (status 2) at some λ_g; it must at least
-        # solve at the controller's default λ_g (the first window), and fail only with 2
-        assert statuses[0] == STATUS_OK
+        # DAQP on the ℓ1 dual: documented to report one window (λ_g = 1e-3, far reference)
+        # infeasible (status 2); it must solve the others, the paper's λ_g first of all
+        assert statuses[0] == STATUS_OK and n_ok >= len(WINDOWS) - 1
         assert set(statuses) <= {STATUS_OK, STATUS_ESOLVER}
     else:
         assert n_ok == len(WINDOWS)
