@@ -145,7 +145,7 @@ def run_demo(
 
 def run_export(
     out: str | os.PathLike,
-    name: str = "deepc_qp",
+    name: str | None = None,
     data: str | None = None,
     inputs: int | None = None,
     preset: str = "paper",
@@ -276,7 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--quiet", action="store_true")
     e = sub.add_parser("export", help="write a controller's QP data as standalone C")
     e.add_argument("--out", default="deepc_c", help="output folder (default deepc_c)")
-    e.add_argument("--name", default="deepc_qp", help="C prefix (default deepc_qp)")
+    e.add_argument(
+        "--name", help="C prefix (default deepc_qp; deepc with --solver, giving deepc_step)"
+    )
     e.add_argument("--data", help="CSV: inputs then outputs per row (default: paper data)")
     e.add_argument("--inputs", type=int, help="number of input columns in --data")
     e.add_argument("--preset", default="paper", help="paper (default) or recommended")

@@ -67,3 +67,16 @@ def test_export_from_csv_data(tmp_path, capsys):
     assert err[1] == (
         "deepc-casadi: error: --inputs M (the number of input columns) is needed with --data"
     )
+
+
+def test_export_with_a_solver_writes_deepc_step(tmp_path, capsys):
+    out = tmp_path / "ctl"
+    assert main(["export", "--out", str(out), "--solver", "daqp", "--quiet"]) == 0
+    header = (out / "deepc.h").read_text()
+    assert "int deepc_step(const double" in header
+    assert (out / "Makefile").exists() and (out / "main.c").exists()
+    # a refused combination is one clear line
+    bad = ["export", "--out", str(tmp_path / "x"), "--solver", "qrqp", "--quiet"]
+    assert main(bad) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("deepc-casadi: error:") and len(err.splitlines()) == 1
