@@ -682,8 +682,8 @@ def sensitivity(
 
     For each value of ``param`` (window ``n``, ``epsilon``, ``alpha`` or ``gamma``; the others
     at the paper's 40, 0.35, 0.53, 0.86) a table is trained in grid mode and deployed on every
-    seed; the score is the mean window J over the run (windows of the varied length for
-    ``window``). Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
+    seed; the score is the mean window J over the run, always on the scenario's own
+    ``window``-sample windows (for ``param="window"`` only the tuner's window varies). Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
 
     Parameters
     ----------
@@ -753,7 +753,9 @@ def sensitivity(
     for k, v in enumerate(values):
         for s in range(opts.n_seeds):
             res = results[k * opts.n_seeds + s]
-            w = int(v) if param == "window" else sc.window
+            # one yardstick for every value: the scenario's window (a J over n samples grows
+            # like sqrt(n) by itself, which would decide a window study on its own)
+            w = sc.window
             Jr = window_objective(res["y"], res["u"], res["r"], w)
             J[k, s] = np.nanmean(Jr[res["control_start"] + w - 1 :])
             rows.append([param, v, s, J[k, s]])
