@@ -683,7 +683,8 @@ def sensitivity(
     For each value of ``param`` (window ``n``, ``epsilon``, ``alpha`` or ``gamma``; the others
     at the paper's 40, 0.35, 0.53, 0.86) a table is trained in grid mode and deployed on every
     seed; the score is the mean window J over the run, always on the scenario's own
-    ``window``-sample windows (for ``param="window"`` only the tuner's window varies). Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
+    ``window``-sample windows (for ``param="window"`` only the tuner's window varies).
+    Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
 
     Parameters
     ----------
