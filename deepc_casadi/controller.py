@@ -7,7 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import validation
 from .backends import make_backend
+from .backends.guard import GuardedBackend
 from .codegen import CompiledFunction, compile_function
 from .hankel import as_signal, as_trajectory, check_persistency, hankel
 from .polish import ActiveSetPolisher
@@ -24,6 +26,11 @@ __all__ = ["DeePC", "DeePCSolution"]
 
 REG_G = ("l1", "l2", "projection")
 REG_Y = ("l1", "l2")
+# the constructor arguments validation.check_deepc_args looks at
+_CHECKED = (
+    "u_data y_data T_ini horizon lambda_g lambda_y u_min u_max y_min y_max solver "
+    "solver_options order codegen check_tol fallback_solver"
+).split()
 
 
 @dataclass
@@ -217,6 +224,7 @@ class DeePC:
         polish: bool | str = "always",
         fallback_solver: str | None = "daqp",
     ) -> None:
+        validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
         u = as_signal(u_data, "u_data")
         y = as_signal(y_data, "y_data")
         if u.shape[0] != y.shape[0]:
@@ -309,6 +317,7 @@ class DeePC:
         self._backends = [[make_backend(solver, solver_options), 0]]
         if self.fallback_solver:
             self._backends.append([make_backend(self.fallback_solver), 0])
+        self._backends = [[GuardedBackend(b), v] for b, v in self._backends]
         self._P_version = 0
         self._fill_params(
             np.zeros((Ti, m)), np.zeros((Ti, p)), np.zeros(p), None, self.lambda_g, self.lambda_y
@@ -432,6 +441,7 @@ class DeePC:
             ``status == "solved"`` only when the solution passed the checks.
         """
         t0 = time.perf_counter()
+        validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
         u_ini = self._window(u_ini, "u_ini", self.m)
         y_ini = self._window(y_ini, "y_ini", self.p)
         lam_g = self.lambda_g if lambda_g is None else _positive(lambda_g, "lambda_g")
@@ -507,6 +517,17 @@ class DeePC:
             u0 = np.clip(np.zeros(self.m), lo, hi)
         self.last_step_status = f"{sol.status} -> fallback"
         return u0
+
+    def wrap_backends(self, wrapper) -> None:
+        """Replace each QP backend ``b`` by ``wrapper(b, k)`` (``k`` = 0 primary, 1 fallback).
+
+        A hook for instrumentation and fault injection (``tests/faults.py``). The wrapper
+        object must provide the :class:`~deepc_casadi.backends.QPBackend` methods ``solve``
+        and ``reset`` and a ``name``; it is called from the next :meth:`solve` on, inside the
+        guard that turns an exception or a malformed answer into a failed step.
+        """
+        for k, entry in enumerate(self._backends):
+            entry[0].inner = wrapper(entry[0].inner, k)
 
     def reset(self) -> None:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""

@@ -17,6 +17,9 @@ def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
     A 1-D array is read as a single channel. Raises ``ValueError`` naming ``name`` when the
     shape or the values are wrong.
     """
+    if np.iscomplexobj(w):
+        # a float cast would drop the imaginary part with only a ComplexWarning
+        raise TypeError(f"{name} must be real, got complex values")
     try:
         a = np.asarray(w, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -39,7 +42,16 @@ def as_trajectory(r: object, horizon: int, channels: int, name: str) -> np.ndarr
     ``r`` is ``(channels,)`` (held over the horizon), ``(horizon, channels)``, or a scalar
     for one channel. Raises ``ValueError`` naming ``name`` otherwise or on NaN/inf.
     """
-    a = np.asarray(r, dtype=float)
+    if r is None:
+        raise TypeError(
+            f"{name} is required: shape ({channels},) or (horizon={horizon}, {channels})"
+        )
+    if np.iscomplexobj(r):
+        raise TypeError(f"{name} must be real, got complex values")
+    try:
+        a = np.asarray(r, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array, got {type(r).__name__}") from exc
     if a.ndim == 0 and channels == 1:
         a = a.reshape(1)
     if a.shape == (channels,):
@@ -102,6 +114,10 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
     """
     u = as_signal(u_data, "u_data")
     T, m = u.shape
+    if order is not None and (
+        isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0
+    ):
+        raise ValueError(f"order must be None or an integer >= 0, got {order!r}")
     L = depth + (order or 0)
     need_T = (m + 1) * L - 1
     label = f"L = {depth}" + (f" + n = {order}" if order else "")

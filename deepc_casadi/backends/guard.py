@@ -1,0 +1,73 @@
+"""A backend wrapper that turns a solver's exception or malformed answer into a failed result.
+
+A QP solver called every control step can throw (a numerical error inside proxsuite, a
+memory error, a bug in a binding) or return arrays of the wrong size; either would otherwise
+escape :meth:`DeePC.solve` or crash its checks. Wrapped, such a step is an ordinary failed
+solve (``ok=False`` with the reason in ``status``), which the controller's fallback handles.
+Exceptions raised while *building* the solver (``setup``) are not caught: they are
+configuration errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import BackendResult, QPBackend
+
+__all__ = ["GuardedBackend"]
+
+
+class GuardedBackend(QPBackend):
+    """Delegate to ``inner``; a raising or malformed ``solve`` becomes a failed result.
+
+    Parameters
+    ----------
+    inner : QPBackend
+        The backend doing the work (replaceable: :meth:`DeePC.wrap_backends` swaps it).
+    """
+
+    def __init__(self, inner: QPBackend) -> None:
+        self.inner = inner
+        self._sizes = None
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.inner.name
+
+    @property
+    def options(self) -> dict:  # type: ignore[override]
+        return self.inner.options
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        self._sizes = (P.shape[0], A.shape[0], C.shape[0])
+        self.inner.setup(P, q, A, b, C, l, u)
+
+    def _failed(self, reason: str) -> BackendResult:
+        n, n_eq, n_in = self._sizes
+        return BackendResult(np.full(n, np.nan), np.zeros(n_eq), np.zeros(n_in), False, reason)
+
+    def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        try:
+            res = self.inner.solve(P, P_changed, q, b, l, u)
+        except Exception as exc:  # noqa: BLE001 - whatever the solver raises, the step failed
+            self.inner.reset()
+            return self._failed(f"raised {type(exc).__name__}: {exc}")
+        n, n_eq, n_in = self._sizes
+        try:
+            x = np.asarray(res.x, dtype=float).reshape(-1)
+            y = np.asarray(res.y, dtype=float).reshape(-1)
+            w = np.asarray(res.w, dtype=float).reshape(-1)
+        except (AttributeError, TypeError, ValueError) as exc:
+            self.inner.reset()
+            return self._failed(f"malformed result ({type(exc).__name__}: {exc})")
+        if x.shape != (n,) or y.shape != (n_eq,) or w.shape != (n_in,):
+            self.inner.reset()
+            return self._failed(
+                f"malformed result: x, y, w of sizes {x.size}, {y.size}, {w.size}, "
+                f"expected {n}, {n_eq}, {n_in}"
+            )
+        res.x, res.y, res.w = x, y, w
+        return res
+
+    def reset(self) -> None:
+        self.inner.reset()

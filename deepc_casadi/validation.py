@@ -1,0 +1,286 @@
+"""Argument checks of the public entry points, with messages that name the argument, the value
+or shape received and what was expected.
+
+The controller and :func:`~deepc_casadi.simulate.simulate` call these first thing, so a bad
+argument is refused before any work (Hankel matrices, code generation, solver setup) is done.
+The checks here are the ones the numerical code would otherwise get wrong or report
+misleadingly (e.g. transposed data read as one sample of many channels, a ``+inf`` lower bound
+that makes every problem infeasible); shape checks of the online windows stay where the
+windows are read (:func:`deepc_casadi.hankel.as_signal`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+__all__ = [
+    "check_deepc_args",
+    "check_simulate_args",
+    "check_solve_args",
+    "check_integer",
+    "check_positive",
+    "check_solver_name",
+]
+
+
+def _describe(x: object) -> str:
+    """Short description of a received value for error messages."""
+    if isinstance(x, np.ndarray):
+        return f"array of shape {x.shape} and dtype {x.dtype}"
+    r = repr(x)
+    return r if len(r) <= 60 else f"{type(x).__name__} ({r[:57]}...)"
+
+
+def check_integer(value: object, name: str, minimum: int = 0) -> int:
+    """``value`` as an ``int >= minimum``; ``TypeError`` for non-integers (bools included)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(
+            f"{name} must be an integer >= {minimum}, got {type(value).__name__} ({value!r})"
+        )
+    if value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
+    return int(value)
+
+
+def check_positive(value: object, name: str) -> float:
+    """``value`` as a finite float ``> 0``; ``TypeError`` for non-numbers (bools included)."""
+    if isinstance(value, (bool, np.bool_)) or isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be a finite number > 0, got {_describe(value)}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a finite number > 0, got {_describe(value)}") from exc
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    return v
+
+
+def check_solver_name(name: object, argument: str = "solver") -> str:
+    """``name`` if it names a QP solver of this installation, else a clear error listing them."""
+    from .backends import available_solvers
+
+    if not isinstance(name, str):
+        raise TypeError(
+            f"{argument} must be a solver name (str), got {type(name).__name__} ({name!r}); "
+            f"available: {', '.join(available_solvers())}"
+        )
+    if name.lower() not in available_solvers():
+        raise ValueError(
+            f"{argument}: unknown solver {name!r}; available on this machine: "
+            f"{', '.join(available_solvers())}"
+        )
+    return name
+
+
+def _native_option_names(solver: str) -> set[str] | None:
+    """Option names a native backend accepts, or None when the solver checks them itself
+    (OSQP refuses unknown settings; qpsolvers' solvers differ)."""
+    key = solver.lower()
+    if key == "proxqp":
+        from .backends.proxqp import ProxQPBackend
+
+        # the backend copies only these into proxsuite's settings: others would be ignored
+        return set(ProxQPBackend.defaults)
+    if key == "daqp":
+        import inspect
+
+        import daqp
+
+        data = {"H", "f", "A", "bupper", "blower", "sense", "break_points"}
+        data |= {"primal_start", "dual_start"}
+        names = set(inspect.signature(daqp.solve).parameters) - data
+        return names | {"warm_start"}
+    return None
+
+
+def _check_data(a: object, name: str) -> np.ndarray:
+    """A data record as a finite 2-D float array, refusing complex and transposed input."""
+    if np.iscomplexobj(a):
+        raise TypeError(f"{name} must be real, got complex values ({_describe(np.asarray(a))})")
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(
+            f"{name} must be a numeric array (T, channels), got {_describe(a)}"
+        ) from exc
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D array (T samples, channels), got shape {arr.shape}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ValueError(f"{name} is empty (shape {arr.shape}); expected (T samples, channels)")
+    if arr.shape[0] < arr.shape[1]:
+        raise ValueError(
+            f"{name} has shape {arr.shape}: fewer samples than channels. Time runs along the "
+            f"rows, (T, channels); pass {name}.T if the record is stored channel-major"
+        )
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(
+            f"{name} contains NaN or inf (first at row {bad[0]}, column {bad[1]}); "
+            "clean or cut the record before building the controller"
+        )
+    return arr
+
+
+def _check_bound_pair(lo: object, hi: object, name: str) -> None:
+    """Bounds are None, scalars or vectors; no NaN, no +inf lower / -inf upper, lo <= hi."""
+    vals = {}
+    for side, b in (("min", lo), ("max", hi)):
+        if b is None:
+            continue
+        if np.iscomplexobj(b):
+            raise TypeError(f"{name}_{side} must be real, got {_describe(b)}")
+        try:
+            a = np.asarray(b, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(
+                f"{name}_{side} must be None, a number or a per-channel array, got {_describe(b)}"
+            ) from exc
+        if np.any(np.isnan(a)):
+            raise ValueError(f"{name}_{side} contains NaN: {a.tolist()}")
+        wrong = np.inf if side == "min" else -np.inf
+        if np.any(a == wrong):
+            rel = ">=" if side == "min" else "<="
+            raise ValueError(
+                f"{name}_{side} contains {wrong:+} (got {a.tolist()}): no {name} satisfies "
+                f"{name} {rel} {wrong:+}; use None or {-wrong:+} for no bound"
+            )
+        vals[side] = a
+    if len(vals) == 2:
+        try:
+            lo_b, hi_b = np.broadcast_arrays(vals["min"], vals["max"])
+        except ValueError:
+            return  # shapes are reported, with the channel count, by the controller
+        if np.any(lo_b > hi_b):
+            k = int(np.argmax(np.ravel(lo_b > hi_b)))
+            raise ValueError(
+                f"{name}_min > {name}_max (channel {k}: {np.ravel(lo_b)[k]} > "
+                f"{np.ravel(hi_b)[k]}); expected {name}_min <= {name}_max"
+            )
+
+
+def check_deepc_args(
+    *,
+    u_data,
+    y_data,
+    T_ini,
+    horizon,
+    lambda_g,
+    lambda_y,
+    u_min,
+    u_max,
+    y_min,
+    y_max,
+    solver,
+    solver_options,
+    order,
+    codegen,
+    check_tol,
+    fallback_solver,
+) -> None:
+    """Check the arguments of :class:`~deepc_casadi.DeePC` (see its docstring for their
+    meaning). Raises ``TypeError``/``ValueError``; returns nothing (the constructor converts)."""
+    u = _check_data(u_data, "u_data")
+    y = _check_data(y_data, "y_data")
+    if u.shape[0] != y.shape[0]:
+        raise ValueError(
+            f"u_data and y_data must have the same number of samples (rows), got "
+            f"u_data {u.shape} and y_data {y.shape}"
+        )
+    Ti = check_integer(T_ini, "T_ini", 1)
+    N = check_integer(horizon, "horizon", 1)
+    T, m = u.shape
+    L = Ti + N
+    n = 0 if order is None else check_integer(order, "order", 0)
+    need = (m + 1) * (L + n) - 1
+    extra, extra_name = (f" + order = {n}", " + order") if n else ("", "")
+    pe = (
+        f"persistency of excitation with m = {m} input(s) needs T >= (m+1)·(T_ini + horizon"
+        f"{extra_name}) - 1 = {need} samples"
+    )
+    if L + n > T:
+        raise ValueError(
+            f"T_ini + horizon{extra} = {L + n} exceeds the data length T = {T}; {pe}. "
+            "Collect more data or shorten T_ini/horizon"
+        )
+    if T < need:
+        raise ValueError(
+            f"T_ini + horizon{extra} = {L + n} is too long for T = {T} samples: {pe}. "
+            "Collect more data or shorten T_ini/horizon"
+        )
+    check_positive(lambda_g, "lambda_g")
+    check_positive(lambda_y, "lambda_y")
+    check_positive(check_tol, "check_tol")
+    _check_bound_pair(u_min, u_max, "u")
+    _check_bound_pair(y_min, y_max, "y")
+    check_solver_name(solver, "solver")
+    if fallback_solver is not None:
+        check_solver_name(fallback_solver, "fallback_solver")
+    if solver_options is not None:
+        if not isinstance(solver_options, Mapping):
+            raise TypeError(
+                f"solver_options must be a dict of solver settings or None, got "
+                f"{_describe(solver_options)}"
+            )
+        known = _native_option_names(solver)
+        unknown = sorted(set(solver_options) - known) if known is not None else []
+        if unknown:
+            raise ValueError(
+                f"solver_options for solver={solver!r}: unknown option(s) {unknown}; "
+                f"accepted: {sorted(known)}"
+            )
+    if not isinstance(codegen, (bool, np.bool_)):
+        raise TypeError(f"codegen must be True or False, got {_describe(codegen)}")
+
+
+def check_solve_args(y_ref, u_ref, lambda_g, lambda_y) -> None:
+    """Check the arguments of :meth:`DeePC.solve` that the windows' readers do not: a missing
+    or complex reference and overriding weights (``None`` keeps the controller's)."""
+    if y_ref is None:
+        raise TypeError("y_ref is required: an output reference of shape (p,) or (horizon, p)")
+    for nm, r in (("y_ref", y_ref), ("u_ref", u_ref)):
+        if r is not None and np.iscomplexobj(r):
+            raise TypeError(f"{nm} must be real, got {_describe(np.asarray(r))}")
+    for nm, lam in (("lambda_g", lambda_g), ("lambda_y", lambda_y)):
+        if lam is not None:
+            check_positive(lam, nm)
+
+
+def check_simulate_args(
+    *, plant, controller, tuner, steps, noise, x0, control_start, callback, seed
+) -> None:
+    """Check the arguments of :func:`~deepc_casadi.simulate.simulate`."""
+    check_integer(steps, "steps", 1)
+    check_integer(control_start, "control_start", 0)
+    missing = [a for a in ("step", "nx", "nu", "ny", "dt", "x0") if not hasattr(plant, a)]
+    if missing:
+        raise TypeError(
+            f"plant must be a plants.Plant (step, nx, nu, ny, dt, x0); {type(plant).__name__} "
+            f"lacks {', '.join(missing)}"
+        )
+    for a in ("m", "p", "horizon", "T_ini", "make_step", "spec"):
+        if not hasattr(controller, a):
+            raise TypeError(f"controller must be a DeePC, got {type(controller).__name__}")
+    if tuner is not None:
+        lacking = [a for a in ("reset", "propose", "observe") if not callable(getattr(tuner, a, 0))]
+        if lacking:
+            raise TypeError(
+                f"tuner must implement reset(), propose(t, history) and observe(t, history); "
+                f"{type(tuner).__name__} lacks {', '.join(lacking)}"
+            )
+    if noise is not None and not callable(getattr(noise, "sample", None)):
+        raise TypeError(
+            f"noise must have sample(n, ny, dt, rng) (a plants noise model), got {_describe(noise)}"
+        )
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable(t, solution), got {_describe(callback)}")
+    if x0 is not None:
+        a = np.asarray(x0, dtype=float)
+        if a.size != plant.nx or not np.all(np.isfinite(a)):
+            raise ValueError(f"x0 must hold nx = {plant.nx} finite numbers, got {_describe(x0)}")
+    if seed is not None and not isinstance(seed, (int, np.integer, np.random.Generator)):
+        raise TypeError(f"seed must be None, an int or a numpy Generator, got {_describe(seed)}")
