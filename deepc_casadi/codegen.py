@@ -10,6 +10,7 @@ virtual machine evaluates the same function (with a warning).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -22,9 +23,15 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .fileio import atomic_write_text, sha256_file
+
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "find_compiler"]
 
 CFLAGS = ["-fPIC", "-shared", "-std=c99"]
+#: version of the cache entry layout (manifest fields); another version is rebuilt
+CACHE_FORMAT = 2
+MANIFEST = "manifest.json"
+_SCRATCH_PREFIX = "deepc_cg_"
 # gcc's optimiser is superlinear on long straight-line code: -O2 takes 9 s on the 0.5 MB of C
 # of a dense projection Hessian, -O0 1 s for ~20 µs per call, still far below a QP solve.
 LARGE_SOURCE = 150_000
@@ -101,6 +108,14 @@ def compile_function(
 ) -> CompiledFunction:
     """Generate, compile (or reuse from the cache) and load ``fn``.
 
+    A cache entry is a folder ``<cache>/<key>/`` holding the C source, the shared library and
+    a manifest (format version, function name, key, sizes, SHA-256 of the library). It is
+    built in a temporary folder and published by one atomic rename, so a reader sees either
+    no entry or a complete one, and two processes building the same entry at once both end
+    with a working function and one consistent entry. An entry is used only when its
+    manifest matches and the loaded library computes the same numbers as ``fn`` at a test
+    point; otherwise (damaged, truncated, old format, wrong content) it is rebuilt.
+
     Parameters
     ----------
     fn : casadi.Function
@@ -127,18 +142,83 @@ def compile_function(
         return CompiledFunction.virtual_machine(fn)
 
     name = fn.name()
+    if not use_cache:
+        lib = _build(fn, cc, None, "")
+        ext = _load(fn, lib)
+        if ext is None:
+            raise RuntimeError(f"the freshly compiled library {lib} does not reproduce {name}")
+        return _wrap(fn, ext, lib)
     root = Path(directory) if directory is not None else cache_dir()
     key = _key(fn, cc)
-    lib = root / key / f"{name}.so"
-    if not (use_cache and lib.is_file()):
-        lib = _build(fn, cc, root / key if use_cache else None)
-    try:
-        ext = ca.external(name, str(lib))
-    except RuntimeError:
-        # A damaged cache entry is rebuilt, never trusted.
-        lib = _build(fn, cc, root / key if use_cache else None)
-        ext = ca.external(name, str(lib))
+    entry = root / key
+    lib = entry / f"{name}.so"
+    meta = _read_manifest(entry, fn, key)
+    ext = _load(fn, lib) if meta is not None else None
+    if ext is None:
+        # absent, damaged or stale: build a new entry (never trust the old one)
+        _build(fn, cc, entry, key, rejected=None if meta is None else meta["sha256"])
+        ext = _load(fn, lib) if _read_manifest(entry, fn, key) is not None else None
+        if ext is None:
+            raise RuntimeError(
+                f"the cache entry {entry} was rebuilt but still does not load and reproduce "
+                f"{name}: the cache folder may be shared with an incompatible writer"
+            )
+    return _wrap(fn, ext, lib)
+
+
+def _wrap(fn: ca.Function, ext: ca.Function, lib: Path) -> CompiledFunction:
     return CompiledFunction(ext, True, lib, np.zeros(fn.numel_in(0)), np.zeros(fn.numel_out(0)))
+
+
+def _manifest(fn: ca.Function, key: str, lib: Path) -> dict:
+    return {
+        "format": CACHE_FORMAT,
+        "name": fn.name(),
+        "key": key,
+        "n_in": fn.numel_in(0),
+        "n_out": fn.numel_out(0),
+        "casadi": ca.__version__,
+        "sha256": sha256_file(lib),
+    }
+
+
+def _read_manifest(entry: Path, fn: ca.Function, key: str) -> dict | None:
+    """The entry's manifest when it is readable and describes ``fn`` and its library."""
+    try:
+        meta = json.loads((entry / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    lib = entry / f"{fn.name()}.so"
+    want = {"format": CACHE_FORMAT, "name": fn.name(), "key": key}
+    want |= {"n_in": fn.numel_in(0), "n_out": fn.numel_out(0)}
+    if not isinstance(meta, dict) or any(meta.get(k) != v for k, v in want.items()):
+        return None
+    try:
+        if sha256_file(lib) != meta.get("sha256"):
+            return None
+    except OSError:
+        return None
+    return meta
+
+
+def _load(fn: ca.Function, lib: Path) -> ca.Function | None:
+    """Load ``lib`` and check it against ``fn`` (sizes, one evaluation); None if it fails."""
+    try:
+        ext = ca.external(fn.name(), str(lib))
+    except RuntimeError:
+        return None
+    if ext.n_in() != 1 or ext.n_out() != 1:
+        return None
+    if ext.numel_in(0) != fn.numel_in(0) or ext.numel_out(0) != fn.numel_out(0):
+        return None
+    # one evaluation at a fixed point away from 0 (divisions by a parameter stay finite)
+    x = 0.5 + np.random.default_rng(7).random(fn.numel_in(0))
+    got = np.asarray(ext(x), dtype=float).ravel()
+    want = np.asarray(fn(x), dtype=float).ravel()
+    scale = 1.0 + np.max(np.abs(want[np.isfinite(want)]), initial=0.0)
+    if not np.allclose(got, want, rtol=1e-9, atol=1e-12 * scale, equal_nan=True):
+        return None
+    return ext
 
 
 def generate_source(fn: ca.Function, directory: Path, filename: str) -> Path:
@@ -156,26 +236,56 @@ def generate_source(fn: ca.Function, directory: Path, filename: str) -> Path:
     return Path(directory) / filename
 
 
-def _build(fn: ca.Function, cc: str, target: Path | None) -> Path:
+def _build(
+    fn: ca.Function, cc: str, entry: Path | None, key: str, rejected: str | None = None
+) -> Path:
+    """Compile ``fn``; with ``entry``, publish the result as that cache entry (atomically).
+
+    ``rejected``: SHA-256 of a library already found wrong, replaced even if its manifest
+    is consistent."""
     name = fn.name()
-    work = Path(tempfile.mkdtemp(prefix="deepc_cg_"))
-    generate_source(fn, work, f"{name}.c")
-    out = work / f"{name}.so"
-    src = work / f"{name}.c"
-    cmd = [cc, _opt_level(src.stat().st_size), *CFLAGS, str(src), "-o", str(out), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(
-            f"compiling the generated QP data failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}"
-        )
-    if target is None:
-        return out
-    target.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(work / f"{name}.c", target / f"{name}.c.tmp{os.getpid()}")
-    os.replace(target / f"{name}.c.tmp{os.getpid()}", target / f"{name}.c")
-    # rename is atomic: concurrent builders each write their own temp file, the last wins
-    tmp = target / f"{name}.so.tmp{os.getpid()}"
-    shutil.copy2(out, tmp)
-    os.replace(tmp, target / f"{name}.so")
-    shutil.rmtree(work, ignore_errors=True)
-    return target / f"{name}.so"
+    if entry is None:
+        work = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
+    else:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".build-{entry.name}-", dir=entry.parent))
+    try:
+        generate_source(fn, work, f"{name}.c")
+        src = work / f"{name}.c"
+        # relative names from inside the folder: the library does not embed a random path
+        cmd = [cc, _opt_level(src.stat().st_size), *CFLAGS, src.name, "-o", f"{name}.so", "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=work)
+        if proc.returncode != 0:
+            raise RuntimeError(
+                f"compiling the generated QP data failed ({' '.join(cmd)} in {work}):\n"
+                f"{proc.stderr[-2000:]}"
+            )
+        if entry is None:
+            return work / f"{name}.so"
+        atomic_write_text(work / MANIFEST, json.dumps(_manifest(fn, key, work / f"{name}.so")))
+        _publish(work, entry, fn, key, rejected)
+        return entry / f"{name}.so"
+    finally:
+        if entry is not None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _publish(work: Path, entry: Path, fn: ca.Function, key: str, rejected: str | None) -> None:
+    """Move the finished folder ``work`` to ``entry``; an invalid old entry is moved aside
+    first. If another process published a valid entry meanwhile, keep that one."""
+    for _ in range(5):
+        try:
+            os.rename(work, entry)
+            return
+        except OSError:
+            # the entry exists (another builder won the race, or it is the damaged one)
+            meta = _read_manifest(entry, fn, key)
+            if meta is not None and meta["sha256"] != rejected:
+                return
+        stale = entry.parent / f".stale-{entry.name}-{os.getpid()}-{os.urandom(4).hex()}"
+        try:
+            os.rename(entry, stale)
+        except FileNotFoundError:
+            continue  # someone else moved it: try again
+        shutil.rmtree(stale, ignore_errors=True)
+    raise RuntimeError(f"could not publish the cache entry {entry} (contended by other writers)")

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import validation
 from .controller import DeePC
 
 __all__ = ["ClosedLoopHistory", "SimulationResult", "simulate"]
@@ -186,9 +187,27 @@ def simulate(
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a bad argument (the message names it, with what was received and expected), a
+        tuner proposing a λ_g that is not finite and > 0, or noise samples of the wrong shape.
+    FloatingPointError
+        When the plant returns a non-finite state or output (a diverged model): the step is
+        named; the run is not continued on NaN measurements.
     """
-    if not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    validation.check_simulate_args(
+        plant=plant,
+        controller=controller,
+        tuner=tuner,
+        steps=steps,
+        noise=noise,
+        x0=x0,
+        control_start=control_start,
+        callback=callback,
+        seed=seed,
+    )
     m, p, N, Ti = controller.m, controller.p, controller.horizon, controller.T_ini
     if plant.nu != m or plant.ny != p:
         raise ValueError(
@@ -198,6 +217,12 @@ def simulate(
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     r = _reference_array(reference, steps, N, p, dt)
     v = np.zeros((steps, p)) if noise is None else np.asarray(noise.sample(steps, p, dt, rng))
+    if v.shape != (steps, p) or not np.all(np.isfinite(v)):
+        raise ValueError(
+            f"noise.sample({steps}, {p}, dt, rng) must return finite values of shape "
+            f"({steps}, {p}), got shape {v.shape}"
+            + ("" if v.shape != (steps, p) else " with NaN or inf")
+        )
     x = np.zeros((steps + 1, plant.nx))
     x[0] = np.ravel(plant.x0 if x0 is None else x0)
     y, y_true, u = np.zeros((steps, p)), np.zeros((steps, p)), np.zeros((steps, m))
@@ -265,6 +290,12 @@ def simulate(
         xk[:] = x[t]
         uk[:] = u_t
         trig()
+        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(yk))):
+            # a diverged or broken plant model: the controller would be fed NaN next step
+            raise FloatingPointError(
+                f"the plant returned a non-finite state or output at step {t} (input "
+                f"{u_t.tolist()}, state {x[t].tolist()}): the plant model diverged"
+            )
         x[t + 1] = xn
         y_true[t] = yk
         y[t] = yk + v[t]

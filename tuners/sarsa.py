@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import warnings
 import zipfile
 import zlib
@@ -30,6 +29,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from deepc_casadi.fileio import atomic_open
 
 if TYPE_CHECKING:
     from deepc_casadi import ClosedLoopHistory, DeePC
@@ -720,28 +721,18 @@ class SarsaTuner:
         if self.u_edges is None or self.m_edges is None:
             raise ValueError("nothing to save: the bin ranges are unknown (train first)")
         path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(
-                    f,
-                    format=np.array(_FORMAT),
-                    version=np.array(_VERSION),
-                    q=self.q,
-                    visits=self.visits,
-                    u_edges=self.u_edges,
-                    m_edges=self.m_edges,
-                    actions=self.actions,
-                    hyper=np.array(json.dumps(self.hyperparameters)),
-                )
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+        with atomic_open(path, "wb") as f:
+            np.savez_compressed(
+                f,
+                format=np.array(_FORMAT),
+                version=np.array(_VERSION),
+                q=self.q,
+                visits=self.visits,
+                u_edges=self.u_edges,
+                m_edges=self.m_edges,
+                actions=self.actions,
+                hyper=np.array(json.dumps(self.hyperparameters)),
+            )
         return path
 
     @classmethod
