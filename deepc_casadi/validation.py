@@ -197,19 +197,24 @@ def check_deepc_args(
     L = Ti + N
     n = 0 if order is None else check_integer(order, "order", 0)
     need = (m + 1) * (L + n) - 1
-    extra, extra_name = (f" + order = {n}", " + order") if n else ("", "")
+    terms = (
+        ("T_ini + horizon + order", f"{Ti} + {N} + {n}")
+        if n
+        else ("T_ini + horizon", f"{Ti} + {N}")
+    )
+    length = f"{terms[0]} = {terms[1]} = {L + n}"
     pe = (
-        f"persistency of excitation with m = {m} input(s) needs T >= (m+1)·(T_ini + horizon"
-        f"{extra_name}) - 1 = {need} samples"
+        f"persistency of excitation with m = {m} input(s) needs T >= (m+1)·({terms[0]}) - 1 "
+        f"= {need} samples"
     )
     if L + n > T:
         raise ValueError(
-            f"T_ini + horizon{extra} = {L + n} exceeds the data length T = {T}; {pe}. "
+            f"{length} exceeds the data length T = {T}; {pe}. "
             "Collect more data or shorten T_ini/horizon"
         )
     if T < need:
         raise ValueError(
-            f"T_ini + horizon{extra} = {L + n} is too long for T = {T} samples: {pe}. "
+            f"{length} is too long for T = {T} samples: {pe}. "
             "Collect more data or shorten T_ini/horizon"
         )
     check_positive(lambda_g, "lambda_g")

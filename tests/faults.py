@@ -8,6 +8,7 @@ ways a solver can at run time (:data:`FAULTS`). Install it with
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping
 
 import numpy as np
@@ -22,7 +23,7 @@ FAULTS = {
     "infeasible_point": "returns x scaled by 50 (violating rows) with ok=True",
     "timeout": "returns its current iterate with ok=False, status 'time limit reached'",
     "iteration_limit": "stops after one iteration (real solver, max 1 iteration) with ok=False",
-    "infeasible": "is handed row bounds l > u (an empty feasible set) and answers that",
+    "infeasible": "reports infeasibility (ok=False): last iterate, a ray as multipliers",
     "malformed": "returns x of the wrong length with ok=True",
 }
 
@@ -39,17 +40,31 @@ class FaultyBackend:
         call.
     seed : int
         Seeds the perturbations.
+    clock : callable, optional
+        Gives the index the plan is read at (default: this backend's own call count); the
+        fallback solver, called only when the primary failed, follows the primary's count so
+        that one plan names the control steps for both.
     """
 
-    def __init__(self, inner, plan: Mapping[int, str] | Callable, seed: int = 0) -> None:
+    def __init__(
+        self,
+        inner,
+        plan: Mapping[int, str] | Callable,
+        seed: int = 0,
+        clock: Callable[[], int] | None = None,
+    ) -> None:
         self.inner = inner
         self.name = f"faulty-{inner.name}"
         self.options = getattr(inner, "options", {})
         self._plan = plan.get if isinstance(plan, Mapping) else plan
         self._rng = np.random.default_rng(seed)
         self.calls = 0
-        #: (call index, fault kind) of every injected fault
-        self.injected: list[tuple[int, str]] = []
+        self._clock = clock
+        #: fault kind -> number injected; ``last``: (call index, kind) of the latest fault
+        #: (counters, not a log: a long run must not grow the wrapper's memory)
+        self.injected: Counter = Counter()
+        self.n_injected = 0
+        self.last: tuple[int, str] | None = None
 
     def reset(self) -> None:
         self.inner.reset()
@@ -58,24 +73,18 @@ class FaultyBackend:
         self.inner.setup(*args)
 
     def solve(self, P, P_changed, q, b, l, u):
-        k = self.calls
+        k = self.calls if self._clock is None else self._clock()
         self.calls += 1
         kind = self._plan(k)
         if kind is None:
             return self.inner.solve(P, P_changed, q, b, l, u)
         if kind not in FAULTS:
             raise ValueError(f"unknown fault {kind!r}; known: {sorted(FAULTS)}")
-        self.injected.append((k, kind))
+        self.injected[kind] += 1
+        self.n_injected += 1
+        self.last = (k, kind)
         if kind == "raise":
             raise RuntimeError(f"injected solver crash at call {k}")
-        if kind == "infeasible":
-            fin = np.isfinite(l) & np.isfinite(u)
-            lo, hi = l.copy(), u.copy()
-            lo[fin] = u[fin] + 1.0 + np.abs(u[fin])
-            # rows with one finite side: make the finite side impossible against the other
-            lo[np.isfinite(u) & ~fin] = u[np.isfinite(u) & ~fin] + 1.0
-            hi[np.isfinite(l) & ~fin] = l[np.isfinite(l) & ~fin] - 1.0
-            return self.inner.solve(P, P_changed, q, b, lo, hi)
         if kind == "iteration_limit":
             return self._one_iteration(P, P_changed, q, b, l, u)
         res = self.inner.solve(P, P_changed, q, b, l, u)
@@ -91,6 +100,13 @@ class FaultyBackend:
         elif kind == "infeasible_point":
             res.x = 50.0 * res.x + 1.0
             res.ok, res.status = True, "solved"
+        elif kind == "infeasible":
+            # what a solver answers when the bounds cannot be met (e.g. tightened mid-run)
+            # its multipliers are then a certificate (a ray), not an active set
+            res.x = res.x + self._rng.standard_normal(n)
+            res.y = self._rng.standard_normal(res.y.size)
+            res.w = self._rng.standard_normal(res.w.size)
+            res.ok, res.status = False, "primal infeasible"
         elif kind == "timeout":
             res.x = res.x + 1e-3 * self._rng.standard_normal(n)
             res.ok, res.status = False, "time limit reached"
@@ -117,14 +133,23 @@ class FaultyBackend:
 
 
 def inject(ctrl, plan, which: str = "primary", seed: int = 0) -> list[FaultyBackend]:
-    """Wrap ``ctrl``'s primary, fallback or both backends with :class:`FaultyBackend`."""
+    """Wrap ``ctrl``'s primary, fallback or both backends with :class:`FaultyBackend`.
+
+    With ``which="both"`` the plan's index is the primary's call count, i.e. the number of
+    :meth:`DeePC.solve` calls since the injection, for both solvers."""
+    if which not in ("primary", "fallback", "both"):
+        raise ValueError(f"which must be 'primary', 'fallback' or 'both', got {which!r}")
     made = []
 
     def wrap(backend, k):
         if (which == "primary" and k != 0) or (which == "fallback" and k != 1):
             return backend
-        fb = FaultyBackend(backend, plan, seed=seed + k).bind_structure(ctrl.form.A, ctrl.form.C)
-        made.append(fb)
+        clock = None
+        if which == "both" and k == 1:
+            primary = made[0]
+            clock = lambda: primary.calls - 1  # noqa: E731 - the step the primary just failed
+        fb = FaultyBackend(backend, plan, seed=seed + k, clock=clock)
+        made.append(fb.bind_structure(ctrl.form.A, ctrl.form.C))
         return fb
 
     ctrl.wrap_backends(wrap)

@@ -167,7 +167,18 @@ class DeePCHuntTuner:
             v = getattr(self, nm)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{nm} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a finite number > 0, got {self.lr!r}")
+        nv = self.noise_variance
+        if not (isinstance(nv, (int, float)) and math.isfinite(nv) and nv >= 0):
+            raise ValueError(f"noise_variance must be a finite number >= 0, got {nv!r}")
         plant = self.surrogate
+        lacking = [a for a in ("step", "nx", "nu", "ny") if not hasattr(plant, a)]
+        if lacking:
+            raise TypeError(
+                f"surrogate must be a plants.Plant (step, nx, nu, ny); "
+                f"{type(plant).__name__} lacks {', '.join(lacking)}"
+            )
         xs, us = ca.MX.sym("x", plant.nx), ca.MX.sym("u", plant.nu)
         xn, yk = plant.step(xs, us)
         self._jac = ca.Function(
