@@ -118,23 +118,31 @@ class SimulationResult:
 
 def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
     total = steps + horizon
+    expected = (
+        f"reference must be a scalar, a ({p},) vector, a (steps, {p}) array or a function of "
+        f"time returning ({p},)"
+    )
     if callable(reference):
         r = np.array([np.ravel(reference(k * dt)) for k in range(total)], dtype=float)
+        if r.ndim != 2 or r.shape[1] != p:
+            raise ValueError(f"{expected}, got a function returning shape {r.shape[1:]}")
     else:
-        r = np.asarray(reference, dtype=float)
-        if r.ndim <= 1:
-            r = np.broadcast_to(
-                r.reshape(1, -1) if r.size > 1 else np.full((1, p), float(r)), (total, p)
-            ).copy()
+        if np.iscomplexobj(reference):
+            raise TypeError(f"{expected}, got complex values")
+        try:
+            r = np.asarray(reference, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{expected}, got {type(reference).__name__}") from exc
+        if r.ndim == 0 or (r.ndim == 1 and r.size == p):
+            r = np.broadcast_to(r.reshape(1, -1), (total, p)).copy()
+        elif r.ndim != 2 or r.shape[1] != p or r.shape[0] == 0:
+            raise ValueError(f"{expected}, got shape {r.shape}")
         elif r.shape[0] < total:
+            # the last value is held for the remaining steps and the final horizon
             r = np.vstack([r, np.repeat(r[-1:], total - r.shape[0], axis=0)])
-    if r.ndim != 2 or r.shape[1] != p:
-        raise ValueError(
-            f"reference must be a scalar, a ({p},) vector, a (steps, {p}) array or "
-            f"a function of time returning ({p},), got shape {np.shape(r)}"
-        )
     if not np.all(np.isfinite(r[:total])):
-        raise ValueError("reference contains NaN or inf")
+        bad = int(np.argwhere(~np.isfinite(r[:total]))[0][0])
+        raise ValueError(f"reference contains NaN or inf (first at step {bad})")
     return r[:total]
 
 

@@ -31,6 +31,9 @@ def _describe(x: object) -> str:
     if isinstance(x, np.ndarray):
         return f"array of shape {x.shape} and dtype {x.dtype}"
     r = repr(x)
+    if r.startswith("<"):
+        # a default object repr carries a memory address: the type says more
+        return f"a {type(x).__name__} object"
     return r if len(r) <= 60 else f"{type(x).__name__} ({r[:57]}...)"
 
 
@@ -65,7 +68,7 @@ def check_solver_name(name: object, argument: str = "solver") -> str:
     if not isinstance(name, str):
         raise TypeError(
             f"{argument} must be a solver name (str), got {type(name).__name__} ({name!r}); "
-            f"available: {', '.join(available_solvers())}"
+            f"available on this machine: {', '.join(available_solvers())}"
         )
     if name.lower() not in available_solvers():
         raise ValueError(

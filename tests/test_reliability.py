@@ -478,10 +478,17 @@ BAD_INPUTS: list[Case] = [
     ),
     Case(
         "simulate",
+        "reference vector of length 3 (p = 1)",
+        lambda: _sim(reference=[1.0, 2.0, 3.0]),
+        ValueError,
+        r"reference must be a scalar, a \(1,\) vector.* got shape \(3,\)",
+    ),
+    Case(
+        "simulate",
         "reference with NaN",
         lambda: _sim(reference=np.nan),
         ValueError,
-        r"reference contains NaN or inf",
+        r"reference contains NaN or inf \(first at step 0\)",
     ),
     Case(
         "simulate",
@@ -1078,7 +1085,7 @@ def bad_input_rows() -> list[str]:
 def fault_rows() -> list[str]:
     """One row per fault (primary only, then both solvers), on the l1 controller."""
     rows = [
-        "| fault | injected in | status of the step | primary's status | applied input |",
+        "| fault | injected in | primary solver's status | step status | what the loop did |",
         "|---|---|---|---|---|",
     ]
     for kind in sorted(FAULTS):
@@ -1088,10 +1095,17 @@ def fault_rows() -> list[str]:
             inject(ctrl, {0: kind}, which=which)
             ctrl.make_step(U[11:14], Y[11:14], 1.0)
             sol = ctrl.last_solution
-            applied = "plan of this step" if sol.solved else "previous plan, shifted, clipped"
-            primary = sol.info.get("primary", {}).get("status", "solved")
+            primary = sol.info.get("primary", {}).get("status", sol.status)
+            if not sol.solved:
+                did = "applied the previous plan, shifted by one step, clipped"
+            elif "primary" in sol.info:
+                did = f"fallback solver ({sol.info['fallback_solver']}) verified, plan applied"
+            elif sol.info.get("polished"):
+                did = "active-set polish of the faulty answer verified, plan applied"
+            else:
+                did = "answer verified, plan applied"
             rows.append(
-                f"| `{kind}`: {FAULTS[kind]} | {which} | {sol.status} | {primary} | {applied} |"
+                f"| `{kind}`: {FAULTS[kind]} | {which} | {primary} | {sol.status} | {did} |"
             )
     return rows
 
@@ -1116,9 +1130,9 @@ def test_docs_tables_are_current():
 def write_docs() -> None:
     text = DOC.read_text(encoding="utf-8")
     for tag, rows in (("bad-inputs", bad_input_rows()), ("faults", fault_rows())):
-        begin, end = f"<!-- {tag}:begin -->\n", f"\n<!-- {tag}:end -->"
+        begin, end = f"<!-- {tag}:begin -->", f"<!-- {tag}:end -->"
         head, rest = text.split(begin, 1)
-        text = head + begin + "\n".join(rows) + end + rest.split(end, 1)[1]
+        text = head + begin + "\n" + "\n".join(rows) + "\n" + end + rest.split(end, 1)[1]
     DOC.write_text(text, encoding="utf-8")
 
 
