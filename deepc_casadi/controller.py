@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -518,7 +519,7 @@ class DeePC:
         self.last_step_status = f"{sol.status} -> fallback"
         return u0
 
-    def wrap_backends(self, wrapper) -> None:
+    def wrap_backends(self, wrapper: Callable[[object, int], object]) -> None:
         """Replace each QP backend ``b`` by ``wrapper(b, k)`` (``k`` = 0 primary, 1 fallback).
 
         A hook for instrumentation and fault injection (``tests/faults.py``). The wrapper

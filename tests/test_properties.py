@@ -73,7 +73,7 @@ def _small_problem(n, m, p, Ti, N, seed, noise=0.01):
     return rng, u, y
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=120, **SETTINGS)
 @given(
     problems(),
     st.sampled_from(FAULT_KINDS),
@@ -119,7 +119,7 @@ def bad_windows(draw):
     return m, p, Ti, N, seed, defect, target, draw(st.integers(0, 10**6))
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=120, **SETTINGS)
 @given(bad_windows())
 def test_bad_measurements_get_a_clear_error(case):
     m, p, Ti, N, seed, defect, target, pos = case
@@ -155,7 +155,7 @@ def test_bad_measurements_get_a_clear_error(case):
     assert ctrl.solve(u[:Ti], y[:Ti], np.zeros(p)).solved
 
 
-@settings(max_examples=80, **SETTINGS)
+@settings(max_examples=150, **SETTINGS)
 @given(
     st.integers(1, 2),
     st.integers(1, 2),
