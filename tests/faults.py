@@ -7,7 +7,6 @@ ways a solver can at run time (:data:`FAULTS`). Install it with
 
 from __future__ import annotations
 
-import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 
@@ -172,18 +171,21 @@ def small_lti_data(T: int = 200, seed: int = 0, noise: float = 0.0):
     return u, y, (A, B, C)
 
 
-def build_in_cache(directory: str, start_at: float) -> tuple[bool, list[float], str]:
+def build_in_cache(directory: str, barrier=None, results=None) -> tuple[bool, list[float], str]:
     """Worker of the concurrent-build test: compile one fixed function into ``directory``
-    at wall time ``start_at`` (so that two processes race), evaluate it once."""
+    (after all workers reached ``barrier``, so that they race), evaluate it once; the
+    outcome goes to the queue ``results`` when given."""
     import casadi as ca
 
     from deepc_casadi.codegen import compile_function
 
     x = ca.SX.sym("x", 4)
     fn = ca.Function("race_probe", [x], [ca.vertcat(x * 3.0, ca.sin(x[0]) + x[3] ** 2)])
-    delay = start_at - time.time()
-    if delay > 0:
-        time.sleep(delay)
+    if barrier is not None:
+        barrier.wait(timeout=120)
     cf = compile_function(fn, directory=directory)
     cf.arg[:] = [0.1, 0.2, 0.3, 0.4]
-    return cf.compiled, cf().tolist(), str(cf.library)
+    out = (cf.compiled, cf().tolist(), str(cf.library))
+    if results is not None:
+        results.put(out)
+    return out

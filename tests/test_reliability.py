@@ -15,7 +15,6 @@ import multiprocessing as mp
 import os
 import re
 import sys
-import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -1030,9 +1029,17 @@ def test_damaged_cache_entry_is_rebuilt_never_loaded(tmp_path, damage):
 @needs_cc
 def test_two_processes_build_the_same_entry(tmp_path):
     ctx = mp.get_context("spawn")
-    start = time.time() + 3.0  # both workers start compiling at this wall time
-    with ctx.Pool(2) as pool:
-        results = pool.starmap(build_in_cache, [(str(tmp_path), start)] * 2)
+    n = 3  # processes released together by a barrier: they compile the same entry at once
+    barrier, queue = ctx.Barrier(n), ctx.Queue()
+    procs = [
+        ctx.Process(target=build_in_cache, args=(str(tmp_path), barrier, queue)) for _ in range(n)
+    ]
+    for pr in procs:
+        pr.start()
+    results = [queue.get(timeout=180) for _ in range(n)]
+    for pr in procs:
+        pr.join(timeout=60)
+        assert pr.exitcode == 0
     want = [0.3, 0.6, 0.9, 1.2, np.sin(0.1) + 0.16]
     for compiled, values, _ in results:
         assert compiled
@@ -1041,9 +1048,9 @@ def test_two_processes_build_the_same_entry(tmp_path):
     assert len(entries) == 1, entries  # one entry, no temporary or stale folders left
     files = sorted(p.name for p in entries[0].iterdir())
     assert files == sorted(["race_probe.c", "race_probe.h", "race_probe.so", MANIFEST])
-    # and it is a valid entry: a third build loads it without recompiling
+    # and it is a valid entry: one more build loads it without recompiling
     mtime = (entries[0] / "race_probe.so").stat().st_mtime_ns
-    compiled, values, _ = build_in_cache(str(tmp_path), 0.0)
+    compiled, values, _ = build_in_cache(str(tmp_path))
     assert compiled and (entries[0] / "race_probe.so").stat().st_mtime_ns == mtime
 
 
