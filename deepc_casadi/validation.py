@@ -235,6 +235,8 @@ def check_deepc_args(
                 f"{_describe(solver_options)}"
             )
         known = _native_option_names(solver)
+        if known is not None:
+            known = known | {"screening"}  # taken by make_backend (the ℓ1 row screening)
         unknown = sorted(set(solver_options) - known) if known is not None else []
         if unknown:
             raise ValueError(

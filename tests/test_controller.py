@@ -290,7 +290,7 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
     scr = DeePC(u, y, **kw, fallback_solver=None)
     full = DeePC(u, y, **kw, fallback_solver=None, solver_options={"screening": False})
     scr.reuse_active_set = full.reuse_active_set = False
-    be = scr._backends[0][0]
+    be = scr._backends[0][0].inner
     assert type(be).__name__ == "ScreenedBackend"
     n_rows = scr.form.n_in
     used = []
@@ -330,7 +330,7 @@ def test_screening_adds_violated_rows(paper_data):
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None)
     ctrl.reuse_active_set = False
-    be = ctrl._backends[0][0]
+    be = ctrl._backends[0][0].inner
     assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
     # a far-away window and reference: the previous solution predicts the rows badly
     sol = ctrl.solve(u[400:402], y[400:402], [0.05, -0.05])
