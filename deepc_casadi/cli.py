@@ -47,7 +47,25 @@ def run_demo(
     Scenario: data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600; the plant starts at
     x0 = [0.05, 0] and is regulated to 0 under the same noise (dt = 0.01 s).
 
-    Returns the table rows (one dict per controller).
+    Parameters
+    ----------
+    steps : int
+        Closed-loop samples per controller (default 600).
+    out : str or PathLike
+        Folder of the plot (created if missing; default ``"deepc_demo"``).
+    solver : str
+        QP solver of the two DeePC controllers (default ``"proxqp"``).
+    seed : int
+        Seed of the data set; the closed-loop noise uses ``seed + 1``.
+    quiet : bool
+        Print nothing (no table, no progress bar).
+
+    Returns
+    -------
+    list of dict
+        One row per controller: ``"controller"`` (label), ``"rmse_y"``, ``"max_abs_y"``,
+        ``"norm_u"`` (2-norm of the whole input sequence), ``"solve_ms"`` (median solve time
+        in ms; NaN for the open loop) and ``"failed"`` (steps not solved).
     """
     import matplotlib
 
@@ -160,6 +178,38 @@ def run_export(
     ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
     (:mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"`` or ``"qrqp"``) adds
     the QP solver: a complete C controller.
+
+    Parameters
+    ----------
+    out : str or PathLike
+        Output folder (created if missing).
+    name : str, optional
+        Prefix of the C files and symbols (default ``"deepc_qp"``, ``"deepc"`` with a solver).
+    data : str, optional
+        Path of the CSV data file.
+    inputs : int, optional
+        Number of input columns of ``data``; required with ``data``.
+    preset : {"paper", "recommended"}
+        Controller settings (default ``"paper"``).
+    seed : int
+        Seed of the default data set (ignored with ``data``).
+    quiet : bool
+        Print nothing (by default the QP's size and the written files are listed).
+    solver : {None, "daqp", "osqp", "qrqp"}
+        None writes the QP data only.
+
+    Returns
+    -------
+    dict of str to Path
+        File name -> path of every written file (as :meth:`DeePC.export_c`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``preset``, ``data`` without ``inputs >= 1``, a data file of the
+        wrong shape, or an export the controller refuses.
+    OSError
+        If ``data`` cannot be read.
     """
     from .controller import DeePC
     from .presets import PAPER_LTI, RECOMMENDED_LTI
@@ -245,7 +295,23 @@ def _report(path: Path, quiet: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``deepc-casadi`` console script."""
+    """Entry point of the ``deepc-casadi`` console script.
+
+    Subcommands: ``compare``, ``sweep``, ``sensitivity``, ``train`` (the paper's
+    experiments), ``demo`` (:func:`run_demo`) and ``export`` (:func:`run_export`); ``-h``
+    lists their options.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 on a ``ValueError`` or ``OSError`` (message printed to
+        stderr), 130 when interrupted. argparse itself exits (status 2) on invalid usage.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="deepc-casadi", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)

@@ -42,7 +42,15 @@ def _opt_level(source_size: int) -> str:
 
 
 def cache_dir() -> Path:
-    """Directory of the code-generation cache (``$DEEPC_CASADI_CACHE`` or the user cache)."""
+    """Directory of the code-generation cache (``$DEEPC_CASADI_CACHE`` or the user cache).
+
+    Returns
+    -------
+    Path
+        ``$DEEPC_CASADI_CACHE`` when set and non-empty, else
+        ``$XDG_CACHE_HOME/deepc_casadi`` (default ``~/.cache/deepc_casadi``); it need not
+        exist yet.
+    """
     env = os.environ.get("DEEPC_CASADI_CACHE")
     if env:
         return Path(env)
@@ -51,7 +59,13 @@ def cache_dir() -> Path:
 
 
 def find_compiler() -> str | None:
-    """Path of a C compiler (``$CC``, then gcc, cc, clang), or None."""
+    """Path of a C compiler (``$CC``, then gcc, cc, clang), or None.
+
+    Returns
+    -------
+    str or None
+        Full path of the first candidate found on ``PATH``; None when there is none.
+    """
     for cand in (os.environ.get("CC"), "gcc", "cc", "clang"):
         if cand and shutil.which(cand):
             return shutil.which(cand)
@@ -92,7 +106,18 @@ class CompiledFunction:
 
     @classmethod
     def virtual_machine(cls, fn: ca.Function) -> CompiledFunction:
-        """The same interface around CasADi's own evaluator (no compilation)."""
+        """The same interface around CasADi's own evaluator (no compilation).
+
+        Parameters
+        ----------
+        fn : casadi.Function
+            A function with one dense input and one dense output.
+
+        Returns
+        -------
+        CompiledFunction
+            ``compiled=False``, ``library=None`` and zeroed buffers of ``fn``'s sizes.
+        """
         return cls(fn, False, None, np.zeros(fn.numel_in(0)), np.zeros(fn.numel_out(0)))
 
 

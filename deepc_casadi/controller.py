@@ -409,7 +409,29 @@ class DeePC:
         """Write the QP data (``solver=None``) or a complete controller ``<name>_step`` with
         the QP solver ``"daqp"``, ``"osqp"`` or ``"qrqp"`` as standalone C (see
         :func:`deepc_casadi.export.export_c`; default name ``"deepc_qp"``, or ``"deepc"``
-        with a solver)."""
+        with a solver).
+
+        Parameters
+        ----------
+        directory : str or PathLike
+            Target directory (created if missing).
+        name : str, optional
+            Prefix of the files and C symbols (a C identifier).
+        solver : {None, "daqp", "osqp", "qrqp"}
+            None writes the QP data only; a solver name writes the whole controller.
+        **kwargs
+            Passed on to :func:`deepc_casadi.export.export_c` (``solver_options``).
+
+        Returns
+        -------
+        dict of str to Path
+            File name (relative to ``directory``) -> path of every written file.
+
+        Raises
+        ------
+        ValueError
+            For an invalid ``name`` or an unknown or refused ``solver``.
+        """
         from .export import export_c
 
         return export_c(self, directory, name=name, solver=solver, **kwargs)
@@ -417,13 +439,51 @@ class DeePC:
     def to_function(self, solver: str = "daqp", **kwargs):
         """This controller as a ``casadi.Function`` ``(u_ini, y_ini, y_ref, lambda_g) ->
         (u_plan, y_plan)`` on CasADi's ``conic`` (see
-        :func:`deepc_casadi.casadi_function.to_function` for the options)."""
+        :func:`deepc_casadi.casadi_function.to_function` for the options).
+
+        Parameters
+        ----------
+        solver : str
+            A CasADi ``conic`` plugin (default ``"daqp"``).
+        **kwargs
+            Keyword options of :func:`deepc_casadi.casadi_function.to_function`
+            (``reference``, ``differentiable``, ``solver_options``, ``name``).
+
+        Returns
+        -------
+        casadi.Function
+            ``(u_ini, y_ini, y_ref, lambda_g) -> (u_plan, y_plan)``.
+        """
         from .casadi_function import to_function
 
         return to_function(self, solver, **kwargs)
 
     def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
-        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection)."""
+        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
+
+        The QP is ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the controller's form
+        (:mod:`deepc_casadi.backends.base`); nothing is solved.
+
+        Parameters
+        ----------
+        u_ini : array_like (T_ini, m)
+            Past inputs ``u_{t-T_ini} .. u_{t-1}``.
+        y_ini : array_like (T_ini, p)
+            Past outputs ``y_{t-T_ini} .. y_{t-1}``.
+        y_ref : array_like (p,) or (horizon, p)
+            Output reference.
+        u_ref : array_like (m,) or (horizon, m), optional
+            Input reference (default 0).
+        lambda_g, lambda_y : float, optional
+            Override the weights for this call (default: the controller's).
+
+        Returns
+        -------
+        dict
+            ``"P"``, ``"A"``, ``"C"`` (scipy sparse), ``"q"``, ``"b"``, ``"l"``, ``"u"``
+            (ndarray) and ``"params"``, the flat parameter vector the QP data were evaluated
+            at.
+        """
         self._fill_params(
             self._window(u_ini, "u_ini", self.m),
             self._window(y_ini, "y_ini", self.p),
@@ -533,7 +593,23 @@ class DeePC:
         used up, 0 clipped to the bounds. ``last_solution`` keeps the :class:`DeePCSolution`
         and ``last_step_status`` says ``"solved"`` or ``"<reason> -> fallback"``.
 
-        Parameters are those of :meth:`solve`.
+        Parameters
+        ----------
+        u_ini : array_like (T_ini, m)
+            Past inputs ``u_{t-T_ini} .. u_{t-1}``.
+        y_ini : array_like (T_ini, p)
+            Past outputs ``y_{t-T_ini} .. y_{t-1}``.
+        y_ref : array_like (p,) or (horizon, p)
+            Output reference.
+        u_ref : array_like (m,) or (horizon, m), optional
+            Input reference (default 0).
+        lambda_g, lambda_y : float, optional
+            Override the weights for this call (default: the controller's).
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            The input to apply at this step.
         """
         sol = self.solve(u_ini, y_ini, y_ref, u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y)
         self.last_solution = sol
@@ -557,6 +633,12 @@ class DeePC:
         object must provide the :class:`~deepc_casadi.backends.QPBackend` methods ``solve``
         and ``reset`` and a ``name``; it is called from the next :meth:`solve` on, inside the
         guard that turns an exception or a malformed answer into a failed step.
+
+        Parameters
+        ----------
+        wrapper : callable
+            ``wrapper(backend, k) -> backend``, called once per backend with ``k`` = 0 for
+            the primary solver and 1 for the fallback.
         """
         for k, entry in enumerate(self._backends):
             entry[0].inner = wrapper(entry[0].inner, k)

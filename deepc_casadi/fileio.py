@@ -101,7 +101,29 @@ def atomic_open(
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = True) -> Path:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_open`); returns the path."""
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_open`); returns the path.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Destination; its folder must exist.
+    data : bytes, bytearray or memoryview
+        The new content.
+    fsync : bool
+        Flush the file and its folder to disk (default True).
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path`.
+
+    Raises
+    ------
+    TypeError
+        If ``data`` is not bytes-like.
+    FileNotFoundError
+        If the folder of ``path`` does not exist.
+    """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TypeError(f"data must be bytes, got {type(data).__name__}")
     with atomic_open(path, "wb", fsync=fsync) as f:
@@ -117,7 +139,34 @@ def atomic_write_text(
     newline: str | None = None,
     fsync: bool = True,
 ) -> Path:
-    """Write ``text`` to ``path`` atomically (see :func:`atomic_open`); returns the path."""
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_open`); returns the path.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Destination; its folder must exist.
+    text : str
+        The new content.
+    encoding : str
+        Text encoding (default ``"utf-8"``).
+    newline : str, optional
+        As for :func:`open`: None translates ``"\\n"`` to the platform's line ending,
+        ``""`` writes the text unchanged.
+    fsync : bool
+        Flush the file and its folder to disk (default True).
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path`.
+
+    Raises
+    ------
+    TypeError
+        If ``text`` is not a str.
+    FileNotFoundError
+        If the folder of ``path`` does not exist.
+    """
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     with atomic_open(path, "w", encoding=encoding, newline=newline, fsync=fsync) as f:
@@ -126,7 +175,18 @@ def atomic_write_text(
 
 
 def sha256_file(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's content (to record in a manifest and check on load)."""
+    """Hex SHA-256 of a file's content (to record in a manifest and check on load).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The file, read in chunks of 1 MiB.
+
+    Returns
+    -------
+    str
+        The 64-character lowercase hex digest.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):

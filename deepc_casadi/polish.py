@@ -35,6 +35,8 @@ class ActiveSetPolisher:
         slack at zero is exactly zero and not 1e-13 (which λ_y = 1e4 would turn into cost).
     tol : float
         Relative tolerance of the verification.
+    cache_size : int
+        Number of factorizations kept (least recently used dropped first).
     """
 
     def __init__(
@@ -152,7 +154,23 @@ class ActiveSetPolisher:
         return xp, y, wp
 
     def active_sets(self, w, lo, hi) -> tuple[np.ndarray, np.ndarray]:
-        """Rows active at their upper / lower bound, read from the multipliers ``w``."""
+        """Rows active at their upper / lower bound, read from the multipliers ``w``.
+
+        A row is active when its multiplier exceeds ``1e-9`` times the largest in magnitude,
+        with the sign of the side (upper positive), and that side is finite.
+
+        Parameters
+        ----------
+        w : ndarray, shape (n_in,)
+            Multipliers of the rows of ``C``.
+        lo, hi : ndarray, shape (n_in,)
+            Row bounds (``±inf`` for a missing side).
+
+        Returns
+        -------
+        up, dn : ndarray of bool, shape (n_in,)
+            Masks of the rows active at the upper and at the lower bound.
+        """
         wmax = max(np.abs(w).max(initial=0.0), 1e-300)
         return (w > 1e-9 * wmax) & np.isfinite(hi), (w < -1e-9 * wmax) & np.isfinite(lo)
 
@@ -162,6 +180,34 @@ class ActiveSetPolisher:
         ``rhs`` has ``n + n_eq + n_active`` rows (stationarity, equalities, active rows in the
         order upper then lower). Returns ``(dx, dy, dw)`` with ``dw`` scattered back onto all
         rows of ``C`` (zero on inactive rows). Used for the sensitivities of the solution.
+
+        Parameters
+        ----------
+        P : ndarray, shape (n, n)
+            Dense Hessian.
+        w : ndarray, shape (n_in,)
+            Multipliers that define the active set (:meth:`active_sets`).
+        lo, hi : ndarray, shape (n_in,)
+            Row bounds.
+        rhs : ndarray, shape (n + n_eq + n_active,) or (n + n_eq + n_active, k)
+            Right-hand side(s).
+        P_version : int
+            Tag of ``P``'s values for the factorization cache: change it whenever ``P``
+            changes (default 0).
+
+        Returns
+        -------
+        dx : ndarray, shape (n,) or (n, k)
+            Primal part of the solution.
+        dy : ndarray, shape (n_eq,) or (n_eq, k)
+            Equality-multiplier part.
+        dw : ndarray, shape (n_in,) or (n_in, k)
+            Row-multiplier part, zero on the inactive rows.
+
+        Raises
+        ------
+        scipy.linalg.LinAlgError
+            If even the regularized KKT matrix is singular.
         """
         up, dn = self.active_sets(w, lo, hi)
         K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)

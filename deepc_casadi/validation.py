@@ -38,7 +38,34 @@ def _describe(x: object) -> str:
 
 
 def check_integer(value: object, name: str, minimum: int = 0) -> int:
-    """``value`` as an ``int >= minimum``; ``TypeError`` for non-integers (bools included)."""
+    """``value`` as an ``int >= minimum``; ``TypeError`` for non-integers (bools included).
+
+    Parameters
+    ----------
+    value : object
+        The received value; a Python or numpy integer.
+    name : str
+        Argument name for the error message.
+    minimum : int
+        Smallest accepted value (default 0).
+
+    Returns
+    -------
+    int
+        ``value`` as a Python int.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not an integer, or is a bool.
+    ValueError
+        If ``value < minimum``.
+
+    Examples
+    --------
+    >>> check_integer(3, "horizon", 1)
+    3
+    """
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise TypeError(
             f"{name} must be an integer >= {minimum}, got {type(value).__name__} ({value!r})"
@@ -49,7 +76,27 @@ def check_integer(value: object, name: str, minimum: int = 0) -> int:
 
 
 def check_positive(value: object, name: str) -> float:
-    """``value`` as a finite float ``> 0``; ``TypeError`` for non-numbers (bools included)."""
+    """``value`` as a finite float ``> 0``; ``TypeError`` for non-numbers (bools included).
+
+    Parameters
+    ----------
+    value : object
+        The received value; anything ``float()`` accepts except bools and strings.
+    name : str
+        Argument name for the error message.
+
+    Returns
+    -------
+    float
+        ``value`` as a float.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a number (bools and strings included).
+    ValueError
+        If it is NaN, infinite or ``<= 0``.
+    """
     if isinstance(value, (bool, np.bool_)) or isinstance(value, (str, bytes)):
         raise TypeError(f"{name} must be a finite number > 0, got {_describe(value)}")
     try:
@@ -62,7 +109,28 @@ def check_positive(value: object, name: str) -> float:
 
 
 def check_solver_name(name: object, argument: str = "solver") -> str:
-    """``name`` if it names a QP solver of this installation, else a clear error listing them."""
+    """``name`` if it names a QP solver of this installation, else a clear error listing them.
+
+    Parameters
+    ----------
+    name : object
+        The received solver name (compared case-insensitively with
+        :func:`~deepc_casadi.backends.available_solvers`).
+    argument : str
+        Argument name for the error message (default ``"solver"``).
+
+    Returns
+    -------
+    str
+        ``name`` unchanged.
+
+    Raises
+    ------
+    TypeError
+        If ``name`` is not a str.
+    ValueError
+        If no installed solver has that name.
+    """
     from .backends import available_solvers
 
     if not isinstance(name, str):
@@ -186,7 +254,41 @@ def check_deepc_args(
     fallback_solver,
 ) -> None:
     """Check the arguments of :class:`~deepc_casadi.DeePC` (see its docstring for their
-    meaning). Raises ``TypeError``/``ValueError``; returns nothing (the constructor converts)."""
+    meaning). Raises ``TypeError``/``ValueError``; returns nothing (the constructor converts).
+
+    Parameters
+    ----------
+    u_data, y_data : array_like (T, m) and (T, p)
+        Data records: finite, real, 2-D, with the same number of rows (samples).
+    T_ini, horizon : int
+        Window lengths, ``>= 1``; with ``order`` they must fit the data length and
+        persistency of excitation, ``T >= (m + 1)(T_ini + horizon + order) - 1``.
+    lambda_g, lambda_y : float
+        Regularization weights, finite and ``> 0``.
+    u_min, u_max, y_min, y_max : float, array_like or None
+        Box bounds: no NaN, no ``+inf`` lower or ``-inf`` upper bound, lower <= upper.
+    solver : str
+        Name of an installed QP solver.
+    solver_options : dict or None
+        Solver settings; for the native backends the keys must be known options (or
+        ``"screening"``).
+    order : int or None
+        State order, ``>= 0``, if known.
+    codegen : bool
+        Whether to compile the QP data.
+    check_tol : float
+        Tolerance of the solution checks, finite and ``> 0``.
+    fallback_solver : str or None
+        Name of an installed QP solver, or None.
+
+    Raises
+    ------
+    TypeError
+        For an argument of the wrong type.
+    ValueError
+        For a value out of range, too little data, inconsistent bounds or an unknown solver
+        or solver option.
+    """
     u = _check_data(u_data, "u_data")
     y = _check_data(y_data, "y_data")
     if u.shape[0] != y.shape[0]:
@@ -249,7 +351,24 @@ def check_deepc_args(
 
 def check_solve_args(y_ref, u_ref, lambda_g, lambda_y) -> None:
     """Check the arguments of :meth:`DeePC.solve` that the windows' readers do not: a missing
-    or complex reference and overriding weights (``None`` keeps the controller's)."""
+    or complex reference and overriding weights (``None`` keeps the controller's).
+
+    Parameters
+    ----------
+    y_ref : array_like
+        Output reference; required and real.
+    u_ref : array_like or None
+        Input reference; real when given.
+    lambda_g, lambda_y : float or None
+        Weights for this call: None, or finite and ``> 0``.
+
+    Raises
+    ------
+    TypeError
+        If ``y_ref`` is None, a reference is complex or a weight is not a number.
+    ValueError
+        If a weight is not finite and ``> 0``.
+    """
     if y_ref is None:
         raise TypeError("y_ref is required: an output reference of shape (p,) or (horizon, p)")
     for nm, r in (("y_ref", y_ref), ("u_ref", u_ref)):
@@ -263,7 +382,37 @@ def check_solve_args(y_ref, u_ref, lambda_g, lambda_y) -> None:
 def check_simulate_args(
     *, plant, controller, tuner, steps, noise, x0, control_start, callback, seed
 ) -> None:
-    """Check the arguments of :func:`~deepc_casadi.simulate.simulate`."""
+    """Check the arguments of :func:`~deepc_casadi.simulate.simulate`.
+
+    Parameters
+    ----------
+    plant : object
+        Must have ``step``, ``nx``, ``nu``, ``ny``, ``dt`` and ``x0`` (a ``plants.Plant``).
+    controller : object
+        Must look like a :class:`~deepc_casadi.DeePC` (``m``, ``p``, ``horizon``, ``T_ini``,
+        ``make_step``, ``spec``).
+    tuner : object or None
+        If given, must have callable ``reset``, ``propose`` and ``observe``.
+    steps : int
+        Number of samples, ``>= 1``.
+    noise : object or None
+        If given, must have a callable ``sample``.
+    x0 : array_like or None
+        If given, ``plant.nx`` finite numbers.
+    control_start : int
+        First controlled step, ``>= 0``.
+    callback : callable or None
+        Called after each controller call.
+    seed : int, numpy.random.Generator or None
+        Seed of the noise.
+
+    Raises
+    ------
+    TypeError
+        For an argument of the wrong type or an object lacking a required attribute.
+    ValueError
+        For ``steps``/``control_start`` out of range or a bad ``x0``.
+    """
     check_integer(steps, "steps", 1)
     check_integer(control_start, "control_start", 0)
     missing = [a for a in ("step", "nx", "nu", "ny", "dt", "x0") if not hasattr(plant, a)]

@@ -67,51 +67,7 @@ CHECKS = {"GL08", "PR01", "PR02", "RT01"}
 
 # Known gaps in modules that were being edited elsewhere when this check was added. Fix the
 # docstring, then delete its line: the test fails on a listed entry that passes, too.
-PENDING = {
-    ("deepc_casadi.backends.make_backend", "PR01"),
-    ("deepc_casadi.backends.make_backend", "RT01"),
-    ("deepc_casadi.backends.available_solvers", "RT01"),
-    ("deepc_casadi.backends.base.BackendResult", "PR01"),
-    ("deepc_casadi.backends.base.QPBackend", "PR01"),
-    ("deepc_casadi.backends.base.QPBackend.setup", "PR01"),
-    ("deepc_casadi.backends.base.QPBackend.solve", "PR01"),
-    ("deepc_casadi.backends.daqp.DAQPBackend", "GL08"),
-    ("deepc_casadi.backends.daqp.DAQPBackend.setup", "GL08"),
-    ("deepc_casadi.backends.daqp.DAQPBackend.reset", "GL08"),
-    ("deepc_casadi.backends.daqp.DAQPBackend.solve", "GL08"),
-    ("deepc_casadi.backends.generic.QpsolversBackend", "GL08"),
-    ("deepc_casadi.backends.generic.QpsolversBackend.setup", "GL08"),
-    ("deepc_casadi.backends.generic.QpsolversBackend.solve", "GL08"),
-    ("deepc_casadi.backends.osqp.OSQPBackend", "GL08"),
-    ("deepc_casadi.backends.osqp.OSQPBackend.setup", "GL08"),
-    ("deepc_casadi.backends.osqp.OSQPBackend.solve", "GL08"),
-    ("deepc_casadi.backends.proxqp.ProxQPBackend", "GL08"),
-    ("deepc_casadi.backends.proxqp.ProxQPBackend.setup", "GL08"),
-    ("deepc_casadi.backends.proxqp.ProxQPBackend.reset", "GL08"),
-    ("deepc_casadi.backends.proxqp.ProxQPBackend.solve", "GL08"),
-    ("deepc_casadi.cli.main", "PR01"),
-    ("deepc_casadi.cli.main", "RT01"),
-    ("deepc_casadi.cli.run_demo", "PR01"),
-    ("deepc_casadi.cli.run_demo", "RT01"),
-    ("deepc_casadi.cli.run_export", "PR01"),
-    ("deepc_casadi.cli.run_export", "RT01"),
-    ("deepc_casadi.codegen.CompiledFunction.virtual_machine", "PR01"),
-    ("deepc_casadi.codegen.cache_dir", "RT01"),
-    ("deepc_casadi.codegen.find_compiler", "RT01"),
-    ("deepc_casadi.controller.DeePC.export_c", "PR01"),
-    ("deepc_casadi.controller.DeePC.export_c", "RT01"),
-    ("deepc_casadi.controller.DeePC.to_function", "PR01"),
-    ("deepc_casadi.controller.DeePC.to_function", "RT01"),
-    ("deepc_casadi.controller.DeePC.qp_data", "PR01"),
-    ("deepc_casadi.controller.DeePC.qp_data", "RT01"),
-    ("deepc_casadi.controller.DeePC.make_step", "PR01"),
-    ("deepc_casadi.controller.DeePC.make_step", "RT01"),
-    ("deepc_casadi.polish.ActiveSetPolisher", "PR01"),
-    ("deepc_casadi.polish.ActiveSetPolisher.active_sets", "PR01"),
-    ("deepc_casadi.polish.ActiveSetPolisher.active_sets", "RT01"),
-    ("deepc_casadi.polish.ActiveSetPolisher.kkt_solve", "PR01"),
-    ("deepc_casadi.polish.ActiveSetPolisher.kkt_solve", "RT01"),
-}
+PENDING: set[tuple[str, str]] = set()
 
 
 def _modules():

@@ -24,7 +24,14 @@ _NATIVE = {"proxqp": ProxQPBackend, "osqp": OSQPBackend, "daqp": DAQPBackend}
 
 
 def available_solvers() -> list[str]:
-    """Names accepted by ``DeePC(solver=...)`` on this installation."""
+    """Names accepted by ``DeePC(solver=...)`` on this installation.
+
+    Returns
+    -------
+    list of str
+        Sorted names: the natively called ``"daqp"``, ``"osqp"`` and ``"proxqp"`` and every
+        solver ``qpsolvers`` finds installed.
+    """
     return sorted(set(_NATIVE) | set(qpsolvers.available_solvers))
 
 
@@ -40,6 +47,28 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
     ``screen_rows`` (indices of rows of ``C`` that are mostly inactive, e.g. the ℓ1 dual's
     ``|Mᵀν| <= λ_g``) wraps proxqp in :class:`ScreenedBackend` unless
     ``options["screening"]`` is False.
+
+    Parameters
+    ----------
+    name : str
+        Solver name, case-insensitive: one of :func:`available_solvers`.
+    options : dict, optional
+        Solver settings passed to the backend; the key ``"screening"`` (bool, default True)
+        is taken out and only switches the row screening.
+    screen_rows : array_like of int, optional
+        Rows of ``C`` that the screening may leave out; None or empty: no screening.
+
+    Returns
+    -------
+    QPBackend
+        A backend not yet set up (:meth:`QPBackend.setup` comes next).
+
+    Raises
+    ------
+    TypeError
+        If ``name`` is not a string or ``options["screening"]`` is not a bool.
+    ValueError
+        If no installed solver has that name.
     """
     if not isinstance(name, str):
         raise TypeError(f"solver must be a string, got {type(name).__name__}")

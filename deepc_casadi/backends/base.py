@@ -22,7 +22,24 @@ BIG = 1e20
 
 @dataclass
 class BackendResult:
-    """What a backend returns for one solve."""
+    """What a backend returns for one solve.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        Primal solution ``z`` (NaN entries when the solver produced none).
+    y : ndarray, shape (n_eq,)
+        Multipliers of the equality rows ``A z = b``.
+    w : ndarray, shape (n_in,)
+        Multipliers of the rows ``l <= C z <= u``: positive where the upper bound is active,
+        negative where the lower bound is (module docstring).
+    ok : bool
+        Whether the solver reports success; an unsuccessful result is a failed step.
+    status : str
+        The solver's status message (or the reason of the failure).
+    iterations : int, default 0
+        Iterations the solver reports (0 when it reports none).
+    """
 
     x: np.ndarray
     y: np.ndarray
@@ -38,6 +55,12 @@ class QPBackend(ABC):
     Subclasses implement :meth:`setup` (first numbers, build the solver once) and
     :meth:`solve` (new numbers, warm-started solve). ``P`` keeps its sparsity pattern;
     ``P_changed`` tells whether its values moved since the last call.
+
+    Parameters
+    ----------
+    options : dict, optional
+        Solver settings (the ``solver_options`` of :class:`DeePC`); they override the class's
+        :attr:`defaults` key by key.
     """
 
     name = "base"
@@ -49,21 +72,80 @@ class QPBackend(ABC):
 
     @abstractmethod
     def setup(self, P: sp.csc_matrix, q, A: sp.csc_matrix, b, C: sp.csc_matrix, l, u) -> None:
-        """Build the solver for this structure with the first numbers."""
+        """Build the solver for this structure with the first numbers.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Symmetric positive semidefinite Hessian; its sparsity pattern is fixed from here on.
+        q : ndarray, shape (n,)
+            Linear cost.
+        A : scipy.sparse.csc_matrix, shape (n_eq, n)
+            Equality constraint matrix (constant; may have zero rows).
+        b : ndarray, shape (n_eq,)
+            Right-hand side of ``A z = b``.
+        C : scipy.sparse.csc_matrix, shape (n_in, n)
+            Inequality constraint matrix (constant; may have zero rows).
+        l, u : ndarray, shape (n_in,)
+            Lower and upper bounds of ``C z`` (``±inf`` for a missing side).
+        """
 
     @abstractmethod
     def solve(self, P: sp.csc_matrix, P_changed: bool, q, b, l, u) -> BackendResult:
-        """Solve with new numbers (same sparsity), warm-started where supported."""
+        """Solve with new numbers (same sparsity), warm-started where supported.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call (else the solver may
+            reuse its factorization).
+        q : ndarray, shape (n,)
+            Linear cost.
+        b : ndarray, shape (n_eq,)
+            Right-hand side of the equalities.
+        l, u : ndarray, shape (n_in,)
+            Bounds of ``C z`` (``±inf`` for a missing side).
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers in the library's sign convention; ``ok=False`` on failure.
+        """
 
     def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Forget the warm start."""
 
     def warm_start(self, x, y, w) -> None:  # noqa: B027 - optional hook, a no-op by default
-        """Use ``(x, y, w)`` (this structure's sizes) as the warm start of the next solve."""
+        """Use ``(x, y, w)`` (this structure's sizes) as the warm start of the next solve.
+
+            A no-op for backends without a warm start.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Primal guess.
+        y : ndarray, shape (n_eq,)
+            Equality multipliers.
+        w : ndarray, shape (n_in,)
+            Inequality multipliers (upper side positive).
+        """
 
 
 def dense(M) -> np.ndarray | None:
-    """A dense float array of a scipy sparse or array-like matrix."""
+    """A dense float array of a scipy sparse or array-like matrix.
+
+    Parameters
+    ----------
+    M : scipy.sparse matrix, array_like or None
+        The matrix.
+
+    Returns
+    -------
+    ndarray or None
+        ``M`` as a dense float array; None when ``M`` is None.
+    """
     if M is None:
         return None
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)

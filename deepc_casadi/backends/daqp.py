@@ -28,6 +28,18 @@ _MESSAGES = {
 
 
 class DAQPBackend(QPBackend):
+    """DAQP's dual active-set method on dense matrices, warm-started with the last multipliers.
+
+    Equalities are passed as DAQP rows of sense 5 stacked above the rows of ``C``. Options are
+    DAQP settings (``eps_prox``, ``primal_tol``, ``dual_tol``, ``iter_limit``) plus
+    ``warm_start`` (pass the previous multipliers as ``dual_start``).
+
+    Parameters
+    ----------
+    options : dict, optional
+        Overrides of :attr:`defaults`, passed to the solver.
+    """
+
     name = "daqp"
     # eps_prox > 0 forces proximal-point iterations: on the paper system 0.4 ms per ℓ1 step
     # against 13 ms with the automatic choice (-1); the fixed point is the exact solution
@@ -40,6 +52,15 @@ class DAQPBackend(QPBackend):
     }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Store the dense Hessian and stacked constraint rows (DAQP has no setup step).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         self._n_eq = A.shape[0]
         self._K = np.ascontiguousarray(np.vstack([dense(A), dense(C)]))
         self._sense = np.concatenate(
@@ -50,12 +71,40 @@ class DAQPBackend(QPBackend):
         self._settings = {k: v for k, v in self.options.items() if k != "warm_start"}
 
     def reset(self) -> None:
+        """Drop the stored multipliers: the next solve starts cold."""
         self._lam = None
 
     def warm_start(self, x, y, w) -> None:
+        """Start the next solve from the multipliers ``(y, w)`` (``x`` is not used).
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            Primal point ``(n,)``, equality multipliers ``(n_eq,)`` and row multipliers
+            ``(n_in,)`` (upper side positive).
+        """
         self._lam = np.concatenate([y, w]).astype(float)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Call ``daqp.solve``; a solved or soft-optimal exit flag counts as success.
+
+        The multipliers of a successful solve are the warm start of the next one.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         if P_changed:
             self._H = np.ascontiguousarray(P.toarray())
         bu = np.concatenate([b, u])

@@ -19,6 +19,16 @@ _DENSE = {"daqp", "quadprog", "qpoases", "cvxopt", "ecos", "hpipm"}
 
 
 class QpsolversBackend(QPBackend):
+    """Any solver of ``qpsolvers``, called statelessly with ``qpsolvers.solve_problem``.
+
+    Parameters
+    ----------
+    solver : str
+        A name in ``qpsolvers.available_solvers``; also the backend's :attr:`name`.
+    options : dict, optional
+        Keyword arguments passed to the solver through ``solve_problem``.
+    """
+
     name = "qpsolvers"
     defaults: dict = {}
 
@@ -28,10 +38,39 @@ class QpsolversBackend(QPBackend):
         self.name = solver
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Keep the constraint matrices (``qpsolvers`` has no persistent setup).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         self._A, self._C = A, C
         self._dense = self.solver in _DENSE
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Solve with ``qpsolvers``; an exception or "not found" is a failed result.
+
+        Finite sides of ``l <= Cz <= u`` become rows of ``G z <= h``; their multipliers are
+        mapped back onto the rows of ``C``.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         C = self._C
         hi = np.flatnonzero(np.isfinite(u))
         lo = np.flatnonzero(np.isfinite(l))

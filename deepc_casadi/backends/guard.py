@@ -32,13 +32,24 @@ class GuardedBackend(QPBackend):
 
     @property
     def name(self) -> str:  # type: ignore[override]
+        """The inner backend's name."""
         return self.inner.name
 
     @property
     def options(self) -> dict:  # type: ignore[override]
+        """The inner backend's options."""
         return self.inner.options
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Record the problem sizes and set up the inner backend (its errors propagate).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         self._sizes = (P.shape[0], A.shape[0], C.shape[0])
         self.inner.setup(P, q, A, b, C, l, u)
 
@@ -47,6 +58,26 @@ class GuardedBackend(QPBackend):
         return BackendResult(np.full(n, np.nan), np.zeros(n_eq), np.zeros(n_in), False, reason)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Solve with the inner backend; an exception or a wrong-sized answer becomes a failure.
+
+        After such a failure the inner backend's warm start is reset. The returned arrays are
+        flat float arrays of the sizes given to :meth:`setup`.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         try:
             res = self.inner.solve(P, P_changed, q, b, l, u)
         except Exception as exc:  # noqa: BLE001 - whatever the solver raises, the step failed
@@ -70,7 +101,16 @@ class GuardedBackend(QPBackend):
         return res
 
     def reset(self) -> None:
+        """Reset the inner backend's warm start."""
         self.inner.reset()
 
     def warm_start(self, x, y, w) -> None:
+        """Pass the warm start to the inner backend.
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            Primal point ``(n,)``, equality multipliers ``(n_eq,)`` and row multipliers
+            ``(n_in,)`` (upper side positive).
+        """
         self.inner.warm_start(x, y, w)

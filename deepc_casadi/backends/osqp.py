@@ -18,6 +18,16 @@ __all__ = ["OSQPBackend"]
 
 
 class OSQPBackend(QPBackend):
+    """OSQP, set up once; each step updates the vectors (and ``P``'s values if changed).
+
+    Options are OSQP settings (defaults: tolerances 1e-8, polishing on, warm starting on).
+
+    Parameters
+    ----------
+    options : dict, optional
+        Overrides of :attr:`defaults`, passed to the solver.
+    """
+
     name = "osqp"
     defaults = {
         "eps_abs": 1e-8,
@@ -30,6 +40,15 @@ class OSQPBackend(QPBackend):
     }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Run OSQP's setup with ``P``'s upper triangle and the stacked rows ``[A; C]``.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         n = P.shape[0]
         self._n_eq = A.shape[0]
         # positions in P.data of the upper-triangular nonzeros, in the order OSQP stores them
@@ -50,6 +69,25 @@ class OSQPBackend(QPBackend):
         )
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Update OSQP's vectors (and ``P``'s values when changed) and solve.
+
+        Only OSQP's "solved" status counts as success.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         kw = {"q": q, "l": np.concatenate([b, l]), "u": np.concatenate([b, u])}
         if P_changed:
             kw["Px"] = P.data[self._triu]

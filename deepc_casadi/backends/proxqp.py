@@ -17,6 +17,19 @@ __all__ = ["ProxQPBackend"]
 
 
 class ProxQPBackend(QPBackend):
+    """proxsuite's dense ProxQP, one solver object reused and updated every step.
+
+    Options: ``eps_abs``, ``eps_rel``, ``max_iter`` (outer loop), ``max_iter_in``,
+    ``dense_backend`` (a ``proxsuite.proxqp.dense.DenseBackend`` name), ``preconditioner``
+    (Ruiz equilibration at setup) and ``warm_start`` (start from the previous solution).
+    Bounds of magnitude ``>= 1e20`` (and ``±inf``) mean "no bound".
+
+    Parameters
+    ----------
+    options : dict, optional
+        Overrides of :attr:`defaults`, passed to the solver.
+    """
+
     name = "proxqp"
     defaults = {
         "eps_abs": 1e-9,
@@ -34,6 +47,15 @@ class ProxQPBackend(QPBackend):
     }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Create (or reuse, same sizes) the dense QP object and initialise it.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
         backend = getattr(proxsuite.proxqp.dense.DenseBackend, self.options["dense_backend"])
         pq = proxsuite.proxqp.dense
@@ -65,12 +87,38 @@ class ProxQPBackend(QPBackend):
         self._warm = None
 
     def reset(self) -> None:
+        """Forget the warm start: the next solve starts without an initial guess."""
         self._warm = None
 
     def warm_start(self, x, y, w) -> None:
+        """Start the next solve from ``(x, y, w)``.
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            Primal point ``(n,)``, equality multipliers ``(n_eq,)`` and row multipliers
+            ``(n_in,)`` (upper side positive).
+        """
         self._warm = (np.asarray(x, float), np.asarray(y, float), np.asarray(w, float))
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Update the QP's numbers and solve, warm-started from the last successful solve.
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         qp = self._qp
         kw = {"g": q}
         if P_changed:

@@ -81,6 +81,17 @@ class ScreenedBackend(QPBackend):
         self.last_info: dict = {}
 
     def setup(self, P, q, A, b, C, l, u) -> None:
+        """Split the rows into screenable and kept ones and set up the full-problem backend.
+
+        The working-set backends are set up at each solve.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` as in :meth:`QPBackend.setup`
+            (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
+            ``(n_in,)``).
+        """
         self._Cd = np.ascontiguousarray(C.toarray() if hasattr(C, "toarray") else C)
         self._A = A
         n_in = self._Cd.shape[0]
@@ -94,6 +105,7 @@ class ScreenedBackend(QPBackend):
         self._prev = None
 
     def reset(self) -> None:
+        """Forget the previous solution (the next solve is a full one); reset the full backend."""
         self._prev = None
         self._full.reset()
 
@@ -123,6 +135,26 @@ class ScreenedBackend(QPBackend):
         return res
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
+        """Solve on working sets of rows, falling back to the full problem (module docstring).
+
+        The first solve after :meth:`setup` or :meth:`reset` is a full one. ``last_info`` records
+        the rounds and the working-set size (or why the full problem was solved).
+
+        Parameters
+        ----------
+        P : scipy.sparse.csc_matrix, shape (n, n)
+            Hessian with the sparsity pattern given to :meth:`setup`.
+        P_changed : bool
+            Whether the values of ``P`` changed since the previous call.
+        q, b, l, u : ndarray
+            New linear cost ``(n,)``, equality right-hand side ``(n_eq,)`` and row bounds
+            ``(n_in,)``.
+
+        Returns
+        -------
+        BackendResult
+            Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
+        """
         self._P_dirty |= P_changed
         if self._prev is None:
             res = self._solve_full(P, False, q, b, l, u, 0, "no previous solution")
