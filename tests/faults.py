@@ -152,6 +152,9 @@ def inject(ctrl, plan, which: str = "primary", seed: int = 0) -> list[FaultyBack
         return fb
 
     ctrl.wrap_backends(wrap)
+    # the faults live in the solvers: a step answered by re-solving the previous active set
+    # (DeePC.reuse_active_set) never reaches them
+    ctrl.reuse_active_set = False
     return made
 
 
