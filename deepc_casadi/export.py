@@ -237,6 +237,31 @@ static inline void {name}_plan(const casadi_real* x, casadi_real* u_plan) {{
     return "\n".join(lines)
 
 
+def _c_read_params(N: str) -> str:
+    """C lines of both example programs: ``-t K`` and the parameters (argv or stdin) into
+    ``p``; they need ``argc``, ``argv``, ``p``, ``repeat``, ``first`` and ``k`` declared."""
+    return f"""  if (argc > 2 && strcmp(argv[1], "-t") == 0) {{
+    repeat = atol(argv[2]);
+    first = 3;
+  }}
+  if (argc - first == {N}_N_PARAMS) {{
+    for (k = 0; k < {N}_N_PARAMS; ++k) p[k] = strtod(argv[first + k], NULL);
+  }} else if (argc == first) {{
+    for (k = 0; k < {N}_N_PARAMS; ++k) {{
+      double v;
+      if (scanf("%lf", &v) != 1) {{
+        fprintf(stderr, "expected %d parameters on stdin, got %d\\n", {N}_N_PARAMS, k);
+        return 2;
+      }}
+      p[k] = v;
+    }}
+  }} else {{
+    fprintf(stderr, "expected %d parameters, got %d\\n", {N}_N_PARAMS, argc - first);
+    return 2;
+  }}
+"""
+
+
 def _main_c(name: str) -> str:
     N = name.upper()
     return f"""/* Example: evaluate the exported DeePC QP data and print them.
@@ -271,26 +296,7 @@ int main(int argc, char** argv) {{
   static casadi_real x[{N}_PLAN_IN + 1], u_plan[{N}_N_PLAN + 1];
   long repeat = 0;
   int first = 1, k;
-  if (argc > 2 && strcmp(argv[1], "-t") == 0) {{
-    repeat = atol(argv[2]);
-    first = 3;
-  }}
-  if (argc - first == {N}_N_PARAMS) {{
-    for (k = 0; k < {N}_N_PARAMS; ++k) p[k] = strtod(argv[first + k], NULL);
-  }} else if (argc == first) {{
-    for (k = 0; k < {N}_N_PARAMS; ++k) {{
-      double v;
-      if (scanf("%lf", &v) != 1) {{
-        fprintf(stderr, "expected %d parameters on stdin, got %d\\n", {N}_N_PARAMS, k);
-        return 2;
-      }}
-      p[k] = v;
-    }}
-  }} else {{
-    fprintf(stderr, "expected %d parameters, got %d\\n", {N}_N_PARAMS, argc - first);
-    return 2;
-  }}
-  if ({name}_fill(p, P_data, q, b, l, u) != 0) {{
+{_c_read_params(N)}  if ({name}_fill(p, P_data, q, b, l, u) != 0) {{
     fprintf(stderr, "{name}_fill failed\\n");
     return 1;
   }}
@@ -766,26 +772,7 @@ int main(int argc, char** argv) {{
   static double p[{N}_N_PARAMS], u_plan[{N}_N_PLAN];
   long repeat = 0;
   int first = 1, k, status;
-  if (argc > 2 && strcmp(argv[1], "-t") == 0) {{
-    repeat = atol(argv[2]);
-    first = 3;
-  }}
-  if (argc - first == {N}_N_PARAMS) {{
-    for (k = 0; k < {N}_N_PARAMS; ++k) p[k] = strtod(argv[first + k], NULL);
-  }} else if (argc == first) {{
-    for (k = 0; k < {N}_N_PARAMS; ++k) {{
-      double v;
-      if (scanf("%lf", &v) != 1) {{
-        fprintf(stderr, "expected %d parameters on stdin, got %d\\n", {N}_N_PARAMS, k);
-        return 2;
-      }}
-      p[k] = v;
-    }}
-  }} else {{
-    fprintf(stderr, "expected %d parameters, got %d\\n", {N}_N_PARAMS, argc - first);
-    return 2;
-  }}
-  status = {name}_step(p, u_plan);
+{_c_read_params(N)}  status = {name}_step(p, u_plan);
   printf("status %d\\n", status);
   print_real("u_plan", u_plan, {N}_N_PLAN);
   print_real("residuals", {name}_residuals(), {N}_N_RESIDUALS);
