@@ -44,13 +44,15 @@ _REFERENCE = ("constant", "trajectory")
 
 def _default_options(solver: str, singular_hessian: bool) -> dict:
     """Quiet, tight options for the conic plugin ``solver``."""
-    opts: dict = {"print_time": False, "error_on_fail": False}
+    opts: dict = {"print_time": False, "error_on_fail": True}
     if solver == "daqp":
         opts["daqp"] = {"primal_tol": 1e-10, "dual_tol": 1e-12}
         if singular_hessian:
-            # ℓ1 slacks have no curvature: DAQP needs proximal-point iterations; their fixed
-            # point is the exact solution, reached to ~1e-10 with eta_prox = 1e-12
-            opts["daqp"].update({"eps_prox": 1e-2, "eta_prox": 1e-12})
+            # ℓ1 slacks have no curvature: DAQP needs proximal-point iterations, whose fixed
+            # point is the exact solution. eta_prox = 1e-12 is below what they reach in double
+            # precision (DAQP stops at its iteration limit, which error_on_fail turns into an
+            # error); 1e-10 converges, plans within 1e-9 of DeePC.solve
+            opts["daqp"].update({"eps_prox": 1e-2, "eta_prox": 1e-10})
     elif solver == "osqp":
         # tight tolerances and polishing give the exact active set that derivatives need
         opts["osqp"] = {
@@ -121,8 +123,9 @@ def to_function(
         ``u_plan (N, m)``, ``y_plan (N, p)``; rows are time steps (the library's time-major
         convention), flattened row by row inside. The plan is ``Uf g`` and ``Yf g`` of the QP
         solution (not clipped: with exact solvers it satisfies the bounds to solver
-        tolerance). No status is returned: a failed solve does not raise
-        (``error_on_fail=False``); check with :meth:`DeePC.solve` if in doubt.
+        tolerance). A solve that the solver reports as failed raises (CasADi's
+        ``error_on_fail``). Only the solver's own status is checked here, not residuals:
+        :meth:`DeePC.solve` does the full checks.
 
     Raises
     ------

@@ -168,3 +168,19 @@ def test_refuses_daqp_on_l1_dual(setup):
 def test_bad_reference(setup):
     with pytest.raises(ValueError, match="reference"):
         setup[3].to_function(reference="ramp")
+
+
+def test_a_failed_solve_raises_instead_of_returning_a_plan(setup):
+    # noise-free data: the predictor is the plant's; holding y at 1 needs far more input
+    # than |u| <= 1e-4 (B = 0.01), so the QP is infeasible
+    plant = setup[0]
+    u, y = collect_data(plant, T=300, variance=1e-3, seed=5)
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", u_min=-1e-4, u_max=1e-4,
+        y_min=1.0, y_max=1.0, solver="daqp",
+    )  # fmt: skip
+    ui, yi, r = u[100:102], y[100:102], np.array([1.0, 1.0])
+    assert not ctrl.solve(ui, yi, r).solved  # the library agrees
+    F = ctrl.to_function("daqp")
+    with pytest.raises(RuntimeError):
+        F(ui, yi, r, ctrl.lambda_g)
