@@ -313,7 +313,10 @@ def main(argv: list[str] | None = None) -> int:
         stderr), 130 when interrupted. argparse itself exits (status 2) on invalid usage.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="deepc-casadi", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="deepc-casadi",
+        description="DeePC in CasADi: the S-DeePC paper's evaluation, a demo and the C export.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
     c.add_argument(
