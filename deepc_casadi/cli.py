@@ -294,25 +294,8 @@ def _report(path: Path, quiet: bool) -> None:
         print(f"files written to {path.parent}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``deepc-casadi`` console script.
-
-    Subcommands: ``compare``, ``sweep``, ``sensitivity``, ``train`` (the paper's
-    experiments), ``demo`` (:func:`run_demo`) and ``export`` (:func:`run_export`); ``-h``
-    lists their options.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        Command-line arguments without the program name (default ``sys.argv[1:]``).
-
-    Returns
-    -------
-    int
-        Exit status: 0 on success, 2 on a ``ValueError`` or ``OSError`` (message printed to
-        stderr), 130 when interrupted. argparse itself exits (status 2) on invalid usage.
-    """
-    argv = list(sys.argv[1:] if argv is None else argv)
+def _parser() -> argparse.ArgumentParser:
+    """The argument parser of ``deepc-casadi`` (tests parse the documented commands)."""
     parser = argparse.ArgumentParser(
         prog="deepc-casadi",
         description="DeePC in CasADi: the S-DeePC paper's evaluation, a demo and the C export.",
@@ -356,6 +339,29 @@ def main(argv: list[str] | None = None) -> int:
         "--solver", help="daqp, osqp or qrqp: a complete C controller (default: QP data only)"
     )
     e.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``deepc-casadi`` console script.
+
+    Subcommands: ``compare``, ``sweep``, ``sensitivity``, ``train`` (the paper's
+    experiments), ``demo`` (:func:`run_demo`) and ``export`` (:func:`run_export`); ``-h``
+    lists their options.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 on a ``ValueError`` or ``OSError`` (message printed to
+        stderr), 130 when interrupted. argparse itself exits (status 2) on invalid usage.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
     args = parser.parse_args(argv)
     args.argv = argv
     try:
