@@ -387,7 +387,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         # result files are written atomically at the end: nothing half-written is left
-        print("deepc-casadi: interrupted; no result file was written", file=sys.stderr)
+        print(
+            "deepc-casadi: interrupted; no file was left half-written (each is written "
+            "whole, at the end of its step)",
+            file=sys.stderr,
+        )
         return 130
     return 0
 

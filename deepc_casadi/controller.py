@@ -647,7 +647,8 @@ class DeePC:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
         self._plan, self._plan_age = None, 0
         self.last_solution, self.last_step_status = None, ""
-        self._active, self._reuse_misses = None, 0
+        # the step counter paces the active-set retries: a run must not depend on earlier ones
+        self._active, self._reuse_misses, self._step = None, 0, 0
         for backend, _ in self._backends:
             backend.reset()
 

@@ -147,23 +147,65 @@ def test_compare_reuses_trained_tuners_and_repeats_exactly(compare_run, tmp_path
     again = tmp_path / "again"
     shutil.copytree(out / "tuners", again / "tuners")
     argv2 = [a if a != str(out) else str(again) for a in argv]
-    assert main(argv2) == 0
+    # the copy must stand on its own: hide the original folder while it runs
+    hidden = out.parent / (out.name + "_hidden")
+    (out / "tuners").rename(hidden)
+    try:
+        assert main(argv2) == 0
+    finally:
+        hidden.rename(out / "tuners")
     text = (again / "summary.md").read_text()
     assert text.count("loaded from the output folder") == 3
     assert (again / "results.csv").read_bytes() == first
 
 
-def test_workers_and_dask_give_the_serial_results(tmp_path):
-    argv = ["compare", "--tuners", "fixed,sarsa", "--seeds", "2", "--steps", "260"]
-    argv += ["--sarsa-samples", "41", "--quick", "--quiet"]
-    assert main([*argv, "--out", str(tmp_path / "serial")]) == 0
-    assert main([*argv, "--workers", "2", "--out", str(tmp_path / "par")]) == 0
-    serial = (tmp_path / "serial" / "results.csv").read_bytes()
+def test_workers_and_dask_give_the_serial_results(compare_run, tmp_path):
+    # the same command as the serial fixture: four tuners (S-DeePC explores), 700 steps
+    out, argv = compare_run
+    serial = (out / "results.csv").read_bytes()
+    base = [a for a in argv if a != str(out)][:-1]  # without "--out DIR"
+    assert base[-1] == "--quiet"
+    assert main([*base, "--workers", "2", "--out", str(tmp_path / "par")]) == 0
     assert (tmp_path / "par" / "results.csv").read_bytes() == serial
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cl:
-        assert main([*argv, "--dask", cl.scheduler_address, "--out", str(tmp_path / "dk")]) == 0
+    # one worker process with two threads: tasks share a process and run at the same time
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True) as cl:
+        assert main([*base, "--dask", cl.scheduler_address, "--out", str(tmp_path / "dk")]) == 0
     assert (tmp_path / "dk" / "results.csv").read_bytes() == serial
+
+
+def test_a_run_does_not_depend_on_the_runs_before_it(tmp_path):
+    from deepc_casadi.experiments.tasks import _LOCAL, RunTask, TunerSpec, evaluate
+
+    sc = ex.get_scenario("gaussian")  # 2200 steps: the drift amplifies any difference
+    first = RunTask(sc, "fixed", TunerSpec("fixed", 0.03), seed=0)
+    second = RunTask(sc, "fixed", TunerSpec("fixed", 0.03), seed=1)
+    _LOCAL.__dict__.clear()
+    alone = evaluate(second)["u"]
+    _LOCAL.__dict__.clear()
+    evaluate(first)  # same cached controller, reset in between
+    np.testing.assert_array_equal(evaluate(second)["u"], alone)
+
+
+def test_tuner_draws_are_independent_of_the_noise():
+    from deepc_casadi.experiments.tasks import tuner_seed
+
+    for seed in range(5):
+        a = np.random.default_rng(seed).random(8)
+        b = np.random.default_rng(tuner_seed(seed)).random(8)
+        assert not np.allclose(a, b)
+    assert tuner_seed(2) == tuner_seed(2)
+
+
+def test_short_run_and_unsettled_seeds_are_reported(tmp_path):
+    argv = ["compare", "--tuners", "fixed", "--steps", "100", "--seeds", "2", "--quick"]
+    assert main([*argv, "--quiet", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "summary.md").read_text()
+    assert "no noise change within the run" in text and "Lowest mean J:" in text
+    runs = read(tmp_path / "runs.csv")
+    settled = sum(r["settling_step"] != "nan" for r in runs)
+    if settled < len(runs):
+        assert f"({settled}/{len(runs)} settled)" in text
 
 
 def test_sweep_sensitivity_train(tmp_path):
@@ -202,6 +244,9 @@ def test_sweep_sensitivity_train(tmp_path):
         (["compare", "--tuners", "fixed,magic"], "unknown tuner(s) magic"),
         (["compare", "--steps", "10"], "too short"),
         (["compare", "--workers", "0"], "--workers must be a positive integer"),
+        (["compare", "--sarsa-samples", "0"], "--sarsa-samples must be a positive integer"),
+        (["compare", "--data-seed", "-1"], "--data-seed must be a non-negative integer"),
+        (["sweep", "--lambdas", "0.1,0.1,1"], "at least 3 distinct"),
         (["sensitivity", "--param", "beta"], "--param must be one of"),
         (["sweep", "--lambdas", "1,x"], "--lambdas must be a comma list of numbers"),
         (["compare", "--out", "/proc/no/such"], "cannot create the output folder"),

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -100,6 +99,8 @@ class RunOptions:
                 raise ValueError(f"--{name} must be a positive integer, got {v!r}")
         if not isinstance(self.workers, int) or self.workers < 1:
             raise ValueError(f"--workers must be a positive integer, got {self.workers!r}")
+        if not isinstance(self.data_seed, int) or self.data_seed < 0:
+            raise ValueError(f"--data-seed must be a non-negative integer, got {self.data_seed!r}")
 
     @property
     def n_seeds(self) -> int:
@@ -219,11 +220,6 @@ def _train_key(task: TrainTask) -> str:
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
-def _log(msg: str, opts: RunOptions) -> None:
-    if opts.progress or sys.stderr.isatty():
-        print(msg, file=sys.stderr, flush=True)
-
-
 def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[dict]:
     """Train what is not in ``folder`` yet (same settings), load the rest."""
     if not tasks:
@@ -239,13 +235,15 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
         if meta.exists():
             try:
                 info = json.loads(meta.read_text())
-                ok = info.get("key") == key and (
-                    task.kind != "sarsa" or Path(info.get("path", "")).exists()
-                )
+                # the table beside this metadata file, not a path recorded elsewhere: a copied
+                # or moved output folder keeps working
+                ok = info.get("key") == key and (task.kind != "sarsa" or Path(task.path).exists())
             except (OSError, ValueError):
                 ok = False
             if ok:
                 info["loaded"] = True
+                if task.kind == "sarsa":
+                    info["path"] = task.path
                 results[i] = info
                 continue
         todo.append((i, task, meta, key))
@@ -315,8 +313,13 @@ def compare(
     sc = opts.scenario(scenario)
     out = check_out_dir(opts.out)
     size = SIZES[opts.size]
-    sarsa_samples = sarsa_samples or sc.sarsa_samples.get(opts.size, size["sarsa_samples"])
-    hunt_epochs = hunt_epochs or size["hunt_epochs"]
+    for flag, v in (("--sarsa-samples", sarsa_samples), ("--hunt-epochs", hunt_epochs)):
+        if v is not None and (not isinstance(v, int) or v < 1):
+            raise ValueError(f"{flag} must be a positive integer, got {v!r}")
+    if sarsa_samples is None:
+        sarsa_samples = sc.sarsa_samples.get(opts.size, size["sarsa_samples"])
+    if hunt_epochs is None:
+        hunt_epochs = size["hunt_epochs"]
     if "sarsa" in tuners and sarsa_samples <= sc.window:
         raise ValueError(
             f"--sarsa-samples must exceed the {sc.window}-sample window, got {sarsa_samples}"
@@ -416,14 +419,15 @@ def compare(
     )
     write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
     write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
+    from .output import atomic_write
+
     summary = _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start)
+    path = atomic_write(out / "summary.md", summary)
     if plots:
         from .plots import plot_compare
 
         plot_compare(out, sc, labels, runs, J_all)
-    from .output import atomic_write
-
-    return atomic_write(out / "summary.md", summary)
+    return path
 
 
 def _fmt(mu: float, h: float, digits: str = ".3g") -> str:
@@ -449,7 +453,15 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
     head += " | median solve (ms) | solved |"
     lines = [head, "|" + "---|" * (len(SUMMARY_COLUMNS) + 3)]
     for tu in tuners:
-        cells = [_fmt(*mean_ci95([r[k] for r in per[tu]])) for k, _ in SUMMARY_COLUMNS]
+        cells = []
+        for k, _ in SUMMARY_COLUMNS:
+            vals = np.array([r[k] for r in per[tu]], float)
+            cell = _fmt(*mean_ci95(vals))
+            n_ok = int(np.isfinite(vals).sum())
+            if k == "settling_step" and n_ok < vals.size:
+                # the mean is over the seeds that settled: say how many did
+                cell += f" ({n_ok}/{vals.size} settled)"
+            cells.append(cell)
         solve = np.median([t[2] for t in timing_rows if t[0] == tu])
         solved = 100 * np.mean([r["solved_share"] for r in per[tu]])
         lines.append(
@@ -471,13 +483,15 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
     if opts.command:
         lines += [f"Command: `{opts.command}`", ""]
     ch = sc.change_step
+    if ch is not None and ch + sc.window > sc.steps:
+        ch = None  # the run ends before a full window after the change
     lines += [
         f"J is the paper's window objective |‖u‖₂ − M| on {sc.window}-sample windows "
         + (
             f"('before' = windows ending before the noise change at step {ch}, 'after' = "
             "windows lying entirely after it). "
             if ch is not None
-            else "(no noise change in this scenario: 'before' = the whole run). "
+            else "(no noise change within the run: 'before' = the whole run). "
         )
         + f"Settling step: {_settle_text(sc)}. Mean ± 95 % t-interval over seeds.",
         "",
@@ -589,9 +603,14 @@ def sweep(
     if lambdas is None:
         lambdas = np.geomspace(1e-3, 10.0, 9 if opts.size == "smoke" else 17)
     lambdas = np.asarray(lambdas, float)
-    if lambdas.size < 3 or not np.all(np.isfinite(lambdas) & (lambdas > 0)):
-        raise ValueError("the sweep needs at least 3 positive, finite λ_g values")
+    if not np.all(np.isfinite(lambdas) & (lambdas > 0)):
+        raise ValueError("the sweep needs positive, finite λ_g values")
     lambdas = np.unique(lambdas)
+    if lambdas.size < 3:
+        raise ValueError(
+            f"the sweep needs at least 3 distinct λ_g values, got {lambdas.size} "
+            f"({', '.join(f'{v:g}' for v in lambdas)})"
+        )
     tasks = [
         RunTask(sc, f"{lam!r}", TunerSpec("fixed", float(lam)), seed, opts.data_seed, opts.solver)
         for lam in lambdas

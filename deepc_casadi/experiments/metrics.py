@@ -34,7 +34,7 @@ def window_features(
     u : array_like, shape (steps, m)
         Applied inputs, the same number of rows as ``y``.
     r : array_like, shape (steps, p)
-        References of ``y`` (anything that broadcasts against ``y``).
+        References of ``y``: a constant, a ``(p,)`` vector or a ``(steps, p)`` array.
     window : int, optional
         Samples per window (default 40, the paper's ``n``), in ``[1, steps]``.
 
@@ -58,7 +58,12 @@ def window_features(
     (array([nan,  2.,  2.]), array([nan,  1.,  1.]))
     """
     # a 1-D signal is one channel over time
-    y, u, r = (np.asarray(a, float).reshape(len(a), -1) for a in (y, u, r))
+    y, u = (np.asarray(a, float).reshape(len(a), -1) for a in (y, u))
+    if len(u) != len(y):
+        raise ValueError(f"u and y must have the same number of samples, got {len(u)}, {len(y)}")
+    r = np.asarray(r, float)
+    r = r.reshape(len(r), -1) if r.ndim == 1 and len(r) == len(y) and y.shape[1] == 1 else r
+    r = np.broadcast_to(r, y.shape)  # a constant or per-channel reference broadcasts
     steps, p = y.shape
     if window < 1 or window > steps:
         raise ValueError(f"window must be in [1, {steps}] samples, got {window}")

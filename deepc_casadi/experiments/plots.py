@@ -29,7 +29,8 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
     ``runs[tuner]`` is the list of run dicts (one per seed), ``J[tuner]`` the matching
     ``(seeds, steps)`` array of window objectives.
 
-    ``J.png`` shows the mean over seeds of J against time, ``lambda.png`` the λ_g of each
+    ``J.png`` shows the median over seeds of J against time (with the quartiles as a band
+    for more than two seeds), ``lambda.png`` the λ_g of each
     tuner's first run, ``outputs.png`` that run's outputs (the middle disc of the spring, both
     outputs otherwise) and first input; the noise change is marked in each.
 
@@ -58,6 +59,8 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
     plt = _plt()
     dt = scenario.dt
     change = scenario.change_step
+    if change is not None and change >= scenario.steps:
+        change = None  # the run ends before the noise changes
     files = []
 
     fig, ax = plt.subplots(figsize=(9, 4.2))
@@ -70,7 +73,7 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
         ax.semilogy(t, mid, color=COLORS.get(tu), lw=1.0, label=labels[tu])
         if Jt.shape[0] > 2:
             ax.fill_between(t, lo, hi, color=COLORS.get(tu), alpha=0.15, lw=0)
-    if change is not None and change < Jt.shape[1]:
+    if change is not None:
         ax.axvline(change * dt, color="0.4", ls="--", lw=0.8, label="noise change")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"J = |‖u‖₂ − M| ({scenario.window}-sample windows)")

@@ -7,6 +7,7 @@ each process (the generated C comes from the disk cache) and kept per process.
 
 from __future__ import annotations
 
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -15,19 +16,49 @@ import numpy as np
 
 from .scenarios import Scenario
 
-__all__ = ["RunTask", "TrainTask", "TunerSpec", "evaluate", "train"]
+__all__ = ["RunTask", "TrainTask", "TunerSpec", "evaluate", "train", "tuner_seed"]
 
-_CONTROLLERS: dict = {}
+# one cache per thread: a Dask worker may run several tasks at once in one process, and a
+# DeePC object keeps per-run state (warm starts, the fallback plan)
+_LOCAL = threading.local()
 
 
 def controller_for(scenario: Scenario, data_seed: int, solver: str):
     """The scenario's controller, built once per process and reset before each use."""
+    cache = getattr(_LOCAL, "controllers", None)
+    if cache is None:
+        cache = _LOCAL.controllers = {}
     key = (scenario.key(), data_seed, solver)
-    ctrl = _CONTROLLERS.get(key)
+    ctrl = cache.get(key)
     if ctrl is None:
-        ctrl = _CONTROLLERS[key] = scenario.make_controller(data_seed, solver=solver)
+        ctrl = cache[key] = scenario.make_controller(data_seed, solver=solver)
     ctrl.reset()
     return ctrl
+
+
+def tuner_seed(seed: int) -> int:
+    """The seed of a tuner's own random draws in the run with noise seed ``seed``.
+
+    ``simulate`` draws the noise from ``default_rng(seed)``; a tuner seeded with the same
+    number would draw the same stream (S-DeePC's exploration would then be a function of the
+    noise). This derives an independent stream from ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        The run's noise seed.
+
+    Returns
+    -------
+    int
+        A 63-bit seed, the same for the same ``seed``.
+
+    Examples
+    --------
+    >>> tuner_seed(3) == tuner_seed(3) != 3
+    True
+    """
+    return int(np.random.SeedSequence([int(seed), 1]).generate_state(1, np.uint64)[0] >> 1)
 
 
 @dataclass(frozen=True)
@@ -152,7 +183,7 @@ def evaluate(task: RunTask) -> dict:
         ctrl = sc.make_controller(task.data_seed, solver=task.solver, **task.overrides)
     else:
         ctrl = controller_for(sc, task.data_seed, task.solver)
-    tuner = task.spec.build(task.seed)
+    tuner = task.spec.build(tuner_seed(task.seed))
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         # the run records every step's status; per-step solver warnings would flood the screen
