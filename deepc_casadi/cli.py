@@ -278,7 +278,11 @@ def _add_run_options(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     p.add_argument("--seeds", type=int, help="evaluation noise seeds 0..K-1")
     p.add_argument("--steps", type=int, help="closed-loop samples per run")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    p.add_argument("--dask", metavar="ADDRESS", help="send the tasks to this Dask scheduler")
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="send the tasks to this Dask scheduler (--out must be shared with its workers)",
+    )
     p.add_argument("--out", help="output folder (default results/<command>_<scenario>)")
     p.add_argument("--data-seed", type=int, default=1, help="seed of the data set (default 1)")
     p.add_argument("--solver", default="daqp", help="QP solver of the controllers (daqp)")
