@@ -813,6 +813,15 @@ class DeePC:
             sigma = res.x[self.form.z_slices["sigma"]]
         else:
             sigma = res.x[self.form.z_slices["s_plus"]] - res.x[self.form.z_slices["s_minus"]]
+        # a diverged answer (|x| ~ 1e200) overflows here to inf, which the checks reject
+        with np.errstate(over="ignore", invalid="ignore"):
+            cost = self._cost(Mg, g, sigma, prm, sl, s_yf, s_uf)
+        status, info = self._check(res, Mg, g, sigma, q, b, lo, hi, cost, polished)
+        self._times["checks"] += time.perf_counter() - t0
+        return Mg, g, sigma, cost, status, info
+
+    def _cost(self, Mg, g, sigma, prm, sl, s_yf, s_uf) -> float:
+        """J(g, σ) of DESIGN §4 from the products already formed (NaN if they are not finite)."""
         cost = np.nan
         if np.isfinite(Mg).all():
             # J(g, σ) of DESIGN §4 from the same products (deepc_cost computes it afresh)
@@ -828,9 +837,7 @@ class DeePC:
                 rg = h @ h
             ry = np.abs(sigma).sum() if self.reg_y == "l1" else sigma @ sigma
             cost = float(ey @ (self._Qb @ ey) + eu @ (self._Rb @ eu) + lam_g * rg + lam_y * ry)
-        status, info = self._check(res, Mg, g, sigma, q, b, lo, hi, cost, polished)
-        self._times["checks"] += time.perf_counter() - t0
-        return Mg, g, sigma, cost, status, info
+        return cost
 
     def _check(self, res, Mg, g, sigma, q, b, lo, hi, cost, polished) -> tuple[str, dict]:
         """Independent checks of one answer: DeePC-level feasibility of ``(g, σ)``, the KKT
