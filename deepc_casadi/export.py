@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import generate_source
+from .fileio import atomic_write_text
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import DeePC
@@ -79,13 +80,6 @@ def _check_directory(directory: str | os.PathLike) -> Path:
     if not os.access(d, os.W_OK | os.X_OK):
         raise PermissionError(f"export directory {str(d)!r} is not writable")
     return d
-
-
-def _write(path: Path, text: str) -> None:
-    """Write through a temporary file in the same directory and rename (atomic on POSIX)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _fmt_real(x: float) -> str:
@@ -1069,10 +1063,10 @@ def export_c(
         "Makefile": _makefile(name),
     }
     for fname, text in texts.items():
-        _write(d / fname, text)
+        atomic_write_text(d / fname, text)
         written[fname] = d / fname
     sizes = {f: p.stat().st_size for f, p in written.items()}
-    _write(d / "README.md", _readme(ctrl, name, sizes))
+    atomic_write_text(d / "README.md", _readme(ctrl, name, sizes))
     written["README.md"] = d / "README.md"
     return written
 
@@ -1105,10 +1099,10 @@ def _export_controller(
         "Makefile": _solver_makefile(name, solver, opt),
     }
     for fname, text in texts.items():
-        _write(d / fname, text)
+        atomic_write_text(d / fname, text)
         written[fname] = d / fname
     sizes = {f: p.stat().st_size for f, p in written.items()}
-    _write(d / "README.md", _solver_readme(ctrl, name, solver, opt, sizes))
+    atomic_write_text(d / "README.md", _solver_readme(ctrl, name, solver, opt, sizes))
     written["README.md"] = d / "README.md"
     return written
 

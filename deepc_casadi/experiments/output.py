@@ -12,11 +12,12 @@ import csv
 import io
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from ..fileio import atomic_write_bytes, atomic_write_text
 
 __all__ = ["atomic_write", "write_csv", "read_csv", "write_json", "save_figure", "check_out_dir"]
 
@@ -53,9 +54,10 @@ def check_out_dir(path: str | os.PathLike) -> Path:
 def atomic_write(path: str | os.PathLike, data: bytes | str) -> Path:
     """Write ``data`` to ``path`` through a temporary file and ``os.replace``.
 
-    The temporary file lies in the folder of ``path`` (so the rename is atomic) and is
-    flushed to disk before the rename; on any error it is removed and the error re-raised,
-    leaving a previous ``path`` untouched.
+    :func:`deepc_casadi.fileio.atomic_write_text` / ``atomic_write_bytes``: the temporary
+    file lies in the folder of ``path`` (so the rename is atomic) and is flushed to disk
+    before the rename; on any error it is removed and the error re-raised, leaving a
+    previous ``path`` untouched.
 
     Parameters
     ----------
@@ -76,22 +78,9 @@ def atomic_write(path: str | os.PathLike, data: bytes | str) -> Path:
     ...     atomic_write(pathlib.Path(d) / "a.txt", "λ_g = 0.03\\n").read_text(encoding="utf-8")
     'λ_g = 0.03\\n'
     """
-    path = Path(path)
-    blob = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(blob)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    if isinstance(data, str):
+        return atomic_write_text(path, data)
+    return atomic_write_bytes(path, data)
 
 
 def _cell(v) -> str:
