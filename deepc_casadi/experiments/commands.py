@@ -8,6 +8,7 @@ quick default (about a minute on 2 cores), ``"smoke"`` (seconds, for tests) and 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import knee_index, mean_ci95, run_metrics, window_features, window_objective
-from .output import check_out_dir, write_csv, write_json
+from .output import atomic_write, check_out_dir, write_csv, write_json
 from .runner import run_tasks
 from .scenarios import Scenario, get_scenario
 from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
@@ -202,8 +203,6 @@ def parse_tuners(text: str) -> tuple[str, ...]:
 
 # ----------------------------------------------------------------------------- training
 def _train_key(task: TrainTask) -> str:
-    import hashlib
-
     blob = json.dumps(
         dict(
             scenario=replace(task.scenario, steps=0).key(),
@@ -325,35 +324,26 @@ def compare(
             f"--sarsa-samples must exceed the {sc.window}-sample window, got {sarsa_samples}"
         )
 
-    train_tasks = []
-    if "sarsa" in tuners:
-        train_tasks.append(TrainTask(sc, "sarsa", sarsa_samples, solver=opts.solver))
-    if "hanke" in tuners:
-        train_tasks.append(TrainTask(sc, "hanke", 0, solver=opts.solver))
-    if "hunt" in tuners:
-        train_tasks.append(TrainTask(sc, "hunt", hunt_epochs, solver=opts.solver))
-    for t in train_tasks:
-        if t.data_seed != opts.data_seed:
-            train_tasks[train_tasks.index(t)] = replace(t, data_seed=opts.data_seed)
-    trained = {
-        t.kind: info
-        for t, info in zip(train_tasks, _train_all(train_tasks, out / "tuners", opts), strict=True)
-    }
+    budgets = {"sarsa": sarsa_samples, "hanke": 0, "hunt": hunt_epochs}
+    train_tasks = [
+        TrainTask(sc, kind, budgets[kind], data_seed=opts.data_seed, solver=opts.solver)
+        for kind in ("sarsa", "hanke", "hunt")
+        if kind in tuners
+    ]
+    infos = _train_all(train_tasks, out / "tuners", opts)
+    trained = {t.kind: info for t, info in zip(train_tasks, infos, strict=True)}
 
-    specs = {}
+    specs, labels = {}, {}
     for tu in tuners:
         if tu == "fixed":
             specs[tu] = TunerSpec("fixed", sc.baseline_lambda)
+            labels[tu] = f"fixed λ_g = {sc.baseline_lambda:g}"
         elif tu == "sarsa":
             specs[tu] = TunerSpec("sarsa", path=trained["sarsa"]["path"])
+            labels[tu] = TUNERS[tu]
         else:
             specs[tu] = TunerSpec(tu, trained[tu]["lambda_g"])
-    labels = {tu: TUNERS[tu] for tu in tuners}
-    labels["fixed"] = f"fixed λ_g = {sc.baseline_lambda:g}" if "fixed" in tuners else ""
-    labels = {k: v for k, v in labels.items() if k in tuners}
-    for tu in ("hanke", "hunt"):
-        if tu in tuners:
-            labels[tu] += f" (λ_g = {trained[tu]['lambda_g']:.3g})"
+            labels[tu] = f"{TUNERS[tu]} (λ_g = {trained[tu]['lambda_g']:.3g})"
 
     tasks = [
         RunTask(sc, tu, specs[tu], seed, data_seed=opts.data_seed, solver=opts.solver)
@@ -419,8 +409,6 @@ def compare(
     )
     write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
     write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
-    from .output import atomic_write
-
     summary = _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start)
     path = atomic_write(out / "summary.md", summary)
     if plots:
@@ -674,8 +662,6 @@ def sweep(
         from .plots import plot_sweep
 
         plot_sweep(out, lambdas, nu_m, mm_m, knee)
-    from .output import atomic_write
-
     return atomic_write(out / "summary.md", "\n".join(lines))
 
 
@@ -807,8 +793,6 @@ def sensitivity(
         from .plots import plot_sensitivity
 
         plot_sensitivity(out, param, np.asarray(values, float), J)
-    from .output import atomic_write
-
     return atomic_write(out / "summary.md", "\n".join(lines))
 
 
