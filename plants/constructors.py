@@ -234,13 +234,14 @@ def _as_column(expr: Any, n: int | None, what: str) -> ca.SX | ca.MX:
         # numpy arrays of casadi scalars appear when f uses numpy broadcasting on symbols.
         expr = ca.vertcat(*expr.ravel().tolist()) if expr.dtype == object else ca.DM(expr)
     if not isinstance(expr, (ca.SX, ca.MX, ca.DM)):
-        try:
-            expr = ca.DM(expr)
-        except (NotImplementedError, TypeError, RuntimeError) as err:
+        # plain numbers are a constant expression; anything else is a mistake in f
+        values = np.asarray(expr) if isinstance(expr, (int, float, np.number)) else None
+        if values is None or values.dtype.kind not in "biuf":
             raise TypeError(
                 f"{what} must return a casadi expression (SX/MX) or a list of them, "
                 f"got {type(expr).__name__}."
-            ) from err
+            )
+        expr = ca.DM(values.astype(float))
     if not (expr.is_column() or expr.is_row()):
         raise ValueError(f"{what} must return a vector, got shape {expr.shape}.")
     expr = ca.reshape(expr, expr.numel(), 1)

@@ -517,3 +517,12 @@ def test_plants_imports_only_allowed_packages():
                 assert top in allowed_third_party or top in sys.stdlib_module_names, (
                     f"{path.name} imports {name}"
                 )
+
+
+def test_ode_right_side_must_be_an_expression():
+    from plants.constructors import _as_column
+
+    assert float(_as_column(3.0, 1, "f")) == 3.0  # a constant is a valid expression
+    for bad in ("x", object(), {"a": 1}):
+        with pytest.raises(TypeError, match="f must return a casadi expression"):
+            _as_column(bad, 1, "f")
