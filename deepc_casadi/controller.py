@@ -738,8 +738,9 @@ class DeePC:
             and self._active is not None
             and self.polish != "never"
             # after two misses in a row (an active set that moves every step), try only
-            # every 8th step: a miss costs a KKT solve
-            and (self._reuse_misses < 2 or self._step % 8 == 0)
+            # every 8th step: a miss costs a KKT solve. A backend that picks its working set
+            # from the missed point (the ℓ1 row screening) gets it every step.
+            and (self._reuse_misses < 2 or self._step % 8 == 0 or backend.uses_prediction)
         ):
             t0 = time.perf_counter()
             pol = self._polisher(
@@ -756,6 +757,8 @@ class DeePC:
                     info.update(polished=True, solver="reused active set", solver_time=t_kkt)
                     return (res, *out[:5], info)
             self._reuse_misses += 1
+            if self._polisher.last_point is not None and backend.uses_prediction:
+                backend.predict(*self._polisher.last_point)
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0

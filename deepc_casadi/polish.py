@@ -48,6 +48,8 @@ class ActiveSetPolisher:
         self._cache: OrderedDict = OrderedDict()
         self._cache_size = cache_size
         self.last_reason = ""
+        #: ``(x, y, w)`` of the last KKT solve that was finite, verified or not
+        self.last_point = None
 
     def _factor(self, key, P: np.ndarray, up: np.ndarray, dn: np.ndarray):
         hit = self._cache.get(key)
@@ -94,6 +96,7 @@ class ActiveSetPolisher:
         """
         A, C, tol = self.A, self.C, self.tol
         n = P.shape[0]
+        self.last_point = None
         if active is None:
             up, dn = self.active_sets(w, lo, hi)
         else:
@@ -119,6 +122,19 @@ class ActiveSetPolisher:
         if not np.all(np.isfinite(sol)):
             return self._fail("non-finite KKT solution")
         xp, lam = sol[:n], sol[n:]
+        if self.unit_rows is not None:
+            rows, cols, coefs = self.unit_rows
+            at_hi, at_lo = up[rows], dn[rows]
+            xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
+            xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
+        n_eq, n_up = A.shape[0], int(np.count_nonzero(up))
+        y = lam[:n_eq]
+        wp = np.zeros(C.shape[0])
+        wp[up] = lam[n_eq : n_eq + n_up]
+        wp[dn] = lam[n_eq + n_up :]
+        # kept even when it does not verify: with a guessed active set it predicts this
+        # step's solution (the row screening picks its working set from it)
+        self.last_point = (xp, y, wp)
         # stationarity of the returned point is checked again by the caller; here the KKT
         # residual only has to show that the linear solve is accurate
         gscale = 1.0 + np.abs(rhs).max(initial=0.0)
@@ -133,16 +149,6 @@ class ActiveSetPolisher:
         )
         if np.abs(res[n:]).max(initial=0.0) > tol * bscale:
             return self._fail("equality / active-row residual")
-        if self.unit_rows is not None:
-            rows, cols, coefs = self.unit_rows
-            at_hi, at_lo = up[rows], dn[rows]
-            xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
-            xp[cols[at_lo]] = lo[rows[at_lo]] / coefs[at_lo]
-        n_eq, n_up = A.shape[0], int(np.count_nonzero(up))
-        y = lam[:n_eq]
-        wp = np.zeros(C.shape[0])
-        wp[up] = lam[n_eq : n_eq + n_up]
-        wp[dn] = lam[n_eq + n_up :]
         # primal feasibility of all rows (inf - finite stays inf: no masks needed)
         Cx = C @ xp
         viol = np.maximum(Cx - hi, lo - Cx).max(initial=-np.inf)

@@ -324,6 +324,42 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
     assert sum(n < n_rows for n in used) >= 3, used
 
 
+def test_l1_screening_prediction_is_used_and_exact(paper_data):
+    """With active-set reuse on, the controller hands the screening the KKT point of the
+    previous active set (a prediction); the answers equal the unscreened solve, and a wrong
+    prediction (here: garbage) costs rounds, never correctness."""
+    _, u, y = paper_data
+    kw = dict(reg_g="l1", reg_y="l1", fallback_solver=None)
+    scr, full = DeePC(u, y, **kw), DeePC(u, y, **kw, solver_options={"screening": False})
+    be = scr._backends[0][0].inner
+    assert scr._backends[0][0].uses_prediction
+    seen = []
+    real_predict = be.predict
+
+    def spy(x, yv, w):
+        seen.append(x.copy())
+        real_predict(x, yv, w)
+
+    be.predict = spy
+    r = np.array([0.02, -0.01])
+    for k in range(100, 108):
+        a, b = scr.solve(u[k : k + 2], y[k : k + 2], r), full.solve(u[k : k + 2], y[k : k + 2], r)
+        assert a.solved and b.solved, (a.status, b.status)
+        assert a.cost == pytest.approx(b.cost, rel=1e-8)
+    assert len(seen) >= 4  # the ℓ1 support moves between windows: most steps miss the reuse
+    # the prediction is the old active set's KKT point with the new data: the new q enters
+    assert not np.allclose(seen[-1], scr._last[0])
+    # a garbage prediction: the all-row check still decides, the answer is the same optimum
+    be.predict = real_predict
+    rng = np.random.default_rng(0)
+    for k in (200, 201, 202):
+        be.predict(rng.normal(size=scr.form.n) * 1e3, np.zeros(0), np.zeros(scr.form.n_in))
+        scr.reuse_active_set = False  # keep the garbage: no fresh prediction this step
+        a, b = scr.solve(u[k : k + 2], y[k : k + 2], r), full.solve(u[k : k + 2], y[k : k + 2], r)
+        assert a.solved and b.solved, (a.status, b.status)
+        assert a.cost == pytest.approx(b.cost, rel=1e-8)
+
+
 def test_screening_adds_violated_rows(paper_data):
     """A working set that misses active rows is repaired: the rows violated at the reduced
     solution are added (or the full problem is solved), never returned as they are."""

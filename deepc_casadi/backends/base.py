@@ -132,6 +132,26 @@ class QPBackend(ABC):
             Inequality multipliers (upper side positive).
         """
 
+    #: True for backends that use :meth:`predict` (the controller then computes a prediction
+    #: every step)
+    uses_prediction = False
+
+    def predict(self, x, y, w) -> None:  # noqa: B027 - optional hook, a no-op by default
+        """A guess of the next solution, e.g. the KKT point of the previous active set.
+
+        Unlike :meth:`warm_start` the guess need not be feasible nor have multipliers of the
+        right sign; backends that pick a working set of rows use it. A no-op by default.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Primal guess.
+        y : ndarray, shape (n_eq,)
+            Equality multipliers.
+        w : ndarray, shape (n_in,)
+            Inequality multipliers (upper side positive).
+        """
+
 
 def dense(M) -> np.ndarray | None:
     """A dense float array of a scipy sparse or array-like matrix.

@@ -40,6 +40,23 @@ class GuardedBackend(QPBackend):
         """The inner backend's options."""
         return self.inner.options
 
+    @property
+    def uses_prediction(self) -> bool:  # type: ignore[override]
+        """Whether the inner backend uses :meth:`predict`."""
+        return getattr(self.inner, "uses_prediction", False)
+
+    def predict(self, x, y, w) -> None:
+        """Pass a guess of the next solution to the inner backend.
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            As in :meth:`QPBackend.predict`.
+        """
+        predict = getattr(self.inner, "predict", None)
+        if predict is not None:
+            predict(x, y, w)
+
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Record the problem sizes and set up the inner backend (its errors propagate).
 

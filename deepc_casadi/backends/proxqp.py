@@ -20,7 +20,8 @@ class ProxQPBackend(QPBackend):
     """proxsuite's dense ProxQP, one solver object reused and updated every step.
 
     Options: ``eps_abs``, ``eps_rel``, ``max_iter`` (outer loop), ``max_iter_in``,
-    ``dense_backend`` (a ``proxsuite.proxqp.dense.DenseBackend`` name), ``preconditioner``
+    ``dense_backend`` (``"auto"`` or a ``proxsuite.proxqp.dense.DenseBackend`` name),
+    ``preconditioner``
     (Ruiz equilibration at setup) and ``warm_start`` (start from the previous solution).
     Bounds of magnitude ``>= 1e20`` (and ``±inf``) mean "no bound".
 
@@ -37,10 +38,11 @@ class ProxQPBackend(QPBackend):
         "max_iter": 1000,
         "max_iter_in": 100,
         "warm_start": True,
-        # "Automatic": on the ℓ1 dual PrimalDualLDLT is faster on windows inside the data's
-        # range and PrimalLDLT in the closed loop's drift; proxsuite's own choice was the best
-        # compromise with the screening (docs/performance.md, interleaved A/B)
-        "dense_backend": "Automatic",
+        # "auto": proxsuite's "Automatic" up to 128 rows, "PrimalDualLDLT" above. On the ℓ1
+        # dual with 56 variables "Automatic" takes 3.1 ms on 192-row working sets and 5.8 ms on
+        # the full 591 rows, where PrimalDualLDLT takes 1.7 and 2.9 ms; at <= 128 rows
+        # "Automatic" is 10-20 % faster (docs/performance.md)
+        "dense_backend": "auto",
         # Ruiz equilibration in init: 1.6 ms of a 2.9 ms cold init + solve of the ℓ1 dual;
         # the screened working sets (re-initialised every step) skip it
         "preconditioner": True,
@@ -57,12 +59,15 @@ class ProxQPBackend(QPBackend):
             ``(n_in,)``).
         """
         n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
-        backend = getattr(proxsuite.proxqp.dense.DenseBackend, self.options["dense_backend"])
         pq = proxsuite.proxqp.dense
-        if getattr(self, "_dims", None) != (n, n_eq, n_in):
+        choice = self.options["dense_backend"]
+        if choice == "auto":
+            choice = "PrimalDualLDLT" if C.shape[0] > 128 else "Automatic"
+        backend = getattr(pq.DenseBackend, choice)
+        if getattr(self, "_dims", None) != (n, n_eq, n_in, choice):
             # a setup with the same sizes (the screened ℓ1 dual's working sets) reuses the object
             self._qp = pq.QP(n, n_eq, n_in, False, pq.HessianType.Dense, backend)
-            self._dims = (n, n_eq, n_in)
+            self._dims = (n, n_eq, n_in, choice)
         s = self._qp.settings
         s.eps_abs = self.options["eps_abs"]
         s.eps_rel = self.options["eps_rel"]

@@ -6,9 +6,10 @@ its solution satisfies every dropped row, it is feasible for the full QP and opt
 problem with a larger feasible set, hence optimal for the full QP, with zero multipliers on
 the dropped rows (they are inactive). So the backend solves with a working set only,
 
-1. the rows active at the previous solution, and the rows closest to their bounds there
-   (the constraint matrix is constant: the previous ``x`` predicts well which rows matter),
-   padded to one of a few fixed sizes so that a dense solver object per size is reused;
+1. the rows active at the previous solution, and the rows the predicted solution violates
+   or comes closest to (the controller predicts with the KKT point of the previous active
+   set and this step's data; without a prediction the previous solution is used), padded
+   to one of a few fixed sizes so that a dense solver object per size is reused;
 2. checks all rows at the reduced solution and, if any is violated, adds the violated rows
    and solves again (warm-started), up to ``max_rounds`` times;
 3. solves the full problem when that does not settle it or the reduced solve fails.
@@ -44,8 +45,13 @@ class ScreenedBackend(QPBackend):
         Indices of the rows of ``C`` that may be left out (two-sided, finite bounds); the
         other rows are always kept.
     margin : float
-        A screenable row joins the working set when its value at the previous solution is
-        within this fraction of its bound (``|Cx - mid| >= margin·half-width``).
+        A screenable row must join the working set when its value at the predicted solution
+        (:meth:`predict`) is at least this fraction of its half-width from the middle
+        (``|Cx - mid| >= margin·half-width``); the default 1.02 takes the rows the
+        prediction violates by more than 2 %, the padding to the next size adds the rows
+        closest to their bounds.
+    margin_previous : float
+        The same without a prediction, at the previous solution (which violates no row).
     sizes : sequence of int, optional
         Working-set sizes (counting the kept rows too); larger sets go to the full problem.
     max_rounds : int
@@ -61,9 +67,10 @@ class ScreenedBackend(QPBackend):
         factory,
         rows: np.ndarray,
         *,
-        margin: float = 0.75,
-        sizes=(64, 96, 128, 192, 256),
-        max_rounds: int = 3,
+        margin: float = 1.02,
+        margin_previous: float = 0.95,
+        sizes=(32, 40, 48, 56, 64, 80, 96, 128, 160, 192, 256),
+        max_rounds: int = 6,
         tol: float = 1e-9,
         full: QPBackend | None = None,
     ) -> None:
@@ -71,6 +78,7 @@ class ScreenedBackend(QPBackend):
         self._factory = factory
         self._rows = np.asarray(rows, dtype=int)
         self.margin = float(margin)
+        self.margin_previous = float(margin_previous)
         self._sizes = tuple(sorted(int(s) for s in sizes))
         self.max_rounds = int(max_rounds)
         self.tol = float(tol)
@@ -78,7 +86,23 @@ class ScreenedBackend(QPBackend):
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
+        self._hint = None
         self.last_info: dict = {}
+
+    uses_prediction = True
+
+    def predict(self, x, y, w) -> None:
+        """Pick the next working set around ``x`` instead of the previous solution.
+
+        The controller passes the KKT point of the previous step's active set with this
+        step's data: the rows it violates or nearly reaches are the likely new active rows.
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            Guess of the solution, equality and row multipliers (sizes of :meth:`setup`).
+        """
+        self._hint = (np.asarray(x, float), np.asarray(y, float), np.asarray(w, float))
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Split the rows into screenable and kept ones and set up the full-problem backend.
@@ -107,6 +131,7 @@ class ScreenedBackend(QPBackend):
     def reset(self) -> None:
         """Forget the previous solution (the next solve is a full one); reset the full backend."""
         self._prev = None
+        self._hint = None
         self._full.reset()
 
     def _closeness(self, x, l, u) -> np.ndarray:
@@ -114,9 +139,9 @@ class ScreenedBackend(QPBackend):
         mid, half = 0.5 * (hi + lo), np.maximum(0.5 * (hi - lo), 1e-300)
         return np.abs(self._Cs @ x - mid) / half
 
-    def _pick(self, score: np.ndarray, must: np.ndarray) -> np.ndarray | None:
+    def _pick(self, score: np.ndarray, must: np.ndarray, margin: float) -> np.ndarray | None:
         """Working set: kept rows, ``must`` rows and the highest scores, padded to a size."""
-        n_need = self._always.size + must.size + int(np.count_nonzero(score >= self.margin))
+        n_need = self._always.size + must.size + int(np.count_nonzero(score >= margin))
         size = next((s for s in self._sizes_ok if s >= n_need + 4), None)
         if size is None:
             return None
@@ -161,11 +186,17 @@ class ScreenedBackend(QPBackend):
             self._prev = (res.x, res.y, res.w) if res.ok else None
             return res
         x0, y0, w0 = self._prev
-        score = self._closeness(x0, l, u)
+        hint, self._hint = self._hint, None
+        if hint is not None and np.isfinite(hint[0]).all():
+            # the warm start stays the previous solution (feasible, right signs): starting
+            # from the prediction measured no faster
+            score, margin = self._closeness(hint[0], l, u), self.margin
+        else:
+            score, margin = self._closeness(x0, l, u), self.margin_previous
         must = np.flatnonzero(_active(w0[self._rows]))
         iters = 0
         for rounds in range(1, self.max_rounds + 1):
-            W = self._pick(score, must)
+            W = self._pick(score, must, margin)
             if W is None:
                 break
             be = self._by_size.get(W.size)
