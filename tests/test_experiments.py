@@ -168,6 +168,7 @@ def test_workers_and_dask_give_the_serial_results(compare_run, tmp_path):
     assert main([*base, "--workers", "2", "--out", str(tmp_path / "par")]) == 0
     assert (tmp_path / "par" / "results.csv").read_bytes() == serial
     import dask.distributed as distributed  # a test dependency: fail, never skip
+
     # one worker process with two threads: tasks share a process and run at the same time
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True) as cl:
         assert main([*base, "--dask", cl.scheduler_address, "--out", str(tmp_path / "dk")]) == 0
