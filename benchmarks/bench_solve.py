@@ -177,12 +177,61 @@ def print_rows(rows) -> None:
 
 
 AB_CONFIGS = {
-    "screened, Automatic (default)": {},
-    "unscreened, Automatic (before)": {"screening": False},
+    "screened, auto (default)": {},
+    "unscreened, auto": {"screening": False},
+    "screened, Automatic": {"dense_backend": "Automatic"},
     "screened, PrimalDualLDLT": {"dense_backend": "PrimalDualLDLT"},
-    "unscreened, PrimalDualLDLT": {"screening": False, "dense_backend": "PrimalDualLDLT"},
     "screened, PrimalLDLT": {"dense_backend": "PrimalLDLT"},
 }
+
+
+def previous_screening(ctrl: DeePC) -> DeePC:
+    """The row screening as it was before the predicted working sets: the rows within 75 %
+    of their bound at the previous solution, sizes 64-256, <= 3 rounds (proxqp's own dense
+    backend choice comes from ``solver_options={"dense_backend": "Automatic"}``)."""
+    sb = ctrl._backends[0][0].inner
+    sb.uses_prediction = False
+    sb.margin_previous, sb.max_rounds, sb.sizes = 0.75, 3, (64, 96, 128, 192, 256)
+    return ctrl
+
+
+def ab_screening(plant, u, y, windows: int) -> None:
+    """Interleaved A/B of the default ℓ1 proxqp step against the previous screening (the
+    order alternates every window, so both see the same load and caches)."""
+    scenarios = {
+        "record": collect_data(
+            plant, T=windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
+        ),
+        "closed loop": closed_loop_windows(plant, u, y, windows),
+    }
+    print(
+        "interleaved A/B, proxqp on l1, defaults against the previous screening, "
+        f"{windows} windows:"
+    )
+    for name, (uw, yw) in scenarios.items():
+        ctrls = {
+            "previous": previous_screening(
+                DeePC(u, y, **PAPER_LTI, solver_options={"dense_backend": "Automatic"})
+            ),
+            "default": DeePC(u, y, **PAPER_LTI),
+        }
+        times = {k: [] for k in ctrls}
+        costs = {k: [] for k in ctrls}
+        for k in range(windows):
+            for cfg in ("previous", "default") if k % 2 else ("default", "previous"):
+                sol = ctrls[cfg].solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2))
+                times[cfg].append(sol.solve_time)
+                costs[cfg].append(sol.cost)
+        a, b = np.array(times["previous"]), np.array(times["default"])
+        dev = np.max(
+            np.abs(np.subtract(costs["default"], costs["previous"])) / np.abs(costs["previous"])
+        )
+        print(
+            f"  {name:12} previous {np.median(a) * 1e3:6.2f} ms, "
+            f"default {np.median(b) * 1e3:6.2f} ms, "
+            f"per-window ratio {np.median(a / b):5.2f}, max cost difference {dev:.1e}"
+        )
+    print()
 
 
 def ab_proxqp(plant, u, y, windows: int) -> None:
@@ -204,12 +253,12 @@ def ab_proxqp(plant, u, y, windows: int) -> None:
         for k in range(windows):
             for cfg, ctrl in ctrls.items():
                 times[cfg].append(ctrl.solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2)).solve_time)
-        base = np.array(times["unscreened, Automatic (before)"])
+        base = np.array(times["unscreened, auto"])
         for cfg in ctrls:
             t = np.array(times[cfg])
             print(
                 f"  {name:12} {cfg:36} step {np.median(t) * 1e3:7.2f} ms, "
-                f"x vs unscreened Automatic {np.median(base / t):5.2f}"
+                f"x vs unscreened {np.median(base / t):5.2f}"
             )
     print()
 
@@ -239,12 +288,23 @@ def main() -> None:
         metavar="WINDOWS",
         help="only run the interleaved A/B of proxqp configurations on l1 (docs/performance.md)",
     )
+    ap.add_argument(
+        "--ab-screening",
+        type=int,
+        default=0,
+        metavar="WINDOWS",
+        help="only run the interleaved A/B of the l1 proxqp defaults against the previous "
+        "row screening (docs/performance.md)",
+    )
     args = ap.parse_args()
 
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
     if args.ab_proxqp:
         ab_proxqp(plant, u, y, args.ab_proxqp)
+        return
+    if args.ab_screening:
+        ab_screening(plant, u, y, args.ab_screening)
         return
 
     # the generated C against CasADi's virtual machine, same function, through buffers

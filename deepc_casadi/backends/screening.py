@@ -79,7 +79,9 @@ class ScreenedBackend(QPBackend):
         self._rows = np.asarray(rows, dtype=int)
         self.margin = float(margin)
         self.margin_previous = float(margin_previous)
-        self._sizes = tuple(sorted(int(s) for s in sizes))
+        #: working-set sizes, ascending (a set needing more rows than the largest one, or
+        #: than the problem has, goes to the full problem)
+        self.sizes = tuple(sorted(int(s) for s in sizes))
         self.max_rounds = int(max_rounds)
         self.tol = float(tol)
         self._full = factory() if full is None else full
@@ -123,7 +125,7 @@ class ScreenedBackend(QPBackend):
         keep[self._rows] = False
         self._always = np.flatnonzero(keep)
         self._Cs = self._Cd[self._rows]
-        self._sizes_ok = tuple(s for s in self._sizes if s < n_in)
+        self._n_in = n_in
         self._full.setup(P, q, A, b, C, l, u)
         self._P_dirty = False
         self._prev = None
@@ -142,7 +144,7 @@ class ScreenedBackend(QPBackend):
     def _pick(self, score: np.ndarray, must: np.ndarray, margin: float) -> np.ndarray | None:
         """Working set: kept rows, ``must`` rows and the highest scores, padded to a size."""
         n_need = self._always.size + must.size + int(np.count_nonzero(score >= margin))
-        size = next((s for s in self._sizes_ok if s >= n_need + 4), None)
+        size = next((s for s in self.sizes if n_need + 4 <= s < self._n_in), None)
         if size is None:
             return None
         s = score.copy()
