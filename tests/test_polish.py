@@ -1,0 +1,79 @@
+"""The polisher against an independent solution of a QP with a singular Hessian."""
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy.optimize import lsq_linear
+
+from deepc_casadi.polish import ActiveSetPolisher
+
+
+def _hessian(rng, n, n_zero, dense_block):
+    """``P = blockdiag(0, P_BB)`` with the zero rows scattered (a permutation)."""
+    P = np.zeros((n, n))
+    B = np.sort(rng.choice(n, n - n_zero, replace=False))
+    if dense_block:
+        G = rng.normal(size=(B.size, B.size))
+        Pbb = G @ G.T + B.size * np.eye(B.size)
+    else:
+        Pbb = np.diag(rng.uniform(0.1, 10.0, B.size))
+    P[np.ix_(B, B)] = Pbb
+    return P
+
+
+@pytest.mark.parametrize("dense_block", [False, True])
+def test_polish_finds_the_optimum_of_a_box_qp(dense_block):
+    """``min ½xᵀPx + qᵀx, lo <= x <= hi`` with ``P = blockdiag(0, P_BB)``: the polish from
+    the right active set gives the optimum that scipy's bounded least squares finds for the
+    strictly convex part, and the zero-Hessian coordinates sit on the bound their gradient
+    pushes them to."""
+    rng = np.random.default_rng(3)
+    n = 8
+    P = _hessian(rng, n, 3, dense_block)
+    q = rng.normal(size=n)
+    lo, hi = -np.ones(n), np.ones(n)
+    C = np.eye(n)
+    Z = np.flatnonzero(~np.any(P, axis=1))
+    B = np.flatnonzero(np.any(P, axis=1))
+    # the optimum, independently: zero-Hessian coordinates on the bound against their
+    # gradient, the rest a bounded least-squares problem in the Cholesky factor of P_BB
+    x = np.empty(n)
+    x[Z] = np.where(q[Z] > 0, lo[Z], hi[Z])
+    L = sla.cholesky(P[np.ix_(B, B)], lower=True)
+    ls = sla.solve_triangular(L, -q[B], lower=True)
+    x[B] = lsq_linear(L.T, ls, bounds=(lo[B], hi[B]), tol=1e-14, lsmr_tol=1e-14).x
+    # multipliers from stationarity: P x + q + w = 0 on the active rows
+    w = -(P @ x + q)
+    w[np.abs(np.abs(x) - 1) > 1e-9] = 0.0
+    pol = ActiveSetPolisher(np.zeros((0, n)), C)
+    out = pol(P, q, np.zeros(0), lo, hi, x, w)
+    assert out is not None, pol.last_reason
+    xp = out[0]
+    np.testing.assert_allclose(xp, x, atol=1e-8)
+    obj = 0.5 * xp @ P @ xp + q @ xp
+    assert obj <= 0.5 * x @ P @ x + q @ x + 1e-12
+
+
+def test_polish_rejects_a_wrong_active_set():
+    """Given a wrong active set the KKT point is not the optimum: the polish reports it
+    (row violation or multiplier sign) instead of returning it."""
+    rng = np.random.default_rng(4)
+    n = 6
+    P = np.diag(rng.uniform(1.0, 2.0, n))
+    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])  # optimum: x0 = -1, x1 = 1, x5 = -1
+    lo, hi = -np.ones(n), np.ones(n)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    x_opt = np.clip(-q / np.diag(P), lo, hi)
+    w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    out = pol(P, q, np.zeros(0), lo, hi, x_opt, w_opt)
+    assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
+    # a row left out of the active set: the KKT point violates it
+    w_missing = w_opt.copy()
+    w_missing[5] = 0.0
+    assert pol(P, q, np.zeros(0), lo, hi, x_opt, w_missing) is None
+    assert "row violation" in pol.last_reason
+    # an inactive row forced active at its upper bound: its multiplier has the wrong sign
+    w_extra = w_opt.copy()
+    w_extra[2] = 1.0
+    assert pol(P, q, np.zeros(0), lo, hi, x_opt, w_extra) is None
+    assert "multiplier sign" in pol.last_reason
