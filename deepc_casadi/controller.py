@@ -165,7 +165,11 @@ class DeePC:
     u_min, u_max, y_min, y_max : float or array_like, optional
         Box bounds, scalars or per channel, applied at every step of the horizon.
     solver : str
-        ``"proxqp"`` (default), ``"osqp"`` or any other ``qpsolvers`` name.
+        ``"proxqp"`` (default), ``"osqp"``, ``"daqp"`` or any other ``qpsolvers`` name. On
+        the ℓ1 dual ``"daqp"`` (an active-set solver, called natively) is about 3× faster
+        than proxqp and OSQP needs hundreds of milliseconds per step; on the ℓ2 forms the
+        three are within about 2×, and equal when the previous active set is reused
+        (docs/performance.md).
     solver_options : dict, optional
         Passed to the backend (e.g. ``{"eps_abs": 1e-8}``); ``{"screening": False}`` turns off
         the exact row screening that proxqp gets on the ℓ1 dual (docs/performance.md).
