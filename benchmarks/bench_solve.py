@@ -220,6 +220,8 @@ def ab_screening(plant, u, y, windows: int) -> None:
         for k in range(windows):
             for cfg in ("previous", "default") if k % 2 else ("default", "previous"):
                 sol = ctrls[cfg].solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2))
+                if not sol.solved:
+                    raise RuntimeError(f"{cfg}: window {k} not solved ({sol.status})")
                 times[cfg].append(sol.solve_time)
                 costs[cfg].append(sol.cost)
         a, b = np.array(times["previous"]), np.array(times["default"])

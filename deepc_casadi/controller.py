@@ -564,6 +564,11 @@ class DeePC:
                 self._params.copy(),
             )
             self._active = self._polisher.active_sets(res.w, lo, hi)
+            primary = self._backends[0][0]
+            if getattr(primary, "uses_prediction", False):
+                # the row screening builds its next working set around the latest solution,
+                # also when this step was answered without it (reused active set, fallback)
+                primary.warm_start(res.x, res.y, res.w)
         else:
             self._active = None
         N = self.horizon
@@ -636,7 +641,10 @@ class DeePC:
         A hook for instrumentation and fault injection (``tests/faults.py``). The wrapper
         object must provide the :class:`~deepc_casadi.backends.QPBackend` methods ``solve``
         and ``reset`` and a ``name``; it is called from the next :meth:`solve` on, inside the
-        guard that turns an exception or a malformed answer into a failed step.
+        guard that turns an exception or a malformed answer into a failed step. A wrapper
+        that should keep the ℓ1 row screening's predicted working sets also forwards
+        ``uses_prediction``, ``predict`` and ``warm_start``; without them the controller
+        treats the backend as one that takes no prediction.
 
         Parameters
         ----------
@@ -744,7 +752,11 @@ class DeePC:
             # after two misses in a row (an active set that moves every step), try only
             # every 8th step: a miss costs a KKT solve. A backend that picks its working set
             # from the missed point (the ℓ1 row screening) gets it every step.
-            and (self._reuse_misses < 2 or self._step % 8 == 0 or backend.uses_prediction)
+            and (
+                self._reuse_misses < 2
+                or self._step % 8 == 0
+                or getattr(backend, "uses_prediction", False)
+            )
         ):
             t0 = time.perf_counter()
             pol = self._polisher(
@@ -761,7 +773,7 @@ class DeePC:
                     info.update(polished=True, solver="reused active set", solver_time=t_kkt)
                     return (res, *out[:5], info)
             self._reuse_misses += 1
-            if self._polisher.last_point is not None and backend.uses_prediction:
+            if self._polisher.last_point is not None and getattr(backend, "uses_prediction", False):
                 backend.predict(*self._polisher.last_point)
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)

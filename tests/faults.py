@@ -68,6 +68,17 @@ class FaultyBackend:
     def reset(self) -> None:
         self.inner.reset()
 
+    # the ℓ1 row screening's hooks pass through, so that injected runs keep its behaviour
+    @property
+    def uses_prediction(self) -> bool:
+        return getattr(self.inner, "uses_prediction", False)
+
+    def predict(self, x, y, w) -> None:
+        self.inner.predict(x, y, w)
+
+    def warm_start(self, x, y, w) -> None:
+        self.inner.warm_start(x, y, w)
+
     def setup(self, *args) -> None:
         self.inner.setup(*args)
 

@@ -326,38 +326,79 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
 
 def test_l1_screening_prediction_is_used_and_exact(paper_data):
     """With active-set reuse on, the controller hands the screening the KKT point of the
-    previous active set (a prediction); the answers equal the unscreened solve, and a wrong
-    prediction (here: garbage) costs rounds, never correctness."""
+    previous active set (a prediction) and the working set is picked around it; the answers
+    equal the unscreened solve, also when the prediction is wrong (another window's point),
+    which costs rounds, never correctness."""
     _, u, y = paper_data
     kw = dict(reg_g="l1", reg_y="l1", fallback_solver=None)
     scr, full = DeePC(u, y, **kw), DeePC(u, y, **kw, solver_options={"screening": False})
     be = scr._backends[0][0].inner
     assert scr._backends[0][0].uses_prediction
-    seen = []
-    real_predict = be.predict
+    predicted, scored = [], []
+    real_predict, real_closeness = be.predict, be._closeness
 
-    def spy(x, yv, w):
-        seen.append(x.copy())
+    def spy_predict(x, yv, w):
+        predicted.append(x.copy())
         real_predict(x, yv, w)
 
-    be.predict = spy
+    def spy_closeness(x, lo, hi):
+        scored.append(x.copy())
+        return real_closeness(x, lo, hi)
+
+    be.predict, be._closeness = spy_predict, spy_closeness
     r = np.array([0.02, -0.01])
     for k in range(100, 108):
+        n_pred = len(predicted)
+        scored.clear()
         a, b = scr.solve(u[k : k + 2], y[k : k + 2], r), full.solve(u[k : k + 2], y[k : k + 2], r)
         assert a.solved and b.solved, (a.status, b.status)
         assert a.cost == pytest.approx(b.cost, rel=1e-8)
-    assert len(seen) >= 4  # the ℓ1 support moves between windows: most steps miss the reuse
-    # the prediction is the old active set's KKT point with the new data: the new q enters
-    assert not np.allclose(seen[-1], scr._last[0])
-    # a garbage prediction: the all-row check still decides, the answer is the same optimum
-    be.predict = real_predict
-    rng = np.random.default_rng(0)
+        assert be._hint is None  # a prediction serves one step only
+        if len(predicted) > n_pred and "full" not in be.last_info:
+            # the first working set was scored at the prediction of this very step
+            np.testing.assert_array_equal(scored[0], predicted[-1])
+    assert len(predicted) >= 4  # the ℓ1 support moves between windows: most steps miss
+    # a wrong but plausible prediction: the solution of the window three steps later
+    scr.reuse_active_set = False  # keep the planted prediction: no fresh one this step
+    other = DeePC(u, y, **kw, solver="daqp")
+    rounds = []
     for k in (200, 201, 202):
-        be.predict(rng.normal(size=scr.form.n) * 1e3, np.zeros(0), np.zeros(scr.form.n_in))
-        scr.reuse_active_set = False  # keep the garbage: no fresh prediction this step
+        assert other.solve(u[k + 3 : k + 5], y[k + 3 : k + 5], r).solved
+        be.predict(other._last[0], np.zeros(0), other._last[1])
         a, b = scr.solve(u[k : k + 2], y[k : k + 2], r), full.solve(u[k : k + 2], y[k : k + 2], r)
         assert a.solved and b.solved, (a.status, b.status)
         assert a.cost == pytest.approx(b.cost, rel=1e-8)
+        rounds.append(be.last_info)
+    # the wrong prediction was worked through on working sets at least once
+    assert any(i["rows"] < scr.form.n_in for i in rounds), rounds
+
+
+def test_screening_follows_steps_answered_without_it(paper_data):
+    """A step answered by the fallback solver (the primary crashed) or by the reused active
+    set still becomes the screening's previous solution: the next step starts from a working
+    set around it instead of the full problem, and a stale prediction is not carried over."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1")
+    be = ctrl._backends[0][0].inner
+    r = np.array([0.02, -0.01])
+    assert ctrl.solve(u[100:102], y[100:102], r).solved
+    real_solve = be.solve
+
+    def crash(*args):
+        raise RuntimeError("injected")
+
+    be.solve = crash
+    sol = ctrl.solve(u[101:103], y[101:103], r)
+    assert sol.solved and sol.info["fallback_solver"] == "daqp"
+    assert be._hint is None
+    be.solve = real_solve
+    np.testing.assert_array_equal(be._prev[0], ctrl._last[0])  # the fallback's solution
+    ctrl.reuse_active_set = False
+    sol = ctrl.solve(u[102:104], y[102:104], r)
+    assert sol.solved
+    assert be.last_info.get("full") != "no previous solution", be.last_info
+    ref = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp")
+    assert sol.cost == pytest.approx(ref.solve(u[102:104], y[102:104], r).cost, rel=1e-8)
 
 
 def test_screening_adds_violated_rows(paper_data):

@@ -20,8 +20,8 @@ class ProxQPBackend(QPBackend):
     """proxsuite's dense ProxQP, one solver object reused and updated every step.
 
     Options: ``eps_abs``, ``eps_rel``, ``max_iter`` (outer loop), ``max_iter_in``,
-    ``dense_backend`` (``"auto"`` or a ``proxsuite.proxqp.dense.DenseBackend`` name),
-    ``preconditioner``
+    ``dense_backend`` (a ``proxsuite.proxqp.dense.DenseBackend`` name, or ``"auto"``, the
+    default: ``Automatic`` up to 128 rows, ``PrimalDualLDLT`` above), ``preconditioner``
     (Ruiz equilibration at setup) and ``warm_start`` (start from the previous solution).
     Bounds of magnitude ``>= 1e20`` (and ``±inf``) mean "no bound".
 

@@ -104,7 +104,27 @@ class ScreenedBackend(QPBackend):
         x, y, w : ndarray
             Guess of the solution, equality and row multipliers (sizes of :meth:`setup`).
         """
-        self._hint = (np.asarray(x, float), np.asarray(y, float), np.asarray(w, float))
+        x, y, w = (np.asarray(v, dtype=float) for v in (x, y, w))
+        n_in, n = self._Cd.shape
+        # a guess of other sizes (not from this problem) is ignored, not an error
+        self._hint = (x, y, w) if x.shape == (n,) and w.shape == (n_in,) else None
+
+    def warm_start(self, x, y, w) -> None:
+        """Take ``(x, y, w)`` as the previous solution (the next working set is built from it).
+
+        The controller passes every certified step, also those answered without this
+        backend (the reused active set, the fallback solver), so that the working set
+        follows the latest solution.
+
+        Parameters
+        ----------
+        x, y, w : ndarray
+            Solution, equality and row multipliers (sizes of :meth:`setup`).
+        """
+        x, y, w = (np.array(v, dtype=float) for v in (x, y, w))
+        n_in, n = self._Cd.shape
+        if x.shape == (n,) and w.shape == (n_in,) and np.isfinite(x).all():
+            self._prev = (x, y, w)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Split the rows into screenable and kept ones and set up the full-problem backend.
@@ -183,12 +203,13 @@ class ScreenedBackend(QPBackend):
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
         self._P_dirty |= P_changed
+        # a prediction is for this step only, whichever branch solves it
+        hint, self._hint = self._hint, None
         if self._prev is None:
             res = self._solve_full(P, False, q, b, l, u, 0, "no previous solution")
             self._prev = (res.x, res.y, res.w) if res.ok else None
             return res
         x0, y0, w0 = self._prev
-        hint, self._hint = self._hint, None
         if hint is not None and np.isfinite(hint[0]).all():
             # the warm start stays the previous solution (feasible, right signs): starting
             # from the prediction measured no faster
