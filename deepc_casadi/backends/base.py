@@ -144,12 +144,8 @@ class QPBackend(ABC):
 
         Parameters
         ----------
-        x : ndarray, shape (n,)
-            Primal guess.
-        y : ndarray, shape (n_eq,)
-            Equality multipliers.
-        w : ndarray, shape (n_in,)
-            Inequality multipliers (upper side positive).
+        x, y, w : ndarray
+            The guessed primal point and multipliers, shaped as in :meth:`warm_start`.
         """
 
 
