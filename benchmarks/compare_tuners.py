@@ -60,7 +60,9 @@ DT = 0.01
 T_CHANGE = 6.0
 WINDOW = 40
 NOISE_VAR = 1e-6
-DEEPC = PAPER_LTI
+# the solver setup of docs/tuners.md: daqp, with proxqp as the second opinion (daqp's flag is
+# wrong on ~1 % of the steps at λ_g >= 0.1); the defaults (proxqp first) are 4x slower here
+DEEPC = dict(PAPER_LTI, solver="daqp", fallback_solver="proxqp")
 SCENARIOS = {"noise": [0.0, 0.0], "offset": [0.02, 0.0]}
 HR_REF = [1.0, 0.5]
 TRAIN_SEED = 12345
