@@ -25,6 +25,8 @@ from .problem import (
 __all__ = ["DeePC", "DeePCSolution"]
 
 REG_G = ("l1", "l2", "projection")
+#: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
+REUSED = "reused active set"
 REG_Y = ("l1", "l2")
 # the constructor arguments validation.check_deepc_args looks at
 _CHECKED = (
@@ -118,16 +120,6 @@ def _bound(b, n: int, name: str, sign: float) -> np.ndarray:
     if np.any(np.isnan(a)):
         raise ValueError(f"{name} contains NaN")
     return a
-
-
-def _positive(x, name: str) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a positive number, got {x!r}") from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-    return v
 
 
 class DeePC:
@@ -262,8 +254,8 @@ class DeePC:
 
         self.m, self.p, self.T_ini, self.horizon = m, p, int(T_ini), int(horizon)
         self.u_data, self.y_data = u, y
-        self.lambda_g = _positive(lambda_g, "lambda_g")
-        self.lambda_y = _positive(lambda_y, "lambda_y")
+        self.lambda_g = validation.check_positive(lambda_g, "lambda_g")
+        self.lambda_y = validation.check_positive(lambda_y, "lambda_y")
         self.reg_g, self.reg_y = reg_g, reg_y
         self.solver = solver
         self.check_tol = float(check_tol)
@@ -386,6 +378,18 @@ class DeePC:
     def _reference(self, r, name: str, channels: int) -> np.ndarray:
         return as_trajectory(r, self.horizon, channels, name)
 
+    def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
+        """Check the arguments of one window, fill the parameters and evaluate the QP data:
+        ``(λ_g, λ_y, (q, b, lo, hi))`` (views of the evaluator's buffer)."""
+        validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
+        u_ini = self._window(u_ini, "u_ini", self.m)
+        y_ini = self._window(y_ini, "y_ini", self.p)
+        # check_solve_args has validated the overrides
+        lam_g = self.lambda_g if lambda_g is None else float(lambda_g)
+        lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
+        self._fill_params(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
+        return lam_g, lam_y, self._unpack(self.evaluator())
+
     def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
         prm, sl = self._params, self._sl
         prm[sl["u_ini"]] = np.ravel(u_ini)
@@ -488,15 +492,7 @@ class DeePC:
             (ndarray) and ``"params"``, the flat parameter vector the QP data were evaluated
             at.
         """
-        self._fill_params(
-            self._window(u_ini, "u_ini", self.m),
-            self._window(y_ini, "y_ini", self.p),
-            y_ref,
-            u_ref,
-            self.lambda_g if lambda_g is None else _positive(lambda_g, "lambda_g"),
-            self.lambda_y if lambda_y is None else _positive(lambda_y, "lambda_y"),
-        )
-        q, b, lo, hi = self._unpack(self.evaluator())
+        _, _, (q, b, lo, hi) = self._evaluate_data(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y)
         return {
             "P": self._P.copy(),
             "q": q.copy(),
@@ -530,13 +526,9 @@ class DeePC:
             ``status == "solved"`` only when the solution passed the checks.
         """
         t0 = time.perf_counter()
-        validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
-        u_ini = self._window(u_ini, "u_ini", self.m)
-        y_ini = self._window(y_ini, "y_ini", self.p)
-        lam_g = self.lambda_g if lambda_g is None else _positive(lambda_g, "lambda_g")
-        lam_y = self.lambda_y if lambda_y is None else _positive(lambda_y, "lambda_y")
-        self._fill_params(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
-        q, b, lo, hi = self._unpack(self.evaluator())
+        lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
+            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+        )
         P_changed = self.form.P_var.size > 0 and not np.array_equal(
             self._P.data[self.form.P_var], self._P_last[self.form.P_var]
         )
@@ -565,7 +557,8 @@ class DeePC:
             )
             self._active = self._polisher.active_sets(res.w, lo, hi)
             primary = self._backends[0][0]
-            if getattr(primary, "uses_prediction", False):
+            answered_elsewhere = "fallback_solver" in info or info.get("solver") == REUSED
+            if answered_elsewhere and getattr(primary, "uses_prediction", False):
                 # the row screening builds its next working set around the latest solution,
                 # also when this step was answered without it (reused active set, fallback)
                 primary.warm_start(res.x, res.y, res.w)
@@ -744,6 +737,7 @@ class DeePC:
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
         backend, seen = self._backends[k]
         self._step += k == 0
+        predicts = getattr(backend, "uses_prediction", False)
         if (
             k == 0
             and self.reuse_active_set
@@ -752,11 +746,7 @@ class DeePC:
             # after two misses in a row (an active set that moves every step), try only
             # every 8th step: a miss costs a KKT solve. A backend that picks its working set
             # from the missed point (the ℓ1 row screening) gets it every step.
-            and (
-                self._reuse_misses < 2
-                or self._step % 8 == 0
-                or getattr(backend, "uses_prediction", False)
-            )
+            and (self._reuse_misses < 2 or self._step % 8 == 0 or predicts)
         ):
             t0 = time.perf_counter()
             pol = self._polisher(
@@ -770,10 +760,10 @@ class DeePC:
                 if out[4] == "solved":
                     self._reuse_misses = 0
                     info = out[5]
-                    info.update(polished=True, solver="reused active set", solver_time=t_kkt)
+                    info.update(polished=True, solver=REUSED, solver_time=t_kkt)
                     return (res, *out[:5], info)
             self._reuse_misses += 1
-            if self._polisher.last_point is not None and getattr(backend, "uses_prediction", False):
+            if predicts and self._polisher.last_point is not None:
                 backend.predict(*self._polisher.last_point)
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)

@@ -105,9 +105,8 @@ class ScreenedBackend(QPBackend):
             Guess of the solution, equality and row multipliers (sizes of :meth:`setup`).
         """
         x, y, w = (np.asarray(v, dtype=float) for v in (x, y, w))
-        n_in, n = self._Cd.shape
         # a guess of other sizes (not from this problem) is ignored, not an error
-        self._hint = (x, y, w) if x.shape == (n,) and w.shape == (n_in,) else None
+        self._hint = (x, y, w) if self._fits(x, w) else None
 
     def warm_start(self, x, y, w) -> None:
         """Take ``(x, y, w)`` as the previous solution (the next working set is built from it).
@@ -122,9 +121,13 @@ class ScreenedBackend(QPBackend):
             Solution, equality and row multipliers (sizes of :meth:`setup`).
         """
         x, y, w = (np.array(v, dtype=float) for v in (x, y, w))
-        n_in, n = self._Cd.shape
-        if x.shape == (n,) and w.shape == (n_in,) and np.isfinite(x).all():
+        if self._fits(x, w) and np.isfinite(x).all():
             self._prev = (x, y, w)
+
+    def _fits(self, x: np.ndarray, w: np.ndarray) -> bool:
+        """Whether ``x`` and ``w`` have this problem's sizes."""
+        n_in, n = self._Cd.shape
+        return x.shape == (n,) and w.shape == (n_in,)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Split the rows into screenable and kept ones and set up the full-problem backend.
