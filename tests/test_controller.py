@@ -424,6 +424,28 @@ def test_screening_option_is_validated(paper_data):
         DeePC(u, y, solver_options={"screening": "yes"})
 
 
+def test_working_sets_start_with_a_smaller_penalty(paper_data):
+    """Screened working sets of up to 80 rows reach proxsuite with μ_in = 1e-3, larger ones
+    and the full problem with proxsuite's default; a user's ``mu_in`` reaches all, a bad one
+    is refused."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    be = ctrl._backends[0][0].inner
+    for k in (10, 11, 12):
+        assert ctrl.solve(u[k : k + 2], y[k : k + 2], [0.0, 0.0]).solved
+    assert be._by_size, "no working set was solved"
+    for rows, small in be._by_size.items():
+        expected = 1e-3 if rows <= 80 else 0.1
+        assert small._qp.settings.default_mu_in == pytest.approx(expected), rows
+    assert be._full._qp.settings.default_mu_in == pytest.approx(0.1)
+    mine = DeePC(u, y, reg_g="l1", reg_y="l1", solver_options={"mu_in": 0.05})
+    assert mine._backends[0][0].inner._full._qp.settings.default_mu_in == pytest.approx(0.05)
+    for bad in (0.0, -1e-3, True, "small"):
+        with pytest.raises(ValueError, match="mu_in"):
+            DeePC(u, y, solver_options={"mu_in": bad})
+
+
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l1"), ("projection", "l2")])
 def test_active_set_reuse_equals_solver_path(paper_data, reg_g, reg_y):
     """Steps answered from the previous active set equal the steps solved by the solver."""

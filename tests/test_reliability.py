@@ -328,6 +328,13 @@ BAD_INPUTS: list[Case] = [
     ),
     Case(
         "DeePC",
+        "negative proxqp penalty",
+        lambda: _ctrl(solver_options={"mu_in": -1e-3}),
+        ValueError,
+        r"mu_in must be None or a number > 0, got -0.001",
+    ),
+    Case(
+        "DeePC",
         "check_tol = 0",
         lambda: _ctrl(check_tol=0),
         ValueError,

@@ -35,6 +35,8 @@ def available_solvers() -> list[str]:
     return sorted(set(_NATIVE) | set(qpsolvers.available_solvers))
 
 
+#: working sets of the ℓ1 screening up to this many rows start proxqp with μ_in = SMALL_SET_MU_IN
+SMALL_SET, SMALL_SET_MU_IN = 80, 1e-3
 #: solvers that get the row screening on the ℓ1 dual: proxqp's cost grows with the rows
 #: (2.2 against 3.9 ms per paper step); DAQP's does not (0.47 against 0.36 ms: slower), and
 #: OSQP's setup per working set would cost more than it saves
@@ -80,9 +82,14 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
     if key in _SCREENED and screening and screen_rows is not None and len(screen_rows):
         cls = _NATIVE[key]
         # working sets are re-initialised every step: without the equilibration (costlier
-        # than the solve there); the full problem keeps the options as given
-        small = {"preconditioner": False, **options}
-        return ScreenedBackend(lambda: cls(small), screen_rows, full=cls(options))
+        # than the solve there), and up to SMALL_SET rows with a smaller initial penalty
+        # μ_in (started near their solution, 6-15 instead of 13-18 iterations; larger sets
+        # need more with it, docs/performance.md); the full problem keeps the options as given
+        def factory(rows, small_set=SMALL_SET, small_mu_in=SMALL_SET_MU_IN):
+            mu_in = small_mu_in if rows is not None and rows <= small_set else None
+            return cls({"preconditioner": False, "mu_in": mu_in, **options})
+
+        return ScreenedBackend(factory, screen_rows, full=cls(options))
     if key in _NATIVE:
         return _NATIVE[key](options)
     if key in qpsolvers.available_solvers:

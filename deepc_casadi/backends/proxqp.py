@@ -22,7 +22,8 @@ class ProxQPBackend(QPBackend):
     Options: ``eps_abs``, ``eps_rel``, ``max_iter`` (outer loop), ``max_iter_in``,
     ``dense_backend`` (a ``proxsuite.proxqp.dense.DenseBackend`` name, or ``"auto"``, the
     default: ``Automatic`` up to 128 rows, ``PrimalDualLDLT`` above), ``preconditioner``
-    (Ruiz equilibration at setup) and ``warm_start`` (start from the previous solution).
+    (Ruiz equilibration at setup), ``mu_in`` (initial inequality penalty, None: proxsuite's
+    default 0.1) and ``warm_start`` (start from the previous solution).
     Bounds of magnitude ``>= 1e20`` (and ``±inf``) mean "no bound".
 
     Parameters
@@ -46,7 +47,19 @@ class ProxQPBackend(QPBackend):
         # Ruiz equilibration in init: 1.6 ms of a 2.9 ms cold init + solve of the ℓ1 dual;
         # the screened working sets (re-initialised every step) skip it
         "preconditioner": True,
+        # proxsuite's default (0.1); the screened ℓ1 working sets get 1e-3
+        "mu_in": None,
     }
+
+    def __init__(self, options: dict | None = None) -> None:
+        super().__init__(options)
+        mu_in = self.options["mu_in"]
+        if mu_in is not None and not (
+            isinstance(mu_in, (int, float, np.floating))
+            and not isinstance(mu_in, bool)
+            and 0.0 < mu_in < np.inf
+        ):
+            raise ValueError(f"proxqp option mu_in must be None or a number > 0, got {mu_in!r}")
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Create (or reuse, same sizes) the dense QP object and initialise it.
@@ -88,6 +101,7 @@ class ProxQPBackend(QPBackend):
             np.clip(l, -BIG, BIG) if n_in else None,
             np.clip(u, -BIG, BIG) if n_in else None,
             compute_preconditioner=bool(self.options["preconditioner"]),
+            mu_in=self.options["mu_in"],
         )
         self._warm = None
 

@@ -39,8 +39,8 @@ class ScreenedBackend(QPBackend):
     Parameters
     ----------
     factory : callable
-        ``factory() -> QPBackend``, a fresh backend of the solver to use (one per working-set
-        size).
+        ``factory(rows) -> QPBackend``, a fresh backend of the solver to use for working sets
+        of ``rows`` rows (one per working-set size).
     rows : ndarray of int
         Indices of the rows of ``C`` that may be left out (two-sided, finite bounds); the
         other rows are always kept.
@@ -59,7 +59,7 @@ class ScreenedBackend(QPBackend):
     tol : float
         Absolute (scaled by ``1 + |bound|``) violation that sends a dropped row back in.
     full : QPBackend, optional
-        Backend for the full problem (default ``factory()``).
+        Backend for the full problem (default ``factory(None)``).
     """
 
     def __init__(
@@ -84,7 +84,7 @@ class ScreenedBackend(QPBackend):
         self.sizes = tuple(sorted(int(s) for s in sizes))
         self.max_rounds = int(max_rounds)
         self.tol = float(tol)
-        self._full = factory() if full is None else full
+        self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
@@ -227,7 +227,7 @@ class ScreenedBackend(QPBackend):
                 break
             be = self._by_size.get(W.size)
             if be is None:
-                be = self._by_size[W.size] = self._factory()
+                be = self._by_size[W.size] = self._factory(W.size)
             be.setup(P, q, self._A, b, self._Cd[W], l[W], u[W])
             be.warm_start(x0, y0, w0[W])
             r = be.solve(P, False, q, b, l[W], u[W])
