@@ -22,6 +22,7 @@ import time
 
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 from deepc_casadi import DeePC, simulate
 from deepc_casadi.presets import PAPER_LTI
@@ -188,46 +189,55 @@ AB_CONFIGS = {
 def previous_screening(ctrl: DeePC) -> DeePC:
     """The row screening as it was before the predicted working sets: the rows within 75 %
     of their bound at the previous solution, sizes 64-256, <= 3 rounds (proxqp's own dense
-    backend choice comes from ``solver_options={"dense_backend": "Automatic"}``)."""
+    backend choice and initial penalty come from ``solver_options={"dense_backend":
+    "Automatic", "mu_in": None}``)."""
     sb = ctrl._backends[0][0].inner
     sb.uses_prediction = False
     sb.margin_previous, sb.max_rounds, sb.sizes = 0.75, 3, (64, 96, 128, 192, 256)
     return ctrl
 
 
-def ab_screening(plant, u, y, windows: int) -> None:
-    """Interleaved A/B of the default ℓ1 proxqp step against the previous screening (the
-    order alternates every window, so both see the same load and caches)."""
-    scenarios = {
+def ab_scenarios(plant, u, y, windows: int) -> dict:
+    """The two sets of windows of the A/B runs: a second data record and a closed loop."""
+    return {
         "record": collect_data(
             plant, T=windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
         ),
         "closed loop": closed_loop_windows(plant, u, y, windows),
     }
+
+
+def interleaved(ctrls: dict, uw, yw, windows: int, check: bool = True):
+    """Step times and costs of every controller on the same windows; the order of the
+    controllers alternates every window, so that all see the same load and caches."""
+    times = {k: [] for k in ctrls}
+    costs = {k: [] for k in ctrls}
+    names = list(ctrls)
+    for k in range(windows):
+        for cfg in names if k % 2 else names[::-1]:
+            sol = ctrls[cfg].solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2))
+            if check and not sol.solved:
+                raise RuntimeError(f"{cfg}: window {k} not solved ({sol.status})")
+            times[cfg].append(sol.solve_time)
+            costs[cfg].append(sol.cost)
+    return {k: np.array(v) for k, v in times.items()}, {k: np.array(v) for k, v in costs.items()}
+
+
+def ab_screening(plant, u, y, windows: int) -> None:
+    """Interleaved A/B of the default ℓ1 proxqp step against the previous screening."""
     print(
         "interleaved A/B, proxqp on l1, defaults against the previous screening, "
         f"{windows} windows:"
     )
-    for name, (uw, yw) in scenarios.items():
+    for name, (uw, yw) in ab_scenarios(plant, u, y, windows).items():
+        old = {"dense_backend": "Automatic", "mu_in": None}
         ctrls = {
-            "previous": previous_screening(
-                DeePC(u, y, **PAPER_LTI, solver_options={"dense_backend": "Automatic"})
-            ),
+            "previous": previous_screening(DeePC(u, y, **PAPER_LTI, solver_options=old)),
             "default": DeePC(u, y, **PAPER_LTI),
         }
-        times = {k: [] for k in ctrls}
-        costs = {k: [] for k in ctrls}
-        for k in range(windows):
-            for cfg in ("previous", "default") if k % 2 else ("default", "previous"):
-                sol = ctrls[cfg].solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2))
-                if not sol.solved:
-                    raise RuntimeError(f"{cfg}: window {k} not solved ({sol.status})")
-                times[cfg].append(sol.solve_time)
-                costs[cfg].append(sol.cost)
-        a, b = np.array(times["previous"]), np.array(times["default"])
-        dev = np.max(
-            np.abs(np.subtract(costs["default"], costs["previous"])) / np.abs(costs["previous"])
-        )
+        times, costs = interleaved(ctrls, uw, yw, windows)
+        a, b = times["previous"], times["default"]
+        dev = np.max(np.abs(costs["default"] - costs["previous"]) / np.abs(costs["previous"]))
         print(
             f"  {name:12} previous {np.median(a) * 1e3:6.2f} ms, "
             f"default {np.median(b) * 1e3:6.2f} ms, "
@@ -236,28 +246,95 @@ def ab_screening(plant, u, y, windows: int) -> None:
     print()
 
 
+class _Recorder:
+    """A working-set backend that keeps every problem it solves with its warm start."""
+
+    def __init__(self, inner, store: list) -> None:
+        self.inner, self.store = inner, store
+
+    def setup(self, P, q, A, b, C, l, u) -> None:
+        self._problem = (P.toarray(), A, C.copy())
+        self.inner.setup(P, q, A, b, C, l, u)
+
+    def warm_start(self, x, y, w) -> None:
+        self._warm = (x.copy(), y.copy(), w.copy())
+        self.inner.warm_start(x, y, w)
+
+    def solve(self, P, P_changed, q, b, l, u):
+        self.store.append((*self._problem, q.copy(), b.copy(), l.copy(), u.copy(), self._warm))
+        return self.inner.solve(P, P_changed, q, b, l, u)
+
+
+def replay_penalty(problems: list, mu_in) -> list:
+    """``(rows, iterations, seconds)`` of recorded working sets solved again by proxqp,
+    warm-started as in the controller, with the initial penalty ``mu_in``."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+
+    out = []
+    for Pd, A, C, q, b, l, u, warm in problems:
+        be = ProxQPBackend({"preconditioner": False, "mu_in": mu_in})
+        P = sp.csc_matrix(Pd)
+        be.setup(P, q, A, b, C, l, u)
+        be.warm_start(*warm)
+        t0 = time.perf_counter()
+        r = be.solve(P, False, q, b, l, u)
+        out.append((C.shape[0], r.iterations, time.perf_counter() - t0))
+    return out
+
+
+def ab_penalty(plant, u, y, windows: int) -> None:
+    """The initial penalty μ_in of the ℓ1 screening's working sets: interleaved A/B in the
+    controller, and the recorded working sets of the record windows replayed per size."""
+    print(f"proxqp on l1, initial penalty of the working sets, {windows} windows:")
+    configs = {
+        "default (1e-3 up to 80 rows)": {},
+        "0.1 (proxsuite's default)": {"mu_in": None},
+        "1e-3 on all": {"mu_in": 1e-3},
+    }
+    problems: list = []
+    for name, (uw, yw) in ab_scenarios(plant, u, y, windows).items():
+        ctrls = {k: DeePC(u, y, **PAPER_LTI, solver_options=o) for k, o in configs.items()}
+        if name == "record":
+            sb = ctrls["0.1 (proxsuite's default)"]._backends[0][0].inner
+            factory = sb._factory
+            sb._factory = lambda rows, f=factory: _Recorder(f(rows), problems)
+        times, costs = interleaved(ctrls, uw, yw, windows)
+        base = times["0.1 (proxsuite's default)"]
+        ref = costs["0.1 (proxsuite's default)"]
+        for cfg in ctrls:
+            dev = np.max(np.abs(costs[cfg] - ref) / np.abs(ref))
+            print(
+                f"  {name:12} {cfg:30} step {np.median(times[cfg]) * 1e3:6.2f} ms, "
+                f"per-window x vs 0.1 {np.median(base / times[cfg]):5.2f}, "
+                f"max cost difference {dev:.1e}"
+            )
+    print(f"  {len(problems)} working sets of the record windows replayed (iterations / us):")
+    runs = {mu: np.array(replay_penalty(problems, mu)) for mu in (None, 1e-3)}
+    for rows in np.unique(runs[None][:, 0]).astype(int):
+        cells = []
+        for mu, a in runs.items():
+            sel = a[:, 0] == rows
+            cells.append(
+                f"mu_in {mu or 0.1:g}: {np.median(a[sel, 1]):4.1f} / "
+                f"{np.median(a[sel, 2]) * 1e6:5.0f}"
+            )
+        print(f"    {rows:4d} rows ({int(sel.sum()):3d}): " + ", ".join(cells))
+    print()
+
+
 def ab_proxqp(plant, u, y, windows: int) -> None:
     """Interleaved A/B of proxqp configurations on the ℓ1 dual: every configuration solves
     window k before any solves window k+1, so all see the same load; per-window ratios."""
-    scenarios = {
-        "record": collect_data(
-            plant, T=windows + 2, variance=1e-3, noise=GaussianNoise(1e-6), seed=1
-        ),
-        "closed loop": closed_loop_windows(plant, u, y, windows),
-    }
     print(f"interleaved A/B, proxqp on l1, every step through the solver, {windows} windows:")
-    for name, (uw, yw) in scenarios.items():
+    for name, (uw, yw) in ab_scenarios(plant, u, y, windows).items():
         ctrls = {}
         for cfg, opts in AB_CONFIGS.items():
             ctrls[cfg] = DeePC(u, y, **PAPER_LTI, solver_options=opts)
             ctrls[cfg].reuse_active_set = False
-        times = {cfg: [] for cfg in ctrls}
-        for k in range(windows):
-            for cfg, ctrl in ctrls.items():
-                times[cfg].append(ctrl.solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2)).solve_time)
-        base = np.array(times["unscreened, auto"])
+        times, _ = interleaved(ctrls, uw, yw, windows, check=False)
+        base = times["unscreened, auto"]
         for cfg in ctrls:
-            t = np.array(times[cfg])
+            t = times[cfg]
             print(
                 f"  {name:12} {cfg:36} step {np.median(t) * 1e3:7.2f} ms, "
                 f"x vs unscreened {np.median(base / t):5.2f}"
@@ -298,6 +375,14 @@ def main() -> None:
         help="only run the interleaved A/B of the l1 proxqp defaults against the previous "
         "row screening (docs/performance.md)",
     )
+    ap.add_argument(
+        "--ab-penalty",
+        type=int,
+        default=0,
+        metavar="WINDOWS",
+        help="only run the A/B of the initial proxqp penalty of the l1 working sets and the "
+        "replay of the recorded working sets per size (docs/performance.md)",
+    )
     args = ap.parse_args()
 
     plant = paper_lti()
@@ -307,6 +392,9 @@ def main() -> None:
         return
     if args.ab_screening:
         ab_screening(plant, u, y, args.ab_screening)
+        return
+    if args.ab_penalty:
+        ab_penalty(plant, u, y, args.ab_penalty)
         return
 
     # the generated C against CasADi's virtual machine, same function, through buffers
