@@ -110,15 +110,24 @@ class ActiveSetPolisher:
         sol = dgetrs(lu[0], lu[1], rhs)[0]
         rscale = 1e-14 * (1.0 + np.abs(rhs).max(initial=0.0))
         # iterative refinement on the exact system; its last residual is the verification of
-        # stationarity and of the active rows (no second product with P, A and C needed)
+        # stationarity and of the active rows (no second product with P, A and C needed).
+        # It stops at round-off: on ill-conditioned systems (closed loops outside the data's
+        # range) the residual stalls at ~3e-14 after one step, above rscale, and the four
+        # further steps cost 60-100 µs for nothing; the best iterate is kept
+        res = rhs - K @ sol
+        rmax = np.abs(res).max(initial=0.0)
         for _ in range(5):
-            res = rhs - K @ sol
-            rmax = np.abs(res).max(initial=0.0)
             if not rmax > rscale:  # also leaves the loop on NaN, caught just below
                 break
-            sol += dgetrs(lu[0], lu[1], res)[0]
-        else:
-            res = rhs - K @ sol
+            step = sol + dgetrs(lu[0], lu[1], res)[0]
+            res_step = rhs - K @ step
+            r_step = np.abs(res_step).max(initial=0.0)
+            if not r_step < rmax:
+                break
+            converging = r_step < 0.5 * rmax
+            sol, res, rmax = step, res_step, r_step
+            if not converging:
+                break
         if not np.all(np.isfinite(sol)):
             return self._fail("non-finite KKT solution")
         xp, lam = sol[:n], sol[n:]

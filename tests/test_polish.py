@@ -77,3 +77,46 @@ def test_polish_rejects_a_wrong_active_set():
     w_extra[2] = 1.0
     assert pol(P, q, np.zeros(0), lo, hi, x_opt, w_extra) is None
     assert "multiplier sign" in pol.last_reason
+
+
+def _exact_solve(K, rhs):
+    """Gaussian elimination in rational arithmetic (an independent, exact reference)."""
+    from fractions import Fraction
+
+    n = len(rhs)
+    M = [[Fraction(int(v)) for v in row] + [Fraction(int(r))] for row, r in zip(K, rhs)]
+    for c in range(n):
+        p = next(r for r in range(c, n) if M[r][c] != 0)
+        M[c], M[p] = M[p], M[c]
+        for r in range(n):
+            if r != c and M[r][c] != 0:
+                f = M[r][c] / M[c][c]
+                M[r] = [a - f * b for a, b in zip(M[r], M[c])]
+    return np.array([float(M[r][n] / M[r][r]) for r in range(n)])
+
+
+def test_refinement_stops_at_round_off(monkeypatch):
+    """An ill-conditioned KKT system whose residual cannot reach 1e-14·|rhs| (large
+    entries, large solution): the refinement stops once the residual stalls, after at most
+    two steps, and the answer equals the exact rational solution to round-off."""
+    import deepc_casadi.polish as polish
+
+    calls = []
+    getrs = polish.dgetrs
+    monkeypatch.setattr(polish, "dgetrs", lambda *a, **k: calls.append(1) or getrs(*a, **k))
+    # min ½xᵀPx + qᵀx  s.t.  A x = b with integer data (entries of P up to ~1e4, a solution
+    # of ~150, cond(K) ~ 1.5e6: the residual stalls at 3-6x the refinement's 1e-14 target)
+    rng = np.random.default_rng(0)
+    G = rng.integers(-50, 50, size=(5, 5)).astype(float)
+    P = G @ G.T
+    A = rng.integers(-5, 5, size=(2, 5)).astype(float)
+    q = rng.integers(-3, 3, size=5).astype(float)
+    b = rng.integers(-3, 3, size=2).astype(float)
+    K = np.block([[P, A.T], [A, np.zeros((2, 2))]])
+    exact = _exact_solve(K, np.concatenate([-q, b]))
+    pol = polish.ActiveSetPolisher(A, np.zeros((0, 5)))
+    out = pol(P, q, b, np.zeros(0), np.zeros(0), np.zeros(5), np.zeros(0))
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], exact[:5], rtol=1e-11)
+    np.testing.assert_allclose(out[1], exact[5:], rtol=1e-11)
+    assert len(calls) <= 3, f"{len(calls)} triangular solves: the refinement did not stop"
