@@ -84,14 +84,14 @@ def _exact_solve(K, rhs):
     from fractions import Fraction
 
     n = len(rhs)
-    M = [[Fraction(int(v)) for v in row] + [Fraction(int(r))] for row, r in zip(K, rhs)]
+    M = [[Fraction(int(v)) for v in row] + [Fraction(int(r))] for row, r in zip(K, rhs, strict=True)]
     for c in range(n):
         p = next(r for r in range(c, n) if M[r][c] != 0)
         M[c], M[p] = M[p], M[c]
         for r in range(n):
             if r != c and M[r][c] != 0:
                 f = M[r][c] / M[c][c]
-                M[r] = [a - f * b for a, b in zip(M[r], M[c])]
+                M[r] = [a - f * b for a, b in zip(M[r], M[c], strict=True)]
     return np.array([float(M[r][n] / M[r][r]) for r in range(n)])
 
 
