@@ -84,7 +84,9 @@ def _exact_solve(K, rhs):
     from fractions import Fraction
 
     n = len(rhs)
-    M = [[Fraction(int(v)) for v in row] + [Fraction(int(r))] for row, r in zip(K, rhs, strict=True)]
+    M = [
+        [Fraction(int(v)) for v in row] + [Fraction(int(r))] for row, r in zip(K, rhs, strict=True)
+    ]
     for c in range(n):
         p = next(r for r in range(c, n) if M[r][c] != 0)
         M[c], M[p] = M[p], M[c]

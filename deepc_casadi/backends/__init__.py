@@ -81,6 +81,7 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
         raise TypeError(f"solver_options['screening'] must be True or False, got {screening!r}")
     if key in _SCREENED and screening and screen_rows is not None and len(screen_rows):
         cls = _NATIVE[key]
+
         # working sets are re-initialised every step: without the equilibration (costlier
         # than the solve there), and up to SMALL_SET rows with a smaller initial penalty
         # μ_in (started near their solution, 6-15 instead of 13-18 iterations; larger sets
