@@ -114,6 +114,29 @@ class QPBackend(ABC):
             Solution and multipliers in the library's sign convention; ``ok=False`` on failure.
         """
 
+    def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
+        """Set up for this problem and solve it once (the row screening's working sets).
+
+        Backends may override it to skip the copy of the data a :meth:`solve` right after
+        :meth:`setup` would make.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : matrices and ndarrays
+            The QP as in :meth:`setup`.
+        warm : tuple of ndarray, optional
+            ``(x, y, w)`` to start from (as in :meth:`warm_start`).
+
+        Returns
+        -------
+        BackendResult
+            As :meth:`solve`.
+        """
+        self.setup(P, q, A, b, C, l, u)
+        if warm is not None:
+            self.warm_start(*warm)
+        return self.solve(P, False, q, b, l, u)
+
     def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Forget the warm start."""
 

@@ -81,14 +81,15 @@ class ProxQPBackend(QPBackend):
             # a setup with the same sizes (the screened ℓ1 dual's working sets) reuses the object
             self._qp = pq.QP(n, n_eq, n_in, False, pq.HessianType.Dense, backend)
             self._dims = (n, n_eq, n_in, choice)
-        s = self._qp.settings
-        s.eps_abs = self.options["eps_abs"]
-        s.eps_rel = self.options["eps_rel"]
-        # max_iter bounds the outer (proximal) loop only; without a small bound a degenerate
-        # problem ran 356 505 inner iterations (60 s) at λ_g = 1e-5; the fallback solver takes over
-        s.max_iter = self.options["max_iter"]
-        s.max_iter_in = self.options["max_iter_in"]
-        s.verbose = False
+            s = self._qp.settings
+            s.eps_abs = self.options["eps_abs"]
+            s.eps_rel = self.options["eps_rel"]
+            # max_iter bounds the outer (proximal) loop only; without a small bound a degenerate
+            # problem ran 356 505 inner iterations (60 s) at λ_g = 1e-5; the fallback solver
+            # takes over
+            s.max_iter = self.options["max_iter"]
+            s.max_iter_in = self.options["max_iter_in"]
+            s.verbose = False
         self._A = dense(A) if n_eq else None
         self._C = dense(C) if n_in else None
         self._n_eq, self._n_in = n_eq, n_in
@@ -148,6 +149,31 @@ class ProxQPBackend(QPBackend):
             kw["l"] = np.clip(l, -BIG, BIG)
             kw["u"] = np.clip(u, -BIG, BIG)
         qp.update(**kw)
+        return self._run()
+
+    def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
+        """Initialise with this problem and solve it once, without a second copy of the data
+        (the working sets of the ℓ1 row screening: a new problem every round).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : matrices and ndarrays
+            The QP as in :meth:`setup`.
+        warm : tuple of ndarray, optional
+            ``(x, y, w)`` to start from (as in :meth:`warm_start`).
+
+        Returns
+        -------
+        BackendResult
+            As :meth:`solve`.
+        """
+        self.setup(P, q, A, b, C, l, u)
+        if warm is not None:
+            self.warm_start(*warm)
+        return self._run()
+
+    def _run(self) -> BackendResult:
+        qp = self._qp
         if self.options["warm_start"] and self._warm is not None:
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
             qp.solve(*self._warm)

@@ -228,9 +228,7 @@ class ScreenedBackend(QPBackend):
             be = self._by_size.get(W.size)
             if be is None:
                 be = self._by_size[W.size] = self._factory(W.size)
-            be.setup(P, q, self._A, b, self._Cd[W], l[W], u[W])
-            be.warm_start(x0, y0, w0[W])
-            r = be.solve(P, False, q, b, l[W], u[W])
+            r = be.setup_and_solve(P, q, self._A, b, self._Cd[W], l[W], u[W], (x0, y0, w0[W]))
             iters += r.iterations
             if not (r.ok and np.isfinite(r.x).all()):
                 break
