@@ -158,8 +158,8 @@ class DeePC:
         Box bounds, scalars or per channel, applied at every step of the horizon.
     solver : str
         ``"proxqp"`` (default), ``"osqp"``, ``"daqp"`` or any other ``qpsolvers`` name. On
-        the ℓ1 dual ``"daqp"`` (an active-set solver, called natively) is about 3× faster
-        than proxqp and OSQP needs hundreds of milliseconds per step; on the ℓ2 forms the
+        the ℓ1 dual ``"daqp"`` (an active-set solver, called natively) is about 2-2.5×
+        faster than proxqp and OSQP needs hundreds of milliseconds per step; on the ℓ2 forms the
         three are within about 2×, and equal when the previous active set is reused
         (docs/performance.md).
     solver_options : dict, optional
