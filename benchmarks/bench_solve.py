@@ -209,17 +209,26 @@ def ab_scenarios(plant, u, y, windows: int) -> dict:
 
 def interleaved(ctrls: dict, uw, yw, windows: int, check: bool = True):
     """Step times and costs of every controller on the same windows; the order of the
-    controllers alternates every window, so that all see the same load and caches."""
+    controllers alternates every window, so that all see the same load and caches. With
+    ``check``, an unsolved step raises, and steps answered by the fallback solver instead of
+    the configuration under test are counted and printed."""
     times = {k: [] for k in ctrls}
     costs = {k: [] for k in ctrls}
+    fallbacks = dict.fromkeys(ctrls, 0)
     names = list(ctrls)
     for k in range(windows):
         for cfg in names if k % 2 else names[::-1]:
             sol = ctrls[cfg].solve(uw[k : k + 2], yw[k : k + 2], np.zeros(2))
             if check and not sol.solved:
                 raise RuntimeError(f"{cfg}: window {k} not solved ({sol.status})")
+            fallbacks[cfg] += "fallback_solver" in sol.info
             times[cfg].append(sol.solve_time)
             costs[cfg].append(sol.cost)
+    if check:
+        print(
+            "  steps answered by the fallback solver: "
+            + ", ".join(f"{cfg} {n}" for cfg, n in fallbacks.items())
+        )
     return {k: np.array(v) for k, v in times.items()}, {k: np.array(v) for k, v in costs.items()}
 
 
@@ -264,20 +273,24 @@ class _Recorder:
         self.store.append((*self._problem, q.copy(), b.copy(), l.copy(), u.copy(), self._warm))
         return self.inner.solve(P, P_changed, q, b, l, u)
 
+    def setup_and_solve(self, P, q, A, b, C, l, u, warm=None):
+        warm = tuple(v.copy() for v in warm) if warm is not None else None
+        self.store.append((P.toarray(), A, C.copy(), q.copy(), b.copy(), l.copy(), u.copy(), warm))
+        return self.inner.setup_and_solve(P, q, A, b, C, l, u, warm)
+
 
 def replay_penalty(problems: list, mu_in) -> list:
     """``(rows, iterations, seconds)`` of recorded working sets solved again by proxqp,
-    warm-started as in the controller, with the initial penalty ``mu_in``."""
+    initialised and warm-started as in the controller (``setup_and_solve``), with the
+    initial penalty ``mu_in``."""
     from deepc_casadi.backends.proxqp import ProxQPBackend
 
     out = []
+    be = ProxQPBackend({"preconditioner": False, "mu_in": mu_in})
     for Pd, A, C, q, b, l, u, warm in problems:
-        be = ProxQPBackend({"preconditioner": False, "mu_in": mu_in})
         P = sp.csc_matrix(Pd)
-        be.setup(P, q, A, b, C, l, u)
-        be.warm_start(*warm)
         t0 = time.perf_counter()
-        r = be.solve(P, False, q, b, l, u)
+        r = be.setup_and_solve(P, q, A, b, C, l, u, warm)
         out.append((C.shape[0], r.iterations, time.perf_counter() - t0))
     return out
 
@@ -308,6 +321,8 @@ def ab_penalty(plant, u, y, windows: int) -> None:
                 f"per-window x vs 0.1 {np.median(base / times[cfg]):5.2f}, "
                 f"max cost difference {dev:.1e}"
             )
+    if not problems:
+        raise RuntimeError("no working set was recorded (the recorder was bypassed)")
     print(f"  {len(problems)} working sets of the record windows replayed (iterations / us):")
     runs = {mu: np.array(replay_penalty(problems, mu)) for mu in (None, 1e-3)}
     for rows in np.unique(runs[None][:, 0]).astype(int):
@@ -324,7 +339,9 @@ def ab_penalty(plant, u, y, windows: int) -> None:
 
 def ab_proxqp(plant, u, y, windows: int) -> None:
     """Interleaved A/B of proxqp configurations on the ℓ1 dual: every configuration solves
-    window k before any solves window k+1, so all see the same load; per-window ratios."""
+    window k before any solves window k+1, so all see the same load; per-window ratios. (The
+    order of the configurations alternates every window since 2026-12-13; before, it was
+    fixed.)"""
     print(f"interleaved A/B, proxqp on l1, every step through the solver, {windows} windows:")
     for name, (uw, yw) in ab_scenarios(plant, u, y, windows).items():
         ctrls = {}

@@ -113,7 +113,8 @@ class ActiveSetPolisher:
         # stationarity and of the active rows (no second product with P, A and C needed).
         # It stops at round-off: on ill-conditioned systems (closed loops outside the data's
         # range) the residual stalls at ~3e-14 after one step, above rscale, and the four
-        # further steps cost 60-100 µs for nothing; the best iterate is kept
+        # further steps cost 60-100 µs for nothing. Far above round-off (a regularized LU
+        # converges linearly) it goes on while the residual falls; the best iterate is kept
         res = rhs - K @ sol
         rmax = np.abs(res).max(initial=0.0)
         for _ in range(5):
@@ -122,11 +123,11 @@ class ActiveSetPolisher:
             step = sol + dgetrs(lu[0], lu[1], res)[0]
             res_step = rhs - K @ step
             r_step = np.abs(res_step).max(initial=0.0)
-            if not r_step < rmax:
+            if not r_step < rmax:  # no progress (or NaN): keep the best iterate
                 break
-            converging = r_step < 0.5 * rmax
+            stalled = r_step > 0.5 * rmax and r_step < 1e3 * rscale
             sol, res, rmax = step, res_step, r_step
-            if not converging:
+            if stalled:
                 break
         if not np.all(np.isfinite(sol)):
             return self._fail("non-finite KKT solution")

@@ -440,10 +440,46 @@ def test_working_sets_start_with_a_smaller_penalty(paper_data):
         assert small._qp.settings.default_mu_in == pytest.approx(expected), rows
     assert be._full._qp.settings.default_mu_in == pytest.approx(0.1)
     mine = DeePC(u, y, reg_g="l1", reg_y="l1", solver_options={"mu_in": 0.05})
-    assert mine._backends[0][0].inner._full._qp.settings.default_mu_in == pytest.approx(0.05)
+    mine.reuse_active_set = False
+    for k in (10, 11, 12):
+        assert mine.solve(u[k : k + 2], y[k : k + 2], [0.0, 0.0]).solved
+    theirs = mine._backends[0][0].inner
+    assert theirs._by_size, "no working set was solved"
+    for small in [theirs._full, *theirs._by_size.values()]:
+        assert small._qp.settings.default_mu_in == pytest.approx(0.05)
     for bad in (0.0, -1e-3, True, "small"):
         with pytest.raises(ValueError, match="mu_in"):
             DeePC(u, y, solver_options={"mu_in": bad})
+
+
+def test_reused_working_set_object_equals_a_fresh_one():
+    """``setup_and_solve`` on a reused proxqp object (as the screening does every round)
+    gives the iterations and the answer of a fresh object: no proximal parameter of the
+    previous solve carries over (with ``mu_in`` given to proxsuite's ``init`` instead of its
+    settings, μ_eq and ρ did: 43 iterations against 64 on the second problem)."""
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+
+    rng = np.random.default_rng(0)
+    n, n_eq, n_in = 20, 5, 40
+    G = rng.normal(size=(n, n))
+    P = sp.csc_matrix(G @ G.T + np.eye(n))
+    A = sp.csc_matrix(rng.normal(size=(n_eq, n)))
+    C = sp.csc_matrix(rng.normal(size=(n_in, n)))
+    opts = {"mu_in": 1e-3, "preconditioner": False}
+    reused = ProxQPBackend(opts)
+    for k in range(4):
+        r = np.random.default_rng(k)
+        # feasible by construction: x0 satisfies the equalities and lies inside the rows
+        x0, q = r.normal(size=n), r.normal(size=n)
+        b, cx = A @ x0, C @ x0
+        lo, hi = cx - np.abs(r.normal(size=n_in)) - 0.1, cx + np.abs(r.normal(size=n_in)) + 0.1
+        a = reused.setup_and_solve(P, q, A, b, C, lo, hi)
+        f = ProxQPBackend(opts).setup_and_solve(P, q, A, b, C, lo, hi)
+        assert a.ok and f.ok
+        assert a.iterations == f.iterations, k
+        np.testing.assert_allclose(a.x, f.x, atol=1e-8)
 
 
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l1"), ("projection", "l2")])

@@ -1,12 +1,16 @@
 """proxsuite's ProxQP (dense), initialised once and updated every step.
 
-A persistent dense solver is 5x faster than the stateless ``qpsolvers`` call on these
+(The ℓ1 row screening's working sets, a new problem every round, are initialised and solved
+with :meth:`ProxQPBackend.setup_and_solve` instead, one reused object per size.) A
+persistent dense solver is 5x faster than the stateless ``qpsolvers`` call on these
 problems (CASADI-NOTES). Warm start uses ``InitialGuess.WARM_START`` with the previous
 ``(x, y, z)`` passed explicitly: ``WARM_START_WITH_PREVIOUS_RESULT`` segfaults or returns
 wrong answers in proxsuite 0.8.0.
 """
 
 from __future__ import annotations
+
+import numbers
 
 import numpy as np
 import proxsuite
@@ -55,8 +59,8 @@ class ProxQPBackend(QPBackend):
         super().__init__(options)
         mu_in = self.options["mu_in"]
         if mu_in is not None and not (
-            isinstance(mu_in, (int, float, np.floating))
-            and not isinstance(mu_in, bool)
+            isinstance(mu_in, numbers.Real)
+            and not isinstance(mu_in, (bool, np.bool_))
             and 0.0 < mu_in < np.inf
         ):
             raise ValueError(f"proxqp option mu_in must be None or a number > 0, got {mu_in!r}")
@@ -90,6 +94,11 @@ class ProxQPBackend(QPBackend):
             s.max_iter = self.options["max_iter"]
             s.max_iter_in = self.options["max_iter_in"]
             s.verbose = False
+            if self.options["mu_in"] is not None:
+                # a setting, not an argument of init: proxsuite keeps the previous solve's
+                # μ_eq and ρ when init is given a proximal parameter (and no update follows,
+                # as in setup_and_solve); with the setting every init starts from the defaults
+                s.default_mu_in = float(self.options["mu_in"])
         self._A = dense(A) if n_eq else None
         self._C = dense(C) if n_in else None
         self._n_eq, self._n_in = n_eq, n_in
@@ -102,7 +111,6 @@ class ProxQPBackend(QPBackend):
             np.clip(l, -BIG, BIG) if n_in else None,
             np.clip(u, -BIG, BIG) if n_in else None,
             compute_preconditioner=bool(self.options["preconditioner"]),
-            mu_in=self.options["mu_in"],
         )
         self._warm = None
 
