@@ -160,21 +160,9 @@ class ProxQPBackend(QPBackend):
         return self._run()
 
     def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
-        """Initialise with this problem and solve it once, without a second copy of the data
-        (the working sets of the ℓ1 row screening: a new problem every round).
-
-        Parameters
-        ----------
-        P, q, A, b, C, l, u : matrices and ndarrays
-            The QP as in :meth:`setup`.
-        warm : tuple of ndarray, optional
-            ``(x, y, w)`` to start from (as in :meth:`warm_start`).
-
-        Returns
-        -------
-        BackendResult
-            As :meth:`solve`.
-        """
+        """:meth:`QPBackend.setup_and_solve` without the ``update`` that :meth:`solve` would
+        make: ``init`` has just copied these data (the ℓ1 row screening's working sets, a new
+        problem every round)."""
         self.setup(P, q, A, b, C, l, u)
         if warm is not None:
             self.warm_start(*warm)
