@@ -117,8 +117,8 @@ class QPBackend(ABC):
     def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
         """Set up for this problem and solve it once (the row screening's working sets).
 
-        Backends may override it to skip the copy of the data a :meth:`solve` right after
-        :meth:`setup` would make.
+        Backends may override ``_solve_set_up`` to skip the copy of the data that a
+        :meth:`solve` right after :meth:`setup` would make.
 
         Parameters
         ----------
@@ -135,6 +135,9 @@ class QPBackend(ABC):
         self.setup(P, q, A, b, C, l, u)
         if warm is not None:
             self.warm_start(*warm)
+        return self._solve_set_up(P, q, b, l, u)
+
+    def _solve_set_up(self, P, q, b, l, u) -> BackendResult:
         return self.solve(P, False, q, b, l, u)
 
     def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default

@@ -159,13 +159,8 @@ class ProxQPBackend(QPBackend):
         qp.update(**kw)
         return self._run()
 
-    def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
-        """:meth:`QPBackend.setup_and_solve` without the ``update`` that :meth:`solve` would
-        make: ``init`` has just copied these data (the ℓ1 row screening's working sets, a new
-        problem every round)."""
-        self.setup(P, q, A, b, C, l, u)
-        if warm is not None:
-            self.warm_start(*warm)
+    def _solve_set_up(self, P, q, b, l, u) -> BackendResult:
+        # init has just copied these data: no update (the screening's working sets)
         return self._run()
 
     def _run(self) -> BackendResult:
