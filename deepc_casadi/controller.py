@@ -31,7 +31,7 @@ REG_Y = ("l1", "l2")
 # the constructor arguments validation.check_deepc_args looks at
 _CHECKED = (
     "u_data y_data T_ini horizon lambda_g lambda_y u_min u_max y_min y_max solver "
-    "solver_options order codegen check_tol fallback_solver"
+    "solver_options order codegen check_tol fallback_solver time_limit"
 ).split()
 
 
@@ -183,6 +183,15 @@ class DeePC:
         passes the 1e-6 cost check can still be 1e-4 off in ``u``). ``"auto"`` polishes every
         answer when ``reg_y="l1"`` (its slacks must be exactly 0) and otherwise only answers
         that fail a check (faster); ``True`` means ``"always"``, ``False`` ``"never"``.
+    time_limit : float, optional
+        Wall-clock budget of one :meth:`solve` in seconds (default None: no budget). The
+        solvers here cannot be stopped mid-solve (proxsuite, DAQP), so the budget acts
+        between attempts: once it is spent, no further working-set round of the ℓ1
+        screening, no full-problem solve and no fallback solver is started; OSQP gets the
+        time left as its own limit. A step that ends without a certified answer reports
+        ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
+        certified answer is kept even when it came late (``info["over_time_limit"]``).
+        Attribute ``time_limit`` may be changed between steps.
 
     Examples
     --------
@@ -229,6 +238,7 @@ class DeePC:
         check_tol: float = 1e-6,
         polish: bool | str = "always",
         fallback_solver: str | None = "daqp",
+        time_limit: float | None = None,
     ) -> None:
         validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
         u = as_signal(u_data, "u_data")
@@ -320,6 +330,8 @@ class DeePC:
         self._P = self.form.P.copy()
         self._P_last = None
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
+        self.time_limit = time_limit
+        self._deadline_set = False
         g_rows = self.form.extra.get("g_rows")
         screen = np.arange(g_rows.start, g_rows.stop) if g_rows is not None else None
         self._backends = [[make_backend(solver, solver_options, screen_rows=screen), 0]]
@@ -402,6 +414,15 @@ class DeePC:
         prm[sl["lambda_y"]] = lam_y
 
     # ------------------------------------------------------------------ public
+    @property
+    def time_limit(self) -> float | None:
+        """Wall-clock budget of one :meth:`solve` in seconds, or None (class docstring)."""
+        return self._time_limit
+
+    @time_limit.setter
+    def time_limit(self, value: float | None) -> None:
+        self._time_limit = None if value is None else validation.check_positive(value, "time_limit")
+
     @property
     def codegen_compiled(self) -> bool:
         """True when the QP data are evaluated by the compiled C library."""
@@ -526,6 +547,12 @@ class DeePC:
             ``status == "solved"`` only when the solution passed the checks.
         """
         t0 = time.perf_counter()
+        limit = self.time_limit
+        deadline = None if limit is None else t0 + limit
+        if deadline is not None or self._deadline_set:
+            for backend, _ in self._backends:
+                backend.set_deadline(deadline)
+            self._deadline_set = deadline is not None
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
             u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
         )
@@ -541,7 +568,10 @@ class DeePC:
         times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
-        if status != "solved" and len(self._backends) > 1:
+        if status != "solved" and deadline is not None and time.perf_counter() > deadline:
+            # the budget is spent: no second opinion
+            status = f"time limit of {limit:g} s reached: {status}"
+        elif status != "solved" and len(self._backends) > 1:
             first = (status, info)
             res, Mg, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
@@ -583,6 +613,8 @@ class DeePC:
             info=info,
         )
         info["times"] = times
+        if deadline is not None:
+            info["over_time_limit"] = sol.solve_time > limit
         return sol
 
     def make_step(

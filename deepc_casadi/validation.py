@@ -252,6 +252,7 @@ def check_deepc_args(
     codegen,
     check_tol,
     fallback_solver,
+    time_limit=None,
 ) -> None:
     """Check the arguments of :class:`~deepc_casadi.DeePC` (see its docstring for their
     meaning). Raises ``TypeError``/``ValueError``; returns nothing (the constructor converts).
@@ -280,6 +281,8 @@ def check_deepc_args(
         Tolerance of the solution checks, finite and ``> 0``.
     fallback_solver : str or None
         Name of an installed QP solver, or None.
+    time_limit : float or None
+        Seconds per solve, finite and ``> 0``, or None.
 
     Raises
     ------
@@ -325,6 +328,8 @@ def check_deepc_args(
     check_positive(lambda_g, "lambda_g")
     check_positive(lambda_y, "lambda_y")
     check_positive(check_tol, "check_tol")
+    if time_limit is not None:
+        check_positive(time_limit, "time_limit")
     _check_bound_pair(u_min, u_max, "u")
     _check_bound_pair(y_min, y_max, "y")
     check_solver_name(solver, "solver")

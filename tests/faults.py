@@ -79,6 +79,9 @@ class FaultyBackend:
     def warm_start(self, x, y, w) -> None:
         self.inner.warm_start(x, y, w)
 
+    def set_deadline(self, deadline) -> None:
+        self.inner.set_deadline(deadline)
+
     def setup(self, *args) -> None:
         self.inner.setup(*args)
 

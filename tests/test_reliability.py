@@ -335,6 +335,13 @@ BAD_INPUTS: list[Case] = [
     ),
     Case(
         "DeePC",
+        "zero time limit",
+        lambda: _ctrl(time_limit=0.0),
+        ValueError,
+        r"time_limit must be a finite number > 0, got 0.0",
+    ),
+    Case(
+        "DeePC",
         "check_tol = 0",
         lambda: _ctrl(check_tol=0),
         ValueError,

@@ -158,6 +158,19 @@ class QPBackend(ABC):
             Inequality multipliers (upper side positive).
         """
 
+    def set_deadline(self, deadline: float | None) -> None:  # noqa: B027 - optional hook
+        """Start no further solve after ``deadline`` (a ``time.perf_counter()`` value).
+
+        The controller's ``time_limit``; None removes it. A no-op for backends that solve in
+        one call they cannot interrupt; the row screening stops between working-set rounds,
+        OSQP gets the remaining time as its own time limit.
+
+        Parameters
+        ----------
+        deadline : float or None
+            The wall-clock time (``time.perf_counter()``) of the end of the step's budget.
+        """
+
     #: True for backends that use :meth:`predict` (the controller then computes a prediction
     #: every step)
     uses_prediction = False

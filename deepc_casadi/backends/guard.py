@@ -57,6 +57,18 @@ class GuardedBackend(QPBackend):
         if predict is not None:
             predict(x, y, w)
 
+    def set_deadline(self, deadline: float | None) -> None:
+        """Pass the step's deadline to the inner backend.
+
+        Parameters
+        ----------
+        deadline : float or None
+            As in :meth:`QPBackend.set_deadline`.
+        """
+        hook = getattr(self.inner, "set_deadline", None)
+        if hook is not None:
+            hook(deadline)
+
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Record the problem sizes and set up the inner backend (its errors propagate).
 

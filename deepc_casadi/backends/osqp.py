@@ -8,6 +8,8 @@ active-set polish then still certifies the answer when the active set is right.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import osqp as _osqp
 import scipy.sparse as sp
@@ -29,6 +31,7 @@ class OSQPBackend(QPBackend):
     """
 
     name = "osqp"
+    _deadline, _limited = None, False
     defaults = {
         "eps_abs": 1e-8,
         "eps_rel": 1e-8,
@@ -68,6 +71,16 @@ class OSQPBackend(QPBackend):
             **self.options,
         )
 
+    def set_deadline(self, deadline: float | None) -> None:
+        """Give the next solves the time left until ``deadline`` as OSQP's ``time_limit``.
+
+        Parameters
+        ----------
+        deadline : float or None
+            As in :meth:`QPBackend.set_deadline` (None: OSQP's own ``time_limit`` again).
+        """
+        self._deadline = deadline
+
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         """Update OSQP's vectors (and ``P``'s values when changed) and solve.
 
@@ -92,6 +105,14 @@ class OSQPBackend(QPBackend):
         if P_changed:
             kw["Px"] = P.data[self._triu]
         self._solver.update(**kw)
+        if self._deadline is not None:
+            # OSQP's own limit, in seconds (it must be positive)
+            left = max(self._deadline - time.perf_counter(), 1e-6)
+            self._solver.update_settings(time_limit=left)
+            self._limited = True
+        elif self._limited:
+            self._solver.update_settings(time_limit=self.options.get("time_limit", 1e10))
+            self._limited = False
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         ok = res.info.status_val == _osqp.SolverStatus.OSQP_SOLVED

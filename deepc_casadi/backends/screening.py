@@ -20,6 +20,8 @@ controller's checks exactly like an answer of the full problem.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .base import BackendResult, QPBackend
@@ -89,6 +91,7 @@ class ScreenedBackend(QPBackend):
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
         self._hint = None
+        self._deadline = None
         self.last_info: dict = {}
 
     uses_prediction = True
@@ -107,6 +110,24 @@ class ScreenedBackend(QPBackend):
         x, y, w = (np.asarray(v, dtype=float) for v in (x, y, w))
         # a guess of other sizes (not from this problem) is ignored, not an error
         self._hint = (x, y, w) if self._fits(x, w) else None
+
+    def set_deadline(self, deadline: float | None) -> None:
+        """Start no further working-set round or full-problem solve after ``deadline``.
+
+        The first round of a step always runs; a step stopped by the deadline returns the
+        last reduced solution as a failed result (the controller may still certify it by its
+        polish).
+
+        Parameters
+        ----------
+        deadline : float or None
+            As in :meth:`QPBackend.set_deadline`.
+        """
+        self._deadline = deadline
+        self._full.set_deadline(deadline)
+
+    def _late(self) -> bool:
+        return self._deadline is not None and time.perf_counter() > self._deadline
 
     def warm_start(self, x, y, w) -> None:
         """Take ``(x, y, w)`` as the previous solution (the next working set is built from it).
@@ -184,6 +205,11 @@ class ScreenedBackend(QPBackend):
         self.last_info = {"rounds": rounds, "rows": self._Cd.shape[0], "full": reason}
         return res
 
+    def _out_of_time(self, x, y, w, rounds: int, iters: int) -> BackendResult:
+        """The last reduced solution as a failed result: the deadline stopped the rounds."""
+        self.last_info = {"rounds": rounds, "time limit": True}
+        return BackendResult(x, y, w, False, f"time limit reached after {rounds} round(s)", iters)
+
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         """Solve on working sets of rows, falling back to the full problem (module docstring).
 
@@ -222,6 +248,8 @@ class ScreenedBackend(QPBackend):
         must = np.flatnonzero(_active(w0[self._rows]))
         iters = 0
         for rounds in range(1, self.max_rounds + 1):
+            if rounds > 1 and self._late():
+                return self._out_of_time(x0, y0, w0, rounds - 1, iters)
             W = self._pick(score, must, margin)
             if W is None:
                 break
@@ -251,6 +279,8 @@ class ScreenedBackend(QPBackend):
         else:
             rounds = self.max_rounds
         self._prev = (x0, y0, w0)
+        if rounds > 1 and self._late():
+            return self._out_of_time(x0, y0, w0, rounds, iters)
         res = self._solve_full(P, False, q, b, l, u, rounds, "working set did not settle")
         res.iterations += iters
         self._prev = (res.x, res.y, res.w) if res.ok else None

@@ -1,0 +1,125 @@
+"""The per-step time budget (``DeePC(time_limit=...)``): it stops further attempts, never a
+certified answer. No timed assertions: the slow solver sleeps far longer than the budget."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from faults import FaultyBackend
+
+from deepc_casadi import DeePC
+
+
+class _Slow:
+    """Delegate to ``inner``, sleeping ``seconds`` in every solve; counts the calls."""
+
+    def __init__(self, inner, seconds: float) -> None:
+        self.inner, self.seconds, self.calls = inner, seconds, 0
+        self.name = inner.name
+        self.options = getattr(inner, "options", {})
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def solve(self, *args):
+        self.calls += 1
+        time.sleep(self.seconds)
+        return self.inner.solve(*args)
+
+
+def _slow_failing_primary(ctrl, seconds=0.02):
+    """Primary: sleeps, then answers with an infeasibility certificate (never certifiable);
+    fallback: counted."""
+    made = {}
+
+    def wrap(backend, k):
+        if k == 0:
+            made[0] = _Slow(FaultyBackend(backend, lambda i: "infeasible"), seconds)
+            return made[0]
+        made[1] = _Slow(backend, 0.0)
+        return made[1]
+
+    ctrl.wrap_backends(wrap)
+    return made
+
+
+@pytest.mark.parametrize("limit", [None, 0.002])
+def test_time_limit_skips_the_fallback(paper_data, limit):
+    """Once the budget is spent (here by a primary that sleeps 20 ms and fails), no fallback
+    solver is started and the step says why; without a budget the fallback answers."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", time_limit=limit)
+    ctrl.reuse_active_set = False
+    made = _slow_failing_primary(ctrl)
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert made[0].calls == 1
+    if limit is None:
+        assert sol.solved and made[1].calls == 1
+        assert "over_time_limit" not in sol.info
+    else:
+        assert not sol.solved and made[1].calls == 0
+        assert sol.status.startswith("time limit of 0.002 s reached: ")
+        assert sol.info["over_time_limit"]
+
+
+def test_a_late_certified_answer_is_kept(paper_data):
+    """A primary that answers correctly but late is still a solved step, flagged late."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", time_limit=0.002)
+    ctrl.reuse_active_set = False
+    ref = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
+    ctrl.wrap_backends(lambda b, k: _Slow(b, 0.02) if k == 0 else b)
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert sol.solved and sol.info["over_time_limit"]
+    assert sol.cost == pytest.approx(ref.solve(u[10:12], y[10:12], [0.0, 0.0]).cost, rel=1e-8)
+
+
+def test_time_limit_stops_the_screening_between_rounds(paper_data):
+    """The ℓ1 row screening starts no second working set (and no full problem) after the
+    deadline; with the budget removed again the same window is solved, as daqp solves it."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    be = ctrl._backends[0][0].inner
+    far = (u[400:402], y[400:402], [0.05, -0.05])
+    assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
+    ctrl.time_limit = 1e-9
+    sol = ctrl.solve(*far)
+    assert be.last_info == {"rounds": 1, "time limit": True}
+    assert sol.status.startswith("time limit of 1e-09 s reached: solver: time limit reached")
+    ctrl.time_limit = None
+    assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
+    sol = ctrl.solve(*far)
+    ref = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
+    assert sol.solved and sol.cost == pytest.approx(ref.solve(*far).cost, rel=1e-8)
+    assert be.last_info["rounds"] >= 2 or be.last_info.get("full")
+
+
+def test_osqp_gets_the_time_left(paper_data):
+    """OSQP (hundreds of ms per ℓ1 step) stops at the time left of a 1 ms budget."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="osqp", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    ctrl.time_limit = 1e-3
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert not sol.solved
+    assert "time limit" in sol.info["solver_status"], sol.info["solver_status"]
+    # removed again: OSQP's own limit (none) is back
+    ctrl.time_limit = None
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert "time limit" not in sol.info["solver_status"], sol.info["solver_status"]
+    assert ctrl._backends[0][0].inner._solver.settings.time_limit == pytest.approx(1e10)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "1", True])
+def test_time_limit_is_validated(paper_data, bad):
+    _, u, y = paper_data
+    with pytest.raises((TypeError, ValueError), match="time_limit"):
+        DeePC(u, y, time_limit=bad)
+    ctrl = DeePC(u, y, reg_g="l2")
+    with pytest.raises((TypeError, ValueError), match="time_limit"):
+        ctrl.time_limit = bad
+    assert ctrl.time_limit is None
+    np.testing.assert_equal(ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved, True)
