@@ -191,7 +191,8 @@ class DeePC:
         time left as its own limit. A step that ends without a certified answer reports
         ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
         certified answer is kept even when it came late (``info["over_time_limit"]``).
-        Attribute ``time_limit`` may be changed between steps.
+        Attribute ``time_limit`` may be changed between steps. Steps then depend on the
+        wall clock: leave it None while a tuner trains on closed-loop episodes (DeePC-Hunt).
 
     Examples
     --------
@@ -587,7 +588,10 @@ class DeePC:
             )
             self._active = self._polisher.active_sets(res.w, lo, hi)
             primary = self._backends[0][0]
-            answered_elsewhere = "fallback_solver" in info or info.get("solver") == REUSED
+            # answered without the screening, or its failed answer rescued by the polish
+            answered_elsewhere = (
+                "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
+            )
             if answered_elsewhere and getattr(primary, "uses_prediction", False):
                 # the row screening builds its next working set around the latest solution,
                 # also when this step was answered without it (reused active set, fallback)
@@ -669,7 +673,9 @@ class DeePC:
         guard that turns an exception or a malformed answer into a failed step. A wrapper
         that should keep the ℓ1 row screening's predicted working sets also forwards
         ``uses_prediction``, ``predict`` and ``warm_start``; without them the controller
-        treats the backend as one that takes no prediction.
+        treats the backend as one that takes no prediction. One that should keep
+        ``time_limit`` working inside the wrapped backend forwards ``set_deadline``;
+        without it the wrapped backend has no deadline (never a stale one).
 
         Parameters
         ----------
@@ -821,7 +827,9 @@ class DeePC:
         info["polished"] = polished
         info["solver"] = backend.name
         info["solver_time"] = t_solver
-        if status != "solved":
+        if status != "solved" and "time limit" not in str(res.status):
+            # a wrong answer must not seed the next one; one stopped by the time limit keeps
+            # its warm start (a reset would make the next step a full, slow solve)
             backend.reset()
         return res, Mg, g, sigma, cost, status, info
 

@@ -80,7 +80,9 @@ class FaultyBackend:
         self.inner.warm_start(x, y, w)
 
     def set_deadline(self, deadline) -> None:
-        self.inner.set_deadline(deadline)
+        hook = getattr(self.inner, "set_deadline", None)
+        if hook is not None:
+            hook(deadline)
 
     def setup(self, *args) -> None:
         self.inner.setup(*args)

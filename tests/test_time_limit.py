@@ -123,3 +123,52 @@ def test_time_limit_is_validated(paper_data, bad):
         ctrl.time_limit = bad
     assert ctrl.time_limit is None
     np.testing.assert_equal(ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved, True)
+
+
+def test_time_limit_also_stops_the_full_problem(paper_data):
+    """After its last allowed round (here ``max_rounds = 1``) the screening does not go on to
+    the full problem once the deadline has passed; the next step, without a budget, starts
+    from the previous solution (a screened round, not a full solve)."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    be = ctrl._backends[0][0].inner
+    assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
+    be.max_rounds = 1
+    ctrl.time_limit = 1e-9
+    sol = ctrl.solve(u[400:402], y[400:402], [0.05, -0.05])
+    assert be.last_info == {"rounds": 1, "time limit": True}, be.last_info
+    assert not sol.solved
+    ctrl.time_limit = None
+    assert ctrl.solve(u[11:13], y[11:13], [0.0, 0.0]).solved
+    assert be.last_info.get("full") != "no previous solution", be.last_info
+
+
+class _Plain:
+    """A wrapper that follows the documented minimum (solve, reset, name) and no more."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name = inner, inner.name
+
+    def solve(self, *args):
+        return self.inner.solve(*args)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def test_wrapping_never_leaves_a_stale_deadline(paper_data):
+    """A wrapper without ``set_deadline`` installed while a deadline is set: the wrapped
+    backend's deadline is cleared (not kept for ever), and later budgets do not reach it."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", fallback_solver=None, time_limit=1e-9)
+    ctrl.reuse_active_set = False
+    be = ctrl._backends[0][0].inner
+    ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert be._deadline is not None
+    ctrl.wrap_backends(lambda b, k: _Plain(b))
+    assert be._deadline is None
+    ctrl.time_limit = None
+    for k in (11, 12, 400):
+        assert ctrl.solve(u[k : k + 2], y[k : k + 2], [0.0, 0.0]).solved
+        assert "time limit" not in be.last_info

@@ -27,8 +27,24 @@ class GuardedBackend(QPBackend):
     """
 
     def __init__(self, inner: QPBackend) -> None:
+        self._deadline = None
         self.inner = inner
         self._sizes = None
+
+    @property
+    def inner(self) -> QPBackend:
+        """The wrapped backend; replacing it moves the current deadline to the new one."""
+        return self._inner
+
+    @inner.setter
+    def inner(self, backend: QPBackend) -> None:
+        old = getattr(self, "_inner", None)
+        if old is not None and self._deadline is not None:
+            # a wrapper without the hook would leave the old backend's deadline for ever
+            _forward_deadline(old, None)
+        self._inner = backend
+        if self._deadline is not None:
+            _forward_deadline(backend, self._deadline)
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -65,9 +81,8 @@ class GuardedBackend(QPBackend):
         deadline : float or None
             As in :meth:`QPBackend.set_deadline`.
         """
-        hook = getattr(self.inner, "set_deadline", None)
-        if hook is not None:
-            hook(deadline)
+        self._deadline = deadline
+        _forward_deadline(self.inner, deadline)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Record the problem sizes and set up the inner backend (its errors propagate).
@@ -143,3 +158,9 @@ class GuardedBackend(QPBackend):
             ``(n_in,)`` (upper side positive).
         """
         self.inner.warm_start(x, y, w)
+
+
+def _forward_deadline(backend, deadline) -> None:
+    hook = getattr(backend, "set_deadline", None)
+    if hook is not None:
+        hook(deadline)

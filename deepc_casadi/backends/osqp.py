@@ -108,7 +108,7 @@ class OSQPBackend(QPBackend):
         if self._deadline is not None:
             # OSQP's own limit, in seconds (it must be positive)
             left = max(self._deadline - time.perf_counter(), 1e-6)
-            self._solver.update_settings(time_limit=left)
+            self._solver.update_settings(time_limit=min(left, self.options.get("time_limit", 1e10)))
             self._limited = True
         elif self._limited:
             self._solver.update_settings(time_limit=self.options.get("time_limit", 1e10))

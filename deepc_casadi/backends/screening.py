@@ -246,9 +246,9 @@ class ScreenedBackend(QPBackend):
         else:
             score, margin = self._closeness(x0, l, u), self.margin_previous
         must = np.flatnonzero(_active(w0[self._rows]))
-        iters = 0
+        iters, solved_any = 0, False
         for rounds in range(1, self.max_rounds + 1):
-            if rounds > 1 and self._late():
+            if solved_any and self._late():
                 return self._out_of_time(x0, y0, w0, rounds - 1, iters)
             W = self._pick(score, must, margin)
             if W is None:
@@ -257,6 +257,7 @@ class ScreenedBackend(QPBackend):
             if be is None:
                 be = self._by_size[W.size] = self._factory(W.size)
             r = be.setup_and_solve(P, q, self._A, b, self._Cd[W], l[W], u[W], (x0, y0, w0[W]))
+            solved_any = True
             iters += r.iterations
             if not (r.ok and np.isfinite(r.x).all()):
                 break
@@ -279,7 +280,7 @@ class ScreenedBackend(QPBackend):
         else:
             rounds = self.max_rounds
         self._prev = (x0, y0, w0)
-        if rounds > 1 and self._late():
+        if solved_any and self._late():
             return self._out_of_time(x0, y0, w0, rounds, iters)
         res = self._solve_full(P, False, q, b, l, u, rounds, "working set did not settle")
         res.iterations += iters
