@@ -79,6 +79,11 @@ class FaultyBackend:
     def warm_start(self, x, y, w) -> None:
         self.inner.warm_start(x, y, w)
 
+    def set_deadline(self, deadline) -> None:
+        hook = getattr(self.inner, "set_deadline", None)
+        if hook is not None:
+            hook(deadline)
+
     def setup(self, *args) -> None:
         self.inner.setup(*args)
 
