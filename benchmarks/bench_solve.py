@@ -261,18 +261,6 @@ class _Recorder:
     def __init__(self, inner, store: list) -> None:
         self.inner, self.store = inner, store
 
-    def setup(self, P, q, A, b, C, l, u) -> None:
-        self._problem = (P.toarray(), A, C.copy())
-        self.inner.setup(P, q, A, b, C, l, u)
-
-    def warm_start(self, x, y, w) -> None:
-        self._warm = (x.copy(), y.copy(), w.copy())
-        self.inner.warm_start(x, y, w)
-
-    def solve(self, P, P_changed, q, b, l, u):
-        self.store.append((*self._problem, q.copy(), b.copy(), l.copy(), u.copy(), self._warm))
-        return self.inner.solve(P, P_changed, q, b, l, u)
-
     def setup_and_solve(self, P, q, A, b, C, l, u, warm=None):
         warm = tuple(v.copy() for v in warm) if warm is not None else None
         self.store.append((P.toarray(), A, C.copy(), q.copy(), b.copy(), l.copy(), u.copy(), warm))

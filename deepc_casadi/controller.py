@@ -332,7 +332,7 @@ class DeePC:
         self._P_last = None
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self.time_limit = time_limit
-        self._deadline_set = False
+        self._deadline = None  # perf_counter() deadline of the current step, or None
         g_rows = self.form.extra.get("g_rows")
         screen = np.arange(g_rows.start, g_rows.stop) if g_rows is not None else None
         self._backends = [[make_backend(solver, solver_options, screen_rows=screen), 0]]
@@ -550,10 +550,10 @@ class DeePC:
         t0 = time.perf_counter()
         limit = self.time_limit
         deadline = None if limit is None else t0 + limit
-        if deadline is not None or self._deadline_set:
+        if deadline is not None or self._deadline is not None:
             for backend, _ in self._backends:
                 backend.set_deadline(deadline)
-            self._deadline_set = deadline is not None
+        self._deadline = deadline
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
             u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
         )
@@ -569,7 +569,7 @@ class DeePC:
         times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
-        if status != "solved" and deadline is not None and time.perf_counter() > deadline:
+        if status != "solved" and self._late():
             # the budget is spent: no second opinion
             status = f"time limit of {limit:g} s reached: {status}"
         elif status != "solved" and len(self._backends) > 1:
@@ -589,10 +589,8 @@ class DeePC:
             self._active = self._polisher.active_sets(res.w, lo, hi)
             primary = self._backends[0][0]
             # answered without the screening, or its failed answer rescued by the polish
-            answered_elsewhere = (
-                "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
-            )
-            if answered_elsewhere and getattr(primary, "uses_prediction", False):
+            not_its_answer = "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
+            if not_its_answer and getattr(primary, "uses_prediction", False):
                 # the row screening builds its next working set around the latest solution,
                 # also when this step was answered without it (reused active set, fallback)
                 primary.warm_start(res.x, res.y, res.w)
@@ -827,11 +825,15 @@ class DeePC:
         info["polished"] = polished
         info["solver"] = backend.name
         info["solver_time"] = t_solver
-        if status != "solved" and "time limit" not in str(res.status):
+        if status != "solved" and not self._late():
             # a wrong answer must not seed the next one; one stopped by the time limit keeps
             # its warm start (a reset would make the next step a full, slow solve)
             backend.reset()
         return res, Mg, g, sigma, cost, status, info
+
+    def _late(self) -> bool:
+        """Whether this step's time budget is spent."""
+        return self._deadline is not None and time.perf_counter() > self._deadline
 
     def _polish(self, res, q, b, lo, hi) -> bool:
         if not np.all(np.isfinite(res.x)):

@@ -86,8 +86,8 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
         # than the solve there), and up to SMALL_SET rows with a smaller initial penalty
         # μ_in (started near their solution, 6-15 instead of 13-18 iterations; larger sets
         # need more with it, docs/performance.md); the full problem keeps the options as given
-        def factory(rows, small_set=SMALL_SET, small_mu_in=SMALL_SET_MU_IN):
-            mu_in = small_mu_in if rows is not None and rows <= small_set else None
+        def factory(rows):
+            mu_in = SMALL_SET_MU_IN if rows is not None and rows <= SMALL_SET else None
             return cls({"preconditioner": False, "mu_in": mu_in, **options})
 
         return ScreenedBackend(factory, screen_rows, full=cls(options))

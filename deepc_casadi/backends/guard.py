@@ -41,10 +41,10 @@ class GuardedBackend(QPBackend):
         old = getattr(self, "_inner", None)
         if old is not None and self._deadline is not None:
             # a wrapper without the hook would leave the old backend's deadline for ever
-            _forward_deadline(old, None)
+            _forward(old, "set_deadline", None)
         self._inner = backend
         if self._deadline is not None:
-            _forward_deadline(backend, self._deadline)
+            _forward(backend, "set_deadline", self._deadline)
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -69,9 +69,7 @@ class GuardedBackend(QPBackend):
         x, y, w : ndarray
             As in :meth:`QPBackend.predict`.
         """
-        predict = getattr(self.inner, "predict", None)
-        if predict is not None:
-            predict(x, y, w)
+        _forward(self.inner, "predict", x, y, w)
 
     def set_deadline(self, deadline: float | None) -> None:
         """Pass the step's deadline to the inner backend.
@@ -82,7 +80,7 @@ class GuardedBackend(QPBackend):
             As in :meth:`QPBackend.set_deadline`.
         """
         self._deadline = deadline
-        _forward_deadline(self.inner, deadline)
+        _forward(self.inner, "set_deadline", deadline)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Record the problem sizes and set up the inner backend (its errors propagate).
@@ -160,7 +158,8 @@ class GuardedBackend(QPBackend):
         self.inner.warm_start(x, y, w)
 
 
-def _forward_deadline(backend, deadline) -> None:
-    hook = getattr(backend, "set_deadline", None)
-    if hook is not None:
-        hook(deadline)
+def _forward(backend, hook: str, *args) -> None:
+    """Call an optional hook of ``backend`` (a wrapper may not have it)."""
+    method = getattr(backend, hook, None)
+    if method is not None:
+        method(*args)

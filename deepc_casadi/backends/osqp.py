@@ -31,7 +31,7 @@ class OSQPBackend(QPBackend):
     """
 
     name = "osqp"
-    _deadline, _limited = None, False
+    _deadline = None
     defaults = {
         "eps_abs": 1e-8,
         "eps_rel": 1e-8,
@@ -79,7 +79,14 @@ class OSQPBackend(QPBackend):
         deadline : float or None
             As in :meth:`QPBackend.set_deadline` (None: OSQP's own ``time_limit`` again).
         """
+        if deadline is None and self._deadline is not None:
+            self._solver.update_settings(time_limit=self._own_time_limit)
         self._deadline = deadline
+
+    @property
+    def _own_time_limit(self) -> float:
+        # OSQP's default, 1e10 s, is "no limit" (it must be positive)
+        return self.options.get("time_limit", 1e10)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         """Update OSQP's vectors (and ``P``'s values when changed) and solve.
@@ -106,13 +113,8 @@ class OSQPBackend(QPBackend):
             kw["Px"] = P.data[self._triu]
         self._solver.update(**kw)
         if self._deadline is not None:
-            # OSQP's own limit, in seconds (it must be positive)
             left = max(self._deadline - time.perf_counter(), 1e-6)
-            self._solver.update_settings(time_limit=min(left, self.options.get("time_limit", 1e10)))
-            self._limited = True
-        elif self._limited:
-            self._solver.update_settings(time_limit=self.options.get("time_limit", 1e10))
-            self._limited = False
+            self._solver.update_settings(time_limit=min(left, self._own_time_limit))
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         ok = res.info.status_val == _osqp.SolverStatus.OSQP_SOLVED
