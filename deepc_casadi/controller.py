@@ -394,6 +394,9 @@ class DeePC:
     def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
         """Check the arguments of one window, fill the parameters and evaluate the QP data:
         ``(λ_g, λ_y, (q, b, lo, hi))`` (views of the evaluator's buffer)."""
+        lam = self._fill_arrays(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y)
+        if lam is not None:
+            return lam[0], lam[1], self._unpack(self.evaluator())
         validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
         u_ini = self._window(u_ini, "u_ini", self.m)
         y_ini = self._window(y_ini, "y_ini", self.p)
@@ -402,6 +405,45 @@ class DeePC:
         lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
         self._fill_params(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
         return lam_g, lam_y, self._unpack(self.evaluator())
+
+    def _fill_arrays(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
+        """The parameters from finite float64 arrays of the exact shapes and weights that are
+        None or floats > 0 (what ``simulate`` passes): ``(λ_g, λ_y)``, or None with nothing
+        written, which leaves the general path to read or reject the arguments.
+
+        The general path's conversions and per-argument checks cost ~25 µs of a 0.15 ms ℓ2
+        step (benchmarks/bench_solve.py)."""
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.horizon
+        lam_g = self.lambda_g if lambda_g is None else lambda_g
+        lam_y = self.lambda_y if lambda_y is None else lambda_y
+        if not (
+            type(u_ini) is np.ndarray
+            and type(y_ini) is np.ndarray
+            and type(y_ref) is np.ndarray
+            and u_ref is None
+            and type(lam_g) is float
+            and type(lam_y) is float
+            and 0.0 < lam_g < np.inf
+            and 0.0 < lam_y < np.inf
+            and u_ini.dtype == np.float64
+            and y_ini.dtype == np.float64
+            and y_ref.dtype == np.float64
+            and u_ini.shape == (Ti, m)
+            and y_ini.shape == (Ti, p)
+            and (y_ref.shape == (p,) or y_ref.shape == (N, p))
+            and np.isfinite(u_ini).all()
+            and np.isfinite(y_ini).all()
+            and np.isfinite(y_ref).all()
+        ):
+            return None
+        prm, sl = self._params, self._sl
+        prm[sl["u_ini"]].reshape(Ti, m)[...] = u_ini
+        prm[sl["y_ini"]].reshape(Ti, p)[...] = y_ini
+        prm[sl["y_ref"]].reshape(N, p)[...] = y_ref
+        prm[sl["u_ref"]] = 0.0
+        prm[sl["lambda_g"]] = lam_g
+        prm[sl["lambda_y"]] = lam_y
+        return lam_g, lam_y
 
     def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
         prm, sl = self._params, self._sl

@@ -231,6 +231,50 @@ def test_bad_online_arguments(paper_data):
         DeePC(u, y[:-1])
 
 
+@pytest.mark.parametrize("reg_g", ["l1", "l2"])
+def test_array_arguments_take_the_short_path_to_the_same_answer(paper_data, monkeypatch, reg_g):
+    """float64 arrays of the exact shapes (what simulate passes) skip the general argument
+    reading; the parameters and answers equal those from lists read the general way, bit for
+    bit, and bad arrays still raise the general path's errors."""
+    import deepc_casadi.controller as controller
+
+    _, u, y = paper_data
+    calls = []
+    check = controller.validation.check_solve_args
+    monkeypatch.setattr(
+        controller.validation,
+        "check_solve_args",
+        lambda *a: calls.append(1) or check(*a),
+    )
+    fast, general = DeePC(u, y, reg_g=reg_g), DeePC(u, y, reg_g=reg_g)
+    traj = np.linspace([0.0, 0.0], [0.02, -0.01], 12)
+    cases = [(10, np.zeros(2), None), (40, traj, 0.05), (70, np.array([0.01, 0.0]), None)]
+    for k, r, lam in cases:
+        a = fast.solve(u[k : k + 2], y[k : k + 2], r, lambda_g=lam)
+        n_fast = len(calls)
+        b = general.solve(u[k : k + 2].tolist(), y[k : k + 2].tolist(), r.tolist(), lambda_g=lam)
+        assert n_fast == 0 and len(calls) == 1, "the array arguments took the general path"
+        calls.clear()
+        np.testing.assert_array_equal(fast._params, general._params)
+        assert a.solved and b.solved
+        assert a.cost == b.cost and a.lambda_g == b.lambda_g
+        np.testing.assert_array_equal(a.u, b.u)
+    bad = y[:2].copy()
+    bad[0, 1] = np.nan
+    with pytest.raises(ValueError, match="y_ini contains NaN or inf"):
+        fast.solve(u[:2], bad, np.zeros(2))
+    with pytest.raises(ValueError, match="y_ref contains NaN or inf"):
+        fast.solve(u[:2], y[:2], np.array([0.0, np.inf]))
+    with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
+        fast.solve(u[:2], y[:2], np.zeros(2), lambda_g=-1.0)
+    with pytest.raises(ValueError, match=r"u_ini must have T_ini = 2 rows"):
+        fast.solve(u[:3], y[:2], np.zeros(2))
+    # other dtypes are read the general way, to the same answer
+    c = fast.solve(u[10:12].astype(np.float32), y[10:12], np.zeros(2))
+    d = general.solve(u[10:12].astype(np.float32).tolist(), y[10:12].tolist(), [0.0, 0.0])
+    assert c.cost == d.cost
+
+
 def test_reference_trajectory_and_u_ref(paper_data):
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g="l2", reg_y="l2", lambda_g=1e-3)
