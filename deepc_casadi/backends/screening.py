@@ -168,7 +168,11 @@ class ScreenedBackend(QPBackend):
         keep = np.ones(n_in, dtype=bool)
         keep[self._rows] = False
         self._always = np.flatnonzero(keep)
-        self._Cs = self._Cd[self._rows]
+        r = self._rows
+        contiguous = r.size and np.array_equal(r, np.arange(r[0], r[0] + r.size))
+        # a view when the rows are a range (the ℓ1 dual's): one copy less of a 587 x 56 matrix
+        # to keep in the cache (1.02x per step, interleaved A/B)
+        self._Cs = self._Cd[r[0] : r[0] + r.size] if contiguous else self._Cd[r]
         self._n_in = n_in
         self._full.setup(P, q, A, b, C, l, u)
         self._P_dirty = False
