@@ -184,11 +184,12 @@ class DeePC:
         answer when ``reg_y="l1"`` (its slacks must be exactly 0) and otherwise only answers
         that fail a check (faster); ``True`` means ``"always"``, ``False`` ``"never"``.
     time_limit : float, optional
-        Wall-clock budget of one :meth:`solve` in seconds (default None: no budget). The
-        solvers here cannot be stopped mid-solve (proxsuite, DAQP), so the budget acts
-        between attempts: once it is spent, no further working-set round of the ℓ1
-        screening, no full-problem solve and no fallback solver is started; OSQP gets the
-        time left as its own limit. A step that ends without a certified answer reports
+        Wall-clock budget of one :meth:`solve` in seconds (default None: no budget). A
+        proxsuite solve cannot be stopped midway, so the budget acts between attempts:
+        once it is spent, no further working-set round of the ℓ1 screening, no
+        full-problem solve and no fallback solver is started. OSQP and DAQP get the time
+        left as their own limit (DAQP reads the clock every few dozen iterations only). A
+        step that ends without a certified answer reports
         ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
         certified answer is kept even when it came late (``info["over_time_limit"]``).
         Attribute ``time_limit`` may be changed between steps. Steps then depend on the

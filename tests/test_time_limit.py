@@ -113,6 +113,49 @@ def test_osqp_gets_the_time_left(paper_data):
     assert ctrl._backends[0][0].inner._solver.settings.time_limit == pytest.approx(1e10)
 
 
+def test_daqp_gets_the_time_left(paper_data, monkeypatch):
+    """DAQP is given the time left of the step as its own time_limit (none without a budget),
+    and stops a long solve at it."""
+    import scipy.sparse as sp
+
+    import deepc_casadi.backends.daqp as daqp_backend
+
+    _, u, y = paper_data
+    seen = []
+    solve = daqp_backend._daqp.solve
+
+    def recording(*args, **kw):
+        seen.append(kw.get("time_limit"))
+        return solve(*args, **kw)
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", recording)
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    ctrl.time_limit = 0.5
+    assert ctrl.solve(u[10:12], y[10:12], [0.0, 0.0]).solved
+    assert seen and all(0.0 < t <= 0.5 for t in seen), seen
+    seen.clear()
+    ctrl.time_limit = None
+    assert ctrl.solve(u[20:22], y[20:22], [0.0, 0.0]).solved
+    assert seen == [None]
+    monkeypatch.undo()
+    # a QP that takes DAQP ~500 iterations (tens of ms) stops at a 1 ms deadline
+    rng = np.random.default_rng(0)
+    n, m = 200, 2000
+    G = rng.normal(size=(n, n))
+    P = sp.csc_matrix(G @ G.T + np.eye(n))
+    q, C = 100.0 * rng.normal(size=n), rng.normal(size=(m, n))
+    be = daqp_backend.DAQPBackend()
+    be.setup(P, q, np.zeros((0, n)), np.zeros(0), C, -np.ones(m), np.ones(m))
+    be.set_deadline(time.perf_counter() + 1e-3)
+    res = be.solve(P, False, q, np.zeros(0), -np.ones(m), np.ones(m))
+    assert not res.ok and res.status == "time limit reached", res.status
+    be.set_deadline(None)
+    be.reset()
+    res = be.solve(P, False, q, np.zeros(0), -np.ones(m), np.ones(m))
+    assert res.ok, res.status
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "1", True])
 def test_time_limit_is_validated(paper_data, bad):
     _, u, y = paper_data

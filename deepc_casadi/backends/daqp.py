@@ -7,6 +7,9 @@ singular Hessian of the dual (its ν and μ blocks have no curvature).
 
 from __future__ import annotations
 
+import inspect
+import time
+
 import daqp as _daqp
 import numpy as np
 
@@ -24,7 +27,19 @@ _MESSAGES = {
     -4: "iteration limit",
     -5: "non convex",
     -6: "overdetermined initial active set",
+    -7: "time limit reached",
 }
+
+
+def _takes_time_limit() -> bool:
+    """Whether this DAQP's ``solve`` has the ``time_limit`` setting (daqp >= 0.6)."""
+    try:
+        return "time_limit" in inspect.signature(_daqp.solve).parameters
+    except (TypeError, ValueError):  # pragma: no cover - a solve without a signature
+        return False
+
+
+_TIME_LIMIT = _takes_time_limit()
 
 
 class DAQPBackend(QPBackend):
@@ -70,6 +85,21 @@ class DAQPBackend(QPBackend):
         self._lam = None
         self._settings = {k: v for k, v in self.options.items() if k != "warm_start"}
 
+    _deadline = None
+
+    def set_deadline(self, deadline: float | None) -> None:
+        """Give the next solves the time left until ``deadline`` as DAQP's ``time_limit``.
+
+        DAQP looks at the clock only every few dozen iterations, so a solve can overrun the
+        deadline by that much. A no-op with a DAQP whose ``solve`` has no ``time_limit``.
+
+        Parameters
+        ----------
+        deadline : float or None
+            As in :meth:`QPBackend.set_deadline` (None: DAQP's own ``time_limit`` again).
+        """
+        self._deadline = deadline
+
     def reset(self) -> None:
         """Drop the stored multipliers: the next solve starts cold."""
         self._lam = None
@@ -112,6 +142,11 @@ class DAQPBackend(QPBackend):
         kw = dict(self._settings)
         if self.options["warm_start"] and self._lam is not None:
             kw["dual_start"] = self._lam
+        if self._deadline is not None and _TIME_LIMIT:
+            # DAQP reads 0 as "no limit": a deadline already passed gets the smallest limit
+            left = max(self._deadline - time.perf_counter(), 1e-9)
+            own = kw.get("time_limit", 0.0)
+            kw["time_limit"] = min(left, own) if own > 0 else left
         x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
         lam = np.asarray(info["lam"], dtype=float)
         ok = flag in (1, 2)
