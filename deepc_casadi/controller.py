@@ -185,10 +185,12 @@ class DeePC:
         that fail a check (faster); ``True`` means ``"always"``, ``False`` ``"never"``.
     time_limit : float, optional
         Wall-clock budget of one :meth:`solve` in seconds (default None: no budget). A
-        proxsuite solve cannot be stopped midway, so the budget acts between attempts:
+        proxsuite solve (or one through ``qpsolvers``) cannot be stopped midway, so the
+        budget acts between attempts:
         once it is spent, no further working-set round of the ℓ1 screening, no
         full-problem solve and no fallback solver is started. OSQP and DAQP get the time
-        left as their own limit (DAQP reads the clock every few dozen iterations only). A
+        left as their own limit (DAQP reads the clock every few dozen iterations only and
+        leaves out its setup). A
         step that ends without a certified answer reports
         ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
         certified answer is kept even when it came late (``info["over_time_limit"]``).
@@ -408,9 +410,10 @@ class DeePC:
         return lam_g, lam_y, self._unpack(self.evaluator())
 
     def _fill_arrays(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
-        """The parameters from finite float64 arrays of the exact shapes and weights that are
-        None or floats > 0 (what ``simulate`` passes): ``(λ_g, λ_y)``, or None with nothing
-        written, which leaves the general path to read or reject the arguments.
+        """The parameters from finite float64 arrays of the exact shapes, no ``u_ref``, and
+        weights that are finite Python floats > 0 (given, or the controller's own when None;
+        what ``simulate`` passes): ``(λ_g, λ_y)``, or None with nothing written, which
+        leaves the general path to read or reject the arguments.
 
         The general path's conversions and per-argument checks cost ~25 µs of a 0.15 ms ℓ2
         step (benchmarks/bench_solve.py)."""

@@ -259,10 +259,29 @@ def test_array_arguments_take_the_short_path_to_the_same_answer(paper_data, monk
         assert a.solved and b.solved
         assert a.cost == b.cost and a.lambda_g == b.lambda_g
         np.testing.assert_array_equal(a.u, b.u)
+    # a λ_y override goes into the parameters; a u_ref sends the call the general way
+    a = fast.solve(u[30:32], y[30:32], np.zeros(2), lambda_y=5e3)
+    b = general.solve(u[30:32].tolist(), y[30:32].tolist(), [0.0, 0.0], lambda_y=5e3)
+    np.testing.assert_array_equal(fast._params, general._params)
+    assert a.cost == b.cost and a.lambda_y == b.lambda_y == 5e3
+    calls.clear()
+    ur = np.full(2, 0.01)
+    a = fast.solve(u[30:32], y[30:32], np.zeros(2), u_ref=ur)
+    assert len(calls) == 1, "a u_ref must take the general path"
+    b = general.solve(u[30:32].tolist(), y[30:32].tolist(), [0.0, 0.0], u_ref=ur.tolist())
+    np.testing.assert_array_equal(fast._params, general._params)
+    assert a.cost == b.cost
     bad = y[:2].copy()
     bad[0, 1] = np.nan
     with pytest.raises(ValueError, match="y_ini contains NaN or inf"):
         fast.solve(u[:2], bad, np.zeros(2))
+    bad_u = u[:2].copy()
+    bad_u[1, 0] = -np.inf
+    with pytest.raises(ValueError, match="u_ini contains NaN or inf"):
+        fast.solve(bad_u, y[:2], np.zeros(2))
+    for lam in (np.inf, np.nan, 0.0):
+        with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
+            fast.solve(u[:2], y[:2], np.zeros(2), lambda_g=lam)
     with pytest.raises(ValueError, match="y_ref contains NaN or inf"):
         fast.solve(u[:2], y[:2], np.array([0.0, np.inf]))
     with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
@@ -460,6 +479,23 @@ def test_screening_adds_violated_rows(paper_data):
         ref.solve(u[400:402], y[400:402], [0.05, -0.05]).cost, rel=1e-8
     )
     assert be.last_info["rounds"] >= 2 or be.last_info.get("full"), be.last_info
+
+
+@pytest.mark.parametrize("rows", [[-4, -3, -2, -1], [2, 3, 4, 5], [5, 1, 3], [0]])
+def test_screened_rows_are_the_rows_given(rows):
+    """The screening's copy (or view, for a range) of the screenable rows holds exactly the
+    rows given, also as negative or unsorted indices."""
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    C = np.arange(24.0).reshape(6, 4)
+    sb = ScreenedBackend(lambda r: ProxQPBackend(), np.array(rows))
+    eye = sp.identity(4, format="csc")
+    none = sp.csc_matrix((0, 4))
+    sb.setup(eye, np.zeros(4), none, np.zeros(0), sp.csc_matrix(C), -np.ones(6), np.ones(6))
+    np.testing.assert_array_equal(sb._Cs, C[np.array(rows)])
 
 
 def test_screening_option_is_validated(paper_data):

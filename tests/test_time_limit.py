@@ -3,6 +3,7 @@ certified answer. No timed assertions: the slow solver sleeps far longer than th
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -113,17 +114,21 @@ def test_osqp_gets_the_time_left(paper_data):
     assert ctrl._backends[0][0].inner._solver.settings.time_limit == pytest.approx(1e10)
 
 
-def test_daqp_gets_the_time_left(paper_data, monkeypatch):
-    """DAQP is given the time left of the step as its own time_limit (none without a budget),
-    and stops a long solve at it."""
-    import scipy.sparse as sp
+import deepc_casadi.backends.daqp as daqp_backend  # noqa: E402
 
-    import deepc_casadi.backends.daqp as daqp_backend
+
+@pytest.mark.skipif(not daqp_backend._TIME_LIMIT, reason="this DAQP has no time_limit setting")
+def test_daqp_gets_the_time_left(paper_data, monkeypatch):
+    """DAQP is given the time left of the step as its own time_limit (none without a budget,
+    the smaller of the two with a time_limit of its own, a positive one when the deadline has
+    passed), stops a long solve at it and keeps its warm start."""
+    import scipy.sparse as sp
 
     _, u, y = paper_data
     seen = []
     solve = daqp_backend._daqp.solve
 
+    @functools.wraps(solve)  # keeps the signature that the option check reads
     def recording(*args, **kw):
         seen.append(kw.get("time_limit"))
         return solve(*args, **kw)
@@ -138,6 +143,24 @@ def test_daqp_gets_the_time_left(paper_data, monkeypatch):
     ctrl.time_limit = None
     assert ctrl.solve(u[20:22], y[20:22], [0.0, 0.0]).solved
     assert seen == [None]
+    # the deadline has passed when DAQP is called: the smallest limit, never 0 ("no limit")
+    seen.clear()
+    ctrl.time_limit = 1e-12
+    ctrl.solve(u[30:32], y[30:32], [0.0, 0.0])
+    assert seen and all(0.0 < t <= 1e-9 for t in seen), seen
+    # DAQP's own time_limit: the smaller of it and the time left
+    own = DeePC(
+        u, y, reg_g="l1", solver="daqp", fallback_solver=None, solver_options={"time_limit": 0.25}
+    )
+    own.reuse_active_set = False
+    seen.clear()
+    own.time_limit = 10.0
+    own.solve(u[10:12], y[10:12], [0.0, 0.0])
+    own.time_limit = 0.1
+    own.solve(u[20:22], y[20:22], [0.0, 0.0])
+    own.time_limit = None
+    own.solve(u[30:32], y[30:32], [0.0, 0.0])
+    assert seen[0] == 0.25 and 0.0 < seen[1] <= 0.1 and seen[2] == 0.25, seen
     monkeypatch.undo()
     # a QP that takes DAQP ~500 iterations (tens of ms) stops at a 1 ms deadline
     rng = np.random.default_rng(0)
@@ -147,9 +170,13 @@ def test_daqp_gets_the_time_left(paper_data, monkeypatch):
     q, C = 100.0 * rng.normal(size=n), rng.normal(size=(m, n))
     be = daqp_backend.DAQPBackend()
     be.setup(P, q, np.zeros((0, n)), np.zeros(0), C, -np.ones(m), np.ones(m))
+    be.warm_start(np.zeros(n), np.zeros(0), np.zeros(m))
+    warm = be._lam
     be.set_deadline(time.perf_counter() + 1e-3)
     res = be.solve(P, False, q, np.zeros(0), -np.ones(m), np.ones(m))
     assert not res.ok and res.status == "time limit reached", res.status
+    # stopped by the deadline: the warm start stays (the controller keeps a late step's)
+    assert be._lam is warm
     be.set_deadline(None)
     be.reset()
     res = be.solve(P, False, q, np.zeros(0), -np.ones(m), np.ones(m))

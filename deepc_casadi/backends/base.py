@@ -163,7 +163,7 @@ class QPBackend(ABC):
 
         The controller's ``time_limit``; None removes it. A no-op for backends that solve in
         one call they cannot interrupt; the row screening stops between working-set rounds,
-        OSQP gets the remaining time as its own time limit.
+        OSQP and DAQP get the remaining time as their own time limit.
 
         Parameters
         ----------

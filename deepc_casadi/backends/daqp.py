@@ -29,6 +29,7 @@ _MESSAGES = {
     -6: "overdetermined initial active set",
     -7: "time limit reached",
 }
+_TIME_LIMIT_FLAG = -7
 
 
 def _takes_time_limit() -> bool:
@@ -90,8 +91,10 @@ class DAQPBackend(QPBackend):
     def set_deadline(self, deadline: float | None) -> None:
         """Give the next solves the time left until ``deadline`` as DAQP's ``time_limit``.
 
-        DAQP looks at the clock only every few dozen iterations, so a solve can overrun the
-        deadline by that much. A no-op with a DAQP whose ``solve`` has no ``time_limit``.
+        DAQP's clock leaves out its setup (the factorization of the Hessian in every
+        ``daqp.solve``, 0.1-0.2 ms on the paper's ℓ1 dual) and it looks at the clock only
+        every few dozen iterations (at least 32 run), so a solve can overrun the deadline by
+        that much. A no-op with a DAQP whose ``solve`` has no ``time_limit``.
 
         Parameters
         ----------
@@ -150,7 +153,12 @@ class DAQPBackend(QPBackend):
         x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
         lam = np.asarray(info["lam"], dtype=float)
         ok = flag in (1, 2)
-        self._lam = lam if ok else None
+        if ok:
+            self._lam = lam
+        elif flag != _TIME_LIMIT_FLAG:
+            # a solve stopped by the step's deadline keeps the last warm start (the controller
+            # does not reset a late step's backend: the next step would start cold)
+            self._lam = None
         x = np.asarray(x, dtype=float)
         return BackendResult(
             x,

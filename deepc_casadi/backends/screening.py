@@ -169,7 +169,8 @@ class ScreenedBackend(QPBackend):
         keep[self._rows] = False
         self._always = np.flatnonzero(keep)
         r = self._rows
-        contiguous = r.size and np.array_equal(r, np.arange(r[0], r[0] + r.size))
+        contiguous = bool(r.size) and r[0] >= 0
+        contiguous = contiguous and np.array_equal(r, np.arange(r[0], r[0] + r.size))
         # a view when the rows are a range (the ℓ1 dual's): one copy less of a 587 x 56 matrix
         # to keep in the cache (1.02x per step, interleaved A/B)
         self._Cs = self._Cd[r[0] : r[0] + r.size] if contiguous else self._Cd[r]
