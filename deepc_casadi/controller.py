@@ -450,13 +450,14 @@ class DeePC:
         return lam_g, lam_y
 
     def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
+        # both references are read (and may be rejected) before anything is written
+        r_y = np.ravel(self._reference(y_ref, "y_ref", self.p))
+        r_u = 0.0 if u_ref is None else np.ravel(self._reference(u_ref, "u_ref", self.m))
         prm, sl = self._params, self._sl
         prm[sl["u_ini"]] = np.ravel(u_ini)
         prm[sl["y_ini"]] = np.ravel(y_ini)
-        prm[sl["y_ref"]] = np.ravel(self._reference(y_ref, "y_ref", self.p))
-        prm[sl["u_ref"]] = (
-            0.0 if u_ref is None else np.ravel(self._reference(u_ref, "u_ref", self.m))
-        )
+        prm[sl["y_ref"]] = r_y
+        prm[sl["u_ref"]] = r_u
         prm[sl["lambda_g"]] = lam_g
         prm[sl["lambda_y"]] = lam_y
 

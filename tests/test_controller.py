@@ -282,8 +282,13 @@ def test_array_arguments_take_the_short_path_to_the_same_answer(paper_data, monk
     for lam in (np.inf, np.nan, 0.0):
         with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
             fast.solve(u[:2], y[:2], np.zeros(2), lambda_g=lam)
+    before = fast._params.copy()
     with pytest.raises(ValueError, match="y_ref contains NaN or inf"):
         fast.solve(u[:2], y[:2], np.array([0.0, np.inf]))
+    with pytest.raises(ValueError, match="u_ref contains NaN or inf"):
+        fast.solve(u[:2].tolist(), y[:2], [0.0, 0.0], u_ref=[np.nan, 0.0])
+    # a rejected call leaves the parameters as they were
+    np.testing.assert_array_equal(fast._params, before)
     with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
         fast.solve(u[:2], y[:2], np.zeros(2), lambda_g=-1.0)
     with pytest.raises(ValueError, match=r"u_ini must have T_ini = 2 rows"):
