@@ -177,6 +177,32 @@ def print_rows(rows) -> None:
     print()
 
 
+#: issue 2's targets: minimum speed-up against cvxpy per regularizer, maximum overhead share
+TARGETS = {"l1": 30.0, "l2": 100.0}
+MAX_OVERHEAD = 0.20
+
+
+def print_targets(rows) -> None:
+    """One line per regularizer: the default configurations against issue 2's targets."""
+    for reg, target in TARGETS.items():
+        cells = []
+        for r, name, _, res, _ in rows:
+            if r != reg or res is None or name not in ("proxqp", "daqp"):
+                continue
+            speed = "met" if res["ratio"] >= target else "NOT met"
+            over = "met" if res["overhead"] < MAX_OVERHEAD else "NOT met"
+            label = f"{name} (default)" if name == "proxqp" else name
+            cells.append(
+                f"{label} {res['ratio']:.1f}x ({speed}), overhead {res['overhead']:.0%} ({over})"
+            )
+        if cells:
+            print(
+                f"targets {reg} (>= {target:g}x cvxpy, overhead < {MAX_OVERHEAD:.0%}): "
+                + "; ".join(cells)
+            )
+    print()
+
+
 AB_CONFIGS = {
     "screened, auto (default)": {},
     "unscreened, auto": {"screening": False},
@@ -433,7 +459,9 @@ def main() -> None:
             uw, yw = closed_loop_windows(plant, u, y, args.windows)
         else:
             raise SystemExit(f"unknown scenario {scenario!r}: use record and/or closed-loop")
-        print_rows(table(u, y, uw, yw, args))
+        rows = table(u, y, uw, yw, args)
+        print_rows(rows)
+        print_targets(rows)
 
 
 if __name__ == "__main__":
