@@ -440,24 +440,24 @@ class DeePC:
             and np.isfinite(y_ref).all()
         ):
             return None
-        prm, sl = self._params, self._sl
-        prm[sl["u_ini"]].reshape(Ti, m)[...] = u_ini
-        prm[sl["y_ini"]].reshape(Ti, p)[...] = y_ini
-        prm[sl["y_ref"]].reshape(N, p)[...] = y_ref
-        prm[sl["u_ref"]] = 0.0
-        prm[sl["lambda_g"]] = lam_g
-        prm[sl["lambda_y"]] = lam_y
+        self._write_params(u_ini, y_ini, y_ref, None, lam_g, lam_y)
         return lam_g, lam_y
 
     def _fill_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
         # both references are read (and may be rejected) before anything is written
-        r_y = np.ravel(self._reference(y_ref, "y_ref", self.p))
-        r_u = 0.0 if u_ref is None else np.ravel(self._reference(u_ref, "u_ref", self.m))
+        r_y = self._reference(y_ref, "y_ref", self.p)
+        r_u = None if u_ref is None else self._reference(u_ref, "u_ref", self.m)
+        self._write_params(u_ini, y_ini, r_y, r_u, lam_g, lam_y)
+
+    def _write_params(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
+        """Write arguments already read: windows ``(T_ini, ·)``, references ``(horizon, ·)``
+        or ``(·,)`` (held over the horizon), ``u_ref`` None for 0."""
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.horizon
         prm, sl = self._params, self._sl
-        prm[sl["u_ini"]] = np.ravel(u_ini)
-        prm[sl["y_ini"]] = np.ravel(y_ini)
-        prm[sl["y_ref"]] = r_y
-        prm[sl["u_ref"]] = r_u
+        prm[sl["u_ini"]].reshape(Ti, m)[...] = u_ini
+        prm[sl["y_ini"]].reshape(Ti, p)[...] = y_ini
+        prm[sl["y_ref"]].reshape(N, p)[...] = y_ref
+        prm[sl["u_ref"]].reshape(N, m)[...] = 0.0 if u_ref is None else u_ref
         prm[sl["lambda_g"]] = lam_g
         prm[sl["lambda_y"]] = lam_y
 

@@ -57,6 +57,7 @@ class DAQPBackend(QPBackend):
     """
 
     name = "daqp"
+    _deadline = None  # perf_counter() end of the step's budget (set_deadline), or None
     # eps_prox > 0 forces proximal-point iterations: on the paper system 0.4 ms per ℓ1 step
     # against 13 ms with the automatic choice (-1); the fixed point is the exact solution
     defaults = {
@@ -85,8 +86,6 @@ class DAQPBackend(QPBackend):
         self._H = np.ascontiguousarray(dense(P))
         self._lam = None
         self._settings = {k: v for k, v in self.options.items() if k != "warm_start"}
-
-    _deadline = None
 
     def set_deadline(self, deadline: float | None) -> None:
         """Give the next solves the time left until ``deadline`` as DAQP's ``time_limit``.
