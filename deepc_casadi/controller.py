@@ -190,7 +190,9 @@ class DeePC:
         once it is spent, no further working-set round of the ℓ1 screening, no
         full-problem solve and no fallback solver is started. OSQP and DAQP get the time
         left as their own limit (DAQP reads the clock every few dozen iterations only and
-        leaves out its setup). A
+        leaves out its setup). After the deadline, a failed answer is polished only when its
+        active set has no more rows than the QP has variables (a larger one is singular and
+        costs a factorization of up to all rows, tens of ms). A
         step that ends without a certified answer reports
         ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
         certified answer is kept even when it came late (``info["over_time_limit"]``).
@@ -886,6 +888,15 @@ class DeePC:
         if not np.all(np.isfinite(res.x)):
             return False
         t0 = time.perf_counter()
+        if not res.ok and self._late():
+            # the budget is spent and the solver gave up: skip an active set with more rows
+            # than variables. Its KKT matrix is singular, and the regularized LU of up to
+            # n + n_in rows took 15-20 ms on the ℓ1 dual (4x a 5 ms budget after DAQP or
+            # OSQP stopped in time) for a point that never verified in the benchmarks
+            up, dn = self._polisher.active_sets(res.w, lo, hi)
+            if self.form.n_eq + np.count_nonzero(up) + np.count_nonzero(dn) > res.x.size:
+                self._times["polish"] += time.perf_counter() - t0
+                return False
         pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
         self._times["polish"] += time.perf_counter() - t0
         if pol is None:

@@ -11,6 +11,7 @@ import pytest
 from faults import FaultyBackend
 
 from deepc_casadi import DeePC
+from deepc_casadi.backends import BackendResult
 
 
 class _Slow:
@@ -181,6 +182,69 @@ def test_daqp_gets_the_time_left(paper_data, monkeypatch):
     be.reset()
     res = be.solve(P, False, q, np.zeros(0), -np.ones(m), np.ones(m))
     assert res.ok, res.status
+
+
+class _Stopped:
+    """Delegate to ``inner`` without a deadline; return its answer as a solver stopped by
+    one would (ok=False), with the row multipliers replaced by ``mark(w)``."""
+
+    def __init__(self, inner, mark) -> None:
+        self.inner, self.mark = inner, mark
+        self.name = inner.name
+        self.options = getattr(inner, "options", {})
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def set_deadline(self, deadline) -> None:
+        """The inner solver runs to its end: its answer is the optimum."""
+
+    def solve(self, *args):
+        r = self.inner.solve(*args)
+        return BackendResult(r.x, r.y, self.mark(r.w), False, "time limit reached", 1)
+
+
+class _CountingPolisher:
+    def __init__(self, inner) -> None:
+        self.inner, self.calls = inner, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def __call__(self, *args, **kw):
+        self.calls += 1
+        return self.inner(*args, **kw)
+
+
+def _every_row_active(w):
+    return np.ones_like(w)
+
+
+@pytest.mark.parametrize(
+    "limit, mark, polished",
+    [(None, _every_row_active, True), (1e-9, _every_row_active, False), (1e-9, None, True)],
+)
+def test_a_late_failed_answer_is_polished_only_on_a_regular_active_set(
+    paper_data, limit, mark, polished
+):
+    """After the deadline a failed answer whose active set has more rows than variables (a
+    singular KKT system of up to n + n_in rows, 15-20 ms on the ℓ1 dual) is not polished;
+    one with a regular active set still is, and is certified; without a budget both are."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
+    ctrl.reuse_active_set = False
+    ctrl.time_limit = limit
+    ctrl.wrap_backends(lambda b, k: _Stopped(b, mark or (lambda w: w)))
+    counting = ctrl._polisher = _CountingPolisher(ctrl._polisher)
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert counting.calls == int(polished)
+    if mark is None:
+        # the optimum's own active set: the polish verifies it, late or not
+        assert sol.solved and sol.info["over_time_limit"]
+    else:
+        assert not sol.solved
+        if limit is not None:
+            assert sol.status.startswith("time limit of 1e-09 s reached: "), sol.status
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "1", True])
