@@ -9,6 +9,7 @@ virtual machine evaluates the same function (with a warning).
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -16,7 +17,9 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +38,11 @@ _SCRATCH_PREFIX = "deepc_cg_"
 # gcc's optimiser is superlinear on long straight-line code: -O2 takes 9 s on the 0.5 MB of C
 # of a dense projection Hessian, -O0 1 s for ~20 µs per call, still far below a QP solve.
 LARGE_SOURCE = 150_000
+# a build folder this old was left by a killed process (a build takes seconds)
+_STALE_BUILD_SECONDS = 3600.0
+# the process's umask, for the mode of published cache entries (mkdtemp makes them 0700)
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
 
 
 def _opt_level(source_size: int) -> str:
@@ -66,9 +74,20 @@ def find_compiler() -> str | None:
     str or None
         Full path of the first candidate found on ``PATH``; None when there is none.
     """
-    for cand in (os.environ.get("CC"), "gcc", "cc", "clang"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
+    env = os.environ.get("CC")
+    for cand in (env, "gcc", "cc", "clang"):
+        found = shutil.which(cand) if cand else None
+        if found:
+            # absolute: the compiler runs in a build directory, where a relative $CC
+            # (``CC=./mycc``) would not be found
+            return os.path.abspath(found)
+        if cand is env and env:
+            warnings.warn(
+                f"$CC={env!r} is not an executable on PATH (a command with arguments, such "
+                "as 'ccache gcc', is not supported): trying gcc, cc and clang instead",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     return None
 
 
@@ -168,11 +187,7 @@ def compile_function(
 
     name = fn.name()
     if not use_cache:
-        lib = _build(fn, cc, None, "")
-        ext = _load(fn, lib)
-        if ext is None:
-            raise RuntimeError(f"the freshly compiled library {lib} does not reproduce {name}")
-        return _wrap(fn, ext, lib)
+        return _compile_uncached(fn, cc)
     root = Path(directory) if directory is not None else cache_dir()
     key = _key(fn, cc)
     entry = root / key
@@ -181,7 +196,20 @@ def compile_function(
     ext = _load(fn, lib) if meta is not None else None
     if ext is None:
         # absent, damaged or stale: build a new entry (never trust the old one)
-        _build(fn, cc, entry, key, rejected=None if meta is None else meta["sha256"])
+        try:
+            _build(fn, cc, entry, key, rejected=None if meta is None else meta["sha256"])
+        except OSError as err:
+            if err.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+                raise
+            # a read-only cache (shared install, read-only home): still compiled, not kept
+            warnings.warn(
+                f"the code-generation cache {root} is not writable ({err}); compiling {name} "
+                "into a temporary folder instead (set $DEEPC_CASADI_CACHE to a writable "
+                "folder to keep the build)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return _compile_uncached(fn, cc)
         ext = _load(fn, lib) if _read_manifest(entry, fn, key) is not None else None
         if ext is None:
             raise RuntimeError(
@@ -189,6 +217,19 @@ def compile_function(
                 f"{name}: the cache folder may be shared with an incompatible writer"
             )
     return _wrap(fn, ext, lib)
+
+
+def _compile_uncached(fn: ca.Function, cc: str) -> CompiledFunction:
+    """Compile ``fn`` into a fresh temporary folder, removed when the result is released."""
+    lib = _build(fn, cc, None, "")
+    ext = _load(fn, lib)
+    if ext is None:
+        shutil.rmtree(lib.parent, ignore_errors=True)
+        raise RuntimeError(f"the freshly compiled library {lib} does not reproduce {fn.name()}")
+    cf = _wrap(fn, ext, lib)
+    # a loaded library may be unlinked (POSIX); removed at release or exit, not left in /tmp
+    weakref.finalize(cf, shutil.rmtree, lib.parent, True)
+    return cf
 
 
 def _wrap(fn: ca.Function, ext: ca.Function, lib: Path) -> CompiledFunction:
@@ -273,7 +314,9 @@ def _build(
         work = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
     else:
         entry.parent.mkdir(parents=True, exist_ok=True)
+        _sweep_stale_builds(entry.parent)
         work = Path(tempfile.mkdtemp(prefix=f".build-{entry.name}-", dir=entry.parent))
+    ok = False
     try:
         generate_source(fn, work, f"{name}.c")
         src = work / f"{name}.c"
@@ -286,13 +329,27 @@ def _build(
                 f"{proc.stderr[-2000:]}"
             )
         if entry is None:
+            ok = True
             return work / f"{name}.so"
         atomic_write_text(work / MANIFEST, json.dumps(_manifest(fn, key, work / f"{name}.so")))
+        # mkdtemp's 0700 would hide a cache shared between users: the umask decides
+        os.chmod(work, 0o777 & ~_UMASK)
         _publish(work, entry, fn, key, rejected)
         return entry / f"{name}.so"
     finally:
-        if entry is not None:
+        if entry is not None or not ok:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _sweep_stale_builds(root: Path) -> None:
+    """Remove build folders left in ``root`` by killed processes (older than an hour)."""
+    now = time.time()
+    for old in root.glob(".build-*"):
+        try:
+            if now - old.stat().st_mtime > _STALE_BUILD_SECONDS:
+                shutil.rmtree(old, ignore_errors=True)
+        except OSError:
+            continue  # removed meanwhile by another process
 
 
 def _publish(work: Path, entry: Path, fn: ca.Function, key: str, rejected: str | None) -> None:

@@ -171,8 +171,14 @@ def _structure_header(ctrl: DeePC, name: str) -> str:
         M = M.tocsc()
         lines.append(_c_array("int", f"{name}_{mat_name}_colptr", M.indptr, f"{mat_name} colptr"))
         lines.append(_c_array("int", f"{name}_{mat_name}_rowind", M.indices))
-        what = "constant values (P_var entries: value at p = 0)" if mat_name == "P" else "values"
-        lines.append(_c_array("casadi_real", f"{name}_{mat_name}_data", M.data, what))
+        data, what = M.data, "values"
+        if mat_name == "P":
+            # the varying entries are written by <name>_fill; their value at p = 0 can be
+            # inf (1/λ_y of an ℓ2 slack in the ℓ1 dual), which C cannot hold as a constant
+            data = data.copy()
+            data[form.P_var] = 0.0
+            what = "constant values (P_var entries: 0, written by <name>_fill)"
+        lines.append(_c_array("casadi_real", f"{name}_{mat_name}_data", data, what))
     lines.append(
         _c_array("int", f"{name}_P_var", form.P_var, "indices into P data of varying nonzeros")
     )
@@ -187,10 +193,10 @@ def _structure_header(ctrl: DeePC, name: str) -> str:
     d = f"{name}_data"
     lines.append(
         f"""/* Evaluate the QP data at the parameters p[{N}_N_PARAMS].
- * P_data[{N}_P_NNZ] (CSC values of P), q[{N}_N], b[{N}_N_EQ], l[{N}_N_IN], u[{N}_N_IN];
+ * Pnz[{N}_P_NNZ] (CSC values of P), q[{N}_N], b[{N}_N_EQ], l[{N}_N_IN], u[{N}_N_IN];
  * any output pointer may be NULL. Returns 0 on success. Uses static work memory: not
  * reentrant (one call at a time). */
-static inline int {name}_fill(const casadi_real* p, casadi_real* P_data, casadi_real* q,
+static inline int {name}_fill(const casadi_real* p, casadi_real* Pnz, casadi_real* q,
                               casadi_real* b, casadi_real* l, casadi_real* u) {{
   static casadi_real out[{N}_N_OUT + 1];
   static casadi_real w[{d}_SZ_W + 1];
@@ -202,9 +208,9 @@ static inline int {name}_fill(const casadi_real* p, casadi_real* P_data, casadi_
   res[0] = out;
   flag = {d}(arg, res, iw, w, 0);
   if (flag) return flag;
-  if (P_data) {{
-    for (k = 0; k < {N}_P_NNZ; ++k) P_data[k] = {name}_P_data[k];
-    for (k = 0; k < {N}_P_NVAR; ++k) P_data[{name}_P_var[k]] = out[{N}_OUT_P + k];
+  if (Pnz) {{
+    for (k = 0; k < {N}_P_NNZ; ++k) Pnz[k] = {name}_P_data[k];
+    for (k = 0; k < {N}_P_NVAR; ++k) Pnz[{name}_P_var[k]] = out[{N}_OUT_P + k];
   }}
   if (q) for (k = 0; k < {N}_N; ++k) q[k] = out[{N}_OUT_Q + k];
   if (b) for (k = 0; k < {N}_N_EQ; ++k) b[k] = out[{N}_OUT_B + k];
@@ -213,15 +219,15 @@ static inline int {name}_fill(const casadi_real* p, casadi_real* P_data, casadi_
   return 0;
 }}
 
-/* Planned inputs u_plan[{N}_N_PLAN] (time-major) from the QP answer x[{N}_PLAN_IN]:
+/* Planned inputs uplan[{N}_N_PLAN] (time-major) from the QP answer x[{N}_PLAN_IN]:
  * reduced form: x = z (primal solution); l1 dual: x = the multipliers w of the C rows
  * (w > 0 at an active upper bound), of which the first {N}_NC give g = -w. */
-static inline void {name}_plan(const casadi_real* x, casadi_real* u_plan) {{
+static inline void {name}_plan(const casadi_real* x, casadi_real* uplan) {{
   int i, j;
   for (i = 0; i < {N}_N_PLAN; ++i) {{
     casadi_real s = 0.0;
     for (j = 0; j < {N}_PLAN_IN; ++j) s += {name}_plan_matrix[(size_t)i * {N}_PLAN_IN + j] * x[j];
-    u_plan[i] = s;
+    uplan[i] = s;
   }}
 }}
 
@@ -285,19 +291,19 @@ static void print_int(const char* label, const int* v, int n) {{
 
 int main(int argc, char** argv) {{
   static casadi_real p[{N}_N_PARAMS];
-  static casadi_real P_data[{N}_P_NNZ + 1], q[{N}_N + 1], b[{N}_N_EQ + 1];
+  static casadi_real Pnz[{N}_P_NNZ + 1], q[{N}_N + 1], b[{N}_N_EQ + 1];
   static casadi_real l[{N}_N_IN + 1], u[{N}_N_IN + 1];
-  static casadi_real x[{N}_PLAN_IN + 1], u_plan[{N}_N_PLAN + 1];
+  static casadi_real x[{N}_PLAN_IN + 1], uplan[{N}_N_PLAN + 1];
   long repeat = 0;
   int first = 1, k;
-{_c_read_params(N)}  if ({name}_fill(p, P_data, q, b, l, u) != 0) {{
+{_c_read_params(N)}  if ({name}_fill(p, Pnz, q, b, l, u) != 0) {{
     fprintf(stderr, "{name}_fill failed\\n");
     return 1;
   }}
   printf("sizes %d %d %d %d %d\\n", {N}_N, {N}_N_EQ, {N}_N_IN, {N}_N_PARAMS, {N}_P_NNZ);
   print_int("P_colptr", {name}_P_colptr, {N}_N + 1);
   print_int("P_rowind", {name}_P_rowind, {N}_P_NNZ);
-  print_real("P_data", P_data, {N}_P_NNZ);
+  print_real("P_data", Pnz, {N}_P_NNZ);
   print_real("q", q, {N}_N);
   print_int("A_colptr", {name}_A_colptr, {N}_N + 1);
   print_int("A_rowind", {name}_A_rowind, {N}_A_NNZ);
@@ -309,16 +315,16 @@ int main(int argc, char** argv) {{
   print_real("l", l, {N}_N_IN);
   print_real("u", u, {N}_N_IN);
   for (k = 0; k < {N}_PLAN_IN; ++k) x[k] = 1.0;
-  {name}_plan(x, u_plan);
-  print_real("plan_of_ones", u_plan, {N}_N_PLAN);
+  {name}_plan(x, uplan);
+  print_real("plan_of_ones", uplan, {N}_N_PLAN);
   if (repeat > 0) {{
     long r;
     double acc = 0.0;
     clock_t t0 = clock();
     for (r = 0; r < repeat; ++r) {{
       p[0] += 1e-12;  /* keep the calls from being optimized away */
-      {name}_fill(p, P_data, q, b, l, u);
-      acc += q[0] + P_data[0];
+      {name}_fill(p, Pnz, q, b, l, u);
+      acc += q[0] + Pnz[0];
     }}
     printf("seconds_per_call %.6e\\n", (double)(clock() - t0) / CLOCKS_PER_SEC / (double)repeat);
     fprintf(stderr, "checksum %g\\n", acc);
@@ -408,7 +414,8 @@ with n = {form.n} variables (`{N}_N`), {form.n_eq} equality rows (`{N}_N_EQ`) an
 {form.n_in} inequality rows (`{N}_N_IN`). `P` (full symmetric, not only a triangle), `A`
 and `C` are stored in compressed sparse columns (`<M>_colptr`, `<M>_rowind`, `<M>_data`,
 0-based) in `{name}_structure.h`. `A` and `C` are constant; of `P`'s {form.P.nnz} nonzeros
-the {form.P_var.size} at positions `{name}_P_var` of `P_data` depend on the parameters.
+the {form.P_var.size} at positions `{name}_P_var` (of the values `{name}_fill` writes) depend on
+the parameters.
 `q`, `b`, `l`, `u` depend on the parameters. Absent bounds are `±INFINITY` in `l`, `u`
 (pass them to your solver as its "infinity").
 
@@ -435,12 +442,12 @@ Offsets are also macros `{N}_PAR_<BLOCK>`.
 
 ```c
 #include "{name}_structure.h"
-casadi_real p[{N}_N_PARAMS], P_data[{N}_P_NNZ], q[{N}_N], b[{N}_N_EQ + 1];
+casadi_real p[{N}_N_PARAMS], Pnz[{N}_P_NNZ], q[{N}_N], b[{N}_N_EQ + 1];
 casadi_real l[{N}_N_IN], u[{N}_N_IN];
 /* ... fill p ... */
-{name}_fill(p, P_data, q, b, l, u);   /* 0 on success; NULL skips an output */
-/* solve the QP with the CSC arrays {name}_P_colptr/_rowind + P_data, {name}_A_*, {name}_C_* */
-{name}_plan(z_or_w, u_plan);          /* planned inputs u_plan[{N}_N_PLAN], time-major */
+{name}_fill(p, Pnz, q, b, l, u);   /* 0 on success; NULL skips an output */
+/* solve the QP with the CSC arrays {name}_P_colptr/_rowind + Pnz, {name}_A_*, {name}_C_* */
+{name}_plan(z_or_w, uplan);          /* planned inputs uplan[{N}_N_PLAN], time-major */
 ```
 
 `{name}_fill` calls the CasADi-generated `{name}_data` (in `{name}_data.c`), whose single

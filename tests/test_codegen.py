@@ -1,5 +1,8 @@
 """The generated C is really compiled, loaded, used, and cached."""
 
+import errno
+import os
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -73,3 +76,104 @@ def test_without_compiler_falls_back_with_warning(monkeypatch, tmp_path):
     assert not cf.compiled
     cf.arg[:] = [1.0, 2.0]
     np.testing.assert_allclose(cf(), [3.0, 6.0])
+
+
+def test_relative_compiler_path_is_made_absolute(monkeypatch, tmp_path):
+    """``CC=./mycc`` (relative to where Python runs) still compiles: the compiler is called
+    from a build directory, so its path is made absolute."""
+    import os
+    import shutil
+
+    import deepc_casadi.codegen as cg
+
+    wrapper = tmp_path / "mycc"
+    wrapper.write_text(f'#!/bin/sh\nexec "{shutil.which("gcc") or find_compiler()}" "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("CC", "./mycc")
+    found = cg.find_compiler()
+    assert found == str(wrapper) and os.path.isabs(found)
+    x = ca.SX.sym("x", 2)
+    fn = ca.Function("cg_relcc", [x], [x * 5])
+    cf = cg.compile_function(fn, directory=tmp_path / "cache")
+    assert cf.compiled
+    cf.arg[:] = [1.0, 2.0]
+    np.testing.assert_allclose(cf(), [5.0, 10.0])
+
+
+def test_uncached_build_leaves_no_folder(monkeypatch, tmp_path):
+    """``use_cache=False`` compiles into a temporary folder that goes when the function is
+    released (a loaded library may be unlinked), and a failed compile leaves none either."""
+    import gc
+    import tempfile
+
+    import deepc_casadi.codegen as cg
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    cf = cg.compile_function(ca.Function("cg_tmp", [x], [x + 1]), use_cache=False)
+    folder = cf.library.parent
+    assert cf.compiled and folder.parent == tmp_path and folder.is_dir()
+    cf.arg[:] = [1.0, 2.0]
+    np.testing.assert_allclose(cf(), [2.0, 3.0])
+    del cf
+    gc.collect()
+    assert not folder.exists()
+    monkeypatch.setattr(cg, "CFLAGS", [*cg.CFLAGS, "-no-such-flag-xyz"])
+    with pytest.raises(RuntimeError, match="compiling the generated QP data failed"):
+        cg.compile_function(ca.Function("cg_bad", [x], [x + 1]), use_cache=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("code", ["EACCES", "EROFS"])
+def test_read_only_cache_compiles_without_keeping(monkeypatch, tmp_path, code):
+    """A cache folder that cannot be written (simulated: the build raises EACCES or EROFS, as
+    mkdir/mkdtemp do there; the tests may run as root) warns and still gives a compiled
+    function, built in a temporary folder."""
+    import deepc_casadi.codegen as cg
+
+    real = cg._build
+
+    def read_only(fn, cc, entry, key, rejected=None):
+        if entry is not None:
+            raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)), str(entry))
+        return real(fn, cc, entry, key, rejected)
+
+    monkeypatch.setattr(cg, "_build", read_only)
+    x = ca.SX.sym("x", 2)
+    with pytest.warns(RuntimeWarning, match="is not writable"):
+        cf = cg.compile_function(ca.Function("cg_ro", [x], [x * 2]), directory=tmp_path)
+    assert cf.compiled and tmp_path not in cf.library.parents
+    cf.arg[:] = [1.0, 2.0]
+    np.testing.assert_allclose(cf(), [2.0, 4.0])
+
+
+def test_cache_entries_follow_the_umask_and_old_builds_are_swept(tmp_path):
+    """Published entries get the umask's mode (not mkdtemp's 0700, which would hide a shared
+    cache from other users); a build folder left by a killed process an hour ago is removed
+    by the next build, a fresh one (a build in progress) is not."""
+    import os
+    import time
+
+    import deepc_casadi.codegen as cg
+
+    stale, fresh = tmp_path / ".build-dead-1", tmp_path / ".build-alive-2"
+    for d in (stale, fresh):
+        d.mkdir()
+        (d / "x.c").write_text("int x;")
+    old = time.time() - 2 * cg._STALE_BUILD_SECONDS
+    os.utime(stale, (old, old))
+    x = ca.SX.sym("x", 2)
+    cf = cg.compile_function(ca.Function("cg_mode", [x], [x * 4]), directory=tmp_path)
+    assert cf.library.parent.stat().st_mode & 0o777 == 0o777 & ~cg._UMASK
+    assert not stale.exists() and fresh.exists()
+
+
+def test_unusable_cc_variable_warns(monkeypatch):
+    """A $CC that is no executable (here a command with an argument) is not used silently."""
+    import deepc_casadi.codegen as cg
+
+    monkeypatch.setenv("CC", "ccache-not-here gcc")
+    with pytest.warns(RuntimeWarning, match="is not an executable on PATH"):
+        found = cg.find_compiler()
+    assert found is None or os.path.isabs(found)

@@ -15,12 +15,15 @@ GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc not found")
 
 CASES = [
-    # reg_g, reg_y, bounds: infinite row bounds appear in cases 1, 3 and 4
+    # reg_g, reg_y, bounds: infinite row bounds appear in cases 1, 3, 4 and 6
     ("l1", "l1", True),
     ("l1", "l1", False),
     ("l2", "l1", True),
     ("l2", "l1", False),
     ("l2", "l2", False),  # no inequality rows at all (empty C, l, u)
+    # the ℓ1 dual with an ℓ2 slack: P's varying entries (1/(2λ_y)) are inf at p = 0
+    ("l1", "l2", True),
+    ("l1", "l2", False),
 ]
 
 
@@ -135,6 +138,29 @@ def test_makefile_and_timing_mode(paper_data, tmp_path):
     readme = (d / "README.md").read_text()
     assert "vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref)" in readme
     assert "deepc_qp_fill" in readme
+
+
+@needs_gcc
+@pytest.mark.parametrize("name", ["P", "u"])
+def test_names_that_prefix_generated_locals_still_build(paper_data, tmp_path, name):
+    """``<name>_data`` and ``<name>_plan`` are functions of the export: with ``name="P"``
+    or ``"u"`` they used to be shadowed by the locals ``P_data`` and ``u_plan`` of the
+    generated code, which then did not compile."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", u_max=1.0)
+    ctrl.export_c(tmp_path, name=name)
+    cmd = [GCC, "-std=c99", "-Wall", "-Werror", "-O2", "main.c", f"{name}_data.c", "-lm"]
+    proc = subprocess.run([*cmd, "-o", "prog"], cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ref = ctrl.qp_data(u[:2], y[:2], [1.0, 0.0])
+    run = subprocess.run(
+        ["./prog", *map(repr, ref["params"].tolist())],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    _close(_parse(run.stdout)["q"], ref["q"], "q")
 
 
 def test_export_argument_errors(paper_data, tmp_path):

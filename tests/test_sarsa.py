@@ -203,6 +203,11 @@ def test_truncated_file_is_refused(tmp_path):
     garbage.write_bytes(b"not a zip file at all" * 10)
     with pytest.raises(ValueError, match="truncated or corrupt"):
         SarsaTuner.load(garbage)
+    # a valid .npy (one array, e.g. the Q-table saved with np.save) is not a table either
+    npy = tmp_path / "q.npy"
+    np.save(npy, _trained_tuner().q)
+    with pytest.raises(ValueError, match=r"a single array \(shape \(7, 9, 4\)\)"):
+        SarsaTuner.load(npy)
 
 
 def _rewrite(src, dst, **changes):
@@ -224,6 +229,8 @@ def test_wrong_version_shape_or_format_is_refused(tmp_path):
         "edges": (dict(m_edges=np.zeros(10)), "m_edges must be finite and strictly increasing"),
         "format": (dict(format=np.array("something-else")), "not a SarsaTuner table"),
         "hyper": (dict(hyper=np.array('{"window": 3}')), "hyperparameters lack"),
+        "hyper null": (dict(hyper=np.array("null")), "hyperparameters are a JSON null"),
+        "hyper list": (dict(hyper=np.array("[1, 2]")), "hyperparameters are a JSON array"),
         "bad hyper": (
             dict(hyper=np.array(_json(t, alpha=0.0))),
             "invalid hyperparameters",

@@ -832,17 +832,25 @@ class SarsaTuner:
         """
         path = os.fspath(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                missing = [k for k in _ARRAYS if k not in z.files]
-                data = {k: z[k] for k in _ARRAYS if k in z.files}
+            loaded = np.load(path, allow_pickle=False)
+            if isinstance(loaded, np.lib.npyio.NpzFile):
+                with loaded as z:
+                    missing = [k for k in _ARRAYS if k not in z.files]
+                    data = {k: z[k] for k in _ARRAYS if k in z.files}
         except FileNotFoundError:
             raise
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as err:
             # a cut-off zip loses its central directory (BadZipFile); a damaged member fails
-            # its CRC or decompression; a non-zip file is read as a bare .npy and fails there
+            # its CRC or decompression; a file that is neither a zip nor a .npy fails as a bare .npy
             raise ValueError(
                 f"cannot read {path!r}: the file is truncated or corrupt ({err})"
             ) from err
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            # a bare .npy array (np.save of one array), not the archive save() writes
+            raise ValueError(
+                f"{path!r} is not a SarsaTuner table: a single array (shape "
+                f"{getattr(loaded, 'shape', '?')}), not the .npz archive SarsaTuner.save writes"
+            )
         if missing:
             raise ValueError(f"{path!r} is not a SarsaTuner table: missing {', '.join(missing)}")
 
@@ -860,6 +868,13 @@ class SarsaTuner:
             hyper = json.loads(str(data["hyper"]))
         except json.JSONDecodeError as err:
             raise ValueError(f"{path!r}: the hyperparameters are not valid JSON ({err})") from err
+        if not isinstance(hyper, dict):
+            kind = {type(None): "null", list: "array", str: "string", bool: "boolean"}.get(
+                type(hyper), "number"
+            )
+            raise ValueError(
+                f"{path!r}: the hyperparameters are a JSON {kind}, not an object of named values"
+            )
         missing = [k for k in _HYPER_KEYS if k not in hyper]
         if missing:
             raise ValueError(f"{path!r}: hyperparameters lack {', '.join(missing)}")
