@@ -165,7 +165,8 @@ def compile_function(
     fn : casadi.Function
         SX function with one dense input and one dense output.
     use_cache : bool
-        When False, always compile into a fresh temporary directory.
+        When False, always compile into a fresh temporary directory, removed again when the
+        returned object is released (or at exit): keep it while you use its ``library``.
     directory : Path, optional
         Cache directory (default :func:`cache_dir`).
 

@@ -87,7 +87,16 @@ class DeePCSolution:
 
 
 def _weight(W, n: int, name: str) -> np.ndarray:
-    a = np.asarray(W, dtype=float)
+    raw = np.asarray(W) if W is not None else None
+    if raw is None or raw.dtype.kind not in "iuf":
+        # asarray(dtype=float) would drop an imaginary part (a complex R became 0: no input
+        # penalty at all) and accept "1" while lambda_g="1" is refused
+        kind = raw.dtype.kind if raw is not None else ""
+        what = "complex values" if kind == "c" else validation._describe(W)
+        raise TypeError(
+            f"{name} must be a real number, a ({n},) diagonal or a ({n}, {n}) matrix, got {what}"
+        )
+    a = raw.astype(float)
     if a.ndim == 0:
         a = float(a) * np.eye(n)
     elif a.ndim == 1 and a.shape == (n,):

@@ -215,7 +215,9 @@ class Plant:
             # data collection / Monte-Carlo runs reuse the same horizon, so cache per T.
             if len(self._sim_cache) >= 8:
                 self._sim_cache.clear()
-            sim = self.step.mapaccum(f"{self.name}_open_loop_{T}", T)
+            # the step function's name, not the plant's: "sys[0]" (python-control's default) or
+            # "motor 1" are no CasADi Function names (the constructors clean the step's)
+            sim = self.step.mapaccum(f"{self.step.name()}_open_loop_{T}", T)
             self._sim_cache[T] = sim
         x_next, y = sim(x_init, u_arr.T)
         x = np.vstack([x_init.reshape(1, -1), np.asarray(x_next).T])

@@ -614,3 +614,26 @@ def test_stale_active_set_is_rejected(paper_data):
         u_max=0.01,
     )
     assert sol.cost == pytest.approx(ref["cost"], rel=1e-5)
+
+
+def test_daqp_retries_a_cycling_solve_with_its_automatic_proximal_weight():
+    """On a 3-state plant with unit signals (not the paper's ~0.03) DAQP's fixed
+    ``eps_prox = 1e-6`` cycles on about half of the ℓ1 steps; each such solve is retried once
+    with DAQP's automatic choice, and every step is then certified with proxqp's cost."""
+    from plants import GaussianNoise, collect_data, from_matrices
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 3))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    plant = from_matrices(A, rng.normal(size=(3, 2)), rng.normal(size=(3, 3)), dt=0.1)
+    u, y = collect_data(plant, T=80, variance=1.0, noise=GaussianNoise(1e-6), seed=0)
+    ctrl = DeePC(u, y, 2, 5, reg_g="l1", solver="daqp", fallback_solver=None)
+    ref = DeePC(u, y, 2, 5, reg_g="l1", solver="proxqp", fallback_solver=None)
+    retried = 0
+    for t in range(10, 80, 2):
+        sol = ctrl.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
+        want = ref.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
+        assert sol.solved, sol.status
+        assert want.solved and sol.cost == pytest.approx(want.cost, rel=1e-8)
+        retried += "after cycling" in sol.info["solver_status"]
+    assert retried >= 5  # the retry really was needed (18 of these 35 steps cycled)

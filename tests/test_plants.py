@@ -526,3 +526,37 @@ def test_ode_right_side_must_be_an_expression():
     for bad in ("x", object(), {"a": 1}):
         with pytest.raises(TypeError, match="f must return a casadi expression"):
             _as_column(bad, 1, "f")
+
+
+@pytest.mark.parametrize("T", [2, 10, 20, 300])
+def test_open_loop_works_for_any_plant_name(T):
+    """Plant names that are no CasADi Function names (python-control's default "sys[0]",
+    "motor 1", "first order") still simulate open loop and collect data, for any T (the
+    failure depended on T), and give the same numbers as a plant with a plain name."""
+    sysc = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]])
+    assert sysc.name.startswith("sys[")
+    named = {
+        "statespace": from_statespace(sysc, dt=0.1),
+        "motor 1": from_matrices([[0.9]], [[1.0]], [[1.0]], name="motor 1"),
+        "first order": from_ode(
+            lambda x, u: -x + u,
+            lambda x, u: x,
+            nx=1,
+            nu=1,
+            dt=0.1,
+            integrator="rk4",
+            name="first order",
+        ),
+    }
+    u = np.linspace(-1.0, 1.0, T).reshape(T, 1)
+    for label, plant in named.items():
+        _, y = plant.simulate_open_loop(u)
+        ref = np.zeros((T, 1))
+        x = plant.x0.copy()
+        for k in range(T):
+            x_next, yk = plant.step(x, u[k])
+            ref[k] = np.asarray(yk).ravel()
+            x = np.asarray(x_next).ravel()
+        np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-14, err_msg=label)
+        ud, yd = collect_data(plant, T=T, seed=0)
+        assert ud.shape == (T, 1) and yd.shape == (T, 1) and np.isfinite(yd).all()

@@ -286,6 +286,27 @@ BAD_INPUTS: list[Case] = [
     ),
     Case(
         "DeePC",
+        "R complex",
+        lambda: _ctrl(R=1j),
+        TypeError,
+        r"R must be a real number, a \(1,\) diagonal or a \(1, 1\) matrix, got complex values",
+    ),
+    Case(
+        "DeePC",
+        "Q None",
+        lambda: _ctrl(Q=None),
+        TypeError,
+        r"Q must be a real number, a \(1,\) diagonal or a \(1, 1\) matrix, got None",
+    ),
+    Case(
+        "DeePC",
+        "Q a string",
+        lambda: _ctrl(Q="100"),
+        TypeError,
+        r"Q must be a real number, .* matrix, got '100'",
+    ),
+    Case(
+        "DeePC",
         "reg_g = 'l3'",
         lambda: _ctrl(reg_g="l3"),
         ValueError,
@@ -992,8 +1013,8 @@ def _damage_other_function(lib):
     from deepc_casadi.fileio import sha256_file
 
     fake = ca.Function("cg_rel_probe", [ca.SX.sym("x", 3)], [ca.SX.zeros(4)])
-    wrong = compile_function(fake, use_cache=False).library
-    lib.write_bytes(wrong.read_bytes())
+    built = compile_function(fake, use_cache=False)  # its folder lives as long as it does
+    lib.write_bytes(built.library.read_bytes())
     meta = json.loads((lib.parent / MANIFEST).read_text())
     meta["sha256"] = sha256_file(lib)
     (lib.parent / MANIFEST).write_text(json.dumps(meta))

@@ -1,8 +1,10 @@
 """DAQP (dual active-set), called natively with the previous multipliers as warm start.
 
 An active-set method suits the ℓ1 dual: of its ~600 rows only a few dozen are active, and
-the active set moves little between control steps. ``eps_prox < 0`` lets DAQP regularize the
-singular Hessian of the dual (its ν and μ blocks have no curvature).
+the active set moves little between control steps. The dual's Hessian is singular (its ν and
+μ blocks have no curvature), so DAQP runs proximal-point iterations: with a fixed
+``eps_prox`` (fast on the paper system) and, when that cycles, once more with DAQP's own
+choice (``eps_prox < 0``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ _MESSAGES = {
     -7: "time limit reached",
 }
 _TIME_LIMIT_FLAG = -7
+_CYCLING = -2
 
 
 def _takes_time_limit() -> bool:
@@ -150,6 +153,18 @@ class DAQPBackend(QPBackend):
             own = kw.get("time_limit", 0.0)
             kw["time_limit"] = min(left, own) if own > 0 else left
         x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
+        iterations = int(info["iterations"])
+        retried = False
+        if flag == _CYCLING and kw.get("eps_prox", 0.0) >= 0.0 and not self._late():
+            # a fixed proximal weight tuned on the paper system (signals ~0.03) cycles on
+            # degenerate ℓ1 duals of other scales (a 3-state plant with unit signals: 18 of
+            # 35 steps); DAQP's own choice (-1) is slower (7 ms there) but solved all of them
+            kw["eps_prox"] = -1.0
+            if "time_limit" in kw and self._deadline is not None:
+                kw["time_limit"] = max(self._deadline - time.perf_counter(), 1e-9)
+            x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
+            iterations += int(info["iterations"])
+            retried = True
         lam = np.asarray(info["lam"], dtype=float)
         ok = flag in (1, 2)
         if ok:
@@ -159,11 +174,10 @@ class DAQPBackend(QPBackend):
             # does not reset a late step's backend: the next step would start cold)
             self._lam = None
         x = np.asarray(x, dtype=float)
-        return BackendResult(
-            x,
-            lam[: self._n_eq],
-            lam[self._n_eq :],
-            ok,
-            _MESSAGES.get(flag, f"exitflag {flag}"),
-            int(info["iterations"]),
-        )
+        status = _MESSAGES.get(flag, f"exitflag {flag}")
+        if retried:
+            status += " (after cycling, with DAQP's automatic eps_prox)"
+        return BackendResult(x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations)
+
+    def _late(self) -> bool:
+        return self._deadline is not None and time.perf_counter() > self._deadline
