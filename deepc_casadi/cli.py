@@ -257,8 +257,8 @@ def _experiment_options(args, default_out: str) -> RunOptions:
     return RunOptions(
         out=args.out or default_out,
         size=size,
-        seeds=args.seeds,
-        steps=args.steps,
+        seeds=getattr(args, "seeds", None),
+        steps=getattr(args, "steps", None),
         workers=args.workers,
         dask=args.dask,
         data_seed=args.data_seed,
@@ -268,15 +268,19 @@ def _experiment_options(args, default_out: str) -> RunOptions:
     )
 
 
-def _add_run_options(p: argparse.ArgumentParser, scenario: bool = True) -> None:
+def _add_run_options(
+    p: argparse.ArgumentParser, scenario: bool = True, evaluation: bool = True
+) -> None:
     if scenario:
         p.add_argument(
             "--scenario",
             default="gaussian",
             help="gaussian (default), uniform or spring (the paper's §4.2-4.3)",
         )
-    p.add_argument("--seeds", type=int, help="evaluation noise seeds 0..K-1")
-    p.add_argument("--steps", type=int, help="closed-loop samples per run")
+    if evaluation:
+        # not for train: its episodes are set by --samples, it runs no evaluation
+        p.add_argument("--seeds", type=int, help="evaluation noise seeds 0..K-1")
+        p.add_argument("--steps", type=int, help="closed-loop samples per run")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument(
         "--dask",
@@ -323,7 +327,7 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="S-DeePC offline training alone; saves the Q-table")
     t.add_argument("--samples", type=int, help="samples per λ_g value (default 60; --full 1000)")
     t.add_argument("--table", help="where to save the table (default <out>/qtable_<scenario>.npz)")
-    _add_run_options(t)
+    _add_run_options(t, evaluation=False)
     d = sub.add_parser("demo", help="short closed loop on the paper's 2x2 system")
     d.add_argument("--steps", type=int, default=600, help="closed-loop samples (default 600)")
     d.add_argument("--out", default="deepc_demo", help="output folder for the plot")

@@ -640,9 +640,12 @@ class DeePC:
                 res.x.copy(),
                 res.w.copy(),
                 q.copy(),
+                b.copy(),
                 lo.copy(),
                 hi.copy(),
                 self._params.copy(),
+                bool(info.get("polished")),
+                info.get("solver", ""),
             )
             self._active = self._polisher.active_sets(res.w, lo, hi)
             primary = self._backends[0][0]
@@ -768,14 +771,31 @@ class DeePC:
             block (``u_ini``, ``y_ini``, ``y_ref``, ``u_ref``, ``lambda_g``, ``lambda_y``)
             sits among the ``n_p`` columns.
 
+        An answer that was certified without the active-set polish (``polish="auto"`` or
+        ``"never"``, or a polish that did not verify) is polished here first: the derivative
+        needs the exact active set, which interior-point multipliers (e.g. Clarabel's, nonzero
+        on nearly every row) do not give.
+
         Raises
         ------
         RuntimeError
-            If the last call of :meth:`solve` did not return a solved plan.
+            If the last call of :meth:`solve` did not return a solved plan, or its active set
+            cannot be verified (the derivative would be wrong).
         """
         if self._last is None:
             raise RuntimeError("sensitivity() needs a preceding solve() with status 'solved'")
-        x, w, q, lo, hi, prm = self._last
+        x, w, q, b, lo, hi, prm, polished, solver = self._last
+        if not polished:
+            pol = self._polisher(self._Pd, q, b, lo, hi, x, w, self._P_version)
+            if pol is None:
+                raise RuntimeError(
+                    "sensitivity() needs the exact active set of the last solution, but the "
+                    f"answer of {solver or 'the solver'} was certified without one (its "
+                    f"active-set polish did not verify: {self._polisher.last_reason}); "
+                    "interior-point solvers such as clarabel leave multipliers on nearly "
+                    "every row: use proxqp, daqp or osqp"
+                )
+            x, _, w = pol
         if self._data_jac is None:
             import casadi as ca
 

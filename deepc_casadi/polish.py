@@ -92,8 +92,55 @@ class ActiveSetPolisher:
 
         ``active`` is an optional ``(up, dn)`` pair of boolean row masks to use instead of the
         active set read from ``w`` (e.g. the previous step's): a verified KKT point of the
-        convex QP is its optimum whichever way the active set was guessed.
+        convex QP is its optimum whichever way the active set was guessed. Without it, the
+        set read from the multipliers is tried first and, when that does not verify, the
+        rows whose multiplier exceeds their slack (:meth:`complementarity_sets`).
         """
+        out = self._solve(P, q, b, lo, hi, w, P_version, active)
+        if out is not None or active is not None or x is None:
+            return out
+        first = self.last_reason
+        alt = self.complementarity_sets(x, w, lo, hi)
+        n_rows = self.A.shape[0] + int(np.count_nonzero(alt[0])) + int(np.count_nonzero(alt[1]))
+        if n_rows > P.shape[0]:
+            # more rows than variables: a singular system, not worth a second factorization
+            return None
+        out = self._solve(P, q, b, lo, hi, w, P_version, alt)
+        if out is None:
+            self.last_reason = f"{first}; rows with multiplier > slack: {self.last_reason}"
+        return out
+
+    def complementarity_sets(self, x, w, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+        """Rows active at their upper / lower bound by complementarity: multiplier > slack.
+
+        An interior-point answer (Clarabel's, say) leaves multipliers of 1e-9..1e-6 on
+        inactive rows, which the relative threshold of :meth:`active_sets` counts as active
+        (on the paper's ℓ1 dual that polish verified 0 of 28 Clarabel answers). Near the end
+        of the central path ``w_i s_i ≈ μ`` on every row, so an active row has a slack far
+        below its multiplier and an inactive one the reverse: this set verified 24 of them.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Primal point.
+        w : ndarray, shape (n_in,)
+            Multipliers of the rows of ``C`` (upper side positive).
+        lo, hi : ndarray, shape (n_in,)
+            Row bounds (``±inf`` for a missing side).
+
+        Returns
+        -------
+        up, dn : ndarray of bool, shape (n_in,)
+            Masks of the rows taken as active at the upper and at the lower bound.
+        """
+        Cx = self.C @ x
+        with np.errstate(invalid="ignore"):  # inf - inf cannot occur: the sides are masked
+            up = np.isfinite(hi) & (w > 0) & (w > hi - Cx)
+            dn = np.isfinite(lo) & (w < 0) & (-w > Cx - lo)
+        return up, dn
+
+    def _solve(self, P, q, b, lo, hi, w, P_version, active):
+        """The KKT solve and its verification on ``active`` (default: read from ``w``)."""
         A, C, tol = self.A, self.C, self.tol
         n = P.shape[0]
         self.last_point = None

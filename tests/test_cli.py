@@ -2,6 +2,7 @@
 
 import matplotlib.image as mpimg
 import numpy as np
+import pytest
 
 from deepc_casadi.cli import main, run_demo
 
@@ -80,3 +81,21 @@ def test_export_with_a_solver_writes_deepc_step(tmp_path, capsys):
     assert main(bad) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("deepc-casadi: error:") and len(err.splitlines()) == 1
+
+
+def test_training_arguments_are_checked(tmp_path, capsys):
+    """``train --table X.json`` would have its table replaced by the run's metadata (also
+    X.json); ``--samples 0`` used to fall back silently to the default, ``sensitivity
+    --sarsa-samples -5`` to 45; ``--steps``/``--seeds`` meant nothing to ``train``."""
+    table = tmp_path / "t.json"
+    assert main(["train", "--quick", "--out", str(tmp_path), "--table", str(table)]) == 2
+    assert "does not end in .json" in capsys.readouterr().err
+    assert not table.exists()
+    assert main(["train", "--quick", "--out", str(tmp_path), "--samples", "0"]) == 2
+    assert "--samples must exceed" in capsys.readouterr().err
+    bad = ["sensitivity", "--param", "alpha", "--quick", "--out", str(tmp_path)]
+    assert main([*bad, "--sarsa-samples", "-5"]) == 2
+    assert "--sarsa-samples must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--quick", "--out", str(tmp_path), "--steps", "100"])
+    assert "unrecognized arguments: --steps" in capsys.readouterr().err

@@ -48,6 +48,11 @@ def test_few_epochs_lower_the_cost(plant_data):
     # as a Tuner it proposes the tuned value
     res = simulate(plant, ctrl, hunt, steps=8, x0=[0.05, 0.0])
     np.testing.assert_array_equal(res.lambda_g[2:], lam)
+    # and records its proposals, as every built-in tuner does; reset forgets the run only
+    np.testing.assert_array_equal(hunt.lambda_history, res.lambda_g[res.control_start :])
+    assert hunt.lambda_history.shape == (8 - res.control_start,)
+    hunt.reset()
+    assert hunt.lambda_history.size == 0 and hunt.lambda_g == lam
 
 
 def test_episode_noise_is_a_fixed_realisation(plant_data):

@@ -284,3 +284,43 @@ def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch)
         output.write_csv(target, ["a"], [[2.0]])
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]  # no temporary left over
+
+
+def test_hunt_training_retries_failed_steps_and_reports_them(monkeypatch):
+    """A DeePC-Hunt training whose QPs fail (OSQP stopped after one iteration, no fallback)
+    is retried with other seeds and reports the failed steps of the attempt it kept; a
+    healthy one stops after the first attempt with none."""
+    from deepc_casadi.experiments import SCENARIOS
+    from deepc_casadi.experiments import tasks as T
+
+    sc = SCENARIOS["gaussian"]
+    ok = T.train(T.TrainTask(sc, "hunt", 2))
+    assert ok["attempts"] == 1 and ok["failed_steps"] == 0
+    assert ok["training_steps"] == 2 * sc.hunt_steps
+
+    def failing(scenario, data_seed, solver):
+        return scenario.make_controller(
+            data_seed, solver="osqp", solver_options={"max_iter": 1}, fallback_solver=None
+        )
+
+    monkeypatch.setattr(T, "controller_for", failing)
+    bad = T.train(T.TrainTask(sc, "hunt", 2))
+    assert bad["attempts"] == 5
+    assert bad["failed_steps"] == bad["training_steps"] == 2 * sc.hunt_steps
+
+
+def test_run_ending_just_after_the_noise_change_is_described_as_split(tmp_path):
+    """A run that ends less than a window after the noise change (step 600, 620 steps): the
+    'before' columns stop at the change, and the summary says so (it used to say 'before' =
+    the whole run); the printed mean equals the mean of J over the windows ending before 600,
+    computed here from results.csv."""
+    argv = ["compare", "--tuners", "fixed", "--steps", "620", "--seeds", "1", "--quick"]
+    assert main([*argv, "--quiet", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "summary.md").read_text()
+    assert "the whole run" not in text
+    assert "windows ending before the noise change at step 600" in text
+    assert "there is no 'after'" in text
+    J = np.array([float(r["J"]) for r in read(tmp_path / "results.csv")])
+    row = next(line for line in text.splitlines() if line.startswith("| fixed"))
+    shown = float(row.split("|")[2].split("±")[0])
+    assert shown == pytest.approx(np.nanmean(J[:600]), rel=5e-3)

@@ -149,6 +149,15 @@ def test_min_mode_fails_on_deepc_data(paper_ctrls):
     # ψ → 0 at both ends, one interior maximum: every minimum is on a boundary
     with pytest.raises(RuntimeError, match="no interior minimum"):
         HankeRausTuner(mode="min").fit(paper_ctrls[1e-6], Y_REF)
+    # the failed fit's curve is kept for inspection (as documented), not an earlier fit's
+    hr = HankeRausTuner(grid=np.logspace(-6, 2, 50))
+    hr.fit(paper_ctrls[1e-6], Y_REF)
+    hr.mode, hr.grid = "min", np.logspace(-4, 8, 300)
+    with pytest.raises(RuntimeError, match="no interior minimum"):
+        hr.fit(paper_ctrls[1e-6], Y_REF)
+    grid, psi = hr.curve
+    np.testing.assert_array_equal(grid, np.logspace(-4, 8, 300))
+    assert np.argmax(psi) not in (0, grid.size - 1)  # the interior maximum that defeats it
 
 
 def test_peak_on_edge_widens_then_fails(paper_ctrls):

@@ -75,8 +75,46 @@ def test_polish_rejects_a_wrong_active_set():
     # an inactive row forced active at its upper bound: its multiplier has the wrong sign
     w_extra = w_opt.copy()
     w_extra[2] = 1.0
-    assert pol(P, q, np.zeros(0), lo, hi, x_opt, w_extra) is None
+    up, dn = pol.active_sets(w_extra, lo, hi)
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=(up, dn)) is None
     assert "multiplier sign" in pol.last_reason
+    # read from the multipliers, the same wrong set fails first; then the rows whose
+    # multiplier exceeds their slack at x (row 2: 1 < its slack 1 - x_2) give the optimum
+    out = pol(P, q, np.zeros(0), lo, hi, x_opt, w_extra)
+    assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt, atol=1e-12)
+
+
+def test_complementarity_sets_recover_an_interior_point_answer():
+    """An interior-point-like answer (every multiplier nonzero, w_i·s_i = μ on every row)
+    defeats the relative threshold of ``active_sets`` but not the complementarity sets;
+    the polished point equals the optimum computed independently (box-constrained QP with a
+    diagonal Hessian: a clip)."""
+    rng = np.random.default_rng(5)
+    n = 8
+    d = rng.uniform(1.0, 2.0, n)
+    P, q = np.diag(d), rng.normal(scale=3.0, size=n)
+    lo, hi = -np.ones(n), np.ones(n)
+    x_opt = np.clip(-q / d, lo, hi)
+    w_opt = -(d * x_opt + q)
+    assert np.count_nonzero(np.abs(x_opt) == 1) >= 2  # some rows active
+    # a central-path point with μ = 1e-8: active rows keep their multiplier and get a slack
+    # of μ / |w|, inactive ones a multiplier of μ / slack
+    mu = 1e-8
+    x, w = x_opt.copy(), w_opt.copy()
+    for i in range(n):
+        if abs(x_opt[i]) == 1.0:
+            x[i] -= np.sign(x_opt[i]) * mu / abs(w_opt[i])
+        else:
+            w[i] = mu / (1.0 - x_opt[i]) - mu / (x_opt[i] + 1.0)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    up, dn = pol.active_sets(w, lo, hi)
+    assert np.count_nonzero(up | dn) == n  # the threshold sees every row active
+    up_c, dn_c = pol.complementarity_sets(x, w, lo, hi)
+    np.testing.assert_array_equal(up_c | dn_c, np.abs(x_opt) == 1.0)
+    out = pol(P, q, np.zeros(0), lo, hi, x, w)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
 
 
 def _exact_solve(K, rhs):

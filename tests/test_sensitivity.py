@@ -59,3 +59,55 @@ def test_sensitivity_needs_a_solved_step(data):
     ctrl = DeePC(u, y, reg_g="l2")
     with pytest.raises(RuntimeError, match="needs a preceding solve"):
         ctrl.sensitivity()
+
+
+def _lambda_g_fd(ctrl, ui, yi, r):
+    lam = ctrl.lambda_g
+    h = 1e-5 * lam
+    up = ctrl.solve(ui, yi, r, lambda_g=lam + h)
+    um = ctrl.solve(ui, yi, r, lambda_g=lam - h)
+    assert up.solved and um.solved
+    return (up.u.ravel() - um.u.ravel()) / (2 * h)
+
+
+@pytest.mark.parametrize("solver, polish", [("clarabel", "always"), ("proxqp", "never")])
+def test_unpolished_or_interior_point_answers_are_differentiated_exactly(data, solver, polish):
+    """Clarabel's interior-point multipliers (nonzero on nearly every row) used to give a
+    derivative off by O(1) on the ℓ1 dual: now its answer is polished on the rows whose
+    multiplier exceeds their slack; an answer certified without a polish (polish="never")
+    is polished by sensitivity() itself. Both against central differences and daqp."""
+    u, y = data
+    ui, yi, r = u[30:32], y[30:32] + 0.02, np.array([0.0, 0.0])
+    ctrl = DeePC(u, y, reg_g="l1", solver=solver, fallback_solver=None, polish=polish)
+    ref = DeePC(u, y, reg_g="l1", solver="daqp", fallback_solver=None)
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved and sol.info["polished"] == (polish == "always")
+    # an unpolished first-order answer is only as exact as the checks demand (1e-6)
+    rel = 1e-8 if polish == "always" else 1e-6
+    assert sol.cost == pytest.approx(ref.solve(ui, yi, r).cost, rel=rel)
+    S = ctrl.sensitivity()
+    an = S["u"][:, S["slices"]["lambda_g"]].ravel()
+    fd = _lambda_g_fd(ref, ui, yi, r)  # of the exact solution map (daqp, polished)
+    assert np.abs(fd - an).max() <= 1e-4 * np.abs(fd).max() + 1e-10
+
+
+def test_sensitivity_refuses_an_unverifiable_active_set(data):
+    """When the last answer was certified without a polish and no active set of it
+    verifies, sensitivity() raises instead of differentiating a guessed set."""
+    u, y = data
+    ctrl = DeePC(u, y, reg_g="l1", fallback_solver=None, polish="never")
+    assert ctrl.solve(u[30:32], y[30:32], [0.0, 0.0]).solved
+    real = ctrl._polisher
+
+    class _Failing:
+        last_reason = "planted failure"
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def __call__(self, *args, **kw):
+            return None
+
+    ctrl._polisher = _Failing()
+    with pytest.raises(RuntimeError, match=r"exact active set .* planted failure"):
+        ctrl.sensitivity()

@@ -174,6 +174,8 @@ class DeePCHuntTuner:
     lambda_y: float | None = None
     fit_time: float = 0.0
     last_episode_failures: int = 0
+    #: λ_g proposed at each controlled step of the current run (:attr:`lambda_history`)
+    proposed: list = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self) -> None:
         bad = set(self.tune) - {"lambda_g", "lambda_y"}
@@ -214,10 +216,16 @@ class DeePCHuntTuner:
 
     # ---------------------------------------------------------------- Tuner protocol
     def reset(self) -> None:
-        """Nothing to reset online: the tuned λ is fixed."""
+        """Forget the proposals of a previous run (the fit is kept)."""
+        self.proposed = []
+
+    @property
+    def lambda_history(self) -> np.ndarray:
+        """λ_g proposed at each controlled step."""
+        return np.asarray(self.proposed)
 
     def propose(self, t: int, history) -> float:
-        """The tuned λ_g.
+        """The tuned λ_g (recorded in :attr:`lambda_history`).
 
         Parameters
         ----------
@@ -238,6 +246,7 @@ class DeePCHuntTuner:
         """
         if self.lambda_g is None:
             raise RuntimeError("DeePCHuntTuner.propose called before fit()")
+        self.proposed.append(self.lambda_g)
         return self.lambda_g
 
     def observe(self, t: int, history) -> None:

@@ -445,8 +445,9 @@ class HankeRausTuner:
             )
             return self._store(float(grid[0]))
         if self.mode == "min":
-            k = _interior_min(psi)
+            # the curve first: when there is no interior minimum it is kept for inspection
             self._curve = (grid.copy(), psi)
+            k = _interior_min(psi)
             self.info["index"] = k
             return self._store(float(grid[k]))
         for widening in range(self.max_widenings + 1):

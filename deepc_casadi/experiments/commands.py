@@ -471,16 +471,24 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
     if opts.command:
         lines += [f"Command: `{opts.command}`", ""]
     ch = sc.change_step
-    if ch is not None and ch + sc.window > sc.steps:
-        ch = None  # the run ends before a full window after the change
-    lines += [
-        f"J is the paper's window objective |‖u‖₂ − M| on {sc.window}-sample windows "
-        + (
+    if ch is None or ch >= sc.steps:
+        split = "(no noise change within the run: 'before' = the whole run). "
+        ch = None
+    elif ch + sc.window > sc.steps:
+        # the metrics still split at the change: 'before' ends there, no 'after' window fits
+        split = (
+            f"('before' = windows ending before the noise change at step {ch}; the run ends "
+            "less than a window after it, so there is no 'after'). "
+        )
+        ch = None
+    else:
+        split = (
             f"('before' = windows ending before the noise change at step {ch}, 'after' = "
             "windows lying entirely after it). "
-            if ch is not None
-            else "(no noise change within the run: 'before' = the whole run). "
         )
+    lines += [
+        f"J is the paper's window objective |‖u‖₂ − M| on {sc.window}-sample windows "
+        + split
         + f"Settling step: {_settle_text(sc)}. Mean ± 95 % t-interval over seeds.",
         "",
         *summary_table(tuners, labels, per, timing_rows),
@@ -523,9 +531,17 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
                     f"({src})."
                 )
             else:
+                failed = info.get("failed_steps", 0)
+                note = (
+                    f"; {failed} of {info['training_steps']} training steps were not solved "
+                    f"in the best of {info['attempts']} attempts (fallback input, no "
+                    "derivative: the gradient is biased)"
+                    if failed
+                    else ""
+                )
                 lines.append(
                     f"- DeePC-Hunt: λ_g = {info['lambda_g']:.4g} after {info['budget']} epochs "
-                    f"on a perturbed model, {info['train_time']:.1f} s ({src})."
+                    f"on a perturbed model, {info['train_time']:.1f} s ({src}){note}."
                 )
     lines += ["", f"Wall time {time.perf_counter() - t_start:.0f} s.", ""]
     return "\n".join(lines)
@@ -731,6 +747,8 @@ def sensitivity(
         values = [int(v) for v in values]
         if min(values) < 1 or max(values) >= sc.steps - sc.control_start:
             raise ValueError(f"window values must lie in [1, {sc.steps - sc.control_start})")
+    if sarsa_samples is not None and sarsa_samples < 1:
+        raise ValueError(f"--sarsa-samples must be at least 1, got {sarsa_samples}")
     samples = sarsa_samples or sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
     need = max(values) if param == "window" else sc.window
     samples = max(samples, need + 5)
@@ -838,10 +856,17 @@ def train_sarsa(
     opts = opts or RunOptions()
     sc = opts.scenario(scenario)
     out = check_out_dir(opts.out)
-    samples = samples or sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
+    if samples is None:
+        samples = sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
     if samples <= sc.window:
         raise ValueError(f"--samples must exceed the {sc.window}-sample window, got {samples}")
     path = Path(table) if table else out / f"qtable_{sc.name}.npz"
+    if path.with_suffix(".json") == path:
+        # the run's metadata goes to <table>.json: it would replace the table itself
+        raise ValueError(
+            f"--table {path}: the table is an .npz archive and its metadata is written beside "
+            "it as <name>.json; give a name that does not end in .json (e.g. qtable.npz)"
+        )
     check_out_dir(path.parent)
     task = TrainTask(
         sc, "sarsa", samples, path=str(path), data_seed=opts.data_seed, solver=opts.solver

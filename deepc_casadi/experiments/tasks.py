@@ -266,8 +266,9 @@ def train(task: TrainTask) -> dict:
 
     Hanke-Raus fits λ_g on the controller for the reference ``Scenario.hanke_ref``;
     DeePC-Hunt trains on a perturbed model of the plant (A by 1 % noise, B by +5 %), from
-    random initial states, retrying with another seed (up to 5 attempts) when an episode's
-    QP fails; SARSA trains in grid mode and saves its table to ``task.path``.
+    random initial states, retrying with another seed (up to 5 attempts) when a training
+    step's QP fails, and keeping the attempt with the fewest failed steps; SARSA trains in
+    grid mode and saves its table to ``task.path``.
 
     Parameters
     ----------
@@ -278,16 +279,18 @@ def train(task: TrainTask) -> dict:
     -------
     dict
         Always ``kind``, ``budget`` and ``train_time`` (s). Hanke-Raus and DeePC-Hunt:
-        ``lambda_g``; DeePC-Hunt also ``epochs`` (λ_g after each epoch), ``costs`` and
-        ``attempts``. SARSA: ``path``, ``runs``, ``decisions``, ``visited_states`` (the
-        share of visited table states) and ``ranges`` (the learned bin ranges).
+        ``lambda_g``; DeePC-Hunt also ``epochs`` (λ_g after each epoch), ``costs``,
+        ``attempts``, ``failed_steps`` (of the attempt kept) and ``training_steps``.
+        SARSA: ``path``, ``runs``, ``decisions``, ``visited_states`` (the share of visited
+        table states) and ``ranges`` (the learned bin ranges).
 
     Raises
     ------
     ValueError
         For an unknown ``task.kind``.
     RuntimeError
-        If every DeePC-Hunt attempt fails.
+        If every DeePC-Hunt attempt raises (e.g. a solver whose answers cannot be
+        differentiated).
     """
     sc = task.scenario
     ctrl = controller_for(sc, task.data_seed, task.solver)
@@ -342,8 +345,11 @@ def _train_hunt(task: TrainTask, sc: Scenario, plant, ctrl) -> dict:
     sur = _surrogate(plant)
     x_c = sc.initial_state()
     std = sc.hunt_x0_std
-    errors = []
-    # an episode whose QP fails aborts the fit (RuntimeError); retry with the next x0 stream
+    errors, best = [], None
+    # a step whose QP fails gets the fallback input and no derivative, which biases the
+    # epoch's gradient: retry with the next x0 stream (and noise), keep the attempt with the
+    # fewest failed steps. An error of the fit itself (e.g. a solver whose answers cannot be
+    # differentiated) is also retried, then raised.
     for attempt in range(5):
         hunt = DeePCHuntTuner(
             sur,
@@ -358,10 +364,21 @@ def _train_hunt(task: TrainTask, sc: Scenario, plant, ctrl) -> dict:
         except RuntimeError as err:
             errors.append(f"attempt {attempt}: {err}")
             continue
-        return dict(
+        failed = sum(h.failed_steps for h in hunt.history)
+        result = dict(
             lambda_g=lam,
             epochs=[float(h.lambdas["lambda_g"]) for h in hunt.history],
             costs=[float(h.cost) for h in hunt.history],
             attempts=attempt + 1,
+            failed_steps=failed,
+            training_steps=task.budget * sc.hunt_steps,
         )
-    raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
+        if best is None or failed < best["failed_steps"]:
+            best = result
+        if failed == 0:
+            return result
+        errors.append(f"attempt {attempt}: {failed} training steps not solved")
+    if best is None:
+        raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
+    best["attempts"] = attempt + 1  # attempts made (the one kept had the fewest failures)
+    return best
