@@ -26,7 +26,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .fileio import atomic_write_text, sha256_file
+from .fileio import atomic_write_text, current_umask, sha256_file
 
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "find_compiler"]
 
@@ -40,9 +40,6 @@ _SCRATCH_PREFIX = "deepc_cg_"
 LARGE_SOURCE = 150_000
 # a build folder this old was left by a killed process (a build takes seconds)
 _STALE_BUILD_SECONDS = 3600.0
-# the process's umask, for the mode of published cache entries (mkdtemp makes them 0700)
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
 
 
 def _opt_level(source_size: int) -> str:
@@ -334,7 +331,7 @@ def _build(
             return work / f"{name}.so"
         atomic_write_text(work / MANIFEST, json.dumps(_manifest(fn, key, work / f"{name}.so")))
         # mkdtemp's 0700 would hide a cache shared between users: the umask decides
-        os.chmod(work, 0o777 & ~_UMASK)
+        os.chmod(work, 0o777 & ~current_umask())
         _publish(work, entry, fn, key, rejected)
         return entry / f"{name}.so"
     finally:

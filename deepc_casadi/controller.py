@@ -88,10 +88,17 @@ class DeePCSolution:
 
 def _weight(W, n: int, name: str) -> np.ndarray:
     raw = np.asarray(W) if W is not None else None
-    if raw is None or raw.dtype.kind not in "iuf":
+    kind = raw.dtype.kind if raw is not None else ""
+    if kind == "O":
+        # Fractions, Decimals, mixed Python numbers; a complex or a string among them fails
+        try:
+            raw, kind = raw.astype(float), "f"
+        except (TypeError, ValueError):
+            pass
+    if kind not in ("i", "u", "f"):
         # asarray(dtype=float) would drop an imaginary part (a complex R became 0: no input
-        # penalty at all) and accept "1" while lambda_g="1" is refused
-        kind = raw.dtype.kind if raw is not None else ""
+        # penalty at all), accept "1" while lambda_g="1" is refused, and True as 1 (bools
+        # are refused as weights everywhere)
         what = "complex values" if kind == "c" else validation._describe(W)
         raise TypeError(
             f"{name} must be a real number, a ({n},) diagonal or a ({n}, {n}) matrix, got {what}"
@@ -199,7 +206,7 @@ class DeePC:
         once it is spent, no further working-set round of the ℓ1 screening, no
         full-problem solve and no fallback solver is started. OSQP and DAQP get the time
         left as their own limit (DAQP reads the clock every few dozen iterations only and
-        leaves out its setup). After the deadline, a failed answer is polished only when its
+        leaves out its setup). With a budget, a failed answer is polished only when its
         active set has no more rows than the QP has variables (a larger one is singular and
         costs a factorization of up to all rows, tens of ms). A
         step that ends without a certified answer reports
@@ -917,11 +924,12 @@ class DeePC:
         if not np.all(np.isfinite(res.x)):
             return False
         t0 = time.perf_counter()
-        if not res.ok and self._late():
-            # the budget is spent and the solver gave up: skip an active set with more rows
+        if not res.ok and self._deadline is not None:
+            # a step with a budget whose solver gave up (stopped by the deadline, or by its
+            # own limit before it, as OSQP on a first step): skip an active set with more rows
             # than variables. Its KKT matrix is singular, and the regularized LU of up to
-            # n + n_in rows took 15-20 ms on the ℓ1 dual (4x a 5 ms budget after DAQP or
-            # OSQP stopped in time) for a point that never verified in the benchmarks
+            # n + n_in rows took 15-26 ms on the ℓ1 dual (4x a 5 ms budget) for a point that
+            # never verified in the benchmarks
             up, dn = self._polisher.active_sets(res.w, lo, hi)
             if self.form.n_eq + np.count_nonzero(up) + np.count_nonzero(dn) > res.x.size:
                 self._times["polish"] += time.perf_counter() - t0

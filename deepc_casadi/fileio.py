@@ -30,11 +30,36 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "sha256_file"]
+__all__ = [
+    "atomic_open",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "current_umask",
+    "sha256_file",
+]
 
-# mkstemp creates files 0600; a finished file gets the usual permissions (0666 minus umask)
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+
+def current_umask() -> int:
+    """The process's umask now, read without changing it where the OS allows.
+
+    Linux shows it in ``/proc/self/status``; elsewhere it is read by setting and restoring
+    it (for an instant the process-wide umask is 0o022).
+
+    Returns
+    -------
+    int
+        The umask, e.g. ``0o022``.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
 
 
 def _fsync_dir(folder: str) -> None:
@@ -89,7 +114,8 @@ def atomic_open(
             f.flush()
             if fsync:
                 os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)
+        # mkstemp creates files 0600; a finished file gets 0666 minus the umask
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, dest)
     except BaseException:
         # also on KeyboardInterrupt: never leave a half-written temporary behind

@@ -149,13 +149,15 @@ def test_read_only_cache_compiles_without_keeping(monkeypatch, tmp_path, code):
 
 
 def test_cache_entries_follow_the_umask_and_old_builds_are_swept(tmp_path):
-    """Published entries get the umask's mode (not mkdtemp's 0700, which would hide a shared
-    cache from other users); a build folder left by a killed process an hour ago is removed
-    by the next build, a fresh one (a build in progress) is not."""
+    """Published entries get the mode of the umask at build time (not mkdtemp's 0700,
+    which would hide a shared cache from other users, nor the umask of import time); a
+    build folder left by a killed process an hour ago is removed by the next build, a fresh
+    one (a build in progress) is not."""
     import os
     import time
 
     import deepc_casadi.codegen as cg
+    from deepc_casadi.fileio import current_umask
 
     stale, fresh = tmp_path / ".build-dead-1", tmp_path / ".build-alive-2"
     for d in (stale, fresh):
@@ -164,8 +166,16 @@ def test_cache_entries_follow_the_umask_and_old_builds_are_swept(tmp_path):
     old = time.time() - 2 * cg._STALE_BUILD_SECONDS
     os.utime(stale, (old, old))
     x = ca.SX.sym("x", 2)
-    cf = cg.compile_function(ca.Function("cg_mode", [x], [x * 4]), directory=tmp_path)
-    assert cf.library.parent.stat().st_mode & 0o777 == 0o777 & ~cg._UMASK
+    saved = os.umask(0o022)
+    try:
+        cf = cg.compile_function(ca.Function("cg_mode", [x], [x * 4]), directory=tmp_path)
+        assert cf.library.parent.stat().st_mode & 0o777 == 0o755
+        os.umask(0o077)
+        assert current_umask() == 0o077
+        cf = cg.compile_function(ca.Function("cg_mode2", [x], [x * 6]), directory=tmp_path)
+        assert cf.library.parent.stat().st_mode & 0o777 == 0o700
+    finally:
+        os.umask(saved)
     assert not stale.exists() and fresh.exists()
 
 

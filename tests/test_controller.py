@@ -638,3 +638,64 @@ def test_daqp_retries_a_cycling_solve_with_its_automatic_proximal_weight():
         assert want.solved and sol.cost == pytest.approx(want.cost, rel=1e-8)
         retried += "after cycling" in sol.info["solver_status"]
     assert retried >= 5  # the retry really was needed (18 of these 35 steps cycled)
+
+
+def test_daqp_retry_shares_the_time_limits(monkeypatch):
+    """The retry after cycling gets what is left of DAQP's own time_limit (and of the
+    step's deadline), not a second full one."""
+    import functools
+
+    import deepc_casadi.backends.daqp as daqp_backend
+    from plants import GaussianNoise, collect_data, from_matrices
+
+    if not daqp_backend._TIME_LIMIT:
+        pytest.skip("this DAQP has no time_limit setting")
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 3))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    plant = from_matrices(A, rng.normal(size=(3, 2)), rng.normal(size=(3, 3)), dt=0.1)
+    u, y = collect_data(plant, T=80, variance=1.0, noise=GaussianNoise(1e-6), seed=0)
+    ctrl = DeePC(
+        u,
+        y,
+        2,
+        5,
+        reg_g="l1",
+        solver="daqp",
+        fallback_solver=None,
+        solver_options={"time_limit": 10.0},
+    )
+    calls = []
+    solve = daqp_backend._daqp.solve
+
+    @functools.wraps(solve)
+    def recording(*args, **kw):
+        out = solve(*args, **kw)
+        calls.append((kw.get("eps_prox"), kw.get("time_limit"), out[2]))
+        return out
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", recording)
+    for t in range(10, 80, 2):
+        calls.clear()
+        ctrl.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
+        if len(calls) == 2:
+            (eps1, lim1, flag1), (eps2, lim2, _) = calls
+            assert flag1 == -2 and eps1 > 0 and eps2 == -1.0
+            assert lim1 == 10.0 and 0.0 < lim2 < 10.0
+            break
+    else:
+        pytest.fail("no step was retried after cycling")
+
+
+def test_weights_as_other_real_numbers(paper_data):
+    """Q and R given as Fractions or object arrays of Python numbers are the same weights as
+    floats (only complex values, strings, bools and None are refused)."""
+    from fractions import Fraction
+
+    _, u, y = paper_data
+    ref = DeePC(u, y, Q=100.0, R=np.array([1.0, 0.5]), codegen=False)
+    other = DeePC(
+        u, y, Q=Fraction(100), R=np.array([1, Fraction(1, 2)], dtype=object), codegen=False
+    )
+    np.testing.assert_array_equal(other.spec.Q, ref.spec.Q)
+    np.testing.assert_array_equal(other.spec.R, ref.spec.R)

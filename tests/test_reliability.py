@@ -300,6 +300,13 @@ BAD_INPUTS: list[Case] = [
     ),
     Case(
         "DeePC",
+        "Q a bool",
+        lambda: _ctrl(Q=True),
+        TypeError,
+        r"Q must be a real number, .* matrix, got True",
+    ),
+    Case(
+        "DeePC",
         "Q a string",
         lambda: _ctrl(Q="100"),
         TypeError,

@@ -70,12 +70,15 @@ def _lambda_g_fd(ctrl, ui, yi, r):
     return (up.u.ravel() - um.u.ravel()) / (2 * h)
 
 
-@pytest.mark.parametrize("solver, polish", [("clarabel", "always"), ("proxqp", "never")])
+@pytest.mark.parametrize(
+    "solver, polish", [("clarabel", "always"), ("clarabel", "never"), ("proxqp", "never")]
+)
 def test_unpolished_or_interior_point_answers_are_differentiated_exactly(data, solver, polish):
     """Clarabel's interior-point multipliers (nonzero on nearly every row) used to give a
     derivative off by O(1) on the ℓ1 dual: now its answer is polished on the rows whose
     multiplier exceeds their slack; an answer certified without a polish (polish="never")
-    is polished by sensitivity() itself. Both against central differences and daqp."""
+    is polished by sensitivity() itself (Clarabel's needs it; proxqp's raw multipliers
+    happen to give the right set already). Against central differences and daqp."""
     u, y = data
     ui, yi, r = u[30:32], y[30:32] + 0.02, np.array([0.0, 0.0])
     ctrl = DeePC(u, y, reg_g="l1", solver=solver, fallback_solver=None, polish=polish)

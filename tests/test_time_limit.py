@@ -222,14 +222,21 @@ def _every_row_active(w):
 
 @pytest.mark.parametrize(
     "limit, mark, polished",
-    [(None, _every_row_active, True), (1e-9, _every_row_active, False), (1e-9, None, True)],
+    [
+        (None, _every_row_active, True),
+        (1e-9, _every_row_active, False),
+        # a budget not yet spent: the solver stopped on its own limit (OSQP on a first step)
+        (10.0, _every_row_active, False),
+        (1e-9, None, True),
+    ],
 )
-def test_a_late_failed_answer_is_polished_only_on_a_regular_active_set(
+def test_a_failed_answer_with_a_budget_is_polished_only_on_a_regular_active_set(
     paper_data, limit, mark, polished
 ):
-    """After the deadline a failed answer whose active set has more rows than variables (a
-    singular KKT system of up to n + n_in rows, 15-20 ms on the ℓ1 dual) is not polished;
-    one with a regular active set still is, and is certified; without a budget both are."""
+    """With a time budget, a failed answer whose active set has more rows than variables (a
+    singular KKT system of up to n + n_in rows, 15-26 ms on the ℓ1 dual) is not polished,
+    spent or not; one with a regular active set still is, and is certified, even late;
+    without a budget both are."""
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
     ctrl.reuse_active_set = False
@@ -243,7 +250,7 @@ def test_a_late_failed_answer_is_polished_only_on_a_regular_active_set(
         assert sol.solved and sol.info["over_time_limit"]
     else:
         assert not sol.solved
-        if limit is not None:
+        if limit == 1e-9:
             assert sol.status.startswith("time limit of 1e-09 s reached: "), sol.status
 
 

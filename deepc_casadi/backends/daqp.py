@@ -147,21 +147,19 @@ class DAQPBackend(QPBackend):
         kw = dict(self._settings)
         if self.options["warm_start"] and self._lam is not None:
             kw["dual_start"] = self._lam
-        if self._deadline is not None and _TIME_LIMIT:
-            # DAQP reads 0 as "no limit": a deadline already passed gets the smallest limit
-            left = max(self._deadline - time.perf_counter(), 1e-9)
-            own = kw.get("time_limit", 0.0)
-            kw["time_limit"] = min(left, own) if own > 0 else left
+        own = kw.get("time_limit", 0.0) if _TIME_LIMIT else 0.0
+        t_start = time.perf_counter()
+        self._limit_time(kw, own, 0.0)
         x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
         iterations = int(info["iterations"])
         retried = False
         if flag == _CYCLING and kw.get("eps_prox", 0.0) >= 0.0 and not self._late():
             # a fixed proximal weight tuned on the paper system (signals ~0.03) cycles on
             # degenerate ℓ1 duals of other scales (a 3-state plant with unit signals: 18 of
-            # 35 steps); DAQP's own choice (-1) is slower (7 ms there) but solved all of them
+            # 35 steps); DAQP's own choice (-1) is slower (7 ms there) but solved all of them.
+            # Both solves together keep the step's deadline and DAQP's own time_limit
             kw["eps_prox"] = -1.0
-            if "time_limit" in kw and self._deadline is not None:
-                kw["time_limit"] = max(self._deadline - time.perf_counter(), 1e-9)
+            self._limit_time(kw, own, time.perf_counter() - t_start)
             x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
             iterations += int(info["iterations"])
             retried = True
@@ -181,3 +179,15 @@ class DAQPBackend(QPBackend):
 
     def _late(self) -> bool:
         return self._deadline is not None and time.perf_counter() > self._deadline
+
+    def _limit_time(self, kw: dict, own: float, spent: float) -> None:
+        """Set ``kw["time_limit"]`` to what is left of the step's deadline and of DAQP's own
+        ``time_limit`` (``own``, 0: none) after ``spent`` seconds of this solve; DAQP reads 0
+        as "no limit", so a limit already spent gets the smallest positive one."""
+        if not _TIME_LIMIT:
+            return
+        left = [self._deadline - time.perf_counter()] if self._deadline is not None else []
+        if own > 0:
+            left.append(own - spent)
+        if left:
+            kw["time_limit"] = max(min(left), 1e-9)
