@@ -12,6 +12,7 @@ with no plan left, 0 clipped to the bounds); the status records it.
 
 from __future__ import annotations
 
+import numbers
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -114,6 +115,19 @@ class SimulationResult:
     def n_failed(self) -> int:
         """Number of controlled steps that were not solved."""
         return sum(1 for s in self.status if s not in ("solved", "open-loop"))
+
+
+def _proposal(value, t: int) -> float:
+    """A tuner's λ_g as a float; anything but a real number (None, a string, a bool) is
+    refused with the step, as a value <= 0 or not finite is by the caller."""
+    ok = isinstance(value, (numbers.Real, np.floating, np.integer)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+    if not ok:
+        raise ValueError(
+            f"tuner proposed lambda_g = {value!r} at step {t}; it must be a finite number > 0"
+        )
+    return float(value)
 
 
 def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
@@ -277,7 +291,7 @@ def simulate(
             u_t = np.clip(np.zeros(m), ulo, uhi)
             status.append("open-loop")
         else:
-            lam_t = controller.lambda_g if tuner is None else float(tuner.propose(t, hist))
+            lam_t = controller.lambda_g if tuner is None else _proposal(tuner.propose(t, hist), t)
             if not np.isfinite(lam_t) or lam_t <= 0:
                 raise ValueError(
                     f"tuner proposed lambda_g = {lam_t!r} at step {t}; it must be "

@@ -1,6 +1,7 @@
 """simulate(): timeline, tuner calls, fallbacks — against an independent numpy loop."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -98,14 +99,19 @@ def test_tuner_call_order_and_lambda_record(setup):
     assert np.all(np.isnan(res.lambda_g[:2]))
 
 
-def test_bad_tuner_value_is_refused(setup):
+@pytest.mark.parametrize(
+    "value, shown", [(-1.0, "-1.0"), (None, "None"), ("0.1", "'0.1'"), (True, "True")]
+)
+def test_bad_tuner_value_is_refused(setup, value, shown):
+    """A proposal that is not a finite number > 0 (also None, a numeric string or a bool,
+    which used to raise a bare TypeError or be accepted) is refused, naming the step."""
     plant, ctrl = setup
 
     class Bad(RecordingTuner):
         def propose(self, t, history):
-            return -1.0
+            return value
 
-    with pytest.raises(ValueError, match="tuner proposed lambda_g = -1.0 at step 2"):
+    with pytest.raises(ValueError, match=f"tuner proposed lambda_g = {re.escape(shown)} at step 2"):
         simulate(plant, ctrl, Bad(), steps=5)
 
 
