@@ -72,19 +72,19 @@ def find_compiler() -> str | None:
         Full path of the first candidate found on ``PATH``; None when there is none.
     """
     env = os.environ.get("CC")
+    if env and shutil.which(env) is None:
+        warnings.warn(
+            f"$CC={env!r} is not an executable on PATH (a command with arguments, such as "
+            "'ccache gcc', is not supported): trying gcc, cc and clang instead",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     for cand in (env, "gcc", "cc", "clang"):
         found = shutil.which(cand) if cand else None
         if found:
             # absolute: the compiler runs in a build directory, where a relative $CC
             # (``CC=./mycc``) would not be found
             return os.path.abspath(found)
-        if cand is env and env:
-            warnings.warn(
-                f"$CC={env!r} is not an executable on PATH (a command with arguments, such "
-                "as 'ccache gcc', is not supported): trying gcc, cc and clang instead",
-                RuntimeWarning,
-                stacklevel=2,
-            )
     return None
 
 

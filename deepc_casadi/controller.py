@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,20 @@ _CHECKED = (
     "u_data y_data T_ini horizon lambda_g lambda_y u_min u_max y_min y_max solver "
     "solver_options order codegen check_tol fallback_solver time_limit"
 ).split()
+
+
+class _Certified(NamedTuple):
+    """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`."""
+
+    x: np.ndarray
+    w: np.ndarray
+    q: np.ndarray
+    b: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    params: np.ndarray
+    polished: bool
+    solver: str
 
 
 @dataclass
@@ -94,7 +109,7 @@ def _weight(W, n: int, name: str) -> np.ndarray:
         try:
             raw, kind = raw.astype(float), "f"
         except (TypeError, ValueError):
-            pass
+            pass  # refused just below
     if kind not in ("i", "u", "f"):
         # asarray(dtype=float) would drop an imaginary part (a complex R became 0: no input
         # penalty at all), accept "1" while lambda_g="1" is refused, and True as 1 (bools
@@ -643,7 +658,7 @@ class DeePC:
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
         if status == "solved":
-            self._last = (
+            self._last = _Certified(
                 res.x.copy(),
                 res.w.copy(),
                 q.copy(),
@@ -924,14 +939,11 @@ class DeePC:
         if not np.all(np.isfinite(res.x)):
             return False
         t0 = time.perf_counter()
+        # a step with a budget whose solver gave up (stopped by the deadline, or by its own
+        # limit before it, as OSQP on a first step): no degenerate active set, whose LU took
+        # 4x a 5 ms budget for a point that never verified in the benchmarks
         if not res.ok and self._deadline is not None:
-            # a step with a budget whose solver gave up (stopped by the deadline, or by its
-            # own limit before it, as OSQP on a first step): skip an active set with more rows
-            # than variables. Its KKT matrix is singular, and the regularized LU of up to
-            # n + n_in rows took 15-26 ms on the ℓ1 dual (4x a 5 ms budget) for a point that
-            # never verified in the benchmarks
-            up, dn = self._polisher.active_sets(res.w, lo, hi)
-            if self.form.n_eq + np.count_nonzero(up) + np.count_nonzero(dn) > res.x.size:
+            if self._polisher.degenerate(self._polisher.active_sets(res.w, lo, hi), res.x.size):
                 self._times["polish"] += time.perf_counter() - t0
                 return False
         pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)

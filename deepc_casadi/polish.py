@@ -94,21 +94,42 @@ class ActiveSetPolisher:
         active set read from ``w`` (e.g. the previous step's): a verified KKT point of the
         convex QP is its optimum whichever way the active set was guessed. Without it, the
         set read from the multipliers is tried first and, when that does not verify, the
-        rows whose multiplier exceeds their slack (:meth:`complementarity_sets`).
+        rows whose multiplier exceeds their slack (:meth:`complementarity_sets`), unless that
+        set is :meth:`degenerate`.
         """
-        out = self._solve(P, q, b, lo, hi, w, P_version, active)
+        first = active if active is not None else self.active_sets(w, lo, hi)
+        out = self._solve(P, q, b, lo, hi, P_version, first)
         if out is not None or active is not None or x is None:
             return out
-        first = self.last_reason
         alt = self.complementarity_sets(x, w, lo, hi)
-        n_rows = self.A.shape[0] + int(np.count_nonzero(alt[0])) + int(np.count_nonzero(alt[1]))
-        if n_rows > P.shape[0]:
-            # more rows than variables: a singular system, not worth a second factorization
+        if self.degenerate(alt, P.shape[0]):
             return None
-        out = self._solve(P, q, b, lo, hi, w, P_version, alt)
+        reason = self.last_reason
+        out = self._solve(P, q, b, lo, hi, P_version, alt)
         if out is None:
-            self.last_reason = f"{first}; rows with multiplier > slack: {self.last_reason}"
+            self.last_reason = f"{reason}; rows with multiplier > slack: {self.last_reason}"
         return out
+
+    def degenerate(self, active, n: int) -> bool:
+        """Whether an active set has more rows, equalities included, than there are variables.
+
+        Its KKT matrix is then singular, and the regularized LU of up to all rows costs tens
+        of ms (15-26 ms on the paper's ℓ1 dual) for a point that seldom verifies.
+
+        Parameters
+        ----------
+        active : tuple of ndarray
+            ``(up, dn)`` boolean row masks (:meth:`active_sets`).
+        n : int
+            Number of variables of the QP.
+
+        Returns
+        -------
+        bool
+            True when the rows outnumber the variables.
+        """
+        up, dn = active
+        return self.A.shape[0] + np.count_nonzero(up) + np.count_nonzero(dn) > n
 
     def complementarity_sets(self, x, w, lo, hi) -> tuple[np.ndarray, np.ndarray]:
         """Rows active at their upper / lower bound by complementarity: multiplier > slack.
@@ -139,15 +160,12 @@ class ActiveSetPolisher:
             dn = np.isfinite(lo) & (w < 0) & (-w > Cx - lo)
         return up, dn
 
-    def _solve(self, P, q, b, lo, hi, w, P_version, active):
-        """The KKT solve and its verification on ``active`` (default: read from ``w``)."""
+    def _solve(self, P, q, b, lo, hi, P_version, active):
+        """The KKT solve and its verification on the row masks ``active = (up, dn)``."""
         A, C, tol = self.A, self.C, self.tol
         n = P.shape[0]
         self.last_point = None
-        if active is None:
-            up, dn = self.active_sets(w, lo, hi)
-        else:
-            up, dn = active
+        up, dn = active
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
         except (ValueError, sla.LinAlgError):

@@ -12,7 +12,6 @@ with no plan left, 0 clipped to the bounds); the status records it.
 
 from __future__ import annotations
 
-import numbers
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -118,16 +117,17 @@ class SimulationResult:
 
 
 def _proposal(value, t: int) -> float:
-    """A tuner's λ_g as a float; anything but a real number (None, a string, a bool) is
-    refused with the step, as a value <= 0 or not finite is by the caller."""
-    ok = isinstance(value, (numbers.Real, np.floating, np.integer)) and not isinstance(
-        value, (bool, np.bool_)
-    )
-    if not ok:
-        raise ValueError(
-            f"tuner proposed lambda_g = {value!r} at step {t}; it must be a finite number > 0"
-        )
-    return float(value)
+    """A tuner's λ_g as a float (:func:`validation.check_positive`); anything else, also None,
+    a string or a bool, is refused with a ``ValueError`` that names the step."""
+    try:
+        return validation.check_positive(value, "lambda_g")
+    except TypeError as err:
+        shown, cause = repr(value), err
+    except ValueError as err:
+        shown, cause = repr(float(value)), err
+    raise ValueError(
+        f"tuner proposed lambda_g = {shown} at step {t}; it must be a finite number > 0"
+    ) from cause
 
 
 def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
@@ -292,11 +292,6 @@ def simulate(
             status.append("open-loop")
         else:
             lam_t = controller.lambda_g if tuner is None else _proposal(tuner.propose(t, hist), t)
-            if not np.isfinite(lam_t) or lam_t <= 0:
-                raise ValueError(
-                    f"tuner proposed lambda_g = {lam_t!r} at step {t}; it must be "
-                    f"a finite number > 0"
-                )
             lam[t] = lam_t
             u_t = controller.make_step(
                 u[t - Ti : t], y[t - Ti : t], r[t : t + N], u_ref=u_ref, lambda_g=lam_t

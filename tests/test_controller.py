@@ -387,7 +387,7 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
         assert a.cost == pytest.approx(ref["cost"], rel=1e-5)
         # the checks are those of the full problem: every row of the dual holds
         Cx = scr._Cd @ scr._last[0]
-        lo, hi = scr._last[4], scr._last[5]  # (x, w, q, b, lo, hi, ...)
+        lo, hi = scr._last.lo, scr._last.hi
         assert np.all(Cx <= hi + 1e-9) and np.all(Cx >= lo - 1e-9)
     # the working set really was smaller than the problem in most steps
     assert sum(n < n_rows for n in used) >= 3, used

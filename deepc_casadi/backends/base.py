@@ -8,6 +8,7 @@ and ``w_i < 0`` where the lower bound is (proxsuite's and OSQP's convention).
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -170,6 +171,14 @@ class QPBackend(ABC):
         deadline : float or None
             The wall-clock time (``time.perf_counter()``) of the end of the step's budget.
         """
+
+    #: ``perf_counter()`` end of the step's budget, for backends whose ``set_deadline``
+    #: keeps it (None: no budget)
+    _deadline: float | None = None
+
+    def _late(self) -> bool:
+        """Whether the kept deadline has passed."""
+        return self._deadline is not None and time.perf_counter() > self._deadline
 
     #: True for backends that use :meth:`predict` (the controller then computes a prediction
     #: every step)

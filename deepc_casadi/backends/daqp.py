@@ -60,7 +60,6 @@ class DAQPBackend(QPBackend):
     """
 
     name = "daqp"
-    _deadline = None  # perf_counter() end of the step's budget (set_deadline), or None
     # eps_prox > 0 forces proximal-point iterations: on the paper system 0.4 ms per ℓ1 step
     # against 13 ms with the automatic choice (-1); the fixed point is the exact solution
     defaults = {
@@ -176,9 +175,6 @@ class DAQPBackend(QPBackend):
         if retried:
             status += " (after cycling, with DAQP's automatic eps_prox)"
         return BackendResult(x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations)
-
-    def _late(self) -> bool:
-        return self._deadline is not None and time.perf_counter() > self._deadline
 
     def _limit_time(self, kw: dict, own: float, spent: float) -> None:
         """Set ``kw["time_limit"]`` to what is left of the step's deadline and of DAQP's own

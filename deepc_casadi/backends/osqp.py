@@ -31,7 +31,6 @@ class OSQPBackend(QPBackend):
     """
 
     name = "osqp"
-    _deadline = None
     defaults = {
         "eps_abs": 1e-8,
         "eps_rel": 1e-8,

@@ -20,8 +20,6 @@ controller's checks exactly like an answer of the full problem.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from .base import BackendResult, QPBackend
@@ -91,7 +89,6 @@ class ScreenedBackend(QPBackend):
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
         self._hint = None
-        self._deadline = None
         self.last_info: dict = {}
 
     uses_prediction = True
@@ -125,9 +122,6 @@ class ScreenedBackend(QPBackend):
         """
         self._deadline = deadline
         self._full.set_deadline(deadline)
-
-    def _late(self) -> bool:
-        return self._deadline is not None and time.perf_counter() > self._deadline
 
     def warm_start(self, x, y, w) -> None:
         """Take ``(x, y, w)`` as the previous solution (the next working set is built from it).

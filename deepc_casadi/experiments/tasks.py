@@ -377,7 +377,6 @@ def _train_hunt(task: TrainTask, sc: Scenario, plant, ctrl) -> dict:
             best = result
         if failed == 0:
             return result
-        errors.append(f"attempt {attempt}: {failed} training steps not solved")
     if best is None:
         raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
     best["attempts"] = attempt + 1  # attempts made (the one kept had the fewest failures)
