@@ -150,7 +150,9 @@ def hankel(w: np.ndarray, depth: int) -> np.ndarray:
     # A strided view of the (T, c) array gives (cols, depth, c); its time-major flatten is
     # exactly one Hankel column per row.
     view = np.lib.stride_tricks.sliding_window_view(a, (depth, c))[:, 0]
-    return np.ascontiguousarray(view.reshape(cols, depth * c).T)
+    # always a copy: with one column or one row the transposed view is already contiguous,
+    # and ascontiguousarray would hand back a read-only alias of ``w``
+    return np.array(view.reshape(cols, depth * c).T, order="C", copy=True)
 
 
 def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) -> int:
@@ -201,10 +203,14 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
     L = depth + (order or 0)
     need_T = (m + 1) * L - 1
     label = f"L = {depth}" + (f" + n = {order}" if order else "")
+    # the formulas as the user reads them: with a known order the depth is L + n
+    sym = "(L+n)" if order else "L"
     if T < L or T - L + 1 < m * L:
+        cols = max(T - L + 1, 0)
         raise ValueError(
             f"u_data has {T} samples, too short for persistency of excitation of order {label}: "
-            f"the Hankel matrix needs at least m·L = {m * L} columns, i.e. T >= {need_T} samples"
+            f"its depth-{L} Hankel matrix has {cols} columns, so its rank is at most {cols}, "
+            f"needed m·{sym} = {m * L}; use at least T = (m+1)·{sym} - 1 = {need_T} samples"
         )
     H = hankel(u, L)
     s = np.linalg.svd(H, compute_uv=False)
@@ -213,7 +219,7 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
     if rank < m * L:
         raise ValueError(
             f"u_data is not persistently exciting of order {label}: rank of the input Hankel "
-            f"matrix is {rank}, needed m·L = {m * L}; use a richer excitation and at least "
-            f"T = (m+1)·L - 1 = {need_T} samples (got T = {T})"
+            f"matrix is {rank}, needed m·{sym} = {m * L}; use a richer excitation and at least "
+            f"T = (m+1)·{sym} - 1 = {need_T} samples (got T = {T})"
         )
     return rank

@@ -3,7 +3,8 @@
 Timeline of step ``t``: the controller sees ``u_{t-T_ini..t-1}`` and the measured
 ``y_{t-T_ini..t-1}``, the tuner proposes λ_g, the plan's first input ``u_t`` is applied,
 the plant moves ``x_t -> x_{t+1}`` and ``y_t = h(x_t, u_t)`` is measured with noise.
-Before ``control_start`` (and while fewer than ``T_ini`` samples exist) the input is 0.
+Before ``control_start`` (and while fewer than ``T_ini`` samples exist) the input is 0
+(clipped to the controller's input bounds when these exclude 0).
 
 Each controlled step calls :meth:`DeePC.make_step`, which applies the controller's documented
 fallback when a step is not solved (the previous plan shifted, clipped to the input bounds;
@@ -16,6 +17,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from . import validation
@@ -130,6 +132,34 @@ def _proposal(value, t: int) -> float:
     ) from cause
 
 
+def _dense(step: ca.Function) -> ca.Function:
+    """``step`` with dense inputs and outputs (itself when they already are)."""
+    sp_in = [step.sparsity_in(i) for i in range(step.n_in())]
+    sp_out = [step.sparsity_out(i) for i in range(step.n_out())]
+    if all(s.is_dense() for s in sp_in + sp_out):
+        return step
+    args = [ca.MX.sym(f"i{i}", s.size1(), s.size2()) for i, s in enumerate(sp_in)]
+    outs = step.call(args)
+    return ca.Function(f"{step.name()}_dense", args, [ca.densify(o) for o in outs])
+
+
+def _initial_state(plant, x0) -> np.ndarray:
+    """The run's initial state: ``x0``, else ``plant.x0``, else zeros (checked length)."""
+    if x0 is not None:
+        return np.ravel(np.asarray(x0, dtype=float))
+    if getattr(plant, "x0", None) is None:
+        return np.zeros(plant.nx)
+    try:
+        xp = np.ravel(np.asarray(plant.x0, dtype=float))
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"plant.x0 must be a numeric vector of length nx = {plant.nx}") from exc
+    if xp.size != plant.nx or not np.all(np.isfinite(xp)):
+        raise ValueError(
+            f"plant.x0 must be a finite vector of length nx = {plant.nx}, got {plant.x0!r}"
+        )
+    return xp
+
+
 def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
     total = steps + horizon
     expected = (
@@ -141,6 +171,8 @@ def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> 
         if r.ndim != 2 or r.shape[1] != p:
             raise ValueError(f"{expected}, got a function returning shape {r.shape[1:]}")
     else:
+        if reference is None or isinstance(reference, (str, bytes)):
+            raise TypeError(f"{expected}, got {type(reference).__name__}")
         if np.iscomplexobj(reference):
             raise TypeError(f"{expected}, got complex values")
         try:
@@ -152,7 +184,7 @@ def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> 
         elif r.ndim != 2 or r.shape[1] != p or r.shape[0] == 0:
             raise ValueError(f"{expected}, got shape {r.shape}")
         elif r.shape[0] < total:
-            # the last value is held for the remaining steps and the final horizon
+            # the last value is held for the remaining steps and the final horizon (documented)
             r = np.vstack([r, np.repeat(r[-1:], total - r.shape[0], axis=0)])
     if not np.all(np.isfinite(r[:total])):
         bad = int(np.argwhere(~np.isfinite(r[:total]))[0][0])
@@ -189,11 +221,14 @@ def simulate(
     steps : int
         Number of samples.
     reference : float, array_like or callable
-        Output reference: constant, ``(steps, p)`` array or ``f(time) -> (p,)``.
+        Output reference: a constant, a ``(p,)`` vector, a ``(K, p)`` array (row ``t`` for
+        step ``t``; rows beyond ``steps`` are the last horizon's lookahead, and an array
+        shorter than ``steps + horizon`` rows has its last row held), or ``f(time) -> (p,)``
+        evaluated at ``t·dt``.
     noise : noise model, optional
         ``noise.sample(n, ny, dt, rng)`` gives the additive output noise.
     x0 : array_like, optional
-        Initial state (default ``plant.x0``).
+        Initial state (default ``plant.x0``; zeros when that is None).
     seed : int or Generator, optional
         Seeds the noise.
     control_start : int
@@ -218,6 +253,18 @@ def simulate(
     FloatingPointError
         When the plant returns a non-finite state or output (a diverged model): the step is
         named; the run is not continued on NaN measurements.
+
+    Examples
+    --------
+    >>> from plants import GaussianNoise, collect_data, paper_lti
+    >>> plant = paper_lti()
+    >>> u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    >>> ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=1.0)
+    >>> res = simulate(plant, ctrl, steps=30, reference=[0.5, -0.5], x0=[0.0, 0.0], seed=1)
+    >>> res.y.shape, res.u.shape, all(s == "solved" for s in res.status[2:])
+    ((30, 2), (30, 2), True)
+    >>> bool(abs(res.y[-1] - [0.5, -0.5]).max() < 0.05)
+    True
     """
     validation.check_simulate_args(
         plant=plant,
@@ -246,7 +293,7 @@ def simulate(
             + ("" if v.shape != (steps, p) else " with NaN or inf")
         )
     x = np.zeros((steps + 1, plant.nx))
-    x[0] = np.ravel(plant.x0 if x0 is None else x0)
+    x[0] = _initial_state(plant, x0)
     y, y_true, u = np.zeros((steps, p)), np.zeros((steps, p)), np.zeros((steps, m))
     lam = np.full(steps, np.nan)
     times = np.full(steps, np.nan)
@@ -257,8 +304,9 @@ def simulate(
     if tuner is not None:
         tuner.reset()
 
-    # the plant step through a buffer: no DM conversion per step
-    buf, trig = plant.step.buffer()
+    # the plant step through a buffer: no DM conversion per step (a buffer holds nonzeros
+    # only, so a step with structurally sparse inputs or outputs is first made dense)
+    buf, trig = _dense(plant.step).buffer()
     xk, uk = np.zeros(plant.nx), np.zeros(m)
     xn, yk = np.zeros(plant.nx), np.zeros(p)
     for i, a in enumerate((xk, uk)):

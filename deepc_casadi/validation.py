@@ -321,9 +321,11 @@ def check_deepc_args(
             "Collect more data or shorten T_ini/horizon"
         )
     if T < need:
+        cols = T - (L + n) + 1
         raise ValueError(
-            f"{length} is too long for T = {T} samples: {pe}. "
-            "Collect more data or shorten T_ini/horizon"
+            f"{length} is too long for T = {T} samples: the input Hankel matrix has {cols} "
+            f"columns, so its rank is at most {cols}, needed m·({terms[0]}) = {m * (L + n)}; "
+            f"{pe}. Collect more data or shorten T_ini/horizon"
         )
     check_positive(lambda_g, "lambda_g")
     check_positive(lambda_y, "lambda_y")

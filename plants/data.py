@@ -92,7 +92,9 @@ def collect_data(
             f"noise must be a noise model with a sample() method (e.g. GaussianNoise), "
             f"got {type(noise).__name__}."
         )
-    if T is not None and (isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1):
+    if T is not None and (isinstance(T, bool) or not isinstance(T, (int, np.integer))):
+        raise TypeError(f"T must be a positive integer number of samples, got {T!r}.")
+    if T is not None and T < 1:
         raise ValueError(f"T must be a positive integer number of samples, got {T!r}.")
     if seed is not None and not isinstance(seed, (int, np.integer, np.random.Generator)):
         raise TypeError(f"seed must be an int, a numpy Generator or None, got {seed!r}.")

@@ -47,9 +47,13 @@ def _check_sample_args(n_steps: object, ny: object, dt: object, rng: object, t0:
 def _as_param(value: ArrayLike, what: str, nonnegative: bool) -> float | np.ndarray:
     """Scalar or per-channel 1-D parameter; finite (and >= 0 for variances)."""
     try:
+        raw = np.asarray(value)
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{what} must be a real number or a 1-D array, got {value!r}.") from err
+    if raw.dtype == bool:
+        # True is not a variance of 1: always a mistake, refused as elsewhere
+        raise TypeError(f"{what} must be a real number or a 1-D array, got {value!r}.")
     if arr.ndim > 1:
         raise ValueError(f"{what} must be a scalar or a 1-D per-channel array, got {arr.shape}.")
     if not np.isfinite(arr).all():

@@ -209,17 +209,18 @@ class Plant:
         T = u_arr.shape[0]
         if T == 0:
             return x_init.reshape(1, self.nx).copy(), np.zeros((0, self.ny))
-        sim = self._sim_cache.get(T)
-        if sim is None:
+        # keyed on the step too: a reassigned ``plant.step`` must not run the old dynamics
+        sim = self._sim_cache.get((T, id(self.step)))
+        if sim is None or sim[0] is not self.step:
             # Building the mapaccum graph costs more than evaluating it for small plants, and
             # data collection / Monte-Carlo runs reuse the same horizon, so cache per T.
             if len(self._sim_cache) >= 8:
                 self._sim_cache.clear()
             # the step function's name, not the plant's: "sys[0]" (python-control's default) or
             # "motor 1" are no CasADi Function names (the constructors clean the step's)
-            sim = self.step.mapaccum(f"{self.step.name()}_open_loop_{T}", T)
-            self._sim_cache[T] = sim
-        x_next, y = sim(x_init, u_arr.T)
+            sim = (self.step, self.step.mapaccum(f"{self.step.name()}_open_loop_{T}", T))
+            self._sim_cache[(T, id(self.step))] = sim
+        x_next, y = sim[1](x_init, u_arr.T)
         x = np.vstack([x_init.reshape(1, -1), np.asarray(x_next).T])
         return x, np.asarray(y).T.reshape(T, self.ny)
 

@@ -45,7 +45,7 @@ def test_persistency_pass_and_fail(rng):
 
 
 def test_persistency_too_short(rng):
-    with pytest.raises(ValueError, match="T >= 26"):
+    with pytest.raises(ValueError, match=r"T = \(m\+1\)·L - 1 = 26 samples"):
         check_persistency(rng.normal(size=(20, 2)), 9)
 
 
@@ -54,3 +54,44 @@ def test_controller_checks_excitation():
     y = np.ones((100, 1))
     with pytest.raises(ValueError, match="not persistently exciting"):
         DeePC(u, y, T_ini=2, horizon=5)
+
+
+@pytest.mark.parametrize("T, depth", [(5, 1), (5, 5), (9, 4)])
+def test_hankel_is_a_fresh_writeable_copy(T, depth):
+    # one row (depth 1) or one column (depth T) used to return a read-only alias of w
+    w = np.arange(float(T))
+    H = hankel(w, depth)
+    assert H.flags.writeable and H.flags.c_contiguous
+    assert not np.shares_memory(H, w)
+    w[0] = 99.0
+    assert H[0, 0] == 0.0
+
+
+def test_persistency_message_with_the_order(rng):
+    # depth L = 14, n = 2: the rank needed is m·(L+n) = 32 and the length (m+1)·(L+n) - 1 = 47
+    u = rng.normal(size=(100, 2))
+    u[:, 1] = 0.0
+    with pytest.raises(ValueError) as e:
+        check_persistency(u, 14, order=2)
+    msg = str(e.value)
+    rank = np.linalg.matrix_rank(hankel(u, 16))
+    assert f"is {rank}, needed m·(L+n) = 32" in msg
+    assert "T = (m+1)·(L+n) - 1 = 47" in msg
+
+
+@pytest.mark.parametrize("order", [None, 2])
+def test_persistency_too_short_names_the_rank(rng, order):
+    # T = 20, depth 9 (+2): the Hankel matrix has T - L + 1 columns, fewer than m·L rows
+    L = 9 + (order or 0)
+    with pytest.raises(ValueError) as e:
+        check_persistency(rng.normal(size=(20, 2)), 9, order=order)
+    msg = str(e.value)
+    cols = 20 - L + 1
+    assert f"rank is at most {cols}, needed m·{'(L+n)' if order else 'L'} = {2 * L}" in msg
+    assert f"T = (m+1)·{'(L+n)' if order else 'L'} - 1 = {3 * L - 1}" in msg
+
+
+def test_controller_too_short_names_the_rank(rng):
+    # T = 40, L = 14: 27 columns, rank needed 28, at least 41 samples
+    with pytest.raises(ValueError, match=r"rank is at most 27, needed m·\(T_ini \+ horizon\) = 28"):
+        DeePC(rng.normal(size=(40, 2)), rng.normal(size=(40, 2)), T_ini=2, horizon=12)

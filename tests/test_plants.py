@@ -560,3 +560,30 @@ def test_open_loop_works_for_any_plant_name(T):
         np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-14, err_msg=label)
         ud, yd = collect_data(plant, T=T, seed=0)
         assert ud.shape == (T, 1) and yd.shape == (T, 1) and np.isfinite(yd).all()
+
+
+def test_reassigned_step_is_not_run_from_the_cache():
+    import casadi as ca
+
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    p = Plant(ca.Function("a", [x, u], [0.5 * x + u, x]), nx=1, nu=1, ny=1, dt=1.0)
+    p.simulate_open_loop(np.ones(3))  # builds the T = 3 graph
+    p.step = ca.Function("b", [x, u], [0.9 * x + u, x])
+    _, y = p.simulate_open_loop(np.ones(3))
+    np.testing.assert_allclose(y.ravel(), [0.0, 1.0, 1.9])  # 0.9·x + 1, not 0.5·x + 1
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: GaussianNoise(True),
+        lambda: GaussianNoise([True, False]),
+        lambda: UniformNoise(False, 1e-3),
+        lambda: from_ode(lambda x, u: -x + u, None, 1.0, 1, 0.1),
+        lambda: from_ode(lambda x, u: -x + u, None, 1, 1, 0.1, integrator="rk4", substeps=2.0),
+        lambda: collect_data(paper_lti(), T=2.5),
+    ],
+)
+def test_wrong_types_are_type_errors(make):
+    with pytest.raises(TypeError, match="must be"):
+        make()

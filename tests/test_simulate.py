@@ -166,3 +166,50 @@ def test_short_control_start_warns(setup):
     with pytest.warns(UserWarning, match="control_start=1 is shorter than T_ini=2"):
         res = simulate(plant, ctrl, steps=5, control_start=1)
     assert res.control_start == 2
+
+
+def test_sparse_step_outputs_are_read_densely():
+    # x_next with a structural zero in front and y = x[2] (one nonzero of two outputs): a
+    # CasADi buffer holds nonzeros only, which shifted the channels before the fix
+    import casadi as ca
+
+    from plants import Plant
+
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
+    x_next = ca.vertcat(ca.SX(1, 1), 0.5 * x[1] + u[0], 0.9 * x[1] + 0.2 * x[2])
+    y_out = ca.vertcat(ca.SX(1, 1), x[2])
+    step = ca.Function("sparse_step", [x, u], [x_next, y_out])
+    assert not step.sparsity_out(0).is_dense() and not step.sparsity_out(1).is_dense()
+    plant = Plant(step, nx=3, nu=1, ny=2, dt=0.1)
+    ud = np.random.default_rng(0).normal(size=(80, 1))
+    yd = np.column_stack([np.zeros(80), np.random.default_rng(1).normal(size=80)])
+    ctrl = DeePC(ud, yd, T_ini=3, horizon=5, reg_g="l2", reg_y="l2", lambda_g=1.0)
+    res = simulate(plant, ctrl, steps=12, x0=[0.0, 1.0, 0.5], control_start=3)
+    # the same dynamics written in numpy, driven by the inputs the loop applied
+    xk = np.array([0.0, 1.0, 0.5])
+    for t in range(12):
+        np.testing.assert_allclose(res.y_true[t], [0.0, xk[2]], atol=1e-15)
+        xk = np.array([0.0, 0.5 * xk[1] + res.u[t, 0], 0.9 * xk[1] + 0.2 * xk[2]])
+        np.testing.assert_allclose(res.x[t + 1], xk, atol=1e-14)
+
+
+@pytest.mark.parametrize("reference", [None, "0.1"])
+def test_reference_of_the_wrong_type_is_a_type_error(setup, reference):
+    plant, ctrl = setup
+    with pytest.raises(TypeError, match="reference must be a scalar.*got (NoneType|str)"):
+        simulate(plant, ctrl, steps=5, reference=reference)
+
+
+def test_duck_typed_plant_x0(setup):
+    plant, ctrl = setup
+
+    class Duck:
+        step, nx, nu, ny, dt = plant.step, 2, 2, 2, plant.dt
+
+    duck = Duck()
+    duck.x0 = None  # no initial state: zeros, as for Plant
+    res = simulate(duck, ctrl, steps=4)
+    np.testing.assert_array_equal(res.x[0], [0.0, 0.0])
+    duck.x0 = [1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match=r"plant.x0 must be a finite vector of length nx = 2"):
+        simulate(duck, ctrl, steps=4)
