@@ -256,15 +256,19 @@ def simulate(
 
     Examples
     --------
+    Regulating ``paper_lti()`` from an offset with the settings of docs/closed_loop.md §2
+    (open loop, this offset grows to 0.27 and still rings at 0.25 after 2 s):
+
+    >>> from deepc_casadi.presets import RECOMMENDED_LTI
     >>> from plants import GaussianNoise, collect_data, paper_lti
     >>> plant = paper_lti()
     >>> u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
-    >>> ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=1.0)
-    >>> res = simulate(plant, ctrl, steps=30, reference=[0.5, -0.5], x0=[0.0, 0.0], seed=1)
-    >>> res.y.shape, res.u.shape, all(s == "solved" for s in res.status[2:])
-    ((30, 2), (30, 2), True)
-    >>> bool(abs(res.y[-1] - [0.5, -0.5]).max() < 0.05)
-    True
+    >>> ctrl = DeePC(u, y, **RECOMMENDED_LTI)
+    >>> res = simulate(plant, ctrl, steps=100, x0=[0.05, 0.0], noise=GaussianNoise(1e-6), seed=1)
+    >>> res.y.shape, res.u.shape, res.status[:3]
+    ((100, 2), (100, 2), ['open-loop', 'open-loop', 'solved'])
+    >>> res.n_failed, bool(abs(res.y[-10:]).max() < 0.01)
+    (0, True)
     """
     validation.check_simulate_args(
         plant=plant,

@@ -160,3 +160,28 @@ def test_docstring_check_can_fail(tmp_path, monkeypatch):
     finally:
         sys.modules.pop("_docs_probe", None)
     assert {"PR01", "RT01"} <= codes
+
+
+def test_core_and_tuner_docstring_examples_run():
+    # the Examples sections of deepc_casadi's and tuners' modules (plants: test_plants.py)
+    import doctest
+    import importlib
+    import pkgutil
+
+    import deepc_casadi
+    import tuners
+
+    names = ["deepc_casadi"]
+    names += [
+        f"deepc_casadi.{m.name}"
+        for m in pkgutil.walk_packages(deepc_casadi.__path__)
+        if not m.name.endswith("__main__")  # importing it runs the CLI
+    ]
+    names += [f"tuners.{m.name}" for m in pkgutil.walk_packages(tuners.__path__)]
+    attempted = 0
+    flags = doctest.NORMALIZE_WHITESPACE | doctest.ELLIPSIS
+    for name in names:
+        result = doctest.testmod(importlib.import_module(name), optionflags=flags)
+        assert result.failed == 0, f"doctest failures in {name}"
+        attempted += result.attempted
+    assert attempted > 50  # the examples were found
