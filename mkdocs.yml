@@ -33,6 +33,7 @@ nav:
       - Results: results.md
       - Performance: performance.md
       - Reliability: reliability.md
+      - Solver notes: solver_notes.md
   - API reference:
       - deepc_casadi: api/deepc_casadi.md
       - plants: api/plants.md

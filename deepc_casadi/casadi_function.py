@@ -12,7 +12,7 @@ the QP solver supports them.
 Derivatives through ``conic`` (CasADi >= 3.8) are exact with ``daqp``, ``osqp``, ``qrqp`` and
 ``qpoases``, but wrong with ``proxqp``, ``piqp`` and ``ipqp``: those return small nonzero
 multipliers for inactive constraints and CasADi treats every nonzero multiplier as an active
-constraint (errors 0.25-1.1 measured, see ``reference/CASADI-NOTES.md``). Those solvers are
+constraint (errors 0.25-1.1 measured, see docs/solver_notes.md). Those solvers are
 refused by default; ``differentiable=False`` builds the function with every derivative
 disabled, so a derivative request fails instead of returning wrong numbers.
 """
@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 DIFFERENTIABLE_SOLVERS = ("daqp", "osqp", "qrqp", "qpoases")
-"""Conic plugins whose AD through ``conic`` matches finite differences (CASADI-NOTES.md)."""
+"""Conic plugins whose AD through ``conic`` matches finite differences (docs/solver_notes.md)."""
 NON_DIFFERENTIABLE_SOLVERS = ("proxqp", "piqp", "ipqp")
 """Conic plugins whose AD is wrong (nonzero multipliers on inactive constraints)."""
 
@@ -159,7 +159,7 @@ def to_function(
         raise ValueError(
             "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
             "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
-            "(CASADI-NOTES.md, Traps). Use solver='qpoases' or 'daqp'."
+            "(docs/solver_notes.md). Use solver='qpoases' or 'daqp'."
         )
     m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
 

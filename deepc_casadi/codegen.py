@@ -1,7 +1,7 @@
 """Code generation of the parameter-dependent QP data, compiled once and cached on disk.
 
 Only ``p -> [P(p) varying nonzeros; q(p); b(p); l(p); u(p)]`` is generated (the constant
-structure stays in scipy arrays, see CASADI-NOTES "Building the QP data"). The shared library
+structure stays in scipy arrays, see docs/problem.md). The shared library
 is cached under a hash of the serialized function, the compiler command and the CasADi
 version, so the second build of the same problem reuses it. Without a C compiler the CasADi
 virtual machine evaluates the same function (with a warning).
@@ -36,14 +36,21 @@ CACHE_FORMAT = 2
 MANIFEST = "manifest.json"
 _SCRATCH_PREFIX = "deepc_cg_"
 # gcc's optimiser is superlinear on long straight-line code: -O2 takes 9 s on the 0.5 MB of C
-# of a dense projection Hessian, -O0 1 s for ~20 µs per call, still far below a QP solve.
+# of a dense projection Hessian (-O1 14 s under load), -O0 1.5 s for ~20 µs per call. The
+# ℓ2 forms' 190 kB take 0.9 s at -O0 and 1.1 s at -O1 for 10.7 against 2.4 µs per call
+# (8 µs of a 0.12 ms step), so the middle sizes get -O1.
 LARGE_SOURCE = 150_000
+HUGE_SOURCE = 300_000
+#: part of the cache key: a change of the levels rebuilds the entries
+OPT_POLICY = f"-O2<={LARGE_SOURCE}<-O1<={HUGE_SOURCE}<-O0"
 # a build folder this old was left by a killed process (a build takes seconds)
 _STALE_BUILD_SECONDS = 3600.0
 
 
 def _opt_level(source_size: int) -> str:
-    return "-O0" if source_size > LARGE_SOURCE else "-O2"
+    if source_size > HUGE_SOURCE:
+        return "-O0"
+    return "-O1" if source_size > LARGE_SOURCE else "-O2"
 
 
 def cache_dir() -> Path:
@@ -111,7 +118,7 @@ class CompiledFunction:
     res: np.ndarray
 
     def __post_init__(self) -> None:
-        # The buffer must outlive every call of its trigger (CASADI-NOTES: else segfault).
+        # The buffer must outlive every call of its trigger (docs/solver_notes.md: else segfault).
         self._buf, self._trigger = self.function.buffer()
         self._buf.set_arg(0, memoryview(self.arg))
         self._buf.set_res(0, memoryview(self.res))
@@ -140,7 +147,7 @@ class CompiledFunction:
 def _key(fn: ca.Function, cc: str) -> str:
     h = hashlib.sha256()
     h.update(fn.serialize().encode())
-    h.update(" ".join([cc, *CFLAGS, ca.__version__, sys.platform]).encode())
+    h.update(" ".join([cc, *CFLAGS, OPT_POLICY, ca.__version__, sys.platform]).encode())
     return h.hexdigest()[:24]
 
 

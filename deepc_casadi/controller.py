@@ -785,6 +785,11 @@ class DeePC:
         ``∂(P, q, b, l, u)/∂p`` comes from CasADi (the same symbolic function that is
         compiled).
 
+        An answer that was certified without the active-set polish (``polish="auto"`` or
+        ``"never"``, or a polish that did not verify) is polished here first: the derivative
+        needs the exact active set, which interior-point multipliers (e.g. Clarabel's, nonzero
+        on nearly every row) do not give.
+
         Returns
         -------
         dict
@@ -792,11 +797,6 @@ class DeePC:
             ``(horizon·p, n_p)``, ``"g"``: ``(Nc, n_p)``, ``"slices"``: where each parameter
             block (``u_ini``, ``y_ini``, ``y_ref``, ``u_ref``, ``lambda_g``, ``lambda_y``)
             sits among the ``n_p`` columns.
-
-        An answer that was certified without the active-set polish (``polish="auto"`` or
-        ``"never"``, or a polish that did not verify) is polished here first: the derivative
-        needs the exact active set, which interior-point multipliers (e.g. Clarabel's, nonzero
-        on nearly every row) do not give.
 
         Raises
         ------

@@ -521,7 +521,7 @@ def _check_solver(ctrl: DeePC, solver: str) -> None:
         raise ValueError(
             "export_c(solver='qrqp') is refused for problems with an l1 term (reg_g or reg_y "
             "= 'l1'): qrqp returned wrong plans on them while reporting success "
-            "(CASADI-NOTES.md, Traps), its generated C for the l1 dual is 7.4 MB, and on the "
+            "(docs/solver_notes.md), its generated C for the l1 dual is 7.4 MB, and on the "
             "paper system with an l1 slack it failed on 2 of 3 windows (0.4 s each). Use "
             "solver='daqp'."
         )

@@ -1,10 +1,11 @@
 """Active-set polishing of an approximate QP solution.
 
 First-order solvers stop at residuals of 1e-9..1e-5, which on the ℓ1 dual and on ℓ1 slacks
-with λ_y = 1e4 still moves the cost by up to 1 % (CASADI-NOTES). Given the active set read from
-the multipliers, the exact solution solves one linear KKT system; it is accepted only when it
-is primal feasible and its multipliers have the right signs (then it is the optimum of the
-convex QP), otherwise the solver's answer is kept and judged by the checks as it is.
+with λ_y = 1e4 still moves the cost by up to a few per cent (docs/performance.md, "No polish").
+Given the active set read from the multipliers, the exact solution solves one linear KKT
+system; it is accepted only when it is primal feasible and its multipliers have the right signs
+(then it is the optimum of the convex QP), otherwise the solver's answer is kept and judged by
+the checks as it is.
 """
 
 from __future__ import annotations

@@ -169,11 +169,12 @@ class DeePCHuntTuner:
     reference: object = None
     seed: int | None = None
     noise_variance: float = 0.0
-    history: list = field(default_factory=list)
-    lambda_g: float | None = None
-    lambda_y: float | None = None
-    fit_time: float = 0.0
-    last_episode_failures: int = 0
+    # results of fit (documented under Attributes), not constructor arguments
+    history: list = field(default_factory=list, init=False)
+    lambda_g: float | None = field(default=None, init=False)
+    lambda_y: float | None = field(default=None, init=False)
+    fit_time: float = field(default=0.0, init=False)
+    last_episode_failures: int = field(default=0, init=False)
     #: λ_g proposed at each controlled step of the current run (:attr:`lambda_history`)
     proposed: list = field(default_factory=list, init=False, repr=False)
 

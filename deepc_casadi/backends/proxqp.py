@@ -3,9 +3,9 @@
 (The ℓ1 row screening's working sets, a new problem every round, are initialised and solved
 with :meth:`ProxQPBackend.setup_and_solve` instead, one reused object per size.) A
 persistent dense solver is 5x faster than the stateless ``qpsolvers`` call on these
-problems (CASADI-NOTES). Warm start uses ``InitialGuess.WARM_START`` with the previous
-``(x, y, z)`` passed explicitly: ``WARM_START_WITH_PREVIOUS_RESULT`` segfaults or returns
-wrong answers in proxsuite 0.8.0.
+problems. Warm start uses ``InitialGuess.WARM_START`` with the previous ``(x, y, z)`` passed
+explicitly: ``WARM_START_WITH_PREVIOUS_RESULT`` segfaults or returns wrong answers in
+proxsuite 0.8.0 (docs/solver_notes.md).
 """
 
 from __future__ import annotations
