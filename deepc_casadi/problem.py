@@ -301,7 +301,10 @@ def _finalize(
     for nm, ex in zip(names, outs, strict=True):
         out_slices[nm] = slice(k, k + ex.numel())
         k += ex.numel()
-    data_mx = ca.Function("deepc_qp_data", [p], [ca.vertcat(*outs)], ["p"], ["data"])
+    # dense: a structurally zero block (q with Q = R = 0) would drop out of the nonzeros, and
+    # the buffer that fills the arrays by these slices would read shifted entries
+    data = ca.densify(ca.vertcat(*outs))
+    data_mx = ca.Function("deepc_qp_data", [p], [data], ["p"], ["data"])
     data_fn = data_mx.expand()
     return QPForm(kind, n, P, A, C, P_var, data_fn, out_slices, z_slices, extra)
 

@@ -699,3 +699,57 @@ def test_weights_as_other_real_numbers(paper_data):
     )
     np.testing.assert_array_equal(other.spec.Q, ref.spec.Q)
     np.testing.assert_array_equal(other.spec.R, ref.spec.R)
+
+
+@pytest.mark.parametrize("reg_g", ["l2", "projection"])
+def test_zero_weights_give_dense_qp_data(reg_g):
+    # Q = R = 0 with an l2 slack: q is structurally zero; the QP data must still be read in
+    # place (a sparse output shifted b, l, u into q's slots and every solve failed)
+    from reference import reference_deepc
+
+    rng = np.random.default_rng(5)
+    A = np.array([[0.8, 0.3, 0.0], [0.0, 0.7, 0.2], [0.1, 0.0, 0.5]])
+    B, C = rng.normal(size=(3, 2)), rng.normal(size=(2, 3))
+    u, x, y = rng.normal(size=(120, 2)), np.zeros(3), []
+    for uk in u:
+        y.append(C @ x)
+        x = A @ x + B @ uk
+    y = np.array(y) + 0.01 * rng.normal(size=(120, 2))
+    kw = dict(Q=0.0, R=0.0, lambda_g=0.03, lambda_y=1e4, reg_g=reg_g, reg_y="l2")
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, **kw)
+    assert ctrl.form.data_fn.sparsity_out(0).is_dense()
+    d = ctrl.qp_data(u[30:32], y[30:32], [0.5, -0.3])
+    np.testing.assert_array_equal(d["q"], 0.0)
+    sol = ctrl.solve(u[30:32], y[30:32], [0.5, -0.3])
+    assert sol.status == "solved"
+    ref = reference_deepc(u, y, 2, 6, u[30:32], y[30:32], np.array([0.5, -0.3]), **kw)
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-5)
+
+
+def test_osqp_reset_forgets_the_failed_iterate():
+    # a failed step is followed by backend.reset(): the next solve must start like a fresh
+    # OSQP (no warm start, initial rho), which OSQPBackend's reset used not to do
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    rng = np.random.default_rng(0)
+    n, m = 6, 8
+    G = rng.normal(size=(n, n))
+    P = sp.csc_matrix(G @ G.T + np.eye(n))
+    C = sp.csc_matrix(rng.normal(size=(m, n)))
+    A = sp.csc_matrix((0, n))
+    q, lo, hi = rng.normal(size=n), -np.ones(m), np.ones(m)
+
+    def fresh():
+        be = OSQPBackend({"polishing": False})
+        be.setup(P, q, A, np.zeros(0), C, lo, hi)
+        return be
+
+    ref = fresh().solve(P, False, q, np.zeros(0), lo, hi)
+    used = fresh()
+    used.solve(P, False, 10 * q, np.zeros(0), lo / 10, hi / 10)  # another problem first
+    used.reset()
+    again = used.solve(P, False, q, np.zeros(0), lo, hi)
+    assert again.ok and again.iterations == ref.iterations
+    np.testing.assert_allclose(again.x, ref.x, rtol=1e-10, atol=1e-12)

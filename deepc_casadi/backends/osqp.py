@@ -59,16 +59,24 @@ class OSQPBackend(QPBackend):
         self._triu = Pu.data.astype(int) - 1
         Pt = sp.csc_matrix((P.data[self._triu], Pu.indices, Pu.indptr), shape=(n, n))
         K = sp.vstack([A, C], format="csc")
+        self._setup_data = (Pt, K)
+        self._start(Pt, q, K, np.concatenate([b, l]), np.concatenate([b, u]))
+
+    def _start(self, Pt, q, K, lk, uk) -> None:
         self._solver = _osqp.OSQP()
-        self._solver.setup(
-            P=Pt,
-            q=q,
-            A=K,
-            l=np.concatenate([b, l]),
-            u=np.concatenate([b, u]),
-            verbose=False,
-            **self.options,
-        )
+        self._solver.setup(P=Pt, q=q, A=K, l=lk, u=uk, verbose=False, **self.options)
+
+    def reset(self) -> None:
+        """Start OSQP afresh: no warm start and its initial ρ again.
+
+        A failed solve leaves OSQP's iterate and adapted ρ behind; warm-started from them, a
+        controller failed again on problems a fresh one solved. The next :meth:`solve`
+        updates all vectors (and ``P``'s values), as after :meth:`setup`.
+        """
+        Pt, K = self._setup_data
+        zeros = np.zeros(K.shape[0])
+        self._start(Pt, np.zeros(Pt.shape[0]), K, zeros, zeros)
+        self._P_stale = True
 
     def set_deadline(self, deadline: float | None) -> None:
         """Give the next solves the time left until ``deadline`` as OSQP's ``time_limit``.
@@ -108,8 +116,9 @@ class OSQPBackend(QPBackend):
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
         kw = {"q": q, "l": np.concatenate([b, l]), "u": np.concatenate([b, u])}
-        if P_changed:
+        if P_changed or getattr(self, "_P_stale", False):
             kw["Px"] = P.data[self._triu]
+            self._P_stale = False
         self._solver.update(**kw)
         if self._deadline is not None:
             left = max(self._deadline - time.perf_counter(), 1e-6)
