@@ -978,6 +978,37 @@ class DeePC:
         self._times["checks"] += time.perf_counter() - t0
         return Mg, g, sigma, cost, status, info
 
+    def _feasible_dual(self, x: np.ndarray, Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        """A feasible ``(s, ν_f)`` near the dual answer ``x``: the gap is taken at ``s·ν_f``.
+
+        Variables with a row of their own (the sign constraints of the bound multipliers) are
+        clipped into it; the other rows are symmetric boxes, which contain 0, so ``ν_f`` is
+        then scaled by the largest ``s <= 1`` that brings every row in. ``s = 0`` (the gap of
+        ν = 0, i.e. the cost itself) when that is impossible: a dual with equality rows, or
+        a violated row whose bound on that side is not of the sign of the violation.
+        """
+        over, under = Cx > hi, Cx < lo
+        if not (over.any() or under.any()):
+            return x, 1.0
+        if self._has_eq:
+            return x, 0.0
+        unit = self._polisher.unit_rows
+        if unit is not None:
+            rows, cols, coefs = unit
+            bad = over[rows] | under[rows]
+            if bad.any():
+                r, c = rows[bad], cols[bad]
+                x = x.copy()
+                x[c] = np.clip(Cx[r], lo[r], hi[r]) / coefs[bad]
+                Cx = self._Cd @ x
+                over, under = Cx > hi, Cx < lo
+                if not (over.any() or under.any()):
+                    return x, 1.0
+        if np.any(hi[over] <= 0.0) or np.any(lo[under] >= 0.0):
+            return x, 0.0
+        ratios = np.concatenate([hi[over] / Cx[over], lo[under] / Cx[under]])
+        return x, float(min(1.0, ratios.min()))
+
     def _cost(self, Mg, g, sigma, prm, sl, s_yf, s_uf) -> float:
         """J(g, σ) of DESIGN §4 from the products already formed (NaN if they are not finite)."""
         cost = np.nan
@@ -1056,8 +1087,14 @@ class DeePC:
         if not np.isfinite(cost):
             return "inaccurate: non-finite cost", info
         if self.form.kind == "l1_dual":
-            # certificate: J(g) minus the dual bound -ψ*(ν) is the optimality gap
-            gap = (cost + 0.5 * (x @ Px) + q @ x) / max(abs(cost), 1e-300)
+            # certificate: J(g) minus the dual bound -ψ*(ν) is the optimality gap. The bound
+            # holds only at a feasible ν: the row check above is absolute, and at λ_g = 1e-8 a
+            # ν 2 % outside |Mᵀν| <= λ_g passed it with a "gap" of 1e-15 on a cost 7e-4 too
+            # high. So ν is scaled into the feasible set first (0 is feasible: the rows are
+            # symmetric boxes and sign constraints), which makes the bound rigorous.
+            xf, s = self._feasible_dual(x, Cx, lo, hi)
+            Pxf = Px if xf is x else self._Pd @ xf
+            gap = (cost + 0.5 * s * s * (xf @ Pxf) + s * (q @ xf)) / max(abs(cost), 1e-300)
         else:
             # Lagrangian gap of the primal QP = complementarity of the inequality rows
             # (stationarity holds); the equality rows' feasibility is checked above

@@ -225,11 +225,18 @@ class ActiveSetPolisher:
         )
         if np.abs(res[n:]).max(initial=0.0) > tol * bscale:
             return self._fail("equality / active-row residual")
-        # primal feasibility of all rows (inf - finite stays inf: no masks needed)
+        # primal feasibility of every row against its own bound (inf - finite stays inf: no
+        # masks needed): one scale for all rows let λ_y = 1e4 rows admit violations of 1e-5
+        # on the λ_g = 0.03 rows of the ℓ1 dual, which made its certificate invalid
         Cx = C @ xp
-        viol = np.maximum(Cx - hi, lo - Cx).max(initial=-np.inf)
-        if viol > tol * bscale:
-            return self._fail(f"row violation {viol:.2e}")
+        over, under = Cx - hi, lo - Cx
+        viol = np.maximum(over, under).max(initial=-np.inf)
+        if viol > tol:  # below it, every row's relative violation is below too
+            # an infinite bound's row has over (or under) = -inf: divided by 1, not by inf
+            dh = 1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0))
+            dl = 1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0))
+            if np.maximum(over / dh, under / dl).max() > tol:
+                return self._fail(f"row violation {viol:.2e}")
         wmax = max(np.abs(lam[n_eq:]).max(initial=0.0), 1e-300)
         if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
             return self._fail("multiplier sign")

@@ -753,3 +753,42 @@ def test_osqp_reset_forgets_the_failed_iterate():
     again = used.solve(P, False, q, np.zeros(0), lo, hi)
     assert again.ok and again.iterations == ref.iterations
     np.testing.assert_allclose(again.x, ref.x, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("lam, factor", [(1e-6, 1.5), (3e-7, 3.0)])
+def test_l1_gap_bounds_the_true_excess(lam, factor):
+    # the answer of a larger λ_g is feasible in g and its ν lies outside |Mᵀν| <= λ_g by
+    # (factor - 1)·λ_g, below the absolute row tolerance; the certificate must still bound
+    # J(g) - J* (before, it was taken at that infeasible ν and came out ≈ -(factor - 1))
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=3)
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, lambda_g=lam, reg_y="l2", solver="daqp")
+    ui, yi, r = u[100:102], y[100:102], np.array([0.01, 0.0])
+    ref = reference_deepc(u, y, 2, 12, ui, yi, r, lambda_g=lam, reg_y="l2")
+    assert ctrl.solve(ui, yi, r, lambda_g=lam * factor).solved
+    last = ctrl._last
+    d = ctrl.qp_data(ui, yi, r)
+    res = BackendResult(last.x, np.zeros(0), last.w, True, "a larger λ_g's answer")
+    _, _, _, cost, status, info = ctrl._evaluate(res, d["q"], d["b"], d["l"], d["u"], True)
+    assert info["row_violation"] == pytest.approx((factor - 1) * lam, rel=1e-6)
+    excess = (cost - ref["cost"]) / ref["cost"]
+    assert excess > 1e-6  # really suboptimal ...
+    assert info["gap"] >= excess * (1 - 1e-3)  # ... and the certificate says so
+    assert status.startswith("inaccurate: optimality gap")
+
+
+def test_qpsolvers_backend_says_why_it_found_nothing():
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends.generic import QpsolversBackend
+
+    be = QpsolversBackend("clarabel", {})
+    P, A = sp.csc_matrix(np.eye(2)), sp.csc_matrix((0, 2))
+    C = sp.csc_matrix(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    lo, hi = np.array([1.0, -np.inf]), np.array([np.inf, 0.0])  # x0 >= 1 and x0 <= 0
+    be.setup(P, np.zeros(2), A, np.zeros(0), C, lo, hi)
+    with pytest.warns(UserWarning):
+        res = be.solve(P, False, np.zeros(2), np.zeros(0), lo, hi)
+    assert not res.ok
+    assert "clarabel found no solution" in res.status and "PrimalInfeasible" in res.status

@@ -160,3 +160,21 @@ def test_refinement_stops_at_round_off(monkeypatch):
     np.testing.assert_allclose(out[0], exact[:5], rtol=1e-11)
     np.testing.assert_allclose(out[1], exact[5:], rtol=1e-11)
     assert len(calls) <= 3, f"{len(calls)} triangular solves: the refinement did not stop"
+
+
+def test_row_violation_is_judged_against_the_rows_own_bound():
+    # min ½(x0 - (0.03 + 1e-6))² + ½x1², x0 <= 0.03, x1 <= 1e4: with no row taken as active
+    # the KKT point violates the small row by 1e-6, 3e-5 of its bound; one scale for all rows
+    # (1 + 1e4) accepted it, which is how a λ_y row let the ℓ1 dual's λ_g rows through
+    P = np.eye(2)
+    q = np.array([-(0.03 + 1e-6), 0.0])
+    lo, hi = np.full(2, -np.inf), np.array([0.03, 1e4])
+    pol = ActiveSetPolisher(np.zeros((0, 2)), np.eye(2))
+    none = (np.zeros(2, dtype=bool), np.zeros(2, dtype=bool))
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=none) is None
+    assert "row violation" in pol.last_reason
+    # the right active set (row 0 at its upper bound) verifies
+    at_hi = (np.array([True, False]), np.zeros(2, dtype=bool))
+    x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=at_hi)
+    np.testing.assert_allclose(x, [0.03, 0.0], atol=1e-15)
+    assert w[0] == pytest.approx(1e-6, rel=1e-6)

@@ -101,8 +101,14 @@ class QpsolversBackend(QPBackend):
             )
         n = P.shape[0]
         if not sol.found or sol.x is None:
+            # qpsolvers reports no reason: say what "not found" can mean
+            why = f"{self.solver} found no solution (infeasible, unbounded or failed)"
+            extra = getattr(sol, "extras", None) or {}
+            status = extra.get("status") if isinstance(extra, dict) else None
+            if status is not None:
+                why += f"; its status: {status}"
             return BackendResult(
-                np.full(n, np.nan), np.zeros(len(b)), np.zeros(C.shape[0]), False, "not found"
+                np.full(n, np.nan), np.zeros(len(b)), np.zeros(C.shape[0]), False, why
             )
         w = np.zeros(C.shape[0])
         z = np.zeros(h.size) if sol.z is None else np.asarray(sol.z)
