@@ -394,6 +394,8 @@ class DeePC:
         single = np.flatnonzero(np.diff(Cc.indptr) == 1)
         unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
         self._polisher = ActiveSetPolisher(self._Ad, self._Cd, unit_rows)
+        # rows of a single variable, for the ℓ1 certificate (clipped there, not scaled)
+        self._unit_rows, self._unit_cols, self._unit_coefs = unit_rows
         self._AdT, self._CdT = self._Ad.T.copy(), self._Cd.T.copy()
         self._fin_hi, self._fin_lo = np.isfinite(hi), np.isfinite(lo)
         self._horizon_bounds = self.spec.stacked_bounds()
@@ -978,36 +980,30 @@ class DeePC:
         self._times["checks"] += time.perf_counter() - t0
         return Mg, g, sigma, cost, status, info
 
-    def _feasible_dual(self, x: np.ndarray, Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-        """A feasible ``(s, ν_f)`` near the dual answer ``x``: the gap is taken at ``s·ν_f``.
+    def _feasible_dual(self, x: np.ndarray, Cx: np.ndarray, rviol: np.ndarray, lo, hi):
+        """A feasible ``(ν_f, s)`` near the dual answer ``x``: the gap is taken at ``s·ν_f``.
 
-        Variables with a row of their own (the sign constraints of the bound multipliers) are
-        clipped into it; the other rows are symmetric boxes, which contain 0, so ``ν_f`` is
-        then scaled by the largest ``s <= 1`` that brings every row in. ``s = 0`` (the gap of
-        ν = 0, i.e. the cost itself) when that is impossible: a dual with equality rows, or
-        a violated row whose bound on that side is not of the sign of the violation.
+        ``rviol`` is the rows' violation ``max(Cx - hi, lo - Cx)``. Variables with a row of
+        their own (the sign constraints of the bound multipliers, the σ box) are clipped into
+        it; the other rows are symmetric boxes, which contain 0, so ``ν_f`` is then scaled by
+        the largest ``s <= 1`` that brings every row in. ``s = 0`` (the gap of ν = 0, i.e.
+        the cost itself) when that is impossible: a dual with equality rows, or a violated
+        row whose bound on that side does not have the sign of the violation.
         """
-        over, under = Cx > hi, Cx < lo
-        if not (over.any() or under.any()):
-            return x, 1.0
         if self._has_eq:
             return x, 0.0
-        unit = self._polisher.unit_rows
-        if unit is not None:
-            rows, cols, coefs = unit
-            bad = over[rows] | under[rows]
-            if bad.any():
-                r, c = rows[bad], cols[bad]
-                x = x.copy()
-                x[c] = np.clip(Cx[r], lo[r], hi[r]) / coefs[bad]
-                Cx = self._Cd @ x
-                over, under = Cx > hi, Cx < lo
-                if not (over.any() or under.any()):
-                    return x, 1.0
-        if np.any(hi[over] <= 0.0) or np.any(lo[under] >= 0.0):
-            return x, 0.0
-        ratios = np.concatenate([hi[over] / Cx[over], lo[under] / Cx[under]])
-        return x, float(min(1.0, ratios.min()))
+        if self._unit_rows.size and rviol[self._unit_rows].max() > 0.0:
+            r = self._unit_rows
+            x = x.copy()
+            x[self._unit_cols] = np.clip(Cx[r], lo[r], hi[r]) / self._unit_coefs
+            Cx = self._Cd @ x
+        # per row: 1 inside, bound / Cx outside (<= 0 when the bound on that side has the
+        # other sign or is 0: no scaling helps); divided only where violated
+        ratio = np.ones_like(Cx)
+        np.divide(hi, Cx, out=ratio, where=Cx > hi)
+        np.divide(lo, Cx, out=ratio, where=Cx < lo)
+        s = float(ratio.min())
+        return x, s if s > 0.0 else 0.0
 
     def _cost(self, Mg, g, sigma, prm, sl, s_yf, s_uf) -> float:
         """J(g, σ) of DESIGN §4 from the products already formed (NaN if they are not finite)."""
@@ -1072,7 +1068,8 @@ class DeePC:
             return f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}", info
         Cx = self._Cd @ x
         # inf - finite stays inf: the rows' violation without masks
-        pviol = max(0.0, np.maximum(Cx - hi, lo - Cx).max(initial=0.0))
+        rviol = np.maximum(Cx - hi, lo - Cx)
+        pviol = max(0.0, rviol.max(initial=0.0))
         bscale = 1.0 + np.abs(hi[self._fin_hi]).max(initial=0.0)
         info["row_violation"] = float(pviol)
         if pviol > tol * bscale:
@@ -1092,7 +1089,7 @@ class DeePC:
             # ν 2 % outside |Mᵀν| <= λ_g passed it with a "gap" of 1e-15 on a cost 7e-4 too
             # high. So ν is scaled into the feasible set first (0 is feasible: the rows are
             # symmetric boxes and sign constraints), which makes the bound rigorous.
-            xf, s = self._feasible_dual(x, Cx, lo, hi)
+            xf, s = (x, 1.0) if pviol == 0.0 else self._feasible_dual(x, Cx, rviol, lo, hi)
             Pxf = Px if xf is x else self._Pd @ xf
             gap = (cost + 0.5 * s * s * (xf @ Pxf) + s * (q @ xf)) / max(abs(cost), 1e-300)
         else:
