@@ -51,7 +51,9 @@ def _as_param(value: ArrayLike, what: str, nonnegative: bool) -> float | np.ndar
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{what} must be a real number or a 1-D array, got {value!r}.") from err
-    if raw.dtype == bool:
+    if raw.dtype == bool or (
+        isinstance(value, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in value)
+    ):
         # True is not a variance of 1: always a mistake, refused as elsewhere
         raise TypeError(f"{what} must be a real number or a 1-D array, got {value!r}.")
     if arr.ndim > 1:

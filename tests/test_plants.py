@@ -578,6 +578,7 @@ def test_reassigned_step_is_not_run_from_the_cache():
     [
         lambda: GaussianNoise(True),
         lambda: GaussianNoise([True, False]),
+        lambda: GaussianNoise([True, 1e-6]),
         lambda: UniformNoise(False, 1e-3),
         lambda: from_ode(lambda x, u: -x + u, None, 1.0, 1, 0.1),
         lambda: from_ode(lambda x, u: -x + u, None, 1, 1, 0.1, integrator="rk4", substeps=2.0),
