@@ -10,7 +10,7 @@ import control
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .plant import Plant
+from .plant import Plant, _check_dim
 
 __all__ = ["from_matrices", "from_statespace", "from_ode"]
 
@@ -355,18 +355,11 @@ def from_ode(
         raise ValueError(f"integrator must be one of {_INTEGRATORS}, got {integrator!r}.")
     if symbolic not in ("SX", "MX"):
         raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}.")
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
-        raise TypeError(f"substeps must be a positive integer, got {substeps!r}.")
-    if substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}.")
+    _check_dim(substeps, "substeps", 1, "a positive integer")
     if opts is not None and not isinstance(opts, Mapping):
         raise TypeError(f"opts must be a dict of casadi integrator options, got {opts!r}.")
     for label, value in (("nx", nx), ("nu", nu)):
-        # a wrong type is a TypeError, a wrong value a ValueError (as for Plant)
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise TypeError(f"{label} must be a positive integer, got {value!r}.")
-        if value < 1:
-            raise ValueError(f"{label} must be a positive integer, got {value!r}.")
+        _check_dim(value, label, 1, "a positive integer")
     if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
         raise TypeError(f"dt must be a positive real number, got {dt!r}.")
     if not np.isfinite(dt) or dt <= 0:

@@ -4,7 +4,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .noise import NoNoise
-from .plant import Plant
+from .plant import Plant, _check_dim
 
 __all__ = ["collect_data"]
 
@@ -92,10 +92,8 @@ def collect_data(
             f"noise must be a noise model with a sample() method (e.g. GaussianNoise), "
             f"got {type(noise).__name__}."
         )
-    if T is not None and (isinstance(T, bool) or not isinstance(T, (int, np.integer))):
-        raise TypeError(f"T must be a positive integer number of samples, got {T!r}.")
-    if T is not None and T < 1:
-        raise ValueError(f"T must be a positive integer number of samples, got {T!r}.")
+    if T is not None:
+        _check_dim(T, "T", 1, "a positive integer number of samples")
     if seed is not None and not isinstance(seed, (int, np.integer, np.random.Generator)):
         raise TypeError(f"seed must be an int, a numpy Generator or None, got {seed!r}.")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)

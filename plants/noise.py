@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .plant import _check_dim
+
 __all__ = [
     "NoiseModel",
     "NoNoise",
@@ -28,10 +30,7 @@ __all__ = [
 
 def _check_sample_args(n_steps: object, ny: object, dt: object, rng: object, t0: object):
     for label, value, minimum in (("n_steps", n_steps, 0), ("ny", ny, 1), ("t0", t0, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise TypeError(f"{label} must be an integer, got {type(value).__name__} ({value!r}).")
-        if value < minimum:
-            raise ValueError(f"{label} must be >= {minimum}, got {value}.")
+        _check_dim(value, label, minimum)
     if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
         raise TypeError(f"dt must be a positive real number, got {type(dt).__name__}.")
     if not np.isfinite(dt) or dt <= 0:

@@ -19,11 +19,17 @@ from numpy.typing import ArrayLike
 __all__ = ["Plant"]
 
 
-def _check_dim(value: object, what: str, minimum: int = 1) -> int:
+def _check_dim(value: object, what: str, minimum: int = 1, expected: str | None = None) -> int:
+    """``int(value)``: a TypeError for a non-integer, a ValueError below ``minimum``; with
+    ``expected`` (e.g. "a positive integer") both messages say "must be <expected>"."""
     # bool is an int subclass; `nx=True` is always a mistake.
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if expected:
+            raise TypeError(f"{what} must be {expected}, got {value!r}.")
         raise TypeError(f"{what} must be an integer, got {type(value).__name__} ({value!r}).")
     if value < minimum:
+        if expected:
+            raise ValueError(f"{what} must be {expected}, got {value!r}.")
         raise ValueError(f"{what} must be >= {minimum}, got {value}.")
     return int(value)
 
@@ -209,8 +215,9 @@ class Plant:
         T = u_arr.shape[0]
         if T == 0:
             return x_init.reshape(1, self.nx).copy(), np.zeros((0, self.ny))
-        # keyed on the step too: a reassigned ``plant.step`` must not run the old dynamics
-        sim = self._sim_cache.get((T, id(self.step)))
+        # the entry keeps the step it was built from: a reassigned ``plant.step`` must not run
+        # the old dynamics
+        sim = self._sim_cache.get(T)
         if sim is None or sim[0] is not self.step:
             # Building the mapaccum graph costs more than evaluating it for small plants, and
             # data collection / Monte-Carlo runs reuse the same horizon, so cache per T.
@@ -219,7 +226,7 @@ class Plant:
             # the step function's name, not the plant's: "sys[0]" (python-control's default) or
             # "motor 1" are no CasADi Function names (the constructors clean the step's)
             sim = (self.step, self.step.mapaccum(f"{self.step.name()}_open_loop_{T}", T))
-            self._sim_cache[(T, id(self.step))] = sim
+            self._sim_cache[T] = sim
         x_next, y = sim[1](x_init, u_arr.T)
         x = np.vstack([x_init.reshape(1, -1), np.asarray(x_next).T])
         return x, np.asarray(y).T.reshape(T, self.ny)

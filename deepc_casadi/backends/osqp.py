@@ -60,6 +60,7 @@ class OSQPBackend(QPBackend):
         Pt = sp.csc_matrix((P.data[self._triu], Pu.indices, Pu.indptr), shape=(n, n))
         K = sp.vstack([A, C], format="csc")
         self._setup_data = (Pt, K)
+        self._P_stale = False  # True after reset: the next solve sends P's values again
         self._start(Pt, q, K, np.concatenate([b, l]), np.concatenate([b, u]))
 
     def _start(self, Pt, q, K, lk, uk) -> None:
@@ -116,7 +117,7 @@ class OSQPBackend(QPBackend):
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
         kw = {"q": q, "l": np.concatenate([b, l]), "u": np.concatenate([b, u])}
-        if P_changed or getattr(self, "_P_stale", False):
+        if P_changed or self._P_stale:
             kw["Px"] = P.data[self._triu]
             self._P_stale = False
         self._solver.update(**kw)
