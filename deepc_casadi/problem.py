@@ -238,6 +238,27 @@ def _sym_params(spec: ProblemSpec) -> tuple[ca.MX, dict[str, ca.MX]]:
     return p, parts
 
 
+def _affine_nonzeros(J_expr: ca.MX, P_nz: ca.MX, P_var: np.ndarray, p: ca.MX, P0_nz) -> ca.MX:
+    """The parameter-dependent Hessian nonzeros ``P_nz[P_var]`` as an expression of ``p``.
+
+    ``J_expr`` is the Jacobian of all nonzeros ``P_nz`` with respect to ``p``. When the
+    selected ones are affine in ``p`` (λ_g and an ℓ2 slack's λ_y in the primal forms), they
+    are written as ``P(0) + J p`` with numeric ``P(0)`` and ``J``. Expanding the symbolic
+    Hessian instead folds every constant product of the data matrices into SX one scalar at
+    a time: on the triple-mass-spring's ℓ2 form (232 variables) that took 25-68 s for 232
+    outputs that are ``const + 2 λ_g``. Non-affine entries (the ℓ1 dual's ``1/λ_y`` block)
+    keep the symbolic expression, which is small there.
+    """
+    if not P_var.size:
+        return ca.MX(0, 1)
+    rows = P_var.tolist()
+    J_sel = J_expr[rows, :]
+    if ca.depends_on(J_sel, p):
+        return P_nz[rows]
+    J = ca.Function("P_jac", [p], [J_sel])(np.zeros(p.numel()))
+    return ca.DM(np.asarray(P0_nz)[P_var]) + ca.mtimes(J, p)
+
+
 def _finalize(
     kind: str,
     spec: ProblemSpec,
@@ -273,7 +294,8 @@ def _finalize(
     P_sp = P_expr.sparsity()
     # nonzeros of P that depend on p: only these are generated and updated per step
     P_nz = P_expr.nz[:] if P_sp.nnz() else ca.MX(0, 1)
-    dep_rows = ca.jacobian(P_nz, p).sparsity().get_triplet()[0] if P_sp.nnz() else []
+    P_jac = ca.jacobian(P_nz, p)
+    dep_rows = P_jac.sparsity().get_triplet()[0] if P_sp.nnz() else []
     P_var = np.unique(np.array(dep_rows, dtype=int))
 
     const_fn = ca.Function("const", [p], [P_expr, A_expr, C_expr])
@@ -295,7 +317,8 @@ def _finalize(
     A = csc(A0, (eq.numel(), n))
     C = csc(C0, (ineq.numel(), n))
 
-    outs = [P_nz[P_var.tolist()] if P_var.size else ca.MX(0, 1), q_expr, b_expr, l_expr, u_expr]
+    P_out = _affine_nonzeros(P_jac, P_nz, P_var, p, P0.nonzeros())
+    outs = [P_out, q_expr, b_expr, l_expr, u_expr]
     names = ["P", "q", "b", "l", "u"]
     out_slices, k = {}, 0
     for nm, ex in zip(names, outs, strict=True):
