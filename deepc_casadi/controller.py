@@ -203,9 +203,12 @@ class DeePC:
     check_tol : float
         Relative tolerance of the solution checks (optimality gap, residuals).
     fallback_solver : str or None
-        Solver asked for a second opinion when the first answer fails its checks (default
-        ``"daqp"``, an active-set solver that handles the degenerate ℓ1 dual well); the
-        outcome of both is kept in ``DeePCSolution.info``. ``None`` disables it.
+        Solver asked for a second opinion when the first answer fails its checks; the
+        outcome of both is kept in ``DeePCSolution.info``. ``"auto"`` (default) is
+        ``"daqp"``, an active-set solver that handles the degenerate ℓ1 dual well, and
+        ``"proxqp"`` when DAQP is the solver itself (its success flag is sometimes wrong on
+        the ℓ1 dual, docs/problem.md). ``None`` disables it, and so does the solver's own
+        name.
     polish : {"auto", "always", "never"} or bool
         Refine a solver answer on its active set (one small KKT solve), accepted only when it
         verifies; it makes costs exact to ~1e-12 where a first-order solver stopped at ~1e-6.
@@ -274,7 +277,7 @@ class DeePC:
         codegen: bool = True,
         check_tol: float = 1e-6,
         polish: bool | str = "always",
-        fallback_solver: str | None = "daqp",
+        fallback_solver: str | None = "auto",
         time_limit: float | None = None,
     ) -> None:
         validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
@@ -366,6 +369,9 @@ class DeePC:
         self._sl = self.spec.param_slices()
         self._P = self.form.P.copy()
         self._P_last = None
+        if fallback_solver == "auto":
+            fallback_solver = "proxqp" if solver == "daqp" else "daqp"
+        #: the fallback solver in use (None: none)
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self.time_limit = time_limit
         self._deadline = None  # perf_counter() deadline of the current step, or None

@@ -280,7 +280,7 @@ def check_deepc_args(
     check_tol : float
         Tolerance of the solution checks, finite and ``> 0``.
     fallback_solver : str or None
-        Name of an installed QP solver, or None.
+        ``"auto"``, the name of an installed QP solver, or None.
     time_limit : float or None
         Seconds per solve, finite and ``> 0``, or None.
 
@@ -335,7 +335,7 @@ def check_deepc_args(
     _check_bound_pair(u_min, u_max, "u")
     _check_bound_pair(y_min, y_max, "y")
     check_solver_name(solver, "solver")
-    if fallback_solver is not None:
+    if fallback_solver is not None and fallback_solver != "auto":
         check_solver_name(fallback_solver, "fallback_solver")
     if solver_options is not None:
         if not isinstance(solver_options, Mapping):

@@ -169,6 +169,22 @@ def test_fallback_solver_gives_second_opinion(paper_data):
     assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
 
 
+def test_daqp_as_the_solver_gets_proxqp_as_its_fallback(paper_data):
+    """The default fallback is DAQP, which for DAQP itself would be no second opinion."""
+    _, u, y = paper_data
+    assert DeePC(u, y).fallback_solver == "daqp"
+    assert DeePC(u, y, solver="daqp", fallback_solver="daqp").fallback_solver is None
+    ref = DeePC(u, y, fallback_solver=None).solve(u[:2], y[:2], [0.01, 0.0])
+    ctrl = DeePC(u, y, solver="daqp")
+    assert ctrl.fallback_solver == "proxqp"
+    ctrl.reuse_active_set = False
+    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
+    sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
+    assert sol.solved and sol.info["fallback_solver"] == "proxqp"
+    assert sol.info["primary"]["status"].startswith("inaccurate")
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
 def test_solver_failure_is_reported(paper_data):
     _, u, y = paper_data
     ctrl = DeePC(
