@@ -395,6 +395,7 @@ class DeePC:
         # dense copies for the active-set polish (small: the reduced/dual forms are small)
         self._Pd = self._P.toarray()
         self._Ad = self.form.A.toarray()
+        self._Ad_abs = np.abs(self._Ad)  # round-off scale of the equality residual
         self._Cd = self.form.C.toarray()
         Cc = self.form.C.tocsr()
         single = np.flatnonzero(np.diff(Cc.indptr) == 1)
@@ -1099,15 +1100,23 @@ class DeePC:
             Pxf = Px if xf is x else self._Pd @ xf
             gap = (cost + 0.5 * s * s * (xf @ Pxf) + s * (q @ xf)) / max(abs(cost), 1e-300)
         else:
-            # Lagrangian gap of the primal QP = complementarity of the inequality rows
-            # (stationarity holds); the equality rows' feasibility is checked above
-            # (eq_residual): their multipliers are O(λ_y), so y·(Ax - b) would turn a 5e-10
-            # residual into a spurious "gap" when J is small
+            # Lagrangian gap of the primal QP (stationarity holds): the complementarity of the
+            # inequality rows plus y·(Ax - b). The equality multipliers are O(λ_y), and the
+            # second term is what an equality residual costs: a polished DAQP answer on a
+            # degenerate active set (noise-free data, λ_y = 1e5) kept a residual of 2e-10,
+            # passed every other check, and was 1.3e-4 above the optimum, which this term
+            # (2e-4) reports. Its own round-off (1e3 ulps of the products) is the smallest J
+            # it is measured against: at J* = 0 (Q = R = 0) it would be 300 times J
             fh, fl = self._fin_hi, self._fin_lo
             comp = np.maximum(w[fh], 0.0) @ np.abs(hi[fh] - Cx[fh]) + np.maximum(
                 -w[fl], 0.0
             ) @ np.abs(Cx[fl] - lo[fl])
-            gap = comp / max(abs(cost), 1e-300)
+            J_scale = abs(cost)
+            if self._has_eq:
+                comp += abs(y @ (self._Ad @ x - b))
+                ulps = np.abs(y) @ (self._Ad_abs @ np.abs(x) + np.abs(b))
+                J_scale = max(J_scale, 2.2e-13 * ulps / tol)
+            gap = comp / max(J_scale, 1e-300)
         info["gap"] = float(gap)
         if not (-tol <= gap <= tol):
             return f"inaccurate: optimality gap {gap:.2e} above {tol:g}", info

@@ -169,6 +169,35 @@ def test_fallback_solver_gives_second_opinion(paper_data):
     assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
 
 
+@pytest.mark.parametrize("lambda_y", [1e4, 3e4, 1e5])
+def test_equality_residual_counts_in_the_primal_gap(lambda_y):
+    """A review's noise-free window (3 inputs, 1 output, input bounds), ℓ2 on g, ℓ1 slack:
+    DAQP's polished answer kept an equality residual of up to 2e-10 on a degenerate active
+    set, λ_y turned it into a cost 1e-6..1.3e-4 above the optimum, and it was certified with
+    a gap of 0. A certified answer must now be within check_tol of cvxpy's optimum, and its
+    gap must account for the excess."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / "degenerate_l1_slack.npz")
+    u, y = d["u_data"], d["y_data"]
+    Ti, N = int(d["T_ini"]), int(d["N"])
+    kw = dict(
+        Q=float(d["Q"]), R=float(d["R"]), lambda_g=float(d["lambda_g"]), lambda_y=lambda_y,
+        reg_g="l2", reg_y="l1", u_min=d["u_min"], u_max=d["u_max"],
+    )  # fmt: skip
+    ref = reference_deepc(u, y, Ti, N, d["u_ini"], d["y_ini"], d["y_ref"], **kw)
+    for fallback in ("auto", None):
+        ctrl = DeePC(u, y, T_ini=Ti, horizon=N, solver="daqp", fallback_solver=fallback, **kw)
+        sol = ctrl.solve(d["u_ini"], d["y_ini"], d["y_ref"])
+        if fallback is None and not sol.solved:
+            assert sol.status.startswith("inaccurate: optimality gap"), sol.status
+            continue
+        assert sol.solved, sol.status
+        excess = (sol.cost - ref["cost"]) / ref["cost"]
+        assert excess <= ctrl.check_tol + 1e-9
+        assert sol.info["gap"] >= 0.5 * excess - 1e-9
+
+
 def test_daqp_as_the_solver_gets_proxqp_as_its_fallback(paper_data):
     """The default fallback is DAQP, which for DAQP itself would be no second opinion."""
     _, u, y = paper_data
