@@ -157,14 +157,22 @@ def test_wrong_answer_reported_as_solved_is_caught(paper_data, reg_g):
     assert not bad.solved and bad.status.startswith("inaccurate"), bad.status
 
 
-def test_fallback_solver_gives_second_opinion(paper_data):
+@pytest.mark.parametrize(
+    "solver,fallback,used", [("proxqp", "daqp", "daqp"), ("daqp", "auto", "proxqp")]
+)
+def test_fallback_solver_gives_second_opinion(paper_data, solver, fallback, used):
+    """A wrong primary answer goes to the fallback; DAQP's default fallback is proxqp (the
+    default DAQP would be no second opinion for DAQP itself)."""
     _, u, y = paper_data
+    assert DeePC(u, y).fallback_solver == "daqp"
+    assert DeePC(u, y, solver="daqp", fallback_solver="daqp").fallback_solver is None
     ref = DeePC(u, y, fallback_solver=None).solve(u[:2], y[:2], [0.01, 0.0])
-    ctrl = DeePC(u, y, fallback_solver="daqp")
+    ctrl = DeePC(u, y, solver=solver, fallback_solver=fallback)
+    assert ctrl.fallback_solver == used
     ctrl.reuse_active_set = False
     ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
     sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
-    assert sol.solved and sol.info["fallback_solver"] == "daqp"
+    assert sol.solved and sol.info["fallback_solver"] == used
     assert sol.info["primary"]["status"].startswith("inaccurate")
     assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
 
@@ -196,22 +204,6 @@ def test_equality_residual_counts_in_the_primal_gap(lambda_y):
         excess = (sol.cost - ref["cost"]) / ref["cost"]
         assert excess <= ctrl.check_tol + 1e-9
         assert sol.info["gap"] >= 0.5 * excess - 1e-9
-
-
-def test_daqp_as_the_solver_gets_proxqp_as_its_fallback(paper_data):
-    """The default fallback is DAQP, which for DAQP itself would be no second opinion."""
-    _, u, y = paper_data
-    assert DeePC(u, y).fallback_solver == "daqp"
-    assert DeePC(u, y, solver="daqp", fallback_solver="daqp").fallback_solver is None
-    ref = DeePC(u, y, fallback_solver=None).solve(u[:2], y[:2], [0.01, 0.0])
-    ctrl = DeePC(u, y, solver="daqp")
-    assert ctrl.fallback_solver == "proxqp"
-    ctrl.reuse_active_set = False
-    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
-    sol = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
-    assert sol.solved and sol.info["fallback_solver"] == "proxqp"
-    assert sol.info["primary"]["status"].startswith("inaccurate")
-    assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
 
 
 def test_solver_failure_is_reported(paper_data):
