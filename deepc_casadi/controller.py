@@ -1111,12 +1111,12 @@ class DeePC:
             comp = np.maximum(w[fh], 0.0) @ np.abs(hi[fh] - Cx[fh]) + np.maximum(
                 -w[fl], 0.0
             ) @ np.abs(Cx[fl] - lo[fl])
-            J_scale = abs(cost)
             if self._has_eq:
                 comp += abs(y @ (self._Ad @ x - b))
+            gap = comp / max(abs(cost), 1e-300)
+            if gap > tol and self._has_eq:  # the floor matters only for a failing gap
                 ulps = np.abs(y) @ (self._Ad_abs @ np.abs(x) + np.abs(b))
-                J_scale = max(J_scale, 2.2e-13 * ulps / tol)
-            gap = comp / max(J_scale, 1e-300)
+                gap = comp / max(abs(cost), 2.2e-13 * ulps / tol, 1e-300)
         info["gap"] = float(gap)
         if not (-tol <= gap <= tol):
             return f"inaccurate: optimality gap {gap:.2e} above {tol:g}", info

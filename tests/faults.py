@@ -27,6 +27,21 @@ FAULTS = {
 }
 
 
+class WrappedBackend:
+    """A backend around ``inner``: ``setup`` and ``reset`` go to it, subclasses set ``solve``."""
+
+    name = "wrapped"
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def setup(self, *args) -> None:
+        self.inner.setup(*args)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
 class FaultyBackend:
     """Wrap ``inner`` (a set-up ``QPBackend``); misbehave on chosen calls.
 

@@ -14,7 +14,7 @@ pass over these checks: each test fails when its check is removed or loosened 10
 
 import numpy as np
 import pytest
-from faults import small_lti_data
+from faults import WrappedBackend, small_lti_data
 
 from deepc_casadi import DeePC
 from deepc_casadi.backends import BackendResult
@@ -28,16 +28,14 @@ WIN = (U[40:43], Y[40:43])
 KW = dict(Q=10.0, R=1.0, lambda_g=0.05, lambda_y=1e3)
 
 
-class _Crafted:
+class _Crafted(WrappedBackend):
     """A backend that ignores the solver and returns a fixed answer, claiming success."""
 
     name = "crafted"
 
     def __init__(self, inner, answer):
-        self.inner, self.answer = inner, answer
-
-    def setup(self, *a):
-        self.inner.setup(*a)
+        super().__init__(inner)
+        self.answer = answer
 
     def reset(self):
         pass
@@ -358,19 +356,14 @@ def test_slightly_negative_weight_is_refused():
 
 
 # ----------------------------------------------------------------------------- guard
-class _Misbehaving:
+class _Misbehaving(WrappedBackend):
     """A backend whose solve raises ``exc`` or returns multipliers of the wrong size."""
 
     name = "misbehaving"
 
     def __init__(self, inner, mode):
-        self.inner, self.mode = inner, mode
-
-    def setup(self, *a):
-        self.inner.setup(*a)
-
-    def reset(self):
-        self.inner.reset()
+        super().__init__(inner)
+        self.mode = mode
 
     def solve(self, *a):
         if isinstance(self.mode, BaseException):

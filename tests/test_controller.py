@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from faults import WrappedBackend
 
 from deepc_casadi import DeePC
 from deepc_casadi.backends import BackendResult
@@ -125,19 +126,14 @@ def test_other_qpsolvers_name_passes_through(paper_data):
     assert a.solved and a.cost == pytest.approx(b.cost, rel=1e-6)
 
 
-class _LyingBackend:
+class _LyingBackend(WrappedBackend):
     """Returns the true solution slightly perturbed, and claims success."""
 
     name = "liar"
 
     def __init__(self, inner, rel):
-        self.inner, self.rel = inner, rel
-
-    def setup(self, *a):
-        self.inner.setup(*a)
-
-    def reset(self):
-        self.inner.reset()
+        super().__init__(inner)
+        self.rel = rel
 
     def solve(self, *a):
         r = self.inner.solve(*a)

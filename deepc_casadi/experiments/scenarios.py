@@ -231,7 +231,8 @@ class Scenario:
             Seed of the data set (:meth:`make_data`).
         solver : str, optional
             QP solver (default ``"daqp"``). Unless ``overrides`` names one, the fallback
-            solver is ``"proxqp"`` for DAQP and ``"daqp"`` for any other.
+            solver is the controller's ``"auto"``: ``"proxqp"`` for DAQP, ``"daqp"`` for any
+            other.
         **overrides : Any
             :class:`~deepc_casadi.DeePC` keywords that replace the scenario's preset ones.
 
@@ -245,7 +246,6 @@ class Scenario:
 
         u_d, y_d = self.make_data(data_seed)
         kw = dict(self.controller, **overrides)
-        kw.setdefault("fallback_solver", "proxqp" if solver == "daqp" else "daqp")
         return DeePC(u_d, y_d, solver=solver, **kw)
 
 
