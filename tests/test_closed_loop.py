@@ -121,3 +121,44 @@ def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
     assert np.abs(res.y_true[-50:]).max() < 0.05
     assert np.abs(res.y[-1]).max() < 0.05
     assert np.abs(res.x[-1, 3:6]).max() < 0.05  # disc velocities [rad/s]
+
+
+def test_triple_mass_spring_tiny_lambda_g_answered_by_daqp_itself():
+    """At the λ_g Hanke-Raus picks on the spring (5.6e-8, Hessian condition ~2e11) DAQP used
+    to fail every step it was called on: its own Cholesky of the Hessian broke down, or, with
+    proximal iterations, it ran into its iteration limit after ~130 ms. In the backend's
+    factored variables it answers, and the answers are the optimum (cvxpy)."""
+    from reference import reference_deepc
+
+    plant = triple_mass_spring()
+    u, y = collect_data(
+        plant,
+        T=400,
+        excitation="uniform",
+        variance=0.7**2 / 3,
+        noise=GaussianNoise(2.5e-9),
+        x0=np.zeros(plant.nx),
+        seed=11,
+    )
+    kw = dict(FIEDLER_SPRING, lambda_g=5.56e-8)
+    ctrl = DeePC(u, y, **kw, solver="daqp", fallback_solver=None)
+    ctrl.reuse_active_set = False  # every step through DAQP
+    steps = []
+    solve = ctrl.solve
+
+    def recording(u_ini, y_ini, y_ref, **k):
+        sol = solve(u_ini, y_ini, y_ref, **k)
+        steps.append((np.array(u_ini), np.array(y_ini), sol))
+        return sol
+
+    ctrl.solve = recording
+    res = simulate(plant, ctrl, steps=24, reference=0.0, noise=GaussianNoise(2.5e-9), seed=12)
+    assert len(steps) == 20 and res.n_failed == 0, [s.status for *_, s in steps]
+    assert all(s.info["solver"] == "daqp" for *_, s in steps)
+    for u_ini, y_ini, sol in steps[::6]:
+        ref = reference_deepc(u, y, 4, 40, u_ini, y_ini, np.zeros(3), **_without_horizon(kw))
+        assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+
+
+def _without_horizon(kw: dict) -> dict:
+    return {k: v for k, v in kw.items() if k not in ("T_ini", "horizon")}

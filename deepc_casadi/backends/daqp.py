@@ -2,9 +2,10 @@
 
 An active-set method suits the ℓ1 dual: of its ~600 rows only a few dozen are active, and
 the active set moves little between control steps. The dual's Hessian is singular (its ν and
-μ blocks have no curvature), so DAQP runs proximal-point iterations: with a fixed
+μ blocks have no curvature), so DAQP runs proximal-point iterations there: with a fixed
 ``eps_prox`` (fast on the paper system) and, when that cycles, once more with DAQP's own
-choice (``eps_prox < 0``).
+choice (``eps_prox < 0``). A positive definite Hessian (the ℓ2 and projection forms with an
+ℓ2 slack) is solved without them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import time
 
 import daqp as _daqp
 import numpy as np
+from scipy.linalg import solve_triangular as _triangular
 
 from .base import BackendResult, QPBackend, dense
 
@@ -34,6 +36,15 @@ _MESSAGES = {
 _TIME_LIMIT_FLAG = -7
 _CYCLING = -2
 
+#: ``eps_prox`` for a singular Hessian. Proximal-point iterations with a fixed weight: on the
+#: paper system 0.4 ms per ℓ1 step against 13 ms with DAQP's automatic choice (-1); their
+#: fixed point is the exact solution. On a positive definite but ill-conditioned Hessian they
+#: converge at the rate ``eps/(eps + λ_min)``: the spring's ℓ2 form at λ_g = 1e-5 took a
+#: median 538 iterations (45 ms per step) with it against 1 without, and at λ_g <= 1e-7 it
+#: hit the 2000-iteration limit (130 ms) where the plain solve answers in 5 ms or fails at
+#: once.
+PROX_WEIGHT = 1e-6
+
 
 def _takes_time_limit() -> bool:
     """Whether this DAQP's ``solve`` has the ``time_limit`` setting (daqp >= 0.6)."""
@@ -51,7 +62,11 @@ class DAQPBackend(QPBackend):
 
     Equalities are passed as DAQP rows of sense 5 stacked above the rows of ``C``. Options are
     DAQP settings (``eps_prox``, ``primal_tol``, ``dual_tol``, ``iter_limit``) plus
-    ``warm_start`` (pass the previous multipliers as ``dual_start``).
+    ``warm_start`` (pass the previous multipliers as ``dual_start``). ``eps_prox=None`` (the
+    default) chooses per Hessian, whenever its values change: a positive definite one is
+    factorized once, ``P = L Lᵀ``, and DAQP solves for ``Lᵀz`` with an identity Hessian and
+    no proximal iterations (``eps_prox = 0``); a singular one gets :data:`PROX_WEIGHT`. A
+    number given for ``eps_prox`` is passed to DAQP as it is, with the Hessian unchanged.
 
     Parameters
     ----------
@@ -60,10 +75,8 @@ class DAQPBackend(QPBackend):
     """
 
     name = "daqp"
-    # eps_prox > 0 forces proximal-point iterations: on the paper system 0.4 ms per ℓ1 step
-    # against 13 ms with the automatic choice (-1); the fixed point is the exact solution
     defaults = {
-        "eps_prox": 1e-6,
+        "eps_prox": None,
         "primal_tol": 1e-9,
         "dual_tol": 1e-12,
         "iter_limit": 2000,
@@ -85,9 +98,30 @@ class DAQPBackend(QPBackend):
         self._sense = np.concatenate(
             [np.full(self._n_eq, _EQUALITY, dtype=np.int32), np.zeros(C.shape[0], np.int32)]
         )
-        self._H = np.ascontiguousarray(dense(P))
-        self._lam = None
         self._settings = {k: v for k, v in self.options.items() if k != "warm_start"}
+        self._auto_prox = self._settings.get("eps_prox") is None
+        self._set_hessian(dense(P))
+        self._lam = None
+
+    def _set_hessian(self, H: np.ndarray) -> None:
+        # DAQP factorizes H and forms K R⁻¹ in every daqp.solve, with plain loops: 4 ms of a
+        # 4.4 ms solve on the spring's 232 variables (1 iteration, warm-started). A positive
+        # definite H = L Lᵀ is factorized here once (LAPACK) instead and the variables changed
+        # to v = Lᵀz, so DAQP sees ½vᵀv + (L⁻¹q)ᵀv, rows K L⁻ᵀ v: same rows, same multipliers.
+        # It also answers where its own Cholesky breaks down on a definite but ill-conditioned
+        # H (the spring at λ_g <= 5.6e-8: "non convex" at once)
+        self._factor = _cholesky(H) if self._auto_prox else None
+        if self._factor is None:
+            self._H = np.ascontiguousarray(H)
+            self._K_solver = self._K
+            if self._auto_prox:
+                self._settings["eps_prox"] = PROX_WEIGHT
+            return
+        self._H = np.eye(H.shape[0])
+        self._K_solver = np.ascontiguousarray(
+            _triangular(self._factor, self._K.T, lower=True, check_finite=False).T
+        )
+        self._settings["eps_prox"] = 0.0
 
     def set_deadline(self, deadline: float | None) -> None:
         """Give the next solves the time left until ``deadline`` as DAQP's ``time_limit``.
@@ -140,16 +174,18 @@ class DAQPBackend(QPBackend):
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
         if P_changed:
-            self._H = np.ascontiguousarray(P.toarray())
+            self._set_hessian(P.toarray())
         bu = np.concatenate([b, u])
         bl = np.concatenate([b, l])
         kw = dict(self._settings)
         if self.options["warm_start"] and self._lam is not None:
             kw["dual_start"] = self._lam
+        if self._factor is not None:
+            q = _triangular(self._factor, q, lower=True, check_finite=False)
         own = kw.get("time_limit", 0.0) if _TIME_LIMIT else 0.0
         t_start = time.perf_counter()
         self._limit_time(kw, own, 0.0)
-        x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
+        x, _, flag, info = _daqp.solve(self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw)
         iterations = int(info["iterations"])
         retried = False
         if flag == _CYCLING and kw.get("eps_prox", 0.0) >= 0.0 and not self._late():
@@ -159,7 +195,9 @@ class DAQPBackend(QPBackend):
             # Both solves together keep the step's deadline and DAQP's own time_limit
             kw["eps_prox"] = -1.0
             self._limit_time(kw, own, time.perf_counter() - t_start)
-            x, _, flag, info = _daqp.solve(self._H, q, self._K, bu, bl, self._sense.copy(), **kw)
+            x, _, flag, info = _daqp.solve(
+                self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw
+            )
             iterations += int(info["iterations"])
             retried = True
         lam = np.asarray(info["lam"], dtype=float)
@@ -171,6 +209,8 @@ class DAQPBackend(QPBackend):
             # does not reset a late step's backend: the next step would start cold)
             self._lam = None
         x = np.asarray(x, dtype=float)
+        if self._factor is not None:
+            x = _triangular(self._factor, x, lower=True, trans="T", check_finite=False)
         status = _MESSAGES.get(flag, f"exitflag {flag}")
         if retried:
             status += " (after cycling, with DAQP's automatic eps_prox)"
@@ -187,3 +227,19 @@ class DAQPBackend(QPBackend):
             left.append(own - spent)
         if left:
             kw["time_limit"] = max(min(left), 1e-9)
+
+
+def _cholesky(H: np.ndarray) -> np.ndarray | None:
+    """The lower Cholesky factor of the symmetric ``H``, or None when ``H`` is not clearly
+    positive definite (a pivot at the round-off level of its largest diagonal entry)."""
+    d = np.diag(H)
+    # a zero diagonal entry (the ℓ1 dual's ν block) settles it without a factorization
+    if d.size == 0 or d.min() <= 0.0:
+        return None
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return None
+    if np.diag(L).min() ** 2 <= d.size * np.finfo(float).eps * d.max():
+        return None
+    return L

@@ -1,0 +1,114 @@
+"""The QP backends on QPs built here, against cvxpy (Clarabel) on the same problem."""
+
+import cvxpy as cp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import deepc_casadi.backends.daqp as daqp_backend
+
+
+def _qp(seed: int, n: int = 40, n_eq: int = 4, n_in: int = 30, cond: float = 1e10):
+    """A QP ``min ½zᵀPz + qᵀz, A z = b, l <= C z <= u`` with a definite but ill-conditioned
+    ``P`` (eigenvalues from 1 down to ``1/cond``) and several active rows."""
+    rng = np.random.default_rng(seed)
+    V, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    P = (V * np.logspace(0, -np.log10(cond), n)) @ V.T
+    P = 0.5 * (P + P.T)
+    A, C = rng.normal(size=(n_eq, n)), rng.normal(size=(n_in, n))
+    return P, 10.0 * rng.normal(size=n), A, rng.normal(size=n_eq), C, -np.ones(n_in), np.ones(n_in)
+
+
+def _cvxpy(P, q, A, b, C, l, u):
+    z = cp.Variable(P.shape[0])
+    eq, low, up = A @ z == b, C @ z >= l, C @ z <= u
+    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, cp.psd_wrap(P)) + q @ z), [eq, low, up])
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+    assert prob.status == "optimal", prob.status
+    # the backends' convention: Lagrangian ½zᵀPz + qᵀz + yᵀ(Az − b) + wᵀCz, w > 0 at u
+    return z.value, prob.value, eq.dual_value, up.dual_value - low.dual_value
+
+
+def _solve(backend, P, q, A, b, C, l, u):
+    backend.setup(sp.csc_matrix(P), q, sp.csc_matrix(A), b, sp.csc_matrix(C), l, u)
+    return backend.solve(sp.csc_matrix(P), False, q, b, l, u)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_daqp_definite_hessian_solved_in_factored_variables(seed):
+    """A definite Hessian is factorized once and DAQP solves for Lᵀz with an identity
+    Hessian: the answer and the multipliers are those of the QP as given."""
+    P, q, A, b, C, l, u = _qp(seed)
+    z_ref, J_ref, y_ref, w_ref = _cvxpy(P, q, A, b, C, l, u)
+    assert np.sum(np.abs(w_ref) > 1e-6) >= 3  # rows really are active
+    be = daqp_backend.DAQPBackend()
+    res = _solve(be, P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    assert be._factor is not None and be._settings["eps_prox"] == 0.0
+    np.testing.assert_allclose(be._H, np.eye(P.shape[0]))  # what DAQP was given
+    J = 0.5 * res.x @ P @ res.x + q @ res.x
+    assert J == pytest.approx(J_ref, rel=1e-7)
+    np.testing.assert_allclose(A @ res.x, b, atol=1e-8)
+    assert np.all(C @ res.x <= u + 1e-8) and np.all(C @ res.x >= l - 1e-8)
+    np.testing.assert_allclose(res.y, y_ref, atol=1e-5 * (1 + np.abs(y_ref).max()))
+    np.testing.assert_allclose(res.w, w_ref, atol=1e-5 * (1 + np.abs(w_ref).max()))
+    # stationarity in the original variables, independently of cvxpy
+    grad = P @ res.x + q + A.T @ res.y + C.T @ res.w
+    assert np.abs(grad).max() <= 1e-7 * (1 + np.abs(q).max())
+
+
+def test_daqp_singular_hessian_keeps_proximal_iterations():
+    """A Hessian with a zero block (as the ℓ1 dual's) is given to DAQP as it is, with the
+    fixed proximal weight; a new Hessian of the same pattern is checked again."""
+    P, q, A, b, C, l, u = _qp(3, cond=1e4)
+    P[:5, :] = 0.0
+    P[:, :5] = 0.0
+    q[:5] = 0.1  # linear cost on the flat directions, bounded by the rows
+    C = np.vstack([C, np.eye(P.shape[0])[:5]])
+    l, u = np.concatenate([l, -np.ones(5)]), np.concatenate([u, np.ones(5)])
+    _, J_ref, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    be = daqp_backend.DAQPBackend()
+    res = _solve(be, P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    assert be._factor is None and be._settings["eps_prox"] == daqp_backend.PROX_WEIGHT
+    assert be._H is not None and np.array_equal(be._H, P)
+    assert 0.5 * res.x @ P @ res.x + q @ res.x == pytest.approx(J_ref, rel=1e-6, abs=1e-9)
+    # the same pattern with a definite Hessian: factorized from then on
+    P2 = P + np.eye(P.shape[0])
+    _, J2_ref, _, _ = _cvxpy(P2, q, A, b, C, l, u)
+    res = be.solve(sp.csc_matrix(P2), True, q, b, l, u)
+    assert res.ok and be._factor is not None and be._settings["eps_prox"] == 0.0
+    assert 0.5 * res.x @ P2 @ res.x + q @ res.x == pytest.approx(J2_ref, rel=1e-7)
+
+
+def test_daqp_given_proximal_weight_is_used_as_given(monkeypatch):
+    """``eps_prox`` given by the user: DAQP gets that weight and the Hessian unchanged."""
+    P, q, A, b, C, l, u = _qp(4, cond=1e3)
+    seen = []
+    solve = daqp_backend._daqp.solve
+
+    def recording(H, *args, **kw):
+        seen.append((np.array(H), kw["eps_prox"]))
+        return solve(H, *args, **kw)
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", recording)
+    res = _solve(daqp_backend.DAQPBackend({"eps_prox": 1e-7}), P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    ((H, eps),) = seen
+    assert eps == 1e-7 and np.array_equal(H, P)
+    _, J_ref, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    assert 0.5 * res.x @ P @ res.x + q @ res.x == pytest.approx(J_ref, rel=1e-7)
+
+
+def test_cholesky_refuses_round_off_pivots():
+    """A Hessian that is singular up to round-off is not factorized (its factor would be
+    noise); a clearly definite one is, and its factor is the Cholesky factor."""
+    rng = np.random.default_rng(5)
+    G = rng.normal(size=(30, 10))
+    singular = G @ G.T + 1e-18 * np.eye(30)  # rank 10, positive diagonal
+    assert daqp_backend._cholesky(singular) is None
+    definite = G @ G.T + 1e-6 * np.eye(30)
+    L = daqp_backend._cholesky(definite)
+    np.testing.assert_allclose(L @ L.T, definite, atol=1e-12 * np.abs(definite).max())
+    assert np.allclose(L, np.tril(L))
+    assert daqp_backend._cholesky(np.zeros((0, 0))) is None
