@@ -2,7 +2,7 @@
 
 :func:`to_function` (and its thin wrapper :meth:`DeePC.to_function`) turns a built controller
 into ``casadi.Function("deepc", [u_ini, y_ini, y_ref, lambda_g], [u_plan, y_plan])``. Inside,
-the QP data function of the controller (``form.data_fn``, a CasADi SX Function) is called on
+the QP data function of the controller (``form.eval_fn``, a CasADi Function) is called on
 the MX inputs, the Hessian is assembled with the constant sparsity of ``form.P`` (constant
 nonzeros plus the parameter-dependent ones), the constraint matrix ``[A; C]`` is constant, and
 the QP is solved by ``casadi.conic``. The result can be used anywhere in a CasADi graph:
@@ -247,7 +247,7 @@ def conic_qp(
         and ``b``, ``l``, ``u``.
     """
     form, spec = ctrl.form, ctrl.spec
-    data = form.data_fn(par)
+    data = form.eval_fn(par)
     s = form.out_slices
     q, b, lo, hi = (data[s[k]] for k in ("q", "b", "l", "u"))
 

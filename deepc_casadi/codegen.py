@@ -13,6 +13,7 @@ import errno
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -38,13 +39,21 @@ _SCRATCH_PREFIX = "deepc_cg_"
 # gcc's optimiser is superlinear on long straight-line code: -O2 takes 9 s on the 0.5 MB of C
 # of a dense projection Hessian (-O1 14 s under load), -O0 1.5 s for ~20 µs per call. The
 # ℓ2 forms' 190 kB take 0.9 s at -O0 and 1.1 s at -O1 for 10.7 against 2.4 µs per call
-# (8 µs of a 0.12 ms step), so the middle sizes get -O1.
+# (8 µs of a 0.12 ms step), so the middle sizes get -O1. Constant tables (the sparse Jacobian
+# of large affine data, problem.py) compile fast at any level and are not counted: the
+# spring's 1.3 MB, nearly all numbers, take 2 s at -O2 for 36 µs per call (-O0: 3x slower).
 LARGE_SOURCE = 150_000
 HUGE_SOURCE = 300_000
 #: part of the cache key: a change of the levels rebuilds the entries
-OPT_POLICY = f"-O2<={LARGE_SOURCE}<-O1<={HUGE_SOURCE}<-O0"
+OPT_POLICY = f"-O2<={LARGE_SOURCE}<-O1<={HUGE_SOURCE}<-O0 (code without tables)"
+_TABLE = re.compile(r"static const casadi_(?:real|int) \w+\[\d+\] =\s*\{[^}]*\};")
 # a build folder this old was left by a killed process (a build takes seconds)
 _STALE_BUILD_SECONDS = 3600.0
+
+
+def _code_size(source: str) -> int:
+    """Characters of C source outside its constant tables."""
+    return len(source) - sum(len(t) for t in _TABLE.findall(source))
 
 
 def _opt_level(source_size: int) -> str:
@@ -167,7 +176,7 @@ def compile_function(
     Parameters
     ----------
     fn : casadi.Function
-        SX function with one dense input and one dense output.
+        SX or MX function with one dense input and one dense output.
     use_cache : bool
         When False, always compile into a fresh temporary directory, removed again when the
         returned object is released (or at exit): keep it while you use its ``library``.
@@ -326,7 +335,8 @@ def _build(
         generate_source(fn, work, f"{name}.c")
         src = work / f"{name}.c"
         # relative names from inside the folder: the library does not embed a random path
-        cmd = [cc, _opt_level(src.stat().st_size), *CFLAGS, src.name, "-o", f"{name}.so", "-lm"]
+        opt = _opt_level(_code_size(src.read_text()))
+        cmd = [cc, opt, *CFLAGS, src.name, "-o", f"{name}.so", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=work)
         if proc.returncode != 0:
             raise RuntimeError(

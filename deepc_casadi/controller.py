@@ -361,9 +361,9 @@ class DeePC:
         self.form: QPForm = build_qp(self.spec)
         self._formulation = formulation_of(self.form)
         self.evaluator: CompiledFunction = (
-            compile_function(self.form.data_fn)
+            compile_function(self.form.eval_fn)
             if codegen
-            else CompiledFunction.virtual_machine(self.form.data_fn)
+            else CompiledFunction.virtual_machine(self.form.eval_fn)
         )
         self._params = self.evaluator.arg
         self._sl = self.spec.param_slices()

@@ -3,7 +3,8 @@
 :func:`export_c` writes, into one directory,
 
 * ``<name>_data.c`` / ``<name>_data.h`` — CasADi-generated C of ``p -> [P(p) varying nonzeros;
-  q(p); b(p); l(p); u(p)]`` (the function ``form.data_fn``, renamed ``<name>_data``);
+  q(p); b(p); l(p); u(p)]`` (the function ``form.eval_fn``, renamed ``<name>_data``: for
+  large affine data a product with a constant sparse Jacobian, else straight-line code);
 * ``<name>_structure.h`` — the constant structure as C arrays (CSC patterns and values of
   ``P``, ``A``, ``C``, the positions of the varying nonzeros of ``P``, the sizes, the output
   layout) and two ``static inline`` helpers: ``<name>_fill`` (parameters -> ``P`` nonzeros,
@@ -39,7 +40,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from .codegen import generate_source
+from .codegen import _code_size, generate_source
 from .fileio import atomic_write_text
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -104,7 +105,7 @@ def _c_array(ctype: str, cname: str, values: Iterable, comment: str = "") -> str
 
 
 def _renamed_data_fn(fn: ca.Function, cname: str) -> ca.Function:
-    p = ca.SX.sym("p", fn.numel_in(0))
+    p = (ca.MX if fn.is_a("MXFunction") else ca.SX).sym("p", fn.numel_in(0))
     out = ca.densify(fn(p))
     return ca.Function(cname, [p], [out], ["p"], ["data"])
 
@@ -1061,7 +1062,7 @@ def export_c(
     if solver is not None:
         return _export_controller(ctrl, d, name, solver, solver_options)
     form = ctrl.form
-    fn = _renamed_data_fn(form.data_fn, f"{name}_data")
+    fn = _renamed_data_fn(form.eval_fn, f"{name}_data")
     written = _generate_into(fn, d, f"{name}_data")
 
     texts = {
@@ -1097,7 +1098,7 @@ def _export_controller(
 ) -> dict[str, Path]:
     fn = _solver_function(ctrl, solver, f"{name}_solver", solver_options)
     written = _generate_into(fn, d, f"{name}_solver")
-    opt = _opt_level_for(ctrl.form.data_fn)
+    opt = _opt_level_for(ctrl.form.eval_fn)
     written.update(_copy_solver_library(solver, d))
     texts = {
         f"{name}.h": _step_header(ctrl, name, solver),
@@ -1119,10 +1120,10 @@ def _opt_level_for(data_fn: ca.Function) -> str:
 
     gcc's optimiser is superlinear on such code (codegen.py): the 565 kB of C of a dense
     ``projection`` Hessian took 9-12 s at -O2. The solver's own code and the constant arrays
-    compile fast, so only the data function's size decides."""
+    compile fast, so only the data function's code decides (its constant tables do not)."""
     cg = ca.CodeGenerator("size_probe")
     cg.add(data_fn)
-    return "-O2" if len(cg.dump()) <= LARGE_DATA_SOURCE else "-O1"
+    return "-O2" if _code_size(cg.dump()) <= LARGE_DATA_SOURCE else "-O1"
 
 
 #: size of the generated QP-data C above which the export builds with -O1

@@ -201,7 +201,11 @@ class QPForm:
     P_var : ndarray of int
         Indices into ``P.data`` of the nonzeros that depend on the parameters.
     data_fn : casadi.Function
-        ``p -> [P.data[P_var]; q; b; l; u]`` (the function that is code-generated).
+        ``p -> [P.data[P_var]; q; b; l; u]`` as an SX function (for symbolic use).
+    eval_fn : casadi.Function
+        The same map as the function that is code-generated and evaluated per step:
+        ``data_fn`` itself, or, for large data that are affine in ``p``, ``d0 + J p`` with
+        numeric ``d0`` and sparse ``J`` (:func:`_affine_evaluator`).
     out_slices : dict of str to slice
         Position of ``"P"``, ``"q"``, ``"b"``, ``"l"``, ``"u"`` in the output of ``data_fn``.
     z_slices : dict of str to slice
@@ -217,6 +221,7 @@ class QPForm:
     C: sp.csc_matrix
     P_var: np.ndarray
     data_fn: ca.Function
+    eval_fn: ca.Function
     out_slices: dict[str, slice]
     z_slices: dict[str, slice]
     extra: dict
@@ -329,7 +334,44 @@ def _finalize(
     data = ca.densify(ca.vertcat(*outs))
     data_mx = ca.Function("deepc_qp_data", [p], [data], ["p"], ["data"])
     data_fn = data_mx.expand()
-    return QPForm(kind, n, P, A, C, P_var, data_fn, out_slices, z_slices, extra)
+    eval_fn = _affine_evaluator(data_fn)
+    return QPForm(kind, n, P, A, C, P_var, data_fn, eval_fn, out_slices, z_slices, extra)
+
+
+#: SX instructions above which affine QP data are evaluated as ``d0 + J p`` (about the size
+#: whose straight-line C gcc compiles only at -O0 in acceptable time, codegen.py)
+AFFINE_MIN_INSTRUCTIONS = 12_000
+
+
+def _affine_evaluator(data_fn: ca.Function) -> ca.Function:
+    """``data_fn``, or ``p -> d0 + J p`` (an MX function with numeric ``d0`` and sparse
+    ``J``) when the data are affine in ``p`` and the straight-line code is large.
+
+    The expanded function computes every entry from the data matrices with its own products:
+    on the triple-mass-spring's ℓ2 form 133 541 instructions, 3.2 MB of C compiled at -O0
+    (10-25 s) for 168 µs per call. Its Jacobian has 44 252 nonzeros; as a sparse product with
+    constant arrays the C is 1.3 MB, mostly numbers, compiled at -O2 in 2 s, for ~30 µs per
+    call. On small forms the straight-line code is faster (the paper's ℓ2 form: 2.1 µs
+    against 3.4 µs), hence the size limit; non-affine data (the ℓ1 dual's ``1/λ_y``) keep it.
+    """
+    n_instr = data_fn.n_instructions()
+    if n_instr <= AFFINE_MIN_INSTRUCTIONS:
+        return data_fn
+    n = data_fn.numel_in(0)
+    p_sx = ca.SX.sym("p", n)
+    if not ca.is_linear(data_fn(p_sx), p_sx):  # CasADi's "linear": of degree <= 1
+        return data_fn
+    zero = np.zeros(n)
+    d0 = data_fn(zero)
+    # forward derivatives along the n unit directions give the Jacobian of an affine map to
+    # round-off, in 0.1 s on the spring (a symbolic Jacobian took 5 s)
+    J = data_fn.forward(1).map(n)(np.zeros((n, n)), ca.repmat(d0, 1, n), np.eye(n))
+    J = ca.sparsify(ca.DM(J))
+    if J.nnz() >= n_instr:
+        return data_fn
+    p = ca.MX.sym("p", n)
+    affine = ca.densify(ca.DM(d0) + ca.mtimes(J, p))
+    return ca.Function(data_fn.name(), [p], [affine], ["p"], ["data"])
 
 
 class ReducedPrimal:

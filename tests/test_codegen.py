@@ -13,11 +13,29 @@ from deepc_casadi.codegen import compile_function, find_compiler
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler on this machine")
 
 
-def test_loaded_function_is_compiled_and_matches_vm(paper_data, tmp_path, monkeypatch):
+@pytest.mark.parametrize("reg_g", ["l2", "projection"])
+def test_loaded_function_is_compiled_and_matches_vm(paper_data, tmp_path, monkeypatch, reg_g):
+    """Also for the projection form, whose data are evaluated as ``d0 + J p``."""
+    import subprocess
+
+    import deepc_casadi.codegen as codegen
+
+    commands = []
+    run = subprocess.run
+
+    def recording(cmd, *args, **kw):
+        commands.append(cmd)
+        return run(cmd, *args, **kw)
+
+    monkeypatch.setattr(codegen.subprocess, "run", recording)
     monkeypatch.setenv("DEEPC_CASADI_CACHE", str(tmp_path))
     _, u, y = paper_data
-    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2")
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y="l2")
     ev = ctrl.evaluator
+    assert (ctrl.form.eval_fn is ctrl.form.data_fn) == (reg_g == "l2")
+    (cmd,) = commands
+    if reg_g == "projection":  # 0.3 MB of C, nearly all one constant table: -O2
+        assert "-O2" in cmd
     assert ctrl.codegen_compiled
     assert ev.function.class_name() == "External"  # a shared library, not CasADi's VM
     assert ev.library is not None and ev.library.is_file()
@@ -187,3 +205,17 @@ def test_unusable_cc_variable_warns(monkeypatch):
     with pytest.warns(RuntimeWarning, match="is not an executable on PATH"):
         found = cg.find_compiler()
     assert found is None or os.path.isabs(found)
+
+
+def test_constant_tables_do_not_count_as_code():
+    """The optimisation level follows the code, not the constant tables in the source."""
+    from deepc_casadi.codegen import _code_size, _opt_level
+
+    p = ca.MX.sym("p", 300)
+    J = ca.DM(np.random.default_rng(0).normal(size=(400, 300)))
+    fn = ca.Function("f", [p], [ca.mtimes(J, p) + 1.0])
+    src = ca.CodeGenerator("f.c")
+    src.add(fn)
+    text = src.dump()
+    assert len(text) > 2_000_000 and _code_size(text) < 20_000
+    assert _opt_level(len(text)) == "-O0" and _opt_level(_code_size(text)) == "-O2"

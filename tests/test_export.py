@@ -23,6 +23,8 @@ CASES = [
     ("l2", "l2", False),  # no inequality rows at all (empty C, l, u)
     # the ℓ1 dual with an ℓ2 slack: P's varying entries (1/(2λ_y)) are inf at p = 0
     ("l1", "l2", True),
+    # data above the size limit, exported as d0 + J p with a constant sparse Jacobian
+    ("projection", "l2", True),
     ("l1", "l2", False),
 ]
 
@@ -99,9 +101,9 @@ def test_exported_c_matches_python(paper_data, tmp_path, reg_g, reg_y, bounded):
         for v in ("q", "b", "l", "u"):
             _close(out[v], ref[v], v)
         # the infinite bounds really went through C (+inf: μ >= 0 or s >= 0; -inf: y_min)
-        if bounded or (reg_g == "l2" and reg_y == "l1"):
+        if (bounded and reg_g == "l1") or (reg_g != "l1" and reg_y == "l1"):
             assert np.isposinf(out["u"]).any()
-        if bounded and reg_g == "l2":
+        if bounded and reg_g != "l1":
             assert np.isneginf(out["l"]).any()
 
         # the planned-input helper: x = ones of the form's input size
