@@ -791,8 +791,7 @@ class DeePC:
         Implicit differentiation of the KKT conditions of the QP at its solution, on the
         active set read from the multipliers (weakly active rows make the solution map only
         piecewise smooth: the derivative is then one-sided). The data Jacobian
-        ``∂(P, q, b, l, u)/∂p`` comes from CasADi (the same symbolic function that is
-        compiled).
+        ``∂(P, q, b, l, u)/∂p`` comes from CasADi (the same function that is compiled).
 
         An answer that was certified without the active-set polish (``polish="auto"`` or
         ``"never"``, or a polish that did not verify) is polished here first: the derivative
@@ -830,8 +829,11 @@ class DeePC:
         if self._data_jac is None:
             import casadi as ca
 
-            psym = ca.SX.sym("p", self.spec.n_params)
-            out = self.form.data_fn(psym)
+            # the evaluated function: for large affine data its Jacobian is the constant table
+            # (the expanded function's took 5 s on the spring)
+            fn = self.form.eval_fn
+            psym = (ca.MX if fn.is_a("MXFunction") else ca.SX).sym("p", self.spec.n_params)
+            out = fn(psym)
             self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
         # the QP data are affine in the online data: their Jacobian depends on (λ_g, λ_y) only
         key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
