@@ -658,7 +658,7 @@ class DeePC:
         times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
-        if status != "solved" and self._late():
+        if status != "solved" and self._stopped_late:
             # the budget is spent: no second opinion
             status = f"time limit of {limit:g} s reached: {status}"
         elif status != "solved" and len(self._backends) > 1:
@@ -936,7 +936,10 @@ class DeePC:
         info["polished"] = polished
         info["solver"] = backend.name
         info["solver_time"] = t_solver
-        if status != "solved" and not self._late():
+        # decided once: solve() reads the same answer ("time limit reached", no fallback), so
+        # a solver that stopped just before the deadline is not reset and then reported late
+        self._stopped_late = status != "solved" and self._late()
+        if status != "solved" and not self._stopped_late:
             # a wrong answer must not seed the next one; one stopped by the time limit keeps
             # its warm start (a reset would make the next step a full, slow solve)
             backend.reset()

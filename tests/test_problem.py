@@ -8,6 +8,8 @@ import deepc_casadi.problem as problem
 from deepc_casadi import DeePC
 from deepc_casadi.problem import _affine_nonzeros
 
+from reference import reference_deepc
+
 
 def _full_hessian(ctrl, params, fn=None):
     """The form's Hessian with its parameter-dependent nonzeros filled in from ``fn``
@@ -131,3 +133,208 @@ def test_affine_evaluator_only_for_affine_data(rng, monkeypatch):
             x = rng.normal(size=20)
             want = np.asarray(fn(x)).ravel()
             np.testing.assert_allclose(np.asarray(got(x)).ravel(), want, rtol=1e-13, atol=1e-13)
+
+
+# per-channel, asymmetric and one-sided bounds (a missing side is ±inf)
+BOUNDS = {
+    "u_one_sided": dict(u_max=[0.004, np.inf]),
+    "u_per_channel": dict(u_min=[-0.02, -0.0015], u_max=[0.0015, 0.02]),
+    "y_lower_only": dict(y_min=[-np.inf, -0.004]),
+    "y_per_channel": dict(y_min=[-0.05, -0.004], y_max=[0.003, 0.05]),
+}
+
+
+def _bounds_hold(plan, lo, hi, tol):
+    lo = np.broadcast_to(np.asarray(lo, float), plan.shape[1:]) if lo is not None else None
+    hi = np.broadcast_to(np.asarray(hi, float), plan.shape[1:]) if hi is not None else None
+    ok = True
+    if lo is not None:
+        ok &= bool(np.all(plan >= lo - tol))
+    if hi is not None:
+        ok &= bool(np.all(plan <= hi + tol))
+    return ok
+
+
+# (projection is left out: the cvxpy reference itself does not certify those cases)
+@pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2"), ("l2", "l1")])
+@pytest.mark.parametrize("case", list(BOUNDS))
+def test_per_channel_and_one_sided_bounds_against_cvxpy(paper_data, reg_g, reg_y, case):
+    """One-sided, per-channel and asymmetric bounds, in every form, tiled over time: the plan must
+    satisfy every channel's bound at every step (checked here channel by channel) and reach the
+    cvxpy optimum, and at least one bound must be active there (else the case tests nothing)."""
+    _, u, y = paper_data
+    kw = BOUNDS[case]
+    ui, yi, r = u[100:102], y[100:102] + 0.005, np.array([0.02, -0.02])
+    common = dict(Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e3, reg_g=reg_g, reg_y=reg_y)
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, fallback_solver=None, **common, **kw)
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved, sol.status
+    ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common, **kw)
+    assert ref["status"] == "optimal"
+    for sig, plan in (("u", sol.u), ("y", sol.y)):
+        lo, hi = kw.get(f"{sig}_min"), kw.get(f"{sig}_max")
+        assert _bounds_hold(plan, lo, hi, 1e-7), (sig, plan)
+    # a bound that binds at the optimum
+    binds = False
+    for sig in ("u", "y"):
+        for side in ("min", "max"):
+            b = kw.get(f"{sig}_{side}")
+            if b is not None:
+                b = np.asarray(b, float)
+                fin = np.isfinite(b)
+                binds |= bool(np.any(np.abs(ref[sig][:, fin] - b[fin]) < 1e-7))
+    assert binds, "no bound is active at the reference optimum"
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+    np.testing.assert_allclose(sol.u, ref["u"], atol=1e-6 * max(1.0, np.abs(ref["u"]).max()))
+
+
+@pytest.mark.parametrize("reg_g", ["l1", "l2"])
+def test_small_lambda_y_l1_slack_against_cvxpy(paper_data, reg_g):
+    """Both signs of an ℓ1 slack are penalised the same, in both forms: with a small λ_y the ℓ1
+    slack is nonzero, in both signs, at the optimum (checked on the cvxpy reference), so the
+    slack term matters."""
+    _, u, y = paper_data
+    ui, yi = u[100:102], y[100:102] + np.array([[0.004, -0.004], [-0.003, 0.005]])
+    r = np.array([0.01, -0.01])
+    common = dict(Q=100.0, R=1.0, lambda_g=0.03, lambda_y=0.05, reg_g=reg_g, reg_y="l1")
+    ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
+    s = ref["sigma_y"].ravel()
+    assert ref["status"] == "optimal" and np.abs(s).max() > 1e-6, s
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, fallback_solver=None, **common)
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved, sol.status
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+
+
+def test_zero_tracking_weights_qp_data(paper_data):
+    """With Q = R = 0 the linear cost q is a
+    structurally zero block; the QP data read back by slices must still be the right ones.
+    Checked against the problem written out by hand for the ℓ2/ℓ2 reduced form:
+    min λ_g‖β‖² + λ_y‖σ‖², UpV β = u_ini, YpV β - σ = y_ini (q = 0, b = [u_ini; y_ini])."""
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=6, Q=0.0, R=0.0, reg_g="l2", reg_y="l2", lambda_g=0.3, lambda_y=40.0
+    )
+    ui, yi, r = u[100:102], y[100:102], np.array([0.01, -0.01])
+    d = ctrl.qp_data(ui, yi, r)
+    V = ctrl.form.extra["V"]
+    rk = V.shape[1]
+    n = rk + 4
+    np.testing.assert_array_equal(d["q"], np.zeros(n))
+    np.testing.assert_allclose(d["b"], np.concatenate([ui.ravel(), yi.ravel()]), atol=1e-14)
+    P = np.zeros((n, n))
+    P[:rk, :rk] = 2 * 0.3 * np.eye(rk)
+    P[rk:, rk:] = 2 * 40.0 * np.eye(4)
+    np.testing.assert_allclose(d["P"].toarray(), P, atol=1e-12)
+
+
+def test_l1_dual_with_a_badly_scaled_output_weight(paper_data):
+    """A badly scaled tracking weight, Q = diag(1e7, 1), keeps a (relatively) small weight on output
+    2 that must still count; the ℓ1 dual's optimum must be the cvxpy one."""
+    _, u, y = paper_data
+    ui, yi, r = u[100:102], y[100:102], np.array([0.0, -0.02])
+    common = dict(
+        Q=np.diag([1e7, 1.0]), R=1e-3, lambda_g=1e-3, lambda_y=1e3, reg_g="l1", reg_y="l1"
+    )
+    ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
+    assert ref["status"] == "optimal"
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, fallback_solver=None, **common)
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved, sol.status
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+
+
+@pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2"), ("projection", "l1")])
+def test_problem_deepc_cost_equals_the_reference_cost(paper_data, rng, reg_g, reg_y):
+    """The public ``problem.deepc_cost`` (the controller has its own cost) against
+    ``reference.deepc_cost`` (loops, its own projector)."""
+    from deepc_casadi.problem import deepc_cost, row_space_basis
+
+    import reference as refmod
+
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u,
+        y,
+        T_ini=2,
+        horizon=6,
+        Q=np.diag([50.0, 20.0]),
+        R=np.diag([1.0, 0.3]),
+        reg_g=reg_g,
+        reg_y=reg_y,
+    )
+    spec = ctrl.spec
+    g = rng.normal(size=spec.Nc)
+    sigma = rng.normal(size=spec.p * spec.T_ini)
+    prm = rng.normal(size=spec.n_params)
+    sl = spec.param_slices()
+    prm[sl["lambda_g"]], prm[sl["lambda_y"]] = 0.7, 3.0
+    Phi = np.vstack([spec.Up, spec.Yp, spec.Uf])
+    basis = row_space_basis(Phi, spec.rank_rtol) if reg_g == "projection" else None
+    got = deepc_cost(spec, g, sigma, prm, phi_basis=basis)
+    Pi = refmod.projection_matrix(Phi)[0]
+    want = refmod.deepc_cost(
+        g,
+        sigma,
+        spec.Uf,
+        spec.Yf,
+        prm[sl["y_ref"]].reshape(6, 2),
+        prm[sl["u_ref"]].reshape(6, 2),
+        spec.Q,
+        spec.R,
+        0.7,
+        3.0,
+        reg_g,
+        reg_y,
+        Pi=Pi,
+    )["cost"]
+    assert got == pytest.approx(want, rel=1e-10)
+
+
+def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
+    """``L1Dual.recover`` on an independent solution: the QP data of the ℓ1 dual
+    (``qp_data``) are solved here with cvxpy; ``recover`` must turn its multipliers into a
+    ``g`` that meets the past-input window and reaches the reference DeePC optimum."""
+    import cvxpy as cp
+
+    from deepc_casadi.problem import L1Dual
+
+    import reference as refmod
+
+    _, u, y = paper_data
+    ui, yi, r = u[100:102], y[100:102], np.array([0.01, -0.01])
+    common = dict(Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e3, reg_g="l1", reg_y="l1")
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, **common)
+    d = ctrl.qp_data(ui, yi, r)
+    z = cp.Variable(d["q"].size)
+    Cz = d["C"] @ z
+    fin_u, fin_l = np.isfinite(d["u"]), np.isfinite(d["l"])
+    hi_c = Cz[np.flatnonzero(fin_u)] <= d["u"][fin_u]
+    lo_c = Cz[np.flatnonzero(fin_l)] >= d["l"][fin_l]
+    prob = cp.Problem(
+        cp.Minimize(0.5 * cp.quad_form(z, cp.psd_wrap(d["P"].toarray())) + d["q"] @ z),
+        [hi_c, lo_c],
+    )
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    w = np.zeros(d["l"].size)
+    w[fin_u] += hi_c.dual_value
+    w[fin_l] -= lo_c.dual_value
+    g, sigma = L1Dual.recover(ctrl.form, ctrl.spec, z.value, np.zeros(0), w, d["params"])
+    spec = ctrl.spec
+    np.testing.assert_allclose(spec.Up @ g, ui.ravel(), atol=1e-6)
+    ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
+    J = refmod.deepc_cost(
+        g,
+        sigma,
+        spec.Uf,
+        spec.Yf,
+        np.tile(r, (6, 1)),
+        np.zeros((6, 2)),
+        spec.Q,
+        spec.R,
+        0.03,
+        1e3,
+        "l1",
+        "l1",
+    )["cost"]
+    assert J == pytest.approx(ref["cost"], rel=1e-5)

@@ -313,3 +313,102 @@ def test_wrapping_never_leaves_a_stale_deadline(paper_data):
     for k in (11, 12, 400):
         assert ctrl.solve(u[k : k + 2], y[k : k + 2], [0.0, 0.0]).solved
         assert "time limit" not in be.last_info
+
+
+@pytest.mark.skipif(not daqp_backend._TIME_LIMIT, reason="this DAQP has no time_limit setting")
+def test_daqp_does_not_retry_after_cycling_once_the_budget_is_spent(paper_data, monkeypatch):
+    """No retry after cycling once the budget is spent: the first solve reports cycling
+    after sleeping past the step's 20 ms budget; no second ``daqp.solve`` may start."""
+    import functools
+    import time
+
+    _, u, y = paper_data
+    solve = daqp_backend._daqp.solve
+    calls = []
+
+    @functools.wraps(solve)
+    def cycling_late(*args, **kw):
+        calls.append(kw.get("time_limit"))
+        out = solve(*args, **kw)
+        time.sleep(0.05)
+        return (out[0], out[1], daqp_backend._CYCLING, out[3])
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", cycling_late)
+    ctrl = DeePC(u, y, reg_g="l1", solver="daqp", fallback_solver=None, polish="never")
+    ctrl.reuse_active_set = False
+    ctrl.time_limit = 0.02
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert not sol.solved
+    assert len(calls) == 1, calls
+
+
+def test_osqp_without_a_time_limit_again_solves_a_long_step(paper_data):
+    """OSQP gets its own time_limit back after ``set_deadline(None)`` (on the backend itself, where
+    no reset can hide a stale limit). A 1 ms deadline stops OSQP (hundreds of ms on this ℓ1
+    dual); after ``set_deadline(None)`` a solve of another window must run to its end."""
+    import time
+
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="osqp", fallback_solver=None)
+    d = ctrl.qp_data(u[10:12], y[10:12], [0.0, 0.0])
+    be = OSQPBackend(dict(ctrl._backends[0][0].inner.options))
+    be.setup(d["P"], d["q"], d["A"], d["b"], d["C"], d["l"], d["u"])
+    be.set_deadline(time.perf_counter() + 1e-3)
+    r1 = be.solve(d["P"], False, d["q"], d["b"], d["l"], d["u"])
+    assert not r1.ok and "time limit" in r1.status, r1.status
+    be.set_deadline(None)
+    d2 = ctrl.qp_data(u[50:52], y[50:52], [0.0, 0.0])
+    t0 = time.perf_counter()
+    r2 = be.solve(d2["P"], False, d2["q"], d2["b"], d2["l"], d2["u"])
+    assert "time limit" not in r2.status, (r2.status, time.perf_counter() - t0)
+
+
+def test_osqp_own_time_limit_holds_under_a_longer_budget(paper_data):
+    """Under a controller budget OSQP's own ``time_limit`` option still counts: OSQP's own 1 ms
+    limit must stop it even with a 10 s step budget."""
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u,
+        y,
+        reg_g="l1",
+        reg_y="l1",
+        solver="osqp",
+        fallback_solver=None,
+        solver_options={"time_limit": 1e-3},
+    )
+    ctrl.reuse_active_set = False
+    base = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert "time limit" in base.info["solver_status"], base.info["solver_status"]  # own limit works
+    ctrl.reset()
+    ctrl.time_limit = 10.0
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert "time limit" in sol.info["solver_status"], sol.info["solver_status"]
+
+
+@pytest.mark.parametrize("late", [False, True], ids=["in-time", "late"])
+def test_a_failed_step_is_reported_late_or_resets_its_solver_never_both(paper_data, late):
+    """Whether the budget is spent is decided once per answer: a failed answer that came in
+    time resets its solver and goes on to the fallback; one that came too late keeps the warm
+    start and ends the step as "time limit reached". (The deadline could pass between two
+    separate checks: a solver given exactly the time left, such as OSQP, stopped just before
+    it, had its warm start dropped and the step was still reported late.)"""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", time_limit=10.0)
+    ctrl.reuse_active_set = False
+    made = _slow_failing_primary(ctrl, seconds=0.0)
+    resets = []
+    made[0].reset = lambda: resets.append(1)
+    calls = []
+
+    def clock() -> bool:  # the first check after the primary's answer decides
+        calls.append(1)
+        return late if len(calls) == 1 else True
+
+    ctrl._late = clock
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    reported_late = sol.status.startswith("time limit of")
+    assert reported_late == late and bool(resets) == (not late), (sol.status, resets)
+    # the fallback only after an answer in time (it certifies this window)
+    assert made[1].calls == (0 if late else 1) and sol.solved == (not late)
