@@ -130,8 +130,10 @@ def to_function(
     Raises
     ------
     ValueError
-        An unknown ``reference``, or a solver in ``NON_DIFFERENTIABLE_SOLVERS`` with
-        ``differentiable=True``.
+        An unknown ``reference``, a solver in ``NON_DIFFERENTIABLE_SOLVERS`` with
+        ``differentiable=True``, ``"osqp"`` with ``differentiable=True`` on the ℓ1 dual, or
+        a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
+        term).
     """
     if reference not in _REFERENCE:
         raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
@@ -154,6 +156,15 @@ def to_function(
             "Function with eps_prox > 0, which its singular Hessian needs, and is wrong "
             "without it. Use solver='qpoases' (exact, ~0.5-2 ms per call), or "
             "reg_g='l2'/'projection'."
+        )
+    if form.kind == "l1_dual" and solver == "osqp" and differentiable:
+        raise ValueError(
+            "to_function(solver='osqp') is not differentiable for reg_g='l1' (solved through "
+            "its Fenchel dual): on that degenerate, LP-like QP OSQP's multipliers, polished or "
+            "not, do not give CasADi the exact active set, and its derivatives were wrong "
+            "(9.6 times the finite differences in a review's case) while the plan was right. "
+            "Use solver='qpoases' (exact derivatives, and milliseconds instead of seconds per "
+            "call), or pass differentiable=False."
         )
     if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
         raise ValueError(

@@ -163,6 +163,10 @@ def test_refuses_daqp_on_l1_dual(setup):
         ctrl.to_function("daqp")
     with pytest.raises(ValueError, match="qrqp"):
         ctrl.to_function("qrqp")
+    # OSQP's derivatives on the dual were wrong (a review: 9.6x the finite differences)
+    with pytest.raises(ValueError, match="not differentiable for reg_g='l1'.*qpoases"):
+        ctrl.to_function("osqp")
+    assert ctrl.to_function("osqp", differentiable=False).n_out() == 2
 
 
 def test_bad_reference(setup):
