@@ -1118,6 +1118,11 @@ class DeePC:
             ) @ np.abs(Cx[fl] - lo[fl])
             if self._has_eq:
                 comp += abs(y @ (self._Ad @ x - b))
+            # what the stationarity residual can still move J by, to first order (x* ~ x),
+            # beyond its round-off (1e3 ulps of the gradient's scale): an unpolished DAQP
+            # answer (polish="never", an ℓ1 slack with λ_y = 2.6e4) passed the residual check
+            # at 7e-11 of that scale and was 2.1e-6 above the optimum
+            comp += 2.0 * (np.maximum(np.abs(stat) - 2.2e-13 * scale, 0.0) @ np.abs(x))
             gap = comp / max(abs(cost), 1e-300)
             if gap > tol and self._has_eq:  # the floor matters only for a failing gap
                 ulps = np.abs(y) @ (self._Ad_abs @ np.abs(x) + np.abs(b))

@@ -590,3 +590,108 @@ def test_as_many_samples_as_output_channels_is_accepted():
     y = np.cumsum(u, axis=0) @ rng.normal(size=(1, 40)) + 0.01 * rng.normal(size=(40, 40))
     ctrl = DeePC(u, y, T_ini=2, horizon=3, reg_g="l2", codegen=False)
     assert ctrl.p == 40 and ctrl.Nc == 40 - 5 + 1
+
+
+def test_unpolished_answers_count_their_stationarity_residual_in_the_gap():
+    """With ``polish="never"`` the primal gap also counts what the stationarity residual can
+    still move J by. A review's window (projection, ℓ1 slack with λ_y = 2.6e4, DAQP, after 11
+    warm-started steps): the unpolished answer passed the residual check (7e-11 of the
+    gradient's scale) with a gap of 4e-9 and was 2.1e-6 above the optimum (cvxpy). A step is
+    now either within 1e-6 of the optimum or not "solved"."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / "unpolished_projection_l1_slack.npz")
+    kw = dict(
+        Q=[[2.9967371471350726]],
+        R=[[0.010986516480412045]],
+        lambda_y=26267.617529946852,
+        reg_g="projection",
+        reg_y="l1",
+    )
+    ctrl = DeePC(
+        d["u"],
+        d["y"],
+        3,
+        4,
+        lambda_g=18.95075731881246,
+        solver="daqp",
+        codegen=False,
+        polish="never",
+        **kw,
+    )
+    checked = 0
+    for k in range(12):
+        lam_g = None if np.isnan(d["lambda_g"][k]) else float(d["lambda_g"][k])
+        sol = ctrl.solve(d["u_ini"][k], d["y_ini"][k], d["y_ref"][k], lambda_g=lam_g)
+        if not sol.solved:
+            continue
+        ref = reference_deepc(
+            d["u"],
+            d["y"],
+            3,
+            4,
+            d["u_ini"][k],
+            d["y_ini"][k],
+            d["y_ref"][k],
+            lambda_g=sol.lambda_g,
+            **kw,
+        )
+        J = evaluate_deepc(
+            d["u"],
+            d["y"],
+            3,
+            4,
+            d["u_ini"][k],
+            d["y_ini"][k],
+            d["y_ref"][k],
+            sol.g,
+            lambda_g=sol.lambda_g,
+            **kw,
+        )["cost"]
+        assert (J - ref["cost"]) / ref["cost"] <= 1e-6, (k, J, ref["cost"])
+        checked += 1
+    assert checked >= 6  # most steps are certified, and each is compared
+
+
+@pytest.mark.parametrize("case", ["D", "E"])
+@pytest.mark.parametrize("solver", ["osqp", "daqp", "proxqp"])
+def test_singular_input_weight_solved_only_at_the_optimum(case, solver):
+    """A rank-deficient R leaves the reduced Hessian nearly singular along its null space
+    (only λ_g there), so a stationarity residual that passes its check (3e-9 of the gradient's
+    scale) can still leave J far above J*. A review's stateful fuzz found such answers
+    (polish not verified, raw answer accepted) certified 3.0e-4 (D: projection, ℓ1 slack) and
+    7.4e-4 (E: ℓ2, ℓ2 slack) above the optimum (cvxpy). Now a step is solved at the optimum
+    or not solved."""
+    import json
+    from pathlib import Path
+
+    d = json.loads((Path(__file__).parent / "data" / "singular_weight_windows.json").read_text())
+    d = d[case]
+    kw, c = dict(d["kw"], solver=solver), d["window"]
+    u, y = np.array(d["u"]), np.array(d["y"])
+    ctrl = DeePC(u, y, codegen=False, **kw)
+    args = {k: (None if v is None else np.asarray(v, float)) for k, v in c.items()}
+    args["lambda_g"] = c["lambda_g"]
+    args["lambda_y"] = c["lambda_y"]
+    sol = ctrl.solve(**args)
+    if not sol.solved:  # reported, not wrong (the fallback could not certify it either)
+        assert sol.status.startswith(("inaccurate", "solver")), sol.status
+        return
+    N, p, m = ctrl.horizon, ctrl.p, ctrl.m
+    yr = np.broadcast_to(np.asarray(c["y_ref"], float).reshape(-1, p), (N, p))
+    ur = None if c["u_ref"] is None else np.broadcast_to(np.asarray(c["u_ref"], float), (N, m))
+    common = dict(
+        Q=np.atleast_2d(kw["Q"]) if np.ndim(kw["Q"]) == 2 else np.diag(kw["Q"]),
+        R=np.atleast_2d(kw["R"]) if np.ndim(kw["R"]) == 2 else np.diag(kw["R"]),
+        lambda_g=sol.lambda_g,
+        lambda_y=sol.lambda_y,
+        reg_g=kw["reg_g"],
+        reg_y=kw["reg_y"],
+        u_ref=ur,
+    )
+    Ti = ctrl.T_ini
+    bounds = {k: kw[k] for k in ("u_min", "u_max", "y_min", "y_max")}
+    ref = reference_deepc(u, y, Ti, N, args["u_ini"], args["y_ini"], yr, **bounds, **common)
+    assert ref["certified"]
+    J = evaluate_deepc(u, y, Ti, N, args["u_ini"], args["y_ini"], yr, sol.g, **common)["cost"]
+    assert (J - ref["cost"]) / abs(ref["cost"]) <= 1e-6, (sol.status, sol.info["solver"])
