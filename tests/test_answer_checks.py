@@ -625,29 +625,9 @@ def test_unpolished_answers_count_their_stationarity_residual_in_the_gap():
         sol = ctrl.solve(d["u_ini"][k], d["y_ini"][k], d["y_ref"][k], lambda_g=lam_g)
         if not sol.solved:
             continue
-        ref = reference_deepc(
-            d["u"],
-            d["y"],
-            3,
-            4,
-            d["u_ini"][k],
-            d["y_ini"][k],
-            d["y_ref"][k],
-            lambda_g=sol.lambda_g,
-            **kw,
-        )
-        J = evaluate_deepc(
-            d["u"],
-            d["y"],
-            3,
-            4,
-            d["u_ini"][k],
-            d["y_ini"][k],
-            d["y_ref"][k],
-            sol.g,
-            lambda_g=sol.lambda_g,
-            **kw,
-        )["cost"]
+        window = (d["u"], d["y"], 3, 4, d["u_ini"][k], d["y_ini"][k], d["y_ref"][k])
+        ref = reference_deepc(*window, lambda_g=sol.lambda_g, **kw)
+        J = evaluate_deepc(*window, sol.g, lambda_g=sol.lambda_g, **kw)["cost"]
         assert (J - ref["cost"]) / ref["cost"] <= 1e-6, (k, J, ref["cost"])
         checked += 1
     assert checked >= 6  # most steps are certified, and each is compared

@@ -82,11 +82,8 @@ def test_recommended_settings_regulate_paper_lti(paper_data, record_property):
     assert np.abs(res.y).max() <= 0.06  # the initial 0.05 (+ noise), no overshoot beyond it
 
 
-def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
-    """Discs from 10 rad to rest with the motors bounded to |u| <= 0.7 (Fiedler & Lucia's
-    T_ini = 4, N = 40, Q = I, R = 0.1 I, ℓ2 λ_g = 1, ℓ2 λ_y = 1e4). Data: 400 samples from rest,
-    uniform excitation on [-0.7, 0.7], output noise variance 2.5e-9. Open loop the discs are
-    still at 0.5 rad after 15 s; here they are within 0.05 rad from ~7 s on."""
+def _spring_data():
+    """The spring and 400 samples of uniform excitation in ±0.7 from rest, noise 2.5e-9."""
     plant = triple_mass_spring()
     u, y = collect_data(
         plant,
@@ -97,6 +94,15 @@ def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
         x0=np.zeros(plant.nx),
         seed=11,
     )
+    return plant, u, y
+
+
+def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
+    """Discs from 10 rad to rest with the motors bounded to |u| <= 0.7 (Fiedler & Lucia's
+    T_ini = 4, N = 40, Q = I, R = 0.1 I, ℓ2 λ_g = 1, ℓ2 λ_y = 1e4). Data: 400 samples from rest,
+    uniform excitation on [-0.7, 0.7], output noise variance 2.5e-9. Open loop the discs are
+    still at 0.5 rad after 15 s; here they are within 0.05 rad from ~7 s on."""
+    plant, u, y = _spring_data()
     assert np.abs(u).max() <= 0.7
     ctrl = DeePC(u, y, **FIEDLER_SPRING)  # T_ini=4, N=40, Q=1, R=0.1, l2 λ_g=1, |u| <= 0.7
     steps = 150  # 15 s
@@ -130,16 +136,7 @@ def test_triple_mass_spring_tiny_lambda_g_answered_by_daqp_itself():
     factored variables it answers, and the answers are the optimum (cvxpy)."""
     from reference import reference_deepc
 
-    plant = triple_mass_spring()
-    u, y = collect_data(
-        plant,
-        T=400,
-        excitation="uniform",
-        variance=0.7**2 / 3,
-        noise=GaussianNoise(2.5e-9),
-        x0=np.zeros(plant.nx),
-        seed=11,
-    )
+    plant, u, y = _spring_data()
     kw = dict(FIEDLER_SPRING, lambda_g=5.56e-8)
     ctrl = DeePC(u, y, **kw, solver="daqp", fallback_solver=None)
     ctrl.reuse_active_set = False  # every step through DAQP
