@@ -112,3 +112,10 @@ def test_cholesky_refuses_round_off_pivots():
     np.testing.assert_allclose(L @ L.T, definite, atol=1e-12 * np.abs(definite).max())
     assert np.allclose(L, np.tril(L))
     assert daqp_backend._cholesky(np.zeros((0, 0))) is None
+    # blocks of very different scale (the spring: 2λ_y = 2e4 beside 2λ_g = 2e-10) are definite
+    scaled = np.diag(np.concatenate([np.full(10, 2e4), np.full(20, 2e-11)]))
+    scaled[:10, 10:20] = scaled[10:20, :10] = 1e-4 * np.eye(10)  # Schur: 2e-11 - 5e-13 > 0
+    assert np.linalg.eigvalsh(scaled).min() > 1e-11
+    L = daqp_backend._cholesky(scaled)
+    assert L is not None
+    np.testing.assert_allclose(L @ L.T, scaled, rtol=1e-12, atol=1e-24)

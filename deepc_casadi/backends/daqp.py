@@ -231,7 +231,8 @@ class DAQPBackend(QPBackend):
 
 def _cholesky(H: np.ndarray) -> np.ndarray | None:
     """The lower Cholesky factor of the symmetric ``H``, or None when ``H`` is not clearly
-    positive definite (a pivot at the round-off level of its largest diagonal entry)."""
+    positive definite (a pivot at the round-off level of its own diagonal entry: blocks of
+    different scale, the spring's 2λ_y = 2e4 beside 2λ_g = 2e-10, are definite)."""
     d = np.diag(H)
     # a zero diagonal entry (the ℓ1 dual's ν block) settles it without a factorization
     if d.size == 0 or d.min() <= 0.0:
@@ -240,6 +241,6 @@ def _cholesky(H: np.ndarray) -> np.ndarray | None:
         L = np.linalg.cholesky(H)
     except np.linalg.LinAlgError:
         return None
-    if np.diag(L).min() ** 2 <= d.size * np.finfo(float).eps * d.max():
+    if (np.diag(L) ** 2 / d).min() <= d.size * np.finfo(float).eps:
         return None
     return L
