@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 
 from . import validation
 from .backends import BackendResult, make_backend
@@ -412,6 +413,7 @@ class DeePC:
         self.last_solution: DeePCSolution | None = None
         self.last_step_status = ""
         self._data_jac_cache = (None, None)
+        self._stat_cache: tuple = (None, None)  # (P version, structure)
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
         self._prepare_checks(lo, hi)
         self._active = None  # active set (up, dn) of the last solved step
@@ -949,6 +951,72 @@ class DeePC:
         """Whether this step's time budget is spent."""
         return self._deadline is not None and time.perf_counter() > self._deadline
 
+    def _stationarity_gap(self, stat, x, w, Cx, lo, hi) -> float:
+        """What a stationarity residual ``stat = Px + q + Aᵀy + Cᵀw`` adds to the primal gap.
+
+        Weak duality: for every feasible z, J(z) >= L(z), so ``J(x) - J* <= J(x) - min L``,
+        which is the complementarity, ``|y·(Ax - b)|`` and ``L(x) - min L = ½ statᵀP⁻¹stat``.
+        Variables without curvature (an ℓ1 slack) that a single row bounds take their residual
+        into that row's multiplier instead, which changes its complementarity term by an exact
+        amount; the rest costs ``½ s_Rᵀ P_RR⁻¹ s_R`` on the block with curvature. Where neither
+        applies (a flat variable without a bound row, a multiplier that would point at a
+        missing side, or ``P_RR`` without a Cholesky factor) the first-order estimate
+        ``2|stat_i||x_i|`` is used.
+        """
+        flat_bounded, rows, coefs, flat_free, R, cho = self._stationarity_structure()
+        extra = 2.0 * (np.abs(stat[flat_free]) @ np.abs(x[flat_free]))
+        if flat_bounded.size:
+            s_z = stat[flat_bounded]
+            w_old = w[rows]
+            w_new = w_old - s_z / coefs
+            fh, fl = self._fin_hi[rows], self._fin_lo[rows]
+            valid = (fh | (w_new <= 0.0)) & (fl | (w_new >= 0.0))
+            up = np.where(fh, np.abs(np.where(fh, hi[rows], 0.0) - Cx[rows]), 0.0)
+            dn = np.where(fl, np.abs(Cx[rows] - np.where(fl, lo[rows], 0.0)), 0.0)
+
+            def comp(v):
+                return np.maximum(v, 0.0) * up + np.maximum(-v, 0.0) * dn
+
+            change = comp(w_new) - comp(w_old)
+            extra += change[valid].sum()
+            extra += 2.0 * (np.abs(s_z[~valid]) @ np.abs(x[flat_bounded][~valid]))
+        if R.size:
+            s_r = stat[R]
+            if cho is None:
+                extra += 2.0 * (np.abs(s_r) @ np.abs(x[R]))
+            else:
+                extra += 0.5 * float(s_r @ cho_solve(cho, s_r, check_finite=False))
+        return float(extra)
+
+    def _stationarity_structure(self):
+        """Per Hessian version: the flat variables with a single bound row (their rows and
+        coefficients), the flat ones without, the others and the Cholesky factor of their
+        block (None when it has none)."""
+        if self._stat_cache[0] == self._P_version:
+            return self._stat_cache[1]
+        Pd = self._Pd
+        n = Pd.shape[0]
+        flat = ~np.any(Pd != 0.0, axis=1)
+        row_of = np.full(n, -1)
+        coef_of = np.zeros(n)
+        # the first single-variable row of each variable
+        for r, c, v in zip(
+            self._unit_rows[::-1], self._unit_cols[::-1], self._unit_coefs[::-1], strict=True
+        ):
+            row_of[c], coef_of[c] = r, v
+        flat_bounded = np.flatnonzero(flat & (row_of >= 0))
+        flat_free = np.flatnonzero(flat & (row_of < 0))
+        R = np.flatnonzero(~flat)
+        cho = None
+        if R.size:
+            try:
+                cho = cho_factor(Pd[np.ix_(R, R)], lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                cho = None
+        out = (flat_bounded, row_of[flat_bounded], coef_of[flat_bounded], flat_free, R, cho)
+        self._stat_cache = (self._P_version, out)
+        return out
+
     def _polish(self, res, q, b, lo, hi) -> bool:
         if not np.all(np.isfinite(res.x)):
             return False
@@ -1118,11 +1186,11 @@ class DeePC:
             ) @ np.abs(Cx[fl] - lo[fl])
             if self._has_eq:
                 comp += abs(y @ (self._Ad @ x - b))
-            # what the stationarity residual can still move J by, to first order (x* ~ x),
-            # beyond its round-off (1e3 ulps of the gradient's scale): an unpolished DAQP
-            # answer (polish="never", an ℓ1 slack with λ_y = 2.6e4) passed the residual check
-            # at 7e-11 of that scale and was 2.1e-6 above the optimum
-            comp += 2.0 * (np.maximum(np.abs(stat) - 2.2e-13 * scale, 0.0) @ np.abs(x))
+            # what the stationarity residual can still hide: with a rank-deficient R a
+            # residual of 3e-9 of the gradient's scale passed its check and left answers
+            # 3e-4..7e-4 above the optimum (only worth computing above round-off)
+            if np.any(np.abs(stat) > 2.2e-13 * scale):
+                comp += self._stationarity_gap(stat, x, w, Cx, lo, hi)
             gap = comp / max(abs(cost), 1e-300)
             if gap > tol and self._has_eq:  # the floor matters only for a failing gap
                 ulps = np.abs(y) @ (self._Ad_abs @ np.abs(x) + np.abs(b))

@@ -675,3 +675,38 @@ def test_singular_input_weight_solved_only_at_the_optimum(case, solver):
     assert ref["certified"]
     J = evaluate_deepc(u, y, Ti, N, args["u_ini"], args["y_ini"], yr, sol.g, **common)["cost"]
     assert (J - ref["cost"]) / abs(ref["cost"]) <= 1e-6, (sol.status, sol.info["solver"])
+
+
+def test_stationarity_term_keeps_an_answer_at_the_optimum():
+    """The stationarity part of the primal gap is the exact Lagrangian bound (½ sᵀP⁻¹s on the
+    block with curvature, the flat slacks' residual moved into their bound multipliers), not
+    the first-order estimate 2Σ|sᵢ||xᵢ|: near the equilibrium (J* ~ 1e-7, a review's window)
+    that estimate was 5e-5 of J for a DAQP answer 1.3e-10 above cvxpy's optimum."""
+    from reference import random_data, random_system, window_from_sim
+
+    rng = np.random.default_rng(100)
+    n, m, p = int(rng.integers(2, 5)), int(rng.integers(1, 3)), int(rng.integers(1, 3))
+    A, B, C, D = random_system(n, m, p, rng)
+    u, y = random_data(A, B, C, D, 90, rng, noise_std=0.0)
+    Ti, N = n, 8
+    for _ in range(2):
+        window_from_sim(A, B, C, D, Ti, rng)
+    ui, yi, _ = window_from_sim(A, B, C, D, Ti, rng, u_std=1e-4, x0=1e-4 * rng.normal(size=n))
+    kw = dict(Q=10.0, R=1.0, reg_g="l2", reg_y="l1", lambda_g=0.1, lambda_y=1e3)
+    ref = reference_deepc(u, y, Ti, N, ui, yi, np.zeros((N, p)), **kw)
+    ctrl = DeePC(
+        u,
+        y,
+        T_ini=Ti,
+        horizon=N,
+        solver="daqp",
+        codegen=False,
+        polish="never",
+        fallback_solver=None,
+        **kw,
+    )
+    sol = ctrl.solve(ui, yi, np.zeros(p))
+    excess = (sol.cost - ref["cost"]) / abs(ref["cost"])
+    assert abs(excess) < 1e-8  # the raw answer is at the optimum ...
+    assert sol.info["dual_residual"] > 1e-12  # ... with a stationarity residual to account
+    assert sol.solved, sol.status  # ... and is certified
