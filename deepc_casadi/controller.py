@@ -22,6 +22,7 @@ from .problem import (
     build_qp,
     formulation_of,
     row_space_basis,
+    symbol_for,
 )
 
 __all__ = ["DeePC", "DeePCSolution"]
@@ -833,9 +834,8 @@ class DeePC:
 
             # the evaluated function: for large affine data its Jacobian is the constant table
             # (the expanded function's took 5 s on the spring)
-            fn = self.form.eval_fn
-            psym = (ca.MX if fn.is_a("MXFunction") else ca.SX).sym("p", self.spec.n_params)
-            out = fn(psym)
+            psym = symbol_for(self.form.eval_fn)
+            out = self.form.eval_fn(psym)
             self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
         # the QP data are affine in the online data: their Jacobian depends on (λ_g, λ_y) only
         key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
@@ -963,35 +963,32 @@ class DeePC:
         missing side, or ``P_RR`` without a Cholesky factor) the first-order estimate
         ``2|stat_i||x_i|`` is used.
         """
-        flat_bounded, rows, coefs, flat_free, R, cho = self._stationarity_structure()
-        extra = 2.0 * (np.abs(stat[flat_free]) @ np.abs(x[flat_free]))
+        flat_bounded, rows, coefs, first_order, R, cho = self._stationarity_structure()
+        first_order = first_order.copy()
+        extra = 0.0
         if flat_bounded.size:
-            s_z = stat[flat_bounded]
             w_old = w[rows]
-            w_new = w_old - s_z / coefs
+            w_new = w_old - stat[flat_bounded] / coefs
             fh, fl = self._fin_hi[rows], self._fin_lo[rows]
             valid = (fh | (w_new <= 0.0)) & (fl | (w_new >= 0.0))
-            up = np.where(fh, np.abs(np.where(fh, hi[rows], 0.0) - Cx[rows]), 0.0)
-            dn = np.where(fl, np.abs(Cx[rows] - np.where(fl, lo[rows], 0.0)), 0.0)
+            up = np.where(fh, np.abs(hi[rows] - Cx[rows]), 0.0)
+            dn = np.where(fl, np.abs(Cx[rows] - lo[rows]), 0.0)
 
             def comp(v):
                 return np.maximum(v, 0.0) * up + np.maximum(-v, 0.0) * dn
 
-            change = comp(w_new) - comp(w_old)
-            extra += change[valid].sum()
-            extra += 2.0 * (np.abs(s_z[~valid]) @ np.abs(x[flat_bounded][~valid]))
-        if R.size:
+            extra += (comp(w_new) - comp(w_old))[valid].sum()
+            first_order[flat_bounded[~valid]] = True
+        if cho is not None:
             s_r = stat[R]
-            if cho is None:
-                extra += 2.0 * (np.abs(s_r) @ np.abs(x[R]))
-            else:
-                extra += 0.5 * float(s_r @ cho_solve(cho, s_r, check_finite=False))
-        return float(extra)
+            extra += 0.5 * float(s_r @ cho_solve(cho, s_r, check_finite=False))
+        return float(extra + 2.0 * (np.abs(stat[first_order]) @ np.abs(x[first_order])))
 
     def _stationarity_structure(self):
         """Per Hessian version: the flat variables with a single bound row (their rows and
-        coefficients), the flat ones without, the others and the Cholesky factor of their
-        block (None when it has none)."""
+        coefficients), a mask of the variables left to the first-order estimate (flat without
+        a bound row; all others when their block has no Cholesky factor), the others and
+        that factor (None when it has none)."""
         if self._stat_cache[0] == self._P_version:
             return self._stat_cache[1]
         Pd = self._Pd
@@ -1000,20 +997,18 @@ class DeePC:
         row_of = np.full(n, -1)
         coef_of = np.zeros(n)
         # the first single-variable row of each variable
-        for r, c, v in zip(
-            self._unit_rows[::-1], self._unit_cols[::-1], self._unit_coefs[::-1], strict=True
-        ):
-            row_of[c], coef_of[c] = r, v
+        cols, first = np.unique(self._unit_cols, return_index=True)
+        row_of[cols], coef_of[cols] = self._unit_rows[first], self._unit_coefs[first]
         flat_bounded = np.flatnonzero(flat & (row_of >= 0))
-        flat_free = np.flatnonzero(flat & (row_of < 0))
+        first_order = flat & (row_of < 0)
         R = np.flatnonzero(~flat)
         cho = None
         if R.size:
             try:
                 cho = cho_factor(Pd[np.ix_(R, R)], lower=True, check_finite=False)
             except np.linalg.LinAlgError:
-                cho = None
-        out = (flat_bounded, row_of[flat_bounded], coef_of[flat_bounded], flat_free, R, cho)
+                first_order[R] = True
+        out = (flat_bounded, row_of[flat_bounded], coef_of[flat_bounded], first_order, R, cho)
         self._stat_cache = (self._P_version, out)
         return out
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from .codegen import _code_size, generate_source
 from .fileio import atomic_write_text
+from .problem import symbol_for
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import DeePC
@@ -105,7 +106,7 @@ def _c_array(ctype: str, cname: str, values: Iterable, comment: str = "") -> str
 
 
 def _renamed_data_fn(fn: ca.Function, cname: str) -> ca.Function:
-    p = (ca.MX if fn.is_a("MXFunction") else ca.SX).sym("p", fn.numel_in(0))
+    p = symbol_for(fn)
     out = ca.densify(fn(p))
     return ca.Function(cname, [p], [out], ["p"], ["data"])
 

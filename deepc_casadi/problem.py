@@ -338,6 +338,12 @@ def _finalize(
     return QPForm(kind, n, P, A, C, P_var, data_fn, eval_fn, out_slices, z_slices, extra)
 
 
+def symbol_for(fn: ca.Function, name: str = "p") -> ca.SX | ca.MX:
+    """A symbol of the size of ``fn``'s input, of the kind ``fn`` can be called on (an MX
+    function, such as a table product, takes no SX)."""
+    return (ca.MX if fn.is_a("MXFunction") else ca.SX).sym(name, fn.numel_in(0))
+
+
 #: SX instructions above which affine QP data are evaluated as ``d0 + J p`` (about the size
 #: whose straight-line C gcc compiles only at -O0 in acceptable time, codegen.py)
 AFFINE_MIN_INSTRUCTIONS = 12_000
