@@ -1183,8 +1183,9 @@ class DeePC:
                 comp += abs(y @ (self._Ad @ x - b))
             # what the stationarity residual can still hide: with a rank-deficient R a
             # residual of 3e-9 of the gradient's scale passed its check and left answers
-            # 3e-4..7e-4 above the optimum (only worth computing above round-off)
-            if np.any(np.abs(stat) > 2.2e-13 * scale):
+            # 3e-4..7e-4 above the optimum (only worth computing above round-off, 1e3 ulps of
+            # the gradient's scale: dres is max|stat| / scale)
+            if dres > 2.2e-13:
                 comp += self._stationarity_gap(stat, x, w, Cx, lo, hi)
             gap = comp / max(abs(cost), 1e-300)
             if gap > tol and self._has_eq:  # the floor matters only for a failing gap
