@@ -83,6 +83,9 @@ def run_solver(ctrl: DeePC, uw, yw, r, windows: int, costs_cvx, cvx) -> dict:
         "solver": float(np.median(ph[:, 1])),
         # overhead = everything else, per step, then the median of its share
         "overhead": float(np.median((step - ph[:, 1]) / step)),
+        # the same with the active-set polish counted as part of the QP solution, as OSQP
+        # counts its own polish and as the KKT solve of a reused active set is counted
+        "overhead_polished": float(np.median((step - ph[:, 1] - ph[:, 2]) / step)),
         "split": np.median(ph[:, [0, 2, 3]], axis=0),
         "rest": float(np.median(step - ph.sum(axis=1))),
         "bad": bad,
@@ -191,9 +194,11 @@ def print_targets(rows) -> None:
                 continue
             speed = "met" if res["ratio"] >= target else "NOT met"
             over = "met" if res["overhead"] < MAX_OVERHEAD else "NOT met"
+            over_p = "met" if res["overhead_polished"] < MAX_OVERHEAD else "NOT met"
             label = f"{name} (default)" if name == "proxqp" else name
             cells.append(
-                f"{label} {res['ratio']:.1f}x ({speed}), overhead {res['overhead']:.0%} ({over})"
+                f"{label} {res['ratio']:.1f}x ({speed}), overhead {res['overhead']:.0%} ({over}; "
+                f"{res['overhead_polished']:.0%} ({over_p}) with the polish counted in the QP)"
             )
         if cells:
             print(
