@@ -117,6 +117,54 @@ class SimulationResult:
         """Number of controlled steps that were not solved."""
         return sum(1 for s in self.status if s not in ("solved", "open-loop"))
 
+    def plot(self, axes=None, *, lambda_g: bool | None = None, title: str | None = None):
+        """Outputs with their references, inputs and λ_g against time.
+
+        Steps whose input came from the fallback (the answer was not solved) are shaded red
+        on every panel; a dotted line marks the step at which the controller started.
+
+        Parameters
+        ----------
+        axes : sequence of matplotlib Axes, optional
+            Where to draw: outputs, inputs and (with the λ_g panel) λ_g. Default: a new
+            figure from ``matplotlib.pyplot``.
+        lambda_g : bool, optional
+            Whether to draw the λ_g panel (log scale). Default: only when λ_g changed
+            during the run (a tuner); a constant λ_g is given in the title.
+        title : str, optional
+            Figure title; default: the number of steps not solved (and λ_g when constant);
+            ``""`` for none.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure drawn into.
+
+        Raises
+        ------
+        ValueError
+            If ``axes`` does not hold one Axes per panel.
+
+        Examples
+        --------
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")
+        >>> from deepc_casadi import DeePC, simulate
+        >>> from deepc_casadi.presets import RECOMMENDED_LTI
+        >>> from plants import GaussianNoise, collect_data, paper_lti
+        >>> plant = paper_lti()
+        >>> u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+        >>> res = simulate(plant, DeePC(u, y, **RECOMMENDED_LTI), steps=50, x0=[0.05, 0.0])
+        >>> fig = res.plot()
+        >>> [ax.get_ylabel() for ax in fig.axes]
+        ['output', 'input']
+
+        ``fig.savefig("closed_loop.png")`` writes it to a file.
+        """
+        from .plotting import plot_result
+
+        return plot_result(self, axes, lambda_g=lambda_g, title=title)
+
 
 def _proposal(value, t: int) -> float:
     """A tuner's λ_g as a float (:func:`validation.check_positive`); anything else, also None,

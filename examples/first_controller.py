@@ -9,7 +9,6 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # write files, never open a window
-import matplotlib.pyplot as plt
 import numpy as np
 
 from deepc_casadi import DeePC, simulate
@@ -48,19 +47,7 @@ res = simulate(
 print(f"failed steps: {res.n_failed}, median solve time: {np.nanmedian(res.solve_time):.2e} s")
 print(f"final outputs: {res.y_true[-1].round(4)}, reference: {res.r[-1]}")
 
-# 4. the plot
-fig, (ax_y, ax_u) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
-for i in range(plant.ny):
-    ax_y.plot(res.time, res.y[:, i], label=f"$y_{i + 1}$ (measured)")
-    ax_y.plot(res.time, res.r[:, i], "k--", lw=0.8)
-ax_y.set_ylabel("output")
-ax_y.legend(loc="upper right")
-for i in range(plant.nu):
-    ax_u.step(res.time, res.u[:, i], where="post", label=f"$u_{i + 1}$")
-ax_u.set_ylabel("input")
-ax_u.set_xlabel("time [s]")
-ax_u.legend(loc="upper right")
-fig.suptitle("DeePC on paper_lti(): regulation from x0 = [0.05, 0], then a set-point step")
-fig.tight_layout()
+# 4. the plot: outputs with their references, inputs (fallback steps would be shaded red)
+fig = res.plot(title="DeePC on paper_lti(): regulation from x0 = [0.05, 0], then a set-point step")
 args.out.mkdir(parents=True, exist_ok=True)
 fig.savefig(args.out / "first_controller.png", dpi=110)
