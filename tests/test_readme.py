@@ -6,7 +6,8 @@ import re
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_readme_python_example_runs(capsys):
+def test_readme_python_example_runs(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the example writes its figure into the working directory
     text = README.read_text(encoding="utf-8")
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "the README has no python example"
@@ -15,3 +16,4 @@ def test_readme_python_example_runs(capsys):
     assert ns["sol"].status == "solved"
     assert ns["res"].n_failed == 0
     assert abs(ns["res"].y_true[-100:]).max() < 0.01
+    assert (tmp_path / "closed_loop.png").stat().st_size > 10_000
