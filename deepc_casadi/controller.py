@@ -102,6 +102,17 @@ class DeePCSolution:
         """True when ``status == "solved"``."""
         return self.status == "solved"
 
+    def __repr__(self) -> str:
+        # the arrays are in the attributes; a printed solution says what happened
+        solver = self.info.get("solver")
+        return (
+            f"DeePCSolution(status={self.status!r}, cost={self.cost:.6g}, "
+            f"u: {self.u.shape}, y: {self.y.shape}, lambda_g={self.lambda_g:.3g}, "
+            f"solve_time={self.solve_time * 1e3:.3g} ms"
+            + (f", solver={solver!r}" if solver else "")
+            + ")"
+        )
+
 
 def _weight(W, n: int, name: str) -> np.ndarray:
     raw = np.asarray(W) if W is not None else None
@@ -507,6 +518,20 @@ class DeePC:
         prm[sl["lambda_y"]] = lam_y
 
     # ------------------------------------------------------------------ public
+    def __repr__(self) -> str:
+        # the settings that decide the problem and its solution, not the data arrays
+        kind = {"l1_dual": "Fenchel dual", "reduced": "row-space reduction"}.get(
+            self.form.kind, self.form.kind
+        )
+        data = "compiled C" if self.codegen_compiled else "CasADi VM"
+        return (
+            f"DeePC(m={self.m}, p={self.p}, T_ini={self.T_ini}, horizon={self.horizon}, "
+            f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
+            f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
+            f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: {kind}, "
+            f"{self.form.n} variables, data {data})"
+        )
+
     @property
     def time_limit(self) -> float | None:
         """Wall-clock budget of one :meth:`solve` in seconds, or None (class docstring)."""

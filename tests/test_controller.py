@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from faults import WrappedBackend
 
-from deepc_casadi import DeePC
+from deepc_casadi import DeePC, DeePCSolution
 from deepc_casadi.backends import BackendResult
 
 from reference import mpc_reference, random_data, random_system, reference_deepc, window_from_sim
@@ -825,3 +825,29 @@ def test_qpsolvers_backend_says_why_it_found_nothing():
         res = be.solve(P, False, np.zeros(2), np.zeros(0), lo, hi)
     assert not res.ok
     assert "clarabel found no solution" in res.status and "PrimalInfeasible" in res.status
+
+
+def test_printed_controller_and_solution_say_what_they_are(paper_data):
+    """The reprs name the settings and the outcome (not the data arrays), from the values
+    given to the constructor and the solution's own fields."""
+    import re
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=3, horizon=7, lambda_g=0.25, reg_g="l2", reg_y="l2", solver="daqp")
+    text = repr(ctrl)
+    assert text.startswith("DeePC(m=2, p=2, T_ini=3, horizon=7, T=600 samples (Nc=591)")
+    assert "reg_g='l2', reg_y='l2', lambda_g=0.25, lambda_y=10000" in text
+    assert "solver='daqp', fallback_solver='proxqp'" in text
+    n = int(re.search(r"(\d+) variables", text).group(1))
+    # the row-space reduction: rank of [Up; Yp; Uf; Yf] (+ the slack), far below Nc
+    assert n == ctrl.form.n and n < 100 and "row-space reduction" in text
+    assert "[" not in text  # no array printed
+    sol = ctrl.solve(u[-3:], y[-3:], [0.01, 0.0])
+    text = repr(sol)
+    assert text.startswith("DeePCSolution(status='solved', cost=")
+    assert float(re.search(r"cost=([^,]+),", text).group(1)) == pytest.approx(sol.cost, rel=1e-5)
+    assert "u: (7, 2), y: (7, 2)" in text and "[" not in text
+    failed = DeePCSolution(
+        sol.u, sol.y, sol.g, sol.sigma_y, float("nan"), "solver: cycling", 1e-3, 0.03, 1e4
+    )
+    assert "status='solver: cycling', cost=nan" in repr(failed)
