@@ -107,6 +107,17 @@ class SimulationResult:
     control_start: int = 0
     info: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        steps = len(self.status)
+        controlled = int(np.count_nonzero(np.isfinite(self.solve_time)))
+        dt = float(self.time[1] - self.time[0]) if steps > 1 else float("nan")
+        med = float(np.nanmedian(self.solve_time)) * 1e3 if controlled else float("nan")
+        return (
+            f"SimulationResult(steps={steps}, dt={dt:g} s, control_start={self.control_start}, "
+            f"not solved={self.n_failed} of {controlled} controlled steps, "
+            f"median solve={med:.3g} ms, y: {self.y.shape}, u: {self.u.shape})"
+        )
+
     @property
     def fallback(self) -> np.ndarray:
         """Boolean per step: the controller's answer was not used (a fallback input was)."""

@@ -213,3 +213,14 @@ def test_duck_typed_plant_x0(setup):
     duck.x0 = [1.0, 2.0, 3.0]
     with pytest.raises(ValueError, match=r"plant.x0 must be a finite vector of length nx = 2"):
         simulate(duck, ctrl, steps=4)
+
+
+def test_printed_result_counts_steps_and_failures(setup):
+    """The repr gives the run's size and outcome, counted here from the arrays."""
+    plant, ctrl = setup
+    res = simulate(plant, ctrl, steps=15, reference=[0.02, 0.0], x0=[0.01, 0.0])
+    text = repr(res)
+    controlled = sum(s != "open-loop" for s in res.status)
+    assert text.startswith(f"SimulationResult(steps=15, dt={plant.dt:g} s, control_start=2, ")
+    assert f"not solved=0 of {controlled} controlled steps" in text and controlled == 13
+    assert "y: (15, 2), u: (15, 2)" in text and "[" not in text
