@@ -496,13 +496,43 @@ class ReducedPrimal:
         return g, sigma
 
 
+def _dual_scaling(spec: ProblemSpec, z_slices: dict, sel: dict) -> np.ndarray:
+    """Scale ``d`` of the dual's variables (``ν = d·z``), from the norms of their columns.
+
+    A multiplier of the u_ini, y_ini or bound rows enters ``Mᵀν`` through one data row, so
+    its size is the inverse of that row's: outputs read in units 1000 times larger (the
+    same problem in ``g``) made those multipliers 1000 times larger, and with the solvers'
+    absolute tolerances proxqp, DAQP and OSQP then solved 0-1 of 20 windows that they solve
+    at the original units. Variables whose column norm lies more than 8 times away from 1
+    are scaled by the power of 2 nearest to its inverse (exact in floating point); the
+    others, and the η factors of the tracking terms, which the weights make unit-free,
+    keep ``d = 1``, so that data of ordinary scale give the same QP as without scaling.
+    """
+    d = np.ones(sum(sl.stop - sl.start for sl in z_slices.values()))
+    uf, yf = np.linalg.norm(spec.Uf, axis=1), np.linalg.norm(spec.Yf, axis=1)
+    norms = {
+        "nu_up": np.linalg.norm(spec.Up, axis=1),
+        "nu_yp": np.linalg.norm(spec.Yp, axis=1),
+        "mu_u_hi": uf[sel["mu_u_hi"]],
+        "mu_u_lo": uf[sel["mu_u_lo"]],
+        "mu_y_hi": yf[sel["mu_y_hi"]],
+        "mu_y_lo": yf[sel["mu_y_lo"]],
+    }
+    for nm, nr in norms.items():
+        e = -np.log2(np.where(nr > 0.0, nr, 1.0))  # an all-zero row: nothing to scale
+        d[z_slices[nm]] = np.where(np.abs(e) > 3.0, 2.0 ** np.round(e), 1.0)
+    return d
+
+
 class L1Dual:
     """Fenchel dual of the ℓ1-regularized problem (``reg_g = "l1"``).
 
     Variables ``ν1`` (u_ini rows), ``ν2`` (y_ini rows), ``η_u``, ``η_y`` (factors of the
     tracking terms, ``ν3 = F_uᵀη_u + μ_u``, ``ν4 = F_yᵀη_y + μ_y``) and ``μ ≥ 0`` for every
     finite bound. ``J* = -min ψ*(ν)`` over ``|Mᵀν| <= λ_g`` (and ``|ν2| <= λ_y`` for an ℓ1
-    slack); ``g`` is minus the multiplier of the ``|Mᵀν| <= λ_g`` rows.
+    slack); ``g`` is minus the multiplier of the ``|Mᵀν| <= λ_g`` rows. The QP variables
+    are ``ν``, ``μ`` divided by a power-of-2 scale where their data rows are far from unit
+    norm (:func:`_dual_scaling`); the row multipliers, and so ``g``, are not affected.
     """
 
     @staticmethod
@@ -541,7 +571,9 @@ class L1Dual:
             k += n
         n = k
         z = ca.MX.sym("z", n)
-        v = {nm: z[s] for nm, s in z_slices.items()}
+        d = _dual_scaling(spec, z_slices, sel)
+        # unscaled blocks keep the plain symbol: ordinary data give the very same QP
+        v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
 
         def embed(idx: np.ndarray, size: int) -> ca.DM:
             E = np.zeros((size, idx.size))

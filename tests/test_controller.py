@@ -650,10 +650,28 @@ def test_stale_active_set_is_rejected(paper_data):
     assert sol.cost == pytest.approx(ref["cost"], rel=1e-5)
 
 
-def test_daqp_retries_a_cycling_solve_with_its_automatic_proximal_weight():
-    """On a 3-state plant with unit signals (not the paper's ~0.03) DAQP's fixed
-    ``eps_prox = 1e-6`` cycles on about half of the ℓ1 steps; each such solve is retried once
-    with DAQP's automatic choice, and every step is then certified with proxqp's cost."""
+def _cycling_daqp(monkeypatch, calls: list):
+    """DAQP whose solves with a fixed proximal weight report cycling (exit flag -2), as it
+    did on ℓ1 duals of unit-scale data before their variables were scaled; the calls are
+    recorded as ``(eps_prox, time_limit, exit flag)``."""
+    import functools
+
+    import deepc_casadi.backends.daqp as daqp_backend
+
+    solve = daqp_backend._daqp.solve
+
+    @functools.wraps(solve)
+    def cycling(*args, **kw):
+        x, fval, flag, info = solve(*args, **kw)
+        if kw.get("eps_prox", 0.0) > 0.0:
+            flag = -2
+        calls.append((kw.get("eps_prox"), kw.get("time_limit"), flag))
+        return x, fval, flag, info
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", cycling)
+
+
+def _unit_scale_l1(solver, **kw) -> tuple:
     from plants import GaussianNoise, collect_data, from_matrices
 
     rng = np.random.default_rng(0)
@@ -661,63 +679,49 @@ def test_daqp_retries_a_cycling_solve_with_its_automatic_proximal_weight():
     A *= 0.9 / max(abs(np.linalg.eigvals(A)))
     plant = from_matrices(A, rng.normal(size=(3, 2)), rng.normal(size=(3, 3)), dt=0.1)
     u, y = collect_data(plant, T=80, variance=1.0, noise=GaussianNoise(1e-6), seed=0)
-    ctrl = DeePC(u, y, 2, 5, reg_g="l1", solver="daqp", fallback_solver=None)
-    ref = DeePC(u, y, 2, 5, reg_g="l1", solver="proxqp", fallback_solver=None)
-    retried = 0
+    return u, y, DeePC(u, y, 2, 5, reg_g="l1", solver=solver, fallback_solver=None, **kw)
+
+
+def test_daqp_retries_a_cycling_solve_with_its_automatic_proximal_weight(monkeypatch):
+    """A DAQP solve that cycles with the fixed proximal weight is retried once with DAQP's
+    automatic choice (``eps_prox = -1``); a retry that converges is certified with proxqp's
+    cost (on these windows about half of them do; the others end at the iteration limit
+    and are reported unsolved)."""
+    u, y, ref = _unit_scale_l1("proxqp")
+    _, _, ctrl = _unit_scale_l1("daqp")
+    calls: list = []
+    _cycling_daqp(monkeypatch, calls)
+    converged = 0
     for t in range(10, 80, 2):
+        calls.clear()
         sol = ctrl.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
-        want = ref.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
-        assert sol.solved, sol.status
-        assert want.solved and sol.cost == pytest.approx(want.cost, rel=1e-8)
-        retried += "after cycling" in sol.info["solver_status"]
-    assert retried >= 5  # the retry really was needed (18 of these 35 steps cycled)
+        assert [(c[0] > 0, c[0] == -1.0, c[2]) for c in calls[:1]] == [(True, False, -2)]
+        assert len(calls) == 2 and calls[1][0] == -1.0
+        assert "after cycling" in sol.info["solver_status"]
+        if calls[1][2] in (1, 2):
+            converged += 1
+            want = ref.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
+            assert sol.solved, sol.status
+            assert want.solved and sol.cost == pytest.approx(want.cost, rel=1e-8)
+        else:
+            assert not sol.solved
+    assert converged >= 5
 
 
 def test_daqp_retry_shares_the_time_limits(monkeypatch):
     """The retry after cycling gets what is left of DAQP's own time_limit (and of the
     step's deadline), not a second full one."""
-    import functools
-
     import deepc_casadi.backends.daqp as daqp_backend
-    from plants import GaussianNoise, collect_data, from_matrices
 
     if not daqp_backend._TIME_LIMIT:
         pytest.skip("this DAQP has no time_limit setting")
-    rng = np.random.default_rng(0)
-    A = rng.normal(size=(3, 3))
-    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
-    plant = from_matrices(A, rng.normal(size=(3, 2)), rng.normal(size=(3, 3)), dt=0.1)
-    u, y = collect_data(plant, T=80, variance=1.0, noise=GaussianNoise(1e-6), seed=0)
-    ctrl = DeePC(
-        u,
-        y,
-        2,
-        5,
-        reg_g="l1",
-        solver="daqp",
-        fallback_solver=None,
-        solver_options={"time_limit": 10.0},
-    )
-    calls = []
-    solve = daqp_backend._daqp.solve
-
-    @functools.wraps(solve)
-    def recording(*args, **kw):
-        out = solve(*args, **kw)
-        calls.append((kw.get("eps_prox"), kw.get("time_limit"), out[2]))
-        return out
-
-    monkeypatch.setattr(daqp_backend._daqp, "solve", recording)
-    for t in range(10, 80, 2):
-        calls.clear()
-        ctrl.solve(u[t - 2 : t], y[t - 2 : t], np.ones(3))
-        if len(calls) == 2:
-            (eps1, lim1, flag1), (eps2, lim2, _) = calls
-            assert flag1 == -2 and eps1 > 0 and eps2 == -1.0
-            assert lim1 == 10.0 and 0.0 < lim2 < 10.0
-            break
-    else:
-        pytest.fail("no step was retried after cycling")
+    u, y, ctrl = _unit_scale_l1("daqp", solver_options={"time_limit": 10.0})
+    calls: list = []
+    _cycling_daqp(monkeypatch, calls)
+    ctrl.solve(u[8:10], y[8:10], np.ones(3))
+    (eps1, lim1, flag1), (eps2, lim2, _) = calls
+    assert flag1 == -2 and eps1 > 0 and eps2 == -1.0
+    assert lim1 == 10.0 and 0.0 < lim2 < 10.0
 
 
 def test_weights_as_other_real_numbers(paper_data):

@@ -338,3 +338,42 @@ def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
         "l1",
     )["cost"]
     assert J == pytest.approx(ref["cost"], rel=1e-5)
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_l1_dual_answers_the_same_problem_in_other_units(solver):
+    """Outputs read in units 1000 times larger (y' = y/1000, Q' = 1e6 Q, λ_y' = 1000 λ_y,
+    bounds scaled) and inputs 1000 times smaller are the same problem in g: the plans must
+    be the original units' plans, certified. Without the dual's variable scaling proxqp and
+    DAQP solved 1 of 20 such windows (the multipliers of the y rows 1000 times larger)."""
+    import control
+
+    from deepc_casadi import DeePC
+    from plants import GaussianNoise, collect_data, from_statespace
+
+    A = np.array([[-1, 0.5, 0], [0, -2, 1], [0.3, 0, -0.5]])
+    B = np.array([[1, 0], [0, 1], [0.5, 0.5]])
+    C = np.array([[1, 0, 0], [0, 0, 1]])
+    plant = from_statespace(control.ss(A, B, C, np.zeros((2, 2))), dt=0.2)
+    u, y = collect_data(plant, T=200, variance=0.1, noise=GaussianNoise(1e-4), seed=0)
+    kw = dict(T_ini=4, horizon=10, R=0.1, reg_g="l1", lambda_g=0.3, reg_y="l1", solver=solver)
+    base = DeePC(u, y, Q=1.0, lambda_y=1e4, u_min=-0.8, u_max=0.8, y_max=2.0, **kw)
+    su, sy = np.array([1e3, 1.0]), 1e-3
+    other = DeePC(
+        u * su,
+        y * sy,
+        Q=1.0 / sy**2,
+        lambda_y=1e4 / sy,
+        u_min=-0.8 * su,
+        u_max=0.8 * su,
+        y_max=2.0 * sy,
+        **{**kw, "R": np.diag(0.1 / su**2)},
+    )
+    for t in (20, 57, 91, 130, 170):
+        ref = np.array([0.3, 0.1])
+        a = base.solve(u[t - 4 : t], y[t - 4 : t], ref)
+        b = other.solve(u[t - 4 : t] * su, y[t - 4 : t] * sy, ref * sy)
+        assert a.solved and b.solved, (a.status, b.status)
+        assert b.cost == pytest.approx(a.cost, rel=1e-6)
+        np.testing.assert_allclose(b.u / su, a.u, atol=1e-6 * np.abs(a.u).max())
+        np.testing.assert_allclose(b.y / sy, a.y, atol=1e-6 * np.abs(a.y).max())

@@ -189,10 +189,12 @@ class DAQPBackend(QPBackend):
         iterations = int(info["iterations"])
         retried = False
         if flag == _CYCLING and kw.get("eps_prox", 0.0) >= 0.0 and not self._late():
-            # a fixed proximal weight tuned on the paper system (signals ~0.03) cycles on
+            # a fixed proximal weight tuned on the paper system (signals ~0.03) cycled on
             # degenerate ℓ1 duals of other scales (a 3-state plant with unit signals: 18 of
-            # 35 steps); DAQP's own choice (-1) is slower (7 ms there) but solved all of them.
-            # Both solves together keep the step's deadline and DAQP's own time_limit
+            # 35 steps, all solved by DAQP's own choice, -1, in 7 ms) until the dual's
+            # variables were scaled (problem._dual_scaling); it still cycles at data scales of
+            # 10-30, where the retry converges seldom. Both solves together keep the step's
+            # deadline and DAQP's own time_limit
             kw["eps_prox"] = -1.0
             self._limit_time(kw, own, time.perf_counter() - t_start)
             x, _, flag, info = _daqp.solve(
