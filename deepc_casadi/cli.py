@@ -34,6 +34,12 @@ def _table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
     )
 
 
+def _check_seed(seed: object, flag: str = "--seed") -> None:
+    # numpy's own message ("expected non-negative integer") names neither option nor value
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"{flag} must be a non-negative integer, got {seed!r}")
+
+
 def run_demo(
     steps: int = 600,
     out: str | os.PathLike = "deepc_demo",
@@ -66,7 +72,18 @@ def run_demo(
         One row per controller: ``"controller"`` (label), ``"rmse_y"``, ``"max_abs_y"``,
         ``"norm_u"`` (2-norm of the whole input sequence), ``"solve_ms"`` (median solve time
         in ms; NaN for the open loop) and ``"failed"`` (steps not solved).
+
+    Raises
+    ------
+    ValueError
+        For a negative ``seed`` or an ``out`` that cannot be used as a folder (e.g. an
+        existing file), both checked before the closed loops run.
     """
+    _check_seed(seed)
+    # before the closed loops run: a file named like the folder fails here, not at the end
+    from .experiments.output import check_out_dir
+
+    out = check_out_dir(out)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -126,8 +143,6 @@ def run_demo(
                 "failed": failed,
             }
         )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for name, res in results.items():
         axes[0].plot(res["time"], res["y"][:, 0], label=name)
@@ -161,6 +176,69 @@ def run_demo(
     return rows
 
 
+def _read_data_csv(path: str, inputs: int) -> np.ndarray:
+    """The ``--data`` CSV as a float array; errors name the file and the line as an editor
+    numbers it (1-based, header and blank lines counted)."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            lines = list(enumerate(csv.reader(f), start=1))
+    except OSError as exc:
+        raise OSError(f"cannot read --data {path}: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"--data {path}: not a text CSV file ({exc})") from None
+    rows: list[tuple[int, list[str]]] = []
+    for lineno, cells in lines:
+        # '#' starts a comment, as for numpy.loadtxt (np.savetxt's default header is one)
+        for k, c in enumerate(cells):
+            if "#" in c:
+                head = c.split("#", 1)[0]
+                cells = cells[:k] + ([head] if head.strip() else [])
+                break
+        cells = [c.strip() for c in cells]
+        if any(cells):
+            rows.append((lineno, cells))
+    if rows and all(not _is_number(c) for c in rows[0][1]):
+        header, rows = rows[0], rows[1:]
+    else:
+        header = None
+    if not rows:
+        raise ValueError(f"--data {path}: no data rows (expected one sample per line)")
+    width = len(header[1]) if header else len(rows[0][1])
+    source = f"the header on line {header[0]}" if header else f"line {rows[0][0]}"
+    if width <= inputs:
+        raise ValueError(
+            f"--data {path}: {width} columns per row ({source}), expected the {inputs} "
+            "input columns (--inputs) followed by at least one output column"
+        )
+    w = np.empty((len(rows), width))
+    for i, (lineno, cells) in enumerate(rows):
+        if len(cells) != width:
+            raise ValueError(
+                f"--data {path}, line {lineno}: {len(cells)} columns, expected {width} "
+                f"(as {source})"
+            )
+        for j, c in enumerate(cells):
+            v = float(c) if _is_number(c) else None
+            if v is None or not np.isfinite(v):
+                what = "missing value" if not c else f"{c!r} is not a finite number"
+                raise ValueError(
+                    f"--data {path}, line {lineno}, column {j + 1}: {what} (expected a "
+                    "number in every column; clean or cut the record)"
+                )
+            w[i, j] = v
+    return w
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def run_export(
     out: str | os.PathLike,
     name: str | None = None,
@@ -174,7 +252,8 @@ def run_export(
     """Build a controller and write its QP data as standalone C (:meth:`DeePC.export_c`).
 
     ``data`` is a CSV file with one sample per row, the ``inputs`` input columns first and
-    the outputs after them (a header row is skipped); without it the paper's data set of
+    the outputs after them (a header row, blank lines and ``#`` comments are skipped);
+    without it the paper's data set of
     ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
     (:mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"`` or ``"qrqp"``) adds
     the QP solver: a complete C controller.
@@ -206,8 +285,11 @@ def run_export(
     Raises
     ------
     ValueError
-        For an unknown ``preset``, ``data`` without ``inputs >= 1``, a data file of the
-        wrong shape, or an export the controller refuses.
+        For an unknown ``preset``, a negative ``seed``, an ``out`` that is an existing file
+        (checked before any work), ``data`` without ``inputs >= 1``, a data file with too
+        few columns, a row of another length or a missing or non-numeric value (the message
+        names the file, the line as an editor numbers it and the column), or an export the
+        controller refuses.
     OSError
         If ``data`` cannot be read.
     """
@@ -217,6 +299,10 @@ def run_export(
     presets = {"paper": PAPER_LTI, "recommended": RECOMMENDED_LTI}
     if preset not in presets:
         raise ValueError(f"--preset must be one of {sorted(presets)}, got {preset!r}")
+    _check_seed(seed)
+    if Path(out).exists() and not Path(out).is_dir():
+        # export_c checks this too, but only after the data is read and the controller built
+        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
     if data is None:
         from plants import GaussianNoise, collect_data, paper_lti
 
@@ -224,17 +310,7 @@ def run_export(
     else:
         if inputs is None or inputs < 1:
             raise ValueError("--inputs M (the number of input columns) is needed with --data")
-        try:
-            w = np.genfromtxt(data, delimiter=",", skip_header=0, dtype=float)
-        except OSError as exc:
-            raise OSError(f"cannot read --data {data}: {exc}") from exc
-        if w.ndim == 2 and np.all(np.isnan(w[0])):
-            w = w[1:]  # a header row
-        if w.ndim != 2 or w.shape[1] <= inputs:
-            raise ValueError(
-                f"--data {data}: expected rows of {inputs} inputs followed by at "
-                f"least one output, got an array of shape {w.shape}"
-            )
+        w = _read_data_csv(data, inputs)
         u, y = w[:, :inputs], w[:, inputs:]
     ctrl = DeePC(u, y, **presets[preset])
     files = ctrl.export_c(out, name=name, solver=solver)

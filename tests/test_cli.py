@@ -64,7 +64,10 @@ def test_export_from_csv_data(tmp_path, capsys):
     assert main(["export", "--out", str(out), "--data", str(csv), "--inputs", "4"]) == 2
     assert main(["export", "--out", str(out), "--data", str(csv)]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert err[0].startswith("deepc-casadi: error: --data") and "shape" in err[0]
+    assert err[0] == (
+        f"deepc-casadi: error: --data {csv}: 4 columns per row (the header on line 1), "
+        "expected the 4 input columns (--inputs) followed by at least one output column"
+    )
     assert err[1] == (
         "deepc-casadi: error: --inputs M (the number of input columns) is needed with --data"
     )
@@ -99,3 +102,106 @@ def test_training_arguments_are_checked(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--quick", "--out", str(tmp_path), "--steps", "100"])
     assert "unrecognized arguments: --steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["demo", "export"])
+def test_negative_seed_names_the_option(command, tmp_path, capsys):
+    """numpy's own "expected non-negative integer" named neither --seed nor the value."""
+    assert main([command, "--seed", "-3", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "deepc-casadi: error: --seed must be a non-negative integer, got -3"
+    with pytest.raises(ValueError, match="got -1"):
+        run_demo(steps=20, out=tmp_path, seed=-1, quiet=True)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--steps", "200"],
+        ["export"],
+        ["compare", "--tuners", "fixed", "--quick"],
+        ["sweep", "--quick"],
+        ["sensitivity", "--param", "alpha", "--quick"],
+        ["train", "--quick"],
+    ],
+)
+def test_out_naming_a_file_fails_before_any_work(argv, tmp_path, capsys, monkeypatch):
+    """``demo --out <file>`` ran all its closed loops, then ended on "[Errno 17] File
+    exists"; every subcommand now refuses such an --out before building a controller."""
+    import deepc_casadi.controller as controller
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("a controller was built before --out was checked")
+
+    monkeypatch.setattr(controller, "DeePC", no_work)
+    afile = tmp_path / "afile"
+    afile.write_text("keep me")
+    assert main([*argv, "--out", str(afile), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Errno" not in err
+    assert f"{str(afile)!r} exists and is not a" in err
+    assert afile.read_text() == "keep me"
+
+
+def _csv_lines(tmp_path):
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(200, 4))
+    return w, ["u1,u2,y1,y2"] + [",".join(f"{v:.6f}" for v in r) for r in w]
+
+
+@pytest.mark.parametrize(
+    "line, text, message",
+    [
+        # editor line numbers: the header is line 1, so data row k is on line k + 2
+        (7, "0.1,,0.2,0.3", "line 7, column 2: missing value"),
+        (9, "0.1,0.2,0.3", "line 9: 3 columns, expected 4 (as the header on line 1)"),
+        (12, "0.1,0.2,abc,0.3", "line 12, column 3: 'abc' is not a finite number"),
+        (50, "0.1,0.2,0.3,nan", "line 50, column 4: 'nan' is not a finite number"),
+        (3, "0.1,0.2,0.3,0.4,0.5", "line 3: 5 columns, expected 4"),
+    ],
+)
+def test_export_data_errors_name_file_line_and_expectation(line, text, message, tmp_path, capsys):
+    """A missing value was reported as "row 5" (0-based, header not counted) by the
+    controller, and a short row as numpy's bare "Some errors were detected !"."""
+    _, lines = _csv_lines(tmp_path)
+    lines[line - 1] = text
+    csv = tmp_path / "bad.csv"
+    csv.write_text("\n".join(lines) + "\n")
+    argv = ["export", "--data", str(csv), "--inputs", "2", "--out", str(tmp_path / "c")]
+    assert main([*argv, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"deepc-casadi: error: --data {csv}, {message}")
+    assert len(err.splitlines()) == 1
+    assert not (tmp_path / "c").exists()
+
+
+def test_export_data_reads_what_numpy_reads(tmp_path, capsys, monkeypatch):
+    """Comments (np.savetxt's default '# ' header), blank lines and a header row are skipped;
+    the numbers are the ones numpy.loadtxt reads from the same file."""
+    import deepc_casadi.controller as controller
+
+    w, lines = _csv_lines(tmp_path)
+    lines[0] = "# u1,u2,y1,y2"
+    lines.insert(5, "")
+    lines[10] += "  # a note"
+    csv = tmp_path / "ok.csv"
+    csv.write_text("\n".join(lines) + "\n")
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(u, y, **kwargs):
+        seen["u"], seen["y"] = u, y
+        raise Stop
+
+    monkeypatch.setattr(controller, "DeePC", capture)
+    from deepc_casadi.cli import run_export
+
+    with pytest.raises(Stop):
+        run_export(tmp_path / "c", data=str(csv), inputs=2, quiet=True)
+    ref = np.loadtxt(csv, delimiter=",")
+    assert ref.shape == (200, 4)
+    np.testing.assert_array_equal(seen["u"], ref[:, :2])
+    np.testing.assert_array_equal(seen["y"], ref[:, 2:])
+    np.testing.assert_allclose(ref, w, atol=5e-7)

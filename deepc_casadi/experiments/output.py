@@ -42,6 +42,8 @@ def check_out_dir(path: str | os.PathLike) -> Path:
         user cannot write into it.
     """
     out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"the output folder {str(out)!r} exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
