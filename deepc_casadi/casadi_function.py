@@ -42,6 +42,55 @@ NON_DIFFERENTIABLE_SOLVERS = ("proxqp", "piqp", "ipqp")
 _REFERENCE = ("constant", "trajectory")
 
 
+def _check_conic_plugin(solver: str, what: str = "to_function") -> str:
+    """Refuse a ``conic`` plugin CasADi cannot load, before CasADi tries to.
+
+    ``casadi.conic`` on an unknown name prints a multi-line loader trace (every ``.so`` path
+    it tried) and raises ``RuntimeError: Plugin '...' is not found``; this says which of the
+    plugins this library was tested with are installed instead.
+
+    Parameters
+    ----------
+    solver : str
+        Name of a CasADi ``conic`` plugin (lower case, e.g. ``"qpoases"``).
+    what : str
+        The caller, named in the message.
+
+    Returns
+    -------
+    str
+        ``solver``, unchanged.
+
+    Raises
+    ------
+    TypeError
+        If ``solver`` is not a string.
+    ValueError
+        If ``casadi.has_conic(solver)`` is False; the message lists the tested plugins that
+        this CasADi build has, and a close match of the name if there is one.
+    """
+    if not isinstance(solver, str):
+        raise TypeError(f"solver must be the name of a casadi conic plugin, got {solver!r}")
+    if ca.has_conic(solver):
+        return solver
+    import difflib
+
+    tested = DIFFERENTIABLE_SOLVERS + NON_DIFFERENTIABLE_SOLVERS
+    # has_conic is quiet for these (unlike cplex/gurobi, which print a loader warning)
+    ok = [s for s in tested if ca.has_conic(s)]
+    close = difflib.get_close_matches(solver.lower(), ok, n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]!r}?" if close else "."
+    diff = [s for s in ok if s in DIFFERENTIABLE_SOLVERS]
+    nondiff = [s for s in ok if s in NON_DIFFERENTIABLE_SOLVERS]
+    raise ValueError(
+        f"{what}(solver={solver!r}): CasADi {ca.__version__} has no conic plugin of that name"
+        f"{hint} Installed and tested here: {', '.join(diff) or 'none'} (differentiable)"
+        + (f", {', '.join(nondiff)} (differentiable=False only)" if nondiff else "")
+        + ". Plugin names are lower case; casadi.has_conic(name) tells whether another "
+        "plugin is available."
+    )
+
+
 def _default_options(solver: str, singular_hessian: bool) -> dict:
     """Quiet, tight options for the conic plugin ``solver``."""
     opts: dict = {"print_time": False, "error_on_fail": True}
@@ -129,16 +178,19 @@ def to_function(
 
     Raises
     ------
+    TypeError
+        If ``solver`` is not a string.
     ValueError
-        An unknown ``reference``, a solver in ``NON_DIFFERENTIABLE_SOLVERS`` with
+        An unknown ``reference``, a ``solver`` that is no installed conic plugin (checked with
+        ``casadi.has_conic`` before CasADi loads anything; the message lists the installed
+        ones), a solver in ``NON_DIFFERENTIABLE_SOLVERS`` with
         ``differentiable=True``, ``"osqp"`` with ``differentiable=True`` on the ℓ1 dual, or
         a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
         term).
     """
     if reference not in _REFERENCE:
         raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
-    if not isinstance(solver, str):
-        raise TypeError(f"solver must be the name of a casadi conic plugin, got {solver!r}")
+    _check_conic_plugin(solver)
     if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
         raise ValueError(
             f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
@@ -285,6 +337,7 @@ def conic_qp(
     lba = ca.vertcat(b, lo)
     uba = ca.vertcat(b, hi)
 
+    _check_conic_plugin(solver, "conic_qp")
     opts = _merge(_default_options(solver, spec.reg_y == "l1"), solver_options)
     S = ca.conic(f"{name}_qp", solver, {"h": H_sp, "a": K.sparsity()}, opts)
     sol = S(h=H, g=q, a=K, lba=lba, uba=uba)

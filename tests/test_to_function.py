@@ -188,3 +188,23 @@ def test_a_failed_solve_raises_instead_of_returning_a_plan(setup):
     F = ctrl.to_function("daqp")
     with pytest.raises(RuntimeError):
         F(ui, yi, r, ctrl.lambda_g)
+
+
+@pytest.mark.parametrize("name, hint", [("qpOASES", "did you mean 'qpoases'?"), ("nosuch", "")])
+def test_unknown_plugin_is_refused_before_casadi_loads_it(setup, name, hint, capfd):
+    """``to_function("qpOASES")`` used to print CasADi's loader trace (every .so path tried)
+    and raise "Plugin 'qpOASES' is not found."; it is now one ValueError naming the
+    installed plugins, and CasADi prints nothing."""
+    with pytest.raises(ValueError) as info:
+        setup[3].to_function(name)
+    msg = str(info.value)
+    assert len(msg.splitlines()) == 1
+    assert f"to_function(solver={name!r}): CasADi" in msg and "no conic plugin" in msg
+    assert hint in msg
+    listed = msg.split("Installed and tested here: ")[1].split(". Plugin names")[0]
+    names = [n for part in listed.split(", ") for n in part.split(" (")[:1]]
+    # every listed plugin is one CasADi has, and the differentiable ones come first
+    assert names and all(ca.has_conic(n) for n in names)
+    assert names[0] == "daqp" and "(differentiable)" in listed
+    out = capfd.readouterr()
+    assert "libcasadi_conic" not in out.out + out.err and "WARNING" not in out.err
