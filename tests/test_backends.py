@@ -119,3 +119,45 @@ def test_cholesky_refuses_round_off_pivots():
     L = daqp_backend._cholesky(scaled)
     assert L is not None
     np.testing.assert_allclose(L @ L.T, scaled, rtol=1e-12, atol=1e-24)
+
+
+def test_osqp_unknown_option_names_it_and_the_accepted_ones():
+    """An osqp ``solver_options`` typo gave OSQP's bare "Unrecognized settings"; proxqp and
+    daqp name the solver and list what they accept, and osqp now does the same."""
+    import ast
+
+    import osqp
+
+    from deepc_casadi.backends import make_backend
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    with pytest.raises(ValueError) as info:
+        make_backend("osqp", {"eps_abss": 1e-8, "eps_abs": 1e-9})
+    msg = str(info.value)
+    head = "solver_options for solver='osqp': unknown option(s) ['eps_abss']; accepted: "
+    assert msg.startswith(head)
+    accepted = set(ast.literal_eval(msg[len(head) :]))
+    # OSQP itself refuses the typo and takes every listed setting (but the screening switch)
+    P, q, A, b, C, l, u = _qp(0, n=6, n_eq=1, n_in=4, cond=10)
+    K = sp.csc_matrix(np.vstack([A, C]))
+    lk, uk = np.concatenate([b, l]), np.concatenate([b, u])
+    with pytest.raises(ValueError, match="Unrecognized settings"):
+        osqp.OSQP().setup(sp.triu(P, format="csc"), q, K, lk, uk, eps_abss=1e-8)
+    ref = osqp.OSQP()
+    ref.setup(sp.triu(P, format="csc"), q, K, lk, uk, verbose=False)
+    for name in sorted(accepted - {"screening", "solver_type", "cg_preconditioner"}):
+        ref.update_settings(**{name: getattr(ref.settings, name)})  # raises if unknown
+    assert {"eps_abs", "polishing", "time_limit", "rho", "solver_type"} <= accepted
+    assert set(OSQPBackend.defaults) <= accepted
+
+
+def test_osqp_verbose_option_is_taken():
+    """``solver_options={"verbose": False}`` raised TypeError (the backend passed verbose
+    itself as well); it now reaches OSQP, which solves the QP as cvxpy does."""
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    P, q, A, b, C, l, u = _qp(1, cond=1e3)
+    res = _solve(OSQPBackend({"verbose": False}), P, q, A, b, C, l, u)
+    z, _, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    assert res.ok
+    np.testing.assert_allclose(res.x, z, atol=1e-6 * max(1.0, np.abs(z).max()))

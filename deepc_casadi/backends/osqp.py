@@ -18,16 +18,38 @@ from .base import BackendResult, QPBackend
 
 __all__ = ["OSQPBackend"]
 
+# OSQP.update_settings takes these besides the fields of OSQPSettings (``rho`` updates the
+# solver, the other two are translated); "polish" and "warm_start" are OSQP's deprecated
+# aliases of polishing/warm_starting, still accepted (with its DeprecationWarning), not listed
+_EXTRA_SETTINGS = {"rho", "solver_type", "cg_preconditioner"}
+_ALIASES = {"polish", "warm_start"}
+
+
+def _osqp_setting_names() -> set[str] | None:
+    """The settings OSQP.setup accepts, read from the installed osqp (None if it cannot be)."""
+    try:
+        fields = vars(_osqp.OSQP().ext.OSQPSettings)
+    except (AttributeError, TypeError):  # pragma: no cover - an osqp without the 1.x layout
+        return None
+    return {k for k in fields if not k.startswith("_")} | _EXTRA_SETTINGS
+
 
 class OSQPBackend(QPBackend):
     """OSQP, set up once; each step updates the vectors (and ``P``'s values if changed).
 
-    Options are OSQP settings (defaults: tolerances 1e-8, polishing on, warm starting on).
+    Options are OSQP settings (defaults: tolerances 1e-8, polishing on, warm starting on,
+    not verbose).
 
     Parameters
     ----------
     options : dict, optional
         Overrides of :attr:`defaults`, passed to the solver.
+
+    Raises
+    ------
+    ValueError
+        For an option OSQP does not have (checked here rather than in OSQP's setup, whose
+        "Unrecognized settings" lists neither the solver nor the accepted names).
     """
 
     name = "osqp"
@@ -39,7 +61,21 @@ class OSQPBackend(QPBackend):
         "polish_refine_iter": 10,
         "warm_starting": True,
         "adaptive_rho": True,
+        "verbose": False,
     }
+
+    def __init__(self, options: dict | None = None) -> None:
+        super().__init__(options)
+        known = _osqp_setting_names()
+        if known is not None:
+            unknown = sorted(set(self.options) - known - _ALIASES)
+            if unknown:
+                # same wording as validation.check_build_args for proxqp and daqp; "screening"
+                # is taken by make_backend before the options reach this class
+                raise ValueError(
+                    f"solver_options for solver='osqp': unknown option(s) {unknown}; "
+                    f"accepted: {sorted(known | {'screening'})}"
+                )
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Run OSQP's setup with ``P``'s upper triangle and the stacked rows ``[A; C]``.
@@ -65,7 +101,9 @@ class OSQPBackend(QPBackend):
 
     def _start(self, Pt, q, K, lk, uk) -> None:
         self._solver = _osqp.OSQP()
-        self._solver.setup(P=Pt, q=q, A=K, l=lk, u=uk, verbose=False, **self.options)
+        # verbose is one of the options (default False): passing it here too made a user's
+        # {"verbose": True} a TypeError (keyword given twice)
+        self._solver.setup(P=Pt, q=q, A=K, l=lk, u=uk, **self.options)
 
     def reset(self) -> None:
         """Start OSQP afresh: no warm start and its initial ρ again.
