@@ -182,6 +182,59 @@ def test_export_argument_errors(paper_data, tmp_path):
     assert list(tmp_path.iterdir()) == [f]  # nothing written on failure
 
 
+def _bounds_table(readme: str) -> dict[str, tuple[float, float]]:
+    """The README's bounds table, channel -> (lower, upper)."""
+    body = readme.split("| channel | lower | upper |\n|---|---|---|\n")[1].split("\n\n")[0]
+    out = {}
+    for line in body.splitlines():
+        ch, lo, hi = (c.strip() for c in line.strip("|").split("|"))
+        out[ch.strip("`")] = (float(lo), float(hi))
+    return out
+
+
+@pytest.mark.parametrize(
+    "reg_g, reg_y, solver",
+    [("l2", "l2", "daqp"), ("l1", "l1", None), ("projection", "l1", None)],
+)
+def test_readme_states_the_exported_problem(paper_data, tmp_path, reg_g, reg_y, solver):
+    """The README listed the input bounds only: not the output bounds (hard constraints of
+    the exported QP), nor Q, R, λ_g, λ_y. A reader of the folder alone can now tell which
+    problem the C solves."""
+    _, u, y = paper_data
+    Q = np.array([[100.0, 0.5], [0.5, 3.0]])
+    ctrl = DeePC(
+        u, y, T_ini=3, horizon=7, reg_g=reg_g, reg_y=reg_y, lambda_g=0.07, lambda_y=250.0,
+        u_min=[-0.5, -0.25], u_max=[0.5, np.inf], y_min=[-0.02, -np.inf],
+        y_max=[0.03, np.inf], Q=Q, R=[1.0, 7.0], codegen=False,
+    )  # fmt: skip
+    ctrl.export_c(tmp_path, solver=solver)
+    readme = (tmp_path / "README.md").read_text()
+    section = readme.split("## The control problem")[1].split("\n## ")[0]
+    # the bounds as passed above: u2 has only a lower one, y2 none (so it is not listed)
+    assert _bounds_table(section) == {
+        "u1": (-0.5, 0.5),
+        "u2": (-0.25, np.inf),
+        "y1": (-0.02, 0.03),
+    }
+    assert "Input and output bounds are hard constraints" in section
+    assert "| output weight Q (every step) | [100.0, 0.5; 0.5, 3.0] |" in section
+    assert "| input weight R (every step) | diag(1.0, 7.0) |" in section
+    assert "| past window T_ini | 3 |" in section and "| horizon N | 7 |" in section
+    assert "| λ_g, λ_y of the exported controller | 0.07, 250.0 (" in section
+    reg_text = {"l1": "‖g‖₁", "l2": "‖g‖₂²", "projection": "‖(I − Π) g‖₂²"}[reg_g]
+    assert f"λ_g {reg_text} + λ_y {'‖σ_y‖₁' if reg_y == 'l1' else '‖σ_y‖₂²'}" in section
+    if solver is not None:
+        assert "DEEPC_ESOLVER" in section
+
+
+def test_readme_without_bounds_says_so(paper_data, tmp_path):
+    _, u, y = paper_data
+    DeePC(u, y, T_ini=2, horizon=5, reg_g="l2", codegen=False).export_c(tmp_path)
+    readme = (tmp_path / "README.md").read_text()
+    assert "There are no input or output bounds." in readme
+    assert "| channel | lower | upper |" not in readme
+
+
 # ------------------------------------------------------------------ exported controllers
 
 STATUS_OK, STATUS_EPARAM, STATUS_ESOLVER = 0, 1, 2
