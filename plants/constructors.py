@@ -1,5 +1,6 @@
 """Constructors turning matrices, python-control systems and ODEs into `Plant` objects."""
 
+import importlib.util
 import inspect
 import re
 from collections.abc import Callable, Mapping
@@ -145,7 +146,8 @@ def from_statespace(
     Parameters
     ----------
     sys : control.StateSpace
-        The system (``control.ss(tf)`` converts a transfer function first).
+        The system (``control.ss(tf)`` converts a transfer function first; a MIMO one only
+        with the optional package slycot, see docs/custom_plant.md).
     dt : float, optional
         Sampling time. Required for continuous-time systems; for discrete-time systems it must
         be omitted or equal ``sys.dt``.
@@ -180,10 +182,16 @@ def from_statespace(
     0.904837
     """
     if not isinstance(sys, control.StateSpace):
-        raise TypeError(
-            f"sys must be a control.StateSpace, got {type(sys).__name__}; "
-            "convert transfer functions with control.ss(sys)."
-        )
+        hint = "convert transfer functions with control.ss(sys)."
+        mimo = isinstance(sys, control.TransferFunction) and sys.ninputs * sys.noutputs > 1
+        if mimo and importlib.util.find_spec("slycot") is None:
+            # control.ss(mimo_tf) needs slycot, an optional package we do not depend on
+            hint = (
+                "control.ss(sys) converts a MIMO transfer function only with the optional "
+                "package slycot, which is not installed: install it, or build the StateSpace "
+                "with control.ss(A, B, C, D), e.g. from the SISO entries (docs/custom_plant.md)."
+            )
+        raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}; {hint}")
     if not isinstance(method, str) or method not in _C2D_METHODS:
         raise ValueError(f"method must be one of {_C2D_METHODS}, got {method!r}.")
     if sys.nstates == 0:

@@ -588,3 +588,19 @@ def test_reassigned_step_is_not_run_from_the_cache():
 def test_wrong_types_are_type_errors(make):
     with pytest.raises(TypeError, match="must be"):
         make()
+
+
+def test_mimo_transfer_function_message_names_slycot_and_the_alternative(monkeypatch):
+    """from_statespace(tf) advised control.ss(tf), which for a MIMO transfer function fails
+    without slycot (not a dependency); the message now says so and names the way round."""
+    G = control.tf([[[1], [0.5]], [[0.2], [2]]], [[[1, 1], [1, 2]], [[1, 0.5], [1, 3]]])
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "slycot" else real_find_spec(n, *a)
+    )
+    with pytest.raises(TypeError, match=r"slycot, which is not installed.*control\.ss\(A, B, C"):
+        from_statespace(G, dt=0.1)
+    # a SISO one converts without slycot, as the message for it says
+    with pytest.raises(TypeError, match=r"convert transfer functions with control\.ss\(sys\)"):
+        from_statespace(control.tf([1], [1, 1]), dt=0.1)
+    assert from_statespace(control.ss(control.tf([1], [1, 1])), dt=0.1).nx == 1
