@@ -99,6 +99,11 @@ def test_training_arguments_are_checked(tmp_path, capsys):
     bad = ["sensitivity", "--param", "alpha", "--quick", "--out", str(tmp_path)]
     assert main([*bad, "--sarsa-samples", "-5"]) == 2
     assert "--sarsa-samples must be at least 1" in capsys.readouterr().err
+    # a folder as --table failed only at the end, on the rename ("[Errno 21] Is a directory")
+    folder = tmp_path / "adir"
+    folder.mkdir()
+    assert main(["train", "--quick", "--out", str(tmp_path), "--table", str(folder)]) == 2
+    assert f"--table {str(folder)!r} is a folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--quick", "--out", str(tmp_path), "--steps", "100"])
     assert "unrecognized arguments: --steps" in capsys.readouterr().err

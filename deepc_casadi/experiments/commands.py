@@ -851,7 +851,8 @@ def train_sarsa(
     ------
     ValueError
         For an unknown scenario, a run too short for a window, ``samples`` not above the
-        window, or a folder that cannot be created or written.
+        window, a folder that cannot be created or written, or a ``table`` that ends in
+        ``.json`` or is an existing folder (all checked before the training).
     """
     opts = opts or RunOptions()
     sc = opts.scenario(scenario)
@@ -867,6 +868,9 @@ def train_sarsa(
             f"--table {path}: the table is an .npz archive and its metadata is written beside "
             "it as <name>.json; give a name that does not end in .json (e.g. qtable.npz)"
         )
+    if path.is_dir():
+        # found here, not by the final rename after the whole training
+        raise ValueError(f"--table {str(path)!r} is a folder; give the file to write the table to")
     check_out_dir(path.parent)
     task = TrainTask(
         sc, "sarsa", samples, path=str(path), data_seed=opts.data_seed, solver=opts.solver
