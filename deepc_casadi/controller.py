@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -166,6 +167,14 @@ def _bound(b, n: int, name: str, sign: float) -> np.ndarray:
     return a
 
 
+def _rebuild(cls, args: dict, attrs: dict):
+    """A controller built again from its constructor arguments (see ``DeePC.__reduce__``)."""
+    ctrl = cls(**args)
+    for k, v in attrs.items():
+        setattr(ctrl, k, v)
+    return ctrl
+
+
 class DeePC:
     """Data-enabled Predictive Control built in CasADi (DESIGN §4).
 
@@ -246,6 +255,14 @@ class DeePC:
         Attribute ``time_limit`` may be changed between steps. Steps then depend on the
         wall clock: leave it None while a tuner trains on closed-loop episodes (DeePC-Hunt).
 
+    Notes
+    -----
+    A controller can be pickled (``multiprocessing``, joblib) and deep-copied: the copy is
+    built again from the constructor arguments and the current ``lambda_g``, ``lambda_y``,
+    ``time_limit``, ``check_tol``, ``polish`` and ``reuse_active_set`` (its compiled library
+    comes from the disk cache), and starts like a new controller, without warm starts, the
+    last plan or wrappers installed by :meth:`wrap_backends`.
+
     Examples
     --------
     >>> import numpy as np
@@ -293,6 +310,13 @@ class DeePC:
         fallback_solver: str | None = "auto",
         time_limit: float | None = None,
     ) -> None:
+        # what a pickled or deep-copied controller is rebuilt from (__reduce__)
+        # (copies: arrays the caller changes later must not change the copy's problem)
+        self._init_args = {
+            k: copy.deepcopy(v)
+            for k, v in locals().items()
+            if k not in ("self", "__class__", "u_data", "y_data")
+        }
         validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
         u = as_signal(u_data, "u_data")
         y = as_signal(y_data, "y_data")
@@ -316,7 +340,7 @@ class DeePC:
         check_persistency(u, L, order)
 
         self.m, self.p, self.T_ini, self.horizon = m, p, int(T_ini), int(horizon)
-        self.u_data, self.y_data = u, y
+        self.u_data, self.y_data = u.copy(), y.copy()  # the data the controller was built on
         self.lambda_g = validation.check_positive(lambda_g, "lambda_g")
         self.lambda_y = validation.check_positive(lambda_y, "lambda_y")
         self.reg_g, self.reg_y = reg_g, reg_y
@@ -540,6 +564,41 @@ class DeePC:
     @time_limit.setter
     def time_limit(self, value: float | None) -> None:
         self._time_limit = None if value is None else validation.check_positive(value, "time_limit")
+
+    @property
+    def lambda_g(self) -> float:
+        """λ_g that :meth:`solve` uses when the call gives none (finite, > 0; checked when set)."""
+        return self._lambda_g
+
+    @lambda_g.setter
+    def lambda_g(self, value: float) -> None:
+        self._lambda_g = validation.check_positive(value, "lambda_g")
+
+    @property
+    def lambda_y(self) -> float:
+        """λ_y that :meth:`solve` uses when the call gives none (finite, > 0; checked when set)."""
+        return self._lambda_y
+
+    @lambda_y.setter
+    def lambda_y(self, value: float) -> None:
+        self._lambda_y = validation.check_positive(value, "lambda_y")
+
+    def __reduce__(self):
+        """A controller pickles and deep-copies as its constructor arguments (with the current
+        ``lambda_g``, ``lambda_y``, ``time_limit``, ``check_tol``, ``polish`` and
+        ``reuse_active_set``): the copy is built again (its compiled library comes from the
+        disk cache) and starts like a new controller, without warm starts, the last plan or
+        wrappers installed by :meth:`wrap_backends`. Solver objects and loaded libraries
+        cannot be pickled themselves."""
+        args = dict(self._init_args, u_data=self.u_data, y_data=self.y_data)
+        args.update(
+            lambda_g=self.lambda_g,
+            lambda_y=self.lambda_y,
+            time_limit=self.time_limit,
+            check_tol=self.check_tol,
+            polish=self.polish,
+        )
+        return (_rebuild, (type(self), args, {"reuse_active_set": self.reuse_active_set}))
 
     @property
     def codegen_compiled(self) -> bool:

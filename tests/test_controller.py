@@ -855,3 +855,41 @@ def test_printed_controller_and_solution_say_what_they_are(paper_data):
         sol.u, sol.y, sol.g, sol.sigma_y, float("nan"), "solver: cycling", 1e-3, 0.03, 1e4
     )
     assert "status='solver: cycling', cost=nan" in repr(failed)
+
+
+def test_controller_pickles_and_copies_as_its_settings(paper_data):
+    """pickle and copy.deepcopy rebuild the controller from its settings (with the values
+    changed on the instance): the copy answers a window exactly as a controller built
+    directly with those settings, and changing the caller's arrays afterwards changes
+    nothing."""
+    import copy
+    import pickle
+
+    _, u, y = paper_data
+    u_mine = u.copy()
+    ctrl = DeePC(u_mine, y, T_ini=2, horizon=8, reg_g="l2", u_max=0.5, solver="daqp")
+    ctrl.lambda_g, ctrl.check_tol, ctrl.reuse_active_set = 0.2, 1e-7, False
+    u_mine[:] = 0.0  # the caller reuses its array
+    want = DeePC(u, y, T_ini=2, horizon=8, reg_g="l2", u_max=0.5, solver="daqp", lambda_g=0.2)
+    w = want.solve(u[-2:], y[-2:], [0.01, 0.0])
+    for clone in (pickle.loads(pickle.dumps(ctrl)), copy.deepcopy(ctrl)):
+        assert clone.lambda_g == 0.2 and clone.check_tol == 1e-7
+        assert clone.reuse_active_set is False and clone.solver == "daqp"
+        np.testing.assert_array_equal(clone.u_data, u)
+        sol = clone.solve(u[-2:], y[-2:], [0.01, 0.0])
+        assert sol.solved and sol.lambda_g == 0.2
+        np.testing.assert_allclose(sol.u, w.u, rtol=0, atol=1e-12)
+
+
+def test_weights_set_on_the_instance_are_checked(paper_data):
+    """ctrl.lambda_g / ctrl.lambda_y = value is checked like the constructor argument (a
+    negative λ_g made the ℓ2 form report "solved" for a problem outside λ_g > 0)."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=8, reg_g="l2", reg_y="l2")
+    for name in ("lambda_g", "lambda_y"):
+        for bad in (-1.0, 0.0, float("nan"), "0.1", True):
+            with pytest.raises((TypeError, ValueError), match=name):
+                setattr(ctrl, name, bad)
+    ctrl.lambda_g, ctrl.lambda_y = 0.5, 20.0
+    sol = ctrl.solve(u[-2:], y[-2:], [0.01, 0.0])
+    assert sol.solved and (sol.lambda_g, sol.lambda_y) == (0.5, 20.0)
