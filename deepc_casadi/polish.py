@@ -109,7 +109,42 @@ class ActiveSetPolisher:
         out = self._solve(P, q, b, lo, hi, P_version, alt)
         if out is None:
             self.last_reason = f"{reason}; rows with multiplier > slack: {self.last_reason}"
+            out = self._repair(P, q, b, lo, hi, P_version, alt)
         return out
+
+    def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3):
+        """Up to ``steps`` primal-dual active-set steps from the last KKT point: rows whose
+        multiplier has the wrong sign leave the set, violated rows join it.
+
+        An answer stopped a little short of its optimum (a DAQP proximal-point answer with a
+        stationarity residual of 3e-7, certified by the gap) can carry a row or two too many
+        in its active set; both guesses then fail on a multiplier sign, and the plan kept
+        was 1.9e-4 away from the unique optimum. A repaired set is accepted only when it
+        verifies, like any other.
+        """
+        up, dn = active
+        reason = self.last_reason
+        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+        for _ in range(steps):
+            if self.last_point is None:
+                break
+            xp, _, wp = self.last_point
+            Cx = self.C @ xp
+            with np.errstate(invalid="ignore"):  # inf - inf cannot occur: sides are masked
+                over = fin_hi & (Cx - hi > self.tol * (1.0 + np.abs(np.where(fin_hi, hi, 0.0))))
+                under = fin_lo & (lo - Cx > self.tol * (1.0 + np.abs(np.where(fin_lo, lo, 0.0))))
+            new_up = (up & (wp >= 0.0)) | (over & ~dn)
+            new_dn = (dn & (wp <= 0.0)) | (under & ~up)
+            if (np.array_equal(new_up, up) and np.array_equal(new_dn, dn)) or self.degenerate(
+                (new_up, new_dn), P.shape[0]
+            ):
+                break
+            up, dn = new_up, new_dn
+            out = self._solve(P, q, b, lo, hi, P_version, (up, dn))
+            if out is not None:
+                return out
+        self.last_reason = f"{reason}; active-set steps: {self.last_reason}"
+        return None
 
     def degenerate(self, active, n: int) -> bool:
         """Whether an active set has more rows, equalities included, than there are variables.

@@ -893,3 +893,30 @@ def test_weights_set_on_the_instance_are_checked(paper_data):
     ctrl.lambda_g, ctrl.lambda_y = 0.5, 20.0
     sol = ctrl.solve(u[-2:], y[-2:], [0.01, 0.0])
     assert sol.solved and (sol.lambda_g, sol.lambda_y) == (0.5, 20.0)
+
+
+def test_daqp_answer_short_of_its_optimum_is_polished():
+    """A review's window: DAQP's proximal-point answer (stationarity residual 3e-7) carried a
+    row too many in its active set; both polish guesses failed on a multiplier sign and the
+    answer, certified by its gap (5.7e-7), was kept with a plan 1.9e-4 from the unique
+    optimum. The polish's active-set steps now reach the optimum: the plan equals proxqp's
+    polished one (cvxpy/Clarabel agree with it to 1.6e-10)."""
+    import control
+
+    from plants import GaussianNoise, collect_data, from_statespace
+
+    A = np.array([[-1, 0.5, 0], [0, -2, 1], [0.3, 0, -0.5]])
+    B = np.array([[1, 0], [0, 1], [0.5, 0.5]])
+    C = np.array([[1, 0, 0], [0, 0, 1]])
+    plant = from_statespace(control.ss(A, B, C, np.zeros((2, 2))), dt=0.2)
+    u, y = collect_data(plant, T=300, variance=0.1, noise=GaussianNoise(1e-4), seed=0)
+    s, t = 0.1, 186
+    kw = dict(
+        T_ini=4, horizon=12, R=0.1, reg_g="l1", lambda_g=0.3, reg_y="l2", u_min=-0.8, u_max=0.8
+    )
+    args = (u[t - 4 : t], y[t - 4 : t] * s, [0.3 * s, 0.1 * s])
+    sol = DeePC(u, y * s, Q=1 / s**2, lambda_y=1e4 / s**2, solver="daqp", **kw).solve(*args)
+    ref = DeePC(u, y * s, Q=1 / s**2, lambda_y=1e4 / s**2, solver="proxqp", **kw).solve(*args)
+    assert sol.solved and ref.solved and ref.info["polished"]
+    assert sol.info["polished"], sol.info
+    np.testing.assert_allclose(sol.u, ref.u, rtol=0, atol=1e-8)

@@ -70,7 +70,8 @@ def test_polish_rejects_a_wrong_active_set():
     # a row left out of the active set: the KKT point violates it
     w_missing = w_opt.copy()
     w_missing[5] = 0.0
-    assert pol(P, q, np.zeros(0), lo, hi, x_opt, w_missing) is None
+    missing = pol.active_sets(w_missing, lo, hi)
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=missing) is None
     assert "row violation" in pol.last_reason
     # an inactive row forced active at its upper bound: its multiplier has the wrong sign
     w_extra = w_opt.copy()
@@ -82,6 +83,31 @@ def test_polish_rejects_a_wrong_active_set():
     # multiplier exceeds their slack at x (row 2: 1 < its slack 1 - x_2) give the optimum
     out = pol(P, q, np.zeros(0), lo, hi, x_opt, w_extra)
     assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt, atol=1e-12)
+
+
+def test_active_set_steps_repair_both_wrong_guesses():
+    """When the set read from the multipliers and the complementarity set are both wrong
+    (an answer stopped short of its optimum: a row too many at its bound, or one missing),
+    primal-dual active-set steps from the KKT point (wrong-signed rows out, violated rows
+    in) reach the optimum, the clipped unconstrained minimizer of this diagonal QP."""
+    rng = np.random.default_rng(4)
+    n = 6
+    P = np.diag(rng.uniform(1.0, 2.0, n))
+    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])
+    lo, hi = -np.ones(n), np.ones(n)
+    x_opt = np.clip(-q / np.diag(P), lo, hi)
+    w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    # row 2 at its bound with a multiplier above its slack: both guesses include it
+    x_bad, w_bad = x_opt.copy(), w_opt.copy()
+    x_bad[2], w_bad[2] = 1.0, 1.0
+    assert pol.complementarity_sets(x_bad, w_bad, lo, hi)[0][2]
+    # and row 5 missing from both (no multiplier, and x_5 inside its bounds)
+    x_bad[5], w_bad[5] = 0.0, 0.0
+    out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
     np.testing.assert_allclose(out[2], w_opt, atol=1e-12)
 
 
