@@ -246,9 +246,9 @@ class DeePC:
         once it is spent, no further working-set round of the ℓ1 screening, no
         full-problem solve and no fallback solver is started. OSQP and DAQP get the time
         left as their own limit (DAQP reads the clock every few dozen iterations only and
-        leaves out its setup). With a budget, a failed answer is polished only when its
-        active set has no more rows than the QP has variables (a larger one is singular and
-        costs a factorization of up to all rows, tens of ms). A
+        leaves out its setup). With a budget, a failed answer is polished only before the
+        budget is spent and when its active set has no more rows than the QP has variables
+        (a larger one is singular and costs a factorization of up to all rows, tens of ms). A
         step that ends without a certified answer reports
         ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
         certified answer is kept even when it came late (``info["over_time_limit"]``).
@@ -1100,14 +1100,21 @@ class DeePC:
         if not np.all(np.isfinite(res.x)):
             return False
         t0 = time.perf_counter()
-        # a step with a budget whose solver gave up (stopped by the deadline, or by its own
-        # limit before it, as OSQP on a first step): no degenerate active set, whose LU took
-        # 4x a 5 ms budget for a point that never verified in the benchmarks
+        late = self._late()
+        # a step with a budget whose solver gave up: once the budget is spent, no polish at
+        # all (a review measured up to 64 ms of it after a 2 ms budget on the spring's ℓ1
+        # form, for answers never certified; 7-15 ms after an OSQP stopped by a 0.1 ms
+        # budget); before it (a solver stopped by its own limit, as OSQP on a first step), no
+        # degenerate active set, whose LU took 4x a 5 ms budget for a point that never
+        # verified in the benchmarks
         if not res.ok and self._deadline is not None:
-            if self._polisher.degenerate(self._polisher.active_sets(res.w, lo, hi), res.x.size):
+            if late or self._polisher.degenerate(
+                self._polisher.active_sets(res.w, lo, hi), res.x.size
+            ):
                 self._times["polish"] += time.perf_counter() - t0
                 return False
-        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version)
+        # a late answer is polished, but without the extra active-set steps
+        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=not late)
         self._times["polish"] += time.perf_counter() - t0
         if pol is None:
             return False

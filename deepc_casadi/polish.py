@@ -88,7 +88,7 @@ class ActiveSetPolisher:
             self._cache.popitem(last=False)
         return entry
 
-    def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0, active=None):
+    def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0, active=None, repair=True):
         """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``).
 
         ``active`` is an optional ``(up, dn)`` pair of boolean row masks to use instead of the
@@ -96,7 +96,8 @@ class ActiveSetPolisher:
         convex QP is its optimum whichever way the active set was guessed. Without it, the
         set read from the multipliers is tried first and, when that does not verify, the
         rows whose multiplier exceeds their slack (:meth:`complementarity_sets`), unless that
-        set is :meth:`degenerate`.
+        set is :meth:`degenerate`; when that fails too and ``repair`` is True, up to three
+        primal-dual active-set steps (:meth:`_repair`).
         """
         first = active if active is not None else self.active_sets(w, lo, hi)
         out = self._solve(P, q, b, lo, hi, P_version, first)
@@ -109,7 +110,8 @@ class ActiveSetPolisher:
         out = self._solve(P, q, b, lo, hi, P_version, alt)
         if out is None:
             self.last_reason = f"{reason}; rows with multiplier > slack: {self.last_reason}"
-            out = self._repair(P, q, b, lo, hi, P_version, alt)
+            if repair:
+                out = self._repair(P, q, b, lo, hi, P_version, alt)
         return out
 
     def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3):

@@ -4,6 +4,7 @@ certified answer. No timed assertions: the slow solver sleeps far longer than th
 from __future__ import annotations
 
 import functools
+import sys
 import time
 
 import numpy as np
@@ -227,7 +228,9 @@ def _every_row_active(w):
         (1e-9, _every_row_active, False),
         # a budget not yet spent: the solver stopped on its own limit (OSQP on a first step)
         (10.0, _every_row_active, False),
-        (1e-9, None, True),
+        # a regular active set: polished before the budget is spent, not after it
+        (10.0, None, True),
+        (1e-9, None, False),
     ],
 )
 def test_a_failed_answer_with_a_budget_is_polished_only_on_a_regular_active_set(
@@ -235,8 +238,9 @@ def test_a_failed_answer_with_a_budget_is_polished_only_on_a_regular_active_set(
 ):
     """With a time budget, a failed answer whose active set has more rows than variables (a
     singular KKT system of up to n + n_in rows, 15-26 ms on the ℓ1 dual) is not polished,
-    spent or not; one with a regular active set still is, and is certified, even late;
-    without a budget both are."""
+    spent or not; one with a regular active set is polished, and certified, only while the
+    budget lasts (once it is spent the step ends: a review measured up to 64 ms of polish
+    after a 2 ms budget on a larger problem); without a budget both are."""
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", solver="daqp", fallback_solver=None)
     ctrl.reuse_active_set = False
@@ -245,9 +249,9 @@ def test_a_failed_answer_with_a_budget_is_polished_only_on_a_regular_active_set(
     counting = ctrl._polisher = _CountingPolisher(ctrl._polisher)
     sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
     assert counting.calls == int(polished)
-    if mark is None:
-        # the optimum's own active set: the polish verifies it, late or not
-        assert sol.solved and sol.info["over_time_limit"]
+    if polished and mark is None:
+        # the optimum's own active set: the polish verifies it
+        assert sol.solved
     else:
         assert not sol.solved
         if limit == 1e-9:
@@ -403,6 +407,8 @@ def test_a_failed_step_is_reported_late_or_resets_its_solver_never_both(paper_da
     calls = []
 
     def clock() -> bool:  # the first check after the primary's answer decides
+        if sys._getframe(1).f_code.co_name == "_polish":
+            return late  # the polish looks earlier (the clock only moves forward)
         calls.append(1)
         return late if len(calls) == 1 else True
 
