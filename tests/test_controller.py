@@ -138,19 +138,30 @@ class _LyingBackend(WrappedBackend):
     def solve(self, *a):
         r = self.inner.solve(*a)
         x = r.x * (1 + self.rel) + self.rel * np.abs(r.x).max()
-        # multipliers that say "nothing active": the polish cannot repair the answer
+        # multipliers that say "nothing active": no active-set guess is right
         return BackendResult(x, r.y, np.zeros_like(r.w), True, "solved", r.iterations)
 
 
 @pytest.mark.parametrize("reg_g", ["l1", "l2"])
 def test_wrong_answer_reported_as_solved_is_caught(paper_data, reg_g):
+    """A perturbed answer claimed as solved: the checks alone (no polish) report it
+    inaccurate; with the default polish it is either reported so or, when the polish's
+    active-set steps reach the optimum from it, returned as the exact optimum."""
     _, u, y = paper_data
-    ctrl = DeePC(u, y, reg_g=reg_g, reg_y="l1", fallback_solver=None)
-    assert ctrl.solve(u[:2], y[:2], [0.01, 0.0]).solved
-    ctrl.reuse_active_set = False  # the same window again would not reach the solver
-    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
-    bad = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
-    assert not bad.solved and bad.status.startswith("inaccurate"), bad.status
+    honest = DeePC(u, y, reg_g=reg_g, reg_y="l1", fallback_solver=None)
+    want = honest.solve(u[:2], y[:2], [0.01, 0.0])
+    assert want.solved
+    for polish in ("never", "always"):
+        ctrl = DeePC(u, y, reg_g=reg_g, reg_y="l1", fallback_solver=None, polish=polish)
+        ctrl.reuse_active_set = False  # the same window again would not reach the solver
+        ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-3)
+        bad = ctrl.solve(u[:2], y[:2], [0.01, 0.0])
+        if polish == "never" or not bad.solved:
+            assert not bad.solved and bad.status.startswith("inaccurate"), bad.status
+        else:
+            assert bad.info["polished"]
+            np.testing.assert_allclose(bad.u, want.u, rtol=0, atol=1e-9)
+            assert bad.cost == pytest.approx(want.cost, rel=1e-9)
 
 
 @pytest.mark.parametrize(
