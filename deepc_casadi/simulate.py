@@ -1,10 +1,12 @@
 """Closed-loop simulation of a plant (a CasADi Function) under a DeePC controller.
 
 Timeline of step ``t``: the controller sees ``u_{t-T_ini..t-1}`` and the measured
-``y_{t-T_ini..t-1}``, the tuner proposes λ_g, the plan's first input ``u_t`` is applied,
-the plant moves ``x_t -> x_{t+1}`` and ``y_t = h(x_t, u_t)`` is measured with noise.
-Before ``control_start`` (and while fewer than ``T_ini`` samples exist) the input is 0
-(clipped to the controller's input bounds when these exclude 0).
+``y_{t-T_ini..t-1}``, the tuner proposes λ_g (and, through its optional ``lambda_y``
+attribute, λ_y), the plan's first input ``u_t`` is applied, clipped to the plant's actuator
+limits (:func:`actuator_limits`), the plant moves ``x_t -> x_{t+1}`` and
+``y_t = h(x_t, u_t)`` is measured with noise. Before ``control_start`` (and while fewer than
+``T_ini`` samples exist) the input is 0 (clipped to the controller's input bounds when these
+exclude 0, then to the actuator limits).
 
 Each controlled step calls :meth:`DeePC.make_step`, which applies the controller's documented
 fallback when a step is not solved (the previous plan shifted, clipped to the input bounds;
@@ -23,7 +25,7 @@ import numpy as np
 from . import validation
 from .controller import DeePC
 
-__all__ = ["ClosedLoopHistory", "SimulationResult", "simulate"]
+__all__ = ["ClosedLoopHistory", "SimulationResult", "actuator_limits", "simulate"]
 
 
 @dataclass
@@ -86,7 +88,9 @@ class SimulationResult:
     status : list of str
         ``"open-loop"``, ``"solved"`` or the reason plus ``" -> fallback"``.
     stage_cost : ndarray
-        ``(y - r)ᵀQ(y - r) + uᵀRu`` per step with the controller's ``Q``, ``R``.
+        ``(y - r)ᵀQ(y - r) + (u - u_ref)ᵀR(u - u_ref)`` per step with the controller's ``Q``,
+        ``R``, the measured ``y``, the applied (saturated) ``u`` and the input reference of
+        that step (0 without ``u_ref``).
     control_start : int
         The step at which the controller started.
     info : dict
@@ -191,6 +195,53 @@ def _proposal(value, t: int) -> float:
     ) from cause
 
 
+def _tuner_lambda_y(tuner, t: int) -> float | None:
+    """The tuner's optional ``lambda_y`` attribute: None (absent or None: the controller's own
+    λ_y) or a finite float > 0; anything else is refused with a ``ValueError`` naming the step."""
+    value = getattr(tuner, "lambda_y", None)
+    if value is None:
+        return None
+    try:
+        return validation.check_positive(value, "lambda_y")
+    except TypeError as err:
+        shown, cause = repr(value), err
+    except ValueError as err:
+        shown, cause = repr(float(value)), err
+    raise ValueError(
+        f"tuner.lambda_y = {shown} at step {t}; it must be None (the controller's own "
+        f"lambda_y) or a finite number > 0"
+    ) from cause
+
+
+def actuator_limits(plant, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's own input limits ``(u_min, u_max)`` as ``(m,)`` arrays, ``∓inf`` where
+    the plant has none: the saturation :func:`simulate` applies to every input.
+
+    Parameters
+    ----------
+    plant : plants.Plant
+        Any object; its optional ``u_min`` and ``u_max`` (scalars or ``(m,)``) are read.
+    m : int
+        Number of inputs.
+
+    Returns
+    -------
+    u_min, u_max : ndarray (m,)
+        The limits (``-inf`` / ``inf`` when the attribute is absent or None).
+
+    Examples
+    --------
+    >>> from plants import paper_lti
+    >>> actuator_limits(paper_lti(), 2)
+    (array([-inf, -inf]), array([inf, inf]))
+    """
+    lo = getattr(plant, "u_min", None)
+    hi = getattr(plant, "u_max", None)
+    lo = np.full(m, -np.inf) if lo is None else np.asarray(lo, dtype=float)
+    hi = np.full(m, np.inf) if hi is None else np.asarray(hi, dtype=float)
+    return np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,))
+
+
 def _dense(step: ca.Function) -> ca.Function:
     """``step`` with dense inputs and outputs (itself when they already are)."""
     sp_in = [step.sparsity_in(i) for i in range(step.n_in())]
@@ -219,10 +270,15 @@ def _initial_state(plant, x0) -> np.ndarray:
     return xp
 
 
-def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> np.ndarray:
+def _reference_array(
+    reference, steps: int, horizon: int, p: int, dt: float, name: str = "reference"
+) -> np.ndarray:
+    """``reference`` (output or input) as ``(steps + horizon, p)`` rows, row ``t`` for step
+    ``t``: a constant or vector is held, a short array has its last row held, a callable is
+    evaluated at ``t·dt``."""
     total = steps + horizon
     expected = (
-        f"reference must be a scalar, a ({p},) vector, a (steps, {p}) array or a function of "
+        f"{name} must be a scalar, a ({p},) vector, a (steps, {p}) array or a function of "
         f"time returning ({p},)"
     )
     if callable(reference):
@@ -247,7 +303,7 @@ def _reference_array(reference, steps: int, horizon: int, p: int, dt: float) -> 
             r = np.vstack([r, np.repeat(r[-1:], total - r.shape[0], axis=0)])
     if not np.all(np.isfinite(r[:total])):
         bad = int(np.argwhere(~np.isfinite(r[:total]))[0][0])
-        raise ValueError(f"reference contains NaN or inf (first at step {bad})")
+        raise ValueError(f"{name} contains NaN or inf (first at step {bad})")
     return r[:total]
 
 
@@ -276,7 +332,10 @@ def simulate(
     controller : DeePC
         Built on data of the same plant.
     tuner : Tuner, optional
-        Chooses λ_g each step; ``None`` uses the controller's own ``lambda_g``.
+        Chooses λ_g each step; ``None`` uses the controller's own ``lambda_g``. A tuner with
+        a ``lambda_y`` attribute that is not None also sets λ_y: it is read at every step
+        right after ``propose`` and passed to the solve (it must be finite and > 0); without
+        the attribute, or when it is None, the controller's own ``lambda_y`` is used.
     steps : int
         Number of samples.
     reference : float, array_like or callable
@@ -293,8 +352,12 @@ def simulate(
     control_start : int
         First step at which the controller acts. It cannot act before ``T_ini`` samples
         exist: a smaller value is raised to ``T_ini`` (with a warning).
-    u_ref : array_like, optional
-        Input reference passed to the controller.
+    u_ref : float, array_like or callable, optional
+        Input reference, time-indexed like ``reference``: a constant, an ``(m,)`` vector, a
+        ``(K, m)`` array (row ``t`` for step ``t``; each solve gets rows ``t .. t+horizon-1``,
+        rows past the end hold the last one), or ``f(time) -> (m,)``. Default: 0. It enters
+        the controller's cost as ``(u - u_ref)ᵀR(u - u_ref)`` and the result's
+        ``stage_cost`` the same way.
     progress : bool
         Show a progress bar (tqdm).
     callback : callable, optional
@@ -308,7 +371,8 @@ def simulate(
     ------
     TypeError, ValueError
         For a bad argument (the message names it, with what was received and expected), a
-        tuner proposing a λ_g that is not finite and > 0, or noise samples of the wrong shape.
+        tuner proposing a λ_g (or holding a ``lambda_y``) that is not finite and > 0, or noise
+        samples of the wrong shape.
     FloatingPointError
         When the plant returns a non-finite state or output (a diverged model): the step is
         named; the run is not continued on NaN measurements.
@@ -348,6 +412,8 @@ def simulate(
     dt = float(plant.dt)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     r = _reference_array(reference, steps, N, p, dt)
+    # None keeps the controller's fast path (u_ref = 0 is written without reading an array)
+    ur = None if u_ref is None else _reference_array(u_ref, steps, N, m, dt, "u_ref")
     v = np.zeros((steps, p)) if noise is None else np.asarray(noise.sample(steps, p, dt, rng))
     if v.shape != (steps, p) or not np.all(np.isfinite(v)):
         raise ValueError(
@@ -386,9 +452,7 @@ def simulate(
             stacklevel=2,
         )
     # the plant's actuators saturate whatever the controller asks (counted in the result)
-    p_lo = np.full(m, -np.inf) if getattr(plant, "u_min", None) is None else plant.u_min
-    p_hi = np.full(m, np.inf) if getattr(plant, "u_max", None) is None else plant.u_max
-    p_lo, p_hi = np.broadcast_to(p_lo, (m,)), np.broadcast_to(p_hi, (m,))
+    p_lo, p_hi = actuator_limits(plant, m)
     saturated = 0
     hist.control_start = start
     it = range(steps)
@@ -402,10 +466,20 @@ def simulate(
             u_t = np.clip(np.zeros(m), ulo, uhi)
             status.append("open-loop")
         else:
-            lam_t = controller.lambda_g if tuner is None else _proposal(tuner.propose(t, hist), t)
+            if tuner is None:
+                lam_t, lam_y_t = controller.lambda_g, None
+            else:
+                lam_t = _proposal(tuner.propose(t, hist), t)
+                # read after propose, which may set it (None: the controller's own λ_y)
+                lam_y_t = _tuner_lambda_y(tuner, t)
             lam[t] = lam_t
             u_t = controller.make_step(
-                u[t - Ti : t], y[t - Ti : t], r[t : t + N], u_ref=u_ref, lambda_g=lam_t
+                u[t - Ti : t],
+                y[t - Ti : t],
+                r[t : t + N],
+                u_ref=None if ur is None else ur[t : t + N],
+                lambda_g=lam_t,
+                lambda_y=lam_y_t,
             )
             sol = controller.last_solution
             times[t] = sol.solve_time
@@ -433,7 +507,8 @@ def simulate(
             tuner.observe(t, hist)
 
     e = y - r[:steps]
-    stage = np.einsum("ti,ij,tj->t", e, spec.Q, e) + np.einsum("ti,ij,tj->t", u, spec.R, u)
+    eu = u if ur is None else u - ur[:steps]
+    stage = np.einsum("ti,ij,tj->t", e, spec.Q, e) + np.einsum("ti,ij,tj->t", eu, spec.R, eu)
     return SimulationResult(
         time=np.arange(steps) * dt,
         y=y,

@@ -10,6 +10,13 @@ A tuner is asked for λ_g before each control step and told the outcome after it
 ``propose(t, h)`` sees the history up to step ``t - 1`` (``h.y[:t]``, ``h.u[:t]``);
 ``observe(t, h)`` sees it up to step ``t`` (the input ``u_t`` applied and ``y_t`` measured).
 Offline stages (training, fitting) are ordinary methods of each tuner.
+
+A tuner that also chooses λ_y has an optional attribute ``lambda_y`` (a float, or None for
+the controller's own). :func:`~deepc_casadi.simulate.simulate` reads it at every step right
+after ``propose`` and passes it to that step's solve; it must then be finite and > 0
+(``ValueError`` naming the step otherwise). A tuner without the attribute, or with
+``lambda_y = None``, leaves the controller's ``lambda_y`` in place. The attribute is not part
+of the structural check: ``isinstance(obj, Tuner)`` needs the three methods only.
 """
 
 from __future__ import annotations
@@ -24,7 +31,8 @@ __all__ = ["Tuner"]
 
 @runtime_checkable
 class Tuner(Protocol):
-    """Chooses λ_g online. See the module docstring for the call order.
+    """Chooses λ_g online (and λ_y, through an optional ``lambda_y`` attribute). See the
+    module docstring for the call order and the attribute.
 
     A structural protocol: any object with these three methods is a tuner (no base class
     needed), and ``isinstance(obj, Tuner)`` checks that the methods exist.

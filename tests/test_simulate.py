@@ -224,3 +224,102 @@ def test_printed_result_counts_steps_and_failures(setup):
     assert text.startswith(f"SimulationResult(steps=15, dt={plant.dt:g} s, control_start=2, ")
     assert f"not solved=0 of {controlled} controlled steps" in text and controlled == 13
     assert "y: (15, 2), u: (15, 2)" in text and "[" not in text
+
+
+class LambdaYTuner(RecordingTuner):
+    """Sets its optional lambda_y in propose (a different value at every step)."""
+
+    lambda_y = None
+
+    def propose(self, t, history):
+        self.lambda_y = 10.0 * (t + 1)
+        return super().propose(t, history)
+
+
+def test_tuner_lambda_y_attribute_is_used_per_step(setup):
+    plant, ctrl = setup
+    seen = []
+    kw = dict(steps=8, reference=[0.01, 0.0], x0=[0.01, 0.0])
+    res = simulate(plant, ctrl, LambdaYTuner(), **kw, callback=lambda t, s: seen.append(s.lambda_y))
+    assert seen == [10.0 * (t + 1) for t in range(2, 8)]
+    # one step against a direct solve with those weights, on the run's own window
+    direct = ctrl.solve(res.u[3:5], res.y[3:5], [0.01, 0.0], lambda_g=0.01 + 0.002, lambda_y=60.0)
+    np.testing.assert_allclose(res.u[5], direct.u[0], atol=1e-12)
+    # a tuner without the attribute (or with None) keeps the controller's own λ_y
+    seen.clear()
+    simulate(plant, ctrl, RecordingTuner(), **kw, callback=lambda t, s: seen.append(s.lambda_y))
+    assert seen == [ctrl.lambda_y] * 6
+
+
+@pytest.mark.parametrize(
+    "value, shown", [(0.0, "0.0"), (float("nan"), "nan"), ("10", "'10'"), (True, "True")]
+)
+def test_bad_tuner_lambda_y_is_refused(setup, value, shown):
+    plant, ctrl = setup
+
+    class Bad(RecordingTuner):
+        lambda_y = value
+
+    with pytest.raises(ValueError, match=f"tuner.lambda_y = {re.escape(shown)} at step 2"):
+        simulate(plant, ctrl, Bad(), steps=5)
+
+
+def test_u_ref_is_time_indexed_like_the_reference(setup):
+    """A (K, m) u_ref gives each solve its rows t .. t+N-1 (the last row held past the end), a
+    callable is evaluated at t·dt, and stage_cost weighs u - u_ref."""
+    plant, ctrl = setup
+    N, steps = ctrl.horizon, 10
+    seen = []
+    orig = ctrl.solve
+
+    def spy(u_ini, y_ini, y_ref, u_ref=None, **kw):
+        seen.append(np.array(u_ref))
+        return orig(u_ini, y_ini, y_ref, u_ref=u_ref, **kw)
+
+    ur = np.column_stack([0.01 * np.arange(15), -0.02 * np.ones(15)])  # shorter than steps + N
+    ctrl.solve = spy
+    try:
+        res = simulate(plant, ctrl, steps=steps, reference=[0.01, 0.0], u_ref=ur, x0=[0.01, 0.0])
+        seen_array = list(seen)
+        seen.clear()
+        f = lambda time: [time, 0.5]  # noqa: E731
+        simulate(plant, ctrl, steps=steps, u_ref=f, x0=[0.01, 0.0])
+    finally:
+        del ctrl.solve
+    held = np.vstack([ur, np.repeat(ur[-1:], steps + N - 15, axis=0)])
+    for t in range(2, steps):
+        np.testing.assert_array_equal(seen_array[t - 2], held[t : t + N])
+        np.testing.assert_allclose(seen[t - 2][:, 0], (t + np.arange(N)) * plant.dt)
+        np.testing.assert_array_equal(seen[t - 2][:, 1], 0.5)
+    Q, R = ctrl.spec.Q, ctrl.spec.R
+    for t in range(steps):
+        e, eu = res.y[t] - [0.01, 0.0], res.u[t] - ur[t]
+        np.testing.assert_allclose(res.stage_cost[t], e @ Q @ e + eu @ R @ eu, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"u_ref must be a scalar, a \(2,\) vector.*\(4, 3\)"):
+        simulate(plant, ctrl, steps=5, u_ref=np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="u_ref contains NaN or inf"):
+        simulate(plant, ctrl, steps=5, u_ref=[np.nan, 0.0])
+
+
+def test_u_ref_constant_is_the_controller_u_ref(setup):
+    """A constant (m,) u_ref is what make_step receives at every step (here compared with a
+    loop written against make_step directly)."""
+    plant, ctrl = setup
+    A, B, C, _ = plant.matrices
+    res = simulate(plant, ctrl, steps=8, u_ref=[0.05, -0.05], x0=[0.01, 0.0])
+    x, us, ys = np.array([0.01, 0.0]), [], []
+    ctrl.reset()
+    for t in range(8):
+        if t < 2:
+            u_t = np.zeros(2)
+        else:
+            u_t = ctrl.make_step(
+                np.array(us[-2:]), np.array(ys[-2:]), [0.0, 0.0], u_ref=[0.05, -0.05]
+            )
+        ys.append(C @ x)
+        us.append(u_t)
+        x = A @ x + B @ u_t
+    np.testing.assert_allclose(res.u, us, atol=1e-12)
+    e = res.u - [0.05, -0.05]
+    yQy = np.einsum("ti,ij,tj->t", res.y, ctrl.spec.Q, res.y)
+    np.testing.assert_allclose(res.stage_cost, yQy + np.einsum("ti,ij,tj->t", e, ctrl.spec.R, e))
