@@ -1,9 +1,13 @@
 """DeePC-Hunt: episode gradient against central finite differences, and training lowers cost."""
 
+import dataclasses
+import warnings
+
 import numpy as np
 import pytest
 
 from deepc_casadi import DeePC, simulate
+from deepc_casadi.presets import RECOMMENDED_LTI
 from plants import GaussianNoise, collect_data, paper_lti
 from tuners.deepc_hunt import DeePCHuntTuner
 
@@ -86,3 +90,151 @@ def test_bad_options_and_unfitted(plant_data):
         DeePCHuntTuner(plant, optimizer="sgd")
     with pytest.raises(RuntimeError, match="before fit"):
         DeePCHuntTuner(plant).propose(0, None)
+
+
+class _Weights:
+    """A tuner that hands simulate fixed λ_g and λ_y (the optional lambda_y attribute)."""
+
+    def __init__(self, lambda_g, lambda_y):
+        self.lambda_g, self.lambda_y = lambda_g, lambda_y
+
+    def reset(self):
+        pass
+
+    def propose(self, t, history):
+        return self.lambda_g
+
+    def observe(self, t, history):
+        pass
+
+
+def _limited(plant, limit):
+    return dataclasses.replace(plant, u_min=np.full(2, -limit), u_max=np.full(2, limit))
+
+
+@pytest.mark.parametrize("reg", ["l2", "l1"])
+def test_episode_saturates_like_simulate(plant_data, reg):
+    """With actuator limits active the episode is simulate's loop: the same cost, and its
+    gradient is the central difference of simulate's own cost (not the episode's)."""
+    plant, u, y = plant_data
+    lim = _limited(plant, 0.1)
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y=reg, lambda_g=0.03)  # no u bounds
+    hunt = DeePCHuntTuner(lim, tune=("lambda_g", "lambda_y"), steps=20)
+    lam = {"lambda_g": 0.03, "lambda_y": 1e4}
+    x0 = np.array([0.05, 0.0])
+
+    def sim_cost(lambda_g, lambda_y):
+        res = simulate(lim, ctrl, _Weights(lambda_g, lambda_y), steps=2 + 20, x0=x0)
+        return res.stage_cost[2:].sum(), res
+
+    J, grad = hunt.episode(ctrl, lam, x0)
+    J_sim, res = sim_cost(lam["lambda_g"], lam["lambda_y"])
+    assert res.info["saturated_steps"] > 5 and not res.fallback.any()
+    # some input samples are inside the limits, so the derivative is not all masked
+    assert np.any(np.abs(res.u[2:]) < 0.1 - 1e-9)
+    np.testing.assert_allclose(J, J_sim, rtol=1e-10)
+    e = 1e-6  # in log λ
+    for j, name in enumerate(hunt.tune):
+        up, dn = dict(lam), dict(lam)
+        up[name] *= np.exp(e)
+        dn[name] *= np.exp(-e)
+        fd = (sim_cost(**up)[0] - sim_cost(**dn)[0]) / (2 * e)
+        assert abs(grad[j] - fd) <= 1e-4 * max(abs(fd), abs(grad[0]) * 1e-6, 1e-12), (name, fd)
+
+
+def test_open_loop_window_follows_the_controller_bounds(plant_data):
+    """Bounds that exclude 0 move simulate's open-loop input; the episode fills its first
+    window the same way (cost equal to simulate's)."""
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.1, u_min=[0.01, -1], u_max=1)
+    hunt = DeePCHuntTuner(plant, steps=10)
+    x0 = np.array([0.02, 0.0])
+    J, _ = hunt.episode(ctrl, {"lambda_g": 0.1}, x0, gradient=False)
+    res = simulate(plant, ctrl, steps=12, x0=x0)
+    np.testing.assert_array_equal(res.u[:2], [[0.01, 0.0], [0.01, 0.0]])
+    np.testing.assert_allclose(J, res.stage_cost[2:].sum(), rtol=1e-10)
+
+
+def test_tuned_lambda_y_is_applied_by_simulate(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=0.1, lambda_y=1e2)
+    hunt = DeePCHuntTuner(
+        plant, tune=("lambda_g", "lambda_y"), epochs=2, steps=10, x0=[0.02, 0.0], lr=0.5
+    )
+    hunt.fit(ctrl)
+    assert hunt.lambda_y is not None and hunt.lambda_y != ctrl.lambda_y
+    used = []
+    kw = dict(steps=10, x0=[0.02, 0.0], reference=[0.01, 0.0])
+    res = simulate(plant, ctrl, hunt, **kw, callback=lambda t, s: used.append(s.lambda_y))
+    assert used == [hunt.lambda_y] * 8
+    # the same loop as a controller built with the tuned weights
+    same = DeePC(
+        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=hunt.lambda_g,
+        lambda_y=hunt.lambda_y,
+    )  # fmt: skip
+    np.testing.assert_allclose(simulate(plant, same, **kw).u, res.u, rtol=0, atol=1e-12)
+    # tuning λ_g alone leaves λ_y to the controller
+    only_g = DeePCHuntTuner(plant, epochs=1, steps=5, x0=[0.02, 0.0])
+    only_g.fit(ctrl)
+    assert only_g.lambda_y is None
+    used.clear()
+    simulate(plant, ctrl, only_g, **kw, callback=lambda t, s: used.append(s.lambda_y))
+    assert used == [ctrl.lambda_y] * 8
+
+
+def test_argument_errors_name_the_argument(plant_data):
+    plant, u, y = plant_data
+    with pytest.raises(ValueError, match=r"x0 must hold nx = 2 finite numbers .* 3 value"):
+        DeePCHuntTuner(plant, x0=[0.0, 0.0, 0.0])
+    ctrl = DeePC(u, y, T_ini=2, horizon=8, reg_g="l2", reg_y="l2")
+    drawn = DeePCHuntTuner(plant, epochs=1, steps=3, x0=lambda rng: np.zeros(3))
+    with pytest.raises(ValueError, match=r"x0\(rng\) must hold nx = 2"):
+        drawn.fit(ctrl)
+    with pytest.raises(ValueError, match=r"x0 must hold nx = 2"):
+        DeePCHuntTuner(plant).episode(ctrl, {}, np.zeros(5))
+    with pytest.raises(
+        ValueError, match=r"reference must be a scalar or a \(2,\) vector.*\(8, 2\)"
+    ):
+        DeePCHuntTuner(plant, reference=np.ones((8, 2)))
+    with pytest.raises(TypeError, match="reference must be a scalar"):
+        DeePCHuntTuner(plant, reference="0.1")
+    # a scalar set-point is the (p,) vector of it
+    x0 = np.array([0.02, 0.0])
+    a = DeePCHuntTuner(plant, steps=5, reference=0.01).episode(ctrl, {}, x0, gradient=False)
+    b = DeePCHuntTuner(plant, steps=5, reference=[0.01, 0.01]).episode(ctrl, {}, x0, gradient=False)
+    assert a[0] == b[0]
+    # numpy integers are integers; bools and floats are not
+    hunt = DeePCHuntTuner(plant, epochs=np.int64(2), steps=np.int32(3))
+    assert (hunt.epochs, hunt.steps) == (2, 3) and type(hunt.epochs) is int
+    with pytest.raises(TypeError, match="epochs must be an integer >= 1, got bool"):
+        DeePCHuntTuner(plant, epochs=True)
+    with pytest.raises(TypeError, match="steps must be an integer >= 1, got float"):
+        DeePCHuntTuner(plant, steps=2.5)
+    with pytest.raises(ValueError, match="epochs must be an integer >= 1, got 0"):
+        DeePCHuntTuner(plant, epochs=0)
+    with pytest.raises(TypeError, match="lr must be a finite number > 0"):
+        DeePCHuntTuner(plant, lr=True)
+    with pytest.raises(TypeError, match="noise_variance must be a finite number >= 0"):
+        DeePCHuntTuner(plant, noise_variance="1e-6")
+
+
+def test_start_outside_bounds_warns_and_bounds_option(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, **RECOMMENDED_LTI)  # λ_g = 1e6
+    kw = dict(epochs=1, steps=5, x0=[0.02, 0.0], noise_variance=1e-6, seed=0)
+    hunt = DeePCHuntTuner(plant, **kw)
+    with pytest.warns(UserWarning, match=r"lambda_g = 1e\+06 lies outside bounds = \(1e-05, 1"):
+        lam = hunt.fit(ctrl)
+    assert hunt.history[0].lambdas["lambda_g"] == 1e5 and 1e-5 <= lam <= 1e5
+    # wider bounds: no warning, the first episode runs at the start, and the first Rprop
+    # step is lr in log λ against the gradient's sign
+    wide = DeePCHuntTuner(plant, bounds=(1e-5, 1e8), **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lam = wide.fit(ctrl)
+    g0 = wide.history[0].gradient["lambda_g"]
+    assert wide.history[0].lambdas["lambda_g"] == 1e6 and g0 != 0
+    np.testing.assert_allclose(lam, 1e6 * np.exp(-0.1 * np.sign(g0)), rtol=1e-12)
+    for bad in [(1e5, 1e-5), (0.0, 1.0), (1.0,), "ab", (1.0, float("inf"))]:
+        with pytest.raises((TypeError, ValueError), match=r"bounds"):
+            DeePCHuntTuner(plant, bounds=bad)

@@ -5,22 +5,29 @@ surrogate plant is differentiated with respect to log λ through the QP solution
 plan derivative comes from :meth:`deepc_casadi.DeePC.sensitivity` (implicit differentiation
 of the KKT conditions on the active set), the plant's from CasADi Jacobians of its step
 function, and the two are chained forward through the state and the past windows (the
-surrogate keeps its own state: "the last output is the state" holds only for y = x).
+surrogate keeps its own state: "the last output is the state" holds only for y = x). The
+episode applies the surrogate's actuator limits as :func:`deepc_casadi.simulate` does, so the
+loop trained is the loop deployed.
 """
 
 from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
+from deepc_casadi import validation
+from deepc_casadi.simulate import actuator_limits
+
 __all__ = ["DeePCHuntTuner", "HuntEpoch"]
 
-LOG_MIN, LOG_MAX = math.log(1e-5), math.log(1e5)
+#: default range of every tuned λ (``bounds``)
+DEFAULT_BOUNDS = (1e-5, 1e5)
 
 
 @dataclass
@@ -118,22 +125,33 @@ class DeePCHuntTuner:
     lr : float
         Initial step (Rprop) or learning rate (Adam) in log λ.
     x0 : array_like or callable, optional
-        Initial state of each episode, or ``f(rng) -> x0``; default the surrogate's ``x0``.
-    reference : array_like, optional
-        Output reference ``(p,)`` (default 0).
+        Initial state of each episode (``nx`` finite numbers), or ``f(rng) -> x0``; default
+        the surrogate's ``x0`` (zeros when it is None).
+    reference : float or array_like, optional
+        Constant output reference: a scalar or a ``(p,)`` vector (default 0). Trajectories
+        are not supported (refused with a ``ValueError``).
     seed : int, optional
         Seeds the initial-state sampler and the episode noise.
     noise_variance : float
         Variance of Gaussian output noise in the training episodes (a new fixed realisation
         per epoch). 0 (default) trains on noise-free episodes, which drives λ_g towards the
-        lower clamp; the noise the controller will meet is the sensible choice.
+        lower bound; the noise the controller will meet is the sensible choice.
+    bounds : tuple of float
+        ``(lo, hi)`` with ``0 < lo < hi``: every tuned λ is kept in this range (the clamp is
+        applied on log λ after each update). Default ``(1e-5, 1e5)``. A start (the
+        controller's own weight) outside it is moved to the nearest bound, with a warning.
 
     Attributes
     ----------
     history : list of HuntEpoch
         The training curve.
-    lambda_g, lambda_y : float
+    lambda_g : float
         The result of :meth:`fit`: the last iterate.
+    lambda_y : float or None
+        The tuned λ_y when ``tune`` includes ``"lambda_y"``, else None. As a tuner in
+        :func:`deepc_casadi.simulate` it is applied at every step (the optional ``lambda_y``
+        attribute of the :class:`~deepc_casadi.Tuner` protocol); None leaves the
+        controller's own.
     last_episode_failures : int
         Steps of the last episode whose QP was not solved (fallback input, no derivative).
     fit_time : float
@@ -142,8 +160,9 @@ class DeePCHuntTuner:
     Notes
     -----
     The episode cost is ``Σ_k (y_k - r)ᵀQ(y_k - r) + u_kᵀRu_k`` with the controller's own
-    ``Q`` and ``R`` (frozen: letting the optimiser move them would lower the loss trivially).
-    log λ is clamped to ``[log 1e-5, log 1e5]``.
+    ``Q`` and ``R`` (frozen: letting the optimiser move them would lower the loss trivially)
+    and ``u_k`` the input applied, saturated at the surrogate's ``u_min``/``u_max`` as in
+    :func:`deepc_casadi.simulate`. log λ is clamped to ``log bounds``.
 
     Examples
     --------
@@ -169,6 +188,7 @@ class DeePCHuntTuner:
     reference: object = None
     seed: int | None = None
     noise_variance: float = 0.0
+    bounds: tuple = DEFAULT_BOUNDS
     # results of fit (documented under Attributes), not constructor arguments
     history: list = field(default_factory=list, init=False)
     lambda_g: float | None = field(default=None, init=False)
@@ -185,14 +205,16 @@ class DeePCHuntTuner:
         if self.optimizer not in ("rprop", "adam"):
             raise ValueError(f"optimizer must be 'rprop' or 'adam', got {self.optimizer!r}")
         for nm in ("epochs", "steps"):
-            v = getattr(self, nm)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{nm} must be an integer >= 1, got {v!r}")
-        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"lr must be a finite number > 0, got {self.lr!r}")
+            # numpy integers too (e.g. from a grid); bools and floats are refused
+            setattr(self, nm, validation.check_integer(getattr(self, nm), nm, 1))
+        self.lr = validation.check_positive(self.lr, "lr")
         nv = self.noise_variance
-        if not (isinstance(nv, (int, float)) and math.isfinite(nv) and nv >= 0):
+        if isinstance(nv, (bool, np.bool_)) or not isinstance(nv, (int, float, np.number)):
+            raise TypeError(f"noise_variance must be a finite number >= 0, got {nv!r}")
+        if not (math.isfinite(nv) and nv >= 0):
             raise ValueError(f"noise_variance must be a finite number >= 0, got {nv!r}")
+        self.noise_variance = float(nv)
+        self.bounds = self._check_bounds(self.bounds)
         plant = self.surrogate
         lacking = [a for a in ("step", "nx", "nu", "ny") if not hasattr(plant, a)]
         if lacking:
@@ -200,6 +222,10 @@ class DeePCHuntTuner:
                 f"surrogate must be a plants.Plant (step, nx, nu, ny); "
                 f"{type(plant).__name__} lacks {', '.join(lacking)}"
             )
+        # refuse a bad x0 or reference now rather than deep inside the first episode
+        if self.x0 is not None and not callable(self.x0):
+            self._check_x0(self.x0, "x0")
+        self._reference()
         xs, us = ca.MX.sym("x", plant.nx), ca.MX.sym("u", plant.nu)
         xn, yk = plant.step(xs, us)
         self._jac = ca.Function(
@@ -226,7 +252,8 @@ class DeePCHuntTuner:
         return np.asarray(self.proposed)
 
     def propose(self, t: int, history) -> float:
-        """The tuned λ_g (recorded in :attr:`lambda_history`).
+        """The tuned λ_g (recorded in :attr:`lambda_history`); a tuned λ_y is the
+        :attr:`lambda_y` attribute, which :func:`deepc_casadi.simulate` reads after this call.
 
         Parameters
         ----------
@@ -261,11 +288,63 @@ class DeePCHuntTuner:
             The run so far (not used).
         """
 
+    # ---------------------------------------------------------------- checks
+    @staticmethod
+    def _check_bounds(bounds) -> tuple[float, float]:
+        msg = "bounds must be a pair (lo, hi) of finite numbers with 0 < lo < hi"
+        if isinstance(bounds, (str, bytes)) or not hasattr(bounds, "__len__") or len(bounds) != 2:
+            raise TypeError(f"{msg}, got {bounds!r}")
+        lo = validation.check_positive(bounds[0], "bounds[0]")
+        hi = validation.check_positive(bounds[1], "bounds[1]")
+        if not lo < hi:
+            raise ValueError(f"{msg}, got {bounds!r}")
+        return lo, hi
+
+    def _check_x0(self, x0, what: str) -> np.ndarray:
+        nx = self.surrogate.nx
+        try:
+            a = np.asarray(x0, dtype=float).ravel()
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{what} must hold nx = {nx} finite numbers, got {x0!r}") from exc
+        if a.size != nx or not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"{what} must hold nx = {nx} finite numbers (the surrogate's state), got "
+                f"{a.size} value(s): {x0!r}"
+            )
+        return a
+
+    def _reference(self) -> np.ndarray:
+        """The constant reference as a ``(p,)`` array (0 when None)."""
+        p = self.surrogate.ny
+        if self.reference is None:
+            return np.zeros(p)
+        expected = (
+            f"reference must be a scalar or a ({p},) vector: the training episodes track a "
+            f"constant set-point"
+        )
+        if isinstance(self.reference, (str, bytes)) or callable(self.reference):
+            raise TypeError(f"{expected}, got {type(self.reference).__name__}")
+        try:
+            r = np.asarray(self.reference, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{expected}, got {self.reference!r}") from exc
+        if r.ndim == 0:
+            r = np.full(p, float(r))
+        elif r.shape != (p,):
+            raise ValueError(f"{expected} (trajectories are not supported), got shape {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError(f"reference must be finite, got {self.reference!r}")
+        return r
+
     # ---------------------------------------------------------------- episodes
     def _x0(self, rng: np.random.Generator) -> np.ndarray:
         if callable(self.x0):
-            return np.asarray(self.x0(rng), dtype=float).ravel()
-        return np.asarray(self.surrogate.x0 if self.x0 is None else self.x0, float).ravel()
+            return self._check_x0(self.x0(rng), "x0(rng)")
+        if self.x0 is None:
+            if getattr(self.surrogate, "x0", None) is None:
+                return np.zeros(self.surrogate.nx)
+            return self._check_x0(self.surrogate.x0, "surrogate.x0")
+        return self._check_x0(self.x0, "x0")
 
     def episode(
         self,
@@ -278,6 +357,13 @@ class DeePCHuntTuner:
     ) -> tuple[float, np.ndarray]:
         """Episode cost and its gradient with respect to log λ (order of ``tune``).
 
+        The timeline is :func:`deepc_casadi.simulate`'s: ``T_ini`` steps of zero input
+        (clipped to the controller's input bounds) fill the first window, then ``steps``
+        controlled steps; every applied input is saturated at the surrogate's actuator
+        limits (:func:`deepc_casadi.simulate.actuator_limits`), and a saturated channel
+        carries no derivative. Noise-free, the cost is the sum of ``simulate``'s
+        ``stage_cost`` over the controlled steps of the same run.
+
         A step whose QP is not solved applies the controller's fallback input
         (:meth:`DeePC.make_step`) and contributes no derivative through the QP; such steps
         are counted in ``last_episode_failures``.
@@ -287,9 +373,9 @@ class DeePCHuntTuner:
         controller : DeePC
             The controller being tuned (its data; ``lambdas`` override its weights).
         lambdas : dict
-            ``{"lambda_g": ..., "lambda_y": ...}``.
-        x0 : ndarray
-            Initial surrogate state.
+            ``{"lambda_g": ..., "lambda_y": ...}``; a missing key means the controller's own.
+        x0 : array_like
+            Initial surrogate state (``nx`` numbers).
         gradient : bool
             Skip the sensitivities when False (cost only).
         noise : ndarray (T_ini + steps, p), optional
@@ -303,14 +389,23 @@ class DeePCHuntTuner:
             ``Σ_k (y_k - r)ᵀQ(y_k - r) + u_kᵀRu_k`` over the episode.
         gradient : ndarray, shape (len(tune),)
             Its derivative with respect to ``log λ`` (zeros when ``gradient=False``).
+
+        Raises
+        ------
+        ValueError
+            If ``x0`` or ``noise`` has the wrong shape, or ``reference`` is not constant.
         """
         c = controller
         m, p, Ti = c.m, c.p, c.T_ini
         nx = self.surrogate.nx
-        r = np.zeros(p) if self.reference is None else np.asarray(self.reference, float)
+        r = self._reference()
         Q, R = c.spec.Q, c.spec.R
         nt = len(self.tune)
-        x = np.array(x0, dtype=float)
+        x = self._check_x0(x0, "x0").copy()
+        lambdas = {"lambda_g": c.lambda_g, "lambda_y": c.lambda_y, **lambdas}
+        p_lo, p_hi = actuator_limits(self.surrogate, m)
+        # simulate's open-loop input: 0 within the controller's bounds, then the actuators'
+        u_open = np.clip(np.clip(np.zeros(m), c.spec.u_min, c.spec.u_max), p_lo, p_hi)
         dx = np.zeros((nx, nt))
         u_win, y_win = np.zeros((Ti, m)), np.zeros((Ti, p))
         du_win, dy_win = np.zeros((Ti, m, nt)), np.zeros((Ti, p, nt))
@@ -319,9 +414,10 @@ class DeePCHuntTuner:
             raise ValueError(
                 f"noise must have shape (T_ini + steps, p) = {(Ti + self.steps, p)}, got {v.shape}"
             )
-        # fill the first window with zero input (its derivative w.r.t. λ is zero)
+        # fill the first window open loop (its derivative w.r.t. λ is zero)
         for k in range(Ti):
-            xn, yk, *_ = self._jac(x, np.zeros(m))
+            xn, yk, *_ = self._jac(x, u_open)
+            u_win[k] = u_open
             y_win[k] = yk.full().ravel() + v[k]
             x = xn.full().ravel()
         J, dJ = 0.0, np.zeros(nt)
@@ -329,9 +425,13 @@ class DeePCHuntTuner:
         c.reset()
         self.last_episode_failures = 0
         for k in range(self.steps):
-            u0 = c.make_step(u_win, y_win, r, lambda_g=lam_g, lambda_y=lam_y)
+            u_c = c.make_step(u_win, y_win, r, lambda_g=lam_g, lambda_y=lam_y)
             solved = c.last_solution.solved
             self.last_episode_failures += not solved
+            # the actuators saturate; a clipped channel does not move with λ (a limit
+            # reached exactly still passes the derivative: the one-sided one of the clip)
+            u0 = np.clip(u_c, p_lo, p_hi)
+            free = ((u_c >= p_lo) & (u_c <= p_hi)).astype(float)[:, None]
             xn, yk, Fx, Fu, Hx, Hu = (w.full() for w in self._jac(x, u0))
             yk = yk.ravel() + v[Ti + k]
             e = yk - r
@@ -354,6 +454,7 @@ class DeePCHuntTuner:
                 for j, name in enumerate(self.tune):
                     # θ = log λ: ∂/∂θ = λ ∂/∂λ
                     du[:, j] += Su[:, sl[name]].ravel() * lambdas[name]
+                du = du * free
                 dy = Hx @ dx + Hu @ du
                 dJ += 2 * (e @ Q) @ dy + 2 * (u0 @ R) @ du
                 dx = Fx @ dx + Fu @ du
@@ -371,7 +472,8 @@ class DeePCHuntTuner:
         Parameters
         ----------
         controller : DeePC
-            Controller whose weights are tuned (its own ``lambda_g``/``lambda_y`` start).
+            Controller whose weights are tuned (its own ``lambda_g``/``lambda_y`` start;
+            a start outside ``bounds`` is moved to the nearest bound, with a warning).
         progress : bool
             Show a progress bar.
         callback : callable, optional
@@ -380,12 +482,17 @@ class DeePCHuntTuner:
         Returns
         -------
         float
-            The tuned λ_g (the last iterate; ``lambda_y`` is stored too).
+            The tuned λ_g (the last iterate; ``lambda_y`` is stored too when tuned).
 
         Raises
         ------
         ValueError
             If the surrogate's input/output dimensions differ from the controller's.
+
+        Warns
+        -----
+        UserWarning
+            When a tuned weight of the controller lies outside ``bounds``.
         """
         if controller.m != self.surrogate.nu or controller.p != self.surrogate.ny:
             raise ValueError(
@@ -393,8 +500,21 @@ class DeePCHuntTuner:
                 f"the controller m={controller.m}, p={controller.p}"
             )
         rng = np.random.default_rng(self.seed)
+        lo, hi = self.bounds = self._check_bounds(self.bounds)
         lam = {"lambda_g": controller.lambda_g, "lambda_y": controller.lambda_y}
+        for n in self.tune:
+            if not lo <= lam[n] <= hi:
+                moved = min(max(lam[n], lo), hi)
+                warnings.warn(
+                    f"DeePCHuntTuner: the controller's {n} = {lam[n]:g} lies outside "
+                    f"bounds = ({lo:g}, {hi:g}); training starts from {moved:g}, the nearest "
+                    f"bound, and cannot leave the range. Pass bounds=(lo, hi) containing "
+                    f"{lam[n]:g} to tune from there.",
+                    stacklevel=2,
+                )
+                lam[n] = moved
         theta = np.log([lam[n] for n in self.tune])
+        log_lo, log_hi = math.log(lo), math.log(hi)
         opt = _Rprop(lr=self.lr) if self.optimizer == "rprop" else _Adam(lr=self.lr)
         self.history = []
         t_start = time.perf_counter()
@@ -405,8 +525,6 @@ class DeePCHuntTuner:
             it = tqdm(it, desc="DeePC-Hunt", unit="epoch")
         for ep in it:
             t0 = time.perf_counter()
-            for j, n in enumerate(self.tune):
-                lam[n] = float(np.exp(theta[j]))
             v = None
             if self.noise_variance:
                 n_v = controller.T_ini + self.steps
@@ -423,11 +541,14 @@ class DeePCHuntTuner:
             self.history.append(rec)
             if callback is not None:
                 callback(rec)
-            theta = np.clip(opt.update(theta, dJ), LOG_MIN, LOG_MAX)
+            theta = np.clip(opt.update(theta, dJ), log_lo, log_hi)
+            for j, n in enumerate(self.tune):
+                # exp(log hi) may round above hi: keep λ itself inside the bounds
+                lam[n] = min(max(float(np.exp(theta[j])), lo), hi)
         # the result is the last iterate: epochs start from different states, so their
         # costs are not comparable enough to pick a "best" one
-        for j, n in enumerate(self.tune):
-            lam[n] = float(np.exp(theta[j]))
-        self.lambda_g, self.lambda_y = lam["lambda_g"], lam["lambda_y"]
+        self.lambda_g = lam["lambda_g"]
+        # only a tuned λ_y is handed to simulate (None: the controller's own)
+        self.lambda_y = lam["lambda_y"] if "lambda_y" in self.tune else None
         self.fit_time = time.perf_counter() - t_start
         return self.lambda_g
