@@ -25,3 +25,12 @@ def test_fixed_tuner_equals_controller_default():
 def test_fixed_tuner_rejects_bad_values(bad):
     with pytest.raises(ValueError, match="lambda_g must be a finite number > 0"):
         FixedTuner(bad)
+
+
+@pytest.mark.parametrize("bad, shown", [("0.1", "'0.1'"), (True, "True"), (None, "None")])
+def test_fixed_tuner_refuses_strings_and_bools(bad, shown):
+    """As DeePC's weights and simulate's proposals: not converted, refused by name."""
+    with pytest.raises(TypeError, match=f"lambda_g must be a finite number > 0, got {shown}"):
+        FixedTuner(bad)
+    for ok in (np.float32(0.5), np.int64(2), 3):
+        assert FixedTuner(ok).lambda_g == float(ok) and type(FixedTuner(ok).lambda_g) is float

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from deepc_casadi import validation
 
 __all__ = ["FixedTuner"]
 
@@ -15,7 +15,14 @@ class FixedTuner:
     Parameters
     ----------
     lambda_g : float
-        The weight, finite and > 0.
+        The weight: a real number (Python or numpy; not a string or a bool), finite and > 0.
+
+    Raises
+    ------
+    TypeError
+        If ``lambda_g`` is not a number (strings and bools included).
+    ValueError
+        If it is NaN, infinite or ``<= 0``.
 
     Examples
     --------
@@ -26,10 +33,8 @@ class FixedTuner:
     """
 
     def __init__(self, lambda_g: float = 0.03) -> None:
-        v = float(lambda_g)
-        if not math.isfinite(v) or v <= 0:
-            raise ValueError(f"lambda_g must be a finite number > 0, got {lambda_g!r}")
-        self.lambda_g = v
+        # the checks of DeePC's own weights: strings and bools are refused, not converted
+        self.lambda_g = validation.check_positive(lambda_g, "lambda_g")
         self.history: list[float] = []
 
     def reset(self) -> None:
