@@ -142,6 +142,16 @@ class _LyingBackend(WrappedBackend):
         return BackendResult(x, r.y, np.zeros_like(r.w), True, "solved", r.iterations)
 
 
+class _NaNBackend(WrappedBackend):
+    """Claims success with a non-finite answer (nothing to polish, nothing to certify)."""
+
+    name = "nan"
+
+    def solve(self, *a):
+        r = self.inner.solve(*a)
+        return BackendResult(np.full_like(r.x, np.nan), r.y, r.w, True, "solved", r.iterations)
+
+
 @pytest.mark.parametrize("reg_g", ["l1", "l2"])
 def test_wrong_answer_reported_as_solved_is_caught(paper_data, reg_g):
     """A perturbed answer claimed as solved: the checks alone (no polish) report it
@@ -377,7 +387,7 @@ def test_make_step_returns_first_input_and_falls_back(paper_data):
     np.testing.assert_array_equal(u0, sol.u[0])
     # a failing solver: the shifted plan, then 0 once the plan is used up
     ctrl.reuse_active_set = False
-    ctrl._backends[0][0] = _LyingBackend(ctrl._backends[0][0], 1e-2)
+    ctrl._backends[0][0] = _NaNBackend(ctrl._backends[0][0])
     for k in range(1, 14):
         uk = ctrl.make_step(u[:2], y[:2], [0.01, 0.0])
         assert ctrl.last_step_status.endswith("-> fallback")
