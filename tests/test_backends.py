@@ -161,3 +161,141 @@ def test_osqp_verbose_option_is_taken():
     z, _, _, _ = _cvxpy(P, q, A, b, C, l, u)
     assert res.ok
     np.testing.assert_allclose(res.x, z, atol=1e-6 * max(1.0, np.abs(z).max()))
+
+
+# mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
+# mutant that the suite let through
+def test_daqp_iteration_limit_is_a_failure():
+    """Kills d02 (DAQP's "iteration limit" exit counted as success): its point is not the
+    optimum, so the result must say ok=False."""
+    P, q, A, b, C, l, u = _qp(0)
+    _, J_ref, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    res = _solve(daqp_backend.DAQPBackend({"iter_limit": 2}), P, q, A, b, C, l, u)
+    assert res.status == "iteration limit" and not res.ok
+    assert 0.5 * res.x @ P @ res.x + q @ res.x != pytest.approx(J_ref, rel=1e-6)
+
+
+def test_cholesky_judges_pivots_by_their_square():
+    """Kills d08 (the pivot test on L_ii/H_ii instead of L_ii²/H_ii): a Hessian whose second
+    pivot is one ulp of its diagonal (condition 1.6e16) is refused, not factorized."""
+    H = np.array([[1.0, 1.0], [1.0, 1.0 + 2.0**-52]])
+    ev = np.linalg.eigvalsh(H)
+    assert ev.min() <= 2 * np.finfo(float).eps * ev.max()  # singular to working precision
+    assert daqp_backend._cholesky(H) is None
+
+
+def test_daqp_cycling_on_a_factored_hessian_is_retried(monkeypatch):
+    """Kills d13 (the cycling retry skipped when eps_prox = 0, the factored path) and d15
+    (the retry's iterations replacing the first solve's): a cycling exit is answered by a
+    second solve with DAQP's automatic proximal weight, and both solves' iterations count."""
+    P, q, A, b, C, l, u = _qp(1, cond=1e3)
+    _, J_ref, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    calls, iters = [], []
+    solve = daqp_backend._daqp.solve
+
+    def cycling_once(H, *args, **kw):
+        calls.append(kw["eps_prox"])
+        x, fval, flag, info = solve(H, *args, **kw)
+        iters.append(int(info["iterations"]))
+        return (x, fval, -2, info) if len(calls) == 1 else (x, fval, flag, info)
+
+    monkeypatch.setattr(daqp_backend._daqp, "solve", cycling_once)
+    res = _solve(daqp_backend.DAQPBackend(), P, q, A, b, C, l, u)
+    assert calls == [0.0, -1.0]
+    assert res.ok and "after cycling" in res.status
+    assert iters[0] > 0 and res.iterations == sum(iters)
+    assert 0.5 * res.x @ P @ res.x + q @ res.x == pytest.approx(J_ref, rel=1e-7)
+
+
+def test_proxqp_uses_a_changed_hessian():
+    """Kills p05 (proxqp's update ignoring P_changed): after a new Hessian of the same pattern
+    the answer is the new QP's optimum."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+
+    P, q, A, b, C, l, u = _qp(6, cond=1e3)
+    be = ProxQPBackend()
+    assert _solve(be, P, q, A, b, C, l, u).ok
+    P2 = P + 5.0 * np.eye(P.shape[0])
+    z_ref, J_ref, _, _ = _cvxpy(P2, q, A, b, C, l, u)
+    res = be.solve(sp.csc_matrix(P2), True, q, b, l, u)
+    assert res.ok, res.status
+    assert 0.5 * res.x @ P2 @ res.x + q @ res.x == pytest.approx(J_ref, rel=1e-7)
+    np.testing.assert_allclose(res.x, z_ref, atol=1e-6 * (1 + np.abs(z_ref).max()))
+
+
+def test_proxqp_iteration_limit_is_a_failure():
+    """Kills p07 (any proxqp status but "primal infeasible" counted as success): a solve
+    stopped by max_iter = 1 is not the optimum and must say ok=False."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+
+    P, q, A, b, C, l, u = _qp(0)
+    _, J_ref, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    res = _solve(ProxQPBackend({"max_iter": 1, "warm_start": False}), P, q, A, b, C, l, u)
+    assert "MAX_ITER" in res.status and not res.ok
+    assert 0.5 * res.x @ P @ res.x + q @ res.x != pytest.approx(J_ref, rel=1e-6)
+
+
+def test_proxqp_setup_with_new_sizes_builds_a_new_solver():
+    """Kills p08 (the solver object reused whatever the sizes): one backend set up for a
+    second QP of other sizes solves that QP."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+
+    be = ProxQPBackend()
+    assert _solve(be, *_qp(1, n=30, n_eq=3, n_in=20, cond=1e3)).ok
+    P, q, A, b, C, l, u = _qp(2, n=40, n_eq=4, n_in=30, cond=1e3)
+    z_ref, _, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    res = _solve(be, P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    np.testing.assert_allclose(res.x, z_ref, atol=1e-6 * (1 + np.abs(z_ref).max()))
+
+
+def test_osqp_iteration_limit_is_a_failure():
+    """Kills o03 (OSQP's "solved inaccurate" / "maximum iterations reached" counted as
+    success): only OSQP's "solved" status is ok."""
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    P, q, A, b, C, l, u = _qp(0, cond=1e3)
+    res = _solve(OSQPBackend({"max_iter": 5, "polishing": False}), P, q, A, b, C, l, u)
+    assert "maximum iterations" in res.status.lower() and not res.ok
+
+
+def test_osqp_multipliers_follow_the_library_convention():
+    """Kills o04 (the sign of OSQP's row multipliers flipped): w > 0 at an active upper
+    bound, w < 0 at an active lower one, as cvxpy's duals give them."""
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    P, q, A, b, C, l, u = _qp(0, cond=1e3)
+    z_ref, _, y_ref, w_ref = _cvxpy(P, q, A, b, C, l, u)
+    assert (w_ref > 1e-6).any() and (w_ref < -1e-6).any()  # both sides active
+    res = _solve(OSQPBackend(), P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    np.testing.assert_allclose(res.w, w_ref, atol=1e-6 * (1 + np.abs(w_ref).max()))
+    np.testing.assert_allclose(res.y, y_ref, atol=1e-6 * (1 + np.abs(y_ref).max()))
+
+
+def test_osqp_default_polishes_its_answer():
+    """Kills o08 (OSQP's polishing off by default): the default answer is exact to ~1e-10
+    (unpolished, OSQP's 1e-8 tolerances leave errors of ~3e-9 here)."""
+    from deepc_casadi.backends.osqp import OSQPBackend
+
+    P, q, A, b, C, l, u = _qp(0, cond=1e3)
+    z_ref, _, _, _ = _cvxpy(P, q, A, b, C, l, u)
+    res = _solve(OSQPBackend(), P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    assert np.abs(res.x - z_ref).max() <= 5e-10
+
+
+def test_qpsolvers_multipliers_follow_the_library_convention():
+    """Kills g03 (the lower sides' multipliers mapped back with the wrong sign) and g04 (the
+    equality multipliers' sign flipped) of the qpsolvers backend (Clarabel through qpsolvers
+    against cvxpy's duals)."""
+    from deepc_casadi.backends.generic import QpsolversBackend
+
+    P, q, A, b, C, l, u = _qp(0, cond=1e3)
+    z_ref, _, y_ref, w_ref = _cvxpy(P, q, A, b, C, l, u)
+    assert (w_ref < -1e-6).any() and np.abs(y_ref).max() > 1e-3
+    res = _solve(QpsolversBackend("clarabel"), P, q, A, b, C, l, u)
+    assert res.ok, res.status
+    np.testing.assert_allclose(res.x, z_ref, atol=1e-6 * (1 + np.abs(z_ref).max()))
+    np.testing.assert_allclose(res.w, w_ref, atol=1e-5 * (1 + np.abs(w_ref).max()))
+    np.testing.assert_allclose(res.y, y_ref, atol=1e-5 * (1 + np.abs(y_ref).max()))

@@ -395,3 +395,119 @@ def test_solver_refusals(paper_data, tmp_path):
     with pytest.raises(ValueError, match="osqp.*reg_g='l1'"):
         l1.export_c(tmp_path, solver="osqp")
     assert list(tmp_path.iterdir()) == []  # refused before writing anything
+
+
+# mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
+# mutant that the suite let through
+def _kkt_residuals_numpy(d: dict, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """The three scaled KKT residuals of the exported step, as its README states them,
+    from the QP of ``DeePC.qp_data`` (CasADi's multipliers: Lagrangian f + λᵀKx)."""
+    P, A, C = d["P"].toarray(), d["A"].toarray(), d["C"].toarray()
+    q, b, lo, hi = d["q"], d["b"], d["l"], d["u"]
+    K = np.vstack([A, C])
+    Kx, n_eq = K @ x, A.shape[0]
+    Ax, Cx, lc = Kx[:n_eq], Kx[n_eq:], lam[n_eq:]
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+    viol = np.concatenate([Ax - b, np.maximum(0, lo[fl] - Cx[fl]), np.maximum(0, Cx[fh] - hi[fh])])
+    scale = 1 + max(np.abs(Kx).max(), np.abs(np.concatenate([b, lo[fl], hi[fh]])).max())
+    Px, Kl = P @ x, K.T @ lam
+    dual = np.abs(Px + q + Kl).max() / (
+        1 + max(np.abs(Px).max(), np.abs(q).max(), np.abs(Kl).max())
+    )
+    comp = np.concatenate(
+        [
+            np.maximum(0, lc[fh]) * np.maximum(0, hi[fh] - Cx[fh]),
+            np.maximum(0, -lc[fl]) * np.maximum(0, Cx[fl] - lo[fl]),
+            np.maximum(0, lc[~fh]),
+            np.maximum(0, -lc[~fl]),
+        ]
+    )
+    return np.array(
+        [
+            np.abs(viol).max() / scale,
+            dual,
+            np.abs(comp).max(initial=0.0) / ((1 + np.abs(lc).max()) * scale),
+        ]
+    )
+
+
+@pytest.mark.parametrize("reg_y", ["l2", "l1"])
+def test_exported_kkt_residuals_follow_their_formulas(paper_data, reg_y):
+    """Kills e05 (lower-bound violations left out of the primal residual) and guards the
+    other residual terms: on an inexact solve (OSQP stopped after 30 iterations, so every
+    term is nonzero) the step's residuals equal the README's formulas evaluated in numpy."""
+    import casadi as ca
+
+    from deepc_casadi.casadi_function import _merge, conic_qp
+    from deepc_casadi.export import _export_options, _solver_function
+
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y=reg_y, u_min=-0.1, u_max=0.1, codegen=False
+    )
+    opts = {"osqp": {"max_iter": 30, "polishing": False}, "error_on_fail": False}
+    step = _solver_function(ctrl, "osqp", "inexact", opts)
+    par = ca.MX.sym("p", ctrl.spec.n_params)
+    sol = conic_qp(ctrl, par, "osqp", _merge(_export_options(ctrl, "osqp"), opts), "raw")["sol"]
+    raw = ca.Function("raw", [par], [sol["x"], sol["lam_a"]])
+    for k, ref in ((50, [1.0, 0.5]), (233, [3.0, -2.0])):
+        d = ctrl.qp_data(u[k : k + 2], y[k : k + 2], ref)
+        x, lam = (np.asarray(o).ravel() for o in raw(d["params"]))
+        expected = _kkt_residuals_numpy(d, x, lam)
+        assert expected[0] > 1e-3  # the solve really is inexact
+        got = np.asarray(step(d["params"])[1]).ravel()
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not found")
+def test_exported_step_checks_each_channel_bound_and_the_kkt_tolerance(paper_data, tmp_path):
+    """Kills e09 (every channel checked against channel 0's input bounds), e10 (the KKT
+    residual check dropped) and e18 (an infinite parameter let through). Built with TOL = 0,
+    a plan strictly inside its per-channel bounds (channel 0 bounded, channel 1 unbounded
+    and beyond channel 0's bound) fails on the KKT check only; an inf y_ini is EPARAM."""
+    from tests.test_export import STATUS_EKKT, STATUS_EPARAM, _build_cmd, _run
+
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u,
+        y,
+        T_ini=2,
+        horizon=12,
+        reg_g="l2",
+        reg_y="l2",
+        u_min=[-0.05, -np.inf],
+        u_max=[0.05, np.inf],
+    )
+    ini, ref = (u[120:122], y[120:122]), [0.01, 0.0]
+    sol = ctrl.solve(*ini, ref)
+    assert sol.solved
+    assert (
+        np.abs(sol.u[:, 0]).max() < 0.05 - 1e-3 and np.abs(sol.u[:, 1]).max() > 0.1
+    )  # beyond channel 0's bound
+    ctrl.export_c(tmp_path, solver="daqp")
+    proc = subprocess.run(
+        _build_cmd(tmp_path, "-DDEEPC_TOL=0"), cwd=tmp_path, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    params = ctrl.qp_data(*ini, ref)["params"]
+    rc, status, out = _run(tmp_path, params)
+    assert (rc, status) == (3, STATUS_EKKT), out
+    assert np.any(out["residuals"] > 0)
+    np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+    bad = params.copy()
+    bad[ctrl.spec.param_slices()["y_ini"].start] = np.inf
+    rc, status, out = _run(tmp_path, bad)
+    assert (rc, status) == (3, STATUS_EPARAM) and np.all(np.isnan(out["residuals"]))
+
+
+def test_exported_step_default_tolerance_is_the_documented_one(paper_data, tmp_path):
+    """Kills e12 (the C step's default TOL loosened): docs/export.md documents 1e-6, and the
+    generated source must default to it (checked without a compiler)."""
+    import re
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, reg_g="l2", reg_y="l2", codegen=False)
+    ctrl.export_c(tmp_path, solver="qrqp")
+    src = (tmp_path / "deepc.c").read_text()
+    (value,) = re.findall(r"#define DEEPC_TOL (\S+)", src)
+    assert float(value) == 1e-6

@@ -1190,3 +1190,70 @@ if __name__ == "__main__":
         write_docs()
     else:
         print("\n".join(bad_input_rows() + [""] + fault_rows()))
+
+
+# mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
+# mutant that the suite let through
+@pytest.mark.parametrize("mode", ["a", "ab", "r", "w+"])
+def test_atomic_open_refuses_other_modes(tmp_path, mode):
+    """Kills f04 (append modes accepted): an "append" through a fresh temporary file would
+    silently replace the old content, so only "w" and "wb" are allowed."""
+    from deepc_casadi.fileio import atomic_open
+
+    p = tmp_path / "keep.txt"
+    p.write_text("old\n")
+    with pytest.raises(ValueError, match="mode must be 'w' or 'wb'"):
+        with atomic_open(p, mode):
+            pass
+    assert p.read_text() == "old\n" and sorted(tmp_path.iterdir()) == [p]
+
+
+def test_sha256_file_hashes_the_whole_file(tmp_path):
+    """Kills f05 (only the first 1 MiB chunk hashed): two files that differ only after the
+    first MiB have different digests, each equal to hashlib's digest of the whole content."""
+    import hashlib
+
+    from deepc_casadi.fileio import sha256_file
+
+    head = bytes(range(256)) * 4096 * 2  # 2 MiB
+    a, b = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.write_bytes(head + b"tail-a")
+    b.write_bytes(head + b"tail-b")
+    assert sha256_file(a) == hashlib.sha256(head + b"tail-a").hexdigest()
+    assert sha256_file(b) == hashlib.sha256(head + b"tail-b").hexdigest()
+    assert sha256_file(a) != sha256_file(b)
+
+
+def test_atomic_write_text_honours_newline_and_encoding(tmp_path):
+    """Kills f06 (newline ignored) and f07 (encoding ignored) of atomic_write_text."""
+    from deepc_casadi.fileio import atomic_write_text
+
+    p = tmp_path / "t.csv"
+    atomic_write_text(p, "a\nb\n", newline="\r\n")
+    assert p.read_bytes() == b"a\r\nb\r\n"
+    atomic_write_text(p, "λ=é\n", encoding="utf-16")
+    assert p.read_bytes() == "λ=é\n".encode("utf-16")
+
+
+def test_current_umask_without_proc(monkeypatch):
+    """Kills f11 (the fallback without /proc returning a fixed 0o022): where /proc/self/status
+    cannot be read the umask is still the process's own."""
+    import builtins
+    import os
+
+    from deepc_casadi.fileio import current_umask
+
+    real_open = builtins.open
+
+    def no_proc(path, *args, **kw):
+        if str(path).startswith("/proc/"):
+            raise OSError("no /proc here")
+        return real_open(path, *args, **kw)
+
+    monkeypatch.setattr(builtins, "open", no_proc)
+    saved = os.umask(0o077)
+    try:
+        assert current_umask() == 0o077
+        assert os.umask(0o077) == 0o077  # and it is left as it was
+    finally:
+        os.umask(saved)

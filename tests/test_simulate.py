@@ -2,6 +2,7 @@
 
 import dataclasses
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -323,3 +324,171 @@ def test_u_ref_constant_is_the_controller_u_ref(setup):
     e = res.u - [0.05, -0.05]
     yQy = np.einsum("ti,ij,tj->t", res.y, ctrl.spec.Q, res.y)
     np.testing.assert_allclose(res.stage_cost, yQy + np.einsum("ti,ij,tj->t", e, ctrl.spec.R, e))
+
+
+# mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
+# mutant that the suite let through
+@pytest.fixture(scope="module")
+def sim_setup():
+    plant = paper_lti()
+    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=1e-2, u_min=-0.5, u_max=0.5
+    )
+    return plant, u, y, ctrl
+
+
+def test_stage_cost_is_measured_tracking_error_plus_input_cost(sim_setup):
+    """Kills s06 (stage cost from y_true) and s07 (input term uᵀRu dropped)."""
+    plant, _, _, ctrl = sim_setup
+    res = simulate(
+        plant,
+        ctrl,
+        steps=15,
+        reference=[0.01, 0.0],
+        noise=GaussianNoise(1e-4),
+        seed=2,
+        x0=[0.02, 0.0],
+    )
+    Q, R = ctrl.spec.Q, ctrl.spec.R
+    assert np.abs(res.u).max() > 1e-4 and np.abs(res.y - res.y_true).max() > 1e-4
+    expected = [
+        (res.y[t] - res.r[t]) @ Q @ (res.y[t] - res.r[t]) + res.u[t] @ R @ res.u[t]
+        for t in range(15)
+    ]
+    np.testing.assert_allclose(res.stage_cost, expected, rtol=1e-12, atol=0)
+
+
+def test_solve_time_recorded_for_every_controlled_step(sim_setup):
+    """Kills s10 (solve_time left NaN): it is the controller's own solve_time per step."""
+    plant, _, _, ctrl = sim_setup
+    seen = {}
+    res = simulate(
+        plant, ctrl, steps=8, x0=[0.01, 0.0], callback=lambda t, s: seen.update({t: s.solve_time})
+    )
+    assert np.all(np.isnan(res.solve_time[:2]))
+    np.testing.assert_array_equal(res.solve_time[2:], [seen[t] for t in range(2, 8)])
+    assert np.all(res.solve_time[2:] > 0)
+
+
+def test_short_reference_array_holds_its_last_row(sim_setup):
+    """Kills s11 (a short reference array padded with its first row instead of its last)."""
+    plant, _, _, ctrl = sim_setup
+    seen = []
+    orig = ctrl.solve
+
+    def spy(u_ini, y_ini, y_ref, **kw):
+        seen.append(np.array(y_ref))
+        return orig(u_ini, y_ini, y_ref, **kw)
+
+    ref = np.array([[0.0, 0.0], [0.01, 0.0], [0.02, -0.01]])
+    ctrl.solve = spy
+    try:
+        res = simulate(plant, ctrl, steps=6, reference=ref, x0=[0.01, 0.0])
+    finally:
+        del ctrl.solve
+    np.testing.assert_array_equal(res.r[:3], ref)
+    np.testing.assert_array_equal(res.r[3:], np.tile(ref[-1], (3, 1)))
+    # the controller's lookahead at step 2 starts at the last given row and holds it
+    np.testing.assert_array_equal(seen[0], np.tile(ref[-1], (12, 1)))
+
+
+def test_open_loop_input_clipped_to_bounds_that_exclude_zero(sim_setup):
+    """Kills s13 (open-loop input 0 not clipped onto input bounds that exclude 0)."""
+    plant, u, y, _ = sim_setup
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=1e-2, u_min=0.01, u_max=0.5)
+    res = simulate(plant, ctrl, steps=5, control_start=4, x0=[0.0, 0.0])
+    assert res.status[:4] == ["open-loop"] * 4
+    np.testing.assert_array_equal(res.u[:4], np.full((4, 2), 0.01))
+
+
+def test_a_new_run_forgets_the_previous_runs_plan(sim_setup):
+    """Kills s14 (controller not reset): a first failed step of a new run falls back to 0
+    clipped to the bounds, not to a plan left over from the previous run."""
+    plant, _, _, ctrl = sim_setup
+    first = simulate(plant, ctrl, steps=6, reference=[0.02, 0.0], x0=[0.05, 0.0])
+    assert np.abs(first.u[5]).max() > 1e-3  # the old run did leave a nonzero plan
+    orig = ctrl.solve
+
+    def failing(u_ini, y_ini, y_ref, **kw):
+        return dataclasses.replace(orig(u_ini, y_ini, y_ref, **kw), status="inaccurate: injected")
+
+    ctrl.solve = failing
+    try:
+        res = simulate(plant, ctrl, steps=3, reference=[0.02, 0.0], x0=[0.05, 0.0])
+    finally:
+        del ctrl.solve
+    assert res.status[2] == "inaccurate: injected -> fallback"
+    np.testing.assert_array_equal(res.u[2], [0.0, 0.0])
+
+
+def test_tuner_is_reset_at_the_start_of_every_run(sim_setup):
+    """Kills s15 (tuner.reset() not called): a reused tuner starts each run afresh."""
+    plant, _, _, ctrl = sim_setup
+
+    class Counting:
+        def reset(self):
+            self.proposals = []
+
+        def propose(self, t, history):
+            self.proposals.append(t)
+            return 0.01
+
+        def observe(self, t, history):
+            pass
+
+    tuner = Counting()
+    tuner.proposals = ["stale"]
+    simulate(plant, ctrl, tuner, steps=5, x0=[0.01, 0.0])
+    simulate(plant, ctrl, tuner, steps=5, x0=[0.01, 0.0])
+    assert tuner.proposals == [2, 3, 4]
+
+
+def test_time_axis_starts_at_zero(sim_setup):
+    """Kills s16 (time axis shifted by one sample): time[t] = t·dt."""
+    plant, _, _, ctrl = sim_setup
+    res = simulate(plant, ctrl, steps=4, x0=[0.01, 0.0])
+    np.testing.assert_array_equal(res.time, [0.0, plant.dt, 2 * plant.dt, 3 * plant.dt])
+
+
+def test_control_start_equal_to_t_ini_does_not_warn(sim_setup):
+    """Kills s18 (the short-control_start warning also raised when control_start == T_ini)."""
+    plant, _, _, ctrl = sim_setup
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = simulate(plant, ctrl, steps=4, control_start=2, x0=[0.01, 0.0])
+    assert res.control_start == 2 and res.status[2] == "solved"
+
+
+def test_non_finite_noise_samples_are_refused(sim_setup):
+    """Kills s20 (NaN noise accepted): noise of the right shape with a NaN is a ValueError."""
+    plant, _, _, ctrl = sim_setup
+
+    class NaNNoise:
+        def sample(self, n, ny, dt, rng):
+            v = np.zeros((n, ny))
+            v[3, 1] = np.nan
+            return v
+
+    with pytest.raises(ValueError, match="must return finite values.*with NaN or inf"):
+        simulate(plant, ctrl, steps=6, noise=NaNNoise(), x0=[0.01, 0.0])
+
+
+def test_long_reference_array_is_read_from_its_first_row(sim_setup):
+    """Kills s21 (a reference array longer than steps + horizon read one row late)."""
+    plant, _, _, ctrl = sim_setup
+    seen = []
+    orig = ctrl.solve
+
+    def spy(u_ini, y_ini, y_ref, **kw):
+        seen.append(np.array(y_ref))
+        return orig(u_ini, y_ini, y_ref, **kw)
+
+    ref = np.column_stack([0.001 * np.arange(40), np.zeros(40)])
+    ctrl.solve = spy
+    try:
+        res = simulate(plant, ctrl, steps=5, reference=ref, x0=[0.01, 0.0])
+    finally:
+        del ctrl.solve
+    np.testing.assert_array_equal(res.r, ref[:5])
+    np.testing.assert_array_equal(seen[0], ref[2:14])  # step 2 looks at rows 2..13

@@ -208,3 +208,27 @@ def test_unknown_plugin_is_refused_before_casadi_loads_it(setup, name, hint, cap
     assert names[0] == "daqp" and "(differentiable)" in listed
     out = capfd.readouterr()
     assert "libcasadi_conic" not in out.out + out.err and "WARNING" not in out.err
+
+
+# mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
+# mutant that the suite let through
+def test_solver_options_merge_one_level_deep():
+    """Kills c06 (solver_options replacing a plugin's option dict instead of merging into
+    it): one extra daqp setting keeps the proximal settings an ℓ1 slack needs."""
+    plant = paper_lti()
+    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l1", u_min=-0.5, u_max=0.5)
+    ui, yi, r = u[100:102], y[100:102], np.array([1.0, 0.5])
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved
+    F = ctrl.to_function("daqp", solver_options={"daqp": {"iter_limit": 5000}})
+    np.testing.assert_allclose(F(ui, yi, r, ctrl.lambda_g)[0].full(), sol.u, atol=1e-6)
+
+
+def test_qrqp_refused_with_an_l1_slack():
+    """Kills c11 (the qrqp refusal checking reg_g only): reg_y="l1" is refused too."""
+    plant = paper_lti()
+    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l1")
+    with pytest.raises(ValueError, match="qrqp.*l1 term"):
+        ctrl.to_function("qrqp")
