@@ -181,18 +181,24 @@ class SimulationResult:
         return plot_result(self, axes, lambda_g=lambda_g, title=title)
 
 
-def _proposal(value, t: int) -> float:
-    """A tuner's λ_g as a float (:func:`validation.check_positive`); anything else, also None,
-    a string or a bool, is refused with a ``ValueError`` that names the step."""
+def _checked_weight(value, name: str, said: str, expected: str) -> float:
+    """``value`` as a float (:func:`validation.check_positive`); anything else is refused
+    with the ``ValueError`` "<said> = <value><where>; it must be <expected>"."""
     try:
-        return validation.check_positive(value, "lambda_g")
+        return validation.check_positive(value, name)
     except TypeError as err:
         shown, cause = repr(value), err
     except ValueError as err:
         shown, cause = repr(float(value)), err
-    raise ValueError(
-        f"tuner proposed lambda_g = {shown} at step {t}; it must be a finite number > 0"
-    ) from cause
+    raise ValueError(f"{said.format(shown)}; it must be {expected}") from cause
+
+
+def _proposal(value, t: int) -> float:
+    """A tuner's λ_g as a float; anything else, also None, a string or a bool, is refused
+    with a ``ValueError`` that names the step."""
+    return _checked_weight(
+        value, "lambda_g", f"tuner proposed lambda_g = {{}} at step {t}", "a finite number > 0"
+    )
 
 
 def _tuner_lambda_y(tuner, t: int) -> float | None:
@@ -201,16 +207,12 @@ def _tuner_lambda_y(tuner, t: int) -> float | None:
     value = getattr(tuner, "lambda_y", None)
     if value is None:
         return None
-    try:
-        return validation.check_positive(value, "lambda_y")
-    except TypeError as err:
-        shown, cause = repr(value), err
-    except ValueError as err:
-        shown, cause = repr(float(value)), err
-    raise ValueError(
-        f"tuner.lambda_y = {shown} at step {t}; it must be None (the controller's own "
-        f"lambda_y) or a finite number > 0"
-    ) from cause
+    return _checked_weight(
+        value,
+        "lambda_y",
+        f"tuner.lambda_y = {{}} at step {t}",
+        "None (the controller's own lambda_y) or a finite number > 0",
+    )
 
 
 def actuator_limits(plant, m: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,6 @@
 """simulate(): timeline, tuner calls, fallbacks — against an independent numpy loop."""
 
+import contextlib
 import dataclasses
 import re
 import warnings
@@ -371,22 +372,28 @@ def test_solve_time_recorded_for_every_controlled_step(sim_setup):
     assert np.all(res.solve_time[2:] > 0)
 
 
-def test_short_reference_array_holds_its_last_row(sim_setup):
-    """Kills s11 (a short reference array padded with its first row instead of its last)."""
-    plant, _, _, ctrl = sim_setup
-    seen = []
-    orig = ctrl.solve
+@contextlib.contextmanager
+def _references_seen(ctrl):
+    """The y_ref of every controller call during the block."""
+    seen, orig = [], ctrl.solve
 
     def spy(u_ini, y_ini, y_ref, **kw):
         seen.append(np.array(y_ref))
         return orig(u_ini, y_ini, y_ref, **kw)
 
-    ref = np.array([[0.0, 0.0], [0.01, 0.0], [0.02, -0.01]])
     ctrl.solve = spy
     try:
-        res = simulate(plant, ctrl, steps=6, reference=ref, x0=[0.01, 0.0])
+        yield seen
     finally:
         del ctrl.solve
+
+
+def test_short_reference_array_holds_its_last_row(sim_setup):
+    """Kills s11 (a short reference array padded with its first row instead of its last)."""
+    plant, _, _, ctrl = sim_setup
+    ref = np.array([[0.0, 0.0], [0.01, 0.0], [0.02, -0.01]])
+    with _references_seen(ctrl) as seen:
+        res = simulate(plant, ctrl, steps=6, reference=ref, x0=[0.01, 0.0])
     np.testing.assert_array_equal(res.r[:3], ref)
     np.testing.assert_array_equal(res.r[3:], np.tile(ref[-1], (3, 1)))
     # the controller's lookahead at step 2 starts at the last given row and holds it
@@ -477,18 +484,8 @@ def test_non_finite_noise_samples_are_refused(sim_setup):
 def test_long_reference_array_is_read_from_its_first_row(sim_setup):
     """Kills s21 (a reference array longer than steps + horizon read one row late)."""
     plant, _, _, ctrl = sim_setup
-    seen = []
-    orig = ctrl.solve
-
-    def spy(u_ini, y_ini, y_ref, **kw):
-        seen.append(np.array(y_ref))
-        return orig(u_ini, y_ini, y_ref, **kw)
-
     ref = np.column_stack([0.001 * np.arange(40), np.zeros(40)])
-    ctrl.solve = spy
-    try:
+    with _references_seen(ctrl) as seen:
         res = simulate(plant, ctrl, steps=5, reference=ref, x0=[0.01, 0.0])
-    finally:
-        del ctrl.solve
     np.testing.assert_array_equal(res.r, ref[:5])
     np.testing.assert_array_equal(seen[0], ref[2:14])  # step 2 looks at rows 2..13
