@@ -340,7 +340,10 @@ class DeePC:
         check_persistency(u, L, order)
 
         self.m, self.p, self.T_ini, self.horizon = m, p, int(T_ini), int(horizon)
-        self.u_data, self.y_data = u.copy(), y.copy()  # the data the controller was built on
+        # the data the controller was built on (read-only: a copy is rebuilt from them)
+        self.u_data, self.y_data = u.copy(), y.copy()
+        self.u_data.setflags(write=False)
+        self.y_data.setflags(write=False)
         self.lambda_g = validation.check_positive(lambda_g, "lambda_g")
         self.lambda_y = validation.check_positive(lambda_y, "lambda_y")
         self.reg_g, self.reg_y = reg_g, reg_y

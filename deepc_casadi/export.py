@@ -454,6 +454,19 @@ def _readme(ctrl: DeePC, name: str, sizes: dict[str, int]) -> str:
         for k, s in sl.items()
     )
     zs = "\n".join(f"| `{k}` | {s.start} | {s.stop - s.start} |" for k, s in form.z_slices.items())
+    d = form.extra.get("z_scale")
+    scaled = {
+        k: sorted({int(v) for v in np.log2(d[s])})
+        for k, s in form.z_slices.items()
+        if d is not None and np.any(d[s] != 1.0)
+    }
+    if scaled:
+        zs += (
+            "\n\nThese blocks are the multipliers divided by powers of 2 (their data rows are far "
+            "from unit norm): multiplier = 2^e · z, with e in "
+            + "; ".join(f"`{k}`: {', '.join(map(str, e))}" for k, e in scaled.items())
+            + ". The row multipliers (and so g) are not scaled."
+        )
     os_ = form.out_slices
     outs = "\n".join(f"| {k} | {s.start} | {s.stop - s.start} |" for k, s in os_.items())
     if form.kind == "reduced":

@@ -629,7 +629,7 @@ class L1Dual:
             lo.append(ca.DM.zeros(n_mu))
             hi.append(ca.DM.inf(n_mu))
         ineq = ca.vertcat(*rows)
-        extra = {"Fu": Fu, "Fy": Fy, "g_rows": slice(0, Nc)}
+        extra = {"Fu": Fu, "Fy": Fy, "g_rows": slice(0, Nc), "z_scale": d}
         return _finalize(
             "l1_dual",
             spec,

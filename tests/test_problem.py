@@ -377,3 +377,31 @@ def test_l1_dual_answers_the_same_problem_in_other_units(solver):
         assert b.cost == pytest.approx(a.cost, rel=1e-6)
         np.testing.assert_allclose(b.u / su, a.u, atol=1e-6 * np.abs(a.u).max())
         np.testing.assert_allclose(b.y / sy, a.y, atol=1e-6 * np.abs(a.y).max())
+
+
+def test_scaled_dual_blocks_are_stated_and_the_data_kept_read_only(tmp_path):
+    """Where the dual's multipliers are scaled (outputs in units 1000x larger), the exported
+    README gives each scaled block's powers of 2, recomputed here from the data rows' norms;
+    the controller's data arrays are read-only (a copy is rebuilt from them)."""
+    import re
+
+    from deepc_casadi import DeePC
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    ctrl = DeePC(u, y * 1e-3, T_ini=2, horizon=6, Q=1e8, lambda_y=1e7, y_max=1e-3)
+    ctrl.export_c(tmp_path)
+    readme = (tmp_path / "README.md").read_text()
+    spec = ctrl.spec
+    want = {
+        "nu_yp": np.linalg.norm(spec.Yp, axis=1),
+        "mu_y_hi": np.linalg.norm(spec.Yf, axis=1),
+    }
+    for block, norms in want.items():
+        e = sorted({int(np.round(-v)) for v in np.log2(norms) if abs(v) > 3})
+        got = re.search(rf"`{block}`: ([-\d, ]+)", readme)
+        assert got is not None, readme
+        assert [int(v) for v in got.group(1).split(",")] == e and e and min(e) > 3
+    assert "`nu_up`:" not in readme  # input rows of ordinary scale keep the plain multipliers
+    with pytest.raises(ValueError, match="read-only"):
+        ctrl.u_data[0, 0] = 1.0
