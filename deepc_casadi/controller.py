@@ -1116,8 +1116,9 @@ class DeePC:
             ):
                 self._times["polish"] += time.perf_counter() - t0
                 return False
-        # a late answer is polished, but without the extra active-set steps
-        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=not late)
+        # the extra active-set steps only while a budget lasts (each one a KKT factorization)
+        repair = False if late else (True if self._deadline is None else lambda: not self._late())
+        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=repair)
         self._times["polish"] += time.perf_counter() - t0
         if pol is None:
             return False

@@ -97,7 +97,8 @@ class ActiveSetPolisher:
         set read from the multipliers is tried first and, when that does not verify, the
         rows whose multiplier exceeds their slack (:meth:`complementarity_sets`), unless that
         set is :meth:`degenerate`; when that fails too and ``repair`` is True, up to three
-        primal-dual active-set steps (:meth:`_repair`).
+        primal-dual active-set steps (:meth:`_repair`). ``repair`` may also be a callable,
+        asked before each step whether to take it (a time budget).
         """
         first = active if active is not None else self.active_sets(w, lo, hi)
         out = self._solve(P, q, b, lo, hi, P_version, first)
@@ -111,10 +112,11 @@ class ActiveSetPolisher:
         if out is None:
             self.last_reason = f"{reason}; rows with multiplier > slack: {self.last_reason}"
             if repair:
-                out = self._repair(P, q, b, lo, hi, P_version, alt)
+                go = repair if callable(repair) else None
+                out = self._repair(P, q, b, lo, hi, P_version, alt, go=go)
         return out
 
-    def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3):
+    def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3, go=None):
         """Up to ``steps`` primal-dual active-set steps from the last KKT point: rows whose
         multiplier has the wrong sign leave the set, violated rows join it.
 
@@ -128,7 +130,7 @@ class ActiveSetPolisher:
         reason = self.last_reason
         fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
         for _ in range(steps):
-            if self.last_point is None:
+            if self.last_point is None or (go is not None and not go()):
                 break
             xp, _, wp = self.last_point
             Cx = self.C @ xp

@@ -204,3 +204,29 @@ def test_row_violation_is_judged_against_the_rows_own_bound():
     x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=at_hi)
     np.testing.assert_allclose(x, [0.03, 0.0], atol=1e-15)
     assert w[0] == pytest.approx(1e-6, rel=1e-6)
+
+
+def test_active_set_steps_stop_when_asked():
+    """``repair`` as a callable (the controller's time budget) is asked before every step:
+    answering no ends the steps and the polish reports the answer unverified."""
+    rng = np.random.default_rng(4)
+    n = 6
+    P = np.diag(rng.uniform(1.0, 2.0, n))
+    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])
+    lo, hi = -np.ones(n), np.ones(n)
+    x_opt = np.clip(-q / np.diag(P), lo, hi)
+    w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    x_bad, w_bad = x_opt.copy(), w_opt.copy()
+    x_bad[2], w_bad[2], x_bad[5], w_bad[5] = 1.0, 1.0, 0.0, 0.0
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    asked = []
+
+    def budget():
+        asked.append(1)
+        return False
+
+    assert pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=budget) is None
+    assert asked == [1] and "active-set steps" in pol.last_reason
+    assert pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=False) is None
+    out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=lambda: True)
+    assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)

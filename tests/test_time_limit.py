@@ -407,7 +407,7 @@ def test_a_failed_step_is_reported_late_or_resets_its_solver_never_both(paper_da
     calls = []
 
     def clock() -> bool:  # the first check after the primary's answer decides
-        if sys._getframe(1).f_code.co_name == "_polish":
+        if sys._getframe(1).f_code.co_name != "_attempt":
             return late  # the polish looks earlier (the clock only moves forward)
         calls.append(1)
         return late if len(calls) == 1 else True
