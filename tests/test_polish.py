@@ -54,17 +54,24 @@ def test_polish_finds_the_optimum_of_a_box_qp(dense_block):
     assert obj <= 0.5 * x @ P @ x + q @ x + 1e-12
 
 
-def test_polish_rejects_a_wrong_active_set():
-    """Given a wrong active set the KKT point is not the optimum: the polish reports it
-    (row violation or multiplier sign) instead of returning it."""
+def _diagonal_box_qp():
+    """``min ½xᵀPx + qᵀx, -1 <= x <= 1`` with a diagonal ``P``: its optimum is the clipped
+    unconstrained minimizer (x0 = -1, x1 = 1, x5 = -1 at their bounds)."""
     rng = np.random.default_rng(4)
     n = 6
     P = np.diag(rng.uniform(1.0, 2.0, n))
-    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])  # optimum: x0 = -1, x1 = 1, x5 = -1
+    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])
     lo, hi = -np.ones(n), np.ones(n)
-    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
     x_opt = np.clip(-q / np.diag(P), lo, hi)
     w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    return n, P, q, lo, hi, x_opt, w_opt
+
+
+def test_polish_rejects_a_wrong_active_set():
+    """Given a wrong active set the KKT point is not the optimum: the polish reports it
+    (row violation or multiplier sign) instead of returning it."""
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
     out = pol(P, q, np.zeros(0), lo, hi, x_opt, w_opt)
     assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
     # a row left out of the active set: the KKT point violates it
@@ -91,13 +98,7 @@ def test_active_set_steps_repair_both_wrong_guesses():
     (an answer stopped short of its optimum: a row too many at its bound, or one missing),
     primal-dual active-set steps from the KKT point (wrong-signed rows out, violated rows
     in) reach the optimum, the clipped unconstrained minimizer of this diagonal QP."""
-    rng = np.random.default_rng(4)
-    n = 6
-    P = np.diag(rng.uniform(1.0, 2.0, n))
-    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])
-    lo, hi = -np.ones(n), np.ones(n)
-    x_opt = np.clip(-q / np.diag(P), lo, hi)
-    w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
     pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
     # row 2 at its bound with a multiplier above its slack: both guesses include it
     x_bad, w_bad = x_opt.copy(), w_opt.copy()
@@ -209,13 +210,7 @@ def test_row_violation_is_judged_against_the_rows_own_bound():
 def test_active_set_steps_stop_when_asked():
     """``repair`` as a callable (the controller's time budget) is asked before every step:
     answering no ends the steps and the polish reports the answer unverified."""
-    rng = np.random.default_rng(4)
-    n = 6
-    P = np.diag(rng.uniform(1.0, 2.0, n))
-    q = np.array([3.0, -3.0, 0.1, -0.1, 0.2, 5.0])
-    lo, hi = -np.ones(n), np.ones(n)
-    x_opt = np.clip(-q / np.diag(P), lo, hi)
-    w_opt = -(P @ x_opt + q) * (np.abs(x_opt) == 1)
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
     x_bad, w_bad = x_opt.copy(), w_opt.copy()
     x_bad[2], w_bad[2], x_bad[5], w_bad[5] = 1.0, 1.0, 0.0, 0.0
     pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))

@@ -13,12 +13,19 @@ from plants import GaussianNoise, collect_data, paper_lti
 
 
 @pytest.fixture(scope="module")
-def setup():
+def sim_setup():
+    """The plant, its data and a bounded ℓ2 controller (shared: tests restore what they patch)."""
     plant = paper_lti()
     u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
     ctrl = DeePC(
         u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=1e-2, u_min=-0.5, u_max=0.5
     )
+    return plant, u, y, ctrl
+
+
+@pytest.fixture(scope="module")
+def setup(sim_setup):
+    plant, _, _, ctrl = sim_setup
     return plant, ctrl
 
 
@@ -329,14 +336,6 @@ def test_u_ref_constant_is_the_controller_u_ref(setup):
 
 # mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
 # mutant that the suite let through
-@pytest.fixture(scope="module")
-def sim_setup():
-    plant = paper_lti()
-    u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=4)
-    ctrl = DeePC(
-        u, y, T_ini=2, horizon=12, reg_g="l2", reg_y="l2", lambda_g=1e-2, u_min=-0.5, u_max=0.5
-    )
-    return plant, u, y, ctrl
 
 
 def test_stage_cost_is_measured_tracking_error_plus_input_cost(sim_setup):
