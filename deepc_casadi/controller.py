@@ -587,12 +587,8 @@ class DeePC:
         self._lambda_y = validation.check_positive(value, "lambda_y")
 
     def __reduce__(self):
-        """A controller pickles and deep-copies as its constructor arguments (with the current
-        ``lambda_g``, ``lambda_y``, ``time_limit``, ``check_tol``, ``polish`` and
-        ``reuse_active_set``): the copy is built again (its compiled library comes from the
-        disk cache) and starts like a new controller, without warm starts, the last plan or
-        wrappers installed by :meth:`wrap_backends`. Solver objects and loaded libraries
-        cannot be pickled themselves."""
+        """Pickled and deep-copied as its constructor arguments and current settings (class
+        Notes): solver objects and loaded libraries cannot be pickled themselves."""
         args = dict(self._init_args, u_data=self.u_data, y_data=self.y_data)
         args.update(
             lambda_g=self.lambda_g,
@@ -1103,7 +1099,6 @@ class DeePC:
         if not np.all(np.isfinite(res.x)):
             return False
         t0 = time.perf_counter()
-        late = self._late()
         # a step with a budget whose solver gave up: once the budget is spent, no polish at
         # all (a review measured up to 64 ms of it after a 2 ms budget on the spring's ℓ1
         # form, for answers never certified; 7-15 ms after an OSQP stopped by a 0.1 ms
@@ -1111,13 +1106,13 @@ class DeePC:
         # degenerate active set, whose LU took 4x a 5 ms budget for a point that never
         # verified in the benchmarks
         if not res.ok and self._deadline is not None:
-            if late or self._polisher.degenerate(
+            if self._late() or self._polisher.degenerate(
                 self._polisher.active_sets(res.w, lo, hi), res.x.size
             ):
                 self._times["polish"] += time.perf_counter() - t0
                 return False
         # the extra active-set steps only while a budget lasts (each one a KKT factorization)
-        repair = False if late else (True if self._deadline is None else lambda: not self._late())
+        repair = True if self._deadline is None else (lambda: not self._late())
         pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=repair)
         self._times["polish"] += time.perf_counter() - t0
         if pol is None:
