@@ -19,6 +19,14 @@ from scipy.linalg.lapack import dgetrf, dgetrs
 __all__ = ["ActiveSetPolisher"]
 
 
+def _relative_excess(Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``(Cx - hi, lo - Cx)`` per row, each relative to ``1 + |its bound|``; a missing side
+    gives -inf (``inf - finite``, divided by 1, not by inf)."""
+    dh = 1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0))
+    dl = 1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0))
+    return (Cx - hi) / dh, (lo - Cx) / dl
+
+
 class ActiveSetPolisher:
     """Exact KKT solve on the active set of ``min ½xᵀPx + qᵀx, Ax = b, lo <= Cx <= hi``.
 
@@ -128,15 +136,11 @@ class ActiveSetPolisher:
         """
         up, dn = active
         reason = self.last_reason
-        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
         for _ in range(steps):
             if self.last_point is None or (go is not None and not go()):
                 break
             xp, _, wp = self.last_point
-            Cx = self.C @ xp
-            with np.errstate(invalid="ignore"):  # inf - inf cannot occur: sides are masked
-                over = fin_hi & (Cx - hi > self.tol * (1.0 + np.abs(np.where(fin_hi, hi, 0.0))))
-                under = fin_lo & (lo - Cx > self.tol * (1.0 + np.abs(np.where(fin_lo, lo, 0.0))))
+            over, under = (e > self.tol for e in _relative_excess(self.C @ xp, lo, hi))
             new_up = (up & (wp >= 0.0)) | (over & ~dn)
             new_dn = (dn & (wp <= 0.0)) | (under & ~up)
             if (np.array_equal(new_up, up) and np.array_equal(new_dn, dn)) or self.degenerate(
@@ -271,10 +275,7 @@ class ActiveSetPolisher:
         over, under = Cx - hi, lo - Cx
         viol = np.maximum(over, under).max(initial=-np.inf)
         if viol > tol:  # below it, every row's relative violation is below too
-            # an infinite bound's row has over (or under) = -inf: divided by 1, not by inf
-            dh = 1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0))
-            dl = 1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0))
-            if np.maximum(over / dh, under / dl).max() > tol:
+            if np.maximum(*_relative_excess(Cx, lo, hi)).max() > tol:
                 return self._fail(f"row violation {viol:.2e}")
         wmax = max(np.abs(lam[n_eq:]).max(initial=0.0), 1e-300)
         if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
