@@ -677,37 +677,15 @@ def _structural_infinities(ctrl: DeePC) -> tuple[np.ndarray, np.ndarray]:
     return np.isinf(lo), np.isinf(hi)
 
 
-def _solver_function(
-    ctrl: DeePC, solver: str, fname: str, solver_options: dict | None
-) -> ca.Function:
-    """``fname(p) -> (u_plan[N m], residuals[3])``: QP data, conic solve, plan, KKT residuals.
-
-    The residuals are the scaled infinity norms of the KKT conditions of the solved QP in
-    CasADi's convention (Lagrangian ``f + lam_aᵀ(Kx)``, ``lam_a > 0`` at an active upper
-    bound): primal ``max(|Ax - b|, l - Cx, Cx - u, 0)``, dual ``|Hx + q + Kᵀlam_a|``,
-    complementarity (products of multipliers with bound slacks, and multipliers of the wrong
-    sign or on an infinite bound)."""
-    from .casadi_function import _merge as _merge_options
-    from .casadi_function import conic_qp
-
-    form = ctrl.form
-    par = ca.MX.sym("p", ctrl.spec.n_params)
-    opts = _merge_options(_export_options(ctrl, solver), solver_options)
-    qp = conic_qp(ctrl, par, solver, opts, fname)
-    sol, K, H, q = qp["sol"], qp["K"], qp["H"], qp["q"]
-    x, lam = sol["x"], sol["lam_a"]
-    n_eq = form.n_eq
-    plan, _ = _plan_matrix(ctrl)
-    if form.kind == "reduced":
-        u_plan = ca.mtimes(ca.DM(plan), x)
-    else:
-        rows = form.extra["g_rows"]
-        u_plan = ca.mtimes(ca.DM(plan), lam[n_eq + rows.start : n_eq + rows.stop])
-
+def _kkt_residuals(
+    qp: dict, x: ca.MX, lam: ca.MX, n_eq: int, inf_lo: np.ndarray, inf_hi: np.ndarray
+) -> ca.MX:
+    """The three scaled KKT residuals (primal, dual, complementarity) of ``x, lam`` for the
+    QP ``qp`` of ``conic_qp``; rows whose bound is structurally infinite (``inf_lo``,
+    ``inf_hi``) count only through a multiplier that pushes against them."""
+    K, H, q, b, lo, hi = (qp[k] for k in ("K", "H", "q", "b", "l", "u"))
     Kx = ca.mtimes(K, x)
-    b, lo, hi = qp["b"], qp["l"], qp["u"]
     Ax, Cx, lam_c = Kx[:n_eq], Kx[n_eq:], lam[n_eq:]
-    inf_lo, inf_hi = _structural_infinities(ctrl)
     fl, fh = np.flatnonzero(~inf_lo).tolist(), np.flatnonzero(~inf_hi).tolist()
     il, ih = np.flatnonzero(inf_lo).tolist(), np.flatnonzero(inf_hi).tolist()
     viol = ca.vertcat(Ax - b, ca.fmax(0, lo[fl] - Cx[fl]), ca.fmax(0, Cx[fh] - hi[fh]))
@@ -726,7 +704,37 @@ def _solver_function(
         ca.fmax(0, -lam_c[il]),
     )
     r_comp = _inf_norm(comp) / ((1 + _inf_norm(lam_c)) * s_prim)
-    residuals = ca.vertcat(r_prim, r_dual, r_comp)
+    return ca.vertcat(r_prim, r_dual, r_comp)
+
+
+def _solver_function(
+    ctrl: DeePC, solver: str, fname: str, solver_options: dict | None
+) -> ca.Function:
+    """``fname(p) -> (u_plan[N m], residuals[3])``: QP data, conic solve, plan, KKT residuals.
+
+    The residuals are the scaled infinity norms of the KKT conditions of the solved QP in
+    CasADi's convention (Lagrangian ``f + lam_aᵀ(Kx)``, ``lam_a > 0`` at an active upper
+    bound): primal ``max(|Ax - b|, l - Cx, Cx - u, 0)``, dual ``|Hx + q + Kᵀlam_a|``,
+    complementarity (products of multipliers with bound slacks, and multipliers of the wrong
+    sign or on an infinite bound)."""
+    from .casadi_function import _merge as _merge_options
+    from .casadi_function import conic_qp
+
+    form = ctrl.form
+    par = ca.MX.sym("p", ctrl.spec.n_params)
+    opts = _merge_options(_export_options(ctrl, solver), solver_options)
+    qp = conic_qp(ctrl, par, solver, opts, fname)
+    sol = qp["sol"]
+    x, lam = sol["x"], sol["lam_a"]
+    n_eq = form.n_eq
+    plan, _ = _plan_matrix(ctrl)
+    if form.kind == "reduced":
+        u_plan = ca.mtimes(ca.DM(plan), x)
+    else:
+        rows = form.extra["g_rows"]
+        u_plan = ca.mtimes(ca.DM(plan), lam[n_eq + rows.start : n_eq + rows.stop])
+
+    residuals = _kkt_residuals(qp, x, lam, n_eq, *_structural_infinities(ctrl))
     return ca.Function(fname, [par], [u_plan, residuals], ["p"], ["u_plan", "residuals"])
 
 

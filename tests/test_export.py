@@ -511,3 +511,48 @@ def test_exported_step_default_tolerance_is_the_documented_one(paper_data, tmp_p
     src = (tmp_path / "deepc.c").read_text()
     (value,) = re.findall(r"#define DEEPC_TOL (\S+)", src)
     assert float(value) == 1e-6
+
+
+def test_exported_residuals_flag_a_multiplier_against_an_absent_bound(paper_data):
+    """Kills e15 (the complementarity residual blind to a multiplier pushing against a bound
+    that is not there): at the solver's optimum with one multiplier of an absent bound
+    given the wrong sign, the step's residuals equal the README's formulas in numpy, and
+    the complementarity residual is that multiplier's size, where it was ~0 before."""
+    import casadi as ca
+
+    from deepc_casadi.casadi_function import _merge, conic_qp
+    from deepc_casadi.export import _export_options, _kkt_residuals, _structural_infinities
+
+    _, u, y = paper_data
+    ctrl = DeePC(
+        u,
+        y,
+        T_ini=2,
+        horizon=12,
+        reg_g="l2",
+        reg_y="l1",
+        u_min=[-0.1, -np.inf],
+        u_max=[np.inf, 0.1],
+        codegen=False,
+    )  # channel 0 bounded below only, channel 1 above only
+    inf_lo, inf_hi = _structural_infinities(ctrl)
+    assert inf_lo.any() and inf_hi.any()  # rows with one side absent exist
+    par = ca.MX.sym("p", ctrl.spec.n_params)
+    qp = conic_qp(ctrl, par, "osqp", _merge(_export_options(ctrl, "osqp"), None), "raw")
+    raw = ca.Function("raw", [par], [qp["sol"]["x"], qp["sol"]["lam_a"]])
+    xs, ls = ca.MX.sym("x", qp["sol"]["x"].shape[0]), ca.MX.sym("lam", qp["sol"]["lam_a"].shape[0])
+    res = ca.Function(
+        "res", [par, xs, ls], [_kkt_residuals(qp, xs, ls, ctrl.form.n_eq, inf_lo, inf_hi)]
+    )
+    d = ctrl.qp_data(u[50:52], y[50:52], [1.0, 0.5])
+    x, lam = (np.asarray(o).ravel() for o in raw(d["params"]))
+    n_eq = ctrl.form.n_eq
+    clean = np.asarray(res(d["params"], x, lam)).ravel()
+    assert clean[2] < 1e-6  # the solver's own multipliers have the right signs
+    for side, mask, wrong in (("upper", inf_hi, 0.5), ("lower", inf_lo, -0.5)):
+        bad = lam.copy()
+        bad[n_eq + np.flatnonzero(mask)[0]] = wrong
+        got = np.asarray(res(d["params"], x, bad)).ravel()
+        expected = _kkt_residuals_numpy(d, x, bad)
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15, err_msg=side)
+        assert got[2] > 1e3 * max(clean[2], 1e-9), side  # the wrong sign is what shows
