@@ -148,7 +148,11 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     X : ndarray, shape (r, c)
         The matrix.
     rtol : float
-        Singular values ``s > rtol·s_max`` count towards the rank.
+        Singular values ``s > rtol·s_max`` of ``X`` with its rows scaled to unit norm
+        count towards the rank. Scaling the rows leaves the row space as it is and makes
+        the rank independent of the units of each row: a channel measured in units 1e4
+        times smaller keeps its directions (scaled by the row norms of ``X`` itself, its
+        singular values would fall below the cut and its exact data be dropped).
 
     Returns
     -------
@@ -163,18 +167,31 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
     ((3, 1), True)
     """
-    _, s, Vt = np.linalg.svd(X, full_matrices=False)
-    if s.size == 0 or s[0] == 0.0:
+    norms = np.linalg.norm(X, axis=1)
+    X = X[norms > 0] / norms[norms > 0, None]
+    if X.shape[0] == 0:
         return np.zeros((X.shape[1], 0))
+    _, s, Vt = np.linalg.svd(X, full_matrices=False)
     r = int(np.sum(s > rtol * s[0]))
     return Vt[:r].T
 
 
 def _psd_factor(W: np.ndarray) -> np.ndarray:
-    """``F`` with ``FᵀF = W`` and full row rank, for a symmetric PSD ``W``."""
-    w, V = np.linalg.eigh(0.5 * (W + W.T))
-    keep = w > 1e-14 * max(w.max(initial=0.0), 1e-300)
-    return np.sqrt(w[keep])[:, None] * V[:, keep].T
+    """``F`` with ``FᵀF = W`` and full row rank, for a symmetric PSD ``W``.
+
+    The rank is decided on ``D⁻¹WD⁻¹`` with ``D = diag(W)^½`` (unit diagonal), so that
+    a weight written for channels in very different units, such as ``R = diag(1e8, 1e-8)``,
+    keeps all its directions; zero diagonal entries (channels not weighted) drop out."""
+    W = 0.5 * (W + W.T)
+    d = np.sqrt(np.clip(np.diag(W), 0.0, None))
+    on = np.flatnonzero(d > 0)
+    F = np.zeros((0, W.shape[0]))
+    if on.size:
+        w, V = np.linalg.eigh(W[np.ix_(on, on)] / np.outer(d[on], d[on]))
+        keep = w > 1e-14 * w.max()
+        F = np.zeros((int(keep.sum()), W.shape[0]))
+        F[:, on] = np.sqrt(w[keep])[:, None] * V[:, keep].T * d[on]
+    return F
 
 
 @dataclass

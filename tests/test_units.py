@@ -1,0 +1,75 @@
+"""The same DeePC problem written in other units must give the same answer.
+
+Reading a channel in units ``s`` times larger (data, references and bounds divided by
+``s``, its weight multiplied by ``s²``) leaves the problem in ``g`` unchanged, so the cost
+and the plans (read back in the original units) must not change. Each case is compared
+with the unit-scale problem, where the independent cvxpy reference of tests/reference.py
+is reliable, and with that reference."""
+
+import numpy as np
+import pytest
+
+from deepc_casadi import DeePC
+from tests.reference import random_data, random_system, reference_deepc, window_from_sim
+
+T_INI, N = 2, 8
+
+
+def _case(seed: int, m: int, p: int, T: int, noise: float):
+    rng = np.random.default_rng(seed)
+    A, B, C, D = random_system(3, m, p, rng)
+    u, y = random_data(A, B, C, D, T, rng, noise_std=noise)
+    u_ini, y_ini, _ = window_from_sim(A, B, C, D, T_INI, rng)
+    return u, y, u_ini, y_ini
+
+
+def _same_answer(scaled, base, su, sy, ref_cost):
+    assert scaled.solved and base.solved, (scaled.status, base.status)
+    assert base.cost == pytest.approx(ref_cost, rel=1e-6)
+    assert scaled.cost == pytest.approx(base.cost, rel=1e-7)
+    np.testing.assert_allclose(scaled.u / su, base.u, atol=1e-6 * max(np.abs(base.u).max(), 1))
+    np.testing.assert_allclose(scaled.y / sy, base.y, atol=1e-6 * max(np.abs(base.y).max(), 1))
+
+
+@pytest.mark.parametrize("reg_g", ["l2", "projection"])
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_reduced_form_keeps_the_directions_of_a_channel_in_small_units(reg_g, solver):
+    """Outputs in units 1e3 times larger (channel 0) and 1e4 times smaller (channel 1). The
+    exact reduction g = Vβ used to cut the row space where the singular values of the
+    stacked data fell below 1e-10 of the largest, which dropped exact directions of the
+    small channel: "solved" at a cost 2.9e-3 above the optimum (fuzz review, session 18).
+    λ_y weighs the slack in each channel's own units, so this is not the unit-scale problem
+    in g; it is compared with the reference on its own data, and the unit-scale problem
+    must keep the same number of directions."""
+    u, y, u_ini, y_ini = _case(0, m=1, p=2, T=60, noise=1e-3)
+    sy = np.array([1e-3, 1e4])
+    y, y_ini, r = y * sy, y_ini * sy, np.array([1.0, -1.0]) * sy
+    Q = np.diag(1 / sy) @ (100.0 * np.eye(2)) @ np.diag(1 / sy)
+    kw = dict(R=1.0, lambda_g=0.1, lambda_y=1e3, reg_g=reg_g, reg_y="l2")
+    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N, Q=Q, solver=solver, **kw)
+    assert ctrl.form.n == DeePC(u, y / sy, T_ini=T_INI, horizon=N, **kw).form.n
+    sol = ctrl.solve(u_ini, y_ini, r)
+    ref = reference_deepc(u, y, T_INI, N, u_ini, y_ini, r, Q=Q, **kw)
+    assert sol.solved, sol.status
+    assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+    np.testing.assert_allclose(sol.u, ref["u"], atol=1e-5 * np.abs(ref["u"]).max())
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_l1_dual_keeps_an_input_weight_of_very_different_scale(solver):
+    """Inputs read in units 1e4 times smaller and 1e4 times larger, R = diag(1e-8, 1e8):
+    the ℓ1 dual factors kron(I, R) and used to drop eigenvalues below 1e-14 of the largest,
+    i.e. the weight on one input, and then failed its optimality-gap check on a problem
+    that is the unit-scale one in g (fuzz review, session 18)."""
+    u, y, u_ini, y_ini = _case(3, m=2, p=1, T=80, noise=1e-2)
+    r = np.array([2.0])
+    su = np.array([1e4, 1e-4])
+    kw = dict(T_ini=T_INI, horizon=N, Q=100.0, lambda_g=0.1, lambda_y=1e3, solver=solver)
+    base = DeePC(u, y, R=np.eye(2), **kw)
+    scaled = DeePC(u * su, y, R=np.diag(1 / su**2), **kw)
+    ref = reference_deepc(
+        u, y, T_INI, N, u_ini, y_ini, r, Q=100.0, R=1.0, lambda_g=0.1, lambda_y=1e3
+    )
+    _same_answer(
+        scaled.solve(u_ini * su, y_ini, r), base.solve(u_ini, y_ini, r), su, 1.0, ref["cost"]
+    )
