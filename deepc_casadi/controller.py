@@ -752,6 +752,9 @@ class DeePC:
             res, Mg, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
+            if status != "solved" and self._stopped_late:
+                # the fallback ran on what was left of the budget and ran out of it
+                status = f"time limit of {limit:g} s reached: {status}"
         if status == "solved":
             self._last = _Certified(
                 res.x.copy(),

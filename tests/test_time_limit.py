@@ -67,6 +67,26 @@ def test_time_limit_skips_the_fallback(paper_data, limit):
         assert sol.info["over_time_limit"]
 
 
+def test_a_fallback_that_runs_out_of_the_budget_says_so(paper_data):
+    """The primary fails at once, the fallback spends the budget (sleeps 30 ms of 10 ms)
+    and fails too: the step's status names the time limit, as documented, instead of
+    the fallback's own message alone (19 of 450 steps in a review's repro did not)."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", time_limit=0.01)
+    ctrl.reuse_active_set = False
+    made = {}
+
+    def wrap(backend, k):
+        made[k] = _Slow(FaultyBackend(backend, lambda i: "infeasible"), 0.0 if k == 0 else 0.03)
+        return made[k]
+
+    ctrl.wrap_backends(wrap)
+    sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
+    assert made[0].calls == 1 and made[1].calls == 1
+    assert not sol.solved
+    assert sol.status.startswith("time limit of 0.01 s reached: "), sol.status
+
+
 def test_a_late_certified_answer_is_kept(paper_data):
     """A primary that answers correctly but late is still a solved step, flagged late."""
     _, u, y = paper_data
