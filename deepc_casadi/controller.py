@@ -61,7 +61,7 @@ class DeePCSolution:
     ----------
     u : ndarray (horizon, m)
         Planned inputs ``u_t .. u_{t+N-1}`` (``Uf g``, clipped onto the input bounds, which the
-        checks let it exceed by at most ``check_tol·max|data|``).
+        checks let it exceed by at most ``check_tol`` times the channel's ``max|data|``).
     y : ndarray (horizon, p)
         Predicted outputs ``y_t .. y_{t+N-1}``.
     g : ndarray (Nc,)
@@ -780,7 +780,7 @@ class DeePC:
         N = self.horizon
         u_plan = Mg[self._Msl[2]].reshape(N, self.m)
         if self._bounded_u:
-            # the checks allow a violation of check_tol·max|data|; an actuator allows none
+            # the checks allow a violation of check_tol·(channel's max|data|); an actuator none
             u_plan = np.clip(u_plan, self.spec.u_min, self.spec.u_max)
         sol = DeePCSolution(
             u=u_plan,
@@ -963,6 +963,14 @@ class DeePC:
         self._plan_lo = np.concatenate([ulo, ylo])
         self._plan_hi = np.concatenate([uhi, yhi])
         self._plan_bounded = bool(np.any(np.isfinite(self._plan_lo) | np.isfinite(self._plan_hi)))
+        # the data scale of each row's channel: a channel in units 1e5 times smaller than
+        # another is checked in its own units (a tolerance of check_tol·max|data| let an
+        # output bound be violated by 21 % of that output's range)
+        u_sc = np.maximum(np.abs(self.u_data).max(axis=0), 1e-12 * self._scale)
+        y_sc = np.maximum(np.abs(self.y_data).max(axis=0), 1e-12 * self._scale)
+        self._row_scale = np.concatenate(
+            [np.tile(u_sc, Ti), np.tile(y_sc, Ti), np.tile(u_sc, N), np.tile(y_sc, N)]
+        )
         # rows with a missing side (their multiplier must not point at it)
         self._no_hi = np.flatnonzero(~self._fin_hi)
         self._no_lo = np.flatnonzero(~self._fin_lo)
@@ -1206,23 +1214,31 @@ class DeePC:
             return "solver: non-finite solution", info
         tol = self.check_tol
         prm, sl = self._params, self._sl
-        atol = tol * self._scale
         s_up, s_yp, s_uf, s_yf = self._Msl
-        eq_res = max(
-            np.abs(Mg[s_up] - prm[sl["u_ini"]]).max(initial=0.0),
-            np.abs(Mg[s_yp] - sigma - prm[sl["y_ini"]]).max(initial=0.0),
-        )
+        rs = self._row_scale
+        eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
+        eq_res = np.abs(eq).max(initial=0.0)
         info["eq_residual"] = float(eq_res)
         if self._plan_bounded:
             plan = Mg[s_uf.start :]
-            viol = max(0.0, np.maximum(self._plan_lo - plan, plan - self._plan_hi).max())
+            over = np.maximum(self._plan_lo - plan, plan - self._plan_hi)
+            viol = max(0.0, over.max())
         else:
             viol = 0.0
         info["bound_violation"] = float(viol)
-        if eq_res > atol:
-            return f"inaccurate: equality residual {eq_res:.2e} above {atol:.1e}", info
-        if viol > atol:
-            return f"inaccurate: bound violated by {viol:.2e} (tolerance {atol:.1e})", info
+        # each row against check_tol times its channel's data scale
+        if eq_res > tol * rs[: eq.size].min():
+            k = int(np.argmax(np.abs(eq) / rs[: eq.size]))
+            if abs(eq[k]) > tol * rs[k]:
+                return (
+                    f"inaccurate: equality residual {abs(eq[k]):.2e} above {tol * rs[k]:.1e}",
+                    info,
+                )
+        if viol > tol * rs[s_uf.start :].min():
+            k = int(np.argmax(over / rs[s_uf.start :]))
+            if over[k] > tol * rs[s_uf.start + k]:
+                atol = tol * rs[s_uf.start + k]
+                return f"inaccurate: bound violated by {over[k]:.2e} (tolerance {atol:.1e})", info
         # KKT residuals of the QP form actually solved
         Px = self._Pd @ x
         grad = Px + q

@@ -73,3 +73,51 @@ def test_l1_dual_keeps_an_input_weight_of_very_different_scale(solver):
     _same_answer(
         scaled.solve(u_ini * su, y_ini, r), base.solve(u_ini, y_ini, r), su, 1.0, ref["cost"]
     )
+
+
+class _LooserBound:
+    """Primary backend that solves the QP with the rows in ``rows`` given ``delta`` more
+    room above: an exact optimum of a nearby problem, over the real bound by ``delta``."""
+
+    def __init__(self, inner, rows, delta) -> None:
+        self.inner, self.rows, self.delta = inner, rows, delta
+        self.name, self.options = inner.name, getattr(inner, "options", {})
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def solve(self, P, P_changed, q, b, lo, hi):
+        hi = hi.copy()
+        hi[self.rows] += self.delta
+        return self.inner.solve(P, P_changed, q, b, lo, hi)
+
+
+def test_each_output_bound_is_checked_in_its_own_units():
+    """Inputs of size ~1e3 and an output of size ~1e-3: the plan-bound check used a
+    tolerance of check_tol·max|data| (~3e-3 here) for every channel, so a plan over the small
+    output's bound by 100·check_tol of that output's scale (1.4e-6) was "solved". The backend
+    here returns the exact optimum with that bound loosened by this amount."""
+    u, y, u_ini, y_ini = _case(5, m=1, p=2, T=80, noise=1e-3)
+    su, sy = 1e3, np.array([1.0, 1e-3])
+    u, u_ini, y, y_ini = u * su, u_ini * su, y * sy, y_ini * sy
+    y_max = 0.2 * np.abs(y[:, 1]).max()
+    kw = dict(
+        T_ini=T_INI, horizon=N, Q=np.diag(1 / sy**2), R=1.0 / su**2, lambda_g=0.1,
+        lambda_y=1e3, reg_g="l2", reg_y="l2", y_max=[np.inf, y_max], polish="never",
+        fallback_solver=None,
+    )  # fmt: skip
+    r = np.array([0.0, 3 * y_max])  # above the bound: the bound is active
+    exact = DeePC(u, y, **kw).solve(u_ini, y_ini, r)
+    assert exact.solved and exact.y[:, 1].max() == pytest.approx(y_max, abs=1e-12)
+    # a fresh controller: warm-started at the exact optimum, proxqp would keep it
+    ctrl = DeePC(u, y, **kw)
+    hi = ctrl.qp_data(u_ini, y_ini, r)["u"]
+    rows = np.flatnonzero(hi == y_max)
+    assert rows.size == N  # the small output's bound rows
+    delta = 100 * ctrl.check_tol * np.abs(y[:, 1]).max()
+    assert delta < 1e-3 * ctrl.check_tol * np.abs(u).max()  # far below the old tolerance
+    ctrl.wrap_backends(lambda backend, k: _LooserBound(backend, rows, delta))
+    sol = ctrl.solve(u_ini, y_ini, r)
+    assert sol.y[:, 1].max() - y_max == pytest.approx(delta, rel=1e-3)  # really over it
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: bound violated"), sol.status
