@@ -225,3 +225,80 @@ def test_active_set_steps_stop_when_asked():
     assert pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=False) is None
     out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=lambda: True)
     assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
+
+
+def test_lower_row_violation_is_judged_against_the_rows_own_bound():
+    # mirror of the upper-side test: min ½(x0 + 0.03 + 1e-6)² + ½x1², x0 >= -0.03,
+    # x1 >= -1e4. With no row active the KKT point is 1e-6 below the small row's bound
+    # (3e-5 of it); a lower bound measured against a wrong scale (that of the large row,
+    # or any scale far above 1 + |bound|) lets it through
+    P = np.eye(2)
+    q = np.array([0.03 + 1e-6, 0.0])
+    lo, hi = np.array([-0.03, -1e4]), np.full(2, np.inf)
+    pol = ActiveSetPolisher(np.zeros((0, 2)), np.eye(2))
+    none = (np.zeros(2, dtype=bool), np.zeros(2, dtype=bool))
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=none) is None
+    assert "row violation" in pol.last_reason
+    at_lo = (np.zeros(2, dtype=bool), np.array([True, False]))
+    x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=at_lo)
+    np.testing.assert_allclose(x, [-0.03, 0.0], atol=1e-15)
+    assert w[0] == pytest.approx(-1e-6, rel=1e-6)  # lower side: negative multiplier
+
+
+def test_active_set_steps_add_a_violated_upper_row():
+    """The upper-side mirror of the repair test: row 2 too many (at its upper bound) and
+    row 1 missing from both guesses; row 1's KKT value is then above its upper bound, so
+    the steps must take it in at that bound (and only the upper set changes)."""
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
+    assert x_opt[1] == 1.0  # the clipped minimizer: row 1 active at its upper bound
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    x_bad, w_bad = x_opt.copy(), w_opt.copy()
+    x_bad[2], w_bad[2] = 1.0, 1.0
+    x_bad[1], w_bad[1] = 0.0, 0.0
+    out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt, atol=1e-12)
+
+
+def test_active_set_steps_take_up_to_three_steps():
+    """A dense 4 x 4 box QP (seeded) where the guessed active set (rows 0 and 2 at their
+    upper bound, both wrong) needs all three primal-dual steps: the polish must still
+    reach the optimum that scipy's bounded least squares gives."""
+    rng = np.random.default_rng(3)
+    n = 4
+    G = rng.normal(size=(n, n))
+    P = G @ G.T + 0.5 * np.eye(n)
+    q = 3.0 * rng.normal(size=n)
+    lo, hi = -np.ones(n), np.ones(n)
+    L = sla.cholesky(P, lower=True)
+    ls = sla.solve_triangular(L, -q, lower=True)
+    x_opt = lsq_linear(L.T, ls, bounds=(lo, hi), tol=1e-14, lsmr_tol=1e-14).x
+    guess_up = np.array([True, False, True, False])
+    assert not np.any(x_opt[guess_up] == 1.0)  # both rows of the guess are wrong
+    # both guesses of the polish read this set: multiplier 1 on the rows, at their bound
+    w = guess_up * 1.0
+    x = np.where(guess_up, hi, 0.0)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    out = pol(P, q, np.zeros(0), lo, hi, x, w)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_singular_kkt_system_is_solved_to_round_off(scale):
+    """A repeated equality row makes the KKT matrix singular, so the polish factors a
+    regularized one; iterative refinement on the exact system must still give the exact
+    solution, the projection of -q onto {x0 + x1 = 1, x2 - x3 = 1/2} (closed form), to
+    round-off, also with the rows scaled by 1e3."""
+    n = 4
+    A = scale * np.array([[1.0, 1.0, 0, 0], [1.0, 1.0, 0, 0], [0, 0, 1.0, -1.0]])
+    b = scale * np.array([1.0, 1.0, 0.5])
+    q = np.array([0.3, -0.7, 0.2, 0.1])
+    x = -q
+    x = x + np.array([1, 1, 0, 0]) * (1.0 - x[0] - x[1]) / 2
+    x = x + np.array([0, 0, 1, -1]) * (0.5 - x[2] + x[3]) / 2
+    pol = ActiveSetPolisher(A, np.zeros((0, n)))
+    out = pol(np.eye(n), q, b, np.zeros(0), np.zeros(0), np.zeros(n), np.zeros(0))
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x, rtol=0, atol=1e-14)

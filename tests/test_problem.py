@@ -405,3 +405,56 @@ def test_scaled_dual_blocks_are_stated_and_the_data_kept_read_only(tmp_path):
     assert "`nu_up`:" not in readme  # input rows of ordinary scale keep the plain multipliers
     with pytest.raises(ValueError, match="read-only"):
         ctrl.u_data[0, 0] = 1.0
+
+
+@pytest.mark.parametrize("reg_y", ["l1", "l2"])
+def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
+    """``ReducedPrimal.recover`` on an independent solution: the reduced form's QP data are
+    solved here with cvxpy, for a past window off the data (so the slack is used, with both
+    signs); the recovered ``σ`` must be the DeePC slack ``Yp g - y_ini`` and ``(g, σ)`` must
+    reach the reference optimum."""
+    import cvxpy as cp
+
+    from deepc_casadi.problem import ReducedPrimal
+
+    import reference as refmod
+
+    _, u, y = paper_data
+    ui, r = u[100:102], np.array([0.01, -0.01])
+    yi = y[100:102] * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    common = dict(Q=100.0, R=1.0, lambda_g=1.0, lambda_y=1e-3, reg_g="l2", reg_y=reg_y)
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, codegen=False, **common)
+    d = ctrl.qp_data(ui, yi, r)
+    z = cp.Variable(d["q"].size)
+    cons = [d["A"] @ z == d["b"]]
+    fin_l = np.isfinite(d["l"])
+    if fin_l.any():
+        cons.append(d["C"][np.flatnonzero(fin_l)] @ z >= d["l"][fin_l])
+    P = d["P"].toarray()
+    obj = 0.5 * cp.quad_form(z, cp.psd_wrap(0.5 * (P + P.T))) + d["q"] @ z
+    cp.Problem(cp.Minimize(obj), cons).solve(
+        solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11
+    )
+    zin = np.zeros(d["l"].size)
+    g, sigma = ReducedPrimal.recover(ctrl.form, ctrl.spec, z.value, None, zin, d["params"])
+    spec = ctrl.spec
+    want = spec.Yp @ g - yi.ravel()
+    assert np.abs(want).max() > 1e-4 and want.min() < 0 < want.max()  # slack of both signs
+    np.testing.assert_allclose(sigma, want, atol=1e-8)
+    np.testing.assert_allclose(spec.Up @ g, ui.ravel(), atol=1e-8)
+    ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
+    J = refmod.deepc_cost(
+        g,
+        sigma,
+        spec.Uf,
+        spec.Yf,
+        np.tile(r, (6, 1)),
+        np.zeros((6, 2)),
+        spec.Q,
+        spec.R,
+        1.0,
+        1e-3,
+        "l2",
+        reg_y,
+    )["cost"]
+    assert J == pytest.approx(ref["cost"], rel=1e-6)
