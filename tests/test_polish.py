@@ -302,3 +302,21 @@ def test_singular_kkt_system_is_solved_to_round_off(scale):
     out = pol(np.eye(n), q, b, np.zeros(0), np.zeros(0), np.zeros(n), np.zeros(0))
     assert out is not None, pol.last_reason
     np.testing.assert_allclose(out[0], x, rtol=0, atol=1e-14)
+
+
+def test_unit_rows_put_active_variables_exactly_on_their_bounds():
+    """Rows that bound one variable (``C = diag(c)``, the bounds ``±c``: the same box
+    ``-1 <= x <= 1``) are declared as unit rows: the polished point is the clipped
+    minimizer with the active variables exactly at -1 or +1 (both sides occur), and the
+    multipliers are the box's divided by ``c`` (stationarity: ``Cᵀw = w_box``)."""
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
+    c = np.array([2.0, 0.5, 4.0, 1.0, 0.25, 3.0])
+    rows = np.arange(n)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.diag(c), unit_rows=(rows, rows, c))
+    out = pol(P, q, np.zeros(0), -c, c, x_opt, w_opt / c)
+    assert out is not None, pol.last_reason
+    act = np.abs(x_opt) == 1.0
+    assert set(x_opt[act]) == {-1.0, 1.0}
+    np.testing.assert_array_equal(out[0][act], x_opt[act])
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt / c, atol=1e-12)

@@ -458,3 +458,37 @@ def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
         reg_y,
     )["cost"]
     assert J == pytest.approx(ref["cost"], rel=1e-6)
+
+
+def test_row_space_basis_counts_singular_values_above_rtol():
+    """``X = U diag(1, 1e-9, 1e-12) Wᵀ`` (random orthogonal U, W): with ``rtol = 1e-10`` the
+    documented rule ``s > rtol·s_max`` gives rank 2, and the basis spans W's first two
+    columns (projectors compared); with ``rtol = 1e-8`` rank 1."""
+    rng = np.random.default_rng(0)
+    U, _ = np.linalg.qr(rng.normal(size=(5, 3)))
+    W, _ = np.linalg.qr(rng.normal(size=(7, 3)))
+    X = U @ np.diag([1.0, 1e-9, 1e-12]) @ W.T
+    V = problem.row_space_basis(X, 1e-10)
+    assert V.shape == (7, 2)
+    np.testing.assert_allclose(V.T @ V, np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(V @ V.T, W[:, :2] @ W[:, :2].T, atol=1e-6)
+    assert problem.row_space_basis(X, 1e-8).shape == (7, 1)
+
+
+def test_dual_scaling_is_the_nearest_power_of_two_of_the_inverse_row_norm(paper_data):
+    """Outputs in units 1000 times smaller: the ℓ1 dual's y-row variables are scaled by the
+    power of 2 nearest to the inverse norm of their data row (recomputed here from the
+    Hankel blocks), exactly (a power of 2: mantissa 1/2), and the u-row variables of
+    ordinary scale are not."""
+    _, u, y = paper_data
+    ctrl = DeePC(u, y * 1e-3, T_ini=2, horizon=6, Q=1e8, lambda_y=1e7, y_max=1e-3, codegen=False)
+    d, sl, spec = ctrl.form.extra["z_scale"], ctrl.form.z_slices, ctrl.spec
+    for block, rows in (("nu_yp", spec.Yp), ("mu_y_hi", spec.Yf)):
+        e = -np.log2(np.linalg.norm(rows, axis=1))
+        assert np.all(np.abs(e) > 3.0)  # far from unit norm: scaled
+        np.testing.assert_array_equal(d[sl[block]], 2.0 ** np.round(e))
+        mant, _ = np.frexp(d[sl[block]])
+        np.testing.assert_array_equal(mant, 0.5)
+    e_u = -np.log2(np.linalg.norm(spec.Up, axis=1))
+    assert np.all(np.abs(e_u) <= 3.0)
+    np.testing.assert_array_equal(d[sl["nu_up"]], 1.0)
