@@ -710,3 +710,20 @@ def test_stationarity_term_keeps_an_answer_at_the_optimum():
     assert abs(excess) < 1e-8  # the raw answer is at the optimum ...
     assert sol.info["dual_residual"] > 1e-12  # ... with a stationarity residual to account
     assert sol.solved, sol.status  # ... and is certified
+
+
+def test_screened_backend_with_fewer_rows_than_a_working_set_solves_in_full():
+    """A QP with 24 rows, fewer than the smallest working-set size (32): no working set can
+    be formed, so every solve is a full one, and its answer is the optimum (cvxpy)."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    P, A, C, Cd, lo, hi, rng = _box_qp(seed=1, n=5, n_in=24)
+    be = ScreenedBackend(lambda rows: ProxQPBackend({}), np.arange(Cd.shape[0]))
+    be.setup(P, np.zeros(5), A, np.zeros(0), C, lo, hi)
+    for _ in range(4):
+        c = 3.0 * rng.normal(size=5)
+        res = be.solve(P, False, -c, np.zeros(0), lo, hi)
+        assert res.ok, res.status
+        assert "full" in be.last_info, be.last_info
+        np.testing.assert_allclose(res.x, _cvxpy_box(Cd, lo, hi, c), atol=1e-6)

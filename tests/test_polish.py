@@ -320,3 +320,27 @@ def test_unit_rows_put_active_variables_exactly_on_their_bounds():
     np.testing.assert_array_equal(out[0][act], x_opt[act])
     np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
     np.testing.assert_allclose(out[2], w_opt / c, atol=1e-12)
+
+
+def test_unbounded_qp_with_a_small_slope_is_not_polished():
+    """min ½x₀² + 1e-5·x₁ s.t. x₁ <= 1 is unbounded below (no KKT point). The regularized
+    solve of the singular KKT system gives x₁ ≈ -1e6 with a stationarity residual of 1e-5,
+    far above the polish's 1e-9 but small in absolute terms: it must not be returned."""
+    P, q = np.diag([1.0, 0.0]), np.array([0.0, 1e-5])
+    C, lo, hi = np.array([[0.0, 1.0]]), np.array([-np.inf]), np.array([1.0])
+    pol = ActiveSetPolisher(np.zeros((0, 2)), C)
+    none = (np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=none) is None
+    assert "stationarity" in pol.last_reason
+
+
+@pytest.mark.parametrize("eps", [1e-5, 1e-7])
+def test_slightly_inconsistent_equalities_are_not_polished(eps):
+    """x₀ = 1 and x₀ = 1 + eps cannot both hold: the regularized solve's compromise
+    (x₀ ≈ 1 + eps/2) misses each equality by eps/2, far above the polish's 1e-9 relative
+    tolerance, and must not be returned."""
+    A, b = np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([1.0, 1.0 + eps])
+    pol = ActiveSetPolisher(A, np.zeros((0, 2)))
+    out = pol(np.eye(2), np.zeros(2), b, np.zeros(0), np.zeros(0), np.zeros(2), np.zeros(0))
+    assert out is None
+    assert "equality / active-row residual" in pol.last_reason
