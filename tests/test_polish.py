@@ -344,3 +344,25 @@ def test_slightly_inconsistent_equalities_are_not_polished(eps):
     out = pol(np.eye(2), np.zeros(2), b, np.zeros(0), np.zeros(0), np.zeros(2), np.zeros(0))
     assert out is None
     assert "equality / active-row residual" in pol.last_reason
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0], ids=["upper", "lower"])
+def test_a_slightly_wrong_multiplier_sign_is_refused(side):
+    """min ½‖x - c‖², -1 <= x <= 1, with c₀ = ±3 (active, multiplier ±2) and c₁ = ±(1 - 1e-6)
+    (inside its bound by 1e-6). Forcing row 1 active on that side gives it the multiplier
+    ∓1e-6, of the wrong sign by 5e-7 of the largest one, far above the polish's 1e-9: the
+    point is not the optimum (which has x₁ = c₁) and must be refused."""
+    c = side * np.array([3.0, 1.0 - 1e-6])
+    P, q = np.eye(2), -c
+    lo, hi = -np.ones(2), np.ones(2)
+    pol = ActiveSetPolisher(np.zeros((0, 2)), np.eye(2))
+    both = np.array([True, True])
+    active = (both, ~both) if side > 0 else (~both, both)
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=active) is None
+    assert "multiplier sign" in pol.last_reason
+    # the right set (row 0 only) gives the clipped minimizer
+    right = np.array([True, False])
+    active = (right, ~both) if side > 0 else (~both, right)
+    x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=active)
+    np.testing.assert_allclose(x, np.clip(c, lo, hi), atol=1e-15)
+    np.testing.assert_allclose(w, [side * 2.0, 0.0], atol=1e-15)
