@@ -366,3 +366,28 @@ def test_a_slightly_wrong_multiplier_sign_is_refused(side):
     x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=active)
     np.testing.assert_allclose(x, np.clip(c, lo, hi), atol=1e-15)
     np.testing.assert_allclose(w, [side * 2.0, 0.0], atol=1e-15)
+
+
+def test_active_sets_follow_the_documented_threshold():
+    """A row is active when its multiplier exceeds 1e-9 of the largest in magnitude, with
+    the sign of its side (upper positive), and only when that side is finite."""
+    w = np.array([1.0, 2e-9, -2e-9, 5e-10, -5e-10, 0.5, -0.5, 0.0])
+    hi = np.array([1.0, 1.0, 1.0, 1.0, 1.0, np.inf, 1.0, 1.0])
+    lo = np.array([-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -np.inf, -1.0])
+    pol = ActiveSetPolisher(np.zeros((0, 1)), np.zeros((w.size, 1)))
+    up, dn = pol.active_sets(w, lo, hi)
+    np.testing.assert_array_equal(up, [1, 1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(dn, [0, 0, 1, 0, 0, 0, 0, 0])
+
+
+def test_kkt_solve_of_a_singular_system_is_exact():
+    """``kkt_solve`` (the sensitivities) on the repeated-equality QP of the test above: the
+    derivative of the optimum with respect to ``q`` is minus the projector onto the null
+    space of ``A`` (closed form ``I - A⁺A``), also through the regularized factorization."""
+    n = 4
+    A = np.array([[1.0, 1.0, 0, 0], [1.0, 1.0, 0, 0], [0, 0, 1.0, -1.0]])
+    pol = ActiveSetPolisher(A, np.zeros((0, n)))
+    rhs = np.vstack([-np.eye(n), np.zeros((3, n))])  # d(stationarity)/dq = I
+    dx, _, dw = pol.kkt_solve(np.eye(n), np.zeros(0), np.zeros(0), np.zeros(0), rhs)
+    assert dw.shape == (0, n)
+    np.testing.assert_allclose(dx, -(np.eye(n) - np.linalg.pinv(A) @ A), rtol=0, atol=1e-14)
