@@ -391,3 +391,15 @@ def test_kkt_solve_of_a_singular_system_is_exact():
     dx, _, dw = pol.kkt_solve(np.eye(n), np.zeros(0), np.zeros(0), np.zeros(0), rhs)
     assert dw.shape == (0, n)
     np.testing.assert_allclose(dx, -(np.eye(n) - np.linalg.pinv(A) @ A), rtol=0, atol=1e-14)
+
+
+def test_degenerate_means_more_rows_than_variables():
+    """``degenerate``: equality rows plus active rows above the number of variables (one
+    equality and 3 variables: two active rows are not degenerate, three are, whichever
+    side they are on)."""
+    pol = ActiveSetPolisher(np.ones((1, 3)), np.eye(4, 3))
+    t, f = True, False
+    assert not pol.degenerate((np.array([t, t, f, f]), np.array([f, f, f, f])), 3)
+    assert not pol.degenerate((np.array([t, f, f, f]), np.array([f, t, f, f])), 3)
+    assert pol.degenerate((np.array([t, t, f, f]), np.array([f, f, t, f])), 3)
+    assert pol.degenerate((np.array([f, f, f, f]), np.array([t, t, t, f])), 3)
