@@ -727,3 +727,30 @@ def test_screened_backend_with_fewer_rows_than_a_working_set_solves_in_full():
         assert res.ok, res.status
         assert "full" in be.last_info, be.last_info
         np.testing.assert_allclose(res.x, _cvxpy_box(Cd, lo, hi, c), atol=1e-6)
+
+
+def test_screened_backend_judges_a_dropped_row_against_the_violated_side():
+    """Rows ``-1e6 <= a_iᵀx <= 1``: a dropped row violated by 1e-6 on its upper side must
+    be brought in; its tolerance is scaled by that side's bound (1 + 1), not by the far
+    lower one (1 + 1e6, which would let 1e-3 through). The optimum is the projection a_j
+    (closed form: unit rows, |a_iᵀa_j| < 1 for i != j)."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    P, A, C, Cd, _, hi, rng = _box_qp()
+    lo = np.full(hi.size, -1e6)
+    be = ScreenedBackend(lambda rows: ProxQPBackend({}), np.arange(Cd.shape[0]))
+    be.setup(P, np.zeros(P.shape[0]), A, np.zeros(0), C, lo, hi)
+    c1 = 0.01 * rng.normal(size=P.shape[0])
+    first = be.solve(P, False, -c1, np.zeros(0), lo, hi)
+    assert first.ok
+    # every row is about one half-width from its middle (-5e5): without a prediction (margin
+    # 0.95) all would be needed; predicted at the first solution (margin 1.02) none is, and
+    # the row farthest below its upper bound is left out of the working set
+    be.predict(first.x, first.y, first.w)
+    j = int(np.argmin(Cd @ c1))
+    assert np.delete(Cd @ Cd[j], j).max() < 1 - 1e-3
+    c2 = (1 + 1e-6) * Cd[j]
+    res = be.solve(P, False, -c2, np.zeros(0), lo, hi)
+    assert res.ok and "full" not in be.last_info, be.last_info
+    np.testing.assert_allclose(res.x, Cd[j], atol=1e-9)
