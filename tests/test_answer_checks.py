@@ -754,3 +754,28 @@ def test_screened_backend_judges_a_dropped_row_against_the_violated_side():
     res = be.solve(P, False, -c2, np.zeros(0), lo, hi)
     assert res.ok and "full" not in be.last_info, be.last_info
     np.testing.assert_allclose(res.x, Cd[j], atol=1e-9)
+
+
+def test_slack_row_below_zero_by_ten_tolerances_is_not_solved():
+    """ℓ2/ℓ1 (λ_y = 1e3): the exact optimum of the QP with one active slack row
+    ``s₊ >= 0`` moved to ``s₊ >= -1e-5`` (ten times the row tolerance check_tol·(1 + 0)).
+    It is stationary, meets the past window and the plan bounds, and its complementarity
+    is tiny, but its slack is 1e-5 below zero, which the QP's λ_y·(s₊ + s₋) counts with the
+    wrong sign: its DeePC cost is above the reference optimum by about λ_y·1e-5. Only the
+    QP row check refuses it."""
+    ctrl = _controller(reg_g="l2", reg_y="l1")
+    r = np.array([1.0])
+    (P, q, A, b, C, lo, hi), rows, vals = _exact_answer(ctrl, r)
+    assert not np.isfinite(hi).any()  # only the slack rows: the row check's scale is 1
+    k = int(np.flatnonzero(lo[rows] == 0.0)[0])  # an active slack row
+    vals = vals.copy()
+    vals[k] = -1e-5
+    answer = _kkt(P, q, A, b, C, rows, vals)
+    sol = _answer_of(ctrl, answer, r)
+    ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l1", **KW)
+    ev = evaluate_deepc(
+        U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l1", **KW
+    )
+    assert ev["cost"] - ref["cost"] > 0.5 * KW["lambda_y"] * 1e-5  # really suboptimal
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: QP row violation"), sol.status
