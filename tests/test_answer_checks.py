@@ -804,3 +804,11 @@ def test_equality_residual_within_tolerance_still_counts_in_the_gap():
     assert sol.info["eq_residual"] < atol
     assert not sol.solved
     assert sol.status.startswith("inaccurate: optimality gap"), sol.status
+
+
+def test_window_one_sample_longer_than_the_data_is_reported_as_such():
+    """T_ini + horizon = T + 1: the window does not fit the record at all (no Hankel column);
+    the message says that it exceeds the data length, not a rank of the Hankel matrix."""
+    u = np.random.default_rng(0).normal(size=(10, 1))
+    with pytest.raises(ValueError, match=r"T_ini \+ horizon = 5 \+ 6 = 11 exceeds the data length"):
+        DeePC(u, u, T_ini=5, horizon=6, codegen=False)
