@@ -812,3 +812,31 @@ def test_window_one_sample_longer_than_the_data_is_reported_as_such():
     u = np.random.default_rng(0).normal(size=(10, 1))
     with pytest.raises(ValueError, match=r"T_ini \+ horizon = 5 \+ 6 = 11 exceeds the data length"):
         DeePC(u, u, T_ini=5, horizon=6, codegen=False)
+
+
+def test_stationarity_residual_inside_its_check_still_counts_in_the_gap():
+    """ℓ2/ℓ2, no rows: the exact optimum of the QP with q moved along the flattest direction
+    of the Hessian on the null space of A, by a step whose stationarity residual is 2e-7 of
+    the gradient's scale (inside the 1e-6 check). Its DeePC cost is above the reference
+    optimum by more than check_tol (relative; about ½ε²/λ_min), so the gap's stationarity
+    term (½ sᵀP⁻¹s, an upper bound of that excess) must refuse it."""
+    import scipy.linalg as sla
+
+    ctrl = _controller(reg_g="l2", reg_y="l2")
+    r = np.array([1.0])
+    P, q, A, b, C, lo, hi = _qp(ctrl, r)
+    z, _, _ = _kkt(P, q, A, b, C, [], np.zeros(0))
+    Z = sla.null_space(A)
+    _, vecs = np.linalg.eigh(Z.T @ P @ Z)
+    d = Z @ vecs[:, 0]
+    scale = 1 + max(np.abs(P @ z + q).max(), np.abs(q).max())
+    eps = 0.2e-6 * scale / np.abs(d).max()
+    sol = _answer_of(ctrl, _kkt(P, q + eps * d, A, b, C, [], np.zeros(0)), r)
+    ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l2", **KW)
+    ev = evaluate_deepc(
+        U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l2", **KW
+    )
+    assert (ev["cost"] - ref["cost"]) / ref["cost"] > 1.2e-6  # really above the optimum
+    assert sol.info["dual_residual"] < 1e-6
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: optimality gap"), sol.status
