@@ -840,3 +840,13 @@ def test_stationarity_residual_inside_its_check_still_counts_in_the_gap():
     assert sol.info["dual_residual"] < 1e-6
     assert not sol.solved
     assert sol.status.startswith("inaccurate: optimality gap"), sol.status
+
+
+def test_complex_references_are_refused():
+    """A complex reference would be cast to its real part (numpy drops the imaginary part
+    with a warning only) and give a plan for another reference: refused, naming it."""
+    ctrl = _controller(reg_g="l2", reg_y="l2")
+    with pytest.raises(TypeError, match="y_ref must be real"):
+        ctrl.solve(*WIN, np.array([1.0 + 0.5j]))
+    with pytest.raises(TypeError, match="u_ref must be real"):
+        ctrl.solve(*WIN, np.array([1.0]), u_ref=np.array([0.1j]))
