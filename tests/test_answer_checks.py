@@ -850,3 +850,16 @@ def test_complex_references_are_refused():
         ctrl.solve(*WIN, np.array([1.0 + 0.5j]))
     with pytest.raises(TypeError, match="u_ref must be real"):
         ctrl.solve(*WIN, np.array([1.0]), u_ref=np.array([0.1j]))
+
+
+@pytest.mark.parametrize("bound", ["u_min", "y_max"])
+def test_nan_bound_is_refused(bound):
+    """A NaN bound compares false with everything: it would silently be no bound at all."""
+    with pytest.raises(ValueError, match=f"{bound} contains NaN"):
+        DeePC(U, Y, T_ini=TI, horizon=N, codegen=False, **{bound: np.nan})
+
+
+@pytest.mark.parametrize("limit", [0.0, -1.0, np.inf])
+def test_time_limit_must_be_finite_and_positive(limit):
+    with pytest.raises(ValueError, match="time_limit must be a finite number > 0"):
+        DeePC(U, Y, T_ini=TI, horizon=N, codegen=False, time_limit=limit)
