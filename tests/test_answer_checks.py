@@ -710,3 +710,156 @@ def test_stationarity_term_keeps_an_answer_at_the_optimum():
     assert abs(excess) < 1e-8  # the raw answer is at the optimum ...
     assert sol.info["dual_residual"] > 1e-12  # ... with a stationarity residual to account
     assert sol.solved, sol.status  # ... and is certified
+
+
+def test_screened_backend_with_fewer_rows_than_a_working_set_solves_in_full():
+    """A QP with 24 rows, fewer than the smallest working-set size (32): no working set can
+    be formed, so every solve is a full one, and its answer is the optimum (cvxpy)."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    P, A, C, Cd, lo, hi, rng = _box_qp(seed=1, n=5, n_in=24)
+    be = ScreenedBackend(lambda rows: ProxQPBackend({}), np.arange(Cd.shape[0]))
+    be.setup(P, np.zeros(5), A, np.zeros(0), C, lo, hi)
+    for _ in range(4):
+        c = 3.0 * rng.normal(size=5)
+        res = be.solve(P, False, -c, np.zeros(0), lo, hi)
+        assert res.ok, res.status
+        assert "full" in be.last_info, be.last_info
+        np.testing.assert_allclose(res.x, _cvxpy_box(Cd, lo, hi, c), atol=1e-6)
+
+
+def test_screened_backend_judges_a_dropped_row_against_the_violated_side():
+    """Rows ``-1e6 <= a_iᵀx <= 1``: a dropped row violated by 1e-6 on its upper side must
+    be brought in; its tolerance is scaled by that side's bound (1 + 1), not by the far
+    lower one (1 + 1e6, which would let 1e-3 through). The optimum is the projection a_j
+    (closed form: unit rows, |a_iᵀa_j| < 1 for i != j)."""
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    P, A, C, Cd, _, hi, rng = _box_qp()
+    lo = np.full(hi.size, -1e6)
+    be = ScreenedBackend(lambda rows: ProxQPBackend({}), np.arange(Cd.shape[0]))
+    be.setup(P, np.zeros(P.shape[0]), A, np.zeros(0), C, lo, hi)
+    c1 = 0.01 * rng.normal(size=P.shape[0])
+    first = be.solve(P, False, -c1, np.zeros(0), lo, hi)
+    assert first.ok
+    # every row is about one half-width from its middle (-5e5): without a prediction (margin
+    # 0.95) all would be needed; predicted at the first solution (margin 1.02) none is, and
+    # the row farthest below its upper bound is left out of the working set
+    be.predict(first.x, first.y, first.w)
+    j = int(np.argmin(Cd @ c1))
+    assert np.delete(Cd @ Cd[j], j).max() < 1 - 1e-3
+    c2 = (1 + 1e-6) * Cd[j]
+    res = be.solve(P, False, -c2, np.zeros(0), lo, hi)
+    assert res.ok and "full" not in be.last_info, be.last_info
+    np.testing.assert_allclose(res.x, Cd[j], atol=1e-9)
+
+
+def test_slack_row_below_zero_by_ten_tolerances_is_not_solved():
+    """ℓ2/ℓ1 (λ_y = 1e3): the exact optimum of the QP with one active slack row
+    ``s₊ >= 0`` moved to ``s₊ >= -1e-5`` (ten times the row tolerance check_tol·(1 + 0)).
+    It is stationary, meets the past window and the plan bounds, and its complementarity
+    is tiny, but its slack is 1e-5 below zero, which the QP's λ_y·(s₊ + s₋) counts with the
+    wrong sign: its DeePC cost is above the reference optimum by about λ_y·1e-5. Only the
+    QP row check refuses it."""
+    ctrl = _controller(reg_g="l2", reg_y="l1")
+    r = np.array([1.0])
+    (P, q, A, b, C, lo, hi), rows, vals = _exact_answer(ctrl, r)
+    assert not np.isfinite(hi).any()  # only the slack rows: the row check's scale is 1
+    k = int(np.flatnonzero(lo[rows] == 0.0)[0])  # an active slack row
+    vals = vals.copy()
+    vals[k] = -1e-5
+    answer = _kkt(P, q, A, b, C, rows, vals)
+    sol = _answer_of(ctrl, answer, r)
+    ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l1", **KW)
+    ev = evaluate_deepc(
+        U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l1", **KW
+    )
+    assert ev["cost"] - ref["cost"] > 0.5 * KW["lambda_y"] * 1e-5  # really suboptimal
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: QP row violation"), sol.status
+
+
+def test_equality_residual_within_tolerance_still_counts_in_the_gap():
+    """ℓ2/ℓ2, no rows: the exact optimum of the QP with one past-window entry moved by
+    0.9·check_tol·max|data| against its multiplier's sign. Its equality residual is below
+    the documented tolerance and it is stationary, but its DeePC cost is above the reference
+    optimum by more than check_tol (relative): the gap term ``|y·(Az - b)|`` must refuse it."""
+    ctrl = _controller(reg_g="l2", reg_y="l2")
+    r = np.array([1.0])
+    P, q, A, b, C, lo, hi = _qp(ctrl, r)
+    assert C.shape[0] == 0
+    _, y, _ = _kkt(P, q, A, b, C, [], np.zeros(0))
+    atol = 1e-6 * max(np.abs(U).max(), np.abs(Y).max())
+    k = int(np.argmax(np.abs(y)))
+    b2 = b.copy()
+    b2[k] -= np.sign(y[k]) * 0.9 * atol  # dJ*/db = -y: this move raises the cost
+    sol = _answer_of(ctrl, _kkt(P, q, A, b2, C, [], np.zeros(0)), r)
+    ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l2", **KW)
+    ev = evaluate_deepc(
+        U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l2", **KW
+    )
+    assert (ev["cost"] - ref["cost"]) / ref["cost"] > 2e-6  # really above the optimum
+    assert sol.info["eq_residual"] < atol
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: optimality gap"), sol.status
+
+
+def test_window_one_sample_longer_than_the_data_is_reported_as_such():
+    """T_ini + horizon = T + 1: the window does not fit the record at all (no Hankel column);
+    the message says that it exceeds the data length, not a rank of the Hankel matrix."""
+    u = np.random.default_rng(0).normal(size=(10, 1))
+    with pytest.raises(ValueError, match=r"T_ini \+ horizon = 5 \+ 6 = 11 exceeds the data length"):
+        DeePC(u, u, T_ini=5, horizon=6, codegen=False)
+
+
+def test_stationarity_residual_inside_its_check_still_counts_in_the_gap():
+    """ℓ2/ℓ2, no rows: the exact optimum of the QP with q moved along the flattest direction
+    of the Hessian on the null space of A, by a step whose stationarity residual is 2e-7 of
+    the gradient's scale (inside the 1e-6 check). Its DeePC cost is above the reference
+    optimum by more than check_tol (relative; about ½ε²/λ_min), so the gap's stationarity
+    term (½ sᵀP⁻¹s, an upper bound of that excess) must refuse it."""
+    import scipy.linalg as sla
+
+    ctrl = _controller(reg_g="l2", reg_y="l2")
+    r = np.array([1.0])
+    P, q, A, b, C, lo, hi = _qp(ctrl, r)
+    z, _, _ = _kkt(P, q, A, b, C, [], np.zeros(0))
+    Z = sla.null_space(A)
+    _, vecs = np.linalg.eigh(Z.T @ P @ Z)
+    d = Z @ vecs[:, 0]
+    scale = 1 + max(np.abs(P @ z + q).max(), np.abs(q).max())
+    eps = 0.2e-6 * scale / np.abs(d).max()
+    sol = _answer_of(ctrl, _kkt(P, q + eps * d, A, b, C, [], np.zeros(0)), r)
+    ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l2", **KW)
+    ev = evaluate_deepc(
+        U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l2", **KW
+    )
+    assert (ev["cost"] - ref["cost"]) / ref["cost"] > 1.2e-6  # really above the optimum
+    assert sol.info["dual_residual"] < 1e-6
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: optimality gap"), sol.status
+
+
+def test_complex_references_are_refused():
+    """A complex reference would be cast to its real part (numpy drops the imaginary part
+    with a warning only) and give a plan for another reference: refused, naming it."""
+    ctrl = _controller(reg_g="l2", reg_y="l2")
+    with pytest.raises(TypeError, match="y_ref must be real"):
+        ctrl.solve(*WIN, np.array([1.0 + 0.5j]))
+    with pytest.raises(TypeError, match="u_ref must be real"):
+        ctrl.solve(*WIN, np.array([1.0]), u_ref=np.array([0.1j]))
+
+
+@pytest.mark.parametrize("bound", ["u_min", "y_max"])
+def test_nan_bound_is_refused(bound):
+    """A NaN bound compares false with everything: it would silently be no bound at all."""
+    with pytest.raises(ValueError, match=f"{bound} contains NaN"):
+        DeePC(U, Y, T_ini=TI, horizon=N, codegen=False, **{bound: np.nan})
+
+
+@pytest.mark.parametrize("limit", [0.0, -1.0, np.inf])
+def test_time_limit_must_be_finite_and_positive(limit):
+    with pytest.raises(ValueError, match="time_limit must be a finite number > 0"):
+        DeePC(U, Y, T_ini=TI, horizon=N, codegen=False, time_limit=limit)

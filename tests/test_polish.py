@@ -225,3 +225,181 @@ def test_active_set_steps_stop_when_asked():
     assert pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=False) is None
     out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad, repair=lambda: True)
     assert out is not None and np.allclose(out[0], x_opt, atol=1e-12)
+
+
+def test_lower_row_violation_is_judged_against_the_rows_own_bound():
+    # mirror of the upper-side test: min ½(x0 + 0.03 + 1e-6)² + ½x1², x0 >= -0.03,
+    # x1 >= -1e4. With no row active the KKT point is 1e-6 below the small row's bound
+    # (3e-5 of it); a lower bound measured against a wrong scale (that of the large row,
+    # or any scale far above 1 + |bound|) lets it through
+    P = np.eye(2)
+    q = np.array([0.03 + 1e-6, 0.0])
+    lo, hi = np.array([-0.03, -1e4]), np.full(2, np.inf)
+    pol = ActiveSetPolisher(np.zeros((0, 2)), np.eye(2))
+    none = (np.zeros(2, dtype=bool), np.zeros(2, dtype=bool))
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=none) is None
+    assert "row violation" in pol.last_reason
+    at_lo = (np.zeros(2, dtype=bool), np.array([True, False]))
+    x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=at_lo)
+    np.testing.assert_allclose(x, [-0.03, 0.0], atol=1e-15)
+    assert w[0] == pytest.approx(-1e-6, rel=1e-6)  # lower side: negative multiplier
+
+
+def test_active_set_steps_add_a_violated_upper_row():
+    """The upper-side mirror of the repair test: row 2 too many (at its upper bound) and
+    row 1 missing from both guesses; row 1's KKT value is then above its upper bound, so
+    the steps must take it in at that bound (and only the upper set changes)."""
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
+    assert x_opt[1] == 1.0  # the clipped minimizer: row 1 active at its upper bound
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    x_bad, w_bad = x_opt.copy(), w_opt.copy()
+    x_bad[2], w_bad[2] = 1.0, 1.0
+    x_bad[1], w_bad[1] = 0.0, 0.0
+    out = pol(P, q, np.zeros(0), lo, hi, x_bad, w_bad)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt, atol=1e-12)
+
+
+def test_active_set_steps_take_up_to_three_steps():
+    """A dense 4 x 4 box QP (seeded) where the guessed active set (rows 0 and 2 at their
+    upper bound, both wrong) needs all three primal-dual steps: the polish must still
+    reach the optimum that scipy's bounded least squares gives."""
+    rng = np.random.default_rng(3)
+    n = 4
+    G = rng.normal(size=(n, n))
+    P = G @ G.T + 0.5 * np.eye(n)
+    q = 3.0 * rng.normal(size=n)
+    lo, hi = -np.ones(n), np.ones(n)
+    L = sla.cholesky(P, lower=True)
+    ls = sla.solve_triangular(L, -q, lower=True)
+    x_opt = lsq_linear(L.T, ls, bounds=(lo, hi), tol=1e-14, lsmr_tol=1e-14).x
+    guess_up = np.array([True, False, True, False])
+    assert not np.any(x_opt[guess_up] == 1.0)  # both rows of the guess are wrong
+    # both guesses of the polish read this set: multiplier 1 on the rows, at their bound
+    w = guess_up * 1.0
+    x = np.where(guess_up, hi, 0.0)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.eye(n))
+    out = pol(P, q, np.zeros(0), lo, hi, x, w)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_singular_kkt_system_is_solved_to_round_off(scale):
+    """A repeated equality row makes the KKT matrix singular, so the polish factors a
+    regularized one; iterative refinement on the exact system must still give the exact
+    solution, the projection of -q onto {x0 + x1 = 1, x2 - x3 = 1/2} (closed form), to
+    round-off, also with the rows scaled by 1e3."""
+    n = 4
+    A = scale * np.array([[1.0, 1.0, 0, 0], [1.0, 1.0, 0, 0], [0, 0, 1.0, -1.0]])
+    b = scale * np.array([1.0, 1.0, 0.5])
+    q = np.array([0.3, -0.7, 0.2, 0.1])
+    x = -q
+    x = x + np.array([1, 1, 0, 0]) * (1.0 - x[0] - x[1]) / 2
+    x = x + np.array([0, 0, 1, -1]) * (0.5 - x[2] + x[3]) / 2
+    pol = ActiveSetPolisher(A, np.zeros((0, n)))
+    out = pol(np.eye(n), q, b, np.zeros(0), np.zeros(0), np.zeros(n), np.zeros(0))
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], x, rtol=0, atol=1e-14)
+
+
+def test_unit_rows_put_active_variables_exactly_on_their_bounds():
+    """Rows that bound one variable (``C = diag(c)``, the bounds ``±c``: the same box
+    ``-1 <= x <= 1``) are declared as unit rows: the polished point is the clipped
+    minimizer with the active variables exactly at -1 or +1 (both sides occur), and the
+    multipliers are the box's divided by ``c`` (stationarity: ``Cᵀw = w_box``)."""
+    n, P, q, lo, hi, x_opt, w_opt = _diagonal_box_qp()
+    c = np.array([2.0, 0.5, 4.0, 1.0, 0.25, 3.0])
+    rows = np.arange(n)
+    pol = ActiveSetPolisher(np.zeros((0, n)), np.diag(c), unit_rows=(rows, rows, c))
+    out = pol(P, q, np.zeros(0), -c, c, x_opt, w_opt / c)
+    assert out is not None, pol.last_reason
+    act = np.abs(x_opt) == 1.0
+    assert set(x_opt[act]) == {-1.0, 1.0}
+    np.testing.assert_array_equal(out[0][act], x_opt[act])
+    np.testing.assert_allclose(out[0], x_opt, atol=1e-12)
+    np.testing.assert_allclose(out[2], w_opt / c, atol=1e-12)
+
+
+def test_unbounded_qp_with_a_small_slope_is_not_polished():
+    """min ½x₀² + 1e-5·x₁ s.t. x₁ <= 1 is unbounded below (no KKT point). The regularized
+    solve of the singular KKT system gives x₁ ≈ -1e6 with a stationarity residual of 1e-5,
+    far above the polish's 1e-9 but small in absolute terms: it must not be returned."""
+    P, q = np.diag([1.0, 0.0]), np.array([0.0, 1e-5])
+    C, lo, hi = np.array([[0.0, 1.0]]), np.array([-np.inf]), np.array([1.0])
+    pol = ActiveSetPolisher(np.zeros((0, 2)), C)
+    none = (np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=none) is None
+    assert "stationarity" in pol.last_reason
+
+
+@pytest.mark.parametrize("eps", [1e-5, 1e-7])
+def test_slightly_inconsistent_equalities_are_not_polished(eps):
+    """x₀ = 1 and x₀ = 1 + eps cannot both hold: the regularized solve's compromise
+    (x₀ ≈ 1 + eps/2) misses each equality by eps/2, far above the polish's 1e-9 relative
+    tolerance, and must not be returned."""
+    A, b = np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([1.0, 1.0 + eps])
+    pol = ActiveSetPolisher(A, np.zeros((0, 2)))
+    out = pol(np.eye(2), np.zeros(2), b, np.zeros(0), np.zeros(0), np.zeros(2), np.zeros(0))
+    assert out is None
+    assert "equality / active-row residual" in pol.last_reason
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0], ids=["upper", "lower"])
+def test_a_slightly_wrong_multiplier_sign_is_refused(side):
+    """min ½‖x - c‖², -1 <= x <= 1, with c₀ = ±3 (active, multiplier ±2) and c₁ = ±(1 - 1e-6)
+    (inside its bound by 1e-6). Forcing row 1 active on that side gives it the multiplier
+    ∓1e-6, of the wrong sign by 5e-7 of the largest one, far above the polish's 1e-9: the
+    point is not the optimum (which has x₁ = c₁) and must be refused."""
+    c = side * np.array([3.0, 1.0 - 1e-6])
+    P, q = np.eye(2), -c
+    lo, hi = -np.ones(2), np.ones(2)
+    pol = ActiveSetPolisher(np.zeros((0, 2)), np.eye(2))
+    both = np.array([True, True])
+    active = (both, ~both) if side > 0 else (~both, both)
+    assert pol(P, q, np.zeros(0), lo, hi, None, None, active=active) is None
+    assert "multiplier sign" in pol.last_reason
+    # the right set (row 0 only) gives the clipped minimizer
+    right = np.array([True, False])
+    active = (right, ~both) if side > 0 else (~both, right)
+    x, _, w = pol(P, q, np.zeros(0), lo, hi, None, None, active=active)
+    np.testing.assert_allclose(x, np.clip(c, lo, hi), atol=1e-15)
+    np.testing.assert_allclose(w, [side * 2.0, 0.0], atol=1e-15)
+
+
+def test_active_sets_follow_the_documented_threshold():
+    """A row is active when its multiplier exceeds 1e-9 of the largest in magnitude, with
+    the sign of its side (upper positive), and only when that side is finite."""
+    w = np.array([1.0, 2e-9, -2e-9, 5e-10, -5e-10, 0.5, -0.5, 0.0])
+    hi = np.array([1.0, 1.0, 1.0, 1.0, 1.0, np.inf, 1.0, 1.0])
+    lo = np.array([-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -np.inf, -1.0])
+    pol = ActiveSetPolisher(np.zeros((0, 1)), np.zeros((w.size, 1)))
+    up, dn = pol.active_sets(w, lo, hi)
+    np.testing.assert_array_equal(up, [1, 1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(dn, [0, 0, 1, 0, 0, 0, 0, 0])
+
+
+def test_kkt_solve_of_a_singular_system_is_exact():
+    """``kkt_solve`` (the sensitivities) on the repeated-equality QP of the test above: the
+    derivative of the optimum with respect to ``q`` is minus the projector onto the null
+    space of ``A`` (closed form ``I - A⁺A``), also through the regularized factorization."""
+    n = 4
+    A = np.array([[1.0, 1.0, 0, 0], [1.0, 1.0, 0, 0], [0, 0, 1.0, -1.0]])
+    pol = ActiveSetPolisher(A, np.zeros((0, n)))
+    rhs = np.vstack([-np.eye(n), np.zeros((3, n))])  # d(stationarity)/dq = I
+    dx, _, dw = pol.kkt_solve(np.eye(n), np.zeros(0), np.zeros(0), np.zeros(0), rhs)
+    assert dw.shape == (0, n)
+    np.testing.assert_allclose(dx, -(np.eye(n) - np.linalg.pinv(A) @ A), rtol=0, atol=1e-14)
+
+
+def test_degenerate_means_more_rows_than_variables():
+    """``degenerate``: equality rows plus active rows above the number of variables (one
+    equality and 3 variables: two active rows are not degenerate, three are, whichever
+    side they are on)."""
+    pol = ActiveSetPolisher(np.ones((1, 3)), np.eye(4, 3))
+    t, f = True, False
+    assert not pol.degenerate((np.array([t, t, f, f]), np.array([f, f, f, f])), 3)
+    assert not pol.degenerate((np.array([t, f, f, f]), np.array([f, t, f, f])), 3)
+    assert pol.degenerate((np.array([t, t, f, f]), np.array([f, f, t, f])), 3)
+    assert pol.degenerate((np.array([f, f, f, f]), np.array([t, t, t, f])), 3)
