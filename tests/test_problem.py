@@ -461,18 +461,27 @@ def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
 
 
 def test_row_space_basis_counts_singular_values_above_rtol():
-    """``X = U diag(1, 1e-9, 1e-12) Wᵀ`` (random orthogonal U, W): with ``rtol = 1e-10`` the
-    documented rule ``s > rtol·s_max`` gives rank 2, and the basis spans W's first two
-    columns (projectors compared); with ``rtol = 1e-8`` rank 1."""
+    """``X = U diag(1, 1e-9) Wᵀ`` (U: two columns of a 4 x 4 Hadamard matrix / 2, so the
+    rows of X have equal norms and scaling them to unit norm multiplies every singular
+    value by the same factor; W random orthonormal): with ``rtol = 1e-10`` the rule
+    ``s > rtol·s_max`` gives rank 2 and the basis spans W's two columns (projectors
+    compared); with ``rtol = 1e-8`` rank 1. Rows scaled by 1e-6…1e6 (other units) and a
+    zero row keep rank 2 and the same row space: the rank is decided on unit-norm rows."""
     rng = np.random.default_rng(0)
-    U, _ = np.linalg.qr(rng.normal(size=(5, 3)))
-    W, _ = np.linalg.qr(rng.normal(size=(7, 3)))
-    X = U @ np.diag([1.0, 1e-9, 1e-12]) @ W.T
+    U = 0.5 * np.array([[1.0, 1.0], [1.0, -1.0], [1.0, 1.0], [1.0, -1.0]])
+    U[2:, 0] *= -1  # columns of a 4 x 4 Hadamard matrix, orthonormal
+    W, _ = np.linalg.qr(rng.normal(size=(7, 2)))
+    X = U @ np.diag([1.0, 1e-9]) @ W.T
     V = problem.row_space_basis(X, 1e-10)
     assert V.shape == (7, 2)
     np.testing.assert_allclose(V.T @ V, np.eye(2), atol=1e-12)
-    np.testing.assert_allclose(V @ V.T, W[:, :2] @ W[:, :2].T, atol=1e-6)
+    np.testing.assert_allclose(V @ V.T, W @ W.T, atol=1e-6)
     assert problem.row_space_basis(X, 1e-8).shape == (7, 1)
+    units = 10.0 ** rng.uniform(-6, 6, size=4)
+    Xs = np.vstack([units[:, None] * X, np.zeros((1, 7))])
+    Vs = problem.row_space_basis(Xs, 1e-10)
+    assert Vs.shape == (7, 2)
+    np.testing.assert_allclose(Vs @ Vs.T, W @ W.T, atol=1e-6)
 
 
 def test_dual_scaling_is_the_nearest_power_of_two_of_the_inverse_row_norm(paper_data):
