@@ -126,8 +126,9 @@ def make_surrogate(plant, seed: int = 7):
 
 def train_hunt(plant, ctrl, epochs: int) -> tuple[DeePCHuntTuner, dict]:
     sur, A2 = make_surrogate(plant)
-    # DeePCHuntTuner.fit aborts (RuntimeError) when one QP of an episode is not solved; then
-    # the fit is repeated with the next seed of the initial-state sampler (failures reported)
+    # an episode step whose QP is not solved applies the fallback input without a derivative;
+    # should fit still raise (RuntimeError), it is repeated with the next seed of the
+    # initial-state sampler (failures reported)
     failures = []
     t0 = time.perf_counter()
     for seed in range(5):

@@ -783,16 +783,18 @@ def test_slack_row_below_zero_by_ten_tolerances_is_not_solved():
 
 def test_equality_residual_within_tolerance_still_counts_in_the_gap():
     """ℓ2/ℓ2, no rows: the exact optimum of the QP with one past-window entry moved by
-    0.9·check_tol·max|data| against its multiplier's sign. Its equality residual is below
-    the documented tolerance and it is stationary, but its DeePC cost is above the reference
-    optimum by more than check_tol (relative): the gap term ``|y·(Az - b)|`` must refuse it."""
+    0.9·check_tol·max|data of its channel| against its multiplier's sign. Its equality
+    residual is below the documented tolerance and it is stationary, but its DeePC cost is
+    above the reference optimum by more than check_tol (relative): the gap term
+    ``|y·(Az - b)|`` must refuse it."""
     ctrl = _controller(reg_g="l2", reg_y="l2")
     r = np.array([1.0])
     P, q, A, b, C, lo, hi = _qp(ctrl, r)
     assert C.shape[0] == 0
     _, y, _ = _kkt(P, q, A, b, C, [], np.zeros(0))
-    atol = 1e-6 * max(np.abs(U).max(), np.abs(Y).max())
     k = int(np.argmax(np.abs(y)))
+    # b = [vec(u_ini); vec(y_ini)], m = p = 1: the row's channel is u below TI, else y
+    atol = 1e-6 * np.abs(U if k < TI else Y).max()
     b2 = b.copy()
     b2[k] -= np.sign(y[k]) * 0.9 * atol  # dJ*/db = -y: this move raises the cost
     sol = _answer_of(ctrl, _kkt(P, q, A, b2, C, [], np.zeros(0)), r)
@@ -800,7 +802,7 @@ def test_equality_residual_within_tolerance_still_counts_in_the_gap():
     ev = evaluate_deepc(
         U, Y, TI, N, *WIN, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l2", **KW
     )
-    assert (ev["cost"] - ref["cost"]) / ref["cost"] > 2e-6  # really above the optimum
+    assert (ev["cost"] - ref["cost"]) / ref["cost"] > ctrl.check_tol  # really above the optimum
     assert sol.info["eq_residual"] < atol
     assert not sol.solved
     assert sol.status.startswith("inaccurate: optimality gap"), sol.status

@@ -77,7 +77,7 @@ def test_recommended_settings_regulate_paper_lti(paper_data, record_property):
     record_property("fallbacks", n_fb)
     assert n_fb <= 0.01 * STEPS  # measured: 0
     tail = np.sqrt(np.mean(res.y_true[-500:] ** 2))
-    assert tail < 3e-3  # measured 1.2e-3 with output-noise std 1e-3
+    assert tail < 3e-3  # measured 1.0e-3 with output-noise std 1e-3
     assert np.abs(res.y_true[200:]).max() < 0.2 * OPEN_LOOP_PEAK
     assert np.abs(res.y).max() <= 0.06  # the initial 0.05 (+ noise), no overshoot beyond it
 
