@@ -135,10 +135,13 @@ class ActiveSetPolisher:
         verifies, like any other.
         """
         up, dn = active
-        reason = self.last_reason
+        reason, taken = self.last_reason, 0
         for _ in range(steps):
-            if self.last_point is None or (go is not None and not go()):
+            if self.last_point is None:
                 break
+            if go is not None and not go():
+                self.last_reason = f"{reason}; active-set steps ({taken}): stopped, no time left"
+                return None
             xp, _, wp = self.last_point
             over, under = (e > self.tol for e in _relative_excess(self.C @ xp, lo, hi))
             new_up = (up & (wp >= 0.0)) | (over & ~dn)
@@ -148,10 +151,14 @@ class ActiveSetPolisher:
             ):
                 break
             up, dn = new_up, new_dn
+            taken += 1
             out = self._solve(P, q, b, lo, hi, P_version, (up, dn))
             if out is not None:
                 return out
-        self.last_reason = f"{reason}; active-set steps: {self.last_reason}"
+        # no step taken: the reason stays that of the last guess, said once
+        self.last_reason = (
+            f"{reason}; active-set steps ({taken}): {self.last_reason}" if taken else reason
+        )
         return None
 
     def degenerate(self, active, n: int) -> bool:

@@ -403,3 +403,17 @@ def test_degenerate_means_more_rows_than_variables():
     assert not pol.degenerate((np.array([t, f, f, f]), np.array([f, t, f, f])), 3)
     assert pol.degenerate((np.array([t, t, f, f]), np.array([f, f, t, f])), 3)
     assert pol.degenerate((np.array([f, f, f, f]), np.array([t, t, t, f])), 3)
+
+
+def test_a_failed_polish_states_each_reason_once():
+    """Two inconsistent equalities (x0 = 1 and x0 = 1 + 1e-5), no rows: neither guess
+    verifies and no active-set step can be taken, so the reason names the residual of the
+    first guess and that of the second, and no empty 'active-set steps' part (it used to
+    repeat the whole reason after it)."""
+    A = np.array([[1.0, 0.0], [1.0, 0.0]])
+    b = np.array([1.0, 1.0 + 1e-5])
+    pol = ActiveSetPolisher(A, np.zeros((0, 2)))
+    out = pol(np.eye(2), np.zeros(2), b, np.zeros(0), np.zeros(0), np.zeros(2), np.zeros(0))
+    assert out is None
+    assert "active-set steps" not in pol.last_reason, pol.last_reason
+    assert pol.last_reason.count("rows with multiplier > slack") <= 1, pol.last_reason
