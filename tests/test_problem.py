@@ -291,6 +291,17 @@ def test_problem_deepc_cost_equals_the_reference_cost(paper_data, rng, reg_g, re
     assert got == pytest.approx(want, rel=1e-10)
 
 
+def _reference_cost(spec, g, sigma, r, w: dict) -> float:
+    """J of DESIGN.md §4 at ``(g, σ)`` by tests/reference.py (horizon 6, 2 outputs, u_ref 0)."""
+    import reference as refmod
+
+    Yr, Ur = np.tile(r, (6, 1)), np.zeros((6, 2))
+    return refmod.deepc_cost(
+        g, sigma, spec.Uf, spec.Yf, Yr, Ur, spec.Q, spec.R,
+        w["lambda_g"], w["lambda_y"], w["reg_g"], w["reg_y"],
+    )["cost"]  # fmt: skip
+
+
 def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
     """``L1Dual.recover`` on an independent solution: the QP data of the ℓ1 dual
     (``qp_data``) are solved here with cvxpy; ``recover`` must turn its multipliers into a
@@ -298,8 +309,6 @@ def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
     import cvxpy as cp
 
     from deepc_casadi.problem import L1Dual
-
-    import reference as refmod
 
     _, u, y = paper_data
     ui, yi, r = u[100:102], y[100:102], np.array([0.01, -0.01])
@@ -323,21 +332,7 @@ def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
     spec = ctrl.spec
     np.testing.assert_allclose(spec.Up @ g, ui.ravel(), atol=1e-6)
     ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
-    J = refmod.deepc_cost(
-        g,
-        sigma,
-        spec.Uf,
-        spec.Yf,
-        np.tile(r, (6, 1)),
-        np.zeros((6, 2)),
-        spec.Q,
-        spec.R,
-        0.03,
-        1e3,
-        "l1",
-        "l1",
-    )["cost"]
-    assert J == pytest.approx(ref["cost"], rel=1e-5)
+    assert _reference_cost(spec, g, sigma, r, common) == pytest.approx(ref["cost"], rel=1e-5)
 
 
 @pytest.mark.parametrize("solver", ["proxqp", "daqp"])
@@ -417,8 +412,6 @@ def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
 
     from deepc_casadi.problem import ReducedPrimal
 
-    import reference as refmod
-
     _, u, y = paper_data
     ui, r = u[100:102], np.array([0.01, -0.01])
     yi = y[100:102] * np.array([[1.0, -1.0], [-1.0, 1.0]])
@@ -443,21 +436,7 @@ def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
     np.testing.assert_allclose(sigma, want, atol=1e-8)
     np.testing.assert_allclose(spec.Up @ g, ui.ravel(), atol=1e-8)
     ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
-    J = refmod.deepc_cost(
-        g,
-        sigma,
-        spec.Uf,
-        spec.Yf,
-        np.tile(r, (6, 1)),
-        np.zeros((6, 2)),
-        spec.Q,
-        spec.R,
-        1.0,
-        1e-3,
-        "l2",
-        reg_y,
-    )["cost"]
-    assert J == pytest.approx(ref["cost"], rel=1e-6)
+    assert _reference_cost(spec, g, sigma, r, common) == pytest.approx(ref["cost"], rel=1e-6)
 
 
 def test_row_space_basis_counts_singular_values_above_rtol():
