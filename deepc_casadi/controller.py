@@ -61,7 +61,8 @@ class DeePCSolution:
     ----------
     u : ndarray (horizon, m)
         Planned inputs ``u_t .. u_{t+N-1}`` (``Uf g``, clipped onto the input bounds, which the
-        checks let it exceed by at most ``check_tol`` times the channel's ``max|data|``).
+        checks let it exceed by at most ``check_tol`` times the larger of the channel's
+        ``max|data|`` and the bound).
     y : ndarray (horizon, p)
         Predicted outputs ``y_t .. y_{t+N-1}``.
     g : ndarray (Nc,)
@@ -147,7 +148,16 @@ def _weight(W, n: int, name: str) -> np.ndarray:
     if not np.allclose(a, a.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(a).max())):
         raise ValueError(f"{name} must be symmetric")
     ev = np.linalg.eigvalsh(a)
-    if ev.min() < -1e-10 * max(1.0, ev.max()):
+    # also with the diagonal scaled to 1: R = diag(1e8, -1e-3) passes a test relative to the
+    # largest eigenvalue, but is as indefinite in every unit system
+    d = np.sqrt(np.clip(np.diag(a), 0.0, None))
+    on = d > 0
+    scaled = a[np.ix_(on, on)] / np.outer(d[on], d[on]) if on.any() else np.zeros((0, 0))
+    if (
+        ev.min() < -1e-10 * max(1.0, ev.max())
+        or np.any(np.diag(a) < -1e-12 * np.abs(a).max(axis=1))
+        or (scaled.size and np.linalg.eigvalsh(scaled).min() < -1e-10)
+    ):
         raise ValueError(f"{name} must be positive semidefinite, smallest eigenvalue {ev.min():g}")
     return a
 
@@ -971,6 +981,10 @@ class DeePC:
         self._row_scale = np.concatenate(
             [np.tile(u_sc, Ti), np.tile(y_sc, Ti), np.tile(u_sc, N), np.tile(y_sc, N)]
         )
+        # a bound far outside the data is met to its own size
+        k0 = self._Msl[2].start
+        lim = [np.where(np.isfinite(v), np.abs(v), 0.0) for v in (self._plan_lo, self._plan_hi)]
+        self._plan_scale = np.maximum(self._row_scale[k0:], np.maximum(*lim))
         # rows with a missing side (their multiplier must not point at it)
         self._no_hi = np.flatnonzero(~self._fin_hi)
         self._no_lo = np.flatnonzero(~self._fin_lo)
@@ -1226,18 +1240,22 @@ class DeePC:
         else:
             viol = 0.0
         info["bound_violation"] = float(viol)
-        # each row against check_tol times its channel's data scale
+        # each row against check_tol times its channel's data scale, or the size of its
+        # window entry (bound) where that is larger: a window far outside the data is met
+        # to its own size
         if eq_res > tol * rs[: eq.size].min():
-            k = int(np.argmax(np.abs(eq) / rs[: eq.size]))
-            if abs(eq[k]) > tol * rs[k]:
+            rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])
+            scale = np.maximum(rs[: eq.size], np.abs(rhs))
+            k = int(np.argmax(np.abs(eq) / scale))
+            if abs(eq[k]) > tol * scale[k]:
                 return (
-                    f"inaccurate: equality residual {abs(eq[k]):.2e} above {tol * rs[k]:.1e}",
+                    f"inaccurate: equality residual {abs(eq[k]):.2e} above {tol * scale[k]:.1e}",
                     info,
                 )
-        if viol > tol * rs[s_uf.start :].min():
-            k = int(np.argmax(over / rs[s_uf.start :]))
-            if over[k] > tol * rs[s_uf.start + k]:
-                atol = tol * rs[s_uf.start + k]
+        if viol > tol * self._plan_scale.min():
+            k = int(np.argmax(over / self._plan_scale))
+            if over[k] > tol * self._plan_scale[k]:
+                atol = tol * self._plan_scale[k]
                 return f"inaccurate: bound violated by {over[k]:.2e} (tolerance {atol:.1e})", info
         # KKT residuals of the QP form actually solved
         Px = self._Pd @ x

@@ -167,8 +167,10 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
     ((3, 1), True)
     """
-    norms = np.linalg.norm(X, axis=1)
-    X = X[norms > 0] / norms[norms > 0, None]
+    # each row divided by its largest entry first: a norm of entries ~1e160 overflows
+    big = np.abs(X).max(axis=1, initial=0.0)
+    X = X[big > 0] / big[big > 0, None]
+    X /= np.linalg.norm(X, axis=1)[:, None]
     if X.shape[0] == 0:
         return np.zeros((X.shape[1], 0))
     _, s, Vt = np.linalg.svd(X, full_matrices=False)

@@ -126,7 +126,8 @@ def _exact_answer(ctrl, y_ref, win=WIN):
 def test_answer_off_the_past_window_by_ten_tolerances_is_not_solved(block):
     """The exact optimum of the QP whose right-hand side ``b`` (the past window) is moved
     by 10·check_tol·max|data| in one entry: stationary, no rows, zero gap; only the
-    equality residual (documented bound ``check_tol·max|data|``) can refuse it. Pins
+    equality residual (documented bound: check_tol times the larger of the row channel's
+    max|data| and the window entry, here at most max|data|) can refuse it. Pins
     ``_check``'s ``eq_res`` (its tolerance and both of its blocks, u_ini and y_ini)."""
     ctrl = _controller(reg_g="l2", reg_y="l2")
     r = np.array([1.0])

@@ -121,3 +121,48 @@ def test_each_output_bound_is_checked_in_its_own_units():
     assert sol.y[:, 1].max() - y_max == pytest.approx(delta, rel=1e-3)  # really over it
     assert not sol.solved
     assert sol.status.startswith("inaccurate: bound violated"), sol.status
+
+
+def test_windows_far_outside_the_data_are_checked_to_their_own_size(paper_data):
+    """Past windows 1e6 times the data range (a loop that drifted far away): the residual of
+    ``Yp g = y_ini + σ`` is round-off of the window's size, so the per-channel tolerance of
+    the data scale alone refused correct projection answers (18 of 20 solved at 1e5 in a
+    review); each row is met to the larger of its channel's scale and its window entry.
+    The answers are checked against the cvxpy reference."""
+    _, u, y = paper_data
+    kw = dict(Q=100.0, R=10.0, reg_g="projection", reg_y="l2", lambda_g=1e6, lambda_y=1e4)
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, codegen=False, **kw)
+    for t in range(10, 590, 29):  # 20 windows
+        ui, yi = u[t - 2 : t] * 1e6, y[t - 2 : t] * 1e6
+        sol = ctrl.solve(ui, yi, np.zeros(2))
+        assert sol.solved, (t, sol.status)
+        if t < 80:  # the reference is slow: two windows
+            ref = reference_deepc(u, y, 2, 12, ui, yi, np.zeros(2), **kw)
+            assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
+
+
+def test_a_weight_indefinite_in_other_units_is_refused():
+    """R = diag(1e8, -1e-3): the smallest eigenvalue is tiny beside the largest, which a test
+    relative to the largest eigenvalue let through; a negative weight is indefinite in any
+    units and must be refused at construction (it ended "inaccurate" step after step)."""
+    rng = np.random.default_rng(0)
+    u, y = rng.normal(size=(80, 2)), rng.normal(size=(80, 1))
+    with pytest.raises(ValueError, match="R must be positive semidefinite"):
+        DeePC(u, y, T_ini=2, horizon=5, R=np.diag([1e8, -1e-3]), codegen=False)
+    with pytest.raises(ValueError, match="Q must be positive semidefinite"):
+        DeePC(u, u, T_ini=2, horizon=5, Q=[[1e8, 1.0], [1.0, 1e-9]], codegen=False)  # det < 0
+    DeePC(u, y, T_ini=2, horizon=5, R=np.diag([1e8, 1e-8]), codegen=False)  # PSD: accepted
+
+
+def test_row_space_of_rows_with_huge_or_tiny_entries():
+    """Rows of size 1e160 or 1e-200 (their norm overflows or underflows when squared): the
+    row space is the same as at unit scale (one row is the sum of the two others)."""
+    from deepc_casadi.problem import row_space_basis
+
+    X = np.random.default_rng(1).normal(size=(3, 6))
+    X[2] = X[0] + X[1]
+    V1 = row_space_basis(X, 1e-10)
+    for s in (1e160, 1e-200):
+        Vs = row_space_basis(X * np.array([[s], [1.0], [s]]), 1e-10)
+        assert Vs.shape == (6, 2)
+        np.testing.assert_allclose(Vs @ Vs.T, V1 @ V1.T, atol=1e-10)
