@@ -151,8 +151,8 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
         Singular values ``s > rtol·s_max`` of ``X`` with its rows scaled to unit norm
         count towards the rank. Scaling the rows leaves the row space as it is and makes
         the rank independent of the units of each row: a channel measured in units 1e4
-        times smaller keeps its directions (scaled by the row norms of ``X`` itself, its
-        singular values would fall below the cut and its exact data be dropped).
+        times smaller keeps its directions (judged on ``X`` itself, their singular values
+        would fall below the cut and exact data would be dropped).
 
     Returns
     -------
