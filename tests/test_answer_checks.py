@@ -866,3 +866,41 @@ def test_nan_bound_is_refused(bound):
 def test_time_limit_must_be_finite_and_positive(limit):
     with pytest.raises(ValueError, match="time_limit must be a finite number > 0"):
         DeePC(U, Y, T_ini=TI, horizon=N, codegen=False, time_limit=limit)
+
+
+def test_past_window_of_a_channel_in_small_units_is_met_in_those_units():
+    """A second output in units 1e4 times smaller. The exact optimum of the QP whose past
+    window is moved by 10·check_tol of that output's scale in one entry, and in a second
+    entry (of the input) by the amount that cancels the first in ``y·(Az - b)``: the gap
+    cannot see it (first order), stationarity is exact, and only the equality check in the
+    channel's own units refuses it (with one tolerance for all channels, check_tol·max|data|
+    is 1e4 times too loose for this output)."""
+    rng = np.random.default_rng(7)
+    Y2 = np.column_stack([Y[:, 0], 1e-4 * rng.normal(size=Y.shape[0])])
+    win = (U[40:43], Y2[40:43])
+    r = np.array([1.0, 0.0])
+    args = dict(T_ini=TI, horizon=N, polish="never", fallback_solver=None, codegen=False)
+    ctrl = DeePC(U, Y2, reg_g="l2", reg_y="l2", **{**args, **KW})
+    ctrl.reuse_active_set = False
+    P, q, A, b, C, lo, hi = _qp(ctrl, r, win)
+    assert C.shape[0] == 0
+    _, y, _ = _kkt(P, q, A, b, C, [], np.zeros(0))
+    tol = ctrl.check_tol
+    # b = [vec(u_ini) (TI); vec(y_ini) (TI x 2, time-major)]: the small output's first entry
+    k1 = TI + 1
+    d1 = 10 * tol * max(np.abs(Y2[:, 1]).max(), abs(b[k1]))
+    k2 = int(np.argmax(np.abs(y[:TI])))  # an input entry with a large multiplier
+    d2 = -y[k1] * d1 / y[k2]
+    assert abs(d2) < 0.1 * tol * np.abs(U).max()  # the input entry stays well inside
+    assert d1 < 1e-2 * tol * max(np.abs(U).max(), np.abs(Y2).max())  # the old tolerance
+    b2 = b.copy()
+    b2[k1] += d1
+    b2[k2] += d2
+    sol = _answer_of(ctrl, _kkt(P, q, A, b2, C, [], np.zeros(0)), r, win)
+    # independently: the plan's g misses the small output's window entry by d1
+    ev = evaluate_deepc(
+        U, Y2, TI, N, *win, r, sol.g, sol.sigma_y.ravel(), reg_g="l2", reg_y="l2", **KW
+    )
+    assert np.abs(ev["eq_y"]).max() == pytest.approx(d1, rel=1e-3)
+    assert not sol.solved
+    assert sol.status.startswith("inaccurate: equality residual"), sol.status
