@@ -354,8 +354,7 @@ class DeePC:
         self.u_data, self.y_data = u.copy(), y.copy()
         self.u_data.setflags(write=False)
         self.y_data.setflags(write=False)
-        self.lambda_g = validation.check_positive(lambda_g, "lambda_g")
-        self.lambda_y = validation.check_positive(lambda_y, "lambda_y")
+        self.lambda_g, self.lambda_y = lambda_g, lambda_y  # checked by their setters
         self.reg_g, self.reg_y = reg_g, reg_y
         self.solver = solver
         self.check_tol = float(check_tol)
@@ -978,13 +977,11 @@ class DeePC:
         # output bound be violated by 21 % of that output's range)
         u_sc = np.maximum(np.abs(self.u_data).max(axis=0), 1e-12 * self._scale)
         y_sc = np.maximum(np.abs(self.y_data).max(axis=0), 1e-12 * self._scale)
-        self._row_scale = np.concatenate(
-            [np.tile(u_sc, Ti), np.tile(y_sc, Ti), np.tile(u_sc, N), np.tile(y_sc, N)]
-        )
+        self._eq_scale = np.concatenate([np.tile(u_sc, Ti), np.tile(y_sc, Ti)])
         # a bound far outside the data is met to its own size
-        k0 = self._Msl[2].start
         lim = [np.where(np.isfinite(v), np.abs(v), 0.0) for v in (self._plan_lo, self._plan_hi)]
-        self._plan_scale = np.maximum(self._row_scale[k0:], np.maximum(*lim))
+        plan_sc = np.concatenate([np.tile(u_sc, N), np.tile(y_sc, N)])
+        self._plan_scale = np.maximum(plan_sc, np.maximum(*lim))
         # rows with a missing side (their multiplier must not point at it)
         self._no_hi = np.flatnonzero(~self._fin_hi)
         self._no_lo = np.flatnonzero(~self._fin_lo)
@@ -1229,7 +1226,6 @@ class DeePC:
         tol = self.check_tol
         prm, sl = self._params, self._sl
         s_up, s_yp, s_uf, s_yf = self._Msl
-        rs = self._row_scale
         eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
         eq_res = np.abs(eq).max(initial=0.0)
         info["eq_residual"] = float(eq_res)
@@ -1243,9 +1239,9 @@ class DeePC:
         # each row against check_tol times its channel's data scale, or the size of its
         # window entry (bound) where that is larger: a window far outside the data is met
         # to its own size
-        if eq_res > tol * rs[: eq.size].min():
+        if eq_res > tol * self._eq_scale.min():
             rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])
-            scale = np.maximum(rs[: eq.size], np.abs(rhs))
+            scale = np.maximum(self._eq_scale, np.abs(rhs))
             k = int(np.argmax(np.abs(eq) / scale))
             if abs(eq[k]) > tol * scale[k]:
                 return (
