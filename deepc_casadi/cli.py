@@ -329,7 +329,7 @@ def _experiment_options(args, default_out: str) -> RunOptions:
 
     if args.quick and args.full:
         raise ValueError("--quick and --full exclude each other")
-    size = "smoke" if args.quick else "full" if args.full else "quick"
+    size = "quick" if args.quick else "full" if args.full else "default"
     return RunOptions(
         out=args.out or default_out,
         size=size,
@@ -387,7 +387,17 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
     c.add_argument(
-        "--tuners", default="fixed,sarsa,hanke,hunt", help="comma list (default: all four)"
+        "--tuners",
+        default="fixed,sarsa,hanke,hunt",
+        help="comma list of fixed, sarsa, hanke, hunt and installed tuners (default: the four)",
+    )
+    c.add_argument(
+        "--tuner",
+        action="append",
+        default=[],
+        metavar="MODULE:FACTORY",
+        help="also compare this tuner: a factory returning a Tuner, or a TunerEntry "
+        "(repeatable; docs/custom_tuner.md)",
     )
     c.add_argument("--sarsa-samples", type=int, help="S-DeePC training: samples per λ_g value")
     c.add_argument("--hunt-epochs", type=int, help="DeePC-Hunt training epochs")
@@ -496,7 +506,7 @@ def _run_experiment(args) -> None:
         opts = _experiment_options(args, f"results/compare_{args.scenario}")
         path = ex.compare(
             args.scenario,
-            parse_tuners(args.tuners),
+            tuple(dict.fromkeys(parse_tuners(args.tuners) + tuple(args.tuner))),
             opts,
             sarsa_samples=args.sarsa_samples,
             hunt_epochs=args.hunt_epochs,

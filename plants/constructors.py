@@ -1,17 +1,21 @@
 """Constructors turning matrices, python-control systems and ODEs into `Plant` objects."""
 
+from __future__ import annotations
+
 import importlib.util
 import inspect
 import re
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
-import control
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .plant import Plant, _check_dim
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["from_matrices", "from_statespace", "from_ode"]
 
@@ -181,6 +185,9 @@ def from_statespace(
     >>> round(float(p.matrices[0][0, 0]), 6)  # exp(-0.1)
     0.904837
     """
+    # imported here: python-control pulls in scipy.signal (about a second at import)
+    import control
+
     if not isinstance(sys, control.StateSpace):
         hint = "convert transfer functions with control.ss(sys)."
         mimo = isinstance(sys, control.TransferFunction) and sys.ninputs * sys.noutputs > 1

@@ -3,7 +3,6 @@
 import dataclasses
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike
 
 from .constructors import from_matrices, from_ode
@@ -79,6 +78,8 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
     M = np.zeros((nx + nu, nx + nu))
     M[:nx, :nx] = A
     M[:nx, nx:] = B
+    import scipy.linalg  # here: keeps `import plants` light
+
     E = scipy.linalg.expm(M * dt)
     return E[:nx, :nx], E[:nx, nx:]
 

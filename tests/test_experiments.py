@@ -179,8 +179,8 @@ def test_a_run_does_not_depend_on_the_runs_before_it(tmp_path):
     from deepc_casadi.experiments.tasks import _LOCAL, RunTask, TunerSpec, evaluate
 
     sc = ex.get_scenario("gaussian")  # 2200 steps: the drift amplifies any difference
-    first = RunTask(sc, "fixed", TunerSpec("fixed", 0.03), seed=0)
-    second = RunTask(sc, "fixed", TunerSpec("fixed", 0.03), seed=1)
+    first = RunTask(sc, "fixed", TunerSpec("fixed", {"lambda_g": 0.03}), seed=0)
+    second = RunTask(sc, "fixed", TunerSpec("fixed", {"lambda_g": 0.03}), seed=1)
     _LOCAL.__dict__.clear()
     alone = evaluate(second)["u"]
     _LOCAL.__dict__.clear()

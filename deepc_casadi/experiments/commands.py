@@ -1,9 +1,10 @@
 """The experiments behind ``deepc-casadi compare | sweep | sensitivity | train``.
 
 Each function takes its settings, runs its tasks through :func:`run_tasks` and writes its
-files into ``out``; it returns the path of the summary. Sizes come in three presets: the
-quick default (about a minute on 2 cores), ``"smoke"`` (seconds, for tests) and ``"full"``
-(the paper's training budgets, 10 seeds).
+files into ``out``; it returns the path of the summary. Sizes come in three presets:
+``"default"`` (about a minute on 2 cores), ``"quick"`` (short runs and budgets, for a check:
+about 20 s) and ``"full"`` (the paper's training budgets, 10 seeds). The tuners and their
+training budgets per preset are the entries of :mod:`deepc_casadi.experiments.registry`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -19,6 +21,7 @@ import numpy as np
 
 from .metrics import knee_index, mean_ci95, run_metrics, window_features, window_objective
 from .output import atomic_write, check_out_dir, write_csv, write_json
+from .registry import BUILTIN, TunerEntry, available_tuners, resolve_tuner
 from .runner import run_tasks
 from .scenarios import Scenario, get_scenario
 from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
@@ -34,20 +37,16 @@ __all__ = [
     "parse_tuners",
 ]
 
-#: Tuner keys and their labels in tables and plots.
-TUNERS = {
-    "fixed": "fixed λ_g",
-    "sarsa": "S-DeePC (SARSA)",
-    "hanke": "Hanke-Raus",
-    "hunt": "DeePC-Hunt",
-}
+#: The built-in tuners' names and their short titles (the registry holds the entries).
+TUNERS = {name: e.short for name, e in BUILTIN.items()}
 
-#: Size presets: evaluation seeds, S-DeePC samples per λ_g value, DeePC-Hunt epochs, and the
-#: cap on run length (None: the scenario's own length).
+#: Size presets: evaluation seeds and the cap on run length (None: the scenario's own
+#: length; the spring scenario's runs are capped by the ``"spring"`` value). Training
+#: budgets per preset are in each tuner's registry entry.
 SIZES = {
-    "smoke": dict(seeds=1, sarsa_samples=45, hunt_epochs=2, steps={"lti": 800, "spring": 60}),
-    "quick": dict(seeds=2, sarsa_samples=60, hunt_epochs=5, steps=None),
-    "full": dict(seeds=10, sarsa_samples=1000, hunt_epochs=20, steps=None),
+    "quick": dict(seeds=1, steps={"lti": 800, "spring": 60}),
+    "default": dict(seeds=2, steps=None),
+    "full": dict(seeds=10, steps=None),
 }
 
 
@@ -60,7 +59,7 @@ class RunOptions:
     out : str
         Output folder (created; trained tuners are kept in ``out/tuners`` and reused when
         their settings match).
-    size : {"quick", "smoke", "full"}
+    size : {"default", "quick", "full"}
         Size preset (:data:`SIZES`); explicit ``seeds``/``steps`` override it.
     seeds : int or None
         Evaluation noise seeds ``0 .. seeds-1``.
@@ -81,7 +80,7 @@ class RunOptions:
     """
 
     out: str = "deepc_results"
-    size: str = "quick"
+    size: str = "default"
     seeds: int | None = None
     steps: int | None = None
     workers: int = 1
@@ -108,19 +107,20 @@ class RunOptions:
         """Evaluation seeds to run."""
         return self.seeds if self.seeds is not None else SIZES[self.size]["seeds"]
 
-    def scenario(self, name: str) -> Scenario:
+    def scenario(self, name: str | Scenario) -> Scenario:
         """The scenario with this run's length.
 
         Parameters
         ----------
-        name : str
-            A key of :data:`~deepc_casadi.experiments.SCENARIOS`.
+        name : str or Scenario
+            A key of :data:`~deepc_casadi.experiments.SCENARIOS`, or a scenario (e.g. one
+            read from a TOML file by :func:`~deepc_casadi.experiments.load_scenario`).
 
         Returns
         -------
         Scenario
             The scenario, its ``steps`` replaced by :attr:`steps` when given, else capped by
-            the size preset's run length (``"smoke"``), else unchanged.
+            the size preset's run length (``"quick"``), else unchanged.
 
         Raises
         ------
@@ -128,7 +128,7 @@ class RunOptions:
             For an unknown scenario, or a run too short for one full window after control
             starts (``window + max(control_start, T_ini)`` steps).
         """
-        sc = get_scenario(name)
+        sc = name if isinstance(name, Scenario) else get_scenario(name)
         cap = SIZES[self.size]["steps"]
         steps = self.steps
         if steps is None and cap is not None:
@@ -173,8 +173,9 @@ def parse_tuners(text: str) -> tuple[str, ...]:
     Parameters
     ----------
     text : str
-        Comma-separated keys of :data:`TUNERS`; blanks around names and empty items are
-        ignored.
+        Comma-separated tuner names: built-in (:data:`TUNERS`), installed through the
+        ``deepc_casadi.tuners`` entry-point group, or ``module:factory`` references;
+        blanks around names and empty items are ignored.
 
     Returns
     -------
@@ -184,7 +185,8 @@ def parse_tuners(text: str) -> tuple[str, ...]:
     Raises
     ------
     ValueError
-        If a name is not a key of :data:`TUNERS`, or no name is given.
+        If a name is neither built-in, installed nor a ``module:factory`` reference, or no
+        name is given.
 
     Examples
     --------
@@ -192,29 +194,33 @@ def parse_tuners(text: str) -> tuple[str, ...]:
     ('sarsa', 'fixed')
     """
     names = tuple(t.strip() for t in text.split(",") if t.strip())
-    bad = [t for t in names if t not in TUNERS]
+    known = available_tuners()
+    bad = [t for t in names if t not in known and ":" not in t]
     if bad or not names:
         raise ValueError(
             f"unknown tuner(s) {', '.join(bad) or '(none given)'}; expected a comma list of "
-            f"{', '.join(TUNERS)}"
+            f"{', '.join(known)} (or --tuner module:factory)"
         )
     return tuple(dict.fromkeys(names))
 
 
 # ----------------------------------------------------------------------------- training
 def _train_key(task: TrainTask) -> str:
+    trainer = task.trainer
     blob = json.dumps(
         dict(
             scenario=replace(task.scenario, steps=0).key(),
-            kind=task.kind,
+            kind=task.name,
+            trainer=None if trainer is None else f"{trainer.__module__}.{trainer.__qualname__}",
             budget=task.budget,
             data_seed=task.data_seed,
             solver=task.solver,
             seed=task.seed,
-            sarsa=task.sarsa,
-            version=1,
+            options=task.options,
+            version=2,
         ),
         sort_keys=True,
+        default=str,
     ).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
@@ -228,21 +234,22 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
     todo = []
     for i, task in enumerate(tasks):
         key = _train_key(task)
-        meta = folder / f"{task.kind}_{task.scenario.name}_{key}.json"
-        task = replace(task, path=str(folder / f"sarsa_{task.scenario.name}_{key}.npz"))
+        stem = f"{task.name}_{task.scenario.name}_{key}"
+        meta = folder / f"{stem}.json"
+        task = replace(task, path=str(folder / stem))
         tasks[i] = task
         if meta.exists():
             try:
                 info = json.loads(meta.read_text())
-                # the table beside this metadata file, not a path recorded elsewhere: a copied
-                # or moved output folder keeps working
-                ok = info.get("key") == key and (task.kind != "sarsa" or Path(task.path).exists())
+                # a file the trainer saved is looked for beside this metadata file, not at a
+                # path recorded elsewhere: a copied or moved output folder keeps working
+                if "path" in info:
+                    info["path"] = str(folder / Path(info["path"]).name)
+                ok = info.get("key") == key and ("path" not in info or Path(info["path"]).exists())
             except (OSError, ValueError):
                 ok = False
             if ok:
                 info["loaded"] = True
-                if task.kind == "sarsa":
-                    info["path"] = task.path
                 results[i] = info
                 continue
         todo.append((i, task, meta, key))
@@ -255,14 +262,27 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
     return results  # type: ignore[return-value]
 
 
+def _entries(tuners) -> dict[str, TunerEntry]:
+    out: dict[str, TunerEntry] = {}
+    for spec in tuners:
+        entry = resolve_tuner(spec)
+        if entry.name in out and out[entry.name] is not entry:
+            raise ValueError(f"two tuners are called {entry.name!r}; rename one")
+        out[entry.name] = entry
+    if not out:
+        raise ValueError("no tuner given")
+    return out
+
+
 # ----------------------------------------------------------------------------- compare
 def compare(
-    scenario: str = "gaussian",
-    tuners: tuple[str, ...] = ("fixed", "sarsa", "hanke", "hunt"),
+    scenario: str | Scenario = "gaussian",
+    tuners: Sequence[str | TunerEntry] = ("fixed", "sarsa", "hanke", "hunt"),
     opts: RunOptions | None = None,
     *,
     sarsa_samples: int | None = None,
     hunt_epochs: int | None = None,
+    budgets: Mapping[str, int] | None = None,
     plots: bool = True,
 ) -> Path:
     """Compare tuners on one scenario over seeds; write results, summary and plots.
@@ -273,25 +293,29 @@ def compare(
     times: the only file that differs between identical runs), ``summary.md``, and
     ``J.png``, ``lambda.png``, ``outputs.png``.
 
-    The offline tuners are trained first, in ``opts.out/tuners`` (an earlier training with
-    the same settings is loaded instead); the fixed baseline uses the preset's λ_g. Every
-    tuner then runs on the same noise seeds ``0 .. opts.n_seeds - 1``.
+    The tuners that train offline are trained first, in ``opts.out/tuners`` (an earlier
+    training with the same settings is loaded instead); the fixed baseline uses the preset's
+    λ_g. Every tuner then runs on the same noise seeds ``0 .. opts.n_seeds - 1``.
 
     Parameters
     ----------
-    scenario : str, optional
-        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
-    tuners : tuple of str, optional
-        Keys of :data:`TUNERS` to compare (default all four; :func:`parse_tuners` checks a
-        user's list).
+    scenario : str or Scenario, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``) or a
+        scenario (:func:`~deepc_casadi.experiments.load_scenario` reads one from TOML).
+    tuners : sequence of str or TunerEntry, optional
+        Tuner names (built-in, installed through the ``deepc_casadi.tuners`` entry points,
+        or ``module:factory``) or registry entries (default the paper's four).
     opts : RunOptions, optional
         Output folder, size preset, seeds, run length, parallelism and solver (default
         ``RunOptions()``).
     sarsa_samples : int, optional
         S-DeePC training samples per λ_g value (default: the scenario's value for the size
-        preset, else :data:`SIZES`); must exceed the scenario's window.
+        preset, else the registry entry's); must exceed the scenario's window.
     hunt_epochs : int, optional
-        DeePC-Hunt training epochs (default: :data:`SIZES`).
+        DeePC-Hunt training epochs (default: the registry entry's for the size preset).
+    budgets : dict of str to int, optional
+        Training budget by tuner name, for any tuner (``sarsa_samples`` and
+        ``hunt_epochs`` are the same for the two built-in ones).
     plots : bool, optional
         Write the three figures (default True).
 
@@ -303,54 +327,58 @@ def compare(
     Raises
     ------
     ValueError
-        For an unknown scenario, a run too short for a window, ``sarsa_samples`` not above
-        the window, or an output folder that cannot be created or written.
+        For an unknown scenario or tuner, a run too short for a window, ``sarsa_samples``
+        not above the window, a budget that is not a positive integer, or an output folder
+        that cannot be created or written.
     """
     opts = opts or RunOptions()
-    tuners = parse_tuners(",".join(tuners))
+    entries = _entries(tuners)
+    tuners = tuple(entries)
     t_start = time.perf_counter()
     sc = opts.scenario(scenario)
-    out = check_out_dir(opts.out)
-    size = SIZES[opts.size]
-    for flag, v in (("--sarsa-samples", sarsa_samples), ("--hunt-epochs", hunt_epochs)):
-        if v is not None and (not isinstance(v, int) or v < 1):
+    given = dict(budgets or {})
+    for name, v in (("sarsa", sarsa_samples), ("hunt", hunt_epochs)):
+        if v is not None:
+            given[name] = v
+    flags = {"sarsa": "--sarsa-samples", "hunt": "--hunt-epochs"}
+    for name, v in given.items():
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            flag = flags.get(name, f"the budget of {name!r}")
             raise ValueError(f"{flag} must be a positive integer, got {v!r}")
-    if sarsa_samples is None:
-        sarsa_samples = sc.sarsa_samples.get(opts.size, size["sarsa_samples"])
-    if hunt_epochs is None:
-        hunt_epochs = size["hunt_epochs"]
-    if "sarsa" in tuners and sarsa_samples <= sc.window:
+    budget = {
+        name: given.get(name, e.budget_for(sc, opts.size))
+        for name, e in entries.items()
+        if e.train is not None
+    }
+    if "sarsa" in budget and budget["sarsa"] <= sc.window:
         raise ValueError(
-            f"--sarsa-samples must exceed the {sc.window}-sample window, got {sarsa_samples}"
+            f"--sarsa-samples must exceed the {sc.window}-sample window, got {budget['sarsa']}"
         )
+    out = check_out_dir(opts.out)
 
-    budgets = {"sarsa": sarsa_samples, "hanke": 0, "hunt": hunt_epochs}
     train_tasks = [
-        TrainTask(sc, kind, budgets[kind], data_seed=opts.data_seed, solver=opts.solver)
-        for kind in ("sarsa", "hanke", "hunt")
-        if kind in tuners
+        TrainTask(
+            sc, name, n, trainer=entries[name].train, data_seed=opts.data_seed, solver=opts.solver
+        )
+        for name, n in budget.items()
     ]
     infos = _train_all(train_tasks, out / "tuners", opts)
-    trained = {t.kind: info for t, info in zip(train_tasks, infos, strict=True)}
+    trained = {t.name: info for t, info in zip(train_tasks, infos, strict=True)}
 
     specs, labels = {}, {}
-    for tu in tuners:
-        if tu == "fixed":
-            specs[tu] = TunerSpec("fixed", sc.baseline_lambda)
-            labels[tu] = f"fixed λ_g = {sc.baseline_lambda:g}"
-        elif tu == "sarsa":
-            specs[tu] = TunerSpec("sarsa", path=trained["sarsa"]["path"])
-            labels[tu] = TUNERS[tu]
-        else:
-            specs[tu] = TunerSpec(tu, trained[tu]["lambda_g"])
-            labels[tu] = f"{TUNERS[tu]} (λ_g = {trained[tu]['lambda_g']:.3g})"
+    for tu, e in entries.items():
+        info = trained.get(tu, {})
+        keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
+        specs[tu] = TunerSpec(tu, keep, e.build)
+        labels[tu] = e.label_for(sc, info)
+    colors = {tu: e.color for tu, e in entries.items()}
 
     tasks = [
         RunTask(sc, tu, specs[tu], seed, data_seed=opts.data_seed, solver=opts.solver)
         for seed in range(opts.n_seeds)
         for tu in tuners
     ]
-    results = opts.run(evaluate, tasks, desc=f"{scenario}: closed loops")
+    results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
 
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
@@ -409,12 +437,14 @@ def compare(
     )
     write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
     write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
-    summary = _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start)
+    summary = _compare_summary(
+        sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries
+    )
     path = atomic_write(out / "summary.md", summary)
     if plots:
         from .plots import plot_compare
 
-        plot_compare(out, sc, labels, runs, J_all)
+        plot_compare(out, sc, labels, runs, J_all, colors=colors)
     return path
 
 
@@ -458,7 +488,7 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
     return lines
 
 
-def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start) -> str:
+def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries) -> str:
     n = opts.n_seeds
     lines = [
         f"# Tuner comparison: scenario `{sc.name}`",
@@ -517,32 +547,8 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
             )
     if trained:
         lines += ["", "## Training", ""]
-        for kind, info in trained.items():
-            src = "loaded from the output folder" if info.get("loaded") else "trained now"
-            if kind == "sarsa":
-                lines.append(
-                    f"- S-DeePC: grid mode, {info['budget']} samples per λ_g value, "
-                    f"{info['decisions']} decisions, {100 * info['visited_states']:.2f} % of "
-                    f"the states visited, {info['train_time']:.1f} s ({src})."
-                )
-            elif kind == "hanke":
-                lines.append(
-                    f"- Hanke-Raus: λ_g = {info['lambda_g']:.4g} in {info['train_time']:.2f} s "
-                    f"({src})."
-                )
-            else:
-                failed = info.get("failed_steps", 0)
-                note = (
-                    f"; {failed} of {info['training_steps']} training steps were not solved "
-                    f"in the best of {info['attempts']} attempts (fallback input, no "
-                    "derivative: the gradient is biased)"
-                    if failed
-                    else ""
-                )
-                lines.append(
-                    f"- DeePC-Hunt: λ_g = {info['lambda_g']:.4g} after {info['budget']} epochs "
-                    f"on a perturbed model, {info['train_time']:.1f} s ({src}){note}."
-                )
+        for name, info in trained.items():
+            lines.append(entries[name].training_line(info))
     lines += ["", f"Wall time {time.perf_counter() - t_start:.0f} s.", ""]
     return "\n".join(lines)
 
@@ -582,7 +588,7 @@ def sweep(
     lambdas : array_like, optional
         The λ_g values, at least 3, positive and finite; sorted and deduplicated before use.
         Default: 17 values from 1e-3 to 10, evenly spaced on a log scale (9 with the
-        ``"smoke"`` preset).
+        ``"quick"`` preset).
     opts : RunOptions, optional
         Output folder, size preset, seeds, run length, parallelism and solver (default
         ``RunOptions()``).
@@ -603,9 +609,8 @@ def sweep(
     opts = opts or RunOptions()
     t_start = time.perf_counter()
     sc = opts.scenario(scenario)
-    out = check_out_dir(opts.out)
     if lambdas is None:
-        lambdas = np.geomspace(1e-3, 10.0, 9 if opts.size == "smoke" else 17)
+        lambdas = np.geomspace(1e-3, 10.0, 9 if opts.size == "quick" else 17)
     lambdas = np.asarray(lambdas, float)
     if not np.all(np.isfinite(lambdas) & (lambdas > 0)):
         raise ValueError("the sweep needs positive, finite λ_g values")
@@ -615,8 +620,16 @@ def sweep(
             f"the sweep needs at least 3 distinct λ_g values, got {lambdas.size} "
             f"({', '.join(f'{v:g}' for v in lambdas)})"
         )
+    out = check_out_dir(opts.out)
     tasks = [
-        RunTask(sc, f"{lam!r}", TunerSpec("fixed", float(lam)), seed, opts.data_seed, opts.solver)
+        RunTask(
+            sc,
+            f"{lam!r}",
+            TunerSpec("fixed", {"lambda_g": float(lam)}),
+            seed,
+            opts.data_seed,
+            opts.solver,
+        )
         for lam in lambdas
         for seed in range(opts.n_seeds)
     ]
@@ -626,7 +639,7 @@ def sweep(
     mm = np.zeros_like(nu)
     jj = np.zeros_like(nu)
     for task, res in zip(tasks, results, strict=True):
-        i = int(np.searchsorted(lambdas, task.spec.value))
+        i = int(np.searchsorted(lambdas, task.spec.info["lambda_g"]))
         a, b = window_features(res["y"], res["u"], res["r"], sc.window)
         start = res["control_start"] + sc.window - 1
         nu[i, task.seed] = np.nanmean(a[start:])
@@ -635,7 +648,7 @@ def sweep(
         fails = sum("fallback" in s for s in res["status"])
         rows.append(
             [
-                task.spec.value,
+                task.spec.info["lambda_g"],
                 task.seed,
                 nu[i, task.seed],
                 mm[i, task.seed],
@@ -721,7 +734,8 @@ def sensitivity(
         ``RunOptions()``).
     sarsa_samples : int, optional
         Training samples per λ_g value (default: the scenario's value for the size preset,
-        else :data:`SIZES`); raised to 5 more than the longest window if it is shorter.
+        else the S-DeePC registry entry's); raised to 5 more than the longest window if it
+        is shorter.
     plots : bool, optional
         Write ``sensitivity.png`` (default True).
 
@@ -741,7 +755,6 @@ def sensitivity(
     opts = opts or RunOptions()
     t_start = time.perf_counter()
     sc = opts.scenario(scenario)
-    out = check_out_dir(opts.out)
     values = list(SENSITIVITY_VALUES[param] if values is None else values)
     if param == "window":
         values = [int(v) for v in values]
@@ -749,9 +762,10 @@ def sensitivity(
             raise ValueError(f"window values must lie in [1, {sc.steps - sc.control_start})")
     if sarsa_samples is not None and sarsa_samples < 1:
         raise ValueError(f"--sarsa-samples must be at least 1, got {sarsa_samples}")
-    samples = sarsa_samples or sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
+    samples = sarsa_samples or BUILTIN["sarsa"].budget_for(sc, opts.size)
     need = max(values) if param == "window" else sc.window
     samples = max(samples, need + 5)
+    out = check_out_dir(opts.out)
     trains = [
         TrainTask(
             sc,
@@ -759,14 +773,19 @@ def sensitivity(
             samples,
             data_seed=opts.data_seed,
             solver=opts.solver,
-            sarsa={param: v},
+            options={param: v},
         )
         for v in values
     ]
     infos = _train_all(trains, out / "tuners", opts)
     tasks = [
         RunTask(
-            sc, repr(v), TunerSpec("sarsa", path=info["path"]), seed, opts.data_seed, opts.solver
+            sc,
+            repr(v),
+            TunerSpec("sarsa", {"path": info["path"]}),
+            seed,
+            opts.data_seed,
+            opts.solver,
         )
         for v, info in zip(values, infos, strict=True)
         for seed in range(opts.n_seeds)
@@ -837,7 +856,7 @@ def train_sarsa(
         ``RunOptions()``); the training is always a single task.
     samples : int, optional
         Training samples per λ_g value (default: the scenario's value for the size preset,
-        else :data:`SIZES`); must exceed the scenario's window.
+        else the S-DeePC registry entry's); must exceed the scenario's window.
     table : str, optional
         Where to save the table (its folder is created); default
         ``opts.out/qtable_<scenario>.npz``.
@@ -856,9 +875,9 @@ def train_sarsa(
     """
     opts = opts or RunOptions()
     sc = opts.scenario(scenario)
-    out = check_out_dir(opts.out)
+    out = Path(opts.out)
     if samples is None:
-        samples = sc.sarsa_samples.get(opts.size, SIZES[opts.size]["sarsa_samples"])
+        samples = BUILTIN["sarsa"].budget_for(sc, opts.size)
     if samples <= sc.window:
         raise ValueError(f"--samples must exceed the {sc.window}-sample window, got {samples}")
     path = Path(table) if table else out / f"qtable_{sc.name}.npz"
@@ -871,6 +890,8 @@ def train_sarsa(
     if path.is_dir():
         # found here, not by the final rename after the whole training
         raise ValueError(f"--table {str(path)!r} is a folder; give the file to write the table to")
+    if not table:
+        check_out_dir(out)
     check_out_dir(path.parent)
     task = TrainTask(
         sc, "sarsa", samples, path=str(path), data_seed=opts.data_seed, solver=opts.solver

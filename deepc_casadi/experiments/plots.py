@@ -11,8 +11,6 @@ from .output import save_figure
 
 __all__ = ["plot_compare", "plot_sweep", "plot_sensitivity"]
 
-COLORS = {"fixed": "k", "sarsa": "tab:red", "hanke": "tab:blue", "hunt": "tab:green"}
-
 
 def _plt():
     import matplotlib
@@ -23,7 +21,9 @@ def _plt():
     return plt
 
 
-def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list[Path]:
+def plot_compare(
+    out: Path, scenario, labels: dict, runs: dict, J: dict, colors: dict | None = None
+) -> list[Path]:
     """``J.png``, ``lambda.png`` and ``outputs.png`` of a comparison.
 
     ``runs[tuner]`` is the list of run dicts (one per seed), ``J[tuner]`` the matching
@@ -50,13 +50,17 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
         Per tuner key, the ``(seeds, steps)`` window objectives
         (:func:`~deepc_casadi.experiments.window_objective`), NaN before the first full
         window.
+    colors : dict of str to str, optional
+        Matplotlib colour per tuner key (the registry entries'); a missing or None colour
+        takes the next of a fixed cycle.
 
     Returns
     -------
     list of Path
-        The files written: ``out/J.png``, ``out/lambda.png``, ``out/outputs.png``.
+        The files written: ``out/J.png, ``out/lambda.png``, ``out/outputs.png``.
     """
     plt = _plt()
+    colors = _colors(list(J) + [k for k in runs if k not in J], colors or {})
     dt = scenario.dt
     change = scenario.change_step
     if change is not None and change >= scenario.steps:
@@ -70,9 +74,9 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
             warnings.simplefilter("ignore", RuntimeWarning)  # no full window yet: NaN
             # median and quartiles: a few seeds that blow up must not hide the typical run
             lo, mid, hi = np.nanpercentile(Jt, [25, 50, 75], axis=0)
-        ax.semilogy(t, mid, color=COLORS.get(tu), lw=1.0, label=labels[tu])
+        ax.semilogy(t, mid, color=colors[tu], lw=1.0, label=labels[tu])
         if Jt.shape[0] > 2:
-            ax.fill_between(t, lo, hi, color=COLORS.get(tu), alpha=0.15, lw=0)
+            ax.fill_between(t, lo, hi, color=colors[tu], alpha=0.15, lw=0)
     if change is not None:
         ax.axvline(change * dt, color="0.4", ls="--", lw=0.8, label="noise change")
     ax.set_xlabel("time (s)")
@@ -88,7 +92,7 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
     fig, ax = plt.subplots(figsize=(9, 3.6))
     for tu, rs in runs.items():
         lam = rs[0]["lambda_g"]
-        ax.semilogy(np.arange(lam.size) * dt, lam, color=COLORS.get(tu), lw=0.8, label=labels[tu])
+        ax.semilogy(np.arange(lam.size) * dt, lam, color=colors[tu], lw=0.8, label=labels[tu])
     if change is not None:
         ax.axvline(change * dt, color="0.4", ls="--", lw=0.8)
     ax.set_xlabel("time (s)")
@@ -106,9 +110,9 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
         r0 = rs[0]
         t = np.arange(r0["y"].shape[0]) * dt
         for ax, ch in zip(axes, channels, strict=False):
-            ax.plot(t, r0["y"][:, ch], color=COLORS.get(tu), lw=0.8, label=labels[tu])
+            ax.plot(t, r0["y"][:, ch], color=colors[tu], lw=0.8, label=labels[tu])
             ax.set_ylabel(f"y{ch + 1}")
-        axes[-1].step(t, r0["u"][:, 0], where="post", color=COLORS.get(tu), lw=0.8)
+        axes[-1].step(t, r0["u"][:, 0], where="post", color=colors[tu], lw=0.8)
         axes[-1].set_ylabel("u1")
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -120,6 +124,12 @@ def plot_compare(out: Path, scenario, labels: dict, runs: dict, J: dict) -> list
     fig.tight_layout()
     files.append(save_figure(fig, out / "outputs.png"))
     return files
+
+
+def _colors(keys: list[str], given: dict) -> dict:
+    # tab10 without the built-ins' red, blue and green: a plug-in does not look like them
+    cycle = iter(["tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"] * 5)
+    return {k: given.get(k) or next(cycle) for k in keys}
 
 
 def plot_sweep(out: Path, lam: np.ndarray, norm_u: np.ndarray, rmse: np.ndarray, knee: int):

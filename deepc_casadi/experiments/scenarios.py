@@ -73,9 +73,10 @@ class Scenario:
         Samples per DeePC-Hunt training episode.
     window : int
         Samples per window of the paper's objective ``J = |‖u‖₂ − M|``.
-    sarsa_samples : dict
-        S-DeePC training samples per λ_g value by size preset, where they differ from
-        :data:`deepc_casadi.experiments.SIZES` (the spring runs last 150 samples, not 2200).
+    budgets : dict
+        Training budgets by tuner name and size preset (``{"sarsa": {"quick": 15}}``),
+        where they differ from the tuner's own (the spring runs last 150 samples, not
+        2200, so S-DeePC needs fewer per λ_g value).
     """
 
     name: str
@@ -94,7 +95,7 @@ class Scenario:
     hunt_x0_std: float = 0.01
     hunt_steps: int = 40
     window: int = 40
-    sarsa_samples: dict = field(default_factory=dict)
+    budgets: dict = field(default_factory=dict)
 
     @property
     def dt(self) -> float:
@@ -302,7 +303,7 @@ SCENARIOS: dict[str, Scenario] = {
         hunt_x0_std=0.5,
         hunt_steps=60,
         window=10,
-        sarsa_samples={"smoke": 15, "quick": 30, "full": 150},
+        budgets={"sarsa": {"quick": 15, "default": 30, "full": 150}},
     ),
 }
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,64 +64,55 @@ def tuner_seed(seed: int) -> int:
 
 @dataclass(frozen=True)
 class TunerSpec:
-    """How to build a tuner in a worker.
-
-    ``kind`` is ``"fixed"`` (λ_g = ``value``), ``"hanke"`` and ``"hunt"`` (their fitted λ_g in
-    ``value``: both are offline tuners whose online behaviour is that constant), or
-    ``"sarsa"`` (the table saved at ``path``, deployed with ``explore``/``learn``).
+    """How to build a tuner in a worker: an entry's ``build`` and what its training gave.
 
     Attributes
     ----------
-    kind : {"fixed", "hanke", "hunt", "sarsa"}
-        Tuner kind.
-    value : float
-        λ_g of the constant kinds (NaN by default: it must be given for them).
-    path : str
-        SARSA table file written by :meth:`tuners.SarsaTuner.save` (``"sarsa"`` only).
-    explore : bool
-        Deploy the SARSA tuner with ε-greedy exploration on (default True, as in the paper).
-    learn : bool
-        Deploy the SARSA tuner with online updates of its table on (default True).
+    name : str
+        The tuner's name (a key of the registry, or a plug-in's name).
+    info : dict
+        What the entry's training returned (``lambda_g``, a table's ``path``, ...) plus
+        build options (S-DeePC: ``explore``, ``learn``); empty for an untrained tuner.
+    factory : callable or None
+        ``factory(ctx: TunerContext) -> Tuner``, a module-level function or an
+        :class:`~deepc_casadi.experiments.registry.ImportedFactory` (both pickle by name);
+        None: the ``build`` of the built-in entry called :attr:`name`.
     """
 
-    kind: str
-    value: float = float("nan")
-    path: str = ""
-    explore: bool = True
-    learn: bool = True
+    name: str
+    info: dict = field(default_factory=dict)
+    factory: Callable | None = None
 
-    def build(self, seed: int):
-        """The tuner object for one run seeded by ``seed``.
+    def build(self, scenario: Scenario, controller, seed: int):
+        """The tuner object for one run.
 
         Parameters
         ----------
+        scenario : Scenario
+            The run's setting.
+        controller : DeePC
+            The run's controller.
         seed : int
-            Seed of the SARSA tuner's exploration draws (unused by the constant kinds).
+            Seed of the tuner's own draws.
 
         Returns
         -------
-        tuners.FixedTuner or tuners.SarsaTuner
-            A new tuner: a :class:`~tuners.FixedTuner` at :attr:`value` for ``"fixed"``,
-            ``"hanke"`` and ``"hunt"``, the table at :attr:`path` loaded as a
-            :class:`~tuners.SarsaTuner` for ``"sarsa"``.
+        Tuner
+            A new tuner from :attr:`factory` (or the built-in entry's ``build``).
 
         Raises
         ------
         ValueError
-            For an unknown :attr:`kind`, a :attr:`value` that is not a finite number > 0
-            (constant kinds), or a file that is not a valid SARSA table.
-        FileNotFoundError
-            If the SARSA table file does not exist.
+            For an unknown built-in name, or what the factory raises.
         """
-        from tuners import FixedTuner, SarsaTuner
+        from .registry import BUILTIN, TunerContext
 
-        if self.kind in ("fixed", "hanke", "hunt"):
-            return FixedTuner(self.value)
-        if self.kind == "sarsa":
-            tuner = SarsaTuner.load(self.path, seed=seed)
-            tuner.explore, tuner.learn = self.explore, self.learn
-            return tuner
-        raise ValueError(f"unknown tuner kind {self.kind!r}")
+        factory = self.factory
+        if factory is None:
+            if self.name not in BUILTIN:
+                raise ValueError(f"unknown tuner {self.name!r} (no factory given)")
+            factory = BUILTIN[self.name].build
+        return factory(TunerContext(scenario, controller, seed, dict(self.info)))
 
 
 @dataclass(frozen=True)
@@ -132,8 +124,7 @@ class RunTask:
     scenario : Scenario
         The evaluation setting (plant, data, controller, noise, run length).
     tuner : str
-        Label of the run, returned with its results (a tuner key of
-        :data:`~deepc_casadi.experiments.TUNERS`, or the swept value).
+        Label of the run, returned with its results (a tuner name, or the swept value).
     spec : TunerSpec
         How to build the tuner.
     seed : int
@@ -183,7 +174,7 @@ def evaluate(task: RunTask) -> dict:
         ctrl = sc.make_controller(task.data_seed, solver=task.solver, **task.overrides)
     else:
         ctrl = controller_for(sc, task.data_seed, task.solver)
-    tuner = task.spec.build(tuner_seed(task.seed))
+    tuner = task.spec.build(sc, ctrl, tuner_seed(task.seed))
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         # the run records every step's status; per-step solver warnings would flood the screen
@@ -217,58 +208,52 @@ def evaluate(task: RunTask) -> dict:
 
 @dataclass(frozen=True)
 class TrainTask:
-    """Offline training of one tuner on a scenario (``kind`` sarsa, hanke or hunt).
+    """Offline training of one tuner on a scenario.
 
     Attributes
     ----------
     scenario : Scenario
         The setting to train on (its controller, noise and initial state).
-    kind : {"sarsa", "hanke", "hunt"}
-        Tuner to train.
+    name : str
+        The tuner's name (results and file names).
     budget : int
-        SARSA: samples per λ_g value of the grid-mode training; DeePC-Hunt: epochs;
-        Hanke-Raus: unused (0 by convention).
+        The training budget in the entry's unit (S-DeePC: samples per λ_g value of the
+        grid-mode training; DeePC-Hunt: epochs; 0 when the tuner has none).
+    trainer : callable or None
+        ``trainer(ctx: TrainContext) -> dict``, a module-level function (pickled by name);
+        None: the ``train`` of the built-in entry called :attr:`name`.
     path : str
-        File the SARSA table is saved to (``"sarsa"`` only; its folder must exist).
+        File name (without or with suffix) a trainer may save to; its folder must exist.
     data_seed : int
         Seed of the controller's data set (default 1).
     solver : str
         QP solver of the controller (default ``"daqp"``).
     seed : int
         Seed of the training draws (default 12345).
-    sarsa : dict
-        :class:`~tuners.SarsaTuner` keywords (``window``, ``epsilon``, ``alpha``, ...) over
-        the defaults, which take the window and the λ_g grid from the scenario.
+    options : dict
+        Extra tuner keywords (S-DeePC: ``window``, ``epsilon``, ``alpha``, ...) over the
+        defaults, which take the window and the λ_g grid from the scenario.
     """
 
     scenario: Scenario
-    kind: str
+    name: str
     budget: int
-    path: str = ""  # where SARSA saves its table
+    trainer: Callable | None = None
+    path: str = ""
     data_seed: int = 1
     solver: str = "daqp"
     seed: int = 12345
-    sarsa: dict = field(default_factory=dict)  # SarsaTuner keywords (window, epsilon, ...)
-
-
-def _surrogate(plant, seed: int = 7):
-    """The plant with every entry of A perturbed by 1 % and B by +5 % (DeePC-Hunt's model)."""
-    from plants import from_matrices
-
-    A, B, C, D = plant.matrices
-    rng = np.random.default_rng(seed)
-    A2 = A * (1.0 + 0.01 * rng.standard_normal(A.shape))
-    return from_matrices(A2, 1.05 * B, C, D, dt=plant.dt, name="surrogate")
+    options: dict = field(default_factory=dict)
 
 
 def train(task: TrainTask) -> dict:
-    """Train one tuner; return its ``lambda_g`` or its table's ``path``, and the figures.
+    """Train one tuner; return the figures its entry's ``train`` gives, with the timing.
 
-    Hanke-Raus fits λ_g on the controller for the reference ``Scenario.hanke_ref``;
-    DeePC-Hunt trains on a perturbed model of the plant (A by 1 % noise, B by +5 %), from
-    random initial states, retrying with another seed (up to 5 attempts) when a training
-    step's QP fails, and keeping the attempt with the fewest failed steps; SARSA trains in
-    grid mode and saves its table to ``task.path``.
+    The built-in trainers: Hanke-Raus fits λ_g on the controller for the reference
+    ``Scenario.hanke_ref``; DeePC-Hunt trains on a perturbed model of the plant (A by 1 %
+    noise, B by +5 %), from random initial states, retrying with another seed (up to 5
+    attempts) when a training step's QP fails, and keeping the attempt with the fewest
+    failed steps; SARSA trains in grid mode and saves its table to ``task.path``.
 
     Parameters
     ----------
@@ -278,106 +263,34 @@ def train(task: TrainTask) -> dict:
     Returns
     -------
     dict
-        Always ``kind``, ``budget`` and ``train_time`` (s). Hanke-Raus and DeePC-Hunt:
-        ``lambda_g``; DeePC-Hunt also ``epochs`` (λ_g after each epoch), ``costs``,
-        ``attempts``, ``failed_steps`` (of the attempt kept) and ``training_steps``.
-        SARSA: ``path``, ``runs``, ``decisions``, ``visited_states`` (the share of visited
-        table states) and ``ranges`` (the learned bin ranges).
+        What the trainer returned (Hanke-Raus and DeePC-Hunt: ``lambda_g``; DeePC-Hunt also
+        ``epochs``, ``costs``, ``attempts``, ``failed_steps``, ``training_steps``; SARSA:
+        ``path``, ``runs``, ``decisions``, ``visited_states``, ``ranges``), and always
+        ``kind`` (the name), ``budget`` and ``train_time`` (s).
 
     Raises
     ------
     ValueError
-        For an unknown ``task.kind``.
+        For a built-in name without training.
     RuntimeError
         If every DeePC-Hunt attempt raises (e.g. a solver whose answers cannot be
         differentiated).
     """
+    from .registry import BUILTIN, TrainContext
+
+    trainer = task.trainer
+    if trainer is None:
+        entry = BUILTIN.get(task.name)
+        if entry is None or entry.train is None:
+            raise ValueError(f"unknown tuner kind to train {task.name!r}")
+        trainer = entry.train
     sc = task.scenario
     ctrl = controller_for(sc, task.data_seed, task.solver)
-    plant = sc.make_plant()
+    ctx = TrainContext(
+        sc, ctrl, sc.make_plant(), task.budget, task.seed, task.path, dict(task.options)
+    )
     t0 = time.perf_counter()
-    out: dict = dict(kind=task.kind, budget=task.budget)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if task.kind == "hanke":
-            from tuners import HankeRausTuner
-
-            hr = HankeRausTuner(on_l1="ignore")
-            ref = np.asarray(sc.hanke_ref, float)[: plant.ny]
-            out["lambda_g"] = float(hr.fit(ctrl, y_ref=ref))
-        elif task.kind == "hunt":
-            out.update(_train_hunt(task, sc, plant, ctrl))
-        elif task.kind == "sarsa":
-            from tuners import SarsaTuner
-
-            tuner = SarsaTuner(
-                **dict(dict(window=sc.window, actions=sc.action_grid), **task.sarsa),
-                seed=task.seed,
-            )
-            log = tuner.train(
-                plant,
-                ctrl,
-                mode="grid",
-                samples_per_action=task.budget,
-                noise=sc.make_noise(),
-                x0=sc.initial_state(),
-                control_start=sc.control_start,
-                seed=task.seed,
-                progress=False,
-            )
-            tuner.save(task.path)
-            out.update(
-                path=task.path,
-                runs=int(log["runs"]),
-                decisions=int(log["decisions"]),
-                visited_states=float(log["visited_states"]),
-                ranges=[float(v) for v in log["ranges"]],
-            )
-        else:
-            raise ValueError(f"unknown tuner kind to train {task.kind!r}")
-    out["train_time"] = time.perf_counter() - t0
-    return out
-
-
-def _train_hunt(task: TrainTask, sc: Scenario, plant, ctrl) -> dict:
-    from tuners import DeePCHuntTuner
-
-    sur = _surrogate(plant)
-    x_c = sc.initial_state()
-    std = sc.hunt_x0_std
-    errors, best = [], None
-    # a step whose QP fails gets the fallback input and no derivative, which biases the
-    # epoch's gradient: retry with the next x0 stream (and noise), keep the attempt with the
-    # fewest failed steps. An error of the fit itself (e.g. a solver whose answers cannot be
-    # differentiated) is also retried, then raised.
-    for attempt in range(5):
-        hunt = DeePCHuntTuner(
-            sur,
-            epochs=task.budget,
-            steps=sc.hunt_steps,
-            x0=lambda rng, x_c=x_c, std=std: x_c + rng.normal(0.0, std, x_c.size),
-            seed=task.seed + attempt,
-            noise_variance=float(sc.noise[1]),
-        )
-        try:
-            lam = float(hunt.fit(ctrl))
-        except RuntimeError as err:
-            errors.append(f"attempt {attempt}: {err}")
-            continue
-        failed = sum(h.failed_steps for h in hunt.history)
-        result = dict(
-            lambda_g=lam,
-            epochs=[float(h.lambdas["lambda_g"]) for h in hunt.history],
-            costs=[float(h.cost) for h in hunt.history],
-            attempts=attempt + 1,
-            failed_steps=failed,
-            training_steps=task.budget * sc.hunt_steps,
-        )
-        if best is None or failed < best["failed_steps"]:
-            best = result
-        if failed == 0:
-            return result
-    if best is None:
-        raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
-    best["attempts"] = attempt + 1  # attempts made (the one kept had the fewest failures)
-    return best
+        info = dict(trainer(ctx))
+    return dict(info, kind=task.name, budget=task.budget, train_time=time.perf_counter() - t0)
