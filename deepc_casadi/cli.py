@@ -351,7 +351,8 @@ def _add_run_options(
         p.add_argument(
             "--scenario",
             default="gaussian",
-            help="gaussian (default), uniform or spring (the paper's §4.2-4.3)",
+            help="gaussian (default), uniform or spring (the paper's §4.2-4.3), or a TOML "
+            "file (docs/custom_scenario.md)",
         )
     if evaluation:
         # not for train: its episodes are set by --samples, it runs no evaluation
@@ -501,29 +502,32 @@ def _run_experiment(args) -> None:
     from . import experiments as ex
     from .experiments.commands import parse_tuners
 
-    ex.get_scenario(args.scenario)  # unknown scenario: one clear line before any work
+    # unknown scenario or a bad file: one clear line before any work
+    if args.scenario.endswith(".toml") or Path(args.scenario).is_file():
+        scenario = ex.load_scenario(args.scenario)
+    else:
+        scenario = ex.get_scenario(args.scenario)
+    name = scenario.name
     if args.command == "compare":
-        opts = _experiment_options(args, f"results/compare_{args.scenario}")
+        opts = _experiment_options(args, f"results/compare_{name}")
         path = ex.compare(
-            args.scenario,
+            scenario,
             tuple(dict.fromkeys(parse_tuners(args.tuners) + tuple(args.tuner))),
             opts,
             sarsa_samples=args.sarsa_samples,
             hunt_epochs=args.hunt_epochs,
         )
     elif args.command == "sweep":
-        opts = _experiment_options(args, f"results/sweep_{args.scenario}")
+        opts = _experiment_options(args, f"results/sweep_{name}")
         lambdas = _floats(args.lambdas, "--lambdas") if args.lambdas else None
-        path = ex.sweep(args.scenario, lambdas, opts)
+        path = ex.sweep(scenario, lambdas, opts)
     elif args.command == "sensitivity":
-        opts = _experiment_options(args, f"results/sensitivity_{args.param}_{args.scenario}")
+        opts = _experiment_options(args, f"results/sensitivity_{args.param}_{name}")
         values = _floats(args.values, "--values") if args.values else None
-        path = ex.sensitivity(
-            args.param, args.scenario, values, opts, sarsa_samples=args.sarsa_samples
-        )
+        path = ex.sensitivity(args.param, scenario, values, opts, sarsa_samples=args.sarsa_samples)
     else:  # train
-        opts = _experiment_options(args, f"results/train_{args.scenario}")
-        table = ex.train_sarsa(args.scenario, opts, samples=args.samples, table=args.table)
+        opts = _experiment_options(args, f"results/train_{name}")
+        table = ex.train_sarsa(scenario, opts, samples=args.samples, table=args.table)
         if not args.quiet:
             info = (table.with_suffix(".json")).read_text()
             print(f"Q-table written to {table}\n{info}")

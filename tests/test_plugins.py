@@ -141,7 +141,7 @@ def test_entry_point_factory_and_module_reference(toy_package, tmp_path):
         ("nosuchmodule_xyz:make", "cannot import 'nosuchmodule_xyz'"),
         ("toytuner:nothing", "has no attribute 'nothing'"),
         ("magic", "unknown tuner 'magic'"),
-        ("toytuner:", "expected module:factory"),
+        ("toytuner:", "expected module:function"),
     ],
 )
 def test_bad_references_name_themselves(toy_package, spec, message):

@@ -6,7 +6,9 @@ and the tuners together; the core modules never import it.
 
 from .commands import SIZES, TUNERS, RunOptions, compare, sensitivity, sweep, train_sarsa
 from .metrics import knee_index, mean_ci95, run_metrics, window_features, window_objective
+from .registry import TrainContext, TunerContext, TunerEntry, available_tuners, resolve_tuner
 from .runner import run_tasks
+from .scenario_file import ScenarioFileError, load_scenario
 from .scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = [
@@ -15,6 +17,13 @@ __all__ = [
     "TUNERS",
     "RunOptions",
     "Scenario",
+    "ScenarioFileError",
+    "TrainContext",
+    "TunerContext",
+    "TunerEntry",
+    "available_tuners",
+    "load_scenario",
+    "resolve_tuner",
     "compare",
     "get_scenario",
     "knee_index",

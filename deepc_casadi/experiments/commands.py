@@ -568,7 +568,7 @@ def _settle_text(sc: Scenario) -> str:
 
 # ----------------------------------------------------------------------------- sweep
 def sweep(
-    scenario: str = "gaussian",
+    scenario: str | Scenario = "gaussian",
     lambdas: np.ndarray | None = None,
     opts: RunOptions | None = None,
     plots: bool = True,
@@ -583,8 +583,9 @@ def sweep(
 
     Parameters
     ----------
-    scenario : str, optional
-        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    scenario : str or Scenario, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``) or a
+        scenario (:func:`~deepc_casadi.experiments.load_scenario`).
     lambdas : array_like, optional
         The λ_g values, at least 3, positive and finite; sorted and deduplicated before use.
         Default: 17 values from 1e-3 to 10, evenly spaced on a log scale (9 with the
@@ -633,7 +634,7 @@ def sweep(
         for lam in lambdas
         for seed in range(opts.n_seeds)
     ]
-    results = opts.run(evaluate, tasks, desc=f"{scenario}: λ_g sweep")
+    results = opts.run(evaluate, tasks, desc=f"{sc.name}: λ_g sweep")
     rows = []
     nu = np.zeros((lambdas.size, opts.n_seeds))
     mm = np.zeros_like(nu)
@@ -705,7 +706,7 @@ SENSITIVITY_VALUES = {
 
 def sensitivity(
     param: str,
-    scenario: str = "gaussian",
+    scenario: str | Scenario = "gaussian",
     values: list[float] | None = None,
     opts: RunOptions | None = None,
     *,
@@ -724,8 +725,9 @@ def sensitivity(
     ----------
     param : {"window", "epsilon", "alpha", "gamma"}
         The varied :class:`~tuners.SarsaTuner` hyperparameter.
-    scenario : str, optional
-        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    scenario : str or Scenario, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``) or a
+        scenario (:func:`~deepc_casadi.experiments.load_scenario`).
     values : list of float, optional
         Values of ``param`` (default: the grid in ``SENSITIVITY_VALUES``). Window values
         are converted to ``int`` and must lie in ``[1, steps − control_start)``.
@@ -835,7 +837,7 @@ def sensitivity(
 
 # ----------------------------------------------------------------------------- train
 def train_sarsa(
-    scenario: str = "gaussian",
+    scenario: str | Scenario = "gaussian",
     opts: RunOptions | None = None,
     *,
     samples: int | None = None,
@@ -849,8 +851,9 @@ def train_sarsa(
 
     Parameters
     ----------
-    scenario : str, optional
-        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``).
+    scenario : str or Scenario, optional
+        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``) or a
+        scenario (:func:`~deepc_casadi.experiments.load_scenario`).
     opts : RunOptions, optional
         Output folder, size preset, run length, data seed and solver (default
         ``RunOptions()``); the training is always a single task.

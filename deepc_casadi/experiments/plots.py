@@ -104,7 +104,8 @@ def plot_compare(
     files.append(save_figure(fig, out / "lambda.png"))
 
     # the spring's middle disc lags most (the paper plots it); the 2×2 plant: both outputs
-    channels = [1] if scenario.plant == "triple_mass_spring" else [0, 1]
+    p = next(iter(runs.values()))[0]["y"].shape[1]
+    channels = [1] if scenario.plant == "triple_mass_spring" else list(range(min(p, 2)))
     fig, axes = plt.subplots(len(channels) + 1, 1, figsize=(9, 2.4 * (len(channels) + 1)))
     for tu, rs in runs.items():
         r0 = rs[0]

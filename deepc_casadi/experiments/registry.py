@@ -472,22 +472,22 @@ class ImportedFactory:
         return f"ImportedFactory({self.ref!r})"
 
 
-def _import_ref(ref: str) -> Any:
+def _import_ref(ref: str, what: str = "--tuner") -> Any:
     module, sep, attr = ref.partition(":")
     if not sep or not module or not attr:
-        raise ValueError(f"--tuner {ref!r}: expected module:factory (e.g. mypkg.tuning:make)")
+        raise ValueError(f"{what} {ref!r}: expected module:function (e.g. mypkg.tuning:make)")
     if "" not in sys.path and str(Path.cwd()) not in sys.path:
         # as `python -m`: a module in the current folder is importable
         sys.path.insert(0, str(Path.cwd()))
     try:
         obj = importlib.import_module(module)
     except ImportError as exc:
-        raise ValueError(f"--tuner {ref!r}: cannot import {module!r} ({exc})") from None
+        raise ValueError(f"{what} {ref!r}: cannot import {module!r} ({exc})") from None
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)
         except AttributeError:
-            raise ValueError(f"--tuner {ref!r}: {module!r} has no attribute {attr!r}") from None
+            raise ValueError(f"{what} {ref!r}: {module!r} has no attribute {attr!r}") from None
     return obj
 
 

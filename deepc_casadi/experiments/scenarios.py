@@ -36,8 +36,10 @@ class Scenario:
         Key in :data:`SCENARIOS`.
     title : str
         One line for tables and plots.
-    plant : {"paper_lti", "triple_mass_spring"}
-        Plant constructor in :mod:`plants`.
+    plant : str
+        Plant constructor: a function of :mod:`plants` (``"paper_lti"``,
+        ``"triple_mass_spring"``), ``"module:function"`` (called without arguments), or
+        ``"matrices"`` (:func:`plants.from_matrices` of :attr:`plant_matrices`).
     data : dict
         Keywords of :func:`plants.collect_data` (``T``, ``variance``, ``excitation``).
     data_noise : tuple
@@ -77,6 +79,17 @@ class Scenario:
         Training budgets by tuner name and size preset (``{"sarsa": {"quick": 15}}``),
         where they differ from the tuner's own (the spring runs last 150 samples, not
         2200, so S-DeePC needs fewer per λ_g value).
+    plant_matrices : dict
+        With ``plant="matrices"``: the keywords of :func:`plants.from_matrices` (``A``,
+        ``B``, ``C``, optional ``D``, ``dt``, ``x0``, ``u_min``, ``u_max``) as lists.
+    sample_time : float or None
+        Sample time of the plant (s); None: the built-in plants' (0.1 s for the spring,
+        0.01 s otherwise).
+    noise_factor : float
+        Factor of the noise variance at the change time (the paper doubles it).
+    reference : float or tuple
+        Output reference of the evaluation runs (a scalar for every output, or one value
+        per output).
     """
 
     name: str
@@ -96,10 +109,16 @@ class Scenario:
     hunt_steps: int = 40
     window: int = 40
     budgets: dict = field(default_factory=dict)
+    plant_matrices: dict = field(default_factory=dict)
+    sample_time: float | None = None
+    noise_factor: float = 2.0
+    reference: float | tuple = 0.0
 
     @property
     def dt(self) -> float:
         """Sample time of the plant (s)."""
+        if self.sample_time is not None:
+            return float(self.sample_time)
         return 0.1 if self.plant == "triple_mass_spring" else 0.01
 
     @property
@@ -164,6 +183,12 @@ class Scenario:
         """
         import plants
 
+        if self.plant == "matrices":
+            return plants.from_matrices(**self.plant_matrices, name=self.name)
+        if ":" in self.plant:
+            from .registry import _import_ref
+
+            return _import_ref(self.plant, what="plant")()
         return getattr(plants, self.plant)()
 
     def make_data(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -196,7 +221,8 @@ class Scenario:
         plants.NoiseModel
             A zero-mean :class:`plants.GaussianNoise` or :class:`plants.UniformNoise` with the
             variance of :attr:`noise`, or, with a change time, a :class:`plants.ScheduledNoise`
-            that switches to twice that variance at ``t_change`` seconds.
+            that switches to :attr:`noise_factor` times that variance at ``t_change``
+            seconds.
 
         Raises
         ------
@@ -209,7 +235,8 @@ class Scenario:
         first = _noise(kind, variance)
         if t_change is None:
             return first
-        return ScheduledNoise([(0.0, first), (float(t_change), _noise(kind, 2.0 * variance))])
+        changed = _noise(kind, self.noise_factor * variance)
+        return ScheduledNoise([(0.0, first), (float(t_change), changed)])
 
     def initial_state(self) -> np.ndarray:
         """The initial state of every evaluation run.

@@ -184,7 +184,7 @@ def evaluate(task: RunTask) -> dict:
             ctrl,
             tuner,
             steps=sc.steps,
-            reference=0.0,
+            reference=sc.reference,
             noise=sc.make_noise(),
             x0=sc.initial_state(),
             seed=task.seed,
