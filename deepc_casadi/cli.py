@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import __version__
+
 if TYPE_CHECKING:
     from .experiments import RunOptions
 
@@ -76,10 +78,14 @@ def run_demo(
     Raises
     ------
     ValueError
-        For a negative ``seed`` or an ``out`` that cannot be used as a folder (e.g. an
-        existing file), both checked before the closed loops run.
+        For a negative ``seed``, an unknown ``solver`` or an ``out`` that cannot be used as
+        a folder (e.g. an existing file), all checked before the folder is created and the
+        closed loops run.
     """
     _check_seed(seed)
+    from .validation import check_solver_name
+
+    check_solver_name(solver, "--solver")
     # before the closed loops run: a file named like the folder fails here, not at the end
     from .experiments.output import check_out_dir
 
@@ -244,7 +250,7 @@ def run_export(
     name: str | None = None,
     data: str | None = None,
     inputs: int | None = None,
-    preset: str = "paper",
+    preset: str = "recommended",
     seed: int = 0,
     quiet: bool = False,
     solver: str | None = None,
@@ -253,10 +259,10 @@ def run_export(
 
     ``data`` is a CSV file with one sample per row, the ``inputs`` input columns first and
     the outputs after them (a header row, blank lines and ``#`` comments are skipped);
-    without it the paper's data set of
-    ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
-    (:mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"`` or ``"qrqp"``) adds
-    the QP solver: a complete C controller.
+    without it the paper's data set of ``paper_lti()`` is used. ``preset`` is
+    ``"recommended"`` (the settings that regulate the paper's plant) or ``"paper"`` (the
+    paper's, which drift; :mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"``
+    or ``"qrqp"``) adds the QP solver: a complete C controller.
 
     Parameters
     ----------
@@ -268,8 +274,8 @@ def run_export(
         Path of the CSV data file.
     inputs : int, optional
         Number of input columns of ``data``; required with ``data``.
-    preset : {"paper", "recommended"}
-        Controller settings (default ``"paper"``).
+    preset : {"recommended", "paper"}
+        Controller settings (default ``"recommended"``).
     seed : int
         Seed of the default data set (ignored with ``data``).
     quiet : bool
@@ -368,8 +374,17 @@ def _add_run_options(
     p.add_argument("--data-seed", type=int, default=1, help="seed of the data set (default 1)")
     p.add_argument("--solver", default="daqp", help="QP solver of the controllers (daqp)")
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true", help="smoke-test sizes (seconds)")
-    size.add_argument("--full", action="store_true", help="the paper's sizes (10 seeds)")
+    size.add_argument(
+        "--quick",
+        action="store_true",
+        help="size preset 'quick': 1 seed, short runs and trainings, for a check (compare: "
+        "about 20 s on 2 cores); without --quick/--full: preset 'default' (2 seeds, ~1 min)",
+    )
+    size.add_argument(
+        "--full",
+        action="store_true",
+        help="size preset 'full': the paper's training budgets, 10 seeds (tens of minutes)",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
@@ -385,6 +400,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="deepc-casadi",
         description="DeePC in CasADi: the S-DeePC paper's evaluation, a demo and the C export.",
     )
+    parser.add_argument("--version", action="version", version=f"deepc-casadi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
     c.add_argument(
@@ -428,7 +444,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--data", help="CSV: inputs then outputs per row (default: paper data)")
     e.add_argument("--inputs", type=int, help="number of input columns in --data")
-    e.add_argument("--preset", default="paper", help="paper (default) or recommended")
+    e.add_argument(
+        "--preset",
+        default="recommended",
+        help="recommended (default: regulates the paper's plant) or paper (the paper's "
+        "settings, which drift: docs/closed_loop.md)",
+    )
     e.add_argument("--seed", type=int, default=0, help="seed of the default data set")
     e.add_argument(
         "--solver", help="daqp, osqp or qrqp: a complete C controller (default: QP data only)"

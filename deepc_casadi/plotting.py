@@ -15,7 +15,51 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from .simulate import SimulationResult
 
-__all__ = ["plot_result", "fallback_intervals"]
+__all__ = ["plot_result", "fallback_intervals", "plan_steps", "MAX_PLANS"]
+
+#: Most plans drawn by ``plot(predictions=True)``: more hide the run they are drawn over.
+MAX_PLANS = 25
+
+
+def plan_steps(y_plan: np.ndarray, most: int = MAX_PLANS) -> np.ndarray:
+    """The steps whose plans are drawn: up to ``most`` evenly spaced solved steps.
+
+    Parameters
+    ----------
+    y_plan : ndarray, shape (steps, horizon, p)
+        Predicted outputs per step, NaN for steps without a plan.
+    most : int
+        Largest number of steps returned.
+
+    Returns
+    -------
+    ndarray of int
+        Increasing step indices, each with a plan; all of them when there are at most
+        ``most``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> y = np.zeros((10, 3, 1)); y[:4] = np.nan
+    >>> plan_steps(y, most=3).tolist()
+    [4, 6, 9]
+    """
+    have = np.flatnonzero(np.all(np.isfinite(y_plan.reshape(len(y_plan), -1)), axis=1))
+    if have.size <= most:
+        return have
+    return have[np.unique(np.round(np.linspace(0, have.size - 1, most)).astype(int))]
+
+
+def _draw_plans(ax_y, ax_u, res, dt: float, y_colors: list, u_colors: list) -> None:
+    N = res.y_plan.shape[1]
+    for k, t0 in enumerate(plan_steps(res.y_plan)):
+        tt = (t0 + np.arange(N)) * dt
+        for i, c in enumerate(y_colors):
+            label = "plans" if (k == 0 and i == 0) else None
+            ax_y.plot(tt, res.y_plan[t0, :, i], lw=0.7, alpha=0.45, color=c, label=label)
+            ax_y.plot(tt[0], res.y_plan[t0, 0, i], ".", ms=3, color=c, alpha=0.6)
+        for i, c in enumerate(u_colors):
+            ax_u.step(tt, res.u_plan[t0, :, i], where="post", lw=0.7, alpha=0.45, color=c)
 
 
 def fallback_intervals(fallback: np.ndarray, time: np.ndarray, dt: float) -> list[tuple]:
@@ -55,6 +99,7 @@ def plot_result(
     *,
     lambda_g: bool | None = None,
     title: str | None = None,
+    predictions: bool = False,
 ) -> Figure:
     """Outputs with their references, inputs and λ_g of a closed-loop run against time.
 
@@ -71,6 +116,9 @@ def plot_result(
         Draw the λ_g panel; default only when λ_g changed during the run.
     title : str, optional
         Figure title (default: steps not solved, and λ_g when constant; ``""`` for none).
+    predictions : bool, optional
+        Draw the plans of up to :data:`MAX_PLANS` evenly spaced solved steps (needs a run
+        with ``keep_plans=True``).
 
     Returns
     -------
@@ -80,8 +128,11 @@ def plot_result(
     Raises
     ------
     ValueError
-        If ``axes`` does not hold one Axes per panel.
+        If ``axes`` does not hold one Axes per panel, or ``predictions`` is asked of a run
+        without plans.
     """
+    if predictions and (res.y_plan is None or res.u_plan is None):
+        raise ValueError("predictions=True needs the plans: run simulate(..., keep_plans=True)")
     lam = np.asarray(res.lambda_g, float)
     controlled = lam[np.isfinite(lam)]
     if lambda_g is None:
@@ -107,13 +158,18 @@ def plot_result(
     ax_y, ax_u = axes[0], axes[1]
     t = np.asarray(res.time, float)
     dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+    y_colors, u_colors = [], []
     for i in range(res.y.shape[1]):
         (line,) = ax_y.plot(t, res.y[:, i], lw=1.2, label=f"$y_{{{i + 1}}}$")
+        y_colors.append(line.get_color())
         ax_y.plot(t, res.r[:, i], "--", lw=0.9, color=line.get_color(), label=f"$r_{{{i + 1}}}$")
     ax_y.set_ylabel("output")
     for i in range(res.u.shape[1]):
-        ax_u.step(t, res.u[:, i], where="post", lw=1.2, label=f"$u_{{{i + 1}}}$")
+        (line,) = ax_u.step(t, res.u[:, i], where="post", lw=1.2, label=f"$u_{{{i + 1}}}$")
+        u_colors.append(line.get_color())
     ax_u.set_ylabel("input")
+    if predictions:
+        _draw_plans(ax_y, ax_u, res, dt, y_colors, u_colors)
     if lambda_g:
         ax_l = axes[2]
         ax_l.step(t, lam, where="post", color="k", lw=1.2, label=r"$\lambda_g$")

@@ -96,6 +96,10 @@ class SimulationResult:
     info : dict
         ``saturated_steps``: steps whose input the plant's own limits (``plant.u_min``,
         ``plant.u_max``) clipped.
+    u_plan, y_plan : ndarray (steps, horizon, m) and (steps, horizon, p), or None
+        With ``simulate(..., keep_plans=True)``: the planned inputs and predicted outputs
+        of each step (``[t, k]`` is the plan for step ``t + k`` made at step ``t``); NaN
+        for the steps that were not controlled or not solved. None otherwise.
     """
 
     time: np.ndarray
@@ -110,6 +114,8 @@ class SimulationResult:
     stage_cost: np.ndarray
     control_start: int = 0
     info: dict = field(default_factory=dict)
+    u_plan: np.ndarray | None = None
+    y_plan: np.ndarray | None = None
 
     def __repr__(self) -> str:
         steps = len(self.status)
@@ -132,7 +138,14 @@ class SimulationResult:
         """Number of controlled steps that were not solved."""
         return sum(1 for s in self.status if s not in ("solved", "open-loop"))
 
-    def plot(self, axes=None, *, lambda_g: bool | None = None, title: str | None = None):
+    def plot(
+        self,
+        axes=None,
+        *,
+        lambda_g: bool | None = None,
+        title: str | None = None,
+        predictions: bool = False,
+    ):
         """Outputs with their references, inputs and λ_g against time.
 
         Steps whose input came from the fallback (the answer was not solved) are shaded red
@@ -149,6 +162,11 @@ class SimulationResult:
         title : str, optional
             Figure title; default: the number of steps not solved (and λ_g when constant);
             ``""`` for none.
+        predictions : bool, optional
+            Also draw the plans over time: from up to 25 evenly spaced solved steps, the
+            predicted outputs and planned inputs over the horizon, thin lines in each
+            channel's colour starting at the step they were made (needs
+            ``simulate(..., keep_plans=True)``).
 
         Returns
         -------
@@ -158,7 +176,8 @@ class SimulationResult:
         Raises
         ------
         ValueError
-            If ``axes`` does not hold one Axes per panel.
+            If ``axes`` does not hold one Axes per panel, or ``predictions=True`` for a
+            run simulated without ``keep_plans=True``.
 
         Examples
         --------
@@ -178,7 +197,7 @@ class SimulationResult:
         """
         from .plotting import plot_result
 
-        return plot_result(self, axes, lambda_g=lambda_g, title=title)
+        return plot_result(self, axes, lambda_g=lambda_g, title=title, predictions=predictions)
 
 
 def _checked_weight(value, name: str, said: str, expected: str) -> float:
@@ -323,6 +342,7 @@ def simulate(
     u_ref=None,
     progress: bool = False,
     callback: Callable | None = None,
+    keep_plans: bool = False,
 ) -> SimulationResult:
     """Run ``plant`` in closed loop with ``controller`` for ``steps`` samples.
 
@@ -364,6 +384,9 @@ def simulate(
         Show a progress bar (tqdm).
     callback : callable, optional
         ``callback(t, solution)`` after each controller call.
+    keep_plans : bool
+        Record every solved step's plan (``u_plan``, ``y_plan`` of the result, for
+        ``plot(predictions=True)``); off by default: ``steps × horizon × (m + p)`` floats.
 
     Returns
     -------
@@ -434,6 +457,10 @@ def simulate(
     hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, 0, status)
     if tuner is not None:
         tuner.reset()
+    if not isinstance(keep_plans, bool):
+        raise TypeError(f"keep_plans must be True or False, got {keep_plans!r}")
+    u_plan = np.full((steps, N, m), np.nan) if keep_plans else None
+    y_plan = np.full((steps, N, p), np.nan) if keep_plans else None
 
     # the plant step through a buffer: no DM conversion per step (a buffer holds nonzeros
     # only, so a step with structurally sparse inputs or outputs is first made dense)
@@ -485,6 +512,8 @@ def simulate(
             )
             sol = controller.last_solution
             times[t] = sol.solve_time
+            if keep_plans and sol.status == "solved":
+                u_plan[t], y_plan[t] = sol.u, sol.y
             if callback is not None:
                 callback(t, sol)
             status.append(controller.last_step_status)
@@ -524,4 +553,6 @@ def simulate(
         stage_cost=stage,
         control_start=start,
         info={"saturated_steps": saturated},
+        u_plan=u_plan,
+        y_plan=y_plan,
     )

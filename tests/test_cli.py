@@ -210,3 +210,77 @@ def test_export_data_reads_what_numpy_reads(tmp_path, capsys, monkeypatch):
     np.testing.assert_array_equal(seen["u"], ref[:, :2])
     np.testing.assert_array_equal(seen["y"], ref[:, 2:])
     np.testing.assert_allclose(ref, w, atol=5e-7)
+
+
+def test_version_is_the_package_version(capsys):
+    from importlib.metadata import version
+
+    import deepc_casadi
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out.strip()
+    # one place: pyproject reads deepc_casadi.__version__, the installed metadata agrees
+    assert (
+        out
+        == f"deepc-casadi {deepc_casadi.__version__}"
+        == f"deepc-casadi {version('deepc-casadi')}"
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["demo", "--solver", "proxqpp"], "--solver: unknown solver 'proxqpp'"),
+        (["demo", "--steps", "3"], "--steps must be at least 10"),
+        (["compare", "--solver", "proxqpp", "--tuners", "fixed"], "unknown solver 'proxqpp'"),
+        (["compare", "--tuners", "nosuch"], "unknown tuner(s) nosuch"),
+        (["compare", "--hunt-epochs", "0"], "--hunt-epochs must be a positive integer"),
+        (["sweep", "--lambdas", "1,1,1"], "at least 3 distinct"),
+        (
+            ["sensitivity", "--param", "alpha", "--values", "0.1", "--sarsa-samples", "-1"],
+            "at least 1",
+        ),
+        (["train", "--samples", "3"], "--samples must exceed"),
+    ],
+)
+def test_no_output_folder_before_the_arguments_are_valid(argv, message, tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main([*argv, "--out", str(out), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_size_presets_have_one_name_each(tmp_path):
+    """The default run's summary says preset 'default', --quick's says 'quick' (it said
+    'quick' for the default and 'smoke' for --quick)."""
+    from deepc_casadi.cli import _experiment_options, _parser
+
+    for flags, size in (([], "default"), (["--quick"], "quick"), (["--full"], "full")):
+        args = _parser().parse_args(["compare", *flags])
+        args.argv = ["compare", *flags]
+        assert _experiment_options(args, str(tmp_path)).size == size
+    help_text = _parser()._subparsers._group_actions[0].choices["compare"].format_help()
+    assert "smoke" not in help_text and "(seconds)" not in help_text
+
+
+def test_export_defaults_to_settings_that_regulate(tmp_path, monkeypatch):
+    """The exported controller's settings are the recommended ones (the paper's drift)."""
+    import deepc_casadi.controller as controller
+    from deepc_casadi.cli import run_export
+    from deepc_casadi.presets import RECOMMENDED_LTI
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(u, y, **kw):
+        seen.update(kw)
+        raise Stop
+
+    monkeypatch.setattr(controller, "DeePC", capture)
+    with pytest.raises(Stop):
+        run_export(tmp_path / "c", quiet=True)
+    assert seen == RECOMMENDED_LTI

@@ -129,6 +129,7 @@ def test_triple_mass_spring_discs_to_rest_within_input_bounds(record_property):
     assert np.abs(res.x[-1, 3:6]).max() < 0.05  # disc velocities [rad/s]
 
 
+@pytest.mark.slow
 def test_triple_mass_spring_tiny_lambda_g_answered_by_daqp_itself():
     """At the λ_g Hanke-Raus picks on the spring (5.6e-8, Hessian condition ~2e11) DAQP used
     to fail every step it was called on: its own Cholesky of the Hessian broke down, or, with

@@ -19,6 +19,7 @@ def _system(seed, n=3, m=2, p=2, T=120, noise=0.02):
     return rng, (A, B, C, D), u, y
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", REGS)
 @pytest.mark.parametrize("bounded", [False, True], ids=["free", "bounds"])
 @pytest.mark.parametrize("seed", [0, 1])
@@ -102,6 +103,7 @@ def test_coulson_equivalence_with_model_based_mpc(reg_g):
         np.testing.assert_allclose(sol.y, mpc["y"], atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", REGS)
 def test_proxqp_and_osqp_agree(paper_data, reg_g, reg_y):
     _, u, y = paper_data
@@ -401,6 +403,7 @@ def _windows(u, y, starts, Ti=2):
     return [(u[k : k + Ti], y[k : k + Ti]) for k in starts]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bounded", [False, True], ids=["free", "bounds"])
 def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
     """The screened ℓ1 dual (working set of rows, all rows checked) gives the optimum of the

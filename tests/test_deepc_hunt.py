@@ -19,6 +19,7 @@ def plant_data():
     return plant, u, y
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2")])
 def test_gradient_matches_central_differences(plant_data, reg_g, reg_y):
     plant, u, y = plant_data

@@ -52,6 +52,7 @@ def test_first_controller(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+@pytest.mark.slow
 def test_custom_plant(tmp_path):
     out = run_example("custom_plant.py", "--steps", "200", cwd=tmp_path)
     lines = out.splitlines()

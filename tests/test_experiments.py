@@ -107,6 +107,7 @@ def compare_run(tmp_path_factory):
     return out, argv
 
 
+@pytest.mark.slow
 def test_compare_writes_consistent_files(compare_run):
     out, _ = compare_run
     for name in ("results.csv", "runs.csv", "timings.csv", "summary.md"):
@@ -141,6 +142,7 @@ def test_compare_writes_consistent_files(compare_run):
     assert all(r["status"] in ("solved", "open-loop") or "fallback" in r["status"] for r in rows)
 
 
+@pytest.mark.slow
 def test_compare_reuses_trained_tuners_and_repeats_exactly(compare_run, tmp_path):
     out, argv = compare_run
     first = (out / "results.csv").read_bytes()
@@ -159,6 +161,7 @@ def test_compare_reuses_trained_tuners_and_repeats_exactly(compare_run, tmp_path
     assert (again / "results.csv").read_bytes() == first
 
 
+@pytest.mark.slow
 def test_workers_and_dask_give_the_serial_results(compare_run, tmp_path):
     # the same command as the serial fixture: four tuners (S-DeePC explores), 700 steps
     out, argv = compare_run
@@ -175,6 +178,7 @@ def test_workers_and_dask_give_the_serial_results(compare_run, tmp_path):
     assert (tmp_path / "dk" / "results.csv").read_bytes() == serial
 
 
+@pytest.mark.slow
 def test_a_run_does_not_depend_on_the_runs_before_it(tmp_path):
     from deepc_casadi.experiments.tasks import _LOCAL, RunTask, TunerSpec, evaluate
 
@@ -209,6 +213,7 @@ def test_short_run_and_unsettled_seeds_are_reported(tmp_path):
         assert f"({settled}/{len(runs)} settled)" in text
 
 
+@pytest.mark.slow
 def test_sweep_sensitivity_train(tmp_path):
     base = ["--quick", "--quiet", "--steps", "200", "--seeds", "2"]
     assert main(["sweep", "--lambdas", "0.01,0.1,1,10", *base, "--out", str(tmp_path / "s")]) == 0
@@ -286,6 +291,7 @@ def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch)
     assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]  # no temporary left over
 
 
+@pytest.mark.slow
 def test_hunt_training_retries_failed_steps_and_reports_them(monkeypatch):
     """A DeePC-Hunt training whose QPs fail (OSQP stopped after one iteration, no fallback)
     is retried with other seeds and reports the failed steps of the attempt it kept; a

@@ -54,6 +54,7 @@ def _close(a: np.ndarray, b: np.ndarray, what: str) -> None:
     np.testing.assert_allclose(fa, fb, rtol=1e-9, atol=1e-9 * scale, err_msg=what)
 
 
+@pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize(("reg_g", "reg_y", "bounded"), CASES)
 def test_exported_c_matches_python(paper_data, tmp_path, reg_g, reg_y, bounded):
@@ -142,6 +143,7 @@ def test_makefile_and_timing_mode(paper_data, tmp_path):
     assert "deepc_qp_fill" in readme
 
 
+@pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize("name", ["P", "u"])
 def test_names_that_prefix_generated_locals_still_build(paper_data, tmp_path, name):
@@ -298,6 +300,7 @@ def exported(request, paper_data, tmp_path_factory):
     return solver, ctrl, d, files, u, y
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_controller_matches_python(exported):
     """The C step's u_plan equals DeePC.solve's plan to 1e-6 whenever it reports success."""
@@ -332,6 +335,7 @@ def test_controller_matches_python(exported):
         assert any(active) and not all(active)  # bounds active in some windows only
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_controller_status_checks(exported):
     """Bad parameters give EPARAM; with a zero tolerance the bound/KKT checks fire."""
@@ -459,6 +463,7 @@ def test_exported_kkt_residuals_follow_their_formulas(paper_data, reg_y):
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not found")
 def test_exported_step_checks_each_channel_bound_and_the_kkt_tolerance(paper_data, tmp_path):
     """Kills e09 (every channel checked against channel 0's input bounds), e10 (the KKT

@@ -6,6 +6,7 @@ from plants import GaussianNoise, collect_data, paper_lti
 from tuners import FixedTuner
 
 
+@pytest.mark.slow
 def test_fixed_tuner_equals_controller_default():
     plant = paper_lti()
     u, y = collect_data(plant, T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=2)

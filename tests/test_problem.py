@@ -21,6 +21,7 @@ def _full_hessian(ctrl, params, fn=None):
     return P.toarray()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("affine", [False, True], ids=["symbolic", "affine"])
 @pytest.mark.parametrize("reg_g", ["l2", "projection"])
 @pytest.mark.parametrize("reg_y", ["l1", "l2"])
@@ -156,6 +157,7 @@ def _bounds_hold(plan, lo, hi, tol):
 
 
 # (projection is left out: the cvxpy reference itself does not certify those cases)
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2"), ("l2", "l1")])
 @pytest.mark.parametrize("case", list(BOUNDS))
 def test_per_channel_and_one_sided_bounds_against_cvxpy(paper_data, reg_g, reg_y, case):
@@ -188,6 +190,7 @@ def test_per_channel_and_one_sided_bounds_against_cvxpy(paper_data, reg_g, reg_y
     np.testing.assert_allclose(sol.u, ref["u"], atol=1e-6 * max(1.0, np.abs(ref["u"]).max()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g", ["l1", "l2"])
 def test_small_lambda_y_l1_slack_against_cvxpy(paper_data, reg_g):
     """Both signs of an ℓ1 slack are penalised the same, in both forms: with a small λ_y the ℓ1
@@ -228,6 +231,7 @@ def test_zero_tracking_weights_qp_data(paper_data):
     np.testing.assert_allclose(d["P"].toarray(), P, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_l1_dual_with_a_badly_scaled_output_weight(paper_data):
     """A badly scaled tracking weight, Q = diag(1e7, 1), keeps a (relatively) small weight on output
     2 that must still count; the ℓ1 dual's optimum must be the cvxpy one."""
@@ -244,6 +248,7 @@ def test_l1_dual_with_a_badly_scaled_output_weight(paper_data):
     assert sol.cost == pytest.approx(ref["cost"], rel=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2"), ("projection", "l1")])
 def test_problem_deepc_cost_equals_the_reference_cost(paper_data, rng, reg_g, reg_y):
     """The public ``problem.deepc_cost`` (the controller has its own cost) against
@@ -335,6 +340,7 @@ def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
     assert _reference_cost(spec, g, sigma, r, common) == pytest.approx(ref["cost"], rel=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["proxqp", "daqp"])
 def test_l1_dual_answers_the_same_problem_in_other_units(solver):
     """Outputs read in units 1000 times larger (y' = y/1000, Q' = 1e6 Q, λ_y' = 1000 λ_y,

@@ -28,6 +28,7 @@ def problems(draw):
     return n, m, p, Ti, N, reg_g, reg_y, noise, bounded, lam_g, seed
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_solve_is_checked_and_matches_reference(prob):
@@ -73,6 +74,7 @@ def _small_problem(n, m, p, Ti, N, seed, noise=0.01):
     return rng, u, y
 
 
+@pytest.mark.slow
 @settings(max_examples=120, **SETTINGS)
 @given(
     problems(),
@@ -119,6 +121,7 @@ def bad_windows(draw):
     return m, p, Ti, N, seed, defect, target, draw(st.integers(0, 10**6))
 
 
+@pytest.mark.slow
 @settings(max_examples=120, **SETTINGS)
 @given(bad_windows())
 def test_bad_measurements_get_a_clear_error(case):
@@ -155,6 +158,7 @@ def test_bad_measurements_get_a_clear_error(case):
     assert ctrl.solve(u[:Ti], y[:Ti], np.zeros(p)).solved
 
 
+@pytest.mark.slow
 @settings(max_examples=150, **SETTINGS)
 @given(
     st.integers(1, 2),

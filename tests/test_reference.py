@@ -299,6 +299,7 @@ def test_coulson_equivalence(system, clean):
     np.testing.assert_allclose(x_hat, x_t, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_coulson_equivalence_with_input_bounds(system, clean):
     A, B, C, D = system
     u, y, u_ini, y_ini, x_t = clean
@@ -333,6 +334,7 @@ def _cost_from_solution(ref, r, ur, Q, R, lam_g, lam_y, reg_g, reg_y):
     return J
 
 
+@pytest.mark.slow
 def test_bounds_respected_l1(noisy):
     u, y, u_ini, y_ini, _ = noisy
     r = np.array([4.0, -3.0])

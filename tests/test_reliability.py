@@ -765,6 +765,7 @@ def _assert_checked(sol, ctrl, reg_g, u_ini, y_ini, y_ref):
     np.testing.assert_allclose(ctrl.spec.Up @ sol.g, u_ini.ravel(), atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("polish", ["always", "never"])
 @pytest.mark.parametrize("which", ["primary", "both"])
 @pytest.mark.parametrize("reg_g", ["l1", "l2"])
@@ -885,6 +886,7 @@ def test_simulate_records_faults_and_applies_the_fallback():
     assert res.status[-1] == "solved"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
 @pytest.mark.parametrize("solver", ["proxqp", "osqp", "daqp"])
 def test_infeasible_output_bounds_every_step(reg_g, solver):
@@ -1043,6 +1045,7 @@ def _damage_no_manifest(lib):
     (lib.parent / MANIFEST).unlink()
 
 
+@pytest.mark.slow
 @needs_cc
 @pytest.mark.parametrize(
     "damage",
@@ -1068,6 +1071,7 @@ def test_damaged_cache_entry_is_rebuilt_never_loaded(tmp_path, damage):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftovers
 
 
+@pytest.mark.slow
 @needs_cc
 def test_two_processes_build_the_same_entry(tmp_path):
     ctx = mp.get_context("spawn")
@@ -1165,6 +1169,7 @@ def _section(text: str, tag: str) -> list[str]:
     return m.group(1).splitlines()
 
 
+@pytest.mark.slow
 def test_docs_tables_are_current():
     text = DOC.read_text(encoding="utf-8")
     for tag, rows in (("bad-inputs", bad_input_rows()), ("faults", fault_rows())):

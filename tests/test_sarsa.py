@@ -278,6 +278,7 @@ def test_untrained_tuner_without_ranges_says_what_to_do(loop):
         simulate(plant, ctrl, SarsaTuner(), steps=5, **kw)
 
 
+@pytest.mark.slow
 def test_closed_loop_proposes_grid_values_and_records_them(loop):
     plant, ctrl, kw = loop
     tuner = SarsaTuner(window=40, ranges=(1.0, 0.01), seed=0)
@@ -305,6 +306,7 @@ def test_decide_every_holds_lambda(loop):
         assert np.all(lam[k : k + 5] == lam[k])
 
 
+@pytest.mark.slow
 def test_trained_greedy_policy_is_deterministic(loop, tmp_path):
     plant, ctrl, kw = loop
     tuner = SarsaTuner(window=40, seed=4)

@@ -22,6 +22,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y,bound", CASES)
 def test_plan_jacobian_matches_central_differences(data, reg_g, reg_y, bound):
     u, y = data
@@ -134,6 +135,7 @@ def _fd(ctrl, field, base, name, col_of_base, h):
     return (run(h) - run(-h)) / (2 * h)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l2"), ("l2", "l1")])
 def test_sensitivity_y_and_g_and_reference_columns_match_central_differences(data, reg_g, reg_y):
     """Every output of sensitivity() and every parameter block: S["y"], S["g"] and S["u"] against

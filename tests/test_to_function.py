@@ -31,6 +31,7 @@ def setup():
     return plant, u, y, ctrl
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "reg_g, reg_y, solver",
     [

@@ -31,6 +31,7 @@ def _same_answer(scaled, base, su, sy, ref_cost):
     np.testing.assert_allclose(scaled.y / sy, base.y, atol=1e-6 * max(np.abs(base.y).max(), 1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reg_g", ["l2", "projection"])
 @pytest.mark.parametrize("solver", ["proxqp", "daqp"])
 def test_reduced_form_keeps_the_directions_of_a_channel_in_small_units(reg_g, solver):
@@ -123,6 +124,7 @@ def test_each_output_bound_is_checked_in_its_own_units():
     assert sol.status.startswith("inaccurate: bound violated"), sol.status
 
 
+@pytest.mark.slow
 def test_windows_far_outside_the_data_are_checked_to_their_own_size(paper_data):
     """Past windows 1e6 times the data range (a loop that drifted far away): the residual of
     ``Yp g = y_ini + σ`` is round-off of the window's size, so the per-channel tolerance of

@@ -101,6 +101,9 @@ class RunOptions:
             raise ValueError(f"--workers must be a positive integer, got {self.workers!r}")
         if not isinstance(self.data_seed, int) or self.data_seed < 0:
             raise ValueError(f"--data-seed must be a non-negative integer, got {self.data_seed!r}")
+        from ..validation import check_solver_name
+
+        check_solver_name(self.solver, "--solver")
 
     @property
     def n_seeds(self) -> int:
