@@ -416,6 +416,12 @@ def _parser() -> argparse.ArgumentParser:
         help="also compare this tuner: a factory returning a Tuner, or a TunerEntry "
         "(repeatable; docs/custom_tuner.md)",
     )
+    c.add_argument(
+        "--reference",
+        choices=["mpc"],
+        help="add the model-based reference row: MPC with the true model (same horizon, "
+        "weights, bounds and past window)",
+    )
     c.add_argument("--sarsa-samples", type=int, help="S-DeePC training: samples per λ_g value")
     c.add_argument("--hunt-epochs", type=int, help="DeePC-Hunt training epochs")
     _add_run_options(c)
@@ -537,6 +543,7 @@ def _run_experiment(args) -> None:
             opts,
             sarsa_samples=args.sarsa_samples,
             hunt_epochs=args.hunt_epochs,
+            reference=args.reference,
         )
     elif args.command == "sweep":
         opts = _experiment_options(args, f"results/sweep_{name}")

@@ -40,6 +40,10 @@ __all__ = [
 #: The built-in tuners' names and their short titles (the registry holds the entries).
 TUNERS = {name: e.short for name, e in BUILTIN.items()}
 
+#: Row key and label of the model-based MPC reference (``compare(reference="mpc")``).
+REFERENCE = "mpc_reference"
+REFERENCE_LABEL = "MPC, true model (reference)"
+
 #: Size presets: evaluation seeds and the cap on run length (None: the scenario's own
 #: length; the spring scenario's runs are capped by the ``"spring"`` value). Training
 #: budgets per preset are in each tuner's registry entry.
@@ -286,6 +290,7 @@ def compare(
     sarsa_samples: int | None = None,
     hunt_epochs: int | None = None,
     budgets: Mapping[str, int] | None = None,
+    reference: str | None = None,
     plots: bool = True,
 ) -> Path:
     """Compare tuners on one scenario over seeds; write results, summary and plots.
@@ -319,6 +324,12 @@ def compare(
     budgets : dict of str to int, optional
         Training budget by tuner name, for any tuner (``sarsa_samples`` and
         ``hunt_epochs`` are the same for the two built-in ones).
+    reference : {None, "mpc"}, optional
+        ``"mpc"`` adds a row ``mpc_reference``: MPC with the plant's true matrices, the
+        controller's horizon, weights and bounds, and the state estimated from the same
+        past window (:class:`~deepc_casadi.experiments.model_mpc.ModelMPC`), run on the
+        same noise; the summary lists each tuner's paired distance to it. It is not
+        ranked with the tuners. Needs a plant with ``matrices`` (an LTI plant).
     plots : bool, optional
         Write the three figures (default True).
 
@@ -357,6 +368,12 @@ def compare(
         raise ValueError(
             f"--sarsa-samples must exceed the {sc.window}-sample window, got {budget['sarsa']}"
         )
+    if reference not in (None, "mpc"):
+        raise ValueError(f"--reference must be mpc (or not given), got {reference!r}")
+    if reference and getattr(sc.make_plant(), "matrices", None) is None:
+        raise ValueError(
+            f"--reference mpc needs a plant with matrices (A, B, C, D); {sc.plant!r} has none"
+        )
     out = check_out_dir(opts.out)
 
     train_tasks = [
@@ -382,6 +399,18 @@ def compare(
         for tu in tuners
     ]
     results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
+    ranked = tuners
+    if reference:
+        from .model_mpc import evaluate_reference
+
+        ref_tasks = [
+            RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, opts.data_seed, opts.solver)
+            for seed in range(opts.n_seeds)
+        ]
+        results += opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model-based MPC")
+        tuners = (*tuners, REFERENCE)
+        labels[REFERENCE] = REFERENCE_LABEL
+        colors[REFERENCE] = "tab:gray"
 
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
@@ -441,7 +470,7 @@ def compare(
     write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
     write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
     summary = _compare_summary(
-        sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries
+        sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
     )
     path = atomic_write(out / "summary.md", summary)
     if plots:
@@ -491,7 +520,9 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
     return lines
 
 
-def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries) -> str:
+def _compare_summary(
+    sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
+) -> str:
     n = opts.n_seeds
     lines = [
         f"# Tuner comparison: scenario `{sc.name}`",
@@ -528,7 +559,7 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
         "",
     ]
     key = "J_mean_after" if ch is not None else "J_mean_before"
-    means = {tu: mean_ci95([r[key] for r in per[tu]])[0] for tu in tuners}
+    means = {tu: mean_ci95([r[key] for r in per[tu]])[0] for tu in ranked}
     finite = {k: v for k, v in means.items() if not math.isnan(v)}
     if finite:
         best = min(finite, key=finite.get)
@@ -536,10 +567,10 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
             f"Lowest mean J{' after the change' if ch is not None else ''}: **{labels[best]}** "
             f"({finite[best]:.3g})."
         )
-    if "fixed" in tuners and len(tuners) > 1:
+    if "fixed" in ranked and len(ranked) > 1:
         base = np.array([r[key] for r in per["fixed"]])
         lines += ["", f"Paired difference of {key} against the fixed baseline (same noise):", ""]
-        for tu in tuners:
+        for tu in ranked:
             if tu == "fixed":
                 continue
             d = np.array([r[key] for r in per[tu]]) - base
@@ -548,6 +579,20 @@ def _compare_summary(sc, tuners, labels, per, timing_rows, trained, opts, t_star
                 f"- {labels[tu]}: {_fmt(mu, h, '+.3g')} (lower on {int(np.sum(d < 0))}/{d.size} "
                 "seeds)"
             )
+    if REFERENCE in per:
+        lines += [
+            "",
+            f"Distance to the model-based reference ({REFERENCE_LABEL}, same noise), paired "
+            "over seeds:",
+            "",
+        ]
+        for k in (key, "rmse", "u_norm"):
+            base = np.array([r[k] for r in per[REFERENCE]], float)
+            cells = []
+            for tu in ranked:
+                d = np.array([r[k] for r in per[tu]], float) - base
+                cells.append(f"{labels[tu]} {_fmt(*mean_ci95(d), '+.3g')}")
+            lines.append(f"- {dict(SUMMARY_COLUMNS).get(k, k)}: " + "; ".join(cells))
     if trained:
         lines += ["", "## Training", ""]
         for name, info in trained.items():
