@@ -37,7 +37,7 @@ def numbers(line: str) -> list[float]:
 
 def test_every_example_has_a_test():
     tested = {"first_controller.py", "custom_plant.py", "custom_tuner.py"}
-    tested |= {"compare_tuners_small.py", "measure_export.py"}
+    tested |= {"compare_tuners_small.py", "measure_export.py", "gym_agent.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -96,3 +96,12 @@ def test_measure_export_quick(tmp_path):
     assert int(n) == 64 and int(n_in) == 8
     exported = {p.name for p in (tmp_path / "m" / "l2").iterdir()}
     assert {"main.c", "deepc_qp_data.c", "prog-O0"} <= exported
+
+
+def test_gym_agent_is_a_row_of_the_comparison(tmp_path):
+    pytest.importorskip("gymnasium")
+    out = run_example("gym_agent.py", "--steps", "200", "--episodes", "1", cwd=tmp_path)
+    rows = [ln for ln in out.splitlines() if ln.startswith("| ")][1:]
+    labels = [r.split("|")[1].strip() for r in rows]
+    assert labels[0].startswith("fixed") and labels[-1] == "Q-learning agent (Gymnasium)"
+    assert rows[-1].rstrip().endswith("100.0 % |")  # every controlled step solved
