@@ -25,6 +25,7 @@ nav:
       - The DeePC problem: problem.md
       - Writing your own plant: custom_plant.md
       - Writing your own tuner: custom_tuner.md
+      - Your own scenario: custom_scenario.md
       - Built-in tuners: tuners.md
       - Closed-loop behaviour: closed_loop.md
       - Exporting C: export.md

@@ -15,7 +15,7 @@ import shlex
 import pytest
 
 from deepc_casadi import cli
-from deepc_casadi.experiments import get_scenario
+from deepc_casadi.experiments import get_scenario, load_scenario
 from deepc_casadi.experiments.commands import SENSITIVITY_VALUES, parse_tuners
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -63,10 +63,13 @@ def test_documented_command_is_valid(page, command, tmp_path):
         return
     args = cli._parser().parse_args(argv[1:])  # SystemExit on an unknown flag or value
     if args.command in ("compare", "sweep", "sensitivity", "train"):
-        get_scenario(args.scenario)
+        if args.scenario.endswith(".toml"):
+            scenario = load_scenario(ROOT / args.scenario)  # a file of the repository
+        else:
+            scenario = get_scenario(args.scenario)
         args.argv = argv[1:]
         opts = cli._experiment_options(args, str(tmp_path))
-        opts.scenario(args.scenario)  # sizes against the scenario
+        opts.scenario(scenario)  # sizes against the scenario
         if args.command == "compare":
             parse_tuners(args.tuners)
         if args.command == "sensitivity":
