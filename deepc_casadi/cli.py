@@ -403,10 +403,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"deepc-casadi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
+    from .experiments.registry import BUILTIN
+
+    builtin = ",".join(BUILTIN)
     c.add_argument(
         "--tuners",
-        default="fixed,sarsa,hanke,hunt",
-        help="comma list of fixed, sarsa, hanke, hunt and installed tuners (default: the four)",
+        default=builtin,
+        help=f"comma list of {builtin} and installed tuners (default: {builtin})",
     )
     c.add_argument(
         "--tuner",
