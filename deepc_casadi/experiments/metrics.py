@@ -17,7 +17,18 @@ import math
 import numpy as np
 from scipy import stats
 
-__all__ = ["window_objective", "window_features", "run_metrics", "mean_ci95", "knee_index"]
+__all__ = [
+    "window_objective",
+    "window_features",
+    "run_metrics",
+    "mean_ci95",
+    "knee_index",
+    "stage_cost",
+    "tail_rms",
+    "input_variation",
+    "switching_rate",
+    "resettle_steps",
+]
 
 
 def window_features(
@@ -290,3 +301,250 @@ def knee_index(x: np.ndarray, y: np.ndarray) -> int:
     dx, dy = sx[-1] - sx[0], sy[-1] - sy[0]
     dist = np.abs(dy * (sx - sx[0]) - dx * (sy - sy[0])) / math.hypot(dx, dy)
     return int(np.argmax(dist))
+
+
+# ----------------------------------------------------------------- metrics beside J
+# J = |a‖u‖ − bM| is small both when the loop regulates and when it does nothing useful
+# (a‖u‖ ≈ bM), so these figures rank controllers where J alone cannot.
+
+
+def _rows(a, name: str) -> np.ndarray:
+    """``a`` as a float (steps, channels) array; a 1-D array is one channel over time."""
+    x = np.asarray(a, dtype=float)
+    if x.ndim == 1:
+        x = x.reshape(-1, 1)
+    if x.ndim != 2:
+        raise ValueError(f"{name} must be a (steps, channels) array, got shape {x.shape}")
+    return x
+
+
+def _weight(w, n: int, name: str) -> np.ndarray:
+    """A weight as an (n, n) matrix: None (identity), a scalar, a diagonal or a matrix."""
+    if w is None:
+        return np.eye(n)
+    W = np.asarray(w, dtype=float)
+    if W.ndim == 0:
+        return float(W) * np.eye(n)
+    if W.ndim == 1 and W.size == n:
+        return np.diag(W)
+    if W.shape == (n, n):
+        return W
+    raise ValueError(
+        f"{name} must be a scalar, a ({n},) diagonal or an ({n}, {n}) matrix, got shape {W.shape}"
+    )
+
+
+def stage_cost(y, u, r=0.0, *, Q=None, R=None, start: int = 0) -> float:
+    """The MPC stage cost summed over the run: ``Σ_t ‖y_t − r_t‖²_Q + ‖u_t‖²_R``.
+
+    Parameters
+    ----------
+    y : array_like, shape (steps, p)
+        Outputs (measured or noise-free).
+    u : array_like, shape (steps, m)
+        Applied inputs, the same number of rows as ``y``.
+    r : array_like, optional
+        Reference: a constant, a ``(p,)`` vector or a ``(steps, p)`` array (default 0).
+    Q : array_like, optional
+        Output weight: a scalar, a ``(p,)`` diagonal or a ``(p, p)`` matrix (default I).
+    R : array_like, optional
+        Input weight: a scalar, an ``(m,)`` diagonal or an ``(m, m)`` matrix (default I).
+    start : int, optional
+        First step summed (default 0; e.g. the first closed-loop step).
+
+    Returns
+    -------
+    float
+        The sum over steps ``start .. steps − 1``.
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree or ``start`` is outside ``[0, steps]``.
+
+    Examples
+    --------
+    >>> stage_cost([[1.0], [2.0]], [[0.5], [0.0]], Q=2.0, R=4.0)  # 2(1 + 4) + 4·0.25
+    11.0
+    """
+    y, u = _rows(y, "y"), _rows(u, "u")
+    if len(u) != len(y):
+        raise ValueError(f"u and y must have the same number of samples, got {len(u)}, {len(y)}")
+    if not 0 <= start <= len(y):
+        raise ValueError(f"start must be in [0, {len(y)}], got {start}")
+    e = (y - np.broadcast_to(np.asarray(r, float), y.shape))[start:]
+    Qm, Rm = _weight(Q, y.shape[1], "Q"), _weight(R, u.shape[1], "R")
+    us = u[start:]
+    return float(np.einsum("ti,ij,tj->", e, Qm, e) + np.einsum("ti,ij,tj->", us, Rm, us))
+
+
+def tail_rms(y_true, r=0.0, *, tail: int) -> float:
+    """RMS of ``y − r`` over the last ``tail`` samples and every channel.
+
+    Meant for the noise-free output (``ClosedLoopHistory.y_true``): measurement noise would
+    otherwise set a floor that hides whether the loop regulates.
+
+    Parameters
+    ----------
+    y_true : array_like, shape (steps, p)
+        Noise-free outputs.
+    r : array_like, optional
+        Reference (constant, ``(p,)`` or ``(steps, p)``; default 0).
+    tail : int
+        Samples at the end of the run, in ``[1, steps]``.
+
+    Returns
+    -------
+    float
+        ``sqrt(mean((y − r)²))`` over those samples and channels.
+
+    Raises
+    ------
+    ValueError
+        If ``tail`` is not in ``[1, steps]``.
+
+    Examples
+    --------
+    >>> tail_rms([[5.0], [3.0], [-4.0]], tail=2)  # sqrt((9 + 16) / 2)
+    3.5355339059327378
+    """
+    y = _rows(y_true, "y_true")
+    if not 1 <= tail <= len(y):
+        raise ValueError(f"tail must be in [1, {len(y)}] samples, got {tail}")
+    e = (y - np.broadcast_to(np.asarray(r, float), y.shape))[-tail:]
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def input_variation(u, *, start: int = 0) -> float:
+    """``Σ_t ‖u_t − u_{t−1}‖²`` over ``t = start + 1 .. steps − 1`` (the input's chatter).
+
+    Parameters
+    ----------
+    u : array_like, shape (steps, m)
+        Applied inputs.
+    start : int, optional
+        First sample of the differences (default 0).
+
+    Returns
+    -------
+    float
+        The sum of squared input increments (0 for fewer than 2 samples).
+
+    Raises
+    ------
+    ValueError
+        If ``start`` is negative.
+
+    Examples
+    --------
+    >>> input_variation([[0.0, 0.0], [1.0, 2.0], [1.0, 0.0]])  # (1 + 4) + 4
+    9.0
+    """
+    if start < 0:
+        raise ValueError(f"start must be >= 0, got {start}")
+    d = np.diff(_rows(u, "u")[start:], axis=0)
+    return float(np.sum(d**2))
+
+
+def switching_rate(lambda_g, *, rtol: float = 1e-9) -> float:
+    """Fraction of consecutive steps at which λ_g changes.
+
+    A change is ``|λ_t − λ_{t−1}| > rtol·max(|λ_t|, |λ_{t−1}|)``. A fixed λ gives 0; a tuner
+    that draws a new grid value every step gives about ``1 − 1/(grid size)``.
+
+    Parameters
+    ----------
+    lambda_g : array_like, shape (steps,)
+        λ_g used at each controlled step (NaN entries, e.g. open-loop steps, are dropped).
+    rtol : float, optional
+        Relative tolerance of "the same λ" (default 1e-9).
+
+    Returns
+    -------
+    float
+        Changes divided by the ``n − 1`` consecutive pairs of the ``n`` finite values; NaN
+        for fewer than 2 values.
+
+    Examples
+    --------
+    >>> switching_rate([0.1, 0.1, 0.2, 0.2, 0.1])  # 2 changes in 4 pairs
+    0.5
+    """
+    lam = np.asarray(lambda_g, dtype=float).ravel()
+    lam = lam[np.isfinite(lam)]
+    if lam.size < 2:
+        return math.nan
+    a, b = lam[1:], lam[:-1]
+    changed = np.abs(a - b) > rtol * np.maximum(np.abs(a), np.abs(b))
+    return float(np.mean(changed))
+
+
+def resettle_steps(
+    y_true,
+    r=0.0,
+    *,
+    change_step: int,
+    band: float | None = None,
+    factor: float = 2.0,
+    window: int = 100,
+) -> float:
+    """Steps from a change until ``max_i |y_i − r_i|`` re-enters its band for good.
+
+    The band is ``band`` when given; otherwise ``factor`` times the largest deviation
+    ``max_i |y_i − r_i|`` over the ``window`` samples just before ``change_step`` (the loop's
+    own pre-change level; a loop that was not settled before gets a wide band). The result
+    is ``k − change_step`` for the first ``k ≥ change_step`` after which every sample stays
+    inside the band to the end of the run: 0 if the change never pushed it out, NaN if it is
+    still outside at the last sample.
+
+    Parameters
+    ----------
+    y_true : array_like, shape (steps, p)
+        Noise-free outputs (measurement noise would widen every band).
+    r : array_like, optional
+        Reference (constant, ``(p,)`` or ``(steps, p)``; default 0).
+    change_step : int
+        First sample of the changed plant or noise, in ``[1, steps)``.
+    band : float, optional
+        Absolute band (> 0); default: ``factor`` times the pre-change peak.
+    factor : float, optional
+        Width of the default band relative to the pre-change peak (default 2, > 0).
+    window : int, optional
+        Samples before the change that set the default band (default 100; fewer if the
+        run has fewer).
+
+    Returns
+    -------
+    float
+        Steps to re-settle (NaN: not re-settled by the end).
+
+    Raises
+    ------
+    ValueError
+        If ``change_step`` is not in ``[1, steps)``, ``band`` or ``factor`` is not > 0, or
+        ``window < 1``.
+
+    Examples
+    --------
+    >>> y = [0.1, -0.1, 0.1, 2.0, 1.0, 0.15, 0.1, 0.1]
+    >>> resettle_steps(y, change_step=3)          # band 0.2: inside again from sample 5
+    2.0
+    """
+    y = _rows(y_true, "y_true")
+    steps = len(y)
+    if not 1 <= change_step < steps:
+        raise ValueError(f"change_step must be in [1, {steps}), got {change_step}")
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    if not factor > 0:
+        raise ValueError(f"factor must be > 0, got {factor}")
+    dev = np.abs(y - np.broadcast_to(np.asarray(r, float), y.shape)).max(axis=1)
+    if band is None:
+        band = factor * float(dev[max(0, change_step - window) : change_step].max())
+    elif not band > 0:
+        raise ValueError(f"band must be > 0, got {band}")
+    outside = np.flatnonzero(~(dev[change_step:] <= band))  # NaN counts as outside
+    if outside.size == 0:
+        return 0.0
+    k = int(outside[-1]) + 1
+    return float(k) if change_step + k < steps else math.nan
