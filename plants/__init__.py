@@ -13,6 +13,7 @@ Examples
 True
 """
 
+from .changes import ChangingPlant, changing_lti, paper_lti_change, triple_mass_spring_change
 from .constructors import from_matrices, from_ode, from_statespace
 from .data import collect_data
 from .noise import (
@@ -42,4 +43,8 @@ __all__ = [
     "gaussian_doubling",
     "uniform_doubling",
     "collect_data",
+    "ChangingPlant",
+    "changing_lti",
+    "paper_lti_change",
+    "triple_mass_spring_change",
 ]

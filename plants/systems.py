@@ -51,19 +51,21 @@ def paper_lti(x0: ArrayLike | None = None) -> Plant:
     return from_matrices(A, B, C, D, dt=0.01, x0=x0, name="paper_lti")
 
 
-def _triple_mass_spring_ct(tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _triple_mass_spring_ct(
+    tau: float, springs: np.ndarray = _SPRING_C, inertia: np.ndarray = _INERTIA
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous-time (A, B, C) of the triple-mass-spring; state
-    ``[phi1, phi2, phi3, dphi1, dphi2, dphi3, phim1, phim2]``."""
-    c1, c2, c3, c4 = _SPRING_C
-    d1, d2, d3 = _SPRING_D
-    th1, th2, th3 = _INERTIA
+    ``[phi1, phi2, phi3, dphi1, dphi2, dphi3, phim1, phim2]`` (``springs``/``inertia``: the
+    four spring constants and three inertias, changed by :mod:`plants.changes`)."""
+    c1, c2, c3, c4 = springs
+    th1, th2, th3 = inertia
     A = np.zeros((8, 8))
     A[0:3, 3:6] = np.eye(3)
     # Theta_i * phi_i'' = spring torques from both neighbours - viscous damping.
     A[3, [0, 1, 6]] = [-(c1 + c2) / th1, c2 / th1, c1 / th1]
     A[4, [0, 1, 2]] = [c2 / th2, -(c2 + c3) / th2, c3 / th2]
     A[5, [1, 2, 7]] = [c3 / th3, -(c3 + c4) / th3, c4 / th3]
-    A[3:6, 3:6] = -np.diag(_SPRING_D / _INERTIA)
+    A[3:6, 3:6] = -np.diag(_SPRING_D / np.asarray(inertia))
     # The stepper motors follow their set-points with a first-order lag tau.
     A[6:8, 6:8] = -np.eye(2) / tau
     B = np.zeros((8, 2))
