@@ -49,6 +49,11 @@ class ChangingPlant(Plant):
     The state is ``[x; k]`` (``nx = nominal.nx + 1``), the last entry the step counter.
     ``matrices`` is ``None``: the plant is not LTI over the run.
 
+    Parameters
+    ----------
+    step, nx, nu, ny, dt, x0, name, u_min, u_max, matrices
+        As :class:`~plants.Plant` (built by :func:`changing_lti`, which fills them).
+
     Attributes
     ----------
     nominal : Plant
