@@ -264,3 +264,42 @@ def test_simulate_proposes_the_fitted_lambda(paper_ctrls):
     assert res.n_failed == 0
     hr.reset()
     assert hr.lambda_history.size == 0 and hr.lambda_g == lam
+
+
+# ---------------------------------------------------------------- (3b) the published argmin rule
+def test_argmin_mode_is_the_global_interior_minimum():
+    A, b = _ill_posed()
+    grid = np.logspace(-14, 1, 400)  # stops before psi falls again at large lambda
+    psi = hr_score(A, b, grid)
+    k = int(np.argmin(psi))
+    assert 0 < k < grid.size - 1
+    hr = HankeRausTuner(mode="argmin", grid=grid)
+    assert hr.fit_tikhonov(A, b) == grid[k] and hr.info["index"] == k
+    # the discard loop of mode="min" finds the same point here
+    assert HankeRausTuner(mode="min", grid=grid).fit_tikhonov(A, b) == grid[k]
+
+
+def test_argmin_mode_names_why_it_is_undefined(paper_ctrls):
+    A, b = _ill_posed()
+    # beyond max s^2 = 1 psi falls to 0 for any data: the span is the range considered, and
+    # the dip inside it is found on the wide grid too
+    wide = np.logspace(-14, 6, 500)
+    k = HankeRausTuner(mode="argmin", grid=wide).fit_tikhonov(A, b)
+    assert k == HankeRausTuner(mode="min", grid=wide).fit_tikhonov(A, b)
+    # a grid that ends (inside the span) where psi is still falling: widen it
+    with pytest.raises(RuntimeError, match="may still fall beyond"):
+        HankeRausTuner(mode="argmin", grid=np.logspace(-14, -8, 100)).fit_tikhonov(A, b)
+    with pytest.raises(RuntimeError, match="fewer than 3 points inside the span"):
+        HankeRausTuner(mode="argmin", grid=np.logspace(2, 6, 100)).fit_tikhonov(A, b)
+    # DeePC data: psi rises from both ends of the span to one interior maximum
+    hr = HankeRausTuner(mode="argmin")
+    with pytest.raises(RuntimeError, match="no interior minimum.*0 local minima.*mode='peak'"):
+        hr.fit(paper_ctrls[1e-6], Y_REF)
+    assert hr.lambda_g is None
+
+
+def test_peak_factor_on_the_paper_data(paper_ctrls):
+    # lambda_HR = k * 2 Nc sigma^2 q with k of order 1 (data seed 1: k = 1.23, docs/tuners.md)
+    ctrl = paper_ctrls[1e-6]
+    k = HankeRausTuner().fit(ctrl, Y_REF) / (2 * ctrl.Nc * 1e-6 * 100.0)
+    assert 1.1 < k < 1.35

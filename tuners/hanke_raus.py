@@ -15,10 +15,20 @@ with ``L = I`` for ``‖g‖²`` and ``L = Π⊥ = I - Φ⁺Φ``, ``Φ = [Up; Yp
 so one decomposition serves the whole λ grid.
 
 On DeePC data ``A`` is well posed (its small singular values sit at the noise floor), so ψ
-vanishes at both ends of the grid and has one interior maximum: the classical rule
-``argmin ψ`` is degenerate, and the default rule here is the peak, which sits at about twice
-the noise floor of ``s²`` and therefore grows like the noise variance (``λ_HR ≈ 2 Nc σ² q``
-for output noise of variance ``σ²`` and output weight ``Q = q I``).
+vanishes at both ends of the grid and has one interior maximum: the published rule
+(Hanke & Raus 1996: ``λ = argmin ψ``, here ``mode="argmin"``) is undefined — its infimum 0 is
+approached at λ → 0 and λ → ∞ and attained nowhere — and raises, naming that reason.
+
+**The default rule, the peak (``mode="peak"``), is a heuristic choice of this package**, not
+the published rule; the only source found for it is a comment in the γ-DDPC code of the
+data-driven control handbook. The peak sits at about twice the noise floor of ``s²`` and
+therefore grows like the noise variance: ``λ_HR ≈ k · 2 Nc σ² q`` for output noise of
+variance ``σ²`` and output weight ``Q = q I``, with a factor ``k`` that depends on the data
+set. Measured on the paper's plant (``T_ini = 2``, ``N = 12``, ``Q = 100``, ``R = 1``,
+``y_ref = (1, 0.5)``, input variance 1e-3, σ² = 1e-6, data seeds 0-4; median [range]):
+``k = 0.90 [0.72, 1.16]`` at T = 300, ``1.01 [0.86, 1.23]`` at T = 600, ``1.06 [0.97, 1.09]``
+at T = 1200 with ``‖g‖²``, and ``1.30 [1.16, 1.53]`` at T = 600 with ``‖Π⊥ g‖²``
+(docs/tuners.md gives the script). Data seed 1 alone gives 0.90, 1.23, 1.06 and 1.53.
 
 Units and scope: the score is derived for the quadratic regularizers ``‖g‖²`` and
 ``‖Π⊥ g‖²``. Applying its λ to the paper's ``‖g‖₁`` is a heuristic transfer between different
@@ -47,7 +57,7 @@ if TYPE_CHECKING:
 
 __all__ = ["HankeRausTuner", "HankeRausWarning", "tikhonov_form", "hr_score"]
 
-MODES = ("peak", "min")
+MODES = ("peak", "argmin", "min")
 SCORES = ("hr", "qo")
 REGULARIZERS = ("auto", "l2", "projection")
 
@@ -216,12 +226,19 @@ class HankeRausTuner:
 
     Parameters
     ----------
-    mode : {"peak", "min"}
-        ``"peak"`` (default): argmax of ψ over the interior of the grid; a maximum on an edge
-        widens the grid on that side by ``widen_decades`` and retries, and raises
-        ``RuntimeError`` after ``max_widenings`` widenings. ``"min"``: the classical argmin,
+    mode : {"peak", "argmin", "min"}
+        ``"peak"`` (default, a heuristic: see the module docstring): argmax of ψ over the
+        interior of the grid; a maximum on an edge widens the grid on that side by
+        ``widen_decades`` and retries, and raises ``RuntimeError`` after ``max_widenings``
+        widenings. ``"argmin"``: the published rule, the global argmin of ψ over the grid
+        points inside the span ``[min s², max s²]`` of the spectrum (outside it ψ → 0 for any
+        data), accepted only when it is interior there; otherwise ``RuntimeError`` saying
+        why (the smallest ψ is at an end of the span: no interior minimum; or at an edge of
+        a grid that does not cover the span: widen the grid). ``"min"``: the argmin after
         discarding a minimum that sits on the boundary of the remaining grid until one is
-        interior (``RuntimeError`` when none is; on DeePC data ψ has no interior minimum).
+        interior (the loop of Sipkens' ``perform_hankeraus.m``; it may return a local
+        minimum where the global one is at an edge; ``RuntimeError`` when none is
+        interior). On DeePC data both argmin rules raise.
     score : {"hr", "qo"}
         Hanke-Raus (default) or quasi-optimality; both with the same selection rule.
     regularizer : {"auto", "l2", "projection"}
@@ -328,7 +345,8 @@ class HankeRausTuner:
         ------
         RuntimeError
             ``mode="peak"``: the maximum is still on an edge after ``max_widenings``
-            widenings; ``mode="min"``: no interior minimum. The tuner is then unfitted
+            widenings; ``mode="argmin"`` / ``"min"``: no interior minimum (the message names
+            the reason). The tuner is then unfitted
             (``curve`` holds the last curve, for inspection).
         ValueError
             Both references zero (ψ ≡ 0), references of the wrong shape, or an ``"l1"``
@@ -444,10 +462,10 @@ class HankeRausTuner:
                 stacklevel=3,
             )
             return self._store(float(grid[0]))
-        if self.mode == "min":
+        if self.mode in ("min", "argmin"):
             # the curve first: when there is no interior minimum it is kept for inspection
             self._curve = (grid.copy(), psi)
-            k = _interior_min(psi)
+            k = _interior_min(psi) if self.mode == "min" else _global_argmin(grid, psi, s2)
             self.info["index"] = k
             return self._store(float(grid[k]))
         for widening in range(self.max_widenings + 1):
@@ -549,4 +567,41 @@ def _interior_min(psi: np.ndarray) -> int:
     raise RuntimeError(
         "psi has no interior minimum on the grid (every minimum sat on a boundary and was "
         "discarded); on DeePC data this is the rule, use mode='peak'"
+    )
+
+
+def _global_argmin(grid: np.ndarray, psi: np.ndarray, s2: np.ndarray) -> int:
+    """Index of the global argmin of ``psi`` over the grid points inside the spectrum's span
+    ``[min s², max s²]`` if it is interior there; else ``RuntimeError`` naming why.
+
+    Outside that span ψ → 0 for any data (``ψ² ≈ λ² Σ c²/s⁶`` as λ → 0, ``≈ Σ c²/λ`` as
+    λ → ∞), so a minimum out there says nothing about the data.
+    """
+    lo_s, hi_s = float(s2.min()), float(s2.max())
+    inside = np.flatnonzero((grid >= lo_s) & (grid <= hi_s))
+    if inside.size < 3:
+        raise RuntimeError(
+            f"the grid [{grid[0]:g}, {grid[-1]:g}] holds fewer than 3 points inside the span "
+            f"[{lo_s:g}, {hi_s:g}] of the squared singular values: pass a grid that covers it"
+        )
+    sub = psi[inside]
+    j = int(np.argmin(sub))
+    if 0 < j < sub.size - 1:
+        return int(inside[j])
+    side = "lower" if j == 0 else "upper"
+    # the smallest value sits where the grid, not the span, ends
+    if (j == 0 and grid[0] > lo_s) or (j > 0 and grid[-1] < hi_s):
+        raise RuntimeError(
+            f"the minimum of psi is on the {side} edge of the grid [{grid[0]:g}, "
+            f"{grid[-1]:g}], inside the spectrum's span [{lo_s:g}, {hi_s:g}]: psi may still "
+            "fall beyond it, pass a grid that covers the span"
+        )
+    dips = int(np.sum((sub[1:-1] < sub[:-2]) & (sub[1:-1] < sub[2:])))
+    peak = int(inside[int(np.argmax(sub))])
+    raise RuntimeError(
+        f"psi has no interior minimum on the spectrum's span [{lo_s:g}, {hi_s:g}]: it is "
+        f"smallest at the {side} end (psi = {float(sub[j]):.3g}, peak {float(psi[peak]):.3g} "
+        f"at lambda = {grid[peak]:g}, {dips} local minima inside) and psi -> 0 as lambda -> 0 "
+        "and as lambda -> inf for any data, so the published argmin rule is undefined on "
+        "these data; use mode='peak' (a heuristic)"
     )
