@@ -238,3 +238,86 @@ def test_start_outside_bounds_warns_and_bounds_option(plant_data):
     for bad in [(1e5, 1e-5), (0.0, 1.0), (1.0,), "ab", (1.0, float("inf"))]:
         with pytest.raises((TypeError, ValueError), match=r"bounds"):
             DeePCHuntTuner(plant, bounds=bad)
+
+
+# ---------------------------------------------------------------- data windows, batches, starts
+def test_data_windows_are_sampled_as_the_original_does(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.03, codegen=False)
+    hunt = DeePCHuntTuner(plant, epochs=1, steps=10, x0="data", data=(u, y), seed=5)
+    hunt.fit(ctrl)
+    # the surrogate's states along the data's inputs, from its x0 (zeros)
+    xs, _ = plant.simulate_open_loop(u)
+    np.testing.assert_allclose(hunt._states, xs, atol=1e-12)
+    # the start index is uniform in [T_ini, T] from the seed stream (int64: no wrap at 256)
+    rng = np.random.default_rng(5)
+    tau = int(rng.integers(2, len(u) + 1))
+    x0, (u_ini, y_ini) = hunt._start(ctrl, np.random.default_rng(5))
+    np.testing.assert_array_equal(x0, xs[tau])
+    np.testing.assert_array_equal(u_ini, u[tau - 2 : tau])
+    np.testing.assert_array_equal(y_ini, y[tau - 2 : tau])
+    draws = [int(np.random.default_rng(s).integers(2, len(u) + 1)) for s in range(40)]
+    assert max(draws) > 256
+    with pytest.raises(ValueError, match="needs data"):
+        DeePCHuntTuner(plant, x0="data")
+    with pytest.raises(ValueError, match="'data'"):
+        DeePCHuntTuner(plant, x0="date", data=(u, y))
+
+
+def test_gradient_with_a_data_window_matches_central_differences(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.03, codegen=False)
+    hunt = DeePCHuntTuner(plant, steps=15)
+    xs, _ = plant.simulate_open_loop(u)
+    tau = 137
+    window = (u[tau - 2 : tau], y[tau - 2 : tau])
+    lam = {"lambda_g": 0.03}
+    J, grad = hunt.episode(ctrl, lam, xs[tau], window=window)
+    e = 1e-6
+    hi = hunt.episode(ctrl, {"lambda_g": 0.03 * np.exp(e)}, xs[tau], gradient=False, window=window)
+    lo = hunt.episode(ctrl, {"lambda_g": 0.03 * np.exp(-e)}, xs[tau], gradient=False, window=window)
+    fd = (hi[0] - lo[0]) / (2 * e)
+    assert abs(grad[0] - fd) <= 1e-4 * max(abs(fd), 1e-12)
+    # the window replaces the open-loop fill: a different cost than from the state alone
+    assert J != hunt.episode(ctrl, lam, xs[tau], gradient=False)[0]
+
+
+def test_batch_averages_episodes(plant_data):
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.03, codegen=False)
+    hunt = DeePCHuntTuner(plant, epochs=1, steps=8, x0="data", data=(u, y), seed=2, batch=2)
+    hunt.fit(ctrl)
+    rng = np.random.default_rng(2)
+    costs = []
+    for _ in range(2):
+        x0, window = hunt._start(ctrl, rng)
+        costs.append(hunt.episode(ctrl, {"lambda_g": 0.03}, x0, window=window)[0])
+    assert hunt.history[0].cost == pytest.approx(np.mean(costs), rel=1e-12)
+
+
+def test_multiple_starts_pick_the_lowest_evaluation_cost(plant_data):
+    from tuners import HankeRausTuner
+
+    plant, u, y = plant_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", lambda_g=0.03, codegen=False)
+    kw = dict(epochs=2, steps=10, x0="data", data=(u, y), seed=3, eval_episodes=2)
+    hunt = DeePCHuntTuner(plant, starts=[0.03, 1e3, "hanke_raus", "controller"], **kw)
+    lam = hunt.fit(ctrl)
+    assert len(hunt.runs) == 4
+    hr = HankeRausTuner().fit(ctrl, y_ref=[1.0, 1.0])
+    assert hunt.runs[2]["start"] == pytest.approx(hr)
+    # every start trains on the same episodes: the two starts at 0.03 give the same run
+    assert [h.cost for h in hunt.runs[0]["history"]] == [h.cost for h in hunt.runs[3]["history"]]
+    best = min(hunt.runs, key=lambda r: r["eval_cost"])
+    assert lam == best["lambda_g"] and hunt.history is best["history"]
+    # the evaluation is the mean cost over the common episodes, recomputed here
+    rng = np.random.default_rng([3, 1])
+    costs = []
+    for _ in range(2):
+        x0, window = hunt._start(ctrl, rng)
+        costs.append(hunt.episode(ctrl, {"lambda_g": lam}, x0, gradient=False, window=window)[0])
+    assert best["eval_cost"] == pytest.approx(np.mean(costs), rel=1e-12)
+    with pytest.raises(ValueError, match="a start must be"):
+        DeePCHuntTuner(plant, starts=["hr"])
+    with pytest.raises(ValueError, match="starts"):
+        DeePCHuntTuner(plant, starts=[-1.0])

@@ -124,9 +124,10 @@ class DeePCHuntTuner:
         Rprop (DeePC-Hunt's choice, sign-based) or Adam, both on log λ.
     lr : float
         Initial step (Rprop) or learning rate (Adam) in log λ.
-    x0 : array_like or callable, optional
-        Initial state of each episode (``nx`` finite numbers), or ``f(rng) -> x0``; default
-        the surrogate's ``x0`` (zeros when it is None).
+    x0 : array_like, callable or "data", optional
+        Initial state of each episode (``nx`` finite numbers), or ``f(rng) -> x0``, or
+        ``"data"`` (the start sampled from ``data``, see below); default the surrogate's
+        ``x0`` (zeros when it is None).
     reference : float or array_like, optional
         Constant output reference: a scalar or a ``(p,)`` vector (default 0). Trajectories
         are not supported (refused with a ``ValueError``).
@@ -140,6 +141,28 @@ class DeePCHuntTuner:
         ``(lo, hi)`` with ``0 < lo < hi``: every tuned λ is kept in this range (the clamp is
         applied on log λ after each update). Default ``(1e-5, 1e5)``. A start (the
         controller's own weight) outside it is moved to the nearest bound, with a warning.
+    data : tuple of array_like, optional
+        ``(u, y)`` of shapes ``(T, m)`` and ``(T, p)``: the offline data, for ``x0="data"``.
+    data_x0 : array_like, optional
+        Surrogate state at the first sample of ``data`` (default: the surrogate's ``x0``).
+    batch : int
+        Episodes per epoch (default 1); the epoch's cost and gradient are their means.
+    starts : sequence, optional
+        Multiple starts for λ_g: each entry a float, ``"controller"`` (the controller's own
+        λ_g) or ``"hanke_raus"`` (the peak of :class:`~tuners.HankeRausTuner` on the
+        controller's data, with ``reference`` as its set-point, or ones when it is 0). Every
+        start trains on the same episodes (the ``seed`` stream restarts); the result is the
+        run whose final λ has the lowest mean cost on ``eval_episodes`` common evaluation
+        episodes (cost cannot be compared across training epochs, which start from
+        different states). Default: one start, the controller's own weights.
+    eval_episodes : int
+        Evaluation episodes per start when ``starts`` is given (default 4).
+
+    ``x0="data"`` samples each episode's start from the data as the original DeePC-Hunt does:
+    a start index ``τ`` uniform in ``[T_ini, T]``, the initial window ``(u, y)[τ − T_ini : τ]``
+    of the data (measured outputs) instead of ``T_ini`` open-loop steps, and the surrogate
+    state at ``τ`` from running the surrogate on the data's inputs from ``data_x0`` (the
+    data's own state when the surrogate is the plant and ``data_x0`` its initial state).
 
     Attributes
     ----------
@@ -156,6 +179,9 @@ class DeePCHuntTuner:
         Steps of the last episode whose QP was not solved (fallback input, no derivative).
     fit_time : float
         Seconds spent in the last :meth:`fit`.
+    runs : list of dict
+        With ``starts``: per start ``start``, ``lambda_g`` (final), ``eval_cost`` and
+        ``history``; empty otherwise.
 
     Notes
     -----
@@ -189,12 +215,18 @@ class DeePCHuntTuner:
     seed: int | None = None
     noise_variance: float = 0.0
     bounds: tuple = DEFAULT_BOUNDS
+    data: object = None
+    data_x0: object = None
+    batch: int = 1
+    starts: object = None
+    eval_episodes: int = 4
     # results of fit (documented under Attributes), not constructor arguments
     history: list = field(default_factory=list, init=False)
     lambda_g: float | None = field(default=None, init=False)
     lambda_y: float | None = field(default=None, init=False)
     fit_time: float = field(default=0.0, init=False)
     last_episode_failures: int = field(default=0, init=False)
+    runs: list = field(default_factory=list, init=False)
     #: λ_g proposed at each controlled step of the current run (:attr:`lambda_history`)
     proposed: list = field(default_factory=list, init=False, repr=False)
 
@@ -204,7 +236,7 @@ class DeePCHuntTuner:
             raise ValueError(f"tune must name 'lambda_g' and/or 'lambda_y', got {self.tune!r}")
         if self.optimizer not in ("rprop", "adam"):
             raise ValueError(f"optimizer must be 'rprop' or 'adam', got {self.optimizer!r}")
-        for nm in ("epochs", "steps"):
+        for nm in ("epochs", "steps", "batch", "eval_episodes"):
             # numpy integers too (e.g. from a grid); bools and floats are refused
             setattr(self, nm, validation.check_integer(getattr(self, nm), nm, 1))
         self.lr = validation.check_positive(self.lr, "lr")
@@ -223,9 +255,14 @@ class DeePCHuntTuner:
                 f"{type(plant).__name__} lacks {', '.join(lacking)}"
             )
         # refuse a bad x0 or reference now rather than deep inside the first episode
-        if self.x0 is not None and not callable(self.x0):
+        if isinstance(self.x0, str):
+            if self.x0 != "data":
+                raise ValueError(f"x0 must be an array, a callable or 'data', got {self.x0!r}")
+            self._data = self._check_data()
+        elif self.x0 is not None and not callable(self.x0):
             self._check_x0(self.x0, "x0")
         self._reference()
+        self._starts = self._check_starts(self.starts)
         xs, us = ca.MX.sym("x", plant.nx), ca.MX.sym("u", plant.nu)
         xn, yk = plant.step(xs, us)
         self._jac = ca.Function(
@@ -313,6 +350,45 @@ class DeePCHuntTuner:
             )
         return a
 
+    def _check_data(self) -> tuple[np.ndarray, np.ndarray]:
+        plant = self.surrogate
+        if self.data is None:
+            raise ValueError("x0='data' needs data=(u, y), the offline data to sample from")
+        if not isinstance(self.data, (tuple, list)) or len(self.data) != 2:
+            raise TypeError("data must be a pair (u, y) of arrays")
+        u, y = (np.asarray(a, dtype=float) for a in self.data)
+        u, y = u.reshape(len(u), -1), y.reshape(len(y), -1)
+        if u.shape[1] != plant.nu or y.shape[1] != plant.ny or len(u) != len(y):
+            raise ValueError(
+                f"data must be (u, y) of shapes (T, {plant.nu}) and (T, {plant.ny}), got "
+                f"{u.shape} and {y.shape}"
+            )
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+            raise ValueError("data must be finite")
+        if self.data_x0 is not None:
+            self._check_x0(self.data_x0, "data_x0")
+        return u, y
+
+    @staticmethod
+    def _check_starts(starts) -> list | None:
+        if starts is None:
+            return None
+        if isinstance(starts, (str, bytes)) or not hasattr(starts, "__iter__"):
+            raise TypeError(f"starts must be a sequence of starts, got {starts!r}")
+        out = []
+        for v in starts:
+            if isinstance(v, str):
+                if v not in ("controller", "hanke_raus"):
+                    raise ValueError(
+                        f"a start must be a float, 'controller' or 'hanke_raus', got {v!r}"
+                    )
+                out.append(v)
+            else:
+                out.append(validation.check_positive(v, "starts[...]"))
+        if not out:
+            raise ValueError("starts must hold at least one start")
+        return out
+
     def _reference(self) -> np.ndarray:
         """The constant reference as a ``(p,)`` array (0 when None)."""
         p = self.surrogate.ny
@@ -341,9 +417,7 @@ class DeePCHuntTuner:
         if callable(self.x0):
             return self._check_x0(self.x0(rng), "x0(rng)")
         if self.x0 is None:
-            if getattr(self.surrogate, "x0", None) is None:
-                return np.zeros(self.surrogate.nx)
-            return self._check_x0(self.surrogate.x0, "surrogate.x0")
+            return self._x0_default()
         return self._check_x0(self.x0, "x0")
 
     def episode(
@@ -354,6 +428,7 @@ class DeePCHuntTuner:
         *,
         gradient: bool = True,
         noise: np.ndarray | None = None,
+        window: tuple | None = None,
     ) -> tuple[float, np.ndarray]:
         """Episode cost and its gradient with respect to log λ (order of ``tune``).
 
@@ -382,6 +457,10 @@ class DeePCHuntTuner:
             Output noise added to the measurements the controller sees and the cost is
             evaluated on (a fixed realisation: the episode stays a deterministic function
             of λ). Without it, noise-free surrogate episodes favour ever smaller λ_g.
+        window : tuple of ndarray, optional
+            ``(u_ini, y_ini)`` of shapes ``(T_ini, m)``, ``(T_ini, p)``: the first window,
+            e.g. from the data, replacing the ``T_ini`` open-loop steps (``x0`` is then the
+            state at its end; the first ``T_ini`` rows of ``noise`` are not used).
 
         Returns
         -------
@@ -414,8 +493,12 @@ class DeePCHuntTuner:
             raise ValueError(
                 f"noise must have shape (T_ini + steps, p) = {(Ti + self.steps, p)}, got {v.shape}"
             )
-        # fill the first window open loop (its derivative w.r.t. λ is zero)
-        for k in range(Ti):
+        if window is not None:
+            # a window from the data: measured, so fixed with respect to λ
+            u_win = np.array(window[0], dtype=float).reshape(Ti, m)
+            y_win = np.array(window[1], dtype=float).reshape(Ti, p)
+        # else fill the first window open loop (its derivative w.r.t. λ is zero)
+        for k in range(Ti if window is None else 0):
             xn, yk, *_ = self._jac(x, u_open)
             u_win[k] = u_open
             y_win[k] = yk.full().ravel() + v[k]
@@ -499,7 +582,6 @@ class DeePCHuntTuner:
                 f"surrogate has nu={self.surrogate.nu}, ny={self.surrogate.ny}; "
                 f"the controller m={controller.m}, p={controller.p}"
             )
-        rng = np.random.default_rng(self.seed)
         lo, hi = self.bounds = self._check_bounds(self.bounds)
         lam = {"lambda_g": controller.lambda_g, "lambda_y": controller.lambda_y}
         for n in self.tune:
@@ -513,11 +595,103 @@ class DeePCHuntTuner:
                     stacklevel=2,
                 )
                 lam[n] = moved
+        self._states = self._data_states() if isinstance(self.x0, str) else None
+        t_start = time.perf_counter()
+        self.runs = []
+        if self._starts is None:
+            lam, self.history = self._train(controller, lam, progress, callback)
+        else:
+            best = None
+            for start in self._starts:
+                lam_s = dict(lam, lambda_g=self._start_value(controller, start, lo, hi))
+                start_lam = lam_s["lambda_g"]
+                lam_s, hist = self._train(controller, lam_s, progress, callback)
+                cost = self._evaluate(controller, lam_s)
+                run = dict(start=start_lam, lambda_g=lam_s["lambda_g"], eval_cost=cost)
+                self.runs.append(dict(run, history=hist))
+                if best is None or cost < best[0]:
+                    best = (cost, lam_s, hist)
+            _, lam, self.history = best
+        self.lambda_g = lam["lambda_g"]
+        # only a tuned λ_y is handed to simulate (None: the controller's own)
+        self.lambda_y = lam["lambda_y"] if "lambda_y" in self.tune else None
+        self.fit_time = time.perf_counter() - t_start
+        return self.lambda_g
+
+    def _start_value(self, controller, start, lo: float, hi: float) -> float:
+        """λ_g of one entry of ``starts``, clamped to the bounds."""
+        if start == "controller":
+            value = controller.lambda_g
+        elif start == "hanke_raus":
+            from .hanke_raus import HankeRausTuner
+
+            r = self._reference()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # l1 controllers: a documented transfer
+                value = HankeRausTuner(on_l1="ignore").fit(
+                    controller, y_ref=r if np.any(r) else np.ones(r.size)
+                )
+        else:
+            value = float(start)
+        return min(max(float(value), lo), hi)
+
+    def _data_states(self) -> np.ndarray:
+        """Surrogate states ``x_0 .. x_T`` along the data's inputs (for ``x0="data"``)."""
+        u, _ = self._data
+        x = (
+            self._check_x0(self.data_x0, "data_x0")
+            if self.data_x0 is not None
+            else self._x0_default()
+        )
+        xs = [x]
+        for uk in u:
+            x = self._jac(x, uk)[0].full().ravel()
+            xs.append(x)
+        return np.array(xs)
+
+    def _x0_default(self) -> np.ndarray:
+        if getattr(self.surrogate, "x0", None) is None:
+            return np.zeros(self.surrogate.nx)
+        return self._check_x0(self.surrogate.x0, "surrogate.x0")
+
+    def _start(self, controller, rng: np.random.Generator) -> tuple[np.ndarray, tuple | None]:
+        """An episode's initial state and window (None: ``T_ini`` open-loop steps)."""
+        if self._states is None:
+            return self._x0(rng), None
+        u, y = self._data
+        Ti = controller.T_ini
+        if len(u) < Ti:
+            raise ValueError(f"data hold {len(u)} samples, fewer than T_ini = {Ti}")
+        tau = int(rng.integers(Ti, len(u) + 1))  # int64: no wrap-around for long data
+        return self._states[tau], (u[tau - Ti : tau], y[tau - Ti : tau])
+
+    def _noise(self, controller, rng: np.random.Generator) -> np.ndarray | None:
+        if not self.noise_variance:
+            return None
+        n_v = controller.T_ini + self.steps
+        return rng.normal(0.0, np.sqrt(self.noise_variance), (n_v, controller.p))
+
+    def _evaluate(self, controller, lam: dict) -> float:
+        """Mean cost of ``lam`` on the common evaluation episodes (their own seed stream)."""
+        rng = np.random.default_rng([0 if self.seed is None else self.seed, 1])
+        costs = []
+        for _ in range(self.eval_episodes):
+            v = self._noise(controller, rng)
+            x0, window = self._start(controller, rng)
+            costs.append(
+                self.episode(controller, lam, x0, gradient=False, noise=v, window=window)[0]
+            )
+        return float(np.mean(costs))
+
+    def _train(self, controller, lam: dict, progress: bool, callback) -> tuple[dict, list]:
+        """One training run from ``lam``: the last iterate and the epochs."""
+        lam = dict(lam)
+        rng = np.random.default_rng(self.seed)
+        lo, hi = self.bounds
         theta = np.log([lam[n] for n in self.tune])
         log_lo, log_hi = math.log(lo), math.log(hi)
         opt = _Rprop(lr=self.lr) if self.optimizer == "rprop" else _Adam(lr=self.lr)
-        self.history = []
-        t_start = time.perf_counter()
+        history = []
         it = range(self.epochs)
         if progress:
             from tqdm.auto import tqdm
@@ -525,20 +699,22 @@ class DeePCHuntTuner:
             it = tqdm(it, desc="DeePC-Hunt", unit="epoch")
         for ep in it:
             t0 = time.perf_counter()
-            v = None
-            if self.noise_variance:
-                n_v = controller.T_ini + self.steps
-                v = rng.normal(0.0, np.sqrt(self.noise_variance), (n_v, controller.p))
-            J, dJ = self.episode(controller, lam, self._x0(rng), noise=v)
+            J, dJ, failed = 0.0, np.zeros(len(self.tune)), 0
+            for _ in range(self.batch):
+                v = self._noise(controller, rng)
+                x0, window = self._start(controller, rng)
+                Jb, dJb = self.episode(controller, lam, x0, noise=v, window=window)
+                J, dJ = J + Jb / self.batch, dJ + dJb / self.batch
+                failed += self.last_episode_failures
             rec = HuntEpoch(
                 ep,
                 dict(lam),
                 J,
                 dict(zip(self.tune, dJ.tolist(), strict=True)),
                 time.perf_counter() - t0,
-                self.last_episode_failures,
+                failed,
             )
-            self.history.append(rec)
+            history.append(rec)
             if callback is not None:
                 callback(rec)
             theta = np.clip(opt.update(theta, dJ), log_lo, log_hi)
@@ -547,8 +723,4 @@ class DeePCHuntTuner:
                 lam[n] = min(max(float(np.exp(theta[j])), lo), hi)
         # the result is the last iterate: epochs start from different states, so their
         # costs are not comparable enough to pick a "best" one
-        self.lambda_g = lam["lambda_g"]
-        # only a tuned λ_y is handed to simulate (None: the controller's own)
-        self.lambda_y = lam["lambda_y"] if "lambda_y" in self.tune else None
-        self.fit_time = time.perf_counter() - t_start
-        return self.lambda_g
+        return lam, history
