@@ -158,11 +158,6 @@ class DeePCHuntTuner:
     eval_episodes : int
         Evaluation episodes per start when ``starts`` is given (default 4).
 
-    ``x0="data"`` samples each episode's start from the data as the original DeePC-Hunt does:
-    a start index ``τ`` uniform in ``[T_ini, T]``, the initial window ``(u, y)[τ − T_ini : τ]``
-    of the data (measured outputs) instead of ``T_ini`` open-loop steps, and the surrogate
-    state at ``τ`` from running the surrogate on the data's inputs from ``data_x0`` (the
-    data's own state when the surrogate is the plant and ``data_x0`` its initial state).
 
     Attributes
     ----------
@@ -189,6 +184,12 @@ class DeePCHuntTuner:
     ``Q`` and ``R`` (frozen: letting the optimiser move them would lower the loss trivially)
     and ``u_k`` the input applied, saturated at the surrogate's ``u_min``/``u_max`` as in
     :func:`deepc_casadi.simulate`. log λ is clamped to ``log bounds``.
+
+    ``x0="data"`` samples each episode's start from the data as the original DeePC-Hunt does:
+    a start index ``τ`` uniform in ``[T_ini, T]``, the initial window ``(u, y)[τ − T_ini : τ]``
+    of the data (measured outputs) instead of ``T_ini`` open-loop steps, and the surrogate
+    state at ``τ`` from running the surrogate on the data's inputs from ``data_x0`` (the
+    data's own state when the surrogate is the plant and ``data_x0`` its initial state).
 
     Examples
     --------
