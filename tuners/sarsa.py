@@ -120,9 +120,10 @@ class SarsaTuner:
     ranges : (float, float), optional
         ``(U_max, M_max)``: fix the bin ranges ``[0, U_max]`` and ``[0, M_max]`` now instead of
         learning them in :meth:`train`. Values beyond a range fall into its end bin.
-    decide_every : int
+    decide_every : int or "window"
         Decide every this many control steps and hold λ_g in between (default 1: every step,
-        on a sliding window).
+        on a sliding window). ``"window"``: every ``window`` steps, so that each decision's
+        window holds exactly the samples since the previous one (non-overlapping windows).
     explore : bool
         ε-greedy when True, greedy when False (ties are always broken uniformly at random).
     learn : bool
@@ -131,11 +132,20 @@ class SarsaTuner:
         Seed of the tuner's generator (exploration and tie breaks). :meth:`reset`, called by
         :func:`deepc_casadi.simulate` at the start of each run, re-seeds it, so two runs with
         the same table and seed make the same choices.
+    q_init : float
+        Initial value of every Q entry (default 0, the paper's implied start). Rewards are
+        ``<= 0``, so 0 makes every untried pair optimistic; a value below the typical return
+        (e.g. -1) makes the greedy choice prefer tried pairs.
+    min_visits : int
+        Visits of a state-action pair before its Q-value is trusted by the greedy choice
+        (default 0: every value is). The greedy choice is the argmax over the state's
+        trusted actions; a state without one chooses uniformly at random (as an all-equal
+        row does).
 
     Attributes
     ----------
     q : ndarray (bins_u, bins_m, n_actions)
-        The Q-table, initially 0.
+        The Q-table, initially ``q_init``.
     visits : ndarray of int, same shape
         How often each state-action pair was taken at a decision (training and deployment).
     u_edges, m_edges : ndarray or None
@@ -204,6 +214,8 @@ class SarsaTuner:
         explore: bool = True,
         learn: bool = True,
         seed: int | None = None,
+        q_init: float = 0.0,
+        min_visits: int = 0,
     ) -> None:
         self.window = _pos_int(window, "window")
         self.epsilon = _unit(epsilon, "epsilon")
@@ -222,7 +234,21 @@ class SarsaTuner:
         if len(nb) != 2:
             raise ValueError(f"bins must be an int or a pair of ints, got {bins!r}")
         self.bins = (_pos_int(nb[0], "bins"), _pos_int(nb[1], "bins"))
+        if isinstance(decide_every, str):
+            if decide_every != "window":
+                raise ValueError(
+                    f"decide_every must be an integer >= 1 or 'window', got {decide_every!r}"
+                )
+            decide_every = self.window
         self.decide_every = _pos_int(decide_every, "decide_every")
+        self.q_init = _finite(q_init, "q_init")
+        if (
+            isinstance(min_visits, bool)
+            or not isinstance(min_visits, (int, np.integer))
+            or min_visits < 0
+        ):
+            raise ValueError(f"min_visits must be an integer >= 0, got {min_visits!r}")
+        self.min_visits = int(min_visits)
         self.explore = bool(explore)
         self.learn = bool(learn)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
@@ -230,7 +256,7 @@ class SarsaTuner:
         self.seed = None if seed is None else int(seed)
 
         shape = (*self.bins, self.actions.size)
-        self.q = np.zeros(shape)
+        self.q = np.full(shape, self.q_init)
         self.visits = np.zeros(shape, dtype=np.int64)
         self.u_edges: np.ndarray | None = None
         self.m_edges: np.ndarray | None = None
@@ -395,7 +421,8 @@ class SarsaTuner:
         return iu, im
 
     def greedy_action(self, state: tuple[int, int]) -> int:
-        """Index of a maximiser of ``Q(state, ·)``, ties broken uniformly at random.
+        """Index of a maximiser of ``Q(state, ·)`` over the trusted actions (``min_visits``),
+        ties broken uniformly at random.
 
         Parameters
         ----------
@@ -408,6 +435,11 @@ class SarsaTuner:
             An index into :attr:`actions`.
         """
         row = self.q[state]
+        if self.min_visits > 0:
+            # untrusted pairs cannot win; a state with none trusted is chosen at random
+            row = np.where(self.visits[state] >= self.min_visits, row, -np.inf)
+            if not np.isfinite(row.max()):
+                return int(self.rng.integers(row.size))
         best = np.flatnonzero(row == row.max())
         return int(best[0] if best.size == 1 else self.rng.choice(best))
 
@@ -570,6 +602,8 @@ class SarsaTuner:
             "learn": self.learn,
             "seed": self.seed,
             "reward": _reward_name(self.reward_fn),
+            "q_init": self.q_init,
+            "min_visits": self.min_visits,
         }
 
     # ------------------------------------------------------------------ offline stage
