@@ -144,3 +144,19 @@ def test_crossing_tuner_refuses_bad_arguments():
         CrossingTuner(_FakeDeePC(), noise_var=[1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="grid"):
         CrossingTuner(_FakeDeePC(), noise_var=1.0, grid=[1.0])
+
+
+def test_crossing_tuner_in_a_closed_loop():
+    from deepc_casadi import DeePC, simulate
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=200, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    ctrl = DeePC(u, y, T_ini=2, horizon=8, Q=100.0, R=1.0, reg_g="l2", codegen=False)
+    grid = np.logspace(-3, 1, 5)
+    t = CrossingTuner(ctrl, noise_var=1e-6, grid=grid)
+    res = simulate(paper_lti(), ctrl, t, steps=12, x0=[0.05, 0.0], noise=GaussianNoise(1e-6))
+    lam = res.lambda_g[res.control_start :]
+    assert np.all((lam >= grid[0]) & (lam <= grid[-1]))
+    # each proposal is the crossing of that step's curves
+    for k, (num, den) in enumerate(zip(t.num, t.den, strict=True)):
+        assert lam[k] == pytest.approx(crossing(t.grid, num, den))

@@ -119,3 +119,22 @@ def test_changing_plant_refuses_bad_arguments():
 def test_docstring_examples_run():
     result = doctest.testmod(plants.changes, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_closed_loop_on_the_changing_plant_uses_the_nominal_data():
+    from deepc_casadi import DeePC, simulate
+    from plants import GaussianNoise, collect_data
+
+    p = paper_lti_change(B_gain=0.5, change_step=20)
+    u, y = collect_data(p.nominal, T=200, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    ctrl = DeePC(
+        u, y, T_ini=2, horizon=12, Q=100.0, R=1.0, reg_g="l2", lambda_g=0.03, codegen=False
+    )
+    res = simulate(p, ctrl, steps=40, x0=p.state([0.05, 0.0]))
+    assert res.x.shape == (41, 3)
+    np.testing.assert_array_equal(res.x[:, 2], np.arange(41))
+    # the run is the hand-stepped plant driven by the applied inputs
+    A0 = paper_lti().matrices[0]
+    B = lambda k: (0.01 if k < 20 else 0.005) * np.eye(2)  # noqa: E731
+    xh, _ = _by_hand(lambda k: (A0, B(k), np.eye(2), np.zeros((2, 2))), [0.05, 0.0], res.u)
+    np.testing.assert_allclose(res.x[:, :2], xh, atol=1e-12)

@@ -129,3 +129,13 @@ def test_rate_interval_is_clopper_pearson():
         rate_interval(0, 0)
     with pytest.raises(TypeError, match="k must"):
         rate_interval(1.0, 10)
+
+
+def test_paired_markdown_has_one_row_per_test():
+    from deepc_casadi.experiments.statistics import paired_markdown
+
+    tests = compare_paired({"ref": [0.0] * 8, "a": np.arange(1.0, 9.0), "b": [0.0] * 8}, "ref")
+    lines = paired_markdown(tests, "stage cost").splitlines()
+    assert len(lines) == 4 and lines[0].startswith("| stage cost: a − b")
+    assert lines[2].startswith("| a − ref | 8 (0) | 4.5 |") and lines[2].endswith("| yes |")
+    assert lines[3] == "| b − ref | 8 (0) | 0 | 0 | 1 | 1 | no |"  # all ties: p = 1

@@ -7,7 +7,8 @@
 * :func:`median_interval` — a seeded bootstrap percentile interval of a median
   (``scipy.stats.bootstrap``);
 * :func:`rate_interval` — the Clopper-Pearson exact interval of a rate such as the blow-up rate
-  (``scipy.stats.binomtest(...).proportion_ci(method="exact")``).
+  (``scipy.stats.binomtest(...).proportion_ci(method="exact")``);
+* :func:`paired_markdown` — a family of paired tests as a Markdown table.
 
 With ``n`` pairs and no ties the smallest two-sided Wilcoxon p-value is ``2 / 2**n``
 (0.0625 for 5 pairs): fewer than 6 pairs can never reject at 5 %.
@@ -37,6 +38,7 @@ __all__ = [
     "compare_paired",
     "median_interval",
     "rate_interval",
+    "paired_markdown",
 ]
 
 
@@ -404,3 +406,40 @@ def rate_interval(k: int, n: int, *, confidence: float = 0.95) -> RateInterval:
     confidence = _check_level(confidence, "confidence")
     ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence, method="exact")
     return RateInterval(int(k), int(n), k / n, float(ci.low), float(ci.high), confidence)
+
+
+def paired_markdown(tests: list[PairedTest], metric: str = "score") -> str:
+    """A family of paired tests as a Markdown table (one row per test).
+
+    Parameters
+    ----------
+    tests : list of PairedTest
+        E.g. the output of :func:`compare_paired`.
+    metric : str, optional
+        Name of the compared figure, for the header.
+
+    Returns
+    -------
+    str
+        Columns ``a − b``, pairs (dropped), median difference, W, p, Holm p and "differs"
+        (``yes``/``no`` at the family's level), without a trailing newline.
+
+    Examples
+    --------
+    >>> t = compare_paired({"best": [1, 1, 1, 1, 1, 1], "x": [2, 3, 4, 5, 6, 7]}, "best")
+    >>> print(paired_markdown(t, "J"))  # doctest: +NORMALIZE_WHITESPACE
+    | J: a − b | pairs (dropped) | median diff | W | p | Holm p | differs |
+    |---|---|---|---|---|---|---|
+    | x − best | 6 (0) | 3.5 | 0 | 0.0312 | 0.0312 | yes |
+    """
+    lines = [
+        f"| {metric}: a − b | pairs (dropped) | median diff | W | p | Holm p | differs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for t in tests:
+        lines.append(
+            f"| {t.a} − {t.b} | {t.n} ({t.dropped}) | {t.median_diff:.3g} | "
+            f"{t.statistic:.3g} | {t.p_value:.3g} | {t.p_holm:.3g} | "
+            f"{'yes' if t.reject else 'no'} |"
+        )
+    return "\n".join(lines)
