@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from . import validation
+from . import clock, validation
 from .backends import BackendResult, make_backend
 from .backends.guard import GuardedBackend
 from .codegen import CompiledFunction, compile_function
@@ -423,7 +423,7 @@ class DeePC:
         #: the fallback solver in use (None: none)
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self.time_limit = time_limit
-        self._deadline = None  # perf_counter() deadline of the current step, or None
+        self._deadline = None  # clock.now() deadline of the current step, or None
         g_rows = self.form.extra.get("g_rows")
         screen = np.arange(g_rows.start, g_rows.stop) if g_rows is not None else None
         self._backends = [[make_backend(solver, solver_options, screen_rows=screen), 0]]
@@ -731,7 +731,7 @@ class DeePC:
         DeePCSolution
             ``status == "solved"`` only when the solution passed the checks.
         """
-        t0 = time.perf_counter()
+        t0 = clock.now()
         limit = self.time_limit
         deadline = None if limit is None else t0 + limit
         if deadline is not None or self._deadline is not None:
@@ -749,7 +749,7 @@ class DeePC:
             self._Pd = self._P.toarray()
             self._P_version += 1
         # seconds per phase of this step, for the benchmark's overhead split
-        self._times = times = {"data": time.perf_counter() - t0, "kkt_reuse": 0.0}
+        self._times = times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
         times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
@@ -758,6 +758,12 @@ class DeePC:
             status = f"time limit of {limit:g} s reached: {status}"
         elif status != "solved" and len(self._backends) > 1:
             first = (status, info)
+            fallback = self._backends[1][0]
+            finite = np.isfinite(res.x).all() and np.isfinite(res.w).all()
+            if finite and getattr(fallback, "active_set", False):
+                # an active-set fallback finishes a near-optimal first answer in a few steps,
+                # where its cold start can stop short on an ill-conditioned window
+                fallback.warm_start(res.x, res.y, res.w)
             res, Mg, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
@@ -798,7 +804,7 @@ class DeePC:
             sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
             cost=float(cost),
             status=status,
-            solve_time=time.perf_counter() - t0,
+            solve_time=clock.now() - t0,
             lambda_g=lam_g,
             lambda_y=lam_y,
             iterations=res.iterations,
@@ -1054,7 +1060,7 @@ class DeePC:
 
     def _late(self) -> bool:
         """Whether this step's time budget is spent."""
-        return self._deadline is not None and time.perf_counter() > self._deadline
+        return self._deadline is not None and clock.now() > self._deadline
 
     def _stationarity_gap(self, stat, x, w, Cx, lo, hi) -> float:
         """What a stationarity residual ``stat = Px + q + Aᵀy + Cᵀw`` adds to the primal gap.

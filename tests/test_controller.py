@@ -102,6 +102,52 @@ def test_coulson_equivalence_with_model_based_mpc(reg_g):
         np.testing.assert_allclose(sol.y, mpc["y"], atol=1e-6)
 
 
+class _NearAnswer(WrappedBackend):
+    """A primary that answers the optimum ``(x, w)`` moved by a relative 1e-3, with
+    multipliers of 1e-6 of the largest on every inactive row (an interior-point answer): near
+    the optimum, and no active set to polish."""
+
+    def __init__(self, inner, x, w) -> None:
+        super().__init__(inner)
+        self.x, self.w = x * (1 + 1e-3), w * (1 + 1e-3)
+        self.w[w == 0] = 1e-6 * np.abs(w).max()
+
+    def solve(self, *args):
+        return BackendResult(self.x, np.zeros(0), self.w, True, "near")
+
+
+def test_an_active_set_fallback_starts_from_the_failed_answer():
+    """The third window of the Coulson test (ℓ1, λ_g = 1e-7, λ_y = 1e6): DAQP from a cold
+    start stops 2e-4 above the optimum; as the fallback of a primary whose answer was near
+    the optimum (proxsuite's AVX-512 path, warm-started) it starts from that answer and
+    certifies the plan of a warm-started DAQP."""
+    rng = np.random.default_rng(7)
+    n, m, p = 3, 1, 2
+    A, B, C, D = random_system(n, m, p, rng)
+    u, y = random_data(A, B, C, D, 150, rng)
+    windows = []
+    for _ in range(3):
+        u_ini, y_ini, _ = window_from_sim(A, B, C, D, 4, rng)
+        windows.append((u_ini, y_ini, rng.normal(size=p)))
+    kw = dict(T_ini=4, horizon=8, Q=np.diag([2.0, 1.0]), R=0.3, lambda_g=1e-7, lambda_y=1e6)
+    kw.update(reg_g="l1", reg_y="l2", order=n)
+    ref = DeePC(u, y, solver="daqp", fallback_solver=None, **kw)
+    for w in windows:
+        want = ref.solve(*w)
+        assert want.solved, want.status
+    x_opt, w_opt = ref._last.x, ref._last.w
+    cold = DeePC(u, y, solver="daqp", fallback_solver=None, **kw).solve(*windows[2])
+    assert not cold.solved  # what the fallback would answer without the start
+    ctrl = DeePC(u, y, solver="proxqp", fallback_solver="daqp", **kw)
+    ctrl.reuse_active_set = False
+    ctrl.wrap_backends(lambda b, k: _NearAnswer(b, x_opt, w_opt) if k == 0 else b)
+    sol = ctrl.solve(*windows[2])
+    assert sol.solved and sol.info["solver"] == "daqp", sol.status
+    assert not sol.info["primary"]["status"] == "solved"
+    np.testing.assert_allclose(sol.u, want.u, atol=1e-9)
+    assert sol.cost == pytest.approx(want.cost, rel=1e-9)
+
+
 @pytest.mark.parametrize("reg_g,reg_y", REGS)
 def test_proxqp_and_osqp_agree(paper_data, reg_g, reg_y):
     _, u, y = paper_data

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from faults import FaultyBackend
 
-from deepc_casadi import DeePC
+from deepc_casadi import DeePC, clock
 from deepc_casadi.backends import BackendResult
 
 
@@ -67,17 +67,44 @@ def test_time_limit_skips_the_fallback(paper_data, limit):
         assert sol.info["over_time_limit"]
 
 
-def test_a_fallback_that_runs_out_of_the_budget_says_so(paper_data):
-    """The primary fails at once, the fallback spends the budget (sleeps 30 ms of 10 ms)
-    and fails too: the step's status names the time limit, as documented, instead of
-    the fallback's own message alone (19 of 450 steps in a review's repro did not)."""
+class _Clock:
+    """A clock that moves only when told to (and by 1 ns per reading): budgets then pass or
+    not whatever the machine's load."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        self.t += 1e-9
+        return self.t
+
+
+class _SlowOnClock(_Slow):
+    """As :class:`_Slow`, but its solve advances ``clock`` instead of sleeping."""
+
+    def __init__(self, inner, seconds: float, clock: _Clock) -> None:
+        super().__init__(inner, 0.0)
+        self.advance, self.clock = seconds, clock
+
+    def solve(self, *args):
+        self.clock.t += self.advance
+        return super().solve(*args)
+
+
+def test_a_fallback_that_runs_out_of_the_budget_says_so(paper_data, monkeypatch):
+    """The primary fails at once, the fallback spends the budget (30 ms of 10 ms on an
+    injected clock) and fails too: the step's status names the time limit, as documented,
+    instead of the fallback's own message alone."""
     _, u, y = paper_data
     ctrl = DeePC(u, y, reg_g="l1", reg_y="l1", time_limit=0.01)
     ctrl.reuse_active_set = False
+    fake = _Clock()
+    monkeypatch.setattr(clock, "now", fake)
     made = {}
 
     def wrap(backend, k):
-        made[k] = _Slow(FaultyBackend(backend, lambda i: "infeasible"), 0.0 if k == 0 else 0.03)
+        faulty = FaultyBackend(backend, lambda i: "infeasible")
+        made[k] = _SlowOnClock(faulty, 0.0 if k == 0 else 0.03, fake)
         return made[k]
 
     ctrl.wrap_backends(wrap)

@@ -8,12 +8,13 @@ and ``w_i < 0`` where the lower bound is (proxsuite's and OSQP's convention).
 
 from __future__ import annotations
 
-import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
+from .. import clock
 
 __all__ = ["BackendResult", "QPBackend", "BIG", "dense"]
 
@@ -160,7 +161,7 @@ class QPBackend(ABC):
         """
 
     def set_deadline(self, deadline: float | None) -> None:  # noqa: B027 - optional hook
-        """Start no further solve after ``deadline`` (a ``time.perf_counter()`` value).
+        """Start no further solve after ``deadline`` (a :func:`deepc_casadi.clock.now` value).
 
         The controller's ``time_limit``; None removes it. A no-op for backends that solve in
         one call they cannot interrupt; the row screening stops between working-set rounds,
@@ -169,20 +170,24 @@ class QPBackend(ABC):
         Parameters
         ----------
         deadline : float or None
-            The wall-clock time (``time.perf_counter()``) of the end of the step's budget.
+            The time (:func:`deepc_casadi.clock.now`) of the end of the step's budget.
         """
 
-    #: ``perf_counter()`` end of the step's budget, for backends whose ``set_deadline``
+    #: ``clock.now()`` end of the step's budget, for backends whose ``set_deadline``
     #: keeps it (None: no budget)
     _deadline: float | None = None
 
     def _late(self) -> bool:
         """Whether the kept deadline has passed."""
-        return self._deadline is not None and time.perf_counter() > self._deadline
+        return self._deadline is not None and clock.now() > self._deadline
 
     #: True for backends that use :meth:`predict` (the controller then computes a prediction
     #: every step)
     uses_prediction = False
+
+    #: True for an active-set method: a warm start only picks its first working set, so a
+    #: nearly optimal point of another solver is a good start (the controller's fallback)
+    active_set = False
 
     def predict(self, x, y, w) -> None:  # noqa: B027 - optional hook, a no-op by default
         """A guess of the next solution, e.g. the KKT point of the previous active set.

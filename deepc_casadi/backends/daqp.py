@@ -11,12 +11,12 @@ choice (``eps_prox < 0``). A positive definite Hessian (the ℓ2 and projection 
 from __future__ import annotations
 
 import inspect
-import time
 
 import daqp as _daqp
 import numpy as np
 from scipy.linalg import solve_triangular as _triangular
 
+from .. import clock
 from .base import BackendResult, QPBackend, dense
 
 __all__ = ["DAQPBackend"]
@@ -75,6 +75,7 @@ class DAQPBackend(QPBackend):
     """
 
     name = "daqp"
+    active_set = True
     defaults = {
         "eps_prox": None,
         "primal_tol": 1e-9,
@@ -183,7 +184,7 @@ class DAQPBackend(QPBackend):
         if self._factor is not None:
             q = _triangular(self._factor, q, lower=True, check_finite=False)
         own = kw.get("time_limit", 0.0) if _TIME_LIMIT else 0.0
-        t_start = time.perf_counter()
+        t_start = clock.now()
         self._limit_time(kw, own, 0.0)
         x, _, flag, info = _daqp.solve(self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw)
         iterations = int(info["iterations"])
@@ -196,7 +197,7 @@ class DAQPBackend(QPBackend):
             # 10-30, where the retry converges seldom. Both solves together keep the step's
             # deadline and DAQP's own time_limit
             kw["eps_prox"] = -1.0
-            self._limit_time(kw, own, time.perf_counter() - t_start)
+            self._limit_time(kw, own, clock.now() - t_start)
             x, _, flag, info = _daqp.solve(
                 self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw
             )
@@ -224,7 +225,7 @@ class DAQPBackend(QPBackend):
         as "no limit", so a limit already spent gets the smallest positive one."""
         if not _TIME_LIMIT:
             return
-        left = [self._deadline - time.perf_counter()] if self._deadline is not None else []
+        left = [self._deadline - clock.now()] if self._deadline is not None else []
         if own > 0:
             left.append(own - spent)
         if left:

@@ -61,6 +61,11 @@ class GuardedBackend(QPBackend):
         """Whether the inner backend uses :meth:`predict`."""
         return getattr(self.inner, "uses_prediction", False)
 
+    @property
+    def active_set(self) -> bool:  # type: ignore[override]
+        """Whether the inner backend is an active-set method."""
+        return getattr(self.inner, "active_set", False)
+
     def predict(self, x, y, w) -> None:
         """Pass a guess of the next solution to the inner backend.
 

@@ -8,12 +8,11 @@ active-set polish then still certifies the answer when the active set is right.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import osqp as _osqp
 import scipy.sparse as sp
 
+from .. import clock
 from .base import BackendResult, QPBackend
 
 __all__ = ["OSQPBackend"]
@@ -160,7 +159,7 @@ class OSQPBackend(QPBackend):
             self._P_stale = False
         self._solver.update(**kw)
         if self._deadline is not None:
-            left = max(self._deadline - time.perf_counter(), 1e-6)
+            left = max(self._deadline - clock.now(), 1e-6)
             self._solver.update_settings(time_limit=min(left, self._own_time_limit))
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
