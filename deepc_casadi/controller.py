@@ -16,6 +16,7 @@ from .backends import BackendResult, make_backend
 from .backends.guard import GuardedBackend
 from .codegen import CompiledFunction, compile_function
 from .hankel import as_signal, as_trajectory, check_persistency, hankel
+from .lowrank import _deepc_low_rank
 from .polish import ActiveSetPolisher
 from .problem import (
     ProblemSpec,
@@ -230,6 +231,14 @@ class DeePC:
         the exact row screening that proxqp gets on the ℓ1 dual (docs/performance.md).
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
+    hankel_rank : int or "auto", optional
+        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by the
+        nearest data found by Cadzow's iteration whose depth-``T_ini + horizon`` Hankel
+        matrix has this rank (``"auto"``: ``m·L + n``, ``n`` = ``order`` or estimated from
+        the singular values), inputs kept; see
+        :func:`deepc_casadi.lowrank.low_rank_approximation`. Default None: the raw data.
+        The result (new data, rank, order, rounds, residual) is attribute ``low_rank``;
+        ``u_data``/``y_data`` stay the data given.
     codegen : bool
         Compile the QP data to C (default); False evaluates with CasADi's VM.
     check_tol : float
@@ -314,6 +323,7 @@ class DeePC:
         *,
         solver_options: dict | None = None,
         order: int | None = None,
+        hankel_rank: int | str | None = None,
         codegen: bool = True,
         check_tol: float = 1e-6,
         polish: bool | str = "always",
@@ -377,6 +387,10 @@ class DeePC:
                 k = int(np.argmax(lo > hi))
                 raise ValueError(f"{nm}_min > {nm}_max on channel {k}: {lo[k]} > {hi[k]}")
 
+        # the paper's low-rank step: the Hankel blocks are built from the approximated data
+        self.low_rank = _deepc_low_rank(u, y, L, hankel_rank, order)
+        if self.low_rank is not None:
+            u, y = self.low_rank.u, self.low_rank.y
         Hu, Hy = hankel(u, L), hankel(y, L)
         Ti = self.T_ini
         self.spec = ProblemSpec(
@@ -565,8 +579,15 @@ class DeePC:
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
             f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: {kind}, "
-            f"{self.form.n} variables, data {data})"
+            f"{self.form.n} variables, data {data}{self._low_rank_text()})"
         )
+
+    def _low_rank_text(self) -> str:
+        lr = self.low_rank
+        if lr is None:
+            return ""
+        how = "estimated" if lr.order_estimated else "given"
+        return f"; low-rank data: hankel_rank={lr.rank}, n={lr.order} ({how})"
 
     @property
     def time_limit(self) -> float | None:

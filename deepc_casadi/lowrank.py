@@ -379,3 +379,39 @@ def low_rank_approximation(
         sv_ratio=ratio,
         singular_values=sv,
     )
+
+
+def _deepc_low_rank(
+    u: np.ndarray, y: np.ndarray, depth: int, hankel_rank: object, order: int | None
+) -> LowRankResult | None:
+    """DeePC's ``hankel_rank`` argument: None, an int rank or ``"auto"`` (``m·L + n``, ``n``
+    from ``order`` or estimated); the inputs are kept. Errors name ``hankel_rank``."""
+    if hankel_rank is None:
+        return None
+    m, q = u.shape[1], u.shape[1] + y.shape[1]
+    full = min(q * depth, u.shape[0] - depth + 1)
+    if isinstance(hankel_rank, str):
+        if hankel_rank != "auto":
+            raise ValueError(f"hankel_rank must be None, an int or 'auto', got {hankel_rank!r}")
+        rank = None if order is None else m * depth + order
+        what = f"hankel_rank='auto' (m·L + order = {m}·{depth} + {order} = {rank})"
+    elif isinstance(hankel_rank, (int, np.integer)) and not isinstance(hankel_rank, bool):
+        rank = int(hankel_rank)
+        what = f"hankel_rank = {rank}"
+        if rank < 1:
+            raise ValueError(f"hankel_rank must be None, 'auto' or an int >= 1, got {rank}")
+    else:
+        raise TypeError(
+            f"hankel_rank must be None, an int or 'auto', got {type(hankel_rank).__name__}"
+        )
+    if rank is not None and rank > full:
+        raise ValueError(
+            f"{what} is larger than the data allow: H_L(w) with L = T_ini + horizon = {depth} "
+            f"is {q * depth} x {u.shape[0] - depth + 1}, so its rank is at most {full}"
+        )
+    if rank is not None and rank < m * depth:
+        raise ValueError(
+            f"{what} is below m·L = {m}·{depth} = {m * depth}, the rank of the inputs' own "
+            f"Hankel rows: the approximation keeps the measured inputs, so no data have it"
+        )
+    return low_rank_approximation(u, y, depth, rank, order)
