@@ -9,6 +9,7 @@ Reproduces every number and figure of ``docs/closed_loop.md``::
     PYTHONPATH=. python3 benchmarks/closed_loop_study.py --part seeds   # 4 data sets
     PYTHONPATH=. python3 benchmarks/closed_loop_study.py --part spring  # triple-mass-spring
     PYTHONPATH=. python3 benchmarks/closed_loop_study.py --part checks  # fallback diagnosis
+    PYTHONPATH=. python3 benchmarks/closed_loop_study.py --part lowrank --seeds 0,1,2,3,4
 
 Parts
 -----
@@ -23,6 +24,9 @@ Parts
 ``spring``  triple_mass_spring (dt = 0.1 s, |u| <= 0.7), discs from 10 rad to rest; figure
             ``spring.png``.
 ``checks``  whether the fallbacks of one setting are real failures (check_tol, ℓ2 slack).
+``lowrank`` the paper's settings (daqp) on the raw data and with the paper's low-rank step
+            (``hankel_rank="auto"``, ``order=2``), x0 = [0.1, 0.01], 2200 steps, over the data
+            seeds ``--seeds``; tail max |y| and ‖u‖ over the last 1000 steps.
 
 Scenarios on paper_lti (reference 0 in both; the paper gives no x0 / reference):
 
@@ -56,7 +60,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from deepc_casadi import DeePC, simulate  # noqa: E402
-from deepc_casadi.presets import FIEDLER_SPRING, PAPER_LTI
+from deepc_casadi.presets import FIEDLER_SPRING, PAPER_LOW_RANK, PAPER_LTI
 from plants import GaussianNoise, collect_data, paper_lti, triple_mass_spring  # noqa: E402
 
 # ----------------------------------------------------------------------------- paper_lti setup
@@ -457,6 +461,53 @@ def part_seeds(args) -> None:
     print(md_table(rows, [c for c in cols if c[0] != "tail"]))
 
 
+def part_lowrank(args) -> None:
+    """Raw data against the paper's low-rank step, same data, noise and x0 per seed."""
+    steps, tail = args.steps, min(1000, args.steps)
+    x0 = [0.1, 0.01]
+    rows = []
+    for ds in args.seeds:
+        for label, cfg in (
+            ("raw data", dict(PAPER, solver="daqp")),
+            ("hankel_rank='auto' (n=2)", dict(PAPER_LOW_RANK, solver="daqp")),
+        ):
+            t0 = time.perf_counter()
+            res, m, _, ctrl = run_lti(cfg, x0, steps, data_seed=ds, noise_seed=100 + ds)
+            lr = ctrl.low_rank
+            log(f"  {label} / seed {ds}: {time.perf_counter() - t0:.1f} s")
+            m.update(
+                setting=label,
+                seed=ds,
+                tail_ymax=float(np.abs(res.y[-tail:]).max()),
+                tail_ymax_true=float(np.abs(res.y_true[-tail:]).max()),
+                tail_unorm=float(np.linalg.norm(res.u[-tail:])),
+                rounds="" if lr is None else lr.iterations,
+                residual="" if lr is None else lr.residual[-1],
+                sv_ratio="" if lr is None else lr.sv_ratio,
+            )
+            rows.append(m)
+    print(
+        f"\n### paper_lti, paper settings (daqp), raw vs low-rank data, x0 = {x0}, {steps} "
+        f"steps, data seeds {args.seeds} (noise seed 100 + data seed)\n"
+    )
+    print(
+        md_table(
+            rows,
+            [
+                ("setting", "data", ""),
+                ("seed", "data seed", "d"),
+                ("tail_ymax", f"max abs(y), last {tail}", ".3g"),
+                ("tail_ymax_true", f"max abs(y) noise-free, last {tail}", ".3g"),
+                ("tail_unorm", f"‖u‖, last {tail}", ".3g"),
+                ("fallbacks", "steps not certified", "d"),
+                ("rounds", "Cadzow rounds", "d"),
+                ("residual", "‖w_d − ŵ‖", ".3g"),
+                ("sv_ratio", "σ₃₁/σ₁", ".1e"),
+            ],
+        )
+    )
+
+
 # ----------------------------------------------------------------------------- spring
 def spring_metrics(y_true, u, dt) -> dict:
     a = np.abs(y_true).max(axis=1)
@@ -705,7 +756,9 @@ def part_checks(args) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
-        "--part", choices=["paper", "sweep", "seeds", "spring", "checks", "all"], default="all"
+        "--part",
+        choices=["paper", "sweep", "seeds", "spring", "checks", "lowrank", "all"],
+        default="all",
     )
     ap.add_argument("--steps", type=int, default=2200, help="paper_lti long runs (default 2200)")
     ap.add_argument("--trial-steps", type=int, default=400, help="sweep trials (default 400)")
@@ -713,7 +766,7 @@ def main(argv=None) -> None:
         "--seeds",
         type=lambda s: [int(v) for v in s.split(",")],
         default=[1, 2, 3, 4],
-        help="data seeds for --part seeds (default 1,2,3,4)",
+        help="data seeds for --part seeds and lowrank (default 1,2,3,4)",
     )
     ap.add_argument("--spring-steps", type=int, default=SPRING_STEPS)
     ap.add_argument(

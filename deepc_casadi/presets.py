@@ -10,13 +10,18 @@ not import the plants). See ``docs/closed_loop.md`` for how they behave.
 
 from __future__ import annotations
 
-__all__ = ["PAPER_LTI", "RECOMMENDED_LTI", "FIEDLER_SPRING"]
+__all__ = ["PAPER_LTI", "PAPER_LOW_RANK", "RECOMMENDED_LTI", "FIEDLER_SPRING"]
 
 PAPER_LTI = dict(
     T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_g=0.03, lambda_y=1e4, reg_g="l1", reg_y="l1"
 )
 """The S-DeePC paper's settings for its 2×2 system (T_ini = 2, N = 12, Q = 100, R = 1,
 ℓ1 with λ_g = 0.03; λ_y = 1e4 with an ℓ1 slack)."""
+
+PAPER_LOW_RANK = dict(PAPER_LTI, hankel_rank="auto", order=2)
+"""The paper's settings with its low-rank step (eq. "DeePC"): the data replaced by the
+Cadzow approximation whose Hankel matrix has rank ``m·L + n``, ``n = 2`` (the 2×2 plant's
+order); it regulates the paper's plant where the raw data drift (docs/closed_loop.md)."""
 
 RECOMMENDED_LTI = dict(PAPER_LTI, R=10.0, lambda_g=1e6, reg_g="projection")
 """Settings that regulate ``paper_lti()`` on the paper's data (docs/closed_loop.md §2): the
