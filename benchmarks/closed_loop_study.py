@@ -484,6 +484,7 @@ def part_lowrank(args) -> None:
                 rounds="" if lr is None else lr.iterations,
                 residual="" if lr is None else lr.residual[-1],
                 sv_ratio="" if lr is None else lr.sv_ratio,
+                statuses=dict(Counter(s for s in res.status if s not in ("solved", "open-loop"))),
             )
             rows.append(m)
     print(
@@ -506,6 +507,9 @@ def part_lowrank(args) -> None:
             ],
         )
     )
+    for r in rows:
+        if r["statuses"]:
+            print(f"  not certified, {r['setting']} / seed {r['seed']}: {r['statuses']}")
 
 
 # ----------------------------------------------------------------------------- spring
