@@ -232,8 +232,8 @@ class DeePC:
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
     hankel_rank : int or "auto", optional
-        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by the
-        nearest data found by Cadzow's iteration whose depth-``T_ini + horizon`` Hankel
+        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by
+        nearby data, found by Cadzow's iteration, whose depth-``T_ini + horizon`` Hankel
         matrix has this rank (``"auto"``: ``m·L + n``, ``n`` = ``order`` or estimated from
         the singular values), inputs kept; see
         :func:`deepc_casadi.lowrank.low_rank_approximation`. Default None: the raw data.
