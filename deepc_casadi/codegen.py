@@ -13,7 +13,6 @@ import errno
 import hashlib
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -27,6 +26,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .compiler import OPT_POLICY
+from .compiler import code_size as _code_size
+from .compiler import opt_level as _opt_level
 from .fileio import atomic_write_text, current_umask, sha256_file
 
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "find_compiler"]
@@ -36,30 +38,8 @@ CFLAGS = ["-fPIC", "-shared", "-std=c99"]
 CACHE_FORMAT = 2
 MANIFEST = "manifest.json"
 _SCRATCH_PREFIX = "deepc_cg_"
-# gcc's optimiser is superlinear on long straight-line code: -O2 takes 9 s on the 0.5 MB of C
-# of a dense projection Hessian (-O1 14 s under load), -O0 1.5 s for ~20 µs per call. The
-# ℓ2 forms' 190 kB take 0.9 s at -O0 and 1.1 s at -O1 for 10.7 against 2.4 µs per call
-# (8 µs of a 0.12 ms step), so the middle sizes get -O1. Constant tables (the sparse Jacobian
-# of large affine data, problem.py) compile fast at any level and are not counted: the
-# spring's 1.3 MB, nearly all numbers, take 2 s at -O2 for 36 µs per call (-O0: 3x slower).
-LARGE_SOURCE = 150_000
-HUGE_SOURCE = 300_000
-#: part of the cache key: a change of the levels rebuilds the entries
-OPT_POLICY = f"-O2<={LARGE_SOURCE}<-O1<={HUGE_SOURCE}<-O0 (code without tables)"
-_TABLE = re.compile(r"static const casadi_(?:real|int) \w+\[\d+\] =\s*\{[^}]*\};")
 # a build folder this old was left by a killed process (a build takes seconds)
 _STALE_BUILD_SECONDS = 3600.0
-
-
-def _code_size(source: str) -> int:
-    """Characters of C source outside its constant tables."""
-    return len(source) - sum(len(t) for t in _TABLE.findall(source))
-
-
-def _opt_level(source_size: int) -> str:
-    if source_size > HUGE_SOURCE:
-        return "-O0"
-    return "-O1" if source_size > LARGE_SOURCE else "-O2"
 
 
 def cache_dir() -> Path:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -556,3 +559,154 @@ def test_exported_residuals_flag_a_multiplier_against_an_absent_bound(paper_data
         expected = _kkt_residuals_numpy(d, x, bad)
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15, err_msg=side)
         assert got[2] > 1e3 * max(clean[2], 1e-9), side  # the wrong sign is what shows
+
+
+# ------------------------------------------------------------------ templates and packaging
+
+REPO = Path(__file__).resolve().parents[1]
+
+_WHEEL_SCRIPT = """
+import json, subprocess, sys
+from pathlib import Path
+import numpy as np
+import deepc_casadi
+from deepc_casadi import DeePC
+from plants import GaussianNoise, collect_data, paper_lti
+
+u, y = collect_data(paper_lti(), T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", u_min=-0.5, u_max=0.5, codegen=False)
+out = Path(sys.argv[1])
+files = ctrl.export_c(out, solver="daqp")
+subprocess.run(["make"], cwd=out, check=True, capture_output=True)
+params = ctrl.qp_data(u[50:52], y[50:52], [1.0, 0.5])["params"]
+run = subprocess.run(["./prog", *map(repr, params.tolist())], cwd=out, capture_output=True,
+                     text=True)
+lines = {ln.split()[0]: ln.split()[1:] for ln in run.stdout.splitlines()}
+print(json.dumps({
+    "module": deepc_casadi.__file__,
+    "files": sorted(files),
+    "status": int(lines["status"][0]),
+    "plan": [float(v) for v in lines["u_plan"]],
+    "solve": ctrl.solve(u[50:52], y[50:52], [1.0, 0.5]).u.ravel().tolist(),
+}))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(GCC is None or shutil.which("make") is None, reason="needs gcc and make")
+def test_a_wheel_install_exports_a_controller(tmp_path):
+    """The templates ship in the wheel: built from this tree, installed into a fresh venv
+    (its dependencies seen through a .pth of this environment's site-packages, which does
+    not carry this tree's editable install), ``export_c(solver="daqp")`` writes a folder
+    whose ``make`` builds and whose step returns DeePC.solve's plan."""
+    import json
+    import sysconfig
+    import venv
+
+    # from a copy without build leftovers: an old egg-info's file list would add the
+    # templates to the wheel even without the package-data of pyproject.toml
+    src = tmp_path / "src"
+    leftovers = shutil.ignore_patterns(
+        "*.egg-info", ".git", "build", "dist", "__pycache__", ".pytest_cache"
+    )
+    shutil.copytree(REPO, src, ignore=leftovers)
+    wheels = tmp_path / "wheels"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(src)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = wheels.glob("deepc_casadi-*.whl")
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=False)
+    py = env_dir / "bin" / "python"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+         "--no-index", str(wheel)],
+        check=True,
+        capture_output=True,
+    )  # fmt: skip
+    site = subprocess.run(
+        [py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    # this environment's package folders (cmeel's proxsuite lives in a .pth-added one)
+    here = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    here += [p for p in sys.path if p.startswith(sys.prefix) and "site-packages" in p]
+    deps = [p for p in dict.fromkeys(here) if not Path(p).resolve().is_relative_to(REPO)]
+    (Path(site) / "deps.pth").write_text("\n".join(deps) + "\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["DEEPC_CASADI_CACHE"] = str(tmp_path / "cache")
+    work = tmp_path / "work"
+    work.mkdir()
+    run = subprocess.run(
+        [py, "-c", _WHEEL_SCRIPT, str(work / "out")],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    assert Path(got["module"]).resolve().is_relative_to(env_dir.resolve())
+    assert {"deepc.c", "deepc.h", "Makefile", "README.md", "main.c"} <= set(got["files"])
+    assert got["status"] == STATUS_OK
+    np.testing.assert_allclose(got["plan"], got["solve"], rtol=0, atol=1e-6)
+
+
+def test_export_sources_hold_no_c_or_markdown_text():
+    """The C, Makefile and README text lives in templates/export: no string literal of the
+    export module spans more than one line, except docstrings and the joiners of lines."""
+    import ast
+
+    import deepc_casadi.export as export
+
+    tree = ast.parse(Path(export.__file__).read_text())
+    docstrings = {
+        id(n.body[0].value)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.Module, ast.FunctionDef))
+        and n.body
+        and isinstance(n.body[0], ast.Expr)
+        and isinstance(n.body[0].value, ast.Constant)
+    }
+    long = [
+        (n.lineno, n.value[:40])
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Constant)
+        and isinstance(n.value, str)
+        and id(n) not in docstrings
+        and len(n.value.strip("\n{};* /").splitlines()) > 1
+    ]
+    assert long == []
+
+
+def test_every_template_is_used_and_fully_rendered(paper_data, tmp_path, monkeypatch):
+    """Each template file is rendered by some export (none left behind), and no ``${``
+    placeholder survives into an exported file."""
+    import deepc_casadi.export as export
+
+    root = Path(export.__file__).parent / "templates" / "export"
+    templates = {p.relative_to(root).as_posix() for p in root.rglob("*.in")}
+    seen = set()
+    original = export._template
+
+    def recording(rel):
+        seen.add(rel)
+        return original(rel)
+
+    monkeypatch.setattr(export, "_template", recording)
+    _, u, y = paper_data
+    cases = [("l1", "daqp", 1.0), ("l2", "daqp", 1.0), ("l2", "qrqp", 1.0)]
+    cases += [("l1", None, 1e3), ("projection", None, 1.0)]  # inputs in mA: scaled dual blocks
+    for k, (reg_g, solver, scale) in enumerate(cases):
+        ctrl = DeePC(
+            scale * u, y, T_ini=2, horizon=4, reg_g=reg_g, reg_y="l2", u_max=scale, codegen=False
+        )
+        for f in ctrl.export_c(tmp_path / str(k), solver=solver).values():
+            if f.suffix in {".c", ".h", ".md", ""} and "solver" not in f.parts[-3:-1]:
+                assert "${" not in f.read_text(errors="replace"), f
+    assert seen == templates
