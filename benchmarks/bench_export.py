@@ -8,8 +8,18 @@ drawn per window; K chosen for about 0.3 s of calls): the per-call time (``clock
 the median over the windows of the mean over K calls. It also counts the windows whose status
 is 0 and the largest |u_plan - DeePC.solve(...).u| over them. Prints one Markdown table.
 
+``--compare`` instead times the exported ℓ1 controller (solver="daqp", reg_g = reg_y = "l1",
+|u| <= 0.5) against ``DeePC.solve`` of the same controller from Python (solver "daqp" and the
+default "proxqp") on one sequence of consecutive data windows (references switching every
+``--segment`` steps, the paper's λ_g): the C step through ``./prog -s`` (one process per round,
+its warm start carried from step to step, ``clock()`` CPU time per step), the Python steps
+in this process (``time.process_time`` CPU time and wall time), rounds interleaved C / Python,
+each round from a cold start (``DeePC.reset``). Prints the median ms per step over all steps
+of all rounds, the steps each certified and the largest plan difference.
+
 Run:  python benchmarks/bench_export.py [--out /tmp/bench_export] [--windows 8] [--budget 0.3]
       [--cases daqp:l2:l1:b,osqp:l2:l2]
+      python benchmarks/bench_export.py --compare [--steps 60] [--rounds 3] [--segment 20]
 """
 
 from __future__ import annotations
@@ -74,7 +84,7 @@ def run_case(case: str, u, y, root: Path, windows: int, budget: float) -> dict:
             n_ok += 1
             plan = np.array(out["u_plan"], float)
             errors.append(np.abs(plan - ctrl.solve(*ini, y_ref, lambda_g=lam).u.ravel()).max())
-    src = files["deepc_solver.c"].stat().st_size
+    src = files.get("deepc_solver.c", files.get("deepc_data.c")).stat().st_size
     lib = sum(p.stat().st_size for k, p in files.items() if k.startswith("solver/lib/"))
     return {
         "case": case,
@@ -90,18 +100,90 @@ def run_case(case: str, u, y, root: Path, windows: int, budget: float) -> dict:
     }
 
 
+def _blocks(text: str) -> list[dict]:
+    """The output of ``./prog -s``: one dict of label -> values per step."""
+    out: list[dict] = []
+    for ln in text.splitlines():
+        label, *vals = ln.split()
+        if label == "status":
+            out.append({})
+        out[-1][label] = np.array(vals, float)
+    return out
+
+
+def compare(u, y, root: Path, steps: int, rounds: int, segment: int) -> None:
+    """The exported ℓ1 DAQP step against DeePC.solve on one replayed window sequence."""
+    kw = dict(T_ini=2, horizon=12, reg_g="l1", reg_y="l1", u_min=-0.5, u_max=0.5)
+    ctrls = {s: DeePC(u, y, solver=s, **kw) for s in ("daqp", "proxqp")}
+    d = root / "compare_l1_daqp"
+    ctrls["daqp"].export_c(d, solver="daqp")
+    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
+    refs = ([1.0, 0.5], [-0.5, 0.2], [0.3, -0.4])
+    seq = [(100 + j, refs[(j // segment) % len(refs)]) for j in range(steps)]
+    ini = [(u[k : k + 2], y[k : k + 2]) for k, _ in seq]
+    stdin = "\n".join(
+        " ".join(map(repr, ctrls["daqp"].qp_data(*w, r)["params"].tolist()))
+        for w, (_, r) in zip(ini, seq, strict=True)
+    )
+    c_ms, c_ok, py = [], [], {s: {"cpu": [], "wall": [], "ok": [], "u": []} for s in ctrls}
+    for _ in range(rounds):
+        run = subprocess.run(["./prog", "-s"], cwd=d, input=stdin, capture_output=True, text=True)
+        blocks = _blocks(run.stdout)
+        c_ms += [1e3 * b["seconds"][0] for b in blocks]
+        c_ok.append(blocks)
+        for s, ctrl in ctrls.items():
+            ctrl.reset()
+            for w, (_, r) in zip(ini, seq, strict=True):
+                t_cpu, t_wall = time.process_time(), time.perf_counter()
+                sol = ctrl.solve(*w, r)
+                py[s]["cpu"].append(1e3 * (time.process_time() - t_cpu))
+                py[s]["wall"].append(1e3 * (time.perf_counter() - t_wall))
+                py[s]["ok"].append(sol.status == "solved")
+                py[s]["u"].append(sol.u.ravel())
+    last = c_ok[-1]
+    ok = sum(int(b["status"][0]) == 0 for blocks in c_ok for b in blocks)
+    diff = max(
+        float(np.abs(b["u_plan"] - u_py).max())
+        for b, u_py in zip(last, py["daqp"]["u"][-steps:], strict=True)
+        if int(b["status"][0]) == 0
+    )
+    its = np.median([b["iterations"][0] for blocks in c_ok for b in blocks])
+    print(f"paper system, l1/l1, |u| <= 0.5, {steps} consecutive windows x {rounds} rounds")
+    print("| step | median ms (CPU) | median ms (wall) | certified |")
+    print("|---|---:|---:|---:|")
+    print(f"| exported C, daqp (warm) | {np.median(c_ms):.3f} | - | {ok}/{steps * rounds} |")
+    for s in ctrls:
+        n_ok = sum(py[s]["ok"])
+        print(
+            f"| DeePC.solve, {s} | {np.median(py[s]['cpu']):.3f} | "
+            f"{np.median(py[s]['wall']):.3f} | {n_ok}/{steps * rounds} |"
+        )
+    print(
+        f"C / Python daqp (CPU medians): {np.median(c_ms) / np.median(py['daqp']['cpu']):.2f}; "
+        f"C median DAQP iterations per step {its:g}; largest |u_plan C - Python daqp| on the "
+        f"certified steps of the last round {diff:.1e}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/bench_export")
     ap.add_argument("--windows", type=int, default=8)
     ap.add_argument("--budget", type=float, default=0.3, help="seconds of calls per window")
     ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--compare", action="store_true", help="C l1 step vs DeePC.solve")
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--segment", type=int, default=20, help="steps per reference")
     args = ap.parse_args()
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
     root = Path(args.out)
+    if args.compare:
+        compare(u, y, root, args.steps, args.rounds, args.segment)
+        return
     print(
-        "| solver:reg_g:reg_y[:b] | n | `deepc_solver.c` [kB] | static lib [kB] | export [s] "
+        "| solver:reg_g:reg_y[:b] | n | generated C [kB] | static lib [kB] | export [s] "
         "| make [s] | gcc opt | per call [ms] | status 0 | max err vs solve |"
     )
     print("|---|---:|---:|---:|---:|---:|---|---:|---:|---:|")

@@ -535,6 +535,8 @@ def _step_header(ctrl: DeePC, name: str, solver: str) -> str:
     }
     for k, s in spec.param_slices().items():
         macros[f"PAR_{k.upper()}"] = s.start
+    if solver == "daqp":
+        macros |= {"N_PRIMAL": ctrl.form.n, "N_ROWS": ctrl.form.n_eq + ctrl.form.n_in}
     status = "\n".join(f"#define {N}_{k} {c}  /* {w} */" for k, (c, w) in STATUS.items())
     return _render(
         "controller/step.h.in",
@@ -543,6 +545,9 @@ def _step_header(ctrl: DeePC, name: str, solver: str) -> str:
         solver=solver,
         macros=_macro_lines(N, macros),
         status_macros=status,
+        extra_api=_fragment("controller/warm_api.h.in", name=name, NAME=N) + "\n"
+        if solver == "daqp"
+        else "",
     )
 
 
@@ -560,9 +565,28 @@ def _step_source(ctrl: DeePC, name: str, solver: str) -> str:
     )
 
 
-def _solver_main_c(name: str) -> str:
+def _solver_main_c(name: str, solver: str) -> str:
     N = name.upper()
-    return _render("controller/main.c.in", name=name, NAME=N, read_params=_read_params(N))
+    daqp = solver == "daqp"
+    return _render(
+        "controller/main.c.in",
+        name=name,
+        NAME=N,
+        read_params=_read_params(N),
+        extra_doc=', "iterations i", "attempts a"' if daqp else "",
+        extra_print=_render("controller/daqp_print.c.in", name=name) if daqp else "",
+    )
+
+
+def _sources(name: str, solver: str) -> tuple[list[str], list[str]]:
+    """(C sources, headers) of an exported controller, as the Makefile lists them."""
+    if solver == "daqp":
+        return ["main.c", f"{name}.c", f"{name}_data.c"], [
+            f"{name}.h",
+            f"{name}_data.h",
+            f"{name}_structure.h",
+        ]
+    return ["main.c", f"{name}.c", f"{name}_solver.c"], [f"{name}.h", f"{name}_solver.h"]
 
 
 def _solver_flags(solver: str) -> tuple[list[str], list[str]]:
@@ -575,15 +599,15 @@ def _solver_flags(solver: str) -> tuple[list[str], list[str]]:
 
 def _solver_makefile(name: str, solver: str, opt: str) -> str:
     inc, link = _solver_flags(solver)
-    srcs = f"main.c {name}.c {name}_solver.c"
+    srcs, headers = _sources(name, solver)
     return _render(
         "controller/Makefile.in",
         solver=solver,
         opt=opt,
         cppflags=" ".join(inc),
         ldlibs=" ".join(link),
-        srcs=srcs,
-        deps=f"{srcs} {name}.h {name}_solver.h",
+        srcs=" ".join(srcs),
+        deps=" ".join(srcs + headers),
     )
 
 
@@ -638,13 +662,19 @@ def _param_table(ctrl: DeePC) -> str:
     )
 
 
-def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[str, int]) -> str:
+def _solver_readme(
+    ctrl: DeePC,
+    name: str,
+    solver: str,
+    opt: str,
+    sizes: dict[str, int],
+    solver_options: dict | None = None,
+) -> str:
     form, spec = ctrl.form, ctrl.spec
     N = name.upper()
     inc, link = _solver_flags(solver)
-    build = " ".join(
-        ["gcc -std=c99 -Wall -Werror", opt, *inc, f"main.c {name}.c {name}_solver.c", *link]
-    )
+    srcs, _ = _sources(name, solver)
+    build = " ".join(["gcc -std=c99 -Wall -Werror", opt, *inc, *srcs, *link])
     libs = _LIBS[solver]
     if libs["archives"]:
         lib_text = _fragment(
@@ -665,9 +695,21 @@ def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[st
     else:
         plan_text = _fragment("controller/plan_l1_dual.md.in", **sizes_n)
     status = "\n".join(f"| `{N}_{k}` | {c} | {w} |" for k, (c, w) in STATUS.items())
-    note = ""
-    if solver == "daqp" and form.kind == "l1_dual":
-        note = _fragment("controller/daqp_l1_note.md.in")
+    if solver == "daqp":
+        settings = _daqp_settings(ctrl, solver_options)
+        eps = settings.get("eps_prox", 0.0)
+        solve_text = _fragment(
+            "controller/solve_daqp.md.in",
+            name=name,
+            NAME=N,
+            plan_text=plan_text,
+            eps_prox=_num(eps),
+            fallback_eps=_num(DAQP_FALLBACK_EPS_PROX),
+        )
+    else:
+        solve_text = _fragment(
+            "controller/solve_casadi.md.in", name=name, NAME=N, plan_text=plan_text, solver=solver
+        )
     infeasible = _fragment("controller/infeasible.md.in", solver=solver, NAME=N)
     return _render(
         "controller/README.md.in",
@@ -687,9 +729,9 @@ def _solver_readme(ctrl: DeePC, name: str, solver: str, opt: str, sizes: dict[st
         lib_text=lib_text,
         n_params=spec.n_params,
         par_rows=_param_table(ctrl),
-        plan_text=plan_text,
+        solve_text=solve_text,
+        generated_c=srcs[-1],
         tol=f"{DEFAULT_TOL:g}",
-        note=note,
         status=status,
         files=_files_table(sizes),
     )
@@ -788,23 +830,102 @@ def _generate_into(fn: ca.Function, d: Path, stem: str) -> dict[str, Path]:
 def _export_controller(
     ctrl: DeePC, d: Path, name: str, solver: str, solver_options: dict | None
 ) -> dict[str, Path]:
-    fn = _solver_function(ctrl, solver, f"{name}_solver", solver_options)
-    written = _generate_into(fn, d, f"{name}_solver")
+    if solver == "daqp":
+        settings = _daqp_settings(ctrl, solver_options)
+        fn = _renamed_data_fn(ctrl.form.eval_fn, f"{name}_data")
+        written = _generate_into(fn, d, f"{name}_data")
+        step = _daqp_step_source(ctrl, name, settings)
+        texts = {f"{name}_structure.h": _structure_header(ctrl, name)}
+    else:
+        fn = _solver_function(ctrl, solver, f"{name}_solver", solver_options)
+        written = _generate_into(fn, d, f"{name}_solver")
+        step = _step_source(ctrl, name, solver)
+        texts = {}
     opt = _opt_level_for(ctrl.form.eval_fn)
     written.update(_copy_solver_library(solver, d))
-    texts = {
+    texts |= {
         f"{name}.h": _step_header(ctrl, name, solver),
-        f"{name}.c": _step_source(ctrl, name, solver),
-        "main.c": _solver_main_c(name),
+        f"{name}.c": step,
+        "main.c": _solver_main_c(name, solver),
         "Makefile": _solver_makefile(name, solver, opt),
     }
     for fname, text in texts.items():
         atomic_write_text(d / fname, text)
         written[fname] = d / fname
     sizes = {f: p.stat().st_size for f, p in written.items()}
-    atomic_write_text(d / "README.md", _solver_readme(ctrl, name, solver, opt, sizes))
+    atomic_write_text(
+        d / "README.md", _solver_readme(ctrl, name, solver, opt, sizes, solver_options)
+    )
     written["README.md"] = d / "README.md"
     return written
+
+
+#: fields of DAQP's ``DAQPSettings`` (daqp/types.h of the casadi wheel) and their C types
+DAQP_SETTINGS = {
+    "primal_tol": float,
+    "dual_tol": float,
+    "zero_tol": float,
+    "pivot_tol": float,
+    "progress_tol": float,
+    "cycle_tol": int,
+    "iter_limit": int,
+    "fval_bound": float,
+    "eps_prox": float,
+    "eta_prox": float,
+    "rho_soft": float,
+    "rel_subopt": float,
+    "abs_subopt": float,
+}
+
+
+#: proximal weight of the exported DAQP step's last try: with the export's 1e-3 DAQP reported
+#: the paper's window (λ_g = 1e-3, y_ref = [3, -2]) infeasible; 1e-5 solved it (plan within
+#: 8.5e-7 of DeePC.solve), 1e-4, 1e-6 and 1e-7 left plans 2.7e-6 off
+DAQP_FALLBACK_EPS_PROX = 1e-5
+
+
+def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float | int]:
+    """The DAQP settings of the exported step: the library's, the export's, the user's."""
+    from .casadi_function import _default_options
+    from .casadi_function import _merge as _merge_options
+
+    extra = solver_options or {}
+    if set(extra) - {"daqp"} or not isinstance(extra.get("daqp", {}), dict):
+        raise ValueError(
+            "solver_options of export_c(solver='daqp') must be {'daqp': {setting: value}} "
+            f"with DAQP settings {sorted(DAQP_SETTINGS)}; got keys {sorted(extra)}"
+        )
+    unknown = set(extra.get("daqp", {})) - set(DAQP_SETTINGS)
+    if unknown:
+        raise ValueError(
+            f"solver_options['daqp'] has unknown DAQP settings {sorted(unknown)}; known: "
+            f"{sorted(DAQP_SETTINGS)}"
+        )
+    opts = _default_options("daqp", ctrl.spec.reg_y == "l1")
+    opts = _merge_options(_merge_options(opts, _export_options(ctrl, "daqp")), extra)
+    return {k: DAQP_SETTINGS[k](v) for k, v in opts["daqp"].items()}
+
+
+def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) -> str:
+    spec = ctrl.spec
+    lines = "\n".join(f"  s->{k} = {v!r};" for k, v in settings.items())
+    n_eq = ctrl.form.n_eq
+    plan_from = f"{name}_x" if ctrl.form.kind == "reduced" else f"{name}_lam + {n_eq}"
+    # proximal iterations (a singular Hessian) get a second try with another weight
+    eps = settings.get("eps_prox", 0.0)
+    fallback = DAQP_FALLBACK_EPS_PROX if eps > 0 and eps != DAQP_FALLBACK_EPS_PROX else None
+    return _render(
+        "controller/daqp_step.c.in",
+        name=name,
+        NAME=name.upper(),
+        tol=repr(DEFAULT_TOL),
+        u_min_array=_bounds_array(f"{name}_u_min", spec.u_min),
+        u_max_array=_bounds_array(f"{name}_u_max", spec.u_max),
+        settings=lines,
+        plan_from=plan_from,
+        has_fallback=int(fallback is not None),
+        fallback_eps=repr(fallback if fallback is not None else 0.0),
+    )
 
 
 def _opt_level_for(data_fn: ca.Function) -> str:

@@ -269,7 +269,7 @@ def _build_cmd(d, *defines, out="prog"):
         return makefile.split(f"{key} = ")[1].split("\n")[0].split()
 
     cflags = makefile.split("CFLAGS ?= ")[1].split("\n")[0].split()
-    srcs = ["main.c", "deepc.c", "deepc_solver.c"]
+    srcs = makefile.split("$(CPPFLAGS) ")[1].split(" $(LDLIBS)")[0].split()
     return [GCC, *cflags, *defines, *var("CPPFLAGS"), *srcs, *var("LDLIBS"), "-o", out]
 
 
@@ -325,14 +325,8 @@ def test_controller_matches_python(exported):
         assert np.all(np.abs(plan) <= U_BOUND * (1 + 1e-6) + 1e-6)
         assert np.all(out["residuals"] <= 1e-6)
         active.append(bool(np.any(np.isclose(np.abs(sol.u), U_BOUND, atol=1e-9))))
-    if (solver, ctrl.reg_g) == ("daqp", "l1"):
-        # DAQP on the ℓ1 dual: documented to report one window (λ_g = 1e-3, far reference)
-        # infeasible (status 2); it must solve the others, the paper's λ_g first of all
-        assert statuses[0] == STATUS_OK and n_ok >= len(WINDOWS) - 1
-        assert set(statuses) <= {STATUS_OK, STATUS_ESOLVER}
-    else:
-        assert n_ok == len(WINDOWS)
-        assert any(active) and not all(active)  # bounds active in some windows only
+    assert n_ok == len(WINDOWS)
+    assert any(active) and not all(active)  # bounds active in some windows only
 
 
 @needs_gcc
@@ -359,13 +353,18 @@ def test_controller_status_checks(exported):
     assert np.any(out["residuals"] > 0)
     _, status, out_ok = _run(d, params)
     assert status == STATUS_OK
-    np.testing.assert_array_equal(out["u_plan"], out_ok["u_plan"])  # the rejected plan
+    # the rejected plan; DAQP's step tried again (fallback proximal weight), so its last try's
+    assert out["attempts"][0] == 2
+    np.testing.assert_allclose(out["u_plan"], out_ok["u_plan"], atol=1e-5)
 
 
 @needs_gcc
 def test_controller_export_files(exported):
     solver, ctrl, d, files, u, y = exported
-    assert {"deepc.c", "deepc.h", "deepc_solver.c", "deepc_solver.h", "main.c"} <= set(files)
+    generated = ["deepc_solver.c", "deepc_solver.h"]
+    if solver == "daqp":
+        generated = ["deepc_data.c", "deepc_data.h", "deepc_structure.h"]
+    assert {"deepc.c", "deepc.h", "main.c", *generated} <= set(files)
     assert {"Makefile", "README.md"} <= set(files)
     header = (d / "deepc.h").read_text()
     assert "int deepc_step(const double* params, double* u_plan);" in header
@@ -385,6 +384,124 @@ def test_controller_export_files(exported):
     params = ctrl.qp_data(u[120:122], y[120:122], [0.3, 0.1], lambda_g=0.3)["params"]
     rc, status, out = _run(d, params, "-t", "3")
     assert out["seconds_per_call"][0] > 0
+
+
+_DRIVER = r"""
+#include <stdio.h>
+#include "deepc.h"
+static void show(const char* label, const double* v, int n) {
+  int k;
+  printf("%s", label);
+  for (k = 0; k < n; ++k) printf(" %.17g", v[k]);
+  printf("\n");
+}
+int main(void) {
+  static double p[DEEPC_N_PARAMS], u[DEEPC_N_PLAN];
+  int k, s;
+  const char* labels[3] = {"cold", "warm", "reset"};
+  for (k = 0; k < DEEPC_N_PARAMS; ++k)
+    if (scanf("%lf", &p[k]) != 1) return 2;
+  for (k = 0; k < 3; ++k) {
+    if (k == 2) deepc_reset();
+    s = deepc_step(p, u);
+    printf("%s %d %d %d\n", labels[k], s, deepc_iterations(), deepc_attempts());
+    show(k == 0 ? "plan_cold" : k == 1 ? "plan_warm" : "plan_reset", u, DEEPC_N_PLAN);
+  }
+  show("x", deepc_primal(), DEEPC_N_PRIMAL);
+  show("lam", deepc_multipliers(), DEEPC_N_ROWS);
+  show("residuals", deepc_residuals(), DEEPC_N_RESIDUALS);
+  return 0;
+}
+"""
+
+
+def _daqp_only(exported):
+    if exported[0] != "daqp" or GCC is None:
+        pytest.skip("the warm start is DAQP's")
+    return exported
+
+
+def test_daqp_step_warm_starts_and_resets(exported):
+    """The second call on the same window starts from the first's active set (fewer DAQP
+    iterations, same plan); after deepc_reset() the third repeats the first (cold) exactly.
+    The residuals of the answer equal the README's formulas in numpy on the printed x, λ."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    (d / "driver.c").write_text(_DRIVER)
+    cmd = _build_cmd(d, out="driver")
+    cmd[cmd.index("main.c")] = "driver.c"
+    proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ini, ref = (u[120:122], y[120:122]), [0.3, 0.1]
+    data = ctrl.qp_data(*ini, ref, lambda_g=0.3)
+    run = subprocess.run(
+        ["./driver"],
+        cwd=d,
+        input=" ".join(map(repr, data["params"].tolist())),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    out = _parse(run.stdout)
+    (s_cold, it_cold, _), (s_warm, it_warm, tries_warm), (s_reset, it_reset, _) = (
+        out[k].astype(int) for k in ("cold", "warm", "reset")
+    )
+    assert (s_cold, s_warm, s_reset) == (STATUS_OK,) * 3
+    assert it_warm < it_cold and tries_warm == 1
+    assert it_reset == it_cold
+    np.testing.assert_array_equal(out["plan_reset"], out["plan_cold"])
+    np.testing.assert_allclose(out["plan_warm"], out["plan_cold"], atol=1e-9)
+    sol = ctrl.solve(*ini, ref, lambda_g=0.3)
+    np.testing.assert_allclose(out["plan_cold"].reshape(12, 2), sol.u, atol=1e-6)
+    expected = _kkt_residuals_numpy(data, out["x"], out["lam"])
+    np.testing.assert_allclose(out["residuals"], expected, rtol=1e-6, atol=1e-15)
+
+
+def test_daqp_false_infeasibility_is_retried(exported):
+    """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
+    window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
+    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    if ctrl.reg_g != "l1":
+        pytest.skip("the ℓ1 dual's window")
+    ini, ref = (u[233:235], y[233:235]), [3.0, -2.0]
+    params = ctrl.qp_data(*ini, ref, lambda_g=1e-3)["params"]
+    proc = subprocess.run(
+        _build_cmd(d, "-DDEEPC_FALLBACK=0", out="prog_nofb"), cwd=d, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rc, status, _ = _run(d, params, prog="./prog_nofb")
+    assert (rc, status) == (3, STATUS_ESOLVER)
+    rc, status, out = _run(d, params)
+    assert (rc, status) == (0, STATUS_OK) and out["attempts"][0] == 2
+    sol = ctrl.solve(*ini, ref, lambda_g=1e-3)
+    np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+
+
+def test_daqp_step_sequence_mode(exported):
+    """``./prog -s`` steps through consecutive windows with the state carried over: every
+    step certified and equal to DeePC.solve's plan; warm steps need fewer iterations."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    windows = [(60 + k, [0.5, 0.2] if k < 4 else [-0.3, 0.1]) for k in range(8)]
+    params = [ctrl.qp_data(u[k : k + 2], y[k : k + 2], r)["params"] for k, r in windows]
+    run = subprocess.run(
+        ["./prog", "-s"],
+        cwd=d,
+        input="\n".join(" ".join(map(repr, p.tolist())) for p in params),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stdout[-2000:]
+    blocks = run.stdout.split("status ")[1:]
+    assert len(blocks) == len(windows)
+    iters = []
+    for (k, r), block in zip(windows, blocks, strict=True):
+        out = _parse("status " + block)
+        assert out["status"][0] == STATUS_OK and out["seconds"][0] >= 0
+        sol = ctrl.solve(u[k : k + 2], y[k : k + 2], r)
+        np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+        iters.append(out["iterations"][0])
+    assert np.median(iters[1:]) < iters[0]
 
 
 def test_solver_refusals(paper_data, tmp_path):
