@@ -118,6 +118,12 @@ def compare(u, y, root: Path, steps: int, rounds: int, segment: int) -> None:
     d = root / "compare_l1_daqp"
     ctrls["daqp"].export_c(d, solver="daqp")
     subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
+    opt = (d / "Makefile").read_text().split("CFLAGS ?= ")[1].split("\n")[0]
+    # the same step without its active-set polish, as ./prog_nopolish
+    cflags = f"CFLAGS={opt} -DDEEPC_POLISH=0"
+    subprocess.run(["make", "-B", cflags], cwd=d, check=True, capture_output=True)
+    (d / "prog").rename(d / "prog_nopolish")
+    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
     refs = ([1.0, 0.5], [-0.5, 0.2], [0.3, -0.4])
     seq = [(100 + j, refs[(j // segment) % len(refs)]) for j in range(steps)]
     ini = [(u[k : k + 2], y[k : k + 2]) for k, _ in seq]
@@ -126,11 +132,18 @@ def compare(u, y, root: Path, steps: int, rounds: int, segment: int) -> None:
         for w, (_, r) in zip(ini, seq, strict=True)
     )
     c_ms, c_ok, py = [], [], {s: {"cpu": [], "wall": [], "ok": [], "u": []} for s in ctrls}
+    raw_ms, raw_ok = [], 0
     for _ in range(rounds):
         run = subprocess.run(["./prog", "-s"], cwd=d, input=stdin, capture_output=True, text=True)
         blocks = _blocks(run.stdout)
         c_ms += [1e3 * b["seconds"][0] for b in blocks]
         c_ok.append(blocks)
+        run = subprocess.run(
+            ["./prog_nopolish", "-s"], cwd=d, input=stdin, capture_output=True, text=True
+        )
+        raw = _blocks(run.stdout)
+        raw_ms += [1e3 * b["seconds"][0] for b in raw]
+        raw_ok += sum(int(b["status"][0]) == 0 for b in raw)
         for s, ctrl in ctrls.items():
             ctrl.reset()
             for w, (_, r) in zip(ini, seq, strict=True):
@@ -152,6 +165,7 @@ def compare(u, y, root: Path, steps: int, rounds: int, segment: int) -> None:
     print("| step | median ms (CPU) | median ms (wall) | certified |")
     print("|---|---:|---:|---:|")
     print(f"| exported C, daqp (warm) | {np.median(c_ms):.3f} | - | {ok}/{steps * rounds} |")
+    print(f"| same, without polish | {np.median(raw_ms):.3f} | - | {raw_ok}/{steps * rounds} |")
     for s in ctrls:
         n_ok = sum(py[s]["ok"])
         print(

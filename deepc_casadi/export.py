@@ -730,6 +730,7 @@ def _solver_readme(
         n_params=spec.n_params,
         par_rows=_param_table(ctrl),
         solve_text=solve_text,
+        no_polish="" if solver == "daqp" else "no active-set polish, ",
         generated_c=srcs[-1],
         tol=f"{DEFAULT_TOL:g}",
         status=status,

@@ -459,7 +459,8 @@ def test_daqp_step_warm_starts_and_resets(exported):
 def test_daqp_false_infeasibility_is_retried(exported):
     """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
     window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
-    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's."""
+    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's
+    (to 1e-9 after the active-set polish, to 1e-6 only without it)."""
     solver, ctrl, d, _, u, y = _daqp_only(exported)
     if ctrl.reg_g != "l1":
         pytest.skip("the ℓ1 dual's window")
@@ -475,6 +476,19 @@ def test_daqp_false_infeasibility_is_retried(exported):
     assert (rc, status) == (0, STATUS_OK) and out["attempts"][0] == 2
     sol = ctrl.solve(*ini, ref, lambda_g=1e-3)
     np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+    # the fallback's proximal answer is 8.5e-7 off; the active-set polish makes it exact
+    assert out["polished"][0] == 1
+    np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-9)
+    proc = subprocess.run(
+        _build_cmd(d, "-DDEEPC_POLISH=0", out="prog_nopolish"),
+        cwd=d,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rc, status, raw = _run(d, params, prog="./prog_nopolish")
+    assert (rc, status) == (0, STATUS_OK) and raw["polished"][0] == 0
+    assert np.abs(raw["u_plan"].reshape(12, 2) - sol.u).max() > 1e-8
 
 
 def test_daqp_step_sequence_mode(exported):
