@@ -912,6 +912,15 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
     lines = "\n".join(f"  s->{k} = {v!r};" for k, v in settings.items())
     n_eq = ctrl.form.n_eq
     plan_from = f"{name}_x" if ctrl.form.kind == "reduced" else f"{name}_lam + {n_eq}"
+    # rows of [A; C] that bound one variable (C rows only: an equality stays in the system)
+    C = ctrl.form.C.tocsr()
+    counts = np.diff(C.indptr)
+    cols = np.full(n_eq + C.shape[0], -1)
+    coefs = np.zeros(n_eq + C.shape[0])
+    one = np.flatnonzero(counts == 1)
+    one = one[C.data[C.indptr[one]] != 0]
+    cols[n_eq + one] = C.indices[C.indptr[one]]
+    coefs[n_eq + one] = C.data[C.indptr[one]]
     # proximal iterations (a singular Hessian) get a second try with another weight
     eps = settings.get("eps_prox", 0.0)
     fallback = DAQP_FALLBACK_EPS_PROX if eps > 0 and eps != DAQP_FALLBACK_EPS_PROX else None
@@ -924,6 +933,8 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
         u_max_array=_bounds_array(f"{name}_u_max", spec.u_max),
         settings=lines,
         plan_from=plan_from,
+        unit_col=_c_array("int", f"{name}_unit_col", cols),
+        unit_coef=_c_array("casadi_real", f"{name}_unit_coef", coefs),
         has_fallback=int(fallback is not None),
         fallback_eps=repr(fallback if fallback is not None else 0.0),
     )
