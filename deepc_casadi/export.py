@@ -16,12 +16,17 @@ The C needs neither CasADi nor Python: ``gcc -std=c99 -Wall -Werror -O2 main.c <
 
 With ``solver`` in ``"daqp"``, ``"osqp"``, ``"qrqp"`` it writes a complete controller instead:
 ``int <name>_step(const double* params, double* u_plan)`` in ``<name>.c``/``<name>.h``
-(default name ``"deepc"``: ``deepc_step``), which checks the parameters, calls the
-CasADi-generated ``<name>_solver`` (``<name>_solver.c``: QP data, the ``conic`` solve, the
-plan and three scaled KKT residuals, built on :func:`deepc_casadi.casadi_function.conic_qp`)
-and returns a nonzero status when the solver flag is bad, the plan is not finite, violates an
-input bound, or a KKT residual exceeds the tolerance. DAQP and OSQP are linked from the static
-libraries of the casadi wheel, copied into ``solver/`` with their headers and licences.
+(default name ``"deepc"``: ``deepc_step``), which checks the parameters, solves the QP and
+returns a nonzero status when the solver fails, the plan is not finite, violates an input
+bound, or a KKT residual exceeds the tolerance. With osqp and qrqp the solve is the
+CasADi-generated ``<name>_solver`` (``<name>_solver.c``: QP data, the ``conic`` solve, the plan
+and three scaled KKT residuals, built on :func:`deepc_casadi.casadi_function.conic_qp`). With
+daqp, ``<name>.c`` evaluates the QP data as above and calls DAQP's C library itself,
+warm-started from the previous call's active set with its factorization kept (static state,
+``<name>_reset()``), solves a rejected answer again, polishes the answer on its active set and
+computes the residuals in C. DAQP and OSQP are linked from the static libraries of the casadi
+wheel, copied into ``solver/`` with their headers and licences. The C, Makefile and README
+text are the templates of ``deepc_casadi/templates/export``.
 """
 
 from __future__ import annotations
@@ -765,12 +770,14 @@ def export_c(
         None: the QP data only (``<name>_data.c``, ``<name>_structure.h``, ``main.c``,
         ``Makefile``, ``README.md``). A solver: the controller ``int <name>_step(const double*
         params, double* u_plan)`` in ``<name>.c``/``<name>.h`` with the CasADi-generated QP
-        solve in ``<name>_solver.c``/``.h``; ``"daqp"`` and ``"osqp"`` link the static
+        solve in ``<name>_solver.c``/``.h`` (``"daqp"``: the QP data files and DAQP called
+        from ``<name>.c``, warm-started between calls); ``"daqp"`` and ``"osqp"`` link the static
         libraries of the casadi wheel, which are copied with their headers and licences into
         ``directory/solver/``; ``"qrqp"`` needs no library (refused with an ℓ1 term).
     solver_options : dict, optional
         Options of the ``conic`` plugin, merged into the library's defaults (see
-        :func:`deepc_casadi.casadi_function.conic_qp`).
+        :func:`deepc_casadi.casadi_function.conic_qp`); for ``"daqp"`` only
+        ``{"daqp": {setting: value}}`` with settings of :data:`DAQP_SETTINGS`.
 
     Returns
     -------
@@ -781,7 +788,7 @@ def export_c(
     ------
     ValueError
         ``name`` is not a valid C identifier; ``solver`` is unknown or refused for this
-        problem.
+        problem; ``solver_options`` has keys the solver does not know.
     FileNotFoundError
         The solver's static library or headers are missing from the casadi installation.
     OSError
@@ -790,6 +797,8 @@ def export_c(
     name = _check_name(_default_name(solver) if name is None else name)
     if solver is not None:
         _check_solver(ctrl, solver)
+        if solver == "daqp":
+            _daqp_settings(ctrl, solver_options)  # refused before anything is written
     elif solver_options is not None:
         raise ValueError("solver_options needs a solver (solver=None exports no solver)")
     d = _check_directory(directory)
@@ -904,7 +913,13 @@ def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float 
         )
     opts = _default_options("daqp", ctrl.spec.reg_y == "l1")
     opts = _merge_options(_merge_options(opts, _export_options(ctrl, "daqp")), extra)
-    return {k: DAQP_SETTINGS[k](v) for k, v in opts["daqp"].items()}
+    out: dict[str, float | int] = {}
+    for k, v in opts["daqp"].items():
+        kind = DAQP_SETTINGS[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or kind(v) != v:
+            raise ValueError(f"solver_options['daqp'][{k!r}] must be a {kind.__name__}, got {v!r}")
+        out[k] = kind(v)
+    return out
 
 
 def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) -> str:

@@ -529,6 +529,12 @@ def test_solver_refusals(paper_data, tmp_path):
     with pytest.raises(ValueError, match="osqp.*reg_g='l1'"):
         l1.export_c(tmp_path, solver="osqp")
     assert list(tmp_path.iterdir()) == []  # refused before writing anything
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", codegen=False)
+    with pytest.raises(ValueError, match="unknown DAQP settings.*eps_proxx"):
+        ctrl.export_c(tmp_path / "d", solver="daqp", solver_options={"daqp": {"eps_proxx": 1}})
+    with pytest.raises(ValueError, match="must be {'daqp'"):
+        ctrl.export_c(tmp_path / "d", solver="daqp", solver_options={"print_time": False})
+    assert list(tmp_path.iterdir()) == []
 
 
 # mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
