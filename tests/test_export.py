@@ -460,6 +460,7 @@ def test_daqp_step_warm_starts_and_resets(exported):
     np.testing.assert_allclose(out["residuals"], expected, rtol=1e-6, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_daqp_false_infeasibility_is_retried(exported):
     """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
     window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
