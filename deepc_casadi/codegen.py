@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -27,9 +28,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .fileio import atomic_write_text, current_umask, sha256_file
+from .fileio import atomic_write_text, sha256_file
 
-__all__ = ["CompiledFunction", "compile_function", "cache_dir", "find_compiler"]
+__all__ = ["CompiledFunction", "UnsafeCacheError", "compile_function", "cache_dir", "find_compiler"]
 
 CFLAGS = ["-fPIC", "-shared", "-std=c99"]
 #: version of the cache entry layout (manifest fields); another version is rebuilt
@@ -49,6 +50,86 @@ OPT_POLICY = f"-O2<={LARGE_SOURCE}<-O1<={HUGE_SOURCE}<-O0 (code without tables)"
 _TABLE = re.compile(r"static const casadi_(?:real|int) \w+\[\d+\] =\s*\{[^}]*\};")
 # a build folder this old was left by a killed process (a build takes seconds)
 _STALE_BUILD_SECONDS = 3600.0
+
+
+class UnsafeCacheError(RuntimeError):
+    """A cache folder or entry that someone other than its user could have written.
+
+    Loading a shared library runs its code, so the cache is trusted only when the current
+    user (or root) owns every folder and file of it and nobody else can write them.
+    """
+
+
+def _trusted_owner(st: os.stat_result) -> bool:
+    return st.st_uid in (os.geteuid(), 0)
+
+
+def _check_private(path: Path, st: os.stat_result, what: str) -> None:
+    """Refuse ``path`` unless it is owned by this user (or root) and not group/world-writable."""
+    if not _trusted_owner(st):
+        raise UnsafeCacheError(
+            f"the code-generation {what} {path} is owned by uid {st.st_uid}, not by you (uid "
+            f"{os.geteuid()}): its code would run as you, so it is not loaded. Remove it, or set "
+            "$DEEPC_CASADI_CACHE to a folder of your own"
+        )
+    if st.st_mode & 0o022:
+        raise UnsafeCacheError(
+            f"the code-generation {what} {path} can be written by other users (mode "
+            f"{stat.filemode(st.st_mode)}): its code would run as you, so it is not loaded. Run "
+            f"'chmod go-w {path}' if you trust its content, or remove it"
+        )
+
+
+def _secure_root(root: Path) -> None:
+    """Create the cache root 0700 if absent; refuse it (or an ancestor) when others can write it.
+
+    An ancestor may be group/world-writable only with the sticky bit (``/tmp``): elsewhere
+    another user could rename the cache away and put a folder of theirs in its place.
+    """
+    root = Path(os.path.abspath(root))
+    try:
+        root.mkdir(mode=0o700, parents=True)
+    except FileExistsError:
+        pass
+    st = os.stat(root)
+    if not stat.S_ISDIR(st.st_mode):
+        raise NotADirectoryError(f"the code-generation cache {root} is not a folder")
+    _check_private(root, st, "cache folder")
+    for parent in root.parents:
+        pst = os.stat(parent)
+        if pst.st_mode & 0o022 and not pst.st_mode & stat.S_ISVTX:
+            raise UnsafeCacheError(
+                f"the code-generation cache {root} lies inside {parent}, which other users can "
+                f"write (mode {stat.filemode(pst.st_mode)}, no sticky bit): they could replace "
+                "the cache. Set $DEEPC_CASADI_CACHE to a folder in a private location"
+            )
+
+
+def _check_entry(entry: Path, files: tuple[str, ...]) -> bool:
+    """True when ``entry`` exists as a private folder (no symlink) with private regular
+    ``files``; False when it or a file is absent; :class:`UnsafeCacheError` otherwise."""
+    try:
+        st = os.lstat(entry)
+    except FileNotFoundError:
+        return False
+    if not stat.S_ISDIR(st.st_mode):
+        raise UnsafeCacheError(
+            f"the code-generation cache entry {entry} is not a folder (a symlink or a file "
+            "put there): it is not used. Remove it"
+        )
+    _check_private(entry, st, "cache entry")
+    for name in files:
+        try:
+            fst = os.lstat(entry / name)
+        except FileNotFoundError:
+            return False
+        if not stat.S_ISREG(fst.st_mode):
+            raise UnsafeCacheError(
+                f"{entry / name} in the code-generation cache is not a regular file (a symlink?): "
+                f"it is not loaded. Remove {entry}"
+            )
+        _check_private(entry / name, fst, "cache file")
+    return True
 
 
 def _code_size(source: str) -> int:
@@ -173,6 +254,13 @@ def compile_function(
     manifest matches and the loaded library computes the same numbers as ``fn`` at a test
     point; otherwise (damaged, truncated, old format, wrong content) it is rebuilt.
 
+    The cache is private: its folder is created 0700 and entries are built in a private
+    temporary folder. Before a library is loaded (loading runs its code) the cache folder,
+    the entry, its manifest and library must be owned by the current user (or root) and not
+    writable by group or others, and the library's SHA-256 must match the manifest's; a
+    cache folder or entry that fails the ownership or permission check raises
+    :class:`UnsafeCacheError`, naming the path and the fix, and nothing is loaded.
+
     Parameters
     ----------
     fn : casadi.Function
@@ -186,6 +274,12 @@ def compile_function(
     Returns
     -------
     CompiledFunction
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder, one of its parents or the entry could have been written by
+        another user.
     """
     if fn.n_in() != 1 or fn.n_out() != 1:
         raise ValueError(f"expected a function with 1 input and 1 output, got {fn}")
@@ -206,24 +300,26 @@ def compile_function(
     key = _key(fn, cc)
     entry = root / key
     lib = entry / f"{name}.so"
-    meta = _read_manifest(entry, fn, key)
-    ext = _load(fn, lib) if meta is not None else None
-    if ext is None:
-        # absent, damaged or stale: build a new entry (never trust the old one)
-        try:
+    try:
+        _secure_root(root)
+        meta = _read_manifest(entry, fn, key)
+        ext = _load(fn, lib) if meta is not None else None
+        if ext is None:
+            # absent, damaged or stale: build a new entry (never trust the old one)
             _build(fn, cc, entry, key, rejected=None if meta is None else meta["sha256"])
-        except OSError as err:
-            if err.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
-                raise
-            # a read-only cache (shared install, read-only home): still compiled, not kept
-            warnings.warn(
-                f"the code-generation cache {root} is not writable ({err}); compiling {name} "
-                "into a temporary folder instead (set $DEEPC_CASADI_CACHE to a writable "
-                "folder to keep the build)",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return _compile_uncached(fn, cc)
+    except OSError as err:
+        if err.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise
+        # a read-only cache (shared install, read-only home): still compiled, not kept
+        warnings.warn(
+            f"the code-generation cache {root} is not writable ({err}); compiling {name} "
+            "into a temporary folder instead (set $DEEPC_CASADI_CACHE to a writable "
+            "folder to keep the build)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return _compile_uncached(fn, cc)
+    if ext is None:
         ext = _load(fn, lib) if _read_manifest(entry, fn, key) is not None else None
         if ext is None:
             raise RuntimeError(
@@ -263,7 +359,14 @@ def _manifest(fn: ca.Function, key: str, lib: Path) -> dict:
 
 
 def _read_manifest(entry: Path, fn: ca.Function, key: str) -> dict | None:
-    """The entry's manifest when it is readable and describes ``fn`` and its library."""
+    """The entry's manifest when it is readable and describes ``fn`` and its library.
+
+    The entry, the manifest and the library are first checked to be private to this user
+    (:class:`UnsafeCacheError` otherwise): then only this user can have written the hash
+    recorded in the manifest, and the library is compared with it before anything loads it.
+    """
+    if not _check_entry(entry, (MANIFEST, f"{fn.name()}.so")):
+        return None
     try:
         meta = json.loads((entry / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -304,15 +407,12 @@ def _load(fn: ca.Function, lib: Path) -> ca.Function | None:
 def generate_source(fn: ca.Function, directory: Path, filename: str) -> Path:
     """Write ``fn``'s C source (and header) as ``directory/filename``; returns the .c path.
 
-    ``Function.generate`` refuses a path in the file name, so it is run inside the directory
-    (changing the working directory meanwhile: not thread-safe).
+    The working directory is not changed (``CodeGenerator.generate`` takes the folder as a
+    prefix), so threads may generate into different folders at once.
     """
-    cwd = os.getcwd()
-    try:
-        os.chdir(directory)
-        fn.generate(filename, {"with_header": True})
-    finally:
-        os.chdir(cwd)
+    gen = ca.CodeGenerator(filename, {"with_header": True})
+    gen.add(fn)
+    gen.generate(os.path.join(os.fspath(directory), ""))
     return Path(directory) / filename
 
 
@@ -327,8 +427,9 @@ def _build(
     if entry is None:
         work = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX))
     else:
-        entry.parent.mkdir(parents=True, exist_ok=True)
+        _secure_root(entry.parent)
         _sweep_stale_builds(entry.parent)
+        # mkdtemp's folder is 0700 and its name unguessable: nobody else can write the build
         work = Path(tempfile.mkdtemp(prefix=f".build-{entry.name}-", dir=entry.parent))
     ok = False
     try:
@@ -346,9 +447,12 @@ def _build(
         if entry is None:
             ok = True
             return work / f"{name}.so"
+        # private whatever the umask: a group/world-writable file could be swapped after
+        # its hash was taken
+        for f in work.iterdir():
+            os.chmod(f, 0o600)
         atomic_write_text(work / MANIFEST, json.dumps(_manifest(fn, key, work / f"{name}.so")))
-        # mkdtemp's 0700 would hide a cache shared between users: the umask decides
-        os.chmod(work, 0o777 & ~current_umask())
+        os.chmod(work / MANIFEST, 0o600)
         _publish(work, entry, fn, key, rejected)
         return entry / f"{name}.so"
     finally:

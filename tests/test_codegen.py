@@ -166,16 +166,14 @@ def test_read_only_cache_compiles_without_keeping(monkeypatch, tmp_path, code):
     np.testing.assert_allclose(cf(), [2.0, 4.0])
 
 
-def test_cache_entries_follow_the_umask_and_old_builds_are_swept(tmp_path):
-    """Published entries get the mode of the umask at build time (not mkdtemp's 0700,
-    which would hide a shared cache from other users, nor the umask of import time); a
-    build folder left by a killed process an hour ago is removed by the next build, a fresh
-    one (a build in progress) is not."""
+def test_cache_entries_are_private_whatever_the_umask_and_old_builds_are_swept(tmp_path):
+    """Published entries are 0700 with 0600 files under any umask (even 000, which would
+    otherwise make them world-writable); a build folder left by a killed process an hour ago
+    is removed by the next build, a fresh one (a build in progress) is not."""
     import os
     import time
 
     import deepc_casadi.codegen as cg
-    from deepc_casadi.fileio import current_umask
 
     stale, fresh = tmp_path / ".build-dead-1", tmp_path / ".build-alive-2"
     for d in (stale, fresh):
@@ -184,14 +182,16 @@ def test_cache_entries_follow_the_umask_and_old_builds_are_swept(tmp_path):
     old = time.time() - 2 * cg._STALE_BUILD_SECONDS
     os.utime(stale, (old, old))
     x = ca.SX.sym("x", 2)
-    saved = os.umask(0o022)
+    saved = os.umask(0o000)
     try:
-        cf = cg.compile_function(ca.Function("cg_mode", [x], [x * 4]), directory=tmp_path)
-        assert cf.library.parent.stat().st_mode & 0o777 == 0o755
-        os.umask(0o077)
-        assert current_umask() == 0o077
-        cf = cg.compile_function(ca.Function("cg_mode2", [x], [x * 6]), directory=tmp_path)
-        assert cf.library.parent.stat().st_mode & 0o777 == 0o700
+        for i, mask in enumerate((0o000, 0o022)):
+            os.umask(mask)
+            root = tmp_path / f"new-root-{i}"
+            cf = cg.compile_function(ca.Function(f"cg_mode{i}", [x], [x * 4]), directory=root)
+            assert root.stat().st_mode & 0o777 == 0o700
+            assert cf.library.parent.stat().st_mode & 0o777 == 0o700
+            assert {f.stat().st_mode & 0o777 for f in cf.library.parent.iterdir()} == {0o600}
+        cf = cg.compile_function(ca.Function("cg_mode_old", [x], [x * 6]), directory=tmp_path)
     finally:
         os.umask(saved)
     assert not stale.exists() and fresh.exists()
