@@ -15,6 +15,7 @@ from . import validation
 from .backends import BackendResult, make_backend
 from .backends.guard import GuardedBackend
 from .codegen import CompiledFunction, compile_function
+from .concurrency import serialized
 from .hankel import as_signal, as_trajectory, check_persistency, hankel
 from .polish import ActiveSetPolisher
 from .problem import (
@@ -574,6 +575,7 @@ class DeePC:
         return self._time_limit
 
     @time_limit.setter
+    @serialized
     def time_limit(self, value: float | None) -> None:
         self._time_limit = None if value is None else validation.check_positive(value, "time_limit")
 
@@ -583,6 +585,7 @@ class DeePC:
         return self._lambda_g
 
     @lambda_g.setter
+    @serialized
     def lambda_g(self, value: float) -> None:
         self._lambda_g = validation.check_positive(value, "lambda_g")
 
@@ -592,6 +595,7 @@ class DeePC:
         return self._lambda_y
 
     @lambda_y.setter
+    @serialized
     def lambda_y(self, value: float) -> None:
         self._lambda_y = validation.check_positive(value, "lambda_y")
 
@@ -672,6 +676,7 @@ class DeePC:
 
         return to_function(self, solver, **kwargs)
 
+    @serialized
     def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
         """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
 
@@ -710,6 +715,7 @@ class DeePC:
             "params": self._params.copy(),
         }
 
+    @serialized
     def solve(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> DeePCSolution:
         """Solve the DeePC problem for one window.
 
@@ -809,6 +815,7 @@ class DeePC:
             info["over_time_limit"] = sol.solve_time > limit
         return sol
 
+    @serialized
     def make_step(
         self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None
     ) -> np.ndarray:
@@ -852,6 +859,7 @@ class DeePC:
         self.last_step_status = f"{sol.status} -> fallback"
         return u0
 
+    @serialized
     def wrap_backends(self, wrapper: Callable[[object, int], object]) -> None:
         """Replace each QP backend ``b`` by ``wrapper(b, k)`` (``k`` = 0 primary, 1 fallback).
 
@@ -874,6 +882,7 @@ class DeePC:
         for k, entry in enumerate(self._backends):
             entry[0].inner = wrapper(entry[0].inner, k)
 
+    @serialized
     def reset(self) -> None:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
         self._plan, self._plan_age = None, 0
@@ -883,6 +892,7 @@ class DeePC:
         for backend, _ in self._backends:
             backend.reset()
 
+    @serialized
     def sensitivity(self) -> dict:
         """Derivatives of the last solved plan with respect to the parameters.
 

@@ -15,7 +15,11 @@ import numbers
 import numpy as np
 import proxsuite
 
+from ..concurrency import limit_openmp
 from .base import BIG, BackendResult, QPBackend, dense
+
+# proxsuite's OpenMP pool does not survive fork: children get one OpenMP thread
+limit_openmp()
 
 __all__ = ["ProxQPBackend"]
 
