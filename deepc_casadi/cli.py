@@ -81,7 +81,7 @@ def run_demo(
     """
     _check_seed(seed)
     # before the closed loops run: a file named like the folder fails here, not at the end
-    from .experiments.output import check_out_dir
+    from .experiments.output import check_out_dir, save_figure
 
     out = check_out_dir(out)
     import matplotlib
@@ -155,9 +155,7 @@ def run_demo(
     axes[0].legend(fontsize=8)
     fig.suptitle("paper_lti: x0 = [0.05, 0], reference 0, output noise N(0, 1e-6)")
     fig.tight_layout()
-    png = out / "demo.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    png = save_figure(fig, out / "demo.png")
     if not quiet:
         print(
             _table(

@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import _code_size, generate_source
-from .fileio import atomic_write_text
+from .fileio import atomic_copy, atomic_write_text
 from .problem import symbol_for
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -945,7 +945,7 @@ def _copy_solver_library(solver: str, d: Path) -> dict[str, Path]:
                 f"export_c(solver={solver!r}) needs {a} from the casadi wheel, not found in "
                 f"{src} (a casadi built without {solver}?)"
             )
-        shutil.copy2(f, d / "solver" / "lib" / a)
+        atomic_copy(f, d / "solver" / "lib" / a)
         written[f"solver/lib/{a}"] = d / "solver" / "lib" / a
     for h in libs["headers"]:
         hd = src / "include" / h
@@ -955,12 +955,12 @@ def _copy_solver_library(solver: str, d: Path) -> dict[str, Path]:
         target.mkdir(parents=True, exist_ok=True)
         for f in sorted(hd.iterdir()):
             if f.is_file():
-                shutil.copy2(f, target / f.name)
+                atomic_copy(f, target / f.name)
                 written[f"solver/include/{h}/{f.name}"] = target / f.name
     for rel, new in libs["licenses"]:
         f = src / "include" / "licenses" / rel
         if f.is_file():
-            shutil.copy2(f, d / "solver" / new)
+            atomic_copy(f, d / "solver" / new)
             written[f"solver/{new}"] = d / "solver" / new
     return written
 

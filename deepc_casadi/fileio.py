@@ -6,6 +6,10 @@ destination and syncs the folder. If anything fails before the rename the destin
 untouched and the temporary file is removed. Concurrent writers of the same path each use
 their own temporary file; the last rename wins and the file is always one complete version.
 
+No writer follows a symlink at the destination: the rename replaces the link itself, so a
+link planted where a file will be written (``demo.png -> ~/.bashrc``) never redirects the
+write to its target. The temporary file is created exclusively (``mkstemp``, mode 0600).
+
 Examples
 --------
 >>> import os, tempfile
@@ -25,12 +29,14 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
 __all__ = [
+    "atomic_copy",
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -218,3 +224,53 @@ def sha256_file(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike, *, fsync: bool = True) -> Path:
+    """Copy the content of ``src`` to ``dst`` atomically (see :func:`atomic_open`).
+
+    Unlike :func:`shutil.copy2`, a symlink at ``dst`` is replaced, not written through.
+
+    Parameters
+    ----------
+    src : str or PathLike
+        The file to copy (read in chunks).
+    dst : str or PathLike
+        Destination; its folder must exist. It gets mode 0666 minus the umask.
+    fsync : bool
+        Flush the file and its folder to disk (default True).
+
+    Returns
+    -------
+    Path
+        ``dst`` as a :class:`pathlib.Path`.
+    """
+    with open(src, "rb") as fin, atomic_open(dst, "wb", fsync=fsync) as fout:
+        shutil.copyfileobj(fin, fout, 1 << 20)
+    return Path(dst)
+
+
+def atomic_savefig(fig, path: str | os.PathLike, **kwargs) -> Path:
+    """Save a matplotlib figure atomically (rendered in memory, then :func:`atomic_write_bytes`).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (left open).
+    path : str or PathLike
+        Destination; its folder must exist. The format follows the suffix, as for
+        ``Figure.savefig``, unless ``format=`` is given.
+    **kwargs
+        Passed to ``Figure.savefig`` (``dpi``, ``format``, ...).
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path`.
+    """
+    import io
+
+    buf = io.BytesIO()
+    fmt = kwargs.pop("format", None) or (Path(path).suffix.lstrip(".").lower() or "png")
+    fig.savefig(buf, format=fmt, **kwargs)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -175,3 +175,63 @@ def test_read_only_cache_owned_by_root_is_used(tmp_path):
     mtime = lib.stat().st_mtime_ns
     again = compile_function(_fn(), directory=root)
     assert again.library == lib and lib.stat().st_mtime_ns == mtime
+
+
+# ------------------------------------------------------------------ files the library writes
+def test_demo_does_not_write_through_a_planted_symlink(tmp_path):
+    """``deepc-casadi demo`` with ``demo.png`` planted as a symlink to a victim file: the
+    victim is untouched, ``demo.png`` becomes a real PNG (issue 23, item 5)."""
+    from deepc_casadi.cli import run_demo
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "demo.png").symlink_to(victim)
+    run_demo(steps=20, out=out, quiet=True)
+    assert victim.read_text() == "precious\n"
+    assert not (out / "demo.png").is_symlink()
+    assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_export_does_not_copy_solver_files_through_a_symlink(paper_data, tmp_path):
+    """``export_c(solver="daqp")`` into a folder where the copied archive's name is a planted
+    symlink: the link is replaced by the copy, its target is not overwritten."""
+    from deepc_casadi import DeePC
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, solver="daqp")
+    out = tmp_path / "exp"
+    (out / "solver" / "lib").mkdir(parents=True)
+    victim = tmp_path / "victim.a"
+    victim.write_bytes(b"precious")
+    (out / "solver" / "lib" / "libdaqpstat.a").symlink_to(victim)
+    ctrl.export_c(out, solver="daqp")
+    assert victim.read_bytes() == b"precious"
+    lib = out / "solver" / "lib" / "libdaqpstat.a"
+    assert not lib.is_symlink() and lib.read_bytes()[:7] == b"!<arch>"
+
+
+def test_atomic_copy_and_savefig_replace_symlinks(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from deepc_casadi.fileio import atomic_copy, atomic_savefig
+
+    victim = tmp_path / "victim"
+    victim.write_text("precious")
+    src = tmp_path / "src.bin"
+    src.write_bytes(os.urandom(3 << 20))  # more than one chunk
+    for name in ("copy.bin", "fig.svg"):
+        (tmp_path / name).symlink_to(victim)
+    atomic_copy(src, tmp_path / "copy.bin")
+    assert (tmp_path / "copy.bin").read_bytes() == src.read_bytes()
+    fig = plt.figure()
+    atomic_savefig(fig, tmp_path / "fig.svg")
+    plt.close(fig)
+    assert b"<svg" in (tmp_path / "fig.svg").read_bytes()[:500]
+    assert victim.read_text() == "precious"
+    assert not any(p.is_symlink() for p in tmp_path.iterdir())
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write_bytes, atomic_write_text
+from ..fileio import atomic_savefig, atomic_write_bytes, atomic_write_text
 
 __all__ = ["atomic_write", "write_csv", "read_csv", "write_json", "save_figure", "check_out_dir"]
 
@@ -210,7 +210,7 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 110) -> Path:
     """
     import matplotlib.pyplot as plt
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return atomic_write(path, buf.getvalue())
+    try:
+        return atomic_savefig(fig, path, format="png", dpi=dpi)
+    finally:
+        plt.close(fig)
