@@ -24,6 +24,7 @@ import os
 import warnings
 import zipfile
 import zlib
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -131,6 +132,10 @@ class SarsaTuner:
         Seed of the tuner's generator (exploration and tie breaks). :meth:`reset`, called by
         :func:`deepc_casadi.simulate` at the start of each run, re-seeds it, so two runs with
         the same table and seed make the same choices.
+    history : int or None
+        How many of the latest decisions (and proposed λ_g) the ``*_history`` diagnostics
+        keep (default 100 000; None: all of a run). The learning uses none of them, so memory
+        stays bounded over an unbounded deployment.
 
     Attributes
     ----------
@@ -204,6 +209,7 @@ class SarsaTuner:
         explore: bool = True,
         learn: bool = True,
         seed: int | None = None,
+        history: int | None = 100_000,
     ) -> None:
         self.window = _pos_int(window, "window")
         self.epsilon = _unit(epsilon, "epsilon")
@@ -228,6 +234,7 @@ class SarsaTuner:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed must be an int or None, got {seed!r}")
         self.seed = None if seed is None else int(seed)
+        self.history = None if history is None else _pos_int(history, "history")
 
         shape = (*self.bins, self.actions.size)
         self.q = np.zeros(shape)
@@ -256,12 +263,13 @@ class SarsaTuner:
         self._prev: tuple[tuple[int, int], int] | None = None
         self._action: int | None = None
         self._n_proposed = 0
-        self._lam: list[float] = []
-        self._steps: list[int] = []
-        self._rewards: list[float] = []
-        self._features: list[tuple[float, float]] = []
-        self._states: list[tuple[int, int]] = []
-        self._actions: list[int] = []
+        # ring buffers: an unbounded deployment keeps the last `history` decisions only
+        self._lam: deque[float] = deque(maxlen=self.history)
+        self._steps: deque[int] = deque(maxlen=self.history)
+        self._rewards: deque[float] = deque(maxlen=self.history)
+        self._features: deque[tuple[float, float]] = deque(maxlen=self.history)
+        self._states: deque[tuple[int, int]] = deque(maxlen=self.history)
+        self._actions: deque[int] = deque(maxlen=self.history)
 
     def propose(self, t: int, history: ClosedLoopHistory) -> float:
         """λ_g for step ``t``: a new decision every ``decide_every`` calls, else the last one.
@@ -831,26 +839,7 @@ class SarsaTuner:
             version, or its arrays do not fit together (shapes, edges, actions).
         """
         path = os.fspath(path)
-        try:
-            loaded = np.load(path, allow_pickle=False)
-            if isinstance(loaded, np.lib.npyio.NpzFile):
-                with loaded as z:
-                    missing = [k for k in _ARRAYS if k not in z.files]
-                    data = {k: z[k] for k in _ARRAYS if k in z.files}
-        except FileNotFoundError:
-            raise
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as err:
-            # a cut-off zip loses its central directory (BadZipFile); a damaged member fails
-            # its CRC or decompression; a file that is neither a zip nor a .npy fails as a bare .npy
-            raise ValueError(
-                f"cannot read {path!r}: the file is truncated or corrupt ({err})"
-            ) from err
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
-            # a bare .npy array (np.save of one array), not the archive save() writes
-            raise ValueError(
-                f"{path!r} is not a SarsaTuner table: a single array (shape "
-                f"{getattr(loaded, 'shape', '?')}), not the .npz archive SarsaTuner.save writes"
-            )
+        data, missing = _read_table_file(path)
         if missing:
             raise ValueError(f"{path!r} is not a SarsaTuner table: missing {', '.join(missing)}")
 
@@ -878,6 +867,7 @@ class SarsaTuner:
         missing = [k for k in _HYPER_KEYS if k not in hyper]
         if missing:
             raise ValueError(f"{path!r}: hyperparameters lack {', '.join(missing)}")
+        _check_hyper(path, hyper)
 
         q, visits = data["q"], data["visits"]
         u_edges, m_edges, actions = data["u_edges"], data["m_edges"], data["actions"]
@@ -895,6 +885,11 @@ class SarsaTuner:
             raise ValueError(f"{path!r}: q must hold finite floats")
         if visits.dtype.kind not in "iu" or (visits.size and visits.min() < 0):
             raise ValueError(f"{path!r}: visits must hold non-negative integers")
+        if visits.size and int(visits.max()) > np.iinfo(np.int64).max:
+            # a uint64 count beyond int64 would turn negative in the int64 table
+            raise ValueError(
+                f"{path!r}: a visit count ({int(visits.max())}) exceeds {np.iinfo(np.int64).max}"
+            )
         for name, e in (("u_edges", u_edges), ("m_edges", m_edges)):
             if e.size < 2 or not np.all(np.isfinite(e)) or not np.all(np.diff(e) > 0):
                 raise ValueError(f"{path!r}: {name} must be finite and strictly increasing")
@@ -916,6 +911,136 @@ class SarsaTuner:
         tuner.visits = visits.astype(np.int64, copy=False)
         tuner.u_edges, tuner.m_edges = u_edges, m_edges
         return tuner
+
+
+#: limits of a table file: cells of q (and of visits), and bytes of the JSON hyperparameters
+MAX_CELLS = 20_000_000
+_MAX_TEXT = 1 << 20
+_MAX_WINDOW = 10**7
+# deflate cannot compress more than ~1032:1: a member claiming more is not what it says
+_MAX_RATIO = 1100
+
+
+def _member_limit(name: str) -> int:
+    """The largest uncompressed size (bytes) a member may have, header included."""
+    if name in ("q", "visits"):
+        return 8 * MAX_CELLS + 4096
+    if name == "hyper":
+        return 4 * _MAX_TEXT + 4096
+    if name in ("u_edges", "m_edges", "actions"):
+        return 8 * (MAX_CELLS + 1) + 4096
+    return 4096 + 4 * 64  # the format tag and the version: scalars
+
+
+def _read_table_file(path: str) -> tuple[dict, list[str]]:
+    """The arrays of a table file, each checked (size, header, dtype) before it is read.
+
+    Nothing is decompressed before the zip directory's sizes and each member's ``.npy``
+    header pass the limits, and a member is read with a byte limit (a lying directory
+    cannot make it inflate more); pickled objects are refused.
+    """
+    try:
+        if not zipfile.is_zipfile(path):
+            with open(path, "rb") as f:
+                try:
+                    shape = _npy_header(f)[0]
+                except ValueError:
+                    shape = None
+            if shape is not None:
+                # a bare .npy array (np.save of one array), not the archive save() writes
+                raise ValueError(
+                    f"{path!r} is not a SarsaTuner table: a single array (shape {shape}), "
+                    "not the .npz archive SarsaTuner.save writes"
+                )
+            raise zipfile.BadZipFile("not a zip archive")
+        data: dict[str, np.ndarray] = {}
+        with zipfile.ZipFile(path) as zf:
+            infos = {i.filename.removesuffix(".npy"): i for i in zf.infolist()}
+            missing = [k for k in _ARRAYS if k not in infos]
+            for k in _ARRAYS:
+                info = infos.get(k)
+                if info is None:
+                    continue
+                limit = _member_limit(k)
+                if info.file_size > limit:
+                    raise ValueError(
+                        f"{path!r}: member {k!r} claims {info.file_size} bytes, more than a "
+                        f"table of at most {MAX_CELLS} cells needs ({limit})"
+                    )
+                if info.file_size > _MAX_RATIO * max(info.compress_size, 1) + 4096:
+                    raise ValueError(
+                        f"{path!r}: member {k!r} claims {info.file_size} bytes from "
+                        f"{info.compress_size} compressed (a zip bomb?)"
+                    )
+                with zf.open(info) as f:
+                    data[k] = _read_npy_limited(f, limit, path, k)
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as err:
+        # a cut-off zip loses its central directory (BadZipFile); a damaged member fails
+        # its CRC or decompression
+        if isinstance(err, FileNotFoundError):
+            raise
+        raise ValueError(f"cannot read {path!r}: the file is truncated or corrupt ({err})") from err
+    return data, missing
+
+
+def _npy_header(f) -> tuple:
+    """``(shape, fortran_order, dtype)`` of the ``.npy`` stream ``f`` (its data not read)."""
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(f)
+    if version == (2, 0):
+        return np.lib.format.read_array_header_2_0(f)
+    raise ValueError(f".npy format version {version} is not read here")
+
+
+def _read_npy_limited(f, limit: int, path: str, name: str) -> np.ndarray:
+    """One ``.npy`` member: header first (dtype, shape, size within ``limit``), then exactly
+    the data bytes it announces."""
+    try:
+        shape, fortran, dtype = _npy_header(f)
+    except ValueError as err:
+        raise ValueError(f"{path!r}: member {name!r} is not a .npy array ({err})") from err
+    if dtype.hasobject or dtype.kind not in "fiuU":
+        raise ValueError(f"{path!r}: member {name!r} has dtype {dtype}, not numbers or text")
+    count = math.prod(shape)
+    nbytes = count * dtype.itemsize
+    if nbytes > limit:
+        raise ValueError(
+            f"{path!r}: member {name!r} has shape {shape} ({nbytes} bytes), more than a table "
+            f"of at most {MAX_CELLS} cells"
+        )
+    raw = f.read(nbytes + 1)
+    if len(raw) != nbytes:
+        raise ValueError(
+            f"{path!r}: member {name!r} holds {len(raw)} data bytes where its header "
+            f"announces {nbytes} (truncated or corrupt)"
+        )
+    arr = np.frombuffer(raw, dtype=dtype, count=count)
+    return arr.reshape(shape, order="F" if fortran else "C").copy()
+
+
+def _check_hyper(path: str, hyper: dict) -> None:
+    """Types and ranges of the stored hyperparameters (JSON gives strings, floats, bools)."""
+
+    def bad(key, want):
+        return ValueError(f"{path!r}: hyperparameter {key} must be {want}, got {hyper[key]!r}")
+
+    for key in ("window", "decide_every"):
+        v = hyper[key]
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= _MAX_WINDOW:
+            raise bad(key, f"an integer in [1, {_MAX_WINDOW}]")
+    for key in ("epsilon", "alpha", "gamma", "a", "b"):
+        v = hyper[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise bad(key, "a finite number")
+    for key in ("explore", "learn"):
+        if not isinstance(hyper[key], bool):
+            raise bad(key, "true or false")
+    seed = hyper["seed"]
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise bad("seed", "null or an integer >= 0")
+    if not isinstance(hyper["reward"], str):
+        raise bad("reward", "a name (string)")
 
 
 def _reward_name(fn: Callable | None) -> str:
