@@ -12,7 +12,7 @@ windows are read (:func:`deepc_casadi.hankel.as_signal`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+import os
 
 import numpy as np
 
@@ -101,6 +101,8 @@ def check_positive(value: object, name: str) -> float:
         raise TypeError(f"{name} must be a finite number > 0, got {_describe(value)}")
     try:
         v = float(value)
+    except OverflowError as exc:  # an int beyond the float range (10**400)
+        raise ValueError(f"{name} must be a finite number > 0, got {_describe(value)}") from exc
     except (TypeError, ValueError) as exc:
         raise TypeError(f"{name} must be a finite number > 0, got {_describe(value)}") from exc
     if not math.isfinite(v) or v <= 0:
@@ -144,27 +146,6 @@ def check_solver_name(name: object, argument: str = "solver") -> str:
             f"{', '.join(available_solvers())}"
         )
     return name
-
-
-def _native_option_names(solver: str) -> set[str] | None:
-    """Option names a native backend accepts, or None when the solver checks them itself
-    (OSQP refuses unknown settings; qpsolvers' solvers differ)."""
-    key = solver.lower()
-    if key == "proxqp":
-        from .backends.proxqp import ProxQPBackend
-
-        # the backend copies only these into proxsuite's settings: others would be ignored
-        return set(ProxQPBackend.defaults)
-    if key == "daqp":
-        import inspect
-
-        import daqp
-
-        data = {"H", "f", "A", "bupper", "blower", "sense", "break_points"}
-        data |= {"primal_start", "dual_start"}
-        names = set(inspect.signature(daqp.solve).parameters) - data
-        return names | {"warm_start"}
-    return None
 
 
 def _check_data(a: object, name: str) -> np.ndarray:
@@ -271,8 +252,8 @@ def check_deepc_args(
     solver : str
         Name of an installed QP solver.
     solver_options : dict or None
-        Solver settings; for the native backends the keys must be known options (or
-        ``"screening"``).
+        Solver settings, checked by the backend of ``solver`` (names, types and ranges;
+        :func:`deepc_casadi.backends.check_solver_options`), plus ``"screening"``.
     order : int or None
         State order, ``>= 0``, if known.
     codegen : bool
@@ -338,20 +319,10 @@ def check_deepc_args(
     if fallback_solver is not None and fallback_solver != "auto":
         check_solver_name(fallback_solver, "fallback_solver")
     if solver_options is not None:
-        if not isinstance(solver_options, Mapping):
-            raise TypeError(
-                f"solver_options must be a dict of solver settings or None, got "
-                f"{_describe(solver_options)}"
-            )
-        known = _native_option_names(solver)
-        if known is not None:
-            known = known | {"screening"}  # taken by make_backend (the ℓ1 row screening)
-        unknown = sorted(set(solver_options) - known) if known is not None else []
-        if unknown:
-            raise ValueError(
-                f"solver_options for solver={solver!r}: unknown option(s) {unknown}; "
-                f"accepted: {sorted(known)}"
-            )
+        from .backends import check_solver_options
+
+        # each backend knows its option names and ranges
+        check_solver_options(solver, solver_options)
     if not isinstance(codegen, (bool, np.bool_)):
         raise TypeError(f"codegen must be True or False, got {_describe(codegen)}")
 
@@ -445,8 +416,31 @@ def check_simulate_args(
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable(t, solution), got {_describe(callback)}")
     if x0 is not None:
-        a = np.asarray(x0, dtype=float)
+        try:
+            a = np.asarray(x0, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise TypeError(
+                f"x0 must hold nx = {plant.nx} finite numbers, got {_describe(x0)}"
+            ) from exc
         if a.size != plant.nx or not np.all(np.isfinite(a)):
             raise ValueError(f"x0 must hold nx = {plant.nx} finite numbers, got {_describe(x0)}")
     if seed is not None and not isinstance(seed, (int, np.integer, np.random.Generator)):
         raise TypeError(f"seed must be None, an int or a numpy Generator, got {_describe(seed)}")
+    if isinstance(seed, (int, np.integer)) and seed < 0:
+        raise ValueError(f"seed must be an integer >= 0 (numpy's seeds), got {seed}")
+    _check_history_fits(steps, plant)
+
+
+def _check_history_fits(steps: int, plant) -> None:
+    """Refuse a run whose recorded signals could not fit in this machine's memory."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return
+    # x, y, y_true, noise, u, λ_g and times as float64, and one status per step
+    per_step = 8 * (int(plant.nx) + 3 * int(plant.ny) + int(plant.nu) + 2) + 8
+    if steps * per_step > total:
+        raise ValueError(
+            f"steps = {steps} needs about {steps * per_step / 2**30:.3g} GiB for the run's "
+            f"history, more than this machine's {total / 2**30:.3g} GiB of memory"
+        )

@@ -20,6 +20,9 @@ _INTEGRATORS = ("cvodes", "rk", "rk4")
 
 
 def _as_matrix(value: ArrayLike, what: str) -> np.ndarray:
+    if np.iscomplexobj(value):
+        # a float cast would drop the imaginary part with only a ComplexWarning
+        raise TypeError(f"{what} must be real, got complex values.")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as err:

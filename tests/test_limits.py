@@ -81,7 +81,9 @@ def test_member_shorter_than_its_header_and_pickled_objects_are_refused(tmp_path
     short = dict(members, **{"q.npy": _npy(np.zeros((7, 9, 4)))[:-80]})
     with pytest.raises(ValueError, match="'q' holds .* data bytes where its header announces"):
         SarsaTuner.load(_write_zip(tmp_path / "short.npz", short))
-    obj = dict(members, **{"q.npy": _npy(header={"descr": "|O", "fortran_order": False, "shape": (2,)})})
+    obj = dict(
+        members, **{"q.npy": _npy(header={"descr": "|O", "fortran_order": False, "shape": (2,)})}
+    )
     with pytest.raises(ValueError, match="'q' has dtype object"):
         SarsaTuner.load(_write_zip(tmp_path / "obj.npz", obj))
 
@@ -162,3 +164,129 @@ def test_sarsa_memory_stays_flat_over_a_long_deployment():
         tracemalloc.stop()
     assert grown < 200_000, grown  # 20 000 more decisions kept would be several MB
     assert math.isfinite(t.q.sum())
+
+
+# ------------------------------------------------------------------ item 7: named errors
+def _data():
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    plant = paper_lti()
+    u, y = collect_data(plant, T=200, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    return plant, u, y
+
+
+def _deepc(**kw):
+    from deepc_casadi import DeePC
+
+    _, u, y = _data()
+    return DeePC(u, y, T_ini=2, horizon=6, reg_g="l2", codegen=False, **kw)
+
+
+def _simulate(**kw):
+    from deepc_casadi import simulate
+
+    plant, u, y = _data()
+    return simulate(plant, _deepc(), **{"steps": 5, **kw})
+
+
+NAMED = [
+    (
+        "lambda_g = 10**400",
+        lambda: _deepc(lambda_g=10**400),
+        ValueError,
+        "lambda_g must be a finite",
+    ),
+    ("x0 = 'zero'", lambda: _simulate(x0="zero"), TypeError, "x0 must hold nx = 2 finite"),
+    ("seed = -1", lambda: _simulate(seed=-1), ValueError, "seed must be an integer >= 0"),
+    ("steps = 10**12", lambda: _simulate(steps=10**12), ValueError, "steps = 1000000000000 needs"),
+    (
+        "proxqp max_iter = 1.5",
+        lambda: _deepc(solver_options={"max_iter": 1.5}),
+        TypeError,
+        "solver='proxqp': max_iter must be an integer >= 1, got 1.5",
+    ),
+    (
+        "proxqp eps_abs = 'x'",
+        lambda: _deepc(solver_options={"eps_abs": "x"}),
+        TypeError,
+        "solver='proxqp': eps_abs must be a finite number >= 0, got 'x'",
+    ),
+    (
+        "osqp eps_abs = -1",
+        lambda: _deepc(solver="osqp", solver_options={"eps_abs": -1}),
+        ValueError,
+        "solver='osqp': eps_abs must be a finite number >= 0, got -1",
+    ),
+    (
+        "proxqp eps_abs = nan",
+        lambda: _deepc(solver_options={"eps_abs": float("nan")}),
+        ValueError,
+        "solver='proxqp': eps_abs must be a finite number >= 0, got nan",
+    ),
+    (
+        "proxqp max_iter = -5",
+        lambda: _deepc(solver_options={"max_iter": -5}),
+        ValueError,
+        "solver='proxqp': max_iter must be an integer >= 1, got -5",
+    ),
+    (
+        "daqp iter_limit = True",
+        lambda: _deepc(solver="daqp", solver_options={"iter_limit": True}),
+        TypeError,
+        "solver='daqp': iter_limit must be an integer >= 1, got True",
+    ),
+    (
+        "proxqp dense_backend typo",
+        lambda: _deepc(solver_options={"dense_backend": "ldlt"}),
+        ValueError,
+        "dense_backend must be one of 'auto', 'Automatic'",
+    ),
+    (
+        "complex A in from_matrices",
+        lambda: __import__("plants").from_matrices(
+            np.eye(2) * (1 + 1j), np.ones((2, 1)), np.ones((1, 2))
+        ),
+        TypeError,
+        "A must be real, got complex values",
+    ),
+]
+
+
+@pytest.mark.parametrize("call, exc, match", [c[1:] for c in NAMED], ids=[c[0] for c in NAMED])
+def test_every_case_of_the_review_names_its_argument(call, exc, match):
+    import re
+
+    with pytest.raises(exc, match=re.escape(match)):
+        call()
+
+
+def test_unknown_clarabel_option_is_refused_and_a_known_one_reaches_it():
+    qpsolvers = pytest.importorskip("qpsolvers")
+    if "clarabel" not in qpsolvers.available_solvers:
+        pytest.skip("clarabel is not installed")
+    with pytest.raises(ValueError, match=r"solver='clarabel': unknown option\(s\) \['tol_gapp'\]"):
+        _deepc(solver="clarabel", solver_options={"tol_gapp": 1e-9})
+    with pytest.raises(ValueError, match="tol_gap_abs is NaN"):
+        _deepc(solver="clarabel", solver_options={"tol_gap_abs": float("nan")})
+    _, u, y = _data()
+    sol = _deepc(solver="clarabel", solver_options={"tol_gap_abs": 1e-9}).solve(
+        u[:2], y[:2], [0, 0]
+    )
+    assert sol.solved
+
+
+@pytest.mark.parametrize("name", ["proxqp", "osqp", "daqp"])
+def test_each_backend_declares_and_checks_its_own_options(name):
+    """The backend classes hold their option rules (not validation.py): their defaults pass
+    their own checks, every checked option is a known name, and a backend built directly
+    refuses a bad value as DeePC does."""
+    from deepc_casadi.backends import _NATIVE
+
+    cls = _NATIVE[name]
+    assert cls.check_options(cls.defaults) == cls.defaults
+    assert set(cls.option_checks) <= cls.option_names() | cls.option_aliases
+    with pytest.raises(ValueError, match=f"solver={name!r}: unknown option"):
+        cls({"no_such_option": 1})
+    int_opt = next(k for k, o in cls.option_checks.items() if o.kind == "int")
+    with pytest.raises(TypeError, match=f"{int_opt} must be an integer"):
+        cls({int_opt: 2.5})

@@ -359,7 +359,7 @@ BAD_INPUTS: list[Case] = [
         "negative proxqp penalty",
         lambda: _ctrl(solver_options={"mu_in": -1e-3}),
         ValueError,
-        r"mu_in must be None or a number > 0, got -0.001",
+        r"mu_in must be a finite number > 0 or None, got -0.001",
     ),
     Case(
         "DeePC",

@@ -23,15 +23,16 @@ import pytest
 
 from deepc_casadi import DeePC
 from deepc_casadi.codegen import find_compiler
+from deepc_casadi.presets import RECOMMENDED_LTI as SETTINGS
 
-T_INI, N = 2, 12
+T_INI = SETTINGS["T_ini"]
 
 
 def _windows(u, y, count, seed):
     """``count`` different windows (past data from the record, a random reference)."""
     rng = np.random.default_rng(seed)
     starts = rng.integers(0, u.shape[0] - T_INI, size=count)
-    refs = rng.uniform(-1.0, 1.0, size=(count, y.shape[1]))
+    refs = rng.uniform(-0.05, 0.05, size=(count, y.shape[1]))  # near the regulated point
     return [(u[k : k + T_INI], y[k : k + T_INI], r) for k, r in zip(starts, refs, strict=True)]
 
 
@@ -74,9 +75,9 @@ def test_shared_controller_gives_each_thread_its_own_answer(paper_data):
     """4 threads x 60 solves on ONE controller: every "solved" answer is the serial answer
     of that thread's own window (before the lock, up to half carried the other thread's)."""
     _, u, y = paper_data
-    shared = DeePC(u, y, T_ini=T_INI, horizon=N)
+    shared = DeePC(u, y, **SETTINGS)
     windows = [_windows(u, y, 60, seed) for seed in range(4)]
-    ref = DeePC(u, y, T_ini=T_INI, horizon=N)
+    ref = DeePC(u, y, **SETTINGS)
     want = [_serial(ref, w) for w in windows]
     got = [[None] * 60 for _ in range(4)]
 
@@ -96,10 +97,10 @@ def test_make_step_from_threads_and_one_controller_per_thread(paper_data):
     and one controller per thread, both give the serial inputs."""
     _, u, y = paper_data
     windows = [_windows(u, y, 30, 10 + seed) for seed in range(4)]
-    ref = DeePC(u, y, T_ini=T_INI, horizon=N)
+    ref = DeePC(u, y, **SETTINGS)
     want = [[ref.solve(*w).u[0].copy() for w in ws] for ws in windows]
-    shared = DeePC(u, y, T_ini=T_INI, horizon=N)
-    own = [DeePC(u, y, T_ini=T_INI, horizon=N) for _ in range(4)]
+    shared = DeePC(u, y, **SETTINGS)
+    own = [DeePC(u, y, **SETTINGS) for _ in range(4)]
     for ctrl_of in (lambda i: shared, lambda i: own[i]):
         got = [[None] * 30 for _ in range(4)]
 
@@ -115,7 +116,7 @@ def test_make_step_from_threads_and_one_controller_per_thread(paper_data):
 def test_locked_controller_still_pickles_and_copies(paper_data):
     """The lock is not part of the pickled state (``__reduce__`` rebuilds the controller)."""
     _, u, y = paper_data
-    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N)
+    ctrl = DeePC(u, y, **SETTINGS)
     w = _windows(u, y, 1, 3)[0]
     want = ctrl.solve(*w).u  # the lock now exists
     for other in (pickle.loads(pickle.dumps(ctrl)), copy.deepcopy(ctrl)):
@@ -145,7 +146,7 @@ def test_controller_used_in_forked_children(paper_data, solver):
     """Built and used in the parent, then solved in a fork Pool: the children's answers are
     the parent's."""
     _, u, y = paper_data
-    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N, solver=solver)
+    ctrl = DeePC(u, y, **dict(SETTINGS, solver=solver))
     windows = _windows(u, y, 6, 21)
     want = [ctrl.solve(*w) for w in windows]
     _PARENT.update(ctrl=ctrl, windows=windows)
@@ -162,7 +163,7 @@ def test_fork_while_another_thread_is_inside_a_step(paper_data):
     from deepc_casadi.concurrency import object_lock
 
     _, u, y = paper_data
-    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N)
+    ctrl = DeePC(u, y, **SETTINGS)
     w = _windows(u, y, 1, 5)[0]
     want = ctrl.solve(*w)
     inside, leave = threading.Event(), threading.Event()
@@ -224,7 +225,7 @@ def test_experiments_runner_with_the_fork_start_method(paper_data, monkeypatch):
     from deepc_casadi.experiments import runner
 
     _, u, y = paper_data
-    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N)
+    ctrl = DeePC(u, y, **SETTINGS)
     windows = _windows(u, y, 4, 31)
     _PARENT.update(ctrl=ctrl, windows=windows)
     serial = runner.run_tasks(_child_solves, range(4))

@@ -9,6 +9,8 @@ dual, proxqp is wrapped in the exact row screening of :mod:`.screening` (option
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import qpsolvers
 
 from .base import BackendResult, QPBackend
@@ -18,7 +20,13 @@ from .osqp import OSQPBackend
 from .proxqp import ProxQPBackend
 from .screening import ScreenedBackend
 
-__all__ = ["BackendResult", "QPBackend", "make_backend", "available_solvers"]
+__all__ = [
+    "BackendResult",
+    "QPBackend",
+    "make_backend",
+    "available_solvers",
+    "check_solver_options",
+]
 
 _NATIVE = {"proxqp": ProxQPBackend, "osqp": OSQPBackend, "daqp": DAQPBackend}
 
@@ -33,6 +41,44 @@ def available_solvers() -> list[str]:
         solver ``qpsolvers`` finds installed.
     """
     return sorted(set(_NATIVE) | set(qpsolvers.available_solvers))
+
+
+def check_solver_options(name: str, options: dict | None) -> dict:
+    """Check ``solver_options`` for solver ``name`` with that backend's own rules.
+
+    Each backend declares its option names and how each value is checked
+    (:attr:`QPBackend.option_checks`); ``"screening"`` (a bool) is this module's.
+
+    Parameters
+    ----------
+    name : str
+        An installed solver (:func:`available_solvers`).
+    options : dict or None
+        The settings received.
+
+    Returns
+    -------
+    dict
+        A copy of ``options`` without ``"screening"``.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming the solver and the option: unknown name, NaN, wrong type, out of range.
+    """
+    if options is not None and not isinstance(options, Mapping):
+        raise TypeError(
+            f"solver_options must be a dict of solver settings or None, got "
+            f"{type(options).__name__}"
+        )
+    options = dict(options or {})
+    screening = options.pop("screening", True)
+    if not isinstance(screening, bool):
+        raise TypeError(f"solver_options['screening'] must be True or False, got {screening!r}")
+    key = name.lower()
+    if key in _NATIVE:
+        return _NATIVE[key].check_options(options)
+    return QpsolversBackend.check_options(options, key)
 
 
 #: working sets of the ℓ1 screening up to this many rows start proxqp with μ_in = SMALL_SET_MU_IN

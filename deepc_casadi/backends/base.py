@@ -8,14 +8,17 @@ and ``w_i < 0`` where the lower bound is (proxsuite's and OSQP's convention).
 
 from __future__ import annotations
 
+import math
+import numbers
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BackendResult", "QPBackend", "BIG", "dense"]
+__all__ = ["BackendResult", "QPBackend", "Option", "check_named_options", "BIG", "dense"]
 
 # proxsuite treats magnitudes >= 1e20 as "no bound"; the other backends accept ±inf.
 BIG = 1e20
@@ -50,6 +53,152 @@ class BackendResult:
     iterations: int = 0
 
 
+@dataclass(frozen=True)
+class Option:
+    """How a backend checks one of its options.
+
+    Attributes
+    ----------
+    kind : {"real", "int", "bool", "choice"}
+        A finite real number, an integer (bools refused), True/False, or one of ``choices``.
+    low, high : float, optional
+        Bounds of a number (None: unbounded on that side).
+    low_open : bool
+        ``low`` itself is refused (``> low`` rather than ``>= low``).
+    none : bool
+        None is accepted too (meaning "the backend chooses").
+    choices : tuple of str
+        The accepted values of a ``"choice"``.
+    """
+
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    none: bool = False
+    choices: tuple = ()
+
+    def describe(self) -> str:
+        """What is accepted, in words (for the error message).
+
+        Returns
+        -------
+        str
+            E.g. ``"a finite number >= 0"``, ``"an integer >= 1"``, ``"True or False"``.
+        """
+        if self.kind == "bool":
+            text = "True or False"
+        elif self.kind == "choice":
+            text = "one of " + ", ".join(repr(c) for c in self.choices)
+        else:
+            text = "an integer" if self.kind == "int" else "a finite number"
+            if self.low is not None:
+                text += f" {'>' if self.low_open else '>='} {self.low:g}"
+            if self.high is not None:
+                text += f"{' and' if self.low is not None else ''} <= {self.high:g}"
+        return text + (" or None" if self.none else "")
+
+    def check(self, solver: str, name: str, value: object) -> None:
+        """Raise a TypeError/ValueError naming ``solver`` and ``name`` if ``value`` is refused.
+
+        Parameters
+        ----------
+        solver : str
+            The backend's name, for the message.
+        name : str
+            The option's name.
+        value : object
+            The value received.
+        """
+        if value is None and self.none:
+            return
+        msg = (
+            f"solver_options for solver={solver!r}: {name} must be {self.describe()}, got {value!r}"
+        )
+        is_bool = isinstance(value, (bool, np.bool_))
+        if self.kind == "bool":
+            if not is_bool:
+                raise TypeError(msg)
+            return
+        if self.kind == "choice":
+            if not isinstance(value, str) or value not in self.choices:
+                raise (ValueError if isinstance(value, str) else TypeError)(msg)
+            return
+        if is_bool or not isinstance(value, numbers.Real):
+            raise TypeError(msg)
+        if self.kind == "int" and not isinstance(value, numbers.Integral):
+            raise TypeError(msg)
+        v = float(value) if self.kind == "real" else value
+        if self.kind == "real" and not math.isfinite(v):
+            raise ValueError(msg)
+        if self.low is not None and (v < self.low or (self.low_open and v == self.low)):
+            raise ValueError(msg)
+        if self.high is not None and v > self.high:
+            raise ValueError(msg)
+
+
+def _reject_nan(solver: str, name: str, value: object) -> None:
+    if isinstance(value, float) and math.isnan(value):
+        raise ValueError(f"solver_options for solver={solver!r}: {name} is NaN")
+
+
+def check_named_options(
+    options: Mapping | None,
+    known: set[str] | None,
+    checks: Mapping[str, Option],
+    solver: str,
+    aliases: set[str] = frozenset(),
+) -> dict:
+    """Check solver options against the names ``known`` (None: any) and the value ``checks``.
+
+    Parameters
+    ----------
+    options : dict or None
+        The settings received.
+    known : set of str or None
+        Accepted names; None accepts any name.
+    checks : dict
+        :class:`Option` per name; a name without one only has NaN refused.
+    solver : str
+        The solver's name, for the messages.
+    aliases : set of str
+        Names accepted too but not listed in the message (deprecated spellings).
+
+    Returns
+    -------
+    dict
+        A copy of ``options`` (empty for None).
+
+    Raises
+    ------
+    TypeError
+        If ``options`` is not a dict, or a value has the wrong type.
+    ValueError
+        For an unknown name, a NaN, or a value out of range.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"solver_options must be a dict of solver settings or None, got "
+            f"{type(options).__name__}"
+        )
+    if known is not None:
+        unknown = sorted(set(options) - known - aliases, key=str)
+        if unknown:
+            raise ValueError(
+                f"solver_options for solver={solver!r}: unknown option(s) {unknown}; "
+                f"accepted: {sorted(known | {'screening'})}"
+            )
+    for name, value in options.items():
+        check = checks.get(name)
+        if check is not None:
+            check.check(solver, name, value)
+        else:
+            _reject_nan(solver, name, value)
+    return dict(options)
+
+
 class QPBackend(ABC):
     """Base class: a persistent solver for one QP structure.
 
@@ -67,9 +216,53 @@ class QPBackend(ABC):
     name = "base"
     #: options a user may pass through ``solver_options``
     defaults: dict = {}
+    #: how the backend checks each option (an option without an entry is checked by name only)
+    option_checks: dict[str, Option] = {}
+    #: names accepted besides :meth:`option_names` but not listed (deprecated spellings)
+    option_aliases: frozenset = frozenset()
 
     def __init__(self, options: dict | None = None) -> None:
-        self.options = {**self.defaults, **(options or {})}
+        self.options = {**self.defaults, **self.check_options(options)}
+
+    @classmethod
+    def option_names(cls) -> set[str] | None:
+        """The option names this backend accepts (None: any, the solver checks them).
+
+        Returns
+        -------
+        set of str or None
+            By default the keys of :attr:`defaults`.
+        """
+        return set(cls.defaults)
+
+    @classmethod
+    def check_options(cls, options: Mapping | None, solver: str | None = None) -> dict:
+        """Check ``options`` by name and value before anything is built.
+
+        Parameters
+        ----------
+        options : dict or None
+            The solver settings received (without ``"screening"``, taken by
+            :func:`~deepc_casadi.backends.make_backend`).
+        solver : str, optional
+            The name used in messages (default the backend's :attr:`name`).
+
+        Returns
+        -------
+        dict
+            A copy of ``options``.
+
+        Raises
+        ------
+        TypeError
+            If ``options`` is not a dict, or a value has the wrong type.
+        ValueError
+            For an unknown name, a NaN, or a value out of range; the message names the
+            solver, the option and what it accepts.
+        """
+        return check_named_options(
+            options, cls.option_names(), cls.option_checks, solver or cls.name
+        )
 
     @abstractmethod
     def setup(self, P: sp.csc_matrix, q, A: sp.csc_matrix, b, C: sp.csc_matrix, l, u) -> None:

@@ -17,7 +17,7 @@ import daqp as _daqp
 import numpy as np
 from scipy.linalg import solve_triangular as _triangular
 
-from .base import BackendResult, QPBackend, dense
+from .base import BackendResult, Option, QPBackend, dense
 
 __all__ = ["DAQPBackend"]
 
@@ -82,6 +82,36 @@ class DAQPBackend(QPBackend):
         "iter_limit": 2000,
         "warm_start": True,
     }
+    option_checks = {
+        # a negative eps_prox asks DAQP to choose it
+        "eps_prox": Option("real", none=True),
+        "primal_tol": Option("real", low=0.0, low_open=True),
+        "dual_tol": Option("real", low=0.0, low_open=True),
+        "zero_tol": Option("real", low=0.0, low_open=True),
+        "pivot_tol": Option("real", low=0.0, low_open=True),
+        "progress_tol": Option("real", low=0.0),
+        "cycle_tol": Option("int", low=0),
+        "iter_limit": Option("int", low=1),
+        "time_limit": Option("real", low=0.0),
+        "warm_start": Option("bool"),
+    }
+
+    @classmethod
+    def option_names(cls) -> set[str] | None:
+        """DAQP's settings (the keyword arguments of ``daqp.solve`` other than the problem
+        data) and ``warm_start``.
+
+        Returns
+        -------
+        set of str
+        """
+        data = {"H", "f", "A", "bupper", "blower", "sense", "break_points"}
+        data |= {"primal_start", "dual_start"}
+        try:
+            names = set(inspect.signature(_daqp.solve).parameters) - data
+        except (TypeError, ValueError):  # pragma: no cover - a solve without a signature
+            names = set()
+        return names | set(cls.defaults)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Store the dense Hessian and stacked constraint rows (DAQP has no setup step).

@@ -10,9 +10,27 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from .base import BackendResult, QPBackend
+from .base import BackendResult, QPBackend, check_named_options
 
 __all__ = ["QpsolversBackend"]
+
+# keyword arguments of qpsolvers.solve_problem itself, accepted for every solver
+_COMMON = {"initvals", "verbose"}
+
+
+def _setting_names(solver: str) -> set[str] | None:
+    """The option names ``solver`` accepts through qpsolvers, or None (the solver checks)."""
+    if solver == "clarabel":
+        try:
+            import clarabel
+
+            return {k for k in dir(clarabel.DefaultSettings()) if not k.startswith("_")} - {
+                "default"
+            } | _COMMON
+        except (ImportError, AttributeError):  # pragma: no cover - clarabel's API changed
+            return None
+    return None
+
 
 # solvers whose qpsolvers interface wants dense matrices
 _DENSE = {"daqp", "quadprog", "qpoases", "cvxopt", "ecos", "hpipm"}
@@ -33,9 +51,28 @@ class QpsolversBackend(QPBackend):
     defaults: dict = {}
 
     def __init__(self, solver: str, options: dict | None = None) -> None:
-        super().__init__(options)
         self.solver = solver
         self.name = solver
+        self.options = self.check_options(options, solver)
+
+    @classmethod
+    def check_options(cls, options, solver: str | None = None) -> dict:
+        """Check option names where the solver's settings can be listed (clarabel: its
+        ``DefaultSettings``; it would otherwise ignore a misspelt name), NaNs everywhere.
+
+        Parameters
+        ----------
+        options : dict or None
+            Keyword arguments for ``qpsolvers.solve_problem``.
+        solver : str, optional
+            The qpsolvers name.
+
+        Returns
+        -------
+        dict
+            A copy of ``options``.
+        """
+        return check_named_options(options, _setting_names(solver or ""), {}, solver or cls.name)
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Keep the constraint matrices (``qpsolvers`` has no persistent setup).

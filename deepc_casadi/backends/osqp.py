@@ -14,7 +14,7 @@ import numpy as np
 import osqp as _osqp
 import scipy.sparse as sp
 
-from .base import BackendResult, QPBackend
+from .base import BackendResult, Option, QPBackend
 
 __all__ = ["OSQPBackend"]
 
@@ -64,18 +64,41 @@ class OSQPBackend(QPBackend):
         "verbose": False,
     }
 
-    def __init__(self, options: dict | None = None) -> None:
-        super().__init__(options)
-        known = _osqp_setting_names()
-        if known is not None:
-            unknown = sorted(set(self.options) - known - _ALIASES)
-            if unknown:
-                # same wording as validation.check_build_args for proxqp and daqp; "screening"
-                # is taken by make_backend before the options reach this class
-                raise ValueError(
-                    f"solver_options for solver='osqp': unknown option(s) {unknown}; "
-                    f"accepted: {sorted(known | {'screening'})}"
-                )
+    option_aliases = frozenset(_ALIASES)
+    # OSQP's own refusal of these is an "OSQPException: '2'" (and a line on stderr)
+    option_checks = {
+        "eps_abs": Option("real", low=0.0),
+        "eps_rel": Option("real", low=0.0),
+        "eps_prim_inf": Option("real", low=0.0),
+        "eps_dual_inf": Option("real", low=0.0),
+        "max_iter": Option("int", low=1),
+        "polishing": Option("bool"),
+        "polish": Option("bool"),
+        "polish_refine_iter": Option("int", low=0),
+        "warm_starting": Option("bool"),
+        "warm_start": Option("bool"),
+        "adaptive_rho": Option("bool"),
+        "verbose": Option("bool"),
+        "rho": Option("real", low=0.0, low_open=True),
+        "sigma": Option("real", low=0.0, low_open=True),
+        "alpha": Option("real", low=0.0, high=2.0, low_open=True),
+        "delta": Option("real", low=0.0, low_open=True),
+        "scaling": Option("int", low=0),
+        "check_termination": Option("int", low=0),
+        "time_limit": Option("real", low=0.0),
+    }
+
+    @classmethod
+    def option_names(cls) -> set[str] | None:
+        """OSQP's settings, read from the installed osqp (checked here rather than in OSQP's
+        setup, whose "Unrecognized settings" lists neither the solver nor the accepted names).
+
+        Returns
+        -------
+        set of str or None
+            The settings; None if osqp does not list them.
+        """
+        return _osqp_setting_names()
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Run OSQP's setup with ``P``'s upper triangle and the stacked rows ``[A; C]``.

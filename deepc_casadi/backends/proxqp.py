@@ -10,13 +10,11 @@ proxsuite 0.8.0 (docs/solver_notes.md).
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 import proxsuite
 
 from ..concurrency import limit_openmp
-from .base import BIG, BackendResult, QPBackend, dense
+from .base import BIG, BackendResult, Option, QPBackend, dense
 
 # proxsuite's OpenMP pool does not survive fork: children get one OpenMP thread
 limit_openmp()
@@ -59,15 +57,18 @@ class ProxQPBackend(QPBackend):
         "mu_in": None,
     }
 
-    def __init__(self, options: dict | None = None) -> None:
-        super().__init__(options)
-        mu_in = self.options["mu_in"]
-        if mu_in is not None and not (
-            isinstance(mu_in, numbers.Real)
-            and not isinstance(mu_in, (bool, np.bool_))
-            and 0.0 < mu_in < np.inf
-        ):
-            raise ValueError(f"proxqp option mu_in must be None or a number > 0, got {mu_in!r}")
+    option_checks = {
+        "eps_abs": Option("real", low=0.0),
+        "eps_rel": Option("real", low=0.0),
+        "max_iter": Option("int", low=1),
+        "max_iter_in": Option("int", low=1),
+        "warm_start": Option("bool"),
+        "dense_backend": Option(
+            "choice", choices=("auto", *proxsuite.proxqp.dense.DenseBackend.__members__)
+        ),
+        "preconditioner": Option("bool"),
+        "mu_in": Option("real", low=0.0, low_open=True, none=True),
+    }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
         """Create (or reuse, same sizes) the dense QP object and initialise it.
