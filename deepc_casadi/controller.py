@@ -274,6 +274,10 @@ class DeePC:
     comes from the disk cache), and starts like a new controller, without warm starts, the
     last plan or wrappers installed by :meth:`wrap_backends`.
 
+    A controller may be called from several threads: its per-step methods hold its lock
+    (:mod:`deepc_casadi.concurrency`), so the calls run one at a time; it also works in a
+    child made by ``fork`` (docs/reliability.md, "Threads, processes and files").
+
     Examples
     --------
     >>> import numpy as np
