@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import qpsolvers
 
-from .base import BackendResult, QPBackend
+from .base import BackendResult, QPBackend, _shown
 from .daqp import DAQPBackend
 from .generic import QpsolversBackend
 from .osqp import OSQPBackend
@@ -69,7 +69,7 @@ def check_solver_options(name: str, options: dict | None) -> dict:
     if options is not None and not isinstance(options, Mapping):
         raise TypeError(
             f"solver_options must be a dict of solver settings or None, got "
-            f"{type(options).__name__}"
+            f"{_shown(options)}"
         )
     options = dict(options or {})
     screening = options.pop("screening", True)

@@ -137,6 +137,11 @@ class Option:
             raise ValueError(msg)
 
 
+def _shown(value: object) -> str:
+    r = repr(value)
+    return r if len(r) <= 60 and not r.startswith("<") else f"a {type(value).__name__}"
+
+
 def _reject_nan(solver: str, name: str, value: object) -> None:
     if isinstance(value, float) and math.isnan(value):
         raise ValueError(f"solver_options for solver={solver!r}: {name} is NaN")
@@ -181,7 +186,7 @@ def check_named_options(
     if not isinstance(options, Mapping):
         raise TypeError(
             f"solver_options must be a dict of solver settings or None, got "
-            f"{type(options).__name__}"
+            f"{_shown(options)}"
         )
     if known is not None:
         unknown = sorted(set(options) - known - aliases, key=str)
