@@ -8,12 +8,14 @@ answers must be bitwise equal; the shared controller interleaves the threads' wi
 
     python benchmarks/soak_threads.py                 # 4 threads x 10 000 steps
     python benchmarks/soak_threads.py --steps 2000    # a shorter run
+    python benchmarks/soak_threads.py --lock-cost     # one thread: solve with/without the lock
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import threading
 import time
 
@@ -78,13 +80,37 @@ def run(ctrl_of, work, threads):
     return got, crashes, time.perf_counter() - t0
 
 
+def lock_cost(u, y, reps: int = 400) -> None:
+    """Interleaved A/B on one thread: ``DeePC.solve`` against the same method without its lock."""
+    from deepc_casadi.presets import PAPER_LTI
+
+    for name, settings in (("RECOMMENDED_LTI", SETTINGS), ("PAPER_LTI", PAPER_LTI)):
+        ctrl = DeePC(u, y, **settings)
+        w = (u[:T_INI], y[:T_INI], np.full(y.shape[1], 0.01))
+        locked, plain = DeePC.solve, DeePC.solve.__wrapped__
+        for _ in range(20):
+            locked(ctrl, *w)
+        times: dict = {locked: [], plain: []}
+        for i in range(reps):
+            for f in (locked, plain) if i % 2 else (plain, locked):
+                t0 = time.perf_counter()
+                f(ctrl, *w)
+                times[f].append(time.perf_counter() - t0)
+        a, b = (statistics.median(times[f]) * 1e6 for f in (locked, plain))
+        print(f"{name}: median solve {a:.1f} us with the lock, {b:.1f} us without")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=10_000, help="solves per thread")
     ap.add_argument("--threads", type=int, default=4)
+    ap.add_argument("--lock-cost", action="store_true", help="measure the lock's cost only")
     args = ap.parse_args()
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+    if args.lock_cost:
+        lock_cost(u, y)
+        return
     work = [windows(u, y, args.steps, seed) for seed in range(args.threads)]
 
     t0 = time.perf_counter()

@@ -66,6 +66,8 @@ def _trusted_owner(st: os.stat_result) -> bool:
 
 def _check_private(path: Path, st: os.stat_result, what: str) -> None:
     """Refuse ``path`` unless it is owned by this user (or root) and not group/world-writable."""
+    if not hasattr(os, "geteuid"):
+        return  # no POSIX owners (Windows): the folder's ACLs decide
     if not _trusted_owner(st):
         raise UnsafeCacheError(
             f"the code-generation {what} {path} is owned by uid {st.st_uid}, not by you (uid "
@@ -95,7 +97,7 @@ def _secure_root(root: Path) -> None:
     if not stat.S_ISDIR(st.st_mode):
         raise NotADirectoryError(f"the code-generation cache {root} is not a folder")
     _check_private(root, st, "cache folder")
-    for parent in root.parents:
+    for parent in root.parents if hasattr(os, "geteuid") else ():
         pst = os.stat(parent)
         if pst.st_mode & 0o022 and not pst.st_mode & stat.S_ISVTX:
             raise UnsafeCacheError(

@@ -68,8 +68,7 @@ def check_solver_options(name: str, options: dict | None) -> dict:
     """
     if options is not None and not isinstance(options, Mapping):
         raise TypeError(
-            f"solver_options must be a dict of solver settings or None, got "
-            f"{_shown(options)}"
+            f"solver_options must be a dict of solver settings or None, got {_shown(options)}"
         )
     options = dict(options or {})
     screening = options.pop("screening", True)

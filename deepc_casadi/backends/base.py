@@ -185,8 +185,7 @@ def check_named_options(
         return {}
     if not isinstance(options, Mapping):
         raise TypeError(
-            f"solver_options must be a dict of solver settings or None, got "
-            f"{_shown(options)}"
+            f"solver_options must be a dict of solver settings or None, got {_shown(options)}"
         )
     if known is not None:
         unknown = sorted(set(options) - known - aliases, key=str)
