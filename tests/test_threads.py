@@ -28,11 +28,11 @@ from deepc_casadi.presets import RECOMMENDED_LTI as SETTINGS
 T_INI = SETTINGS["T_ini"]
 
 
-def _windows(u, y, count, seed):
+def _windows(u, y, count, seed, scale=0.05):
     """``count`` different windows (past data from the record, a random reference)."""
     rng = np.random.default_rng(seed)
     starts = rng.integers(0, u.shape[0] - T_INI, size=count)
-    refs = rng.uniform(-0.05, 0.05, size=(count, y.shape[1]))  # near the regulated point
+    refs = rng.uniform(-scale, scale, size=(count, y.shape[1]))  # near the regulated point
     return [(u[k : k + T_INI], y[k : k + T_INI], r) for k, r in zip(starts, refs, strict=True)]
 
 
@@ -144,13 +144,15 @@ def _fork_pool_answers(tasks):
 @pytest.mark.parametrize("solver", ["proxqp", "osqp", "daqp"])
 def test_controller_used_in_forked_children(paper_data, solver):
     """Built and used in the parent, then solved in a fork Pool: the children's answers are
-    the parent's."""
+    the parent's. The ℓ1 dual far from the data's operating point (references ±1) keeps
+    proxsuite iterating long enough to start its OpenMP pool in the parent (before the fix
+    the proxqp children hung)."""
     _, u, y = paper_data
-    ctrl = DeePC(u, y, **dict(SETTINGS, solver=solver))
-    windows = _windows(u, y, 6, 21)
+    ctrl = DeePC(u, y, T_ini=T_INI, horizon=12, solver=solver)
+    windows = _windows(u, y, 4, 21, scale=1.0)
     want = [ctrl.solve(*w) for w in windows]
     _PARENT.update(ctrl=ctrl, windows=windows)
-    got = _fork_pool_answers(range(6))
+    got = _fork_pool_answers(range(4))
     for (st, uu), s in zip(got, want, strict=True):
         assert st == s.status
         np.testing.assert_allclose(uu, s.u, rtol=1e-5, atol=1e-6)
@@ -225,8 +227,8 @@ def test_experiments_runner_with_the_fork_start_method(paper_data, monkeypatch):
     from deepc_casadi.experiments import runner
 
     _, u, y = paper_data
-    ctrl = DeePC(u, y, **SETTINGS)
-    windows = _windows(u, y, 4, 31)
+    ctrl = DeePC(u, y, T_ini=T_INI, horizon=12)
+    windows = _windows(u, y, 4, 31, scale=1.0)
     _PARENT.update(ctrl=ctrl, windows=windows)
     serial = runner.run_tasks(_child_solves, range(4))
     monkeypatch.setattr(runner, "get_context", lambda method: mp.get_context("fork"))
