@@ -111,6 +111,8 @@ def test_visit_counts_beyond_int64_are_refused(tmp_path):
         ("seed", -1),
         ("seed", 1.5),
         ("reward", 3),
+        ("min_visits", -1),
+        ("q_init", "x"),
     ],
 )
 def test_every_hyperparameter_is_type_and_range_checked(tmp_path, key, value):
