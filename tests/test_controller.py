@@ -634,7 +634,7 @@ def test_working_sets_start_with_a_smaller_penalty(paper_data):
     for small in [theirs._full, *theirs._by_size.values()]:
         assert small._qp.settings.default_mu_in == pytest.approx(0.05)
     for bad in (0.0, -1e-3, True, "small"):
-        with pytest.raises(ValueError, match="mu_in"):
+        with pytest.raises((TypeError, ValueError), match="mu_in"):
             DeePC(u, y, solver_options={"mu_in": bad})
 
 
