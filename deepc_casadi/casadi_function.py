@@ -201,23 +201,7 @@ def to_function(
             "function whose derivatives are disabled."
         )
     form, spec = ctrl.form, ctrl.spec
-    if form.kind == "l1_dual" and solver == "daqp":
-        raise ValueError(
-            "to_function(solver='daqp') does not support reg_g='l1' (solved through its "
-            "Fenchel dual): CasADi 3.8.2's daqp plugin segfaults on that QP inside an MX "
-            "Function with eps_prox > 0, which its singular Hessian needs, and is wrong "
-            "without it. Use solver='qpoases' (exact, ~0.5-2 ms per call), or "
-            "reg_g='l2'/'projection'."
-        )
-    if form.kind == "l1_dual" and solver == "osqp" and differentiable:
-        raise ValueError(
-            "to_function(solver='osqp') is not differentiable for reg_g='l1' (solved through "
-            "its Fenchel dual): on that degenerate, LP-like QP OSQP's multipliers, polished or "
-            "not, do not give CasADi the exact active set, and its derivatives were wrong "
-            "(9.6 times the finite differences in a review's case) while the plan was right. "
-            "Use solver='qpoases' (exact derivatives, and milliseconds instead of seconds per "
-            "call), or pass differentiable=False."
-        )
+    form.check_conic(solver, differentiable, "to_function")
     if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
         raise ValueError(
             "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
@@ -247,16 +231,7 @@ def to_function(
     qp = conic_qp(ctrl, par, solver, solver_options, name)
     sol, n_eq = qp["sol"], form.n_eq
 
-    if form.kind == "reduced":
-        V = form.extra["V"]
-        g = ca.mtimes(ca.DM(V), sol["x"][form.z_slices["beta"]])
-    elif form.kind == "l1_dual":
-        rows = form.extra["g_rows"]
-        # CasADi's Lagrangian is f + lam_aᵀ(Kx): the same sign as the library's multipliers
-        g = -sol["lam_a"][n_eq + rows.start : n_eq + rows.stop]
-    else:  # pragma: no cover
-        raise ValueError(f"QP form {form.kind!r} is not supported by to_function")
-
+    g = form.g_symbolic(sol["x"], sol["lam_a"][n_eq:])
     u_plan = ca.reshape(ca.mtimes(ca.DM(spec.Uf), g), m, N).T
     y_plan = ca.reshape(ca.mtimes(ca.DM(spec.Yf), g), p, N).T
     fopts: dict = {}

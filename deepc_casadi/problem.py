@@ -1,23 +1,17 @@
-"""The DeePC problem of DESIGN §4 written once in CasADi, in standard QP form.
+"""The DeePC problem description and the tools that turn it into QP data.
 
-Two exact formulations are built, both with the parameter vector
+:class:`ProblemSpec` describes one DeePC problem (data blocks, weights, bounds, regularizers;
+docs/problem.md); its :meth:`~ProblemSpec.terms` list the cost and constraint terms, each of
+which knows its own value ``J`` part (:class:`DeePCCost`). The QP forms
+(:mod:`deepc_casadi.forms`) write the problem symbolically with the parameter vector
 
     p = [vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref); lambda_g; lambda_y]
 
-(``vec`` is time-major: the row-major flatten of a ``(time, channels)`` array).
-
-``ReducedPrimal`` (``reg_g`` in {"l2", "projection"}) — the optimal ``g`` lies in the row
-space of ``M = [Up; Yp; Uf; Yf]`` (any component in ``null(M)`` only adds to the
-regularizer), so ``g = V β`` with ``V`` an orthonormal basis of that row space solves the same
-problem with ``rank(M) <= (m+p)L`` variables instead of ``Nc``.
-
-``L1Dual`` (``reg_g = "l1"``) — the Fenchel dual of ``min_g λ_g‖g‖₁ + ψ(Mg)``, whose Hessian
-and constraint matrix are constant and in which λ_g enters only the row bounds
-``|Mᵀν| <= λ_g``; ``g`` is recovered from the multipliers of those rows.
-
-Both are turned into ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` with
-``ca.hessian``/``ca.jacobian``; ``A`` and ``C`` are constant, ``P`` has a few
-parameter-dependent nonzeros, ``q, b, l, u`` depend on ``p``.
+(``vec`` is time-major: the row-major flatten of a ``(time, channels)`` array) and call
+:func:`qp_data` to turn the cost and constraint expressions into
+``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` with ``ca.hessian``/``ca.jacobian``;
+``A`` and ``C`` are constant, ``P`` has a few parameter-dependent nonzeros, ``q, b, l, u``
+depend on ``p``.
 """
 
 from __future__ import annotations
@@ -30,12 +24,18 @@ import scipy.sparse as sp
 
 __all__ = [
     "ProblemSpec",
-    "QPForm",
-    "ReducedPrimal",
-    "L1Dual",
-    "build_qp",
-    "deepc_cost",
+    "QPData",
+    "DeePCCost",
+    "Tracking",
+    "GRegularizer",
+    "SlackRegularizer",
+    "InputBounds",
+    "OutputBounds",
+    "qp_data",
+    "psd_factor",
     "row_space_basis",
+    "sym_params",
+    "symbol_for",
 ]
 
 INF = np.inf
@@ -46,7 +46,9 @@ class ProblemSpec:
     """Numeric description of one DeePC problem (data matrices, weights, bounds).
 
     :class:`deepc_casadi.DeePC` builds it from the data (``controller.spec``); the QP forms
-    are built from it by :func:`build_qp`.
+    (:func:`deepc_casadi.forms.build_qp`) are built from it.
+
+    The problem is the list of :meth:`terms`; a QP form writes each of them.
 
     Parameters
     ----------
@@ -139,6 +141,24 @@ class ProblemSpec:
             np.tile(self.y_max, N),
         )
 
+    def terms(self) -> tuple:
+        """The cost and constraint terms of this problem, in the order the forms write them.
+
+        Returns
+        -------
+        tuple
+            :class:`Tracking`, :class:`GRegularizer`, :class:`SlackRegularizer` (the
+            past-window equalities ``Up g = u_ini``, ``Yp g = y_ini + σ_y`` with their
+            slack), :class:`InputBounds` and :class:`OutputBounds`.
+        """
+        return (
+            Tracking(self.Q, self.R),
+            GRegularizer(self.reg_g),
+            SlackRegularizer(self.reg_y),
+            InputBounds(self.u_min, self.u_max),
+            OutputBounds(self.y_min, self.y_max),
+        )
+
 
 def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD.
@@ -178,7 +198,7 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     return Vt[:r].T
 
 
-def _psd_factor(W: np.ndarray) -> np.ndarray:
+def psd_factor(W: np.ndarray) -> np.ndarray:
     """``F`` with ``FᵀF = W`` and full row rank, for a symmetric PSD ``W``.
 
     The rank is decided on ``D⁻¹WD⁻¹`` with ``D = diag(W)^½`` (unit diagonal), so that
@@ -196,67 +216,21 @@ def _psd_factor(W: np.ndarray) -> np.ndarray:
     return F
 
 
-@dataclass
-class QPForm:
-    """A DeePC problem in the solver-ready form of this library.
-
-    ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u``. ``P, A, C`` are scipy CSC matrices
-    (``P`` full symmetric); the nonzeros ``P.data[P_var]`` and the vectors ``q, b, l, u``
-    are the output of ``data_fn(p)``, concatenated in that order (see ``out_slices``).
+def sym_params(spec: ProblemSpec) -> tuple[ca.MX, dict[str, ca.MX]]:
+    """The symbolic parameter vector of ``spec`` and its named parts.
 
     Parameters
     ----------
-    kind : str
-        ``"reduced"`` (:class:`ReducedPrimal`) or ``"l1_dual"`` (:class:`L1Dual`).
-    n : int
-        Number of QP variables ``z``.
-    P : scipy.sparse.csc_matrix, shape (n, n)
-        Hessian with its constant nonzeros filled in (the ``P_var`` entries are overwritten
-        per step).
-    A : scipy.sparse.csc_matrix, shape (n_eq, n)
-        Equality constraint matrix (constant).
-    C : scipy.sparse.csc_matrix, shape (n_in, n)
-        Inequality row matrix (constant).
-    P_var : ndarray of int
-        Indices into ``P.data`` of the nonzeros that depend on the parameters.
-    data_fn : casadi.Function
-        ``p -> [P.data[P_var]; q; b; l; u]`` as an SX function (for symbolic use).
-    eval_fn : casadi.Function
-        The same map as the function that is code-generated and evaluated per step:
-        ``data_fn`` itself, or, for large data that are affine in ``p``, ``d0 + J p`` with
-        numeric ``d0`` and sparse ``J`` (:func:`_affine_evaluator`).
-    out_slices : dict of str to slice
-        Position of ``"P"``, ``"q"``, ``"b"``, ``"l"``, ``"u"`` in the output of ``data_fn``.
-    z_slices : dict of str to slice
-        Named blocks of ``z`` (e.g. ``"beta"``, ``"sigma"``; the dual's multipliers).
-    extra : dict
-        Form-specific data needed to recover ``g`` (e.g. the basis ``V``, the ``g`` rows).
+    spec : ProblemSpec
+        The problem.
+
+    Returns
+    -------
+    p : casadi.MX
+        ``(n_params, 1)`` symbol.
+    parts : dict of str to casadi.MX
+        ``p`` sliced by :meth:`ProblemSpec.param_slices`.
     """
-
-    kind: str
-    n: int
-    P: sp.csc_matrix
-    A: sp.csc_matrix
-    C: sp.csc_matrix
-    P_var: np.ndarray
-    data_fn: ca.Function
-    eval_fn: ca.Function
-    out_slices: dict[str, slice]
-    z_slices: dict[str, slice]
-    extra: dict
-
-    @property
-    def n_eq(self) -> int:
-        """Number of equality rows (of ``A``)."""
-        return self.A.shape[0]
-
-    @property
-    def n_in(self) -> int:
-        """Number of inequality rows (of ``C``)."""
-        return self.C.shape[0]
-
-
-def _sym_params(spec: ProblemSpec) -> tuple[ca.MX, dict[str, ca.MX]]:
     p = ca.MX.sym("p", spec.n_params)
     parts = {k: p[s] for k, s in spec.param_slices().items()}
     return p, parts
@@ -283,8 +257,42 @@ def _affine_nonzeros(J_expr: ca.MX, P_nz: ca.MX, P_var: np.ndarray, p: ca.MX, P0
     return ca.DM(np.asarray(P0_nz)[P_var]) + ca.mtimes(J, p)
 
 
-def _finalize(
-    kind: str,
+@dataclass
+class QPData:
+    """The QP data of a form, extracted from its expressions by :func:`qp_data`.
+
+    ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u``; ``P, A, C`` are scipy CSC matrices
+    (``P`` full symmetric) and the nonzeros ``P.data[P_var]`` and the vectors ``q, b, l, u``
+    are the output of ``data_fn(p)``, concatenated in that order (``out_slices``).
+
+    Attributes
+    ----------
+    n : int
+        Number of QP variables ``z``.
+    P, A, C : scipy.sparse.csc_matrix
+        Hessian (constant nonzeros filled in), equality and inequality matrices (constant).
+    P_var : ndarray of int
+        Indices into ``P.data`` of the nonzeros that depend on the parameters.
+    data_fn : casadi.Function
+        ``p -> [P.data[P_var]; q; b; l; u]`` as an SX function (for symbolic use).
+    eval_fn : casadi.Function
+        The same map as the function that is code-generated and evaluated per step:
+        ``data_fn`` itself, or, for large affine data, ``d0 + J p`` (:func:`_affine_evaluator`).
+    out_slices : dict of str to slice
+        Position of ``"P"``, ``"q"``, ``"b"``, ``"l"``, ``"u"`` in the output of ``data_fn``.
+    """
+
+    n: int
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    C: sp.csc_matrix
+    P_var: np.ndarray
+    data_fn: ca.Function
+    eval_fn: ca.Function
+    out_slices: dict[str, slice]
+
+
+def qp_data(
     spec: ProblemSpec,
     z: ca.MX,
     p: ca.MX,
@@ -293,11 +301,32 @@ def _finalize(
     ineq: ca.MX,
     lo: ca.MX,
     hi: ca.MX,
-    z_slices: dict,
-    extra: dict,
-) -> QPForm:
-    """Extract ``P, q, A, b, C, l, u`` from cost/constraint expressions and split constant
-    from parameter-dependent parts."""
+) -> QPData:
+    """Extract ``P, q, A, b, C, l, u`` from cost and constraint expressions.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem (its parameter count).
+    z, p : casadi.MX
+        The QP variables and the parameter vector (:func:`sym_params`).
+    f : casadi.MX
+        The cost, quadratic in ``z``.
+    eq : casadi.MX
+        Equality rows ``eq(z, p) = 0``, affine in ``z``.
+    ineq, lo, hi : casadi.MX
+        Inequality rows ``lo <= ineq(z, p) <= hi``.
+
+    Returns
+    -------
+    QPData
+        Constant and parameter-dependent parts split.
+
+    Raises
+    ------
+    AssertionError
+        If a constraint matrix depends on the parameters (an internal error of a form).
+    """
     n = z.numel()
     P_expr, grad = ca.hessian(f, z)
     zero = ca.DM.zeros(n, 1)
@@ -354,7 +383,7 @@ def _finalize(
     data_mx = ca.Function("deepc_qp_data", [p], [data], ["p"], ["data"])
     data_fn = data_mx.expand()
     eval_fn = _affine_evaluator(data_fn)
-    return QPForm(kind, n, P, A, C, P_var, data_fn, eval_fn, out_slices, z_slices, extra)
+    return QPData(n, P, A, C, P_var, data_fn, eval_fn, out_slices)
 
 
 def symbol_for(fn: ca.Function, name: str = "p") -> ca.SX | ca.MX:
@@ -399,164 +428,29 @@ def _affine_evaluator(data_fn: ca.Function) -> ca.Function:
     return ca.Function(data_fn.name(), [p], [affine], ["p"], ["data"])
 
 
-class ReducedPrimal:
-    """Exact subspace form for ``reg_g`` in {"l2", "projection"}: ``g = V β``."""
-
-    @staticmethod
-    def build(spec: ProblemSpec) -> QPForm:
-        """Write the problem in this form and extract its QP data.
-
-        Parameters
-        ----------
-        spec : ProblemSpec
-            The problem.
-
-        Returns
-        -------
-        QPForm
-        """
-        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = row_space_basis(M, spec.rank_rtol)
-        r = V.shape[1]
-        Ti, N, pp = spec.T_ini, spec.N, spec.p
-        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
-        if spec.reg_g == "l2":
-            W = None
-        else:
-            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            G = V.T @ Vphi
-            W = np.eye(r) - G @ G.T
-            W = 0.5 * (W + W.T)
-        Qb = np.kron(np.eye(N), spec.Q)
-        Rb = np.kron(np.eye(N), spec.R)
-
-        p, par = _sym_params(spec)
-        beta = ca.MX.sym("beta", r)
-        ns = pp * Ti
-        if spec.reg_y == "l1":
-            sp_, sm_ = ca.MX.sym("s_plus", ns), ca.MX.sym("s_minus", ns)
-            z = ca.vertcat(beta, sp_, sm_)
-            sigma = sp_ - sm_
-            reg_y = ca.sum1(sp_ + sm_)
-            z_slices = {
-                "beta": slice(0, r),
-                "s_plus": slice(r, r + ns),
-                "s_minus": slice(r + ns, r + 2 * ns),
-            }
-        else:
-            sig = ca.MX.sym("sigma", ns)
-            z = ca.vertcat(beta, sig)
-            sigma = sig
-            reg_y = ca.dot(sig, sig)
-            z_slices = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
-        # ‖Vβ‖² = ‖β‖²: keep the l2 term diagonal so only P's diagonal depends on λ_g
-        reg_g = ca.dot(beta, beta) if W is None else ca.bilin(ca.DM(W), beta, beta)
-        ey = ca.mtimes(ca.DM(YfV), beta) - par["y_ref"]
-        eu = ca.mtimes(ca.DM(UfV), beta) - par["u_ref"]
-        f = (
-            ca.bilin(ca.DM(Qb), ey, ey)
-            + ca.bilin(ca.DM(Rb), eu, eu)
-            + par["lambda_g"] * reg_g
-            + par["lambda_y"] * reg_y
-        )
-        eq = ca.vertcat(
-            ca.mtimes(ca.DM(UpV), beta) - par["u_ini"],
-            ca.mtimes(ca.DM(YpV), beta) - sigma - par["y_ini"],
-        )
-        rows, lo, hi = [], [], []
-        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
-        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
-            keep = np.isfinite(blo) | np.isfinite(bhi)
-            if keep.any():
-                rows.append(ca.mtimes(ca.DM(mat[keep]), beta))
-                lo.append(blo[keep])
-                hi.append(bhi[keep])
-        if spec.reg_y == "l1":
-            rows.append(ca.vertcat(sp_, sm_))
-            lo.append(np.zeros(2 * ns))
-            hi.append(np.full(2 * ns, INF))
-        ineq = ca.vertcat(*rows) if rows else ca.MX(0, 1)
-        lo_v = ca.DM(np.concatenate(lo)) if lo else ca.DM(0, 1)
-        hi_v = ca.DM(np.concatenate(hi)) if hi else ca.DM(0, 1)
-        extra = {"V": V, "rank": r}
-        return _finalize("reduced", spec, z, p, f, eq, ineq, lo_v, hi_v, z_slices, extra)
-
-    @staticmethod
-    def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
-        """``(g, σ_y)`` of the DeePC problem from a solution of this form.
-
-        Parameters
-        ----------
-        form : QPForm
-            The form that was solved.
-        spec : ProblemSpec
-            The problem it was built from.
-        x : ndarray, shape (n,)
-            Primal solution ``z``.
-        y : ndarray, shape (n_eq,)
-            Multipliers of the equality rows.
-        zin : ndarray, shape (n_in,)
-            Multipliers of the inequality rows (positive at an active upper bound).
-        params : ndarray, shape (n_params,)
-            The parameter vector the QP data were evaluated at.
-
-        Returns
-        -------
-        g : ndarray, shape (Nc,)
-        sigma : ndarray, shape (p·T_ini,)
-            Time-major slack on ``y_ini``.
-        """
-        V = form.extra["V"]
-        g = V @ x[form.z_slices["beta"]]
-        if "sigma" in form.z_slices:
-            sigma = x[form.z_slices["sigma"]]
-        else:
-            sigma = x[form.z_slices["s_plus"]] - x[form.z_slices["s_minus"]]
-        return g, sigma
+# ---------------------------------------------------------------------------- terms
+# A term is one part of the DeePC problem. Its value in J(g, σ) is written once, here
+# (``cost_fn``); its QP encoding is written once per form (deepc_casadi/forms). Constraint-only
+# terms have ``cost_fn`` returning None (their feasibility is checked by checks.py).
 
 
-def _dual_scaling(spec: ProblemSpec, z_slices: dict, sel: dict) -> np.ndarray:
-    """Scale ``d`` of the dual's variables (``ν = d·z``), from the norms of their columns.
-
-    A multiplier of the u_ini, y_ini or bound rows enters ``Mᵀν`` through one data row, so
-    its size is the inverse of that row's: outputs read in units 1000 times larger (the
-    same problem in ``g``) made those multipliers 1000 times larger, and with the solvers'
-    absolute tolerances proxqp, DAQP and OSQP then solved 0-1 of 20 windows that they solve
-    at the original units. Variables whose column norm lies more than 8 times away from 1
-    are scaled by the power of 2 nearest to its inverse (exact in floating point); the
-    others, and the η factors of the tracking terms, which the weights make unit-free,
-    keep ``d = 1``, so that data of ordinary scale give the same QP as without scaling.
-    """
-    d = np.ones(sum(sl.stop - sl.start for sl in z_slices.values()))
-    uf, yf = np.linalg.norm(spec.Uf, axis=1), np.linalg.norm(spec.Yf, axis=1)
-    norms = {
-        "nu_up": np.linalg.norm(spec.Up, axis=1),
-        "nu_yp": np.linalg.norm(spec.Yp, axis=1),
-        "mu_u_hi": uf[sel["mu_u_hi"]],
-        "mu_u_lo": uf[sel["mu_u_lo"]],
-        "mu_y_hi": yf[sel["mu_y_hi"]],
-        "mu_y_lo": yf[sel["mu_y_lo"]],
-    }
-    for nm, nr in norms.items():
-        e = -np.log2(np.where(nr > 0.0, nr, 1.0))  # an all-zero row: nothing to scale
-        d[z_slices[nm]] = np.where(np.abs(e) > 3.0, 2.0 ** np.round(e), 1.0)
-    return d
+def _blocks(spec: ProblemSpec) -> tuple[slice, slice]:
+    """Where ``Uf g`` and ``Yf g`` lie in ``M g = [Up; Yp; Uf; Yf] g``."""
+    k2 = (spec.m + spec.p) * spec.T_ini
+    k3 = k2 + spec.m * spec.N
+    return slice(k2, k3), slice(k3, k3 + spec.p * spec.N)
 
 
-class L1Dual:
-    """Fenchel dual of the ℓ1-regularized problem (``reg_g = "l1"``).
+@dataclass(frozen=True, eq=False)
+class Tracking:
+    """``Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R`` over the horizon."""
 
-    Variables ``ν1`` (u_ini rows), ``ν2`` (y_ini rows), ``η_u``, ``η_y`` (factors of the
-    tracking terms, ``ν3 = F_uᵀη_u + μ_u``, ``ν4 = F_yᵀη_y + μ_y``) and ``μ ≥ 0`` for every
-    finite bound. ``J* = -min ψ*(ν)`` over ``|Mᵀν| <= λ_g`` (and ``|ν2| <= λ_y`` for an ℓ1
-    slack); ``g`` is minus the multiplier of the ``|Mᵀν| <= λ_g`` rows. The QP variables
-    are ``ν``, ``μ`` divided by a power-of-2 scale where their data rows are far from unit
-    norm (:func:`_dual_scaling`); the row multipliers, and so ``g``, are not affected.
-    """
+    Q: np.ndarray
+    R: np.ndarray
+    name = "tracking"
 
-    @staticmethod
-    def build(spec: ProblemSpec) -> QPForm:
-        """Write the problem in this form and extract its QP data.
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
 
         Parameters
         ----------
@@ -565,198 +459,176 @@ class L1Dual:
 
         Returns
         -------
-        QPForm
+        callable
         """
-        Ti, N, m, pp = spec.T_ini, spec.N, spec.m, spec.p
-        Qb = np.kron(np.eye(N), spec.Q)
-        Rb = np.kron(np.eye(N), spec.R)
-        Fu, Fy = _psd_factor(Rb), _psd_factor(Qb)
-        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
-        p, par = _sym_params(spec)
+        Qb, Rb = np.kron(np.eye(spec.N), self.Q), np.kron(np.eye(spec.N), self.R)
+        s_uf, s_yf = _blocks(spec)
 
-        blocks = [
-            ("nu_up", m * Ti),
-            ("nu_yp", pp * Ti),
-            ("eta_u", Fu.shape[0]),
-            ("eta_y", Fy.shape[0]),
-        ]
-        sel = {}
-        for nm, b in (("mu_u_hi", u_hi), ("mu_u_lo", u_lo), ("mu_y_hi", y_hi), ("mu_y_lo", y_lo)):
-            sel[nm] = np.flatnonzero(np.isfinite(b))
-            blocks.append((nm, sel[nm].size))
-        z_slices, k = {}, 0
-        for nm, n in blocks:
-            z_slices[nm] = slice(k, k + n)
-            k += n
-        n = k
-        z = ca.MX.sym("z", n)
-        d = _dual_scaling(spec, z_slices, sel)
-        # unscaled blocks keep the plain symbol: ordinary data give the very same QP
-        v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
+        def value(Mg, g, sigma, prm, sl):
+            ey = Mg[s_yf] - prm[sl["y_ref"]]
+            eu = Mg[s_uf] - prm[sl["u_ref"]]
+            return ey @ (Qb @ ey) + eu @ (Rb @ eu)
 
-        def embed(idx: np.ndarray, size: int) -> ca.DM:
-            E = np.zeros((size, idx.size))
-            E[idx, np.arange(idx.size)] = 1.0
-            return ca.DM(E)
+        return value
 
-        nu3 = (
-            ca.mtimes(ca.DM(Fu.T), v["eta_u"])
-            + ca.mtimes(embed(sel["mu_u_hi"], m * N), v["mu_u_hi"])
-            - ca.mtimes(embed(sel["mu_u_lo"], m * N), v["mu_u_lo"])
-        )
-        nu4 = (
-            ca.mtimes(ca.DM(Fy.T), v["eta_y"])
-            + ca.mtimes(embed(sel["mu_y_hi"], pp * N), v["mu_y_hi"])
-            - ca.mtimes(embed(sel["mu_y_lo"], pp * N), v["mu_y_lo"])
-        )
-        # Not rescaled by λ_g on purpose: with z = ν/λ_g the tracking terms get weight λ_g and
-        # noise-free (rank-deficient) data leave almost-unbounded directions for small λ_g
-        # (proxsuite and daqp then report dual infeasibility); unscaled, λ_g stays in the bounds.
-        lam_g = par["lambda_g"]
-        lin = (
-            ca.dot(v["nu_up"], par["u_ini"])
-            + ca.dot(v["nu_yp"], par["y_ini"])
-            + ca.dot(v["eta_u"], ca.mtimes(ca.DM(Fu), par["u_ref"]))
-            + ca.dot(v["eta_y"], ca.mtimes(ca.DM(Fy), par["y_ref"]))
-            + ca.dot(v["mu_u_hi"], ca.DM(u_hi[sel["mu_u_hi"]]))
-            - ca.dot(v["mu_u_lo"], ca.DM(u_lo[sel["mu_u_lo"]]))
-            + ca.dot(v["mu_y_hi"], ca.DM(y_hi[sel["mu_y_hi"]]))
-            - ca.dot(v["mu_y_lo"], ca.DM(y_lo[sel["mu_y_lo"]]))
-        )
-        quad = 0.25 * ca.dot(v["eta_u"], v["eta_u"]) + 0.25 * ca.dot(v["eta_y"], v["eta_y"])
-        if spec.reg_y == "l2":
-            quad += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
-        f = lin + quad
-        Mt_nu = (
-            ca.mtimes(ca.DM(spec.Up.T), v["nu_up"])
-            + ca.mtimes(ca.DM(spec.Yp.T), v["nu_yp"])
-            + ca.mtimes(ca.DM(spec.Uf.T), nu3)
-            + ca.mtimes(ca.DM(spec.Yf.T), nu4)
-        )
-        Nc = spec.Nc
-        rows = [Mt_nu]
-        lo = [-lam_g * ca.DM.ones(Nc)]
-        hi = [lam_g * ca.DM.ones(Nc)]
-        if spec.reg_y == "l1":
-            rows.append(v["nu_yp"])
-            lo.append(-par["lambda_y"] * ca.DM.ones(pp * Ti))
-            hi.append(par["lambda_y"] * ca.DM.ones(pp * Ti))
-        n_mu = sum(sel[k].size for k in sel)
-        if n_mu:
-            mu = ca.vertcat(*[v[k] for k in ("mu_u_hi", "mu_u_lo", "mu_y_hi", "mu_y_lo")])
-            rows.append(mu)
-            lo.append(ca.DM.zeros(n_mu))
-            hi.append(ca.DM.inf(n_mu))
-        ineq = ca.vertcat(*rows)
-        extra = {"Fu": Fu, "Fy": Fy, "g_rows": slice(0, Nc), "z_scale": d}
-        return _finalize(
-            "l1_dual",
-            spec,
-            z,
-            p,
-            f,
-            ca.MX(0, 1),
-            ineq,
-            ca.vertcat(*lo),
-            ca.vertcat(*hi),
-            z_slices,
-            extra,
-        )
 
-    @staticmethod
-    def recover(form: QPForm, spec: ProblemSpec, x, y, zin, params):
-        """``(g, σ_y)`` of the DeePC problem from a solution of this form.
+def _projection(spec: ProblemSpec):
+    B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+
+    def reg(g):
+        h = g - B @ (B.T @ g)
+        return h @ h
+
+    return reg
+
+
+#: ``reg_g`` -> (spec -> the regularizer's value ``g -> reg_g(g)``)
+_G_REGULARIZERS = {
+    "l1": lambda spec: lambda g: np.abs(g).sum(),
+    "l2": lambda spec: lambda g: g @ g,
+    "projection": _projection,
+}
+
+
+@dataclass(frozen=True)
+class GRegularizer:
+    """``λ_g reg_g(g)``: ``‖g‖₁`` (``"l1"``), ``‖g‖²`` (``"l2"``), ``‖(I - Π)g‖²``
+    (``"projection"``, ``Π`` the projector onto the row space of ``[Up; Yp; Uf]``)."""
+
+    kind: str
+    name = "reg_g"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
 
         Parameters
         ----------
-        form : QPForm
-            The form that was solved.
         spec : ProblemSpec
-            The problem it was built from.
-        x : ndarray, shape (n,)
-            Primal solution ``z``.
-        y : ndarray, shape (n_eq,)
-            Multipliers of the equality rows.
-        zin : ndarray, shape (n_in,)
-            Multipliers of the inequality rows (positive at an active upper bound).
-        params : ndarray, shape (n_params,)
-            The parameter vector the QP data were evaluated at.
+            The problem.
 
         Returns
         -------
-        g : ndarray, shape (Nc,)
-        sigma : ndarray, shape (p·T_ini,)
-            Time-major slack on ``y_ini``.
+        callable
         """
-        g = -zin[form.extra["g_rows"]]
-        sl = spec.param_slices()
-        sigma = spec.Yp @ g - params[sl["y_ini"]]
-        return g, sigma
+        reg = _G_REGULARIZERS[self.kind](spec)
+
+        def value(Mg, g, sigma, prm, sl):
+            return prm[sl["lambda_g"]][0] * reg(g)
+
+        return value
 
 
-def build_qp(spec: ProblemSpec) -> QPForm:
-    """Build the exact QP form that suits ``spec.reg_g``.
+@dataclass(frozen=True)
+class SlackRegularizer:
+    """``λ_y reg_y(σ_y)`` (``‖σ‖₁`` or ``‖σ‖²``) with the past-window equalities
+    ``Up g = u_ini``, ``Yp g = y_ini + σ_y``."""
+
+    kind: str
+    name = "reg_y"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+        reg = {"l1": lambda s: np.abs(s).sum(), "l2": lambda s: s @ s}[self.kind]
+
+        def value(Mg, g, sigma, prm, sl):
+            return prm[sl["lambda_y"]][0] * reg(sigma)
+
+        return value
+
+
+@dataclass(frozen=True, eq=False)
+class InputBounds:
+    """``u_min <= u_k <= u_max`` at every step of the horizon (``±inf`` where absent)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    name = "input_bounds"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """None: a constraint adds nothing to ``J``.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        None
+        """
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class OutputBounds(InputBounds):
+    """``y_min <= y_k <= y_max`` at every step of the horizon (``±inf`` where absent)."""
+
+    name = "output_bounds"
+
+
+class DeePCCost:
+    """``J(g, σ_y)`` of the problem (docs/problem.md), constants included, no factor ½.
+
+    The sum of the terms' values (:meth:`ProblemSpec.terms`), in their order.
 
     Parameters
     ----------
     spec : ProblemSpec
         The problem.
-
-    Returns
-    -------
-    QPForm
-        :class:`L1Dual` for ``reg_g = "l1"``, :class:`ReducedPrimal` otherwise.
     """
-    if spec.reg_g == "l1":
-        return L1Dual.build(spec)
-    return ReducedPrimal.build(spec)
 
+    def __init__(self, spec: ProblemSpec) -> None:
+        self._parts = [(t.name, f) for t in spec.terms() if (f := t.cost_fn(spec)) is not None]
 
-def formulation_of(form: QPForm):
-    return L1Dual if form.kind == "l1_dual" else ReducedPrimal
+    def __call__(self, Mg, g, sigma, prm, sl) -> float:
+        """``J`` from ``Mg = [Up; Yp; Uf; Yf] g``, ``g``, ``σ`` and the parameters.
 
+        Parameters
+        ----------
+        Mg, g, sigma : ndarray
+            The products, the combination and the slack (time-major).
+        prm : ndarray
+            The parameter vector; ``sl`` its slices (:meth:`ProblemSpec.param_slices`).
+        sl : dict
+            Parameter slices.
 
-def deepc_cost(
-    spec: ProblemSpec,
-    g: np.ndarray,
-    sigma: np.ndarray,
-    params: np.ndarray,
-    phi_basis: np.ndarray | None = None,
-) -> float:
-    """``J(g, σ_y)`` of DESIGN §4, constants included, no factor ½ (numpy, for checks).
+        Returns
+        -------
+        float
+            NaN when the products are not finite.
+        """
+        if not np.isfinite(Mg).all():
+            return np.nan
+        # a diverged answer (|x| ~ 1e200) overflows to inf, which the checks reject
+        with np.errstate(over="ignore", invalid="ignore"):
+            it = iter(self._parts)
+            total = next(it)[1](Mg, g, sigma, prm, sl)
+            for _, f in it:
+                total = total + f(Mg, g, sigma, prm, sl)
+            return float(total)
 
-    Parameters
-    ----------
-    spec : ProblemSpec
-        The problem (data blocks, weights, regularizers).
-    g : ndarray, shape (Nc,)
-        Hankel combination.
-    sigma : ndarray, shape (p·T_ini,)
-        Slack on the past outputs, time-major.
-    params : ndarray, shape (n_params,)
-        Parameter vector (references and weights; see :meth:`ProblemSpec.param_slices`).
-    phi_basis : ndarray, shape (Nc, r), optional
-        Orthonormal basis of the row space of ``[Up; Yp; Uf]``, needed for
-        ``reg_g = "projection"`` (``‖(I - Π)g‖² = ‖g - VVᵀg‖²``).
+    def parts(self, Mg, g, sigma, prm, sl) -> dict[str, float]:
+        """Each term's value, by term name (same arguments as calling the object).
 
-    Returns
-    -------
-    float
-        ``Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R + λ_g reg_g(g) + λ_y reg_y(σ_y)``.
-    """
-    sl = spec.param_slices()
-    N = spec.N
-    ey = (spec.Yf @ g - params[sl["y_ref"]]).reshape(N, spec.p)
-    eu = (spec.Uf @ g - params[sl["u_ref"]]).reshape(N, spec.m)
-    J = float(np.einsum("ki,ij,kj->", ey, spec.Q, ey) + np.einsum("ki,ij,kj->", eu, spec.R, eu))
-    lam_g = float(params[sl["lambda_g"]][0])
-    lam_y = float(params[sl["lambda_y"]][0])
-    if spec.reg_g == "l1":
-        J += lam_g * float(np.abs(g).sum())
-    elif spec.reg_g == "l2":
-        J += lam_g * float(g @ g)
-    else:
-        h = g - phi_basis @ (phi_basis.T @ g)
-        J += lam_g * float(h @ h)
-    J += lam_y * float(np.abs(sigma).sum() if spec.reg_y == "l1" else sigma @ sigma)
-    return J
+        Parameters
+        ----------
+        Mg, g, sigma, prm : ndarray
+            As for ``__call__``.
+        sl : dict
+            Parameter slices.
+
+        Returns
+        -------
+        dict of str to float
+        """
+        return {nm: float(f(Mg, g, sigma, prm, sl)) for nm, f in self._parts}

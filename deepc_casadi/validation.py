@@ -23,6 +23,8 @@ __all__ = [
     "check_integer",
     "check_positive",
     "check_solver_name",
+    "weight_matrix",
+    "bound_vector",
 ]
 
 
@@ -240,8 +242,8 @@ def check_deepc_args(
     y_data,
     T_ini,
     horizon,
-    lambda_g,
-    lambda_y,
+    lambda_g=None,
+    lambda_y=None,
     u_min,
     u_max,
     y_min,
@@ -250,7 +252,7 @@ def check_deepc_args(
     solver_options,
     order,
     codegen,
-    check_tol,
+    check_tol=None,
     fallback_solver,
     time_limit=None,
 ) -> None:
@@ -264,8 +266,8 @@ def check_deepc_args(
     T_ini, horizon : int
         Window lengths, ``>= 1``; with ``order`` they must fit the data length and
         persistency of excitation, ``T >= (m + 1)(T_ini + horizon + order) - 1``.
-    lambda_g, lambda_y : float
-        Regularization weights, finite and ``> 0``.
+    lambda_g, lambda_y : float or None
+        Regularization weights, finite and ``> 0`` (None: not checked here).
     u_min, u_max, y_min, y_max : float, array_like or None
         Box bounds: no NaN, no ``+inf`` lower or ``-inf`` upper bound, lower <= upper.
     solver : str
@@ -277,8 +279,8 @@ def check_deepc_args(
         State order, ``>= 0``, if known.
     codegen : bool
         Whether to compile the QP data.
-    check_tol : float
-        Tolerance of the solution checks, finite and ``> 0``.
+    check_tol : float or None
+        Tolerance of the solution checks, finite and ``> 0`` (None: not checked here).
     fallback_solver : str or None
         ``"auto"``, the name of an installed QP solver, or None.
     time_limit : float or None
@@ -327,11 +329,15 @@ def check_deepc_args(
             f"columns, so its rank is at most {cols}, needed m·({terms[0]}) = {m * (L + n)}; "
             f"{pe}. Collect more data or shorten T_ini/horizon"
         )
-    check_positive(lambda_g, "lambda_g")
-    check_positive(lambda_y, "lambda_y")
-    check_positive(check_tol, "check_tol")
-    if time_limit is not None:
-        check_positive(time_limit, "time_limit")
+    # None: checked where they are stored (the controller's setters, SolverSettings)
+    for nm, v in (
+        ("lambda_g", lambda_g),
+        ("lambda_y", lambda_y),
+        ("check_tol", check_tol),
+        ("time_limit", time_limit),
+    ):
+        if v is not None:
+            check_positive(v, nm)
     _check_bound_pair(u_min, u_max, "u")
     _check_bound_pair(y_min, y_max, "y")
     check_solver_name(solver, "solver")
@@ -450,3 +456,110 @@ def check_simulate_args(
             raise ValueError(f"x0 must hold nx = {plant.nx} finite numbers, got {_describe(x0)}")
     if seed is not None and not isinstance(seed, (int, np.integer, np.random.Generator)):
         raise TypeError(f"seed must be None, an int or a numpy Generator, got {_describe(seed)}")
+
+
+def weight_matrix(W: object, n: int, name: str) -> np.ndarray:
+    """A stage weight as a symmetric positive semidefinite ``(n, n)`` matrix.
+
+    Parameters
+    ----------
+    W : float or array_like
+        A real scalar (times the identity), a ``(n,)`` diagonal or a ``(n, n)`` matrix.
+    n : int
+        Number of channels.
+    name : str
+        Argument name for the error message.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+
+    Raises
+    ------
+    TypeError
+        For complex, boolean or non-numeric values.
+    ValueError
+        For a wrong shape, NaN/inf, an asymmetric or an indefinite matrix.
+    """
+    raw = np.asarray(W) if W is not None else None
+    kind = raw.dtype.kind if raw is not None else ""
+    if kind == "O":
+        # Fractions, Decimals, mixed Python numbers; a complex or a string among them fails
+        try:
+            raw, kind = raw.astype(float), "f"
+        except (TypeError, ValueError):
+            pass  # refused just below
+    if kind not in ("i", "u", "f"):
+        # asarray(dtype=float) would drop an imaginary part (a complex R became 0: no input
+        # penalty at all), accept "1" while lambda_g="1" is refused, and True as 1 (bools
+        # are refused as weights everywhere)
+        what = "complex values" if kind == "c" else _describe(W)
+        raise TypeError(
+            f"{name} must be a real number, a ({n},) diagonal or a ({n}, {n}) matrix, got {what}"
+        )
+    a = raw.astype(float)
+    if a.ndim == 0:
+        a = float(a) * np.eye(n)
+    elif a.ndim == 1 and a.shape == (n,):
+        a = np.diag(a)
+    if a.shape != (n, n):
+        raise ValueError(
+            f"{name} must be a scalar, a ({n},) diagonal or a ({n}, {n}) matrix, "
+            f"got shape {np.shape(W)}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    if not np.allclose(a, a.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(a).max())):
+        raise ValueError(f"{name} must be symmetric")
+    ev = np.linalg.eigvalsh(a)
+    # also with the diagonal scaled to 1: R = diag(1e8, -1e-3) passes a test relative to the
+    # largest eigenvalue, but is as indefinite in every unit system
+    d = np.sqrt(np.clip(np.diag(a), 0.0, None))
+    on = d > 0
+    scaled = a[np.ix_(on, on)] / np.outer(d[on], d[on]) if on.any() else np.zeros((0, 0))
+    if (
+        ev.min() < -1e-10 * max(1.0, ev.max())
+        or np.any(np.diag(a) < -1e-12 * np.abs(a).max(axis=1))
+        or (scaled.size and np.linalg.eigvalsh(scaled).min() < -1e-10)
+    ):
+        raise ValueError(f"{name} must be positive semidefinite, smallest eigenvalue {ev.min():g}")
+    return a
+
+
+def bound_vector(b: object, n: int, name: str, sign: float) -> np.ndarray:
+    """A box bound as a per-channel ``(n,)`` array (``sign·inf`` where absent).
+
+    Values were checked by :func:`check_deepc_args`; this reads the shape.
+
+    Parameters
+    ----------
+    b : float, array_like or None
+        The bound.
+    n : int
+        Number of channels.
+    name : str
+        Argument name for the error message.
+    sign : float
+        -1 for a lower bound, +1 for an upper one.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Raises
+    ------
+    ValueError
+        For a wrong shape or NaN.
+    """
+    if b is None:
+        return np.full(n, sign * np.inf)
+    a = np.asarray(b, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(
+            f"{name} must be None, a scalar or a ({n},) per-channel array, got shape {np.shape(b)}"
+        )
+    if np.any(np.isnan(a)):
+        raise ValueError(f"{name} contains NaN")
+    return a

@@ -2,7 +2,8 @@
 
 Controller checks: each test crafts a QP answer that is wrong in exactly one respect and
 hands it to the controller through ``wrap_backends`` as a backend that claims success,
-with the polish and the fallback solver off, so that only ``DeePC._check`` decides. The
+with the polish and the fallback solver off, so that only ``AnswerChecker.check``
+(deepc_casadi/checks.py) decides. The
 answers are computed here, independently of the library's solvers and polish: an exact
 KKT solve in numpy on the QP data the controller exposes (``DeePC.qp_data``) for a
 deliberately changed problem (a moved right-hand side, a moved bound, a row forced
@@ -128,7 +129,7 @@ def test_answer_off_the_past_window_by_ten_tolerances_is_not_solved(block):
     by 10·check_tol·max|data| in one entry: stationary, no rows, zero gap; only the
     equality residual (documented bound: check_tol times the larger of the row channel's
     max|data| and the window entry, here at most max|data|) can refuse it. Pins
-    ``_check``'s ``eq_res`` (its tolerance and both of its blocks, u_ini and y_ini)."""
+    ``AnswerChecker``'s equality check (its tolerance and both of its blocks, u_ini and y_ini)."""
     ctrl = _controller(reg_g="l2", reg_y="l2")
     r = np.array([1.0])
     P, q, A, b, C, lo, hi = _qp(ctrl, r)
@@ -267,8 +268,8 @@ def test_active_rows_held_off_their_bound_are_not_solved(side):
 
 # ----------------------------------------------------------------------------- ℓ1 certificate
 def test_l1_certificate_point_is_dual_feasible_and_bounds_the_optimum():
-    """The ℓ1 certificate takes its dual bound at ``s·ν_f`` (``_feasible_dual``); the bound
-    is rigorous only if that point satisfies every row of the dual. For dual points around
+    """The ℓ1 certificate takes its dual bound at ``s·ν_f`` (``AnswerChecker.feasible_dual``);
+    the bound is rigorous only if that point satisfies every row of the dual. For dual points around
     the optimum that violate rows on either side (the |Mᵀν| <= λ_g rows both ways, the
     |ν₂| <= λ_y and μ >= 0 rows), the point returned must satisfy every row (checked in
     numpy) and its dual value -(½νᵀPν + qᵀν) must not exceed the optimum J* of the cvxpy
@@ -290,7 +291,7 @@ def test_l1_certificate_point_is_dual_feasible_and_bounds_the_optimum():
             continue
         sides |= {"upper"} if np.any(Cx > hi) else set()
         sides |= {"lower"} if np.any(Cx < lo) else set()
-        xf, s = ctrl._feasible_dual(x, Cx, rviol, lo, hi)
+        xf, s = ctrl._checker.feasible_dual(x, Cx, rviol, lo, hi)
         nu = s * xf
         Cn = C @ nu
         slack = 1e-12 * (1 + np.abs(np.where(np.isfinite(hi), hi, 0.0)))

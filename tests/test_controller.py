@@ -440,7 +440,7 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
         assert a.cost == pytest.approx(b.cost, rel=1e-8)
         assert a.cost == pytest.approx(ref["cost"], rel=1e-5)
         # the checks are those of the full problem: every row of the dual holds
-        Cx = scr._Cd @ scr._last[0]
+        Cx = scr._checker.Cd @ scr._last[0]
         lo, hi = scr._last.lo, scr._last.hi
         assert np.all(Cx <= hi + 1e-9) and np.all(Cx >= lo - 1e-9)
     # the working set really was smaller than the problem in most steps
@@ -828,7 +828,9 @@ def test_l1_gap_bounds_the_true_excess(lam, factor):
     last = ctrl._last
     d = ctrl.qp_data(ui, yi, r)
     res = BackendResult(last.x, np.zeros(0), last.w, True, "a larger λ_g's answer")
-    _, _, _, cost, status, info = ctrl._evaluate(res, d["q"], d["b"], d["l"], d["u"], True)
+    times = dict.fromkeys(("data", "kkt_reuse", "solver", "polish", "checks"), 0.0)
+    att = ctrl._evaluate(res, d["q"], d["b"], d["l"], d["u"], True, times)
+    cost, status, info = att.cost, att.verdict.reason, att.verdict.info
     assert info["row_violation"] == pytest.approx((factor - 1) * lam, rel=1e-6)
     excess = (cost - ref["cost"]) / ref["cost"]
     assert excess > 1e-6  # really suboptimal ...

@@ -246,9 +246,9 @@ def test_l1_dual_with_a_badly_scaled_output_weight(paper_data):
 
 @pytest.mark.parametrize("reg_g,reg_y", [("l1", "l1"), ("l2", "l2"), ("projection", "l1")])
 def test_problem_deepc_cost_equals_the_reference_cost(paper_data, rng, reg_g, reg_y):
-    """The public ``problem.deepc_cost`` (the controller has its own cost) against
-    ``reference.deepc_cost`` (loops, its own projector)."""
-    from deepc_casadi.problem import deepc_cost, row_space_basis
+    """The controller's cost (``problem.DeePCCost``, the sum of the problem's terms)
+    against ``reference.deepc_cost`` (loops, its own projector)."""
+    from deepc_casadi.problem import DeePCCost
 
     import reference as refmod
 
@@ -270,8 +270,8 @@ def test_problem_deepc_cost_equals_the_reference_cost(paper_data, rng, reg_g, re
     sl = spec.param_slices()
     prm[sl["lambda_g"]], prm[sl["lambda_y"]] = 0.7, 3.0
     Phi = np.vstack([spec.Up, spec.Yp, spec.Uf])
-    basis = row_space_basis(Phi, spec.rank_rtol) if reg_g == "projection" else None
-    got = deepc_cost(spec, g, sigma, prm, phi_basis=basis)
+    Mg = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]) @ g
+    got = DeePCCost(spec)(Mg, g, sigma, prm, sl)
     Pi = refmod.projection_matrix(Phi)[0]
     want = refmod.deepc_cost(
         g,
@@ -303,12 +303,13 @@ def _reference_cost(spec, g, sigma, r, w: dict) -> float:
 
 
 def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
-    """``L1Dual.recover`` on an independent solution: the QP data of the ℓ1 dual
-    (``qp_data``) are solved here with cvxpy; ``recover`` must turn its multipliers into a
-    ``g`` that meets the past-input window and reaches the reference DeePC optimum."""
+    """The ℓ1 dual's ``recover`` (what the controller reads a solution with) on an
+    independent solution: the QP data of the ℓ1 dual (``qp_data``) are solved here with
+    cvxpy; ``recover`` must turn its multipliers into a ``g`` that meets the past-input
+    window and reaches the reference DeePC optimum."""
     import cvxpy as cp
 
-    from deepc_casadi.problem import L1Dual
+    from deepc_casadi.forms import L1Dual
 
     _, u, y = paper_data
     ui, yi, r = u[100:102], y[100:102], np.array([0.01, -0.01])
@@ -328,8 +329,10 @@ def test_l1_dual_recover_against_cvxpy_on_the_qp_data(paper_data):
     w = np.zeros(d["l"].size)
     w[fin_u] += hi_c.dual_value
     w[fin_l] -= lo_c.dual_value
-    g, sigma = L1Dual.recover(ctrl.form, ctrl.spec, z.value, np.zeros(0), w, d["params"])
+    assert isinstance(ctrl.form, L1Dual)
     spec = ctrl.spec
+    Mg, g, sigma = ctrl.form.recover(z.value, w, d["params"], spec.param_slices())
+    np.testing.assert_allclose(Mg, np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]) @ g)
     np.testing.assert_allclose(spec.Up @ g, ui.ravel(), atol=1e-6)
     ref = reference_deepc(u, y, 2, 6, ui, yi, r, **common)
     assert _reference_cost(spec, g, sigma, r, common) == pytest.approx(ref["cost"], rel=1e-5)
@@ -404,13 +407,13 @@ def test_scaled_dual_blocks_are_stated_and_the_data_kept_read_only(tmp_path):
 
 @pytest.mark.parametrize("reg_y", ["l1", "l2"])
 def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
-    """``ReducedPrimal.recover`` on an independent solution: the reduced form's QP data are
-    solved here with cvxpy, for a past window off the data (so the slack is used, with both
+    """The reduced form's ``recover`` on an independent solution: its QP data are solved
+    here with cvxpy, for a past window off the data (so the slack is used, with both
     signs); the recovered ``σ`` must be the DeePC slack ``Yp g - y_ini`` and ``(g, σ)`` must
     reach the reference optimum."""
     import cvxpy as cp
 
-    from deepc_casadi.problem import ReducedPrimal
+    from deepc_casadi.forms import ReducedPrimal
 
     _, u, y = paper_data
     ui, r = u[100:102], np.array([0.01, -0.01])
@@ -429,8 +432,10 @@ def test_reduced_recover_against_cvxpy_on_the_qp_data(paper_data, reg_y):
         solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11
     )
     zin = np.zeros(d["l"].size)
-    g, sigma = ReducedPrimal.recover(ctrl.form, ctrl.spec, z.value, None, zin, d["params"])
+    assert isinstance(ctrl.form, ReducedPrimal)
     spec = ctrl.spec
+    Mg, g, sigma = ctrl.form.recover(z.value, zin, d["params"], spec.param_slices())
+    np.testing.assert_allclose(Mg, np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]) @ g)
     want = spec.Yp @ g - yi.ravel()
     assert np.abs(want).max() > 1e-4 and want.min() < 0 < want.max()  # slack of both signs
     np.testing.assert_allclose(sigma, want, atol=1e-8)

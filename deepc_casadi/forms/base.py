@@ -1,0 +1,208 @@
+"""The interface every QP form implements (:class:`QPForm`).
+
+A form writes the DeePC problem (:class:`~deepc_casadi.problem.ProblemSpec`, a list of
+terms) as ``min ½ zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` and knows how to read the
+DeePC variables back from a QP solution. Its callers (the controller, ``to_function``,
+``sensitivity``, the checks) use only the methods below, never the form's name.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ..problem import ProblemSpec, QPData
+
+__all__ = ["QPForm"]
+
+
+class QPForm(ABC):
+    """A DeePC problem in the solver-ready QP form of this library.
+
+    Subclasses implement :meth:`build` (symbolic, from the problem description) and the
+    readers of a solution; constructing one builds the QP data.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem.
+
+    Attributes
+    ----------
+    spec : ProblemSpec
+        The problem the form was built from.
+    n : int
+        Number of QP variables ``z``.
+    P, A, C : scipy.sparse.csc_matrix
+        Hessian (constant nonzeros filled in; the ``P_var`` ones are overwritten per step),
+        equality and inequality matrices (constant).
+    P_var : ndarray of int
+        Indices into ``P.data`` of the nonzeros that depend on the parameters.
+    data_fn, eval_fn : casadi.Function
+        ``p -> [P.data[P_var]; q; b; l; u]``: SX (symbolic use) and as evaluated per step.
+    out_slices : dict of str to slice
+        Position of ``"P"``, ``"q"``, ``"b"``, ``"l"``, ``"u"`` in the output of ``data_fn``.
+    z_slices : dict of str to slice
+        Named blocks of ``z``.
+    extra : dict
+        Form-specific data (e.g. the basis ``V``, the ``g`` rows), read by the C export.
+    """
+
+    #: identifier of the form (kept for the C export's templates)
+    kind: ClassVar[str]
+    #: how the controller's repr names the form
+    label: ClassVar[str]
+    #: one paragraph for docs and the README of an export
+    description: ClassVar[str]
+    #: the ``reg_g`` values this form solves (the registry's key)
+    reg_g: ClassVar[tuple[str, ...]]
+
+    def __init__(self, spec: ProblemSpec) -> None:
+        self.spec = spec
+        self.z_slices: dict[str, slice] = {}
+        self.extra: dict = {}
+        data = self.build(spec)
+        self.n: int = data.n
+        self.P: sp.csc_matrix = data.P
+        self.A: sp.csc_matrix = data.A
+        self.C: sp.csc_matrix = data.C
+        self.P_var: np.ndarray = data.P_var
+        self.data_fn: ca.Function = data.data_fn
+        self.eval_fn: ca.Function = data.eval_fn
+        self.out_slices: dict[str, slice] = data.out_slices
+        # one product M g gives the past-window residuals, the plans and the cost terms
+        self.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+
+    @property
+    def n_eq(self) -> int:
+        """Number of equality rows (of ``A``)."""
+        return self.A.shape[0]
+
+    @property
+    def n_in(self) -> int:
+        """Number of inequality rows (of ``C``)."""
+        return self.C.shape[0]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in})"
+
+    @abstractmethod
+    def build(self, spec: ProblemSpec) -> QPData:
+        """Write every term of ``spec`` in this form; set ``z_slices`` and ``extra``.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        QPData
+            From :func:`deepc_casadi.problem.qp_data`.
+        """
+
+    @abstractmethod
+    def recover(self, x: np.ndarray, w: np.ndarray, params: np.ndarray, sl: dict):
+        """The DeePC variables of a QP solution.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Primal solution ``z``.
+        w : ndarray, shape (n_in,)
+            Multipliers of the inequality rows (positive at an active upper bound).
+        params : ndarray, shape (n_params,)
+            The parameter vector the QP data were evaluated at.
+        sl : dict
+            Its slices (:meth:`ProblemSpec.param_slices`).
+
+        Returns
+        -------
+        Mg : ndarray
+            ``[Up; Yp; Uf; Yf] g`` (the plans are its last two blocks).
+        g : ndarray, shape (Nc,)
+        sigma : ndarray, shape (p·T_ini,)
+            Time-major slack on ``y_ini``.
+        """
+
+    @abstractmethod
+    def optimality_gap(self, checker, point) -> float:
+        """The relative optimality gap of a checked answer (a certificate of this form).
+
+        Parameters
+        ----------
+        checker : deepc_casadi.checks.AnswerChecker
+            The controller's checker.
+        point : deepc_casadi.checks.KKTPoint
+            The answer and its residuals.
+
+        Returns
+        -------
+        float
+        """
+
+    @abstractmethod
+    def g_sensitivity(self, dx: np.ndarray, dw: np.ndarray) -> np.ndarray:
+        """``∂g`` from the derivatives of the KKT solution (the sensitivity map).
+
+        Parameters
+        ----------
+        dx : ndarray, shape (n, k)
+            Derivatives of ``z``.
+        dw : ndarray, shape (n_in, k)
+            Derivatives of the row multipliers.
+
+        Returns
+        -------
+        ndarray, shape (Nc, k)
+        """
+
+    @abstractmethod
+    def g_symbolic(self, x: ca.MX, lam_rows: ca.MX) -> ca.MX:
+        """``g`` as an expression of a ``casadi.conic`` solution.
+
+        Parameters
+        ----------
+        x : casadi.MX
+            The primal solution.
+        lam_rows : casadi.MX
+            The multipliers of the rows of ``C`` (CasADi's ``lam_a`` after the equality
+            rows; its Lagrangian ``f + lam_aᵀ(Kx)`` has the library's sign).
+
+        Returns
+        -------
+        casadi.MX
+            ``(Nc, 1)``.
+        """
+
+    def screen_rows(self) -> np.ndarray | None:
+        """Rows of ``C`` that are mostly inactive (for the row screening), or None.
+
+        Returns
+        -------
+        ndarray of int or None
+        """
+        return None
+
+    def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
+        """Refuse a ``casadi.conic`` plugin that does not work on this form.
+
+        Parameters
+        ----------
+        solver : str
+            The plugin name.
+        differentiable : bool
+            Whether derivatives are asked for.
+        what : str
+            The caller, named in the message.
+
+        Raises
+        ------
+        ValueError
+            When the combination is known to fail.
+        """
+        return None

@@ -1,0 +1,190 @@
+"""The exact row-space form for ``reg_g`` in {"l2", "projection"}: ``g = V β``.
+
+The optimal ``g`` lies in the row space of ``M = [Up; Yp; Uf; Yf]`` (any component in
+``null(M)`` only adds to the regularizer), so ``g = V β`` with ``V`` an orthonormal basis of
+that row space solves the same problem with ``rank(M) <= (m+p)L`` variables instead of
+``Nc``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..checks import lagrangian_gap
+from ..problem import ProblemSpec, QPData, qp_data, row_space_basis, sym_params
+from .base import QPForm
+
+__all__ = ["ReducedPrimal"]
+
+INF = np.inf
+
+
+class ReducedPrimal(QPForm):
+    """Exact subspace form for ``reg_g`` in {"l2", "projection"}: ``g = V β``."""
+
+    kind = "reduced"
+    label = "row-space reduction"
+    reg_g = ("l2", "projection")
+    description = (
+        "Reduced primal: g = V β with V an orthonormal basis of the row space of the stacked "
+        "Hankel matrix [Up; Yp; Uf; Yf] — exact, since a component of g in its null space "
+        "only adds to the regularizer. The plans are Uf V β and Yf V β."
+    )
+
+    def build(self, spec: ProblemSpec) -> QPData:
+        """Write the problem in this form and extract its QP data.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        QPData
+        """
+        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        V = row_space_basis(M, spec.rank_rtol)
+        r = V.shape[1]
+        Ti, N, pp = spec.T_ini, spec.N, spec.p
+        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
+        if spec.reg_g == "l2":
+            W = None
+        else:
+            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+            G = V.T @ Vphi
+            W = np.eye(r) - G @ G.T
+            W = 0.5 * (W + W.T)
+        Qb = np.kron(np.eye(N), spec.Q)
+        Rb = np.kron(np.eye(N), spec.R)
+
+        p, par = sym_params(spec)
+        beta = ca.MX.sym("beta", r)
+        ns = pp * Ti
+        if spec.reg_y == "l1":
+            sp_, sm_ = ca.MX.sym("s_plus", ns), ca.MX.sym("s_minus", ns)
+            z = ca.vertcat(beta, sp_, sm_)
+            sigma = sp_ - sm_
+            reg_y = ca.sum1(sp_ + sm_)
+            z_slices = {
+                "beta": slice(0, r),
+                "s_plus": slice(r, r + ns),
+                "s_minus": slice(r + ns, r + 2 * ns),
+            }
+        else:
+            sig = ca.MX.sym("sigma", ns)
+            z = ca.vertcat(beta, sig)
+            sigma = sig
+            reg_y = ca.dot(sig, sig)
+            z_slices = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
+        # ‖Vβ‖² = ‖β‖²: keep the l2 term diagonal so only P's diagonal depends on λ_g
+        reg_g = ca.dot(beta, beta) if W is None else ca.bilin(ca.DM(W), beta, beta)
+        ey = ca.mtimes(ca.DM(YfV), beta) - par["y_ref"]
+        eu = ca.mtimes(ca.DM(UfV), beta) - par["u_ref"]
+        f = (
+            ca.bilin(ca.DM(Qb), ey, ey)
+            + ca.bilin(ca.DM(Rb), eu, eu)
+            + par["lambda_g"] * reg_g
+            + par["lambda_y"] * reg_y
+        )
+        eq = ca.vertcat(
+            ca.mtimes(ca.DM(UpV), beta) - par["u_ini"],
+            ca.mtimes(ca.DM(YpV), beta) - sigma - par["y_ini"],
+        )
+        rows, lo, hi = [], [], []
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
+            keep = np.isfinite(blo) | np.isfinite(bhi)
+            if keep.any():
+                rows.append(ca.mtimes(ca.DM(mat[keep]), beta))
+                lo.append(blo[keep])
+                hi.append(bhi[keep])
+        if spec.reg_y == "l1":
+            rows.append(ca.vertcat(sp_, sm_))
+            lo.append(np.zeros(2 * ns))
+            hi.append(np.full(2 * ns, INF))
+        ineq = ca.vertcat(*rows) if rows else ca.MX(0, 1)
+        lo_v = ca.DM(np.concatenate(lo)) if lo else ca.DM(0, 1)
+        hi_v = ca.DM(np.concatenate(hi)) if hi else ca.DM(0, 1)
+        self.z_slices = z_slices
+        self.extra = {"V": V, "rank": r}
+        return qp_data(spec, z, p, f, eq, ineq, lo_v, hi_v)
+
+    def __init__(self, spec: ProblemSpec) -> None:
+        super().__init__(spec)
+        # M g = (M V) β: an (m+p)L x r product instead of (m+p)L x Nc
+        self._MV = self.M @ self.extra["V"]
+        zs = self.z_slices
+        self._beta = zs["beta"]
+        self._sigma = zs.get("sigma")
+        self._s_pm = (zs["s_plus"], zs["s_minus"]) if self._sigma is None else None
+
+    def recover(self, x, w, params, sl):
+        """``(M g, g, σ)`` with ``g = V β``.
+
+        Parameters
+        ----------
+        x, w : ndarray
+            Primal solution and row multipliers.
+        params : ndarray
+            The parameter vector.
+        sl : dict
+            Its slices.
+
+        Returns
+        -------
+        Mg, g, sigma : ndarray
+        """
+        beta = x[self._beta]
+        g = self.extra["V"] @ beta
+        Mg = self._MV @ beta
+        if self._sigma is not None:
+            sigma = x[self._sigma]
+        else:
+            sigma = x[self._s_pm[0]] - x[self._s_pm[1]]
+        return Mg, g, sigma
+
+    def optimality_gap(self, checker, point) -> float:
+        """The Lagrangian gap (:func:`deepc_casadi.checks.lagrangian_gap`).
+
+        Parameters
+        ----------
+        checker : AnswerChecker
+            The controller's checker.
+        point : KKTPoint
+            The answer.
+
+        Returns
+        -------
+        float
+        """
+        return lagrangian_gap(checker, point)
+
+    def g_sensitivity(self, dx, dw):
+        """``∂g = V ∂β``.
+
+        Parameters
+        ----------
+        dx, dw : ndarray
+            Derivatives of ``z`` and of the row multipliers.
+
+        Returns
+        -------
+        ndarray
+        """
+        return self.extra["V"] @ dx[self._beta]
+
+    def g_symbolic(self, x, lam_rows):
+        """``g = V β``.
+
+        Parameters
+        ----------
+        x, lam_rows : casadi.MX
+            Conic solution and row multipliers.
+
+        Returns
+        -------
+        casadi.MX
+        """
+        return ca.mtimes(ca.DM(self.extra["V"]), x[self._beta])

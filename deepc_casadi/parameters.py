@@ -1,0 +1,126 @@
+"""The parameter vector of the QP data function, filled from one window's arguments."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .hankel import as_signal, as_trajectory
+from .problem import ProblemSpec
+
+__all__ = ["Parameters"]
+
+
+class Parameters:
+    """Writes ``p = [vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref); λ_g; λ_y]`` into the
+    evaluator's input buffer.
+
+    Parameters
+    ----------
+    buffer : ndarray
+        The input buffer of the compiled QP data function (written in place).
+    spec : ProblemSpec
+        The problem (sizes and slices).
+    """
+
+    def __init__(self, buffer: np.ndarray, spec: ProblemSpec) -> None:
+        self.buffer = buffer
+        self.m, self.p, self.T_ini, self.N = spec.m, spec.p, spec.T_ini, spec.N
+        self._sl = spec.param_slices()
+
+    def window(self, w, name: str, channels: int) -> np.ndarray:
+        """A window ``(T_ini, channels)`` read from ``w``.
+
+        Parameters
+        ----------
+        w : array_like
+            The window.
+        name : str
+            Argument name for messages.
+        channels : int
+            Its channel count.
+
+        Returns
+        -------
+        ndarray
+        """
+        a = as_signal(w, name, channels)
+        if a.shape[0] != self.T_ini:
+            raise ValueError(
+                f"{name} must have T_ini = {self.T_ini} rows (samples), got shape {a.shape}"
+            )
+        return a
+
+    def fill_fast(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, default_g, default_y):
+        """The parameters from finite float64 arrays of the exact shapes, no ``u_ref``, and
+        weights that are finite Python floats > 0 (given, or the controller's own when None;
+        what ``simulate`` passes): ``(λ_g, λ_y)``, or None with nothing written, which
+        leaves the general path (its conversions cost more than the checks here) to read or
+        reject the arguments.
+
+        Parameters
+        ----------
+        u_ini, y_ini, y_ref, u_ref : object
+            The window's arguments.
+        lambda_g, lambda_y : object
+            The per-call weights or None.
+        default_g, default_y : float
+            The controller's weights.
+
+        Returns
+        -------
+        tuple of float or None
+        """
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.N
+        lam_g = default_g if lambda_g is None else lambda_g
+        lam_y = default_y if lambda_y is None else lambda_y
+        if not (
+            type(u_ini) is np.ndarray
+            and type(y_ini) is np.ndarray
+            and type(y_ref) is np.ndarray
+            and u_ref is None
+            and type(lam_g) is float
+            and type(lam_y) is float
+            and 0.0 < lam_g < np.inf
+            and 0.0 < lam_y < np.inf
+            and u_ini.dtype == np.float64
+            and y_ini.dtype == np.float64
+            and y_ref.dtype == np.float64
+            and u_ini.shape == (Ti, m)
+            and y_ini.shape == (Ti, p)
+            and (y_ref.shape == (p,) or y_ref.shape == (N, p))
+            and np.isfinite(u_ini).all()
+            and np.isfinite(y_ini).all()
+            and np.isfinite(y_ref).all()
+        ):
+            return None
+        self._write(u_ini, y_ini, y_ref, None, lam_g, lam_y)
+        return lam_g, lam_y
+
+    def fill(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
+        """Read and write the arguments of one window (``u_ini``, ``y_ini`` already read).
+
+        Parameters
+        ----------
+        u_ini, y_ini : ndarray (T_ini, ·)
+            Windows.
+        y_ref, u_ref : array_like
+            References (``u_ref`` None for 0).
+        lam_g, lam_y : float
+            Weights.
+        """
+        # both references are read (and may be rejected) before anything is written
+        r_y = as_trajectory(y_ref, self.N, self.p, "y_ref")
+        r_u = None if u_ref is None else as_trajectory(u_ref, self.N, self.m, "u_ref")
+        self._write(u_ini, y_ini, r_y, r_u, lam_g, lam_y)
+
+    def _write(self, u_ini, y_ini, y_ref, u_ref, lam_g, lam_y) -> None:
+        """Write arguments already read: windows ``(T_ini, ·)``, references ``(horizon, ·)``
+        or ``(·,)`` (held over the horizon), ``u_ref`` None for 0."""
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.N
+        prm, sl = self.buffer, self._sl
+        prm[sl["u_ini"]].reshape(Ti, m)[...] = u_ini
+        prm[sl["y_ini"]].reshape(Ti, p)[...] = y_ini
+        prm[sl["y_ref"]].reshape(N, p)[...] = y_ref
+        prm[sl["u_ref"]].reshape(N, m)[...] = 0.0 if u_ref is None else u_ref
+        prm[sl["lambda_g"]] = lam_g
+        prm[sl["lambda_y"]] = lam_y

@@ -1,0 +1,126 @@
+"""The settings of one controller's step, in one documented object.
+
+``DeePC(..., settings=SolverSettings(...))`` sets them all; the constructor keywords
+``check_tol``, ``polish`` and ``time_limit``, the ``"screening"`` key of ``solver_options``
+and the attributes ``DeePC.check_tol``, ``.polish``, ``.time_limit`` and
+``.reuse_active_set`` keep working and read or write this object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from . import validation
+
+__all__ = ["SolverSettings", "POLISH_MODES", "polish_mode"]
+
+POLISH_MODES = ("auto", "always", "never")
+
+
+def polish_mode(value: object) -> str:
+    """``value`` as one of :data:`POLISH_MODES` (``True`` is ``"always"``, ``False``
+    ``"never"``).
+
+    Parameters
+    ----------
+    value : object
+        The mode.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        For anything else.
+    """
+    if value is True:
+        return "always"
+    if value is False:
+        return "never"
+    if value not in POLISH_MODES:
+        raise ValueError(f"polish must be 'auto', 'always', 'never' or a bool, got {value!r}")
+    return value  # type: ignore[return-value]
+
+
+@dataclass
+class SolverSettings:
+    """How :meth:`DeePC.solve` answers and certifies a step (not what problem it solves).
+
+    Parameters
+    ----------
+    check_tol : float
+        Relative tolerance of the answer checks (optimality gap, residuals, bounds), > 0.
+    polish : {"auto", "always", "never"} or bool
+        Refine a solver answer on its active set (one small KKT solve), kept only when it
+        verifies. ``"always"``: every answer (plans exact to ~1e-10, exact sensitivities);
+        ``"auto"``: every answer when ``reg_y="l1"``, otherwise only answers that fail a
+        check; ``True`` means ``"always"``, ``False`` ``"never"``.
+    reuse_active_set : bool
+        Try the previous solved step's active set before calling the solver (one KKT solve
+        with a cached factorization, kept only when it passes every check).
+    time_limit : float or None
+        Wall-clock budget of one :meth:`DeePC.solve` in seconds (None: none); see the
+        ``DeePC`` docstring for what stops when it is spent.
+    screening : bool
+        The exact row screening of proxqp on the ℓ1 dual (``solver_options={"screening":
+        False}`` is the same switch).
+    reuse_max_misses : int
+        Misses in a row of the reused active set after which it is tried only every
+        ``reuse_retry_every`` steps (a miss costs a KKT solve), >= 1.
+    reuse_retry_every : int
+        The spacing of those tries, >= 1. A backend that picks its working set from the
+        missed point (the ℓ1 row screening) tries every step.
+
+    Examples
+    --------
+    >>> SolverSettings(polish=True).polish
+    'always'
+    """
+
+    check_tol: float = 1e-6
+    polish: str = "always"
+    reuse_active_set: bool = True
+    time_limit: float | None = None
+    screening: bool = True
+    reuse_max_misses: int = 2
+    reuse_retry_every: int = 8
+
+    def __post_init__(self) -> None:
+        self.check_tol = validation.check_positive(self.check_tol, "check_tol")
+        self.polish = polish_mode(self.polish)
+        if self.time_limit is not None:
+            self.time_limit = validation.check_positive(self.time_limit, "time_limit")
+        for name in ("reuse_active_set", "screening"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        self.reuse_max_misses = validation.check_integer(
+            self.reuse_max_misses, "reuse_max_misses", 1
+        )
+        self.reuse_retry_every = validation.check_integer(
+            self.reuse_retry_every, "reuse_retry_every", 1
+        )
+
+    def replace(self, **changes) -> SolverSettings:
+        """A validated copy with ``changes`` applied.
+
+        Parameters
+        ----------
+        **changes
+            Field names and their new values.
+
+        Returns
+        -------
+        SolverSettings
+            The new settings (this object is unchanged).
+
+        Raises
+        ------
+        TypeError
+            For a name that is no field.
+        """
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise TypeError(f"SolverSettings has no field(s) {sorted(unknown)}")
+        return replace(self, **changes)

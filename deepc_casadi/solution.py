@@ -1,0 +1,117 @@
+"""What one step returns (:class:`DeePCSolution`) and the step's internal records."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from .backends import BackendResult
+from .checks import Outcome, Verdict, outcome_of
+
+__all__ = ["DeePCSolution", "Certified", "Attempt"]
+
+
+class Certified(NamedTuple):
+    """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`."""
+
+    x: np.ndarray
+    w: np.ndarray
+    q: np.ndarray
+    b: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    params: np.ndarray
+    polished: bool
+    solver: str
+
+
+@dataclass
+class Attempt:
+    """One solver's answer to a step, recovered and checked."""
+
+    res: BackendResult
+    Mg: np.ndarray
+    g: np.ndarray
+    sigma: np.ndarray
+    cost: float
+    verdict: Verdict
+    #: the step's time budget was spent when this answer was judged
+    stopped_late: bool = False
+
+
+@dataclass
+class DeePCSolution:
+    """Result of one :meth:`DeePC.solve`.
+
+    Attributes
+    ----------
+    u : ndarray (horizon, m)
+        Planned inputs ``u_t .. u_{t+N-1}`` (``Uf g``, clipped onto the input bounds, which the
+        checks let it exceed by at most ``check_tol`` times the larger of the channel's
+        ``max|data|`` and the bound).
+    y : ndarray (horizon, p)
+        Predicted outputs ``y_t .. y_{t+N-1}``.
+    g : ndarray (Nc,)
+        Hankel combination.
+    sigma_y : ndarray (T_ini, p)
+        Slack on the past outputs.
+    cost : float
+        ``J(g, σ_y)`` of the DeePC problem at the solution (constants included, no ½).
+    status : str
+        ``"solved"`` only when the answer passed every check; otherwise the reason.
+    solve_time : float
+        Seconds spent in the step (data evaluation + solver + recovery + checks).
+    lambda_g, lambda_y : float
+        Weights used.
+    iterations : int
+        Solver iterations.
+    info : dict
+        Check figures: ``eq_residual``, ``bound_violation``, ``gap`` (certified optimality gap,
+        relative), ``solver_status``; ``solver`` (``"reused active set"`` when the previous
+        step's active set gave a verified answer without a solver call), ``solver_time`` and
+        ``times`` (seconds per phase: ``data``, ``kkt_reuse``, ``solver``, ``polish``,
+        ``checks``).
+    outcome : Outcome
+        The kind of result (:class:`~deepc_casadi.checks.Outcome`), read from ``status``
+        when not given.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    g: np.ndarray
+    sigma_y: np.ndarray
+    cost: float
+    status: str
+    solve_time: float
+    lambda_g: float
+    lambda_y: float
+    iterations: int = 0
+    info: dict = field(default_factory=dict)
+    outcome: Outcome | None = None
+
+    def __post_init__(self) -> None:
+        if self.outcome is None:
+            self.outcome = outcome_of(self.status)
+
+    @property
+    def solved(self) -> bool:
+        """True when ``status == "solved"``."""
+        return self.status == "solved"
+
+    @property
+    def ok(self) -> bool:
+        """True when the answer is certified (``outcome is Outcome.SOLVED``)."""
+        return self.outcome is Outcome.SOLVED
+
+    def __repr__(self) -> str:
+        # the arrays are in the attributes; a printed solution says what happened
+        solver = self.info.get("solver")
+        return (
+            f"DeePCSolution(status={self.status!r}, cost={self.cost:.6g}, "
+            f"u: {self.u.shape}, y: {self.y.shape}, lambda_g={self.lambda_g:.3g}, "
+            f"solve_time={self.solve_time * 1e3:.3g} ms"
+            + (f", solver={solver!r}" if solver else "")
+            + ")"
+        )
