@@ -15,13 +15,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import validation
+from . import clock, validation
 from .backends import BackendResult, make_backend
 from .backends.guard import GuardedBackend
 from .checks import AnswerChecker, Outcome, Verdict
 from .codegen import CompiledFunction, compile_function
 from .forms import QPForm, form_for
 from .hankel import as_signal, check_persistency, hankel
+from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
 from .problem import DeePCCost, ProblemSpec, symbol_for
@@ -92,6 +93,14 @@ class DeePC:
         the exact row screening that proxqp gets on the ℓ1 dual (docs/performance.md).
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
+    hankel_rank : int or "auto", optional
+        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by
+        nearby data, found by Cadzow's iteration, whose depth-``T_ini + horizon`` Hankel
+        matrix has this rank (``"auto"``: ``m·L + n``, ``n`` = ``order`` or estimated from
+        the singular values), inputs kept; see
+        :func:`deepc_casadi.lowrank.low_rank_approximation`. Default None: the raw data.
+        The result (new data, rank, order, rounds, residual) is attribute ``low_rank``;
+        ``u_data``/``y_data`` stay the data given.
     codegen : bool
         Compile the QP data to C (default); False evaluates with CasADi's VM.
     check_tol : float, optional
@@ -162,6 +171,7 @@ class DeePC:
         *,
         solver_options: dict | None = None,
         order: int | None = None,
+        hankel_rank: int | str | None = None,
         codegen: bool = True,
         check_tol: float | None = None,
         polish: bool | str | None = None,
@@ -200,7 +210,12 @@ class DeePC:
         self.lambda_g, self.lambda_y = lambda_g, lambda_y  # checked by their setters
         self.reg_g, self.reg_y = reg_g, reg_y
         self.solver = solver
-        Up, Yp, Uf, Yf = self._hankel_blocks(u, y)
+        # the paper's low-rank step: the Hankel blocks are built from the approximated data
+        self.low_rank = _deepc_low_rank(u, y, L, hankel_rank, order)
+        if self.low_rank is not None:
+            Up, Yp, Uf, Yf = self._hankel_blocks(self.low_rank.u, self.low_rank.y)
+        else:
+            Up, Yp, Uf, Yf = self._hankel_blocks(u, y)
         bound = validation.bound_vector
         self.spec = ProblemSpec(
             Up=Up,
@@ -255,7 +270,7 @@ class DeePC:
         if self.fallback_solver:
             self._backends.append([make_backend(self.fallback_solver), 0])
         self._backends = [[GuardedBackend(b), v] for b, v in self._backends]
-        self._deadline = None  # perf_counter() deadline of the current step, or None
+        self._deadline = None  # clock.now() deadline of the current step, or None
         self._P = self.form.P.copy()
         self._P_version = 0
         Ti, m, p = self.T_ini, self.m, self.p
@@ -356,8 +371,15 @@ class DeePC:
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
             f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: "
-            f"{self.form.label}, {self.form.n} variables, data {data})"
+            f"{self.form.label}, {self.form.n} variables, data {data}{self._low_rank_text()})"
         )
+
+    def _low_rank_text(self) -> str:
+        lr = self.low_rank
+        if lr is None:
+            return ""
+        how = "estimated" if lr.order_estimated else "given"
+        return f"; low-rank data: hankel_rank={lr.rank}, n={lr.order} ({how})"
 
     def __reduce__(self):
         """Pickled and deep-copied as its constructor arguments and current settings (class
@@ -514,7 +536,7 @@ class DeePC:
         DeePCSolution
             ``status == "solved"`` only when the solution passed the checks.
         """
-        t0 = time.perf_counter()
+        t0 = clock.now()
         limit = self.settings.time_limit
         deadline = None if limit is None else t0 + limit
         if deadline is not None or self._deadline is not None:
@@ -531,7 +553,7 @@ class DeePC:
             self._P_version += 1
             self._checker.set_hessian(self._Pd, self._P_version)
         # seconds per phase of this step, for the benchmark's overhead split
-        times = {"data": time.perf_counter() - t0, "kkt_reuse": 0.0}
+        times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
         times.update(solver=0.0, polish=0.0, checks=0.0)
         att = self._attempt(0, q, b, lo, hi, times)
         self._last = None
@@ -539,6 +561,13 @@ class DeePC:
             self._time_out(att, limit)  # the budget is spent: no second opinion
         elif not att.verdict.ok and len(self._backends) > 1:
             first = att.verdict
+            fallback, res = self._backends[1][0], att.res
+            if getattr(fallback, "active_set", False) and (
+                np.isfinite(res.x).all() and np.isfinite(res.w).all()
+            ):
+                # an active-set fallback finishes a near-optimal first answer in a few steps,
+                # where its cold start can stop short on an ill-conditioned window
+                fallback.warm_start(res.x, res.y, res.w)
             att = self._attempt(1, q, b, lo, hi, times)
             att.verdict.info["primary"] = {"status": first.reason, **first.info}
             att.verdict.info["fallback_solver"] = self.fallback_solver
@@ -798,7 +827,7 @@ class DeePC:
 
     def _late(self) -> bool:
         """Whether this step's time budget is spent."""
-        return self._deadline is not None and time.perf_counter() > self._deadline
+        return self._deadline is not None and clock.now() > self._deadline
 
     def _time_out(self, att: Attempt, limit: float) -> None:
         v = att.verdict
@@ -875,7 +904,7 @@ class DeePC:
             sigma_y=np.asarray(att.sigma).reshape(self.T_ini, self.p),
             cost=float(att.cost),
             status=v.reason,
-            solve_time=time.perf_counter() - t0,
+            solve_time=clock.now() - t0,
             lambda_g=lam_g,
             lambda_y=lam_y,
             iterations=att.res.iterations,
