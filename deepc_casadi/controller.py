@@ -1,41 +1,35 @@
 """The DeePC controller: build once, then ``solve`` (or ``make_step``) every control step.
 
-Read top to bottom: the solution type, the constructor, the public API (``solve``,
-``make_step``, ``sensitivity``, ``to_function``, ``export_c``, ...), then the step
-(parameters -> generated C -> backend -> polish -> checks). The QP form
-(:mod:`deepc_casadi.forms`) recovers ``g`` and certifies the gap; :mod:`deepc_casadi.checks`
-decides whether an answer is certified; :mod:`deepc_casadi.settings` holds the step's settings.
+The constructor, the public API, then the step's entry (parameters -> generated C data ->
+:class:`~deepc_casadi.step.Stepper`: backends, polish, form, checks); docs/architecture.md.
 """
 
 from __future__ import annotations
 
 import copy
-import time
 from collections.abc import Callable
 
 import numpy as np
 
 from . import clock, validation
-from .backends import BackendResult, make_backend
+from .backends import make_backend
 from .backends.guard import GuardedBackend
-from .checks import AnswerChecker, Outcome, Verdict
+from .checks import Outcome
 from .codegen import CompiledFunction, compile_function
 from .forms import QPForm, form_for
 from .hankel import as_signal, check_persistency, hankel
 from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
-from .problem import DeePCCost, ProblemSpec, symbol_for
-from .settings import SolverSettings, polish_mode
-from .solution import Attempt, Certified, DeePCSolution
+from .problem import ProblemSpec
+from .settings import SolverSettings, setting
+from .solution import DeePCSolution
+from .step import REUSED, Stepper
 
-__all__ = ["DeePC", "DeePCSolution", "Outcome"]
+__all__ = ["DeePC", "DeePCSolution", "Outcome", "REUSED"]
 
-#: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
-REUSED = "reused active set"
 REG_Y = ("l1", "l2")
-# the constructor arguments validation.check_deepc_args looks at (the others are checked
-# where they are stored: the weights' setters and SolverSettings)
+# what check_deepc_args reads (the weights' setters and SolverSettings check the others)
 _CHECKED = (
     "u_data y_data T_ini horizon u_min u_max y_min y_max solver solver_options order codegen "
     "fallback_solver"
@@ -60,10 +54,8 @@ class DeePC:
     cached; each :meth:`solve` evaluates that code into preallocated arrays and calls a
     persistent, warm-started QP solver.
 
-    Formulations (both exact, :mod:`deepc_casadi.forms`): ``reg_g="l1"`` is solved through
-    its Fenchel dual (constant Hessian and constraints, λ_g only in the row bounds), ``"l2"``
-    and ``"projection"`` in the row space of the data (``g = Vβ``, ``rank ≤ (m+p)L``
-    variables).
+    The QP forms (exact, :mod:`deepc_casadi.forms`): ``reg_g="l1"`` through its Fenchel
+    dual, ``"l2"`` and ``"projection"`` in the row space of the data (``g = Vβ``).
 
     Parameters
     ----------
@@ -94,36 +86,25 @@ class DeePC:
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
     hankel_rank : int or "auto", optional
-        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by
-        nearby data, found by Cadzow's iteration, whose depth-``T_ini + horizon`` Hankel
-        matrix has this rank (``"auto"``: ``m·L + n``, ``n`` = ``order`` or estimated from
-        the singular values), inputs kept; see
-        :func:`deepc_casadi.lowrank.low_rank_approximation`. Default None: the raw data.
-        The result (new data, rank, order, rounds, residual) is attribute ``low_rank``;
-        ``u_data``/``y_data`` stay the data given.
+        The S-DeePC paper's low-rank step (docs/problem.md): the Hankel blocks are built
+        from nearby outputs whose depth-``T_ini + horizon`` Hankel matrix has this rank
+        (``"auto"``: ``m·L + n``; :func:`deepc_casadi.lowrank.low_rank_approximation`).
+        Default None: the raw data. The result is attribute ``low_rank``.
     codegen : bool
         Compile the QP data to C (default); False evaluates with CasADi's VM.
     check_tol : float, optional
         Relative tolerance of the solution checks (default 1e-6, :class:`SolverSettings`).
     fallback_solver : str or None
-        Solver asked for a second opinion when the first answer fails its checks; the
-        outcome of both is kept in ``DeePCSolution.info``. ``"auto"`` (default) is
-        ``"daqp"``, an active-set solver that handles the degenerate ℓ1 dual well, and
-        ``"proxqp"`` when DAQP is the solver itself (its success flag is sometimes wrong on
-        the ℓ1 dual, docs/problem.md). ``None`` disables it, and so does the solver's own
-        name.
+        Solver asked for a second opinion when the first answer fails its checks (both
+        outcomes in ``DeePCSolution.info``). ``"auto"`` (default): ``"daqp"``, or
+        ``"proxqp"`` when DAQP is the solver itself (docs/problem.md). ``None`` disables it.
     polish : {"auto", "always", "never"} or bool, optional
         Refine a solver answer on its active set, kept only when it verifies (default
         ``"always"``; :class:`~deepc_casadi.settings.SolverSettings`).
     time_limit : float, optional
-        Wall-clock budget of one :meth:`solve` in seconds (default None: no budget). A
-        proxsuite solve cannot be stopped midway, so the budget acts between attempts: once
-        it is spent, no further working-set round of the ℓ1 screening, no full-problem
-        solve, no polish and no fallback solver is started; OSQP and DAQP get the time left
-        as their own limit. A step that ends without a certified answer reports ``status``
-        ``"time limit ..."`` (``simulate`` then applies the fallback input); a certified
-        answer is kept even when it came late (``info["over_time_limit"]``). Steps then
-        depend on the wall clock: leave it None while a tuner trains on closed-loop episodes.
+        Wall-clock budget of one :meth:`solve` in seconds (default None; what stops when it
+        is spent: :class:`~deepc_casadi.settings.SolverSettings`). A step without a
+        certified answer in time reports ``status`` ``"time limit ..."``.
     settings : SolverSettings, optional
         All settings of the step at once; ``check_tol``, ``polish`` and ``time_limit``
         given as keywords override its fields.
@@ -237,7 +218,6 @@ class DeePC:
         )
         self.Nc = self.spec.Nc
         self.form: QPForm = form_cls(self.spec)
-        self._cost = DeePCCost(self.spec)
         self.evaluator: CompiledFunction = (
             compile_function(self.form.eval_fn)
             if codegen
@@ -260,85 +240,55 @@ class DeePC:
         return Hu[: self.m * Ti], Hy[: self.p * Ti], Hu[self.m * Ti :], Hy[self.p * Ti :]
 
     def _setup_step(self, solver_options: dict | None) -> None:
-        """Backends set up on the QP at zero data, the polisher and the checker."""
+        """Backends set up on the QP at zero data, and the step's machinery."""
         opts = solver_options
         if opts is not None and "screening" in opts:
             self.settings.screening = bool(opts["screening"])
         elif not self.settings.screening:
             opts = {**(opts or {}), "screening": False}
-        self._backends = [[make_backend(self.solver, opts, screen_rows=self.form.screen_rows()), 0]]
+        backends = [[make_backend(self.solver, opts, screen_rows=self.form.screen_rows()), 0]]
         if self.fallback_solver:
-            self._backends.append([make_backend(self.fallback_solver), 0])
-        self._backends = [[GuardedBackend(b), v] for b, v in self._backends]
-        self._deadline = None  # clock.now() deadline of the current step, or None
+            backends.append([make_backend(self.fallback_solver), 0])
+        backends = [[GuardedBackend(b), v] for b, v in backends]
         self._P = self.form.P.copy()
-        self._P_version = 0
         Ti, m, p = self.T_ini, self.m, self.p
         self._param_writer.fill(
             np.zeros((Ti, m)), np.zeros((Ti, p)), np.zeros(p), None, self.lambda_g, self.lambda_y
         )
         q, b, lo, hi = self._unpack(self.evaluator())
-        for backend, _ in self._backends:
+        for backend, _ in backends:
             backend.setup(
                 self._P, q.copy(), self.form.A, b.copy(), self.form.C, lo.copy(), hi.copy()
             )
-        self._P_last = self._P.data.copy()
-        self._Pd = self._P.toarray()  # dense for the polish and the checks (small forms)
-        Cc = self.form.C.tocsr()
-        single = np.flatnonzero(np.diff(Cc.indptr) == 1)
-        unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
-        self._checker = AnswerChecker(
-            self.form, self.spec, self.u_data, self.y_data, lo, hi, unit_rows
-        )
-        self._checker.set_hessian(self._Pd, self._P_version)
-        self._polisher = ActiveSetPolisher(self._checker.Ad, self._checker.Cd, unit_rows)
-        self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
-        self._last: Certified | None = None
-        self._data_jac, self._data_jac_cache = None, (None, None)
+        self._stepper = Stepper(
+            self.form, self.settings, self._params, self._sl, self._P, backends, lo, hi,
+            self.u_data, self.y_data, self.fallback_solver,
+        )  # fmt: skip
         self._plan, self._plan_age = None, 0
         self.last_solution: DeePCSolution | None = None
         self.last_step_status = ""
-        self._active = None  # active set (up, dn) of the last solved step
-        self._reuse_misses, self._step = 0, 0
+
+    # the step's state, for instrumentation and the tests
+    _backends = property(lambda self: self._stepper.backends)
+    _last = property(lambda self: self._stepper.last)
+    _checker = property(lambda self: self._stepper.checker)
+
+    @property
+    def _polisher(self) -> ActiveSetPolisher:
+        return self._stepper.polisher
+
+    @_polisher.setter
+    def _polisher(self, value) -> None:
+        self._stepper.polisher = value
 
     # ------------------------------------------------------------------ settings
-    @property
-    def time_limit(self) -> float | None:
-        """Wall-clock budget of one :meth:`solve` in seconds, or None (class docstring)."""
-        return self.settings.time_limit
-
-    @time_limit.setter
-    def time_limit(self, value: float | None) -> None:
-        self.settings.time_limit = (
-            None if value is None else validation.check_positive(value, "time_limit")
-        )
-
-    @property
-    def check_tol(self) -> float:
-        """Relative tolerance of the answer checks (``settings.check_tol``)."""
-        return self.settings.check_tol
-
-    @check_tol.setter
-    def check_tol(self, value: float) -> None:
-        self.settings.check_tol = validation.check_positive(value, "check_tol")
-
-    @property
-    def polish(self) -> str:
-        """``"auto"``, ``"always"`` or ``"never"`` (``settings.polish``)."""
-        return self.settings.polish
-
-    @polish.setter
-    def polish(self, value: bool | str) -> None:
-        self.settings.polish = polish_mode(value)
-
-    @property
-    def reuse_active_set(self) -> bool:
-        """Try the previous solved step's active set first (``settings.reuse_active_set``)."""
-        return self.settings.reuse_active_set
-
-    @reuse_active_set.setter
-    def reuse_active_set(self, value: bool) -> None:
-        self.settings.reuse_active_set = bool(value)
+    # the step's settings, stored in ``self.settings`` and checked when set
+    time_limit = setting(
+        "time_limit", "Wall-clock budget of one :meth:`solve` in seconds, or None."
+    )
+    check_tol = setting("check_tol", "Relative tolerance of the answer checks.")
+    polish = setting("polish", '``"auto"``, ``"always"`` or ``"never"``.')
+    reuse_active_set = setting("reuse_active_set", "Try the previous step's active set first.")
 
     @property
     def lambda_g(self) -> float:
@@ -422,17 +372,12 @@ class DeePC:
         Returns
         -------
         dict of str to Path
-            File name (relative to ``directory``) -> path of every written file.
-
-        Raises
-        ------
-        ValueError
-            For an invalid ``name`` or an unknown or refused ``solver``.
+            File name (relative to ``directory``) -> path of every written file (a
+            ``ValueError`` for an invalid ``name`` or an unknown or refused ``solver``).
         """
         from .export import export_c
 
-        kw = {} if solver_options is None else {"solver_options": solver_options}
-        return export_c(self, directory, name=name, solver=solver, **kw)
+        return export_c(self, directory, name, solver, solver_options=solver_options)
 
     def to_function(
         self,
@@ -468,14 +413,8 @@ class DeePC:
         """
         from .casadi_function import to_function
 
-        return to_function(
-            self,
-            solver,
-            reference=reference,
-            differentiable=differentiable,
-            solver_options=solver_options,
-            name=name,
-        )
+        kw = dict(reference=reference, differentiable=differentiable, name=name)
+        return to_function(self, solver, solver_options=solver_options, **kw)
 
     def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
         """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
@@ -485,16 +424,8 @@ class DeePC:
 
         Parameters
         ----------
-        u_ini : array_like (T_ini, m)
-            Past inputs ``u_{t-T_ini} .. u_{t-1}``.
-        y_ini : array_like (T_ini, p)
-            Past outputs ``y_{t-T_ini} .. y_{t-1}``.
-        y_ref : array_like (p,) or (horizon, p)
-            Output reference.
-        u_ref : array_like (m,) or (horizon, m), optional
-            Input reference (default 0).
-        lambda_g, lambda_y : float, optional
-            Override the weights for this call (default: the controller's).
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+            As for :meth:`solve`.
 
         Returns
         -------
@@ -538,46 +469,15 @@ class DeePC:
         """
         t0 = clock.now()
         limit = self.settings.time_limit
-        deadline = None if limit is None else t0 + limit
-        if deadline is not None or self._deadline is not None:
-            for backend, _ in self._backends:
-                backend.set_deadline(deadline)
-        self._deadline = deadline
+        self._stepper.set_deadline(None if limit is None else t0 + limit)
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
             u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
         )
-        var = self.form.P_var
-        if var.size and not np.array_equal(self._P.data[var], self._P_last[var]):
-            self._P_last[var] = self._P.data[var]
-            self._Pd = self._P.toarray()
-            self._P_version += 1
-            self._checker.set_hessian(self._Pd, self._P_version)
         # seconds per phase of this step, for the benchmark's overhead split
         times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
         times.update(solver=0.0, polish=0.0, checks=0.0)
-        att = self._attempt(0, q, b, lo, hi, times)
-        self._last = None
-        if not att.verdict.ok and att.stopped_late:
-            self._time_out(att, limit)  # the budget is spent: no second opinion
-        elif not att.verdict.ok and len(self._backends) > 1:
-            first = att.verdict
-            fallback, res = self._backends[1][0], att.res
-            if getattr(fallback, "active_set", False) and (
-                np.isfinite(res.x).all() and np.isfinite(res.w).all()
-            ):
-                # an active-set fallback finishes a near-optimal first answer in a few steps,
-                # where its cold start can stop short on an ill-conditioned window
-                fallback.warm_start(res.x, res.y, res.w)
-            att = self._attempt(1, q, b, lo, hi, times)
-            att.verdict.info["primary"] = {"status": first.reason, **first.info}
-            att.verdict.info["fallback_solver"] = self.fallback_solver
-            if not att.verdict.ok and att.stopped_late:
-                self._time_out(att, limit)  # the fallback ran out of what was left
-        if att.verdict.ok:
-            self._remember(att, q, b, lo, hi)
-        else:
-            self._active = None
-        return self._solution(att, lam_g, lam_y, t0, times, limit)
+        att = self._stepper.run(q, b, lo, hi, times, limit)
+        return self._stepper.solution(att, lam_g, lam_y, t0, times, limit)
 
     def make_step(
         self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None
@@ -591,16 +491,8 @@ class DeePC:
 
         Parameters
         ----------
-        u_ini : array_like (T_ini, m)
-            Past inputs ``u_{t-T_ini} .. u_{t-1}``.
-        y_ini : array_like (T_ini, p)
-            Past outputs ``y_{t-T_ini} .. y_{t-1}``.
-        y_ref : array_like (p,) or (horizon, p)
-            Output reference.
-        u_ref : array_like (m,) or (horizon, m), optional
-            Input reference (default 0).
-        lambda_g, lambda_y : float, optional
-            Override the weights for this call (default: the controller's).
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+            As for :meth:`solve`.
 
         Returns
         -------
@@ -648,10 +540,7 @@ class DeePC:
         """Forget the fallback plan and the solvers' warm starts (e.g. before a new run)."""
         self._plan, self._plan_age = None, 0
         self.last_solution, self.last_step_status = None, ""
-        # the step counter paces the active-set retries: a run must not depend on earlier ones
-        self._active, self._reuse_misses, self._step = None, 0, 0
-        for backend, _ in self._backends:
-            backend.reset()
+        self._stepper.reset()
 
     def sensitivity(self) -> dict:
         """Derivatives of the last solved plan with respect to the parameters.
@@ -680,48 +569,7 @@ class DeePC:
             If the last call of :meth:`solve` did not return a solved plan, or its active set
             cannot be verified (the derivative would be wrong).
         """
-        if self._last is None:
-            raise RuntimeError("sensitivity() needs a preceding solve() with status 'solved'")
-        x, w, q, b, lo, hi, prm, polished, solver = self._last
-        if not polished:
-            pol = self._polisher(self._Pd, q, b, lo, hi, x, w, self._P_version)
-            if pol is None:
-                raise RuntimeError(
-                    "sensitivity() needs the exact active set of the last solution, but the "
-                    f"answer of {solver or 'the solver'} was certified without one (its "
-                    f"active-set polish did not verify: {self._polisher.last_reason}); "
-                    "interior-point solvers such as clarabel leave multipliers on nearly "
-                    "every row: use proxqp, daqp or osqp"
-                )
-            x, _, w = pol
-        J = self._data_jacobian(prm)
-        s, n, k = self.form.out_slices, self.form.n, self.form.P_var
-        # d(P z)/dp from the varying nonzeros of P
-        Pc = self._P
-        cols = np.repeat(np.arange(n), np.diff(Pc.indptr))
-        dPz = np.zeros((n, J.shape[1]))
-        if k.size:
-            np.add.at(dPz, Pc.indices[k], x[cols[k], None] * J[s["P"]])
-        up, dn = self._polisher.active_sets(w, lo, hi)
-        rhs = np.vstack([-(dPz + J[s["q"]]), J[s["b"]], J[s["u"]][up], J[s["l"]][dn]])
-        dx, _, dw = self._polisher.kkt_solve(self._Pd, w, lo, hi, rhs, self._P_version)
-        dg = self.form.g_sensitivity(dx, dw)
-        return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
-
-    def _data_jacobian(self, prm: np.ndarray) -> np.ndarray:
-        """``∂(P_var, q, b, l, u)/∂p`` at ``prm`` (cached per ``(λ_g, λ_y)``: the data are
-        affine in the online data)."""
-        if self._data_jac is None:
-            import casadi as ca
-
-            # the evaluated function: for large affine data its Jacobian is the constant table
-            psym = symbol_for(self.form.eval_fn)
-            out = self.form.eval_fn(psym)
-            self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
-        key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
-        if self._data_jac_cache[0] != key:
-            self._data_jac_cache = (key, self._data_jac(prm).full())
-        return self._data_jac_cache[1]
+        return self._stepper.sensitivity()
 
     # ------------------------------------------------------------------ the step
     def _unpack(self, out: np.ndarray):
@@ -747,171 +595,3 @@ class DeePC:
         lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
         pw.fill(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
         return lam_g, lam_y, self._unpack(self.evaluator())
-
-    def _attempt(self, k: int, q, b, lo, hi, times: dict) -> Attempt:
-        """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
-        backend, seen = self._backends[k]
-        self._step += k == 0
-        if k == 0:
-            reused = self._reuse(backend, q, b, lo, hi, times)
-            if reused is not None:
-                return reused
-        t0 = time.perf_counter()
-        res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
-        t_solver = time.perf_counter() - t0
-        times["solver"] += t_solver
-        self._backends[k][1] = self._P_version
-        raw = (res.x, res.y, res.w)
-        polished = False
-        pol = self.settings.polish
-        if pol == "always" or (pol == "auto" and self.reg_y == "l1"):
-            # an ℓ1 slack's raw σ ≈ 1e-13 instead of 0 is a visible cost error at λ_y
-            polished = self._polish(res, q, b, lo, hi, times)
-        att = self._evaluate(res, q, b, lo, hi, polished, times)
-        if (
-            not att.verdict.ok
-            and pol == "auto"
-            and not polished
-            and self._polish(res, q, b, lo, hi, times)
-        ):
-            # the answer as returned failed a check: its active-set solution may not
-            second = self._evaluate(res, q, b, lo, hi, True, times)
-            if second.verdict.ok:
-                att, polished = second, True
-            else:
-                res.x, res.y, res.w = raw
-        att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
-        # decided once, here: a solver that stopped just before the deadline is not reset
-        # and then reported late
-        att.stopped_late = not att.verdict.ok and self._late()
-        if not att.verdict.ok and not att.stopped_late:
-            # a wrong answer must not seed the next one; one stopped by the time limit keeps
-            # its warm start (a reset would make the next step a full, slow solve)
-            backend.reset()
-        return att
-
-    def _reuse(self, backend, q, b, lo, hi, times: dict) -> Attempt | None:
-        """The previous solved step's active set, when its KKT point passes every check."""
-        st = self.settings
-        predicts = getattr(backend, "uses_prediction", False)
-        if not (
-            st.reuse_active_set
-            and self._active is not None
-            and st.polish != "never"
-            # after a few misses in a row (an active set that moves every step) try only every
-            # few steps (a miss costs a KKT solve); the row screening learns from a miss
-            and (
-                self._reuse_misses < st.reuse_max_misses
-                or self._step % st.reuse_retry_every == 0
-                or predicts
-            )
-        ):
-            return None
-        t0 = time.perf_counter()
-        pol = self._polisher(
-            self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
-        )
-        t_kkt = time.perf_counter() - t0
-        times["kkt_reuse"] += t_kkt
-        if pol is not None:
-            res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
-            att = self._evaluate(res, q, b, lo, hi, True, times)
-            if att.verdict.ok:
-                self._reuse_misses = 0
-                att.verdict.info.update(polished=True, solver=REUSED, solver_time=t_kkt)
-                return att
-        self._reuse_misses += 1
-        if predicts and self._polisher.last_point is not None:
-            backend.predict(*self._polisher.last_point)
-        return None
-
-    def _late(self) -> bool:
-        """Whether this step's time budget is spent."""
-        return self._deadline is not None and clock.now() > self._deadline
-
-    def _time_out(self, att: Attempt, limit: float) -> None:
-        v = att.verdict
-        reason = f"time limit of {limit:g} s reached: {v.reason}"
-        att.verdict = Verdict(Outcome.TIME_LIMIT, reason, v.info)
-
-    def _polish(self, res, q, b, lo, hi, times: dict) -> bool:
-        if not np.all(np.isfinite(res.x)):
-            return False
-        t0 = time.perf_counter()
-        # with a budget and a failed answer: no polish once it is spent, nor on a degenerate
-        # active set (its regularized LU can cost several budgets for a point seldom verified)
-        if not res.ok and self._deadline is not None:
-            if self._late() or self._polisher.degenerate(
-                self._polisher.active_sets(res.w, lo, hi), res.x.size
-            ):
-                times["polish"] += time.perf_counter() - t0
-                return False
-        # the extra active-set steps only while a budget lasts (each one a KKT factorization)
-        repair = True if self._deadline is None else (lambda: not self._late())
-        pol = self._polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=repair)
-        times["polish"] += time.perf_counter() - t0
-        if pol is None:
-            return False
-        res.x, res.y, res.w = pol
-        return True
-
-    def _evaluate(self, res, q, b, lo, hi, polished, times: dict) -> Attempt:
-        """Recover ``(g, σ)`` through the form, the DeePC cost and the checks."""
-        t0 = time.perf_counter()
-        prm, sl = self._params, self._sl
-        Mg, g, sigma = self.form.recover(res.x, res.w, prm, sl)
-        cost = self._cost(Mg, g, sigma, prm, sl)
-        verdict = self._checker.check(
-            self.form, res, Mg, sigma, q, b, lo, hi, cost, polished, prm, sl, self.check_tol
-        )
-        times["checks"] += time.perf_counter() - t0
-        return Attempt(res, Mg, g, sigma, cost, verdict)
-
-    def _remember(self, att: Attempt, q, b, lo, hi) -> None:
-        """Keep a certified answer: for :meth:`sensitivity`, the next step's active-set reuse
-        and the row screening's next working set."""
-        res, info = att.res, att.verdict.info
-        self._last = Certified(
-            res.x.copy(),
-            res.w.copy(),
-            q.copy(),
-            b.copy(),
-            lo.copy(),
-            hi.copy(),
-            self._params.copy(),
-            bool(info.get("polished")),
-            info.get("solver", ""),
-        )
-        self._active = self._polisher.active_sets(res.w, lo, hi)
-        primary = self._backends[0][0]
-        # answered without the screening, or its failed answer rescued by the polish
-        not_its_answer = "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
-        if not_its_answer and getattr(primary, "uses_prediction", False):
-            # the row screening builds its next working set around the latest solution
-            primary.warm_start(res.x, res.y, res.w)
-
-    def _solution(self, att: Attempt, lam_g, lam_y, t0, times, limit) -> DeePCSolution:
-        N, chk = self.horizon, self._checker
-        u_plan = att.Mg[chk.Msl[2]].reshape(N, self.m)
-        if self._bounded_u:
-            # the checks allow a violation of check_tol·(channel's max|data|); an actuator none
-            u_plan = np.clip(u_plan, self.spec.u_min, self.spec.u_max)
-        v = att.verdict
-        sol = DeePCSolution(
-            u=u_plan,
-            y=att.Mg[chk.Msl[3]].reshape(N, self.p),
-            g=att.g,
-            sigma_y=np.asarray(att.sigma).reshape(self.T_ini, self.p),
-            cost=float(att.cost),
-            status=v.reason,
-            solve_time=clock.now() - t0,
-            lambda_g=lam_g,
-            lambda_y=lam_y,
-            iterations=att.res.iterations,
-            info=v.info,
-            outcome=v.outcome,
-        )
-        v.info["times"] = times
-        if limit is not None:
-            v.info["over_time_limit"] = sol.solve_time > limit
-        return sol

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields, replace
 
 from . import validation
 
-__all__ = ["SolverSettings", "POLISH_MODES", "polish_mode"]
+__all__ = ["SolverSettings", "POLISH_MODES", "polish_mode", "setting"]
 
 POLISH_MODES = ("auto", "always", "never")
 
@@ -61,8 +61,15 @@ class SolverSettings:
         Try the previous solved step's active set before calling the solver (one KKT solve
         with a cached factorization, kept only when it passes every check).
     time_limit : float or None
-        Wall-clock budget of one :meth:`DeePC.solve` in seconds (None: none); see the
-        ``DeePC`` docstring for what stops when it is spent.
+        Wall-clock budget of one :meth:`DeePC.solve` in seconds (None: none). A proxsuite
+        solve cannot be stopped midway, so the budget acts between attempts: once it is
+        spent, no further working-set round of the ℓ1 screening, no full-problem solve, no
+        polish of a failed answer and no fallback solver is started; OSQP and DAQP get the
+        time left as their own limit. A step that ends without a certified answer reports
+        ``status`` ``"time limit ..."`` (``simulate`` then applies the fallback input); a
+        certified answer is kept even when it came late (``info["over_time_limit"]``).
+        Steps then depend on the wall clock: leave it None while a tuner trains on
+        closed-loop episodes.
     screening : bool
         The exact row screening of proxqp on the ℓ1 dual (``solver_options={"screening":
         False}`` is the same switch).
@@ -124,3 +131,34 @@ class SolverSettings:
         if unknown:
             raise TypeError(f"SolverSettings has no field(s) {sorted(unknown)}")
         return replace(self, **changes)
+
+
+_CHECKS = {
+    "check_tol": lambda v: validation.check_positive(v, "check_tol"),
+    "time_limit": lambda v: None if v is None else validation.check_positive(v, "time_limit"),
+    "polish": polish_mode,
+    "reuse_active_set": bool,
+}
+
+
+class setting:  # noqa: N801 - used like ``property``
+    """An attribute of an object with a ``settings`` (:class:`SolverSettings`) that reads and
+    writes the field of that name, checked as the constructor checks it.
+
+    Parameters
+    ----------
+    name : str
+        The field.
+    doc : str
+        The attribute's docstring.
+    """
+
+    def __init__(self, name: str, doc: str) -> None:
+        self.name, self.__doc__ = name, doc
+        self._check = _CHECKS[name]
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else getattr(obj.settings, self.name)
+
+    def __set__(self, obj, value) -> None:
+        setattr(obj.settings, self.name, self._check(value))

@@ -875,7 +875,7 @@ def test_l1_gap_bounds_the_true_excess(lam, factor):
     d = ctrl.qp_data(ui, yi, r)
     res = BackendResult(last.x, np.zeros(0), last.w, True, "a larger λ_g's answer")
     times = dict.fromkeys(("data", "kkt_reuse", "solver", "polish", "checks"), 0.0)
-    att = ctrl._evaluate(res, d["q"], d["b"], d["l"], d["u"], True, times)
+    att = ctrl._stepper._evaluate(res, d["q"], d["b"], d["l"], d["u"], True, times)
     cost, status, info = att.cost, att.verdict.reason, att.verdict.info
     assert info["row_violation"] == pytest.approx((factor - 1) * lam, rel=1e-6)
     excess = (cost - ref["cost"]) / ref["cost"]

@@ -459,7 +459,7 @@ def test_a_failed_step_is_reported_late_or_resets_its_solver_never_both(paper_da
         calls.append(1)
         return late if len(calls) == 1 else True
 
-    ctrl._late = clock
+    ctrl._stepper._late = clock
     sol = ctrl.solve(u[10:12], y[10:12], [0.0, 0.0])
     reported_late = sol.status.startswith("time limit of")
     assert reported_late == late and bool(resets) == (not late), (sol.status, resets)

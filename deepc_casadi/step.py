@@ -1,0 +1,401 @@
+"""One control step's answer: solver attempts, polish, recovery through the form, checks.
+
+:class:`Stepper` owns what the step keeps between calls (the backends and their warm starts,
+the Hessian and its version, the polisher's factorizations, the last active set) and runs
+:meth:`Stepper.run` on the QP data of a step: the previous active set, the primary solver,
+its polish, the checks (:mod:`deepc_casadi.checks`), then the fallback solver, all within the
+step's time budget. :class:`~deepc_casadi.DeePC` fills the parameters and builds the
+solution around it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import clock
+from .backends import BackendResult
+from .checks import AnswerChecker, Outcome, Verdict
+from .polish import ActiveSetPolisher
+from .problem import DeePCCost, symbol_for
+from .solution import Attempt, Certified, DeePCSolution
+
+__all__ = ["Stepper", "REUSED"]
+
+#: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
+REUSED = "reused active set"
+
+
+class Stepper:
+    """The per-step machinery of one controller.
+
+    Parameters
+    ----------
+    form : QPForm
+        The QP form.
+    settings : SolverSettings
+        The controller's settings (shared: changes apply from the next step).
+    params : ndarray
+        The parameter buffer the QP data are evaluated at; ``sl`` its slices.
+    sl : dict
+        Parameter slices.
+    P : scipy.sparse.csc_matrix
+        The Hessian, whose varying nonzeros the controller writes each step.
+    backends : list
+        ``[backend, P version seen]`` pairs, primary first, set up on the QP.
+    lo, hi : ndarray
+        Row bounds of the QP at any parameter (which sides are finite).
+    u_data, y_data : ndarray
+        The data (the checks' per-channel scales).
+    fallback_solver : str or None
+        Name reported in ``info["fallback_solver"]``.
+    """
+
+    def __init__(
+        self, form, settings, params, sl, P, backends, lo, hi, u_data, y_data, fallback_solver
+    ):
+        self.form, self.spec, self.settings = form, form.spec, settings
+        self._params, self._sl = params, sl
+        self.backends = backends
+        self.fallback_solver = fallback_solver
+        self._P = P
+        self._P_last = P.data.copy()
+        self._P_version = 0
+        self._Pd = P.toarray()  # dense for the polish and the checks (small forms)
+        Cc = form.C.tocsr()
+        single = np.flatnonzero(np.diff(Cc.indptr) == 1)
+        unit_rows = (single, Cc.indices[Cc.indptr[single]], Cc.data[Cc.indptr[single]])
+        self.checker = AnswerChecker(form, form.spec, u_data, y_data, lo, hi, unit_rows)
+        self.checker.set_hessian(self._Pd, self._P_version)
+        self.polisher = ActiveSetPolisher(self.checker.Ad, self.checker.Cd, unit_rows)
+        self._cost = DeePCCost(form.spec)
+        self._deadline = None  # clock.now() deadline of the current step, or None
+        #: the last certified answer (for the sensitivities), None after a failed step
+        self.last: Certified | None = None
+        self._data_jac, self._data_jac_cache = None, (None, None)
+        self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the active set, the reuse pacing and the solvers' warm starts."""
+        # the step counter paces the active-set retries: a run must not depend on earlier ones
+        self._active, self._reuse_misses, self._step = None, 0, 0
+        for backend, _ in self.backends:
+            backend.reset()
+
+    def set_deadline(self, deadline: float | None) -> None:
+        """The ``clock.now()`` time at which this step's budget is spent (None: no budget).
+
+        Parameters
+        ----------
+        deadline : float or None
+            The deadline.
+        """
+        if deadline is not None or self._deadline is not None:
+            for backend, _ in self.backends:
+                backend.set_deadline(deadline)
+        self._deadline = deadline
+
+    def run(self, q, b, lo, hi, times: dict, limit: float | None) -> Attempt:
+        """Answer one step whose QP data are ``(P, q, b, lo, hi)``.
+
+        Parameters
+        ----------
+        q, b, lo, hi : ndarray
+            The step's QP vectors (``P`` was written in place).
+        times : dict
+            Seconds per phase, added to.
+        limit : float or None
+            The time budget (for the status text).
+
+        Returns
+        -------
+        Attempt
+            The answer kept: the primary's, or the fallback's when the primary failed.
+        """
+        var = self.form.P_var
+        if var.size and not np.array_equal(self._P.data[var], self._P_last[var]):
+            self._P_last[var] = self._P.data[var]
+            self._Pd = self._P.toarray()
+            self._P_version += 1
+            self.checker.set_hessian(self._Pd, self._P_version)
+        att = self._attempt(0, q, b, lo, hi, times)
+        self.last = None
+        if not att.verdict.ok and att.stopped_late:
+            self._time_out(att, limit)  # the budget is spent: no second opinion
+        elif not att.verdict.ok and len(self.backends) > 1:
+            first = att.verdict
+            fallback, res = self.backends[1][0], att.res
+            if getattr(fallback, "active_set", False) and (
+                np.isfinite(res.x).all() and np.isfinite(res.w).all()
+            ):
+                # an active-set fallback finishes a near-optimal first answer in a few steps,
+                # where its cold start can stop short on an ill-conditioned window
+                fallback.warm_start(res.x, res.y, res.w)
+            att = self._attempt(1, q, b, lo, hi, times)
+            att.verdict.info["primary"] = {"status": first.reason, **first.info}
+            att.verdict.info["fallback_solver"] = self.fallback_solver
+            if not att.verdict.ok and att.stopped_late:
+                self._time_out(att, limit)  # the fallback ran out of what was left
+        if att.verdict.ok:
+            self._remember(att, q, b, lo, hi)
+        else:
+            self._active = None
+        return att
+
+    def _attempt(self, k: int, q, b, lo, hi, times: dict) -> Attempt:
+        """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
+        backend, seen = self.backends[k]
+        self._step += k == 0
+        if k == 0:
+            reused = self._reuse(backend, q, b, lo, hi, times)
+            if reused is not None:
+                return reused
+        t0 = time.perf_counter()
+        res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
+        t_solver = time.perf_counter() - t0
+        times["solver"] += t_solver
+        self.backends[k][1] = self._P_version
+        raw = (res.x, res.y, res.w)
+        polished = False
+        pol = self.settings.polish
+        if pol == "always" or (pol == "auto" and self.spec.reg_y == "l1"):
+            # an ℓ1 slack's raw σ ≈ 1e-13 instead of 0 is a visible cost error at λ_y
+            polished = self._polish(res, q, b, lo, hi, times)
+        att = self._evaluate(res, q, b, lo, hi, polished, times)
+        if (
+            not att.verdict.ok
+            and pol == "auto"
+            and not polished
+            and self._polish(res, q, b, lo, hi, times)
+        ):
+            # the answer as returned failed a check: its active-set solution may not
+            second = self._evaluate(res, q, b, lo, hi, True, times)
+            if second.verdict.ok:
+                att, polished = second, True
+            else:
+                res.x, res.y, res.w = raw
+        att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
+        # decided once, here: a solver that stopped just before the deadline is not reset
+        # and then reported late
+        att.stopped_late = not att.verdict.ok and self._late()
+        if not att.verdict.ok and not att.stopped_late:
+            # a wrong answer must not seed the next one; one stopped by the time limit keeps
+            # its warm start (a reset would make the next step a full, slow solve)
+            backend.reset()
+        return att
+
+    def _reuse(self, backend, q, b, lo, hi, times: dict) -> Attempt | None:
+        """The previous solved step's active set, when its KKT point passes every check."""
+        st = self.settings
+        predicts = getattr(backend, "uses_prediction", False)
+        if not (
+            st.reuse_active_set
+            and self._active is not None
+            and st.polish != "never"
+            # after a few misses in a row (an active set that moves every step) try only every
+            # few steps (a miss costs a KKT solve); the row screening learns from a miss
+            and (
+                self._reuse_misses < st.reuse_max_misses
+                or self._step % st.reuse_retry_every == 0
+                or predicts
+            )
+        ):
+            return None
+        t0 = time.perf_counter()
+        pol = self.polisher(
+            self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
+        )
+        t_kkt = time.perf_counter() - t0
+        times["kkt_reuse"] += t_kkt
+        if pol is not None:
+            res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
+            att = self._evaluate(res, q, b, lo, hi, True, times)
+            if att.verdict.ok:
+                self._reuse_misses = 0
+                att.verdict.info.update(polished=True, solver=REUSED, solver_time=t_kkt)
+                return att
+        self._reuse_misses += 1
+        if predicts and self.polisher.last_point is not None:
+            backend.predict(*self.polisher.last_point)
+        return None
+
+    def _late(self) -> bool:
+        """Whether this step's time budget is spent."""
+        return self._deadline is not None and clock.now() > self._deadline
+
+    def _time_out(self, att: Attempt, limit: float) -> None:
+        v = att.verdict
+        reason = f"time limit of {limit:g} s reached: {v.reason}"
+        att.verdict = Verdict(Outcome.TIME_LIMIT, reason, v.info)
+
+    def _polish(self, res, q, b, lo, hi, times: dict) -> bool:
+        if not np.all(np.isfinite(res.x)):
+            return False
+        t0 = time.perf_counter()
+        # with a budget and a failed answer: no polish once it is spent, nor on a degenerate
+        # active set (its regularized LU can cost several budgets for a point seldom verified)
+        if not res.ok and self._deadline is not None:
+            if self._late() or self.polisher.degenerate(
+                self.polisher.active_sets(res.w, lo, hi), res.x.size
+            ):
+                times["polish"] += time.perf_counter() - t0
+                return False
+        # the extra active-set steps only while a budget lasts (each one a KKT factorization)
+        repair = True if self._deadline is None else (lambda: not self._late())
+        pol = self.polisher(self._Pd, q, b, lo, hi, res.x, res.w, self._P_version, repair=repair)
+        times["polish"] += time.perf_counter() - t0
+        if pol is None:
+            return False
+        res.x, res.y, res.w = pol
+        return True
+
+    def _evaluate(self, res, q, b, lo, hi, polished, times: dict) -> Attempt:
+        """Recover ``(g, σ)`` through the form, the DeePC cost and the checks."""
+        t0 = time.perf_counter()
+        prm, sl = self._params, self._sl
+        Mg, g, sigma = self.form.recover(res.x, res.w, prm, sl)
+        cost = self._cost(Mg, g, sigma, prm, sl)
+        verdict = self.checker.check(
+            self.form,
+            res,
+            Mg,
+            sigma,
+            q,
+            b,
+            lo,
+            hi,
+            cost,
+            polished,
+            prm,
+            sl,
+            self.settings.check_tol,
+        )
+        times["checks"] += time.perf_counter() - t0
+        return Attempt(res, Mg, g, sigma, cost, verdict)
+
+    def _remember(self, att: Attempt, q, b, lo, hi) -> None:
+        """Keep a certified answer: for :meth:`sensitivity`, the next step's active-set reuse
+        and the row screening's next working set."""
+        res, info = att.res, att.verdict.info
+        self.last = Certified(
+            res.x.copy(),
+            res.w.copy(),
+            q.copy(),
+            b.copy(),
+            lo.copy(),
+            hi.copy(),
+            self._params.copy(),
+            bool(info.get("polished")),
+            info.get("solver", ""),
+        )
+        self._active = self.polisher.active_sets(res.w, lo, hi)
+        primary = self.backends[0][0]
+        # answered without the screening, or its failed answer rescued by the polish
+        not_its_answer = "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
+        if not_its_answer and getattr(primary, "uses_prediction", False):
+            # the row screening builds its next working set around the latest solution
+            primary.warm_start(res.x, res.y, res.w)
+
+    def _data_jacobian(self, prm: np.ndarray) -> np.ndarray:
+        """``∂(P_var, q, b, l, u)/∂p`` at ``prm`` (cached per ``(λ_g, λ_y)``: the data are
+        affine in the online data)."""
+        if self._data_jac is None:
+            import casadi as ca
+
+            # the evaluated function: for large affine data its Jacobian is the constant table
+            psym = symbol_for(self.form.eval_fn)
+            out = self.form.eval_fn(psym)
+            self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
+        key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
+        if self._data_jac_cache[0] != key:
+            self._data_jac_cache = (key, self._data_jac(prm).full())
+        return self._data_jac_cache[1]
+
+    def sensitivity(self) -> dict:
+        """Derivatives of the last certified plan (:meth:`DeePC.sensitivity`).
+
+        Returns
+        -------
+        dict
+            ``"u"``, ``"y"``, ``"g"`` Jacobians and the parameter ``"slices"``.
+
+        Raises
+        ------
+        RuntimeError
+            Without a certified last answer, or when its active set does not verify.
+        """
+        if self.last is None:
+            raise RuntimeError("sensitivity() needs a preceding solve() with status 'solved'")
+        x, w, q, b, lo, hi, prm, polished, solver = self.last
+        if not polished:
+            pol = self.polisher(self._Pd, q, b, lo, hi, x, w, self._P_version)
+            if pol is None:
+                raise RuntimeError(
+                    "sensitivity() needs the exact active set of the last solution, but the "
+                    f"answer of {solver or 'the solver'} was certified without one (its "
+                    f"active-set polish did not verify: {self.polisher.last_reason}); "
+                    "interior-point solvers such as clarabel leave multipliers on nearly "
+                    "every row: use proxqp, daqp or osqp"
+                )
+            x, _, w = pol
+        J = self._data_jacobian(prm)
+        s, n, k = self.form.out_slices, self.form.n, self.form.P_var
+        # d(P z)/dp from the varying nonzeros of P
+        Pc = self._P
+        cols = np.repeat(np.arange(n), np.diff(Pc.indptr))
+        dPz = np.zeros((n, J.shape[1]))
+        if k.size:
+            np.add.at(dPz, Pc.indices[k], x[cols[k], None] * J[s["P"]])
+        up, dn = self.polisher.active_sets(w, lo, hi)
+        rhs = np.vstack([-(dPz + J[s["q"]]), J[s["b"]], J[s["u"]][up], J[s["l"]][dn]])
+        dx, _, dw = self.polisher.kkt_solve(self._Pd, w, lo, hi, rhs, self._P_version)
+        dg = self.form.g_sensitivity(dx, dw)
+        return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
+
+    def solution(self, att: Attempt, lam_g, lam_y, t0, times, limit) -> DeePCSolution:
+        """The :class:`DeePCSolution` of an answer.
+
+        Parameters
+        ----------
+        att : Attempt
+            The answer kept.
+        lam_g, lam_y : float
+            The weights used.
+        t0 : float
+            ``clock.now()`` at the start of the step.
+        times : dict
+            Seconds per phase.
+        limit : float or None
+            The time budget.
+
+        Returns
+        -------
+        DeePCSolution
+        """
+        spec, chk = self.spec, self.checker
+        N = spec.N
+        u_plan = att.Mg[chk.Msl[2]].reshape(N, spec.m)
+        if self._bounded_u:
+            # the checks allow a violation of check_tol·(channel's max|data|); an actuator none
+            u_plan = np.clip(u_plan, spec.u_min, spec.u_max)
+        v = att.verdict
+        sol = DeePCSolution(
+            u=u_plan,
+            y=att.Mg[chk.Msl[3]].reshape(N, spec.p),
+            g=att.g,
+            sigma_y=np.asarray(att.sigma).reshape(spec.T_ini, spec.p),
+            cost=float(att.cost),
+            status=v.reason,
+            solve_time=clock.now() - t0,
+            lambda_g=lam_g,
+            lambda_y=lam_y,
+            iterations=att.res.iterations,
+            info=v.info,
+            outcome=v.outcome,
+        )
+        v.info["times"] = times
+        if limit is not None:
+            v.info["over_time_limit"] = sol.solve_time > limit
+        return sol
