@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from . import validation
+from .checks import outcome_of
 from .controller import DeePC
 
 __all__ = ["ClosedLoopHistory", "SimulationResult", "actuator_limits", "simulate"]
@@ -96,6 +97,9 @@ class SimulationResult:
     info : dict
         ``saturated_steps``: steps whose input the plant's own limits (``plant.u_min``,
         ``plant.u_max``) clipped.
+    outcome : list
+        Per step the controller's :class:`~deepc_casadi.checks.Outcome` (None while not
+        controlling); a step whose outcome is not ``SOLVED`` applied the fallback input.
     """
 
     time: np.ndarray
@@ -110,6 +114,7 @@ class SimulationResult:
     stage_cost: np.ndarray
     control_start: int = 0
     info: dict = field(default_factory=dict)
+    outcome: list = field(default_factory=list)
 
     def __repr__(self) -> str:
         steps = len(self.status)
@@ -125,12 +130,18 @@ class SimulationResult:
     @property
     def fallback(self) -> np.ndarray:
         """Boolean per step: the controller's answer was not used (a fallback input was)."""
-        return np.array([s.endswith("-> fallback") for s in self.status])
+        return np.array([o is not None and not o.ok for o in self._outcomes()], dtype=bool)
 
     @property
     def n_failed(self) -> int:
         """Number of controlled steps that were not solved."""
-        return sum(1 for s in self.status if s not in ("solved", "open-loop"))
+        return int(self.fallback.sum())
+
+    def _outcomes(self) -> list:
+        if len(self.outcome) == len(self.status):
+            return self.outcome
+        # a result built by hand, with statuses only
+        return [None if s == "open-loop" else outcome_of(s.split(" -> ")[0]) for s in self.status]
 
     def plot(self, axes=None, *, lambda_g: bool | None = None, title: str | None = None):
         """Outputs with their references, inputs and λ_g against time.
@@ -429,6 +440,7 @@ def simulate(
     lam = np.full(steps, np.nan)
     times = np.full(steps, np.nan)
     status: list[str] = []
+    outcome: list = []
     spec = controller.spec
     ulo, uhi = spec.u_min, spec.u_max
     hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, 0, status)
@@ -467,6 +479,7 @@ def simulate(
         if t < start:
             u_t = np.clip(np.zeros(m), ulo, uhi)
             status.append("open-loop")
+            outcome.append(None)
         else:
             if tuner is None:
                 lam_t, lam_y_t = controller.lambda_g, None
@@ -488,6 +501,7 @@ def simulate(
             if callback is not None:
                 callback(t, sol)
             status.append(controller.last_step_status)
+            outcome.append(getattr(sol, "outcome", None) or outcome_of(sol.status))
         if np.any(u_t < p_lo) or np.any(u_t > p_hi):
             saturated += 1
             u_t = np.clip(u_t, p_lo, p_hi)
@@ -524,4 +538,5 @@ def simulate(
         stage_cost=stage,
         control_start=start,
         info={"saturated_steps": saturated},
+        outcome=outcome,
     )

@@ -75,7 +75,8 @@ class Stepper:
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
         self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
-        self.reset()
+        # the backends were just set up: a reset would change their first start
+        self._active, self._reuse_misses, self._step = None, 0, 0
 
     def reset(self) -> None:
         """Forget the active set, the reuse pacing and the solvers' warm starts."""

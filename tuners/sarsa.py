@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from deepc_casadi.fileio import atomic_open
+from deepc_casadi.validation import check_integer
 
 if TYPE_CHECKING:
     from deepc_casadi import ClosedLoopHistory, DeePC
@@ -58,12 +59,6 @@ _HYPER_KEYS = (
     "seed",
     "reward",
 )
-
-
-def _pos_int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
 
 
 def _unit(value: object, name: str, low_open: bool = False) -> float:
@@ -205,7 +200,7 @@ class SarsaTuner:
         learn: bool = True,
         seed: int | None = None,
     ) -> None:
-        self.window = _pos_int(window, "window")
+        self.window = check_integer(window, "window", 1)
         self.epsilon = _unit(epsilon, "epsilon")
         self.alpha = _unit(alpha, "alpha", low_open=True)
         self.gamma = _unit(gamma, "gamma")
@@ -221,8 +216,8 @@ class SarsaTuner:
         nb = (bins, bins) if isinstance(bins, (int, np.integer)) else tuple(bins)
         if len(nb) != 2:
             raise ValueError(f"bins must be an int or a pair of ints, got {bins!r}")
-        self.bins = (_pos_int(nb[0], "bins"), _pos_int(nb[1], "bins"))
-        self.decide_every = _pos_int(decide_every, "decide_every")
+        self.bins = (check_integer(nb[0], "bins", 1), check_integer(nb[1], "bins", 1))
+        self.decide_every = check_integer(decide_every, "decide_every", 1)
         self.explore = bool(explore)
         self.learn = bool(learn)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
@@ -650,14 +645,14 @@ class SarsaTuner:
         if mode == "episodes":
             if samples_per_action is not None:
                 raise ValueError("samples_per_action is for mode='grid'; use steps= here")
-            episodes = _pos_int(20 if episodes is None else episodes, "episodes")
-            run_steps = _pos_int(2200 if steps is None else steps, "steps")
+            episodes = check_integer(20 if episodes is None else episodes, "episodes", 1)
+            run_steps = check_integer(2200 if steps is None else steps, "steps", 1)
         else:
             if steps is not None:
                 raise ValueError("steps is for mode='episodes'; use samples_per_action= here")
-            episodes = _pos_int(1 if episodes is None else episodes, "episodes")
-            run_steps = _pos_int(
-                1000 if samples_per_action is None else samples_per_action, "samples_per_action"
+            episodes = check_integer(1 if episodes is None else episodes, "episodes", 1)
+            run_steps = check_integer(
+                1000 if samples_per_action is None else samples_per_action, "samples_per_action", 1
             )
         percentile = float(percentile)
         if not 0 < percentile <= 100:
