@@ -34,6 +34,7 @@ nav:
       - Performance: performance.md
       - Reliability: reliability.md
       - Solver notes: solver_notes.md
+  - Architecture: architecture.md
   - API reference:
       - deepc_casadi: api/deepc_casadi.md
       - plants: api/plants.md

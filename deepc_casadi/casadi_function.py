@@ -12,7 +12,7 @@ the QP solver supports them.
 Derivatives through ``conic`` (CasADi >= 3.8) are exact with ``daqp``, ``osqp``, ``qrqp`` and
 ``qpoases``, but wrong with ``proxqp``, ``piqp`` and ``ipqp``: those return small nonzero
 multipliers for inactive constraints and CasADi treats every nonzero multiplier as an active
-constraint (errors 0.25-1.1 measured, see docs/solver_notes.md). Those solvers are
+constraint (docs/solver_notes.md). Those solvers are
 refused by default; ``differentiable=False`` builds the function with every derivative
 disabled, so a derivative request fails instead of returning wrong numbers.
 """
@@ -132,6 +132,29 @@ def _merge(base: dict, extra: dict | None) -> dict:
     return out
 
 
+def _refuse(ctrl: DeePC, solver: str, reference: str, differentiable: bool) -> None:
+    """The combinations :func:`to_function` cannot support, refused with a reason."""
+    if reference not in _REFERENCE:
+        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
+    _check_conic_plugin(solver)
+    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
+        raise ValueError(
+            f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
+            f"through conic are wrong with {', '.join(NON_DIFFERENTIABLE_SOLVERS)} (these "
+            "solvers return small nonzero multipliers for inactive constraints and CasADi "
+            "treats every nonzero multiplier as active). Use one of "
+            f"{', '.join(DIFFERENTIABLE_SOLVERS)}, or pass differentiable=False to get a "
+            "function whose derivatives are disabled."
+        )
+    ctrl.form.check_conic(solver, differentiable, "to_function")
+    if solver == "qrqp" and "l1" in (ctrl.spec.reg_g, ctrl.spec.reg_y):
+        raise ValueError(
+            "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
+            "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
+            "(docs/solver_notes.md). Use solver='qpoases' or 'daqp'."
+        )
+
+
 def to_function(
     ctrl: DeePC,
     solver: str = "daqp",
@@ -188,26 +211,8 @@ def to_function(
         a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
         term).
     """
-    if reference not in _REFERENCE:
-        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
-    _check_conic_plugin(solver)
-    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
-        raise ValueError(
-            f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
-            f"through conic are wrong with {', '.join(NON_DIFFERENTIABLE_SOLVERS)} (these "
-            "solvers return small nonzero multipliers for inactive constraints and CasADi "
-            "treats every nonzero multiplier as active). Use one of "
-            f"{', '.join(DIFFERENTIABLE_SOLVERS)}, or pass differentiable=False to get a "
-            "function whose derivatives are disabled."
-        )
+    _refuse(ctrl, solver, reference, differentiable)
     form, spec = ctrl.form, ctrl.spec
-    form.check_conic(solver, differentiable, "to_function")
-    if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
-        raise ValueError(
-            "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
-            "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
-            "(docs/solver_notes.md). Use solver='qpoases' or 'daqp'."
-        )
     m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
 
     u_ini = ca.MX.sym("u_ini", Ti, m)

@@ -164,8 +164,8 @@ class ActiveSetPolisher:
     def degenerate(self, active, n: int) -> bool:
         """Whether an active set has more rows, equalities included, than there are variables.
 
-        Its KKT matrix is then singular, and the regularized LU of up to all rows costs tens
-        of ms (15-26 ms on the paper's ℓ1 dual) for a point that seldom verifies.
+        Its KKT matrix is then singular, and the regularized LU of up to all rows is costly
+        for a point that seldom verifies (docs/performance.md, "Figures behind the code").
 
         Parameters
         ----------
@@ -185,11 +185,10 @@ class ActiveSetPolisher:
     def complementarity_sets(self, x, w, lo, hi) -> tuple[np.ndarray, np.ndarray]:
         """Rows active at their upper / lower bound by complementarity: multiplier > slack.
 
-        An interior-point answer (Clarabel's, say) leaves multipliers of 1e-9..1e-6 on
-        inactive rows, which the relative threshold of :meth:`active_sets` counts as active
-        (on the paper's ℓ1 dual that polish verified 0 of 28 Clarabel answers). Near the end
-        of the central path ``w_i s_i ≈ μ`` on every row, so an active row has a slack far
-        below its multiplier and an inactive one the reverse: this set verified 24 of them.
+        An interior-point answer (Clarabel's, say) leaves small multipliers on inactive
+        rows, which the relative threshold of :meth:`active_sets` counts as active. Near the
+        end of the central path ``w_i s_i ≈ μ`` on every row, so an active row has a slack
+        far below its multiplier and an inactive one the reverse.
 
         Parameters
         ----------
@@ -225,12 +224,9 @@ class ActiveSetPolisher:
         # LAPACK's getrs directly: scipy's lu_solve wrapper costs more than the solve here
         sol = dgetrs(lu[0], lu[1], rhs)[0]
         rscale = 1e-14 * (1.0 + np.abs(rhs).max(initial=0.0))
-        # iterative refinement on the exact system; its last residual is the verification of
-        # stationarity and of the active rows (no second product with P, A and C needed).
-        # It stops at round-off: on ill-conditioned systems (closed loops outside the data's
-        # range) the residual stalls at ~3e-14 after one step, above rscale, and the four
-        # further steps cost 60-100 µs for nothing. Far above round-off (a regularized LU
-        # converges linearly) it goes on while the residual falls; the best iterate is kept
+        # iterative refinement on the exact system, whose last residual verifies stationarity
+        # and the active rows; it stops at round-off (a stalled residual gains nothing) and
+        # otherwise goes on while the residual falls, keeping the best iterate
         res = rhs - K @ sol
         rmax = np.abs(res).max(initial=0.0)
         for _ in range(5):

@@ -241,11 +241,10 @@ def _affine_nonzeros(J_expr: ca.MX, P_nz: ca.MX, P_var: np.ndarray, p: ca.MX, P0
 
     ``J_expr`` is the Jacobian of all nonzeros ``P_nz`` with respect to ``p``. When the
     selected ones are affine in ``p`` (λ_g and an ℓ2 slack's λ_y in the primal forms), they
-    are written as ``P(0) + J p`` with numeric ``P(0)`` and ``J``. Expanding the symbolic
+    are written as ``P(0) + J p`` with numeric ``P(0)`` and ``J``: expanding the symbolic
     Hessian instead folds every constant product of the data matrices into SX one scalar at
-    a time: on the triple-mass-spring's ℓ2 form (232 variables) that took 25-68 s for 232
-    outputs that are ``const + 2 λ_g``. Non-affine entries (the ℓ1 dual's ``1/λ_y`` block)
-    keep the symbolic expression, which is small there.
+    a time, slow on large forms (docs/performance.md, "Figures behind the code"). Non-affine
+    entries (the ℓ1 dual's ``1/λ_y`` block) keep the symbolic expression, small there.
     """
     if not P_var.size:
         return ca.MX(0, 1)
@@ -401,12 +400,10 @@ def _affine_evaluator(data_fn: ca.Function) -> ca.Function:
     """``data_fn``, or ``p -> d0 + J p`` (an MX function with numeric ``d0`` and sparse
     ``J``) when the data are affine in ``p`` and the straight-line code is large.
 
-    The expanded function computes every entry from the data matrices with its own products:
-    on the triple-mass-spring's ℓ2 form 133 541 instructions, 3.2 MB of C compiled at -O0
-    (10-25 s) for 168 µs per call. Its Jacobian has 44 252 nonzeros; as a sparse product with
-    constant arrays the C is 1.3 MB, mostly numbers, compiled at -O2 in 2 s, for ~30 µs per
-    call. On small forms the straight-line code is faster (the paper's ℓ2 form: 2.1 µs
-    against 3.4 µs), hence the size limit; non-affine data (the ℓ1 dual's ``1/λ_y``) keep it.
+    The expanded function computes every entry with its own products: on large forms a sparse
+    product with constant arrays compiles much faster and runs faster; on small forms the
+    straight-line code is faster, hence the size limit (docs/performance.md, "Figures
+    behind the code"). Non-affine data (the ℓ1 dual's ``1/λ_y``) keep the expanded code.
     """
     n_instr = data_fn.n_instructions()
     if n_instr <= AFFINE_MIN_INSTRUCTIONS:
@@ -417,8 +414,8 @@ def _affine_evaluator(data_fn: ca.Function) -> ca.Function:
         return data_fn
     zero = np.zeros(n)
     d0 = data_fn(zero)
-    # forward derivatives along the n unit directions give the Jacobian of an affine map to
-    # round-off, in 0.1 s on the spring (a symbolic Jacobian took 5 s)
+    # forward derivatives along the unit directions: the Jacobian of an affine map to
+    # round-off, far faster than a symbolic Jacobian
     J = data_fn.forward(1).map(n)(np.zeros((n, n)), ca.repmat(d0, 1, n), np.eye(n))
     J = ca.sparsify(ca.DM(J))
     if J.nnz() >= n_instr:

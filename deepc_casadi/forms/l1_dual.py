@@ -16,10 +16,9 @@ def _dual_scaling(spec: ProblemSpec, z_slices: dict, sel: dict) -> np.ndarray:
     """Scale ``d`` of the dual's variables (``ν = d·z``), from the norms of their columns.
 
     A multiplier of the u_ini, y_ini or bound rows enters ``Mᵀν`` through one data row, so
-    its size is the inverse of that row's: outputs read in units 1000 times larger (the
-    same problem in ``g``) made those multipliers 1000 times larger, and with the solvers'
-    absolute tolerances proxqp, DAQP and OSQP then solved 0-1 of 20 windows that they solve
-    at the original units. Variables whose column norm lies more than 8 times away from 1
+    its size is the inverse of that row's, and the solvers' absolute tolerances then fail
+    on data in other units (docs/performance.md, "Figures behind the code"). Variables
+    whose column norm lies more than 8 times away from 1
     are scaled by the power of 2 nearest to its inverse (exact in floating point); the
     others, and the η factors of the tracking terms, which the weights make unit-free,
     keep ``d = 1``, so that data of ordinary scale give the same QP as without scaling.
