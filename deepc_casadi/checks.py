@@ -30,7 +30,15 @@ STATIONARITY_ROUNDOFF = 2.2e-13
 
 
 class Outcome(enum.Enum):
-    """What became of one step's answer (``DeePCSolution.outcome``)."""
+    """What became of one step's answer (``DeePCSolution.outcome``).
+
+    Parameters
+    ----------
+    value : str
+        ``Outcome("solved")`` and so on: the member of that value.
+    names, module, qualname, type, start, boundary : optional
+        Python's functional ``Enum`` API (not used here).
+    """
 
     #: certified: passed every check
     SOLVED = "solved"
@@ -96,7 +104,29 @@ class Verdict:
 
 @dataclass
 class KKTPoint:
-    """The quantities of one answer that the optimality gaps read (no copies)."""
+    """The quantities of one answer that the optimality gaps read (no copies).
+
+    Attributes
+    ----------
+    x, y, w : ndarray
+        Primal point, equality and row multipliers.
+    Px, Cx : ndarray
+        ``P x`` and ``C x``.
+    q, b, lo, hi : ndarray
+        The QP vectors.
+    rviol : ndarray
+        Per row ``max(Cx - hi, lo - Cx)``; ``pviol`` its positive maximum.
+    pviol : float
+        Largest row violation (0 when feasible).
+    stat : ndarray
+        Stationarity residual ``Px + q + Aᵀy + Cᵀw``; ``dres`` its scaled maximum.
+    dres : float
+        Scaled stationarity residual.
+    cost : float
+        ``J`` of the recovered answer.
+    tol : float
+        ``check_tol``.
+    """
 
     x: np.ndarray
     y: np.ndarray
@@ -165,7 +195,15 @@ class AnswerChecker:
         self._P_version = None
 
     def set_hessian(self, Pd: np.ndarray, version: int) -> None:
-        """The dense Hessian of the current step and its version tag."""
+        """The dense Hessian of the current step and its version tag.
+
+        Parameters
+        ----------
+        Pd : ndarray
+            Dense ``P``.
+        version : int
+            Changes whenever ``P`` does (caches are keyed on it).
+        """
         self.Pd, self._P_version = Pd, version
 
     def check(self, form, res, Mg, sigma, q, b, lo, hi, cost, polished, params, sl, tol):

@@ -203,7 +203,18 @@ def psd_factor(W: np.ndarray) -> np.ndarray:
 
     The rank is decided on ``D⁻¹WD⁻¹`` with ``D = diag(W)^½`` (unit diagonal), so that
     a weight written for channels in very different units, such as ``R = diag(1e8, 1e-8)``,
-    keeps all its directions; zero diagonal entries (channels not weighted) drop out."""
+    keeps all its directions; zero diagonal entries (channels not weighted) drop out.
+
+    Parameters
+    ----------
+    W : ndarray, shape (n, n)
+        The weight.
+
+    Returns
+    -------
+    ndarray, shape (r, n)
+        ``F``.
+    """
     W = 0.5 * (W + W.T)
     d = np.sqrt(np.clip(np.diag(W), 0.0, None))
     on = np.flatnonzero(d > 0)
@@ -387,7 +398,19 @@ def qp_data(
 
 def symbol_for(fn: ca.Function, name: str = "p") -> ca.SX | ca.MX:
     """A symbol of the size of ``fn``'s input, of the kind ``fn`` can be called on (an MX
-    function, such as a table product, takes no SX)."""
+    function, such as a table product, takes no SX).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        A function of one input.
+    name : str
+        The symbol's name.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+    """
     return (ca.MX if fn.is_a("MXFunction") else ca.SX).sym(name, fn.numel_in(0))
 
 
@@ -440,7 +463,13 @@ def _blocks(spec: ProblemSpec) -> tuple[slice, slice]:
 
 @dataclass(frozen=True, eq=False)
 class Tracking:
-    """``Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R`` over the horizon."""
+    """``Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R`` over the horizon.
+
+    Parameters
+    ----------
+    Q, R : ndarray
+        Stage weights ``(p, p)`` and ``(m, m)``.
+    """
 
     Q: np.ndarray
     R: np.ndarray
@@ -490,7 +519,13 @@ _G_REGULARIZERS = {
 @dataclass(frozen=True)
 class GRegularizer:
     """``λ_g reg_g(g)``: ``‖g‖₁`` (``"l1"``), ``‖g‖²`` (``"l2"``), ``‖(I - Π)g‖²``
-    (``"projection"``, ``Π`` the projector onto the row space of ``[Up; Yp; Uf]``)."""
+    (``"projection"``, ``Π`` the projector onto the row space of ``[Up; Yp; Uf]``).
+
+    Parameters
+    ----------
+    kind : {"l1", "l2", "projection"}
+        The regularizer.
+    """
 
     kind: str
     name = "reg_g"
@@ -518,7 +553,13 @@ class GRegularizer:
 @dataclass(frozen=True)
 class SlackRegularizer:
     """``λ_y reg_y(σ_y)`` (``‖σ‖₁`` or ``‖σ‖²``) with the past-window equalities
-    ``Up g = u_ini``, ``Yp g = y_ini + σ_y``."""
+    ``Up g = u_ini``, ``Yp g = y_ini + σ_y``.
+
+    Parameters
+    ----------
+    kind : {"l1", "l2"}
+        The regularizer of the slack.
+    """
 
     kind: str
     name = "reg_y"
@@ -545,7 +586,13 @@ class SlackRegularizer:
 
 @dataclass(frozen=True, eq=False)
 class InputBounds:
-    """``u_min <= u_k <= u_max`` at every step of the horizon (``±inf`` where absent)."""
+    """``u_min <= u_k <= u_max`` at every step of the horizon (``±inf`` where absent).
+
+    Parameters
+    ----------
+    lo, hi : ndarray
+        Per-channel bounds.
+    """
 
     lo: np.ndarray
     hi: np.ndarray
@@ -568,7 +615,13 @@ class InputBounds:
 
 @dataclass(frozen=True, eq=False)
 class OutputBounds(InputBounds):
-    """``y_min <= y_k <= y_max`` at every step of the horizon (``±inf`` where absent)."""
+    """``y_min <= y_k <= y_max`` at every step of the horizon (``±inf`` where absent).
+
+    Parameters
+    ----------
+    lo, hi : ndarray
+        Per-channel bounds.
+    """
 
     name = "output_bounds"
 

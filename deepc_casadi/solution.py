@@ -14,7 +14,21 @@ __all__ = ["DeePCSolution", "Certified", "Attempt"]
 
 
 class Certified(NamedTuple):
-    """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`."""
+    """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`.
+
+    Parameters
+    ----------
+    x, w : ndarray
+        Primal point and row multipliers.
+    q, b, lo, hi : ndarray
+        The step's QP vectors.
+    params : ndarray
+        The parameter vector.
+    polished : bool
+        Whether the answer came from a verified active-set solve.
+    solver : str
+        Who answered.
+    """
 
     x: np.ndarray
     w: np.ndarray
@@ -29,7 +43,21 @@ class Certified(NamedTuple):
 
 @dataclass
 class Attempt:
-    """One solver's answer to a step, recovered and checked."""
+    """One solver's answer to a step, recovered and checked.
+
+    Attributes
+    ----------
+    res : BackendResult
+        The QP answer.
+    Mg, g, sigma : ndarray
+        ``[Up; Yp; Uf; Yf] g``, ``g`` and the past-output slack.
+    cost : float
+        ``J(g, σ)``.
+    verdict : Verdict
+        The checks' decision.
+    stopped_late : bool
+        The step's time budget was spent when this answer was judged.
+    """
 
     res: BackendResult
     Mg: np.ndarray
@@ -37,7 +65,6 @@ class Attempt:
     sigma: np.ndarray
     cost: float
     verdict: Verdict
-    #: the step's time budget was spent when this answer was judged
     stopped_late: bool = False
 
 

@@ -48,6 +48,11 @@ class L1Dual(QPForm):
     slack); ``g`` is minus the multiplier of the ``|Mᵀν| <= λ_g`` rows. The QP variables
     are ``ν``, ``μ`` divided by a power-of-2 scale where their data rows are far from unit
     norm (:func:`_dual_scaling`); the row multipliers, and so ``g``, are not affected.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem (``reg_g = "l1"``).
     """
 
     kind = "l1_dual"

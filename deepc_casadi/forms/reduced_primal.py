@@ -21,7 +21,13 @@ INF = np.inf
 
 
 class ReducedPrimal(QPForm):
-    """Exact subspace form for ``reg_g`` in {"l2", "projection"}: ``g = V β``."""
+    """Exact subspace form for ``reg_g`` in {"l2", "projection"}: ``g = V β``.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem.
+    """
 
     kind = "reduced"
     label = "row-space reduction"
