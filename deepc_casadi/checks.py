@@ -10,6 +10,7 @@ optimality gap is form-specific: the form's ``optimality_gap`` calls
 from __future__ import annotations
 
 import enum
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,15 +31,8 @@ STATIONARITY_ROUNDOFF = 2.2e-13
 
 
 class Outcome(enum.Enum):
-    """What became of one step's answer (``DeePCSolution.outcome``).
-
-    Parameters
-    ----------
-    value : str
-        ``Outcome("solved")`` and so on: the member of that value.
-    names, module, qualname, type, start, boundary : optional
-        Python's functional ``Enum`` API (not used here).
-    """
+    """What became of one step's answer (``DeePCSolution.outcome``); ``Outcome("solved")``
+    is the member of that value."""
 
     #: certified: passed every check
     SOLVED = "solved"
@@ -53,6 +47,10 @@ class Outcome(enum.Enum):
     def ok(self) -> bool:
         """True for :attr:`SOLVED`."""
         return self is Outcome.SOLVED
+
+
+# members are looked up by value, ``Outcome("solved")``; Enum's functional API is not used
+Outcome.__signature__ = inspect.Signature()
 
 
 def outcome_of(status: str) -> Outcome:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -13,10 +12,11 @@ from .checks import Outcome, Verdict, outcome_of
 __all__ = ["DeePCSolution", "Certified", "Attempt"]
 
 
-class Certified(NamedTuple):
+@dataclass(frozen=True)
+class Certified:
     """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`.
 
-    Parameters
+    Attributes
     ----------
     x, w : ndarray
         Primal point and row multipliers.

@@ -329,7 +329,9 @@ class Stepper:
         """
         if self.last is None:
             raise RuntimeError("sensitivity() needs a preceding solve() with status 'solved'")
-        x, w, q, b, lo, hi, prm, polished, solver = self.last
+        c = self.last
+        x, w, q, b, lo, hi, prm, solver = c.x, c.w, c.q, c.b, c.lo, c.hi, c.params, c.solver
+        polished = c.polished
         if not polished:
             pol = self.polisher(self._Pd, q, b, lo, hi, x, w, self._P_version)
             if pol is None:

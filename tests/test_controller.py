@@ -486,7 +486,7 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
         assert a.cost == pytest.approx(b.cost, rel=1e-8)
         assert a.cost == pytest.approx(ref["cost"], rel=1e-5)
         # the checks are those of the full problem: every row of the dual holds
-        Cx = scr._checker.Cd @ scr._last[0]
+        Cx = scr._checker.Cd @ scr._last.x
         lo, hi = scr._last.lo, scr._last.hi
         assert np.all(Cx <= hi + 1e-9) and np.all(Cx >= lo - 1e-9)
     # the working set really was smaller than the problem in most steps
@@ -533,7 +533,7 @@ def test_l1_screening_prediction_is_used_and_exact(paper_data):
     rounds = []
     for k in (200, 201, 202):
         assert other.solve(u[k + 3 : k + 5], y[k + 3 : k + 5], r).solved
-        be.predict(other._last[0], np.zeros(0), other._last[1])
+        be.predict(other._last.x, np.zeros(0), other._last.w)
         a, b = scr.solve(u[k : k + 2], y[k : k + 2], r), full.solve(u[k : k + 2], y[k : k + 2], r)
         assert a.solved and b.solved, (a.status, b.status)
         assert a.cost == pytest.approx(b.cost, rel=1e-8)
@@ -561,7 +561,7 @@ def test_screening_follows_steps_answered_without_it(paper_data):
     assert sol.solved and sol.info["fallback_solver"] == "daqp"
     assert be._hint is None
     be.solve = real_solve
-    np.testing.assert_array_equal(be._prev[0], ctrl._last[0])  # the fallback's solution
+    np.testing.assert_array_equal(be._prev[0], ctrl._last.x)  # the fallback's solution
     ctrl.reuse_active_set = False
     sol = ctrl.solve(u[102:104], y[102:104], r)
     assert sol.solved
