@@ -101,8 +101,7 @@ class DeePCSolution:
         ``times`` (seconds per phase: ``data``, ``kkt_reuse``, ``solver``, ``polish``,
         ``checks``).
     outcome : Outcome
-        The kind of result (:class:`~deepc_casadi.checks.Outcome`), read from ``status``
-        when not given.
+        The kind of result (:class:`~deepc_casadi.checks.Outcome`), read from ``status``.
     """
 
     u: np.ndarray
@@ -116,11 +115,11 @@ class DeePCSolution:
     lambda_y: float
     iterations: int = 0
     info: dict = field(default_factory=dict)
-    outcome: Outcome | None = None
+    outcome: Outcome = field(init=False)
 
     def __post_init__(self) -> None:
-        if self.outcome is None:
-            self.outcome = outcome_of(self.status)
+        # read from the status text, so the two always agree (also after dataclasses.replace)
+        self.outcome = outcome_of(self.status)
 
     @property
     def solved(self) -> bool:

@@ -396,7 +396,6 @@ class Stepper:
             lambda_y=lam_y,
             iterations=att.res.iterations,
             info=v.info,
-            outcome=v.outcome,
         )
         v.info["times"] = times
         if limit is not None:
