@@ -46,11 +46,14 @@ class Outcome(enum.Enum):
     @property
     def ok(self) -> bool:
         """True for :attr:`SOLVED`."""
-        return self is Outcome.SOLVED
+        return self is _SOLVED
 
 
 # members are looked up by value, ``Outcome("solved")``; Enum's functional API is not used
 Outcome.__signature__ = inspect.Signature()
+# the members as plain names: an Enum class attribute costs a lookup per step
+_SOLVED, _INACCURATE = Outcome.SOLVED, Outcome.INACCURATE
+_SOLVER_FAILED, _TIME_LIMIT = Outcome.SOLVER_FAILED, Outcome.TIME_LIMIT
 
 
 def outcome_of(status: str) -> Outcome:
@@ -67,15 +70,15 @@ def outcome_of(status: str) -> Outcome:
         The matching outcome; :attr:`Outcome.SOLVER_FAILED` for any other text.
     """
     if status == "solved":
-        return Outcome.SOLVED
+        return _SOLVED
     if status.startswith("inaccurate"):
-        return Outcome.INACCURATE
+        return _INACCURATE
     if status.startswith("time limit"):
-        return Outcome.TIME_LIMIT
-    return Outcome.SOLVER_FAILED
+        return _TIME_LIMIT
+    return _SOLVER_FAILED
 
 
-@dataclass
+@dataclass(slots=True)
 class Verdict:
     """The checks' decision on one answer.
 
@@ -97,10 +100,10 @@ class Verdict:
     @property
     def ok(self) -> bool:
         """True when the answer is certified."""
-        return self.outcome is Outcome.SOLVED
+        return self.outcome is _SOLVED
 
 
-@dataclass
+@dataclass(slots=True)
 class KKTPoint:
     """The quantities of one answer that the optimality gaps read (no copies).
 
@@ -238,13 +241,13 @@ class AnswerChecker:
         info = {"solver_status": res.status}
         if not res.ok and not polished:
             # a failed solve is kept only when its active set gives a verified KKT point
-            return Verdict(Outcome.SOLVER_FAILED, f"solver: {res.status}", info)
+            return Verdict(_SOLVER_FAILED, f"solver: {res.status}", info)
         x, y, w = res.x, res.y, res.w
         if not (np.isfinite(x).all() and np.isfinite(Mg).all()):
-            return Verdict(Outcome.SOLVER_FAILED, "solver: non-finite solution", info)
+            return Verdict(_SOLVER_FAILED, "solver: non-finite solution", info)
         reason = self._window_and_bounds(Mg, sigma, params, sl, tol, info)
         if reason:
-            return Verdict(Outcome.INACCURATE, reason, info)
+            return Verdict(_INACCURATE, reason, info)
         Px = self.Pd @ x
         grad = Px + q
         stat = grad + self.CdT @ w
@@ -255,7 +258,7 @@ class AnswerChecker:
         info["dual_residual"] = dres
         if dres > tol:
             reason = f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}"
-            return Verdict(Outcome.INACCURATE, reason, info)
+            return Verdict(_INACCURATE, reason, info)
         Cx = self.Cd @ x
         # inf - finite stays inf: the rows' violation without masks
         rviol = np.maximum(Cx - hi, lo - Cx)
@@ -263,7 +266,7 @@ class AnswerChecker:
         bscale = 1.0 + np.abs(hi[self.fin_hi]).max(initial=0.0)
         info["row_violation"] = float(pviol)
         if pviol > tol * bscale:
-            return Verdict(Outcome.INACCURATE, f"inaccurate: QP row violation {pviol:.2e}", info)
+            return Verdict(_INACCURATE, f"inaccurate: QP row violation {pviol:.2e}", info)
         # a multiplier on a side without bound is a sign error of the dual
         wrong = max(
             np.max(w[self.no_hi], initial=0.0) if self.no_hi.size else 0.0,
@@ -271,16 +274,16 @@ class AnswerChecker:
         )
         if wrong > tol * scale:
             reason = f"inaccurate: multiplier {wrong:.2e} on an unbounded side"
-            return Verdict(Outcome.INACCURATE, reason, info)
+            return Verdict(_INACCURATE, reason, info)
         if not np.isfinite(cost):
-            return Verdict(Outcome.INACCURATE, "inaccurate: non-finite cost", info)
+            return Verdict(_INACCURATE, "inaccurate: non-finite cost", info)
         pt = KKTPoint(x, y, w, Px, Cx, q, b, lo, hi, rviol, pviol, stat, dres, cost, tol)
         gap = form.optimality_gap(self, pt)
         info["gap"] = float(gap)
         if not (-tol <= gap <= tol):
             reason = f"inaccurate: optimality gap {gap:.2e} above {tol:g}"
-            return Verdict(Outcome.INACCURATE, reason, info)
-        return Verdict(Outcome.SOLVED, "solved", info)
+            return Verdict(_INACCURATE, reason, info)
+        return Verdict(_SOLVED, "solved", info)
 
     def _window_and_bounds(self, Mg, sigma, prm, sl, tol, info) -> str:
         """The past-window equalities and the plan bounds of the DeePC problem: ``""`` when

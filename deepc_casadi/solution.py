@@ -9,6 +9,8 @@ import numpy as np
 from .backends import BackendResult
 from .checks import Outcome, Verdict, outcome_of
 
+_SOLVED = Outcome.SOLVED
+
 __all__ = ["DeePCSolution", "Certified", "Attempt"]
 
 
@@ -41,7 +43,7 @@ class Certified:
     solver: str
 
 
-@dataclass
+@dataclass(slots=True)
 class Attempt:
     """One solver's answer to a step, recovered and checked.
 
@@ -129,7 +131,7 @@ class DeePCSolution:
     @property
     def ok(self) -> bool:
         """True when the answer is certified (``outcome is Outcome.SOLVED``)."""
-        return self.outcome is Outcome.SOLVED
+        return self.outcome is _SOLVED
 
     def __repr__(self) -> str:
         # the arrays are in the attributes; a printed solution says what happened
