@@ -64,6 +64,11 @@ class FullL2Primal(QPForm):
     def g_symbolic(self, x, lam_rows):
         return x[self.z_slices["g"]]
 
+    def plan_matrix(self):
+        M = np.zeros((self.spec.Uf.shape[0], self.n))
+        M[:, self.z_slices["g"]] = self.spec.Uf
+        return M, "z"
+
 
 @pytest.fixture
 def full_l2():
@@ -96,6 +101,10 @@ def test_a_form_written_outside_the_package_solves_through_the_interface(paper_d
     # the sensitivity map and to_function ask the form too
     S, S_red = ctrl.sensitivity(), red.sensitivity()
     np.testing.assert_allclose(S["u"], S_red["u"], atol=1e-6 * np.abs(S_red["u"]).max())
+    M, reads = ctrl.form.plan_matrix()
+    assert reads == "z"
+    z = np.concatenate([sol.g, sol.sigma_y.ravel()])
+    np.testing.assert_allclose(M @ z, sol.u.ravel(), atol=1e-8)
     fn = ctrl.to_function("qpoases")
     plan = np.asarray(fn(ui, yi, r, common["lambda_g"])[0])
     np.testing.assert_allclose(plan, want.u, atol=1e-7)
@@ -108,3 +117,20 @@ def test_the_registry_refuses_what_it_cannot_use():
         register(FullL2Primal)
     with pytest.raises(ValueError, match="reg_g must be one of"):
         form_for("l3")
+
+
+@pytest.mark.parametrize("reg_g", ["l1", "l2"])
+def test_the_library_forms_give_the_exports_plan_matrix(paper_data, reg_g):
+    """``form.plan_matrix()`` is what the C export multiplies (``export._plan_matrix``, which
+    still dispatches on the form's name), and it maps a solution to the solved plan."""
+    from deepc_casadi import export
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, reg_g=reg_g, codegen=False)
+    M, reads = ctrl.form.plan_matrix()
+    M_exp, reads_exp = export._plan_matrix(ctrl)
+    assert reads == reads_exp
+    np.testing.assert_array_equal(M, M_exp)
+    sol = ctrl.solve(u[100:102], y[100:102], [0.01, 0.0])
+    v = ctrl._last.x if reads == "z" else ctrl._last.w[: M.shape[1]]
+    np.testing.assert_allclose(M @ v, sol.u.ravel(), atol=1e-9)

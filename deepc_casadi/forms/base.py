@@ -179,6 +179,19 @@ class QPForm(ABC):
             ``(Nc, 1)``.
         """
 
+    @abstractmethod
+    def plan_matrix(self) -> tuple[np.ndarray, str]:
+        """The planned inputs as one product: ``u_plan = M v`` (for the C export).
+
+        Returns
+        -------
+        M : ndarray, shape (m·N, ·)
+            Dense matrix.
+        reads : {"z", "w"}
+            Whether ``v`` is the primal solution or the row multipliers (their first
+            columns of ``M``).
+        """
+
     def screen_rows(self) -> np.ndarray | None:
         """Rows of ``C`` that are mostly inactive (for the row screening), or None.
 

@@ -228,6 +228,18 @@ class L1Dual(QPForm):
         rows = self.extra["g_rows"]
         return -lam_rows[rows.start : rows.stop]
 
+    def plan_matrix(self):
+        """``u_plan = -Uf w[g_rows]``.
+
+        Returns
+        -------
+        M : ndarray
+            ``-Uf``.
+        reads : str
+            ``"w"``.
+        """
+        return -self.spec.Uf, "w"
+
     def screen_rows(self):
         """The ``|Mᵀν| <= λ_g`` rows, mostly inactive (the row screening's candidates).
 

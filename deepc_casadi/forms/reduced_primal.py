@@ -181,6 +181,20 @@ class ReducedPrimal(QPForm):
         """
         return self.extra["V"] @ dx[self._beta]
 
+    def plan_matrix(self):
+        """``u_plan = [Uf V, 0] z``.
+
+        Returns
+        -------
+        M : ndarray
+            ``[Uf V, 0]``.
+        reads : str
+            ``"z"``.
+        """
+        M = np.zeros((self.spec.Uf.shape[0], self.n))
+        M[:, self._beta] = self.spec.Uf @ self.extra["V"]
+        return M, "z"
+
     def g_symbolic(self, x, lam_rows):
         """``g = V β``.
 
