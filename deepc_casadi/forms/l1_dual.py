@@ -250,7 +250,7 @@ class L1Dual(QPForm):
         rows = self.extra["g_rows"]
         return np.arange(rows.start, rows.stop)
 
-    def check_conic(self, solver, differentiable, what):
+    def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
         """Refuse ``daqp`` (segfaults on this QP in CasADi 3.8.2) and a differentiable
         ``osqp`` (its multipliers do not give the exact active set here).
 
