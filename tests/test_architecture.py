@@ -22,6 +22,7 @@ LAYERS = {
     # foundations: no other module of the package below them
     "clock": 0,
     "fileio": 0,
+    "compiler": 0,  # the gcc optimisation-level policy shared by codegen and export
     "hankel": 0,
     "presets": 0,
     # numerics: the problem description, generated code, solvers, polish, checks, settings
