@@ -12,7 +12,7 @@ the QP solver supports them.
 Derivatives through ``conic`` (CasADi >= 3.8) are exact with ``daqp``, ``osqp``, ``qrqp`` and
 ``qpoases``, but wrong with ``proxqp``, ``piqp`` and ``ipqp``: those return small nonzero
 multipliers for inactive constraints and CasADi treats every nonzero multiplier as an active
-constraint (errors 0.25-1.1 measured, see docs/solver_notes.md). Those solvers are
+constraint (docs/solver_notes.md). Those solvers are
 refused by default; ``differentiable=False`` builds the function with every derivative
 disabled, so a derivative request fails instead of returning wrong numbers.
 """
@@ -132,6 +132,29 @@ def _merge(base: dict, extra: dict | None) -> dict:
     return out
 
 
+def _refuse(ctrl: DeePC, solver: str, reference: str, differentiable: bool) -> None:
+    """The combinations :func:`to_function` cannot support, refused with a reason."""
+    if reference not in _REFERENCE:
+        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
+    _check_conic_plugin(solver)
+    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
+        raise ValueError(
+            f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
+            f"through conic are wrong with {', '.join(NON_DIFFERENTIABLE_SOLVERS)} (these "
+            "solvers return small nonzero multipliers for inactive constraints and CasADi "
+            "treats every nonzero multiplier as active). Use one of "
+            f"{', '.join(DIFFERENTIABLE_SOLVERS)}, or pass differentiable=False to get a "
+            "function whose derivatives are disabled."
+        )
+    ctrl.form.check_conic(solver, differentiable, "to_function")
+    if solver == "qrqp" and "l1" in (ctrl.spec.reg_g, ctrl.spec.reg_y):
+        raise ValueError(
+            "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
+            "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
+            "(docs/solver_notes.md). Use solver='qpoases' or 'daqp'."
+        )
+
+
 def to_function(
     ctrl: DeePC,
     solver: str = "daqp",
@@ -188,42 +211,8 @@ def to_function(
         a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
         term).
     """
-    if reference not in _REFERENCE:
-        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
-    _check_conic_plugin(solver)
-    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
-        raise ValueError(
-            f"to_function(solver={solver!r}) would not be differentiable: CasADi's derivatives "
-            f"through conic are wrong with {', '.join(NON_DIFFERENTIABLE_SOLVERS)} (these "
-            "solvers return small nonzero multipliers for inactive constraints and CasADi "
-            "treats every nonzero multiplier as active). Use one of "
-            f"{', '.join(DIFFERENTIABLE_SOLVERS)}, or pass differentiable=False to get a "
-            "function whose derivatives are disabled."
-        )
+    _refuse(ctrl, solver, reference, differentiable)
     form, spec = ctrl.form, ctrl.spec
-    if form.kind == "l1_dual" and solver == "daqp":
-        raise ValueError(
-            "to_function(solver='daqp') does not support reg_g='l1' (solved through its "
-            "Fenchel dual): CasADi 3.8.2's daqp plugin segfaults on that QP inside an MX "
-            "Function with eps_prox > 0, which its singular Hessian needs, and is wrong "
-            "without it. Use solver='qpoases' (exact, ~0.5-2 ms per call), or "
-            "reg_g='l2'/'projection'."
-        )
-    if form.kind == "l1_dual" and solver == "osqp" and differentiable:
-        raise ValueError(
-            "to_function(solver='osqp') is not differentiable for reg_g='l1' (solved through "
-            "its Fenchel dual): on that degenerate, LP-like QP OSQP's multipliers, polished or "
-            "not, do not give CasADi the exact active set, and its derivatives were wrong "
-            "(9.6 times the finite differences in a review's case) while the plan was right. "
-            "Use solver='qpoases' (exact derivatives, and milliseconds instead of seconds per "
-            "call), or pass differentiable=False."
-        )
-    if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
-        raise ValueError(
-            "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
-            "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
-            "(docs/solver_notes.md). Use solver='qpoases' or 'daqp'."
-        )
     m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
 
     u_ini = ca.MX.sym("u_ini", Ti, m)
@@ -247,16 +236,7 @@ def to_function(
     qp = conic_qp(ctrl, par, solver, solver_options, name)
     sol, n_eq = qp["sol"], form.n_eq
 
-    if form.kind == "reduced":
-        V = form.extra["V"]
-        g = ca.mtimes(ca.DM(V), sol["x"][form.z_slices["beta"]])
-    elif form.kind == "l1_dual":
-        rows = form.extra["g_rows"]
-        # CasADi's Lagrangian is f + lam_aᵀ(Kx): the same sign as the library's multipliers
-        g = -sol["lam_a"][n_eq + rows.start : n_eq + rows.stop]
-    else:  # pragma: no cover
-        raise ValueError(f"QP form {form.kind!r} is not supported by to_function")
-
+    g = form.g_symbolic(sol["x"], sol["lam_a"][n_eq:])
     u_plan = ca.reshape(ca.mtimes(ca.DM(spec.Uf), g), m, N).T
     y_plan = ca.reshape(ca.mtimes(ca.DM(spec.Yf), g), p, N).T
     fopts: dict = {}

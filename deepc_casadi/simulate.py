@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from . import validation
+from .checks import outcome_of
 from .controller import DeePC
 
 __all__ = ["ClosedLoopHistory", "SimulationResult", "actuator_limits", "simulate"]
@@ -100,6 +101,9 @@ class SimulationResult:
         With ``simulate(..., keep_plans=True)``: the planned inputs and predicted outputs
         of each step (``[t, k]`` is the plan for step ``t + k`` made at step ``t``); NaN
         for the steps that were not controlled or not solved. None otherwise.
+    outcome : list
+        Per step the controller's :class:`~deepc_casadi.checks.Outcome` (None while not
+        controlling); a step whose outcome is not ``SOLVED`` applied the fallback input.
     """
 
     time: np.ndarray
@@ -116,6 +120,7 @@ class SimulationResult:
     info: dict = field(default_factory=dict)
     u_plan: np.ndarray | None = None
     y_plan: np.ndarray | None = None
+    outcome: list = field(default_factory=list)
 
     def __repr__(self) -> str:
         steps = len(self.status)
@@ -131,12 +136,18 @@ class SimulationResult:
     @property
     def fallback(self) -> np.ndarray:
         """Boolean per step: the controller's answer was not used (a fallback input was)."""
-        return np.array([s.endswith("-> fallback") for s in self.status])
+        return np.array([o is not None and not o.ok for o in self._outcomes()], dtype=bool)
 
     @property
     def n_failed(self) -> int:
         """Number of controlled steps that were not solved."""
-        return sum(1 for s in self.status if s not in ("solved", "open-loop"))
+        return int(self.fallback.sum())
+
+    def _outcomes(self) -> list:
+        if len(self.outcome) == len(self.status):
+            return self.outcome
+        # a result built by hand, with statuses only
+        return [None if s == "open-loop" else outcome_of(s.split(" -> ")[0]) for s in self.status]
 
     def plot(
         self,
@@ -452,6 +463,7 @@ def simulate(
     lam = np.full(steps, np.nan)
     times = np.full(steps, np.nan)
     status: list[str] = []
+    outcome: list = []
     spec = controller.spec
     ulo, uhi = spec.u_min, spec.u_max
     hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, 0, status)
@@ -494,6 +506,7 @@ def simulate(
         if t < start:
             u_t = np.clip(np.zeros(m), ulo, uhi)
             status.append("open-loop")
+            outcome.append(None)
         else:
             if tuner is None:
                 lam_t, lam_y_t = controller.lambda_g, None
@@ -517,6 +530,7 @@ def simulate(
             if callback is not None:
                 callback(t, sol)
             status.append(controller.last_step_status)
+            outcome.append(getattr(sol, "outcome", None) or outcome_of(sol.status))
         if np.any(u_t < p_lo) or np.any(u_t > p_hi):
             saturated += 1
             u_t = np.clip(u_t, p_lo, p_hi)
@@ -555,4 +569,5 @@ def simulate(
         info={"saturated_steps": saturated},
         u_plan=u_plan,
         y_plan=y_plan,
+        outcome=outcome,
     )
