@@ -112,15 +112,10 @@ class DeePC:
 
     Notes
     -----
-    A controller can be pickled (``multiprocessing``, joblib) and deep-copied: the copy is
-    built again from the constructor arguments, the current ``lambda_g``, ``lambda_y`` and
-    ``settings`` (its compiled library comes from the disk cache), and starts like a new
-    controller, without warm starts, the last plan or wrappers installed by
-    :meth:`wrap_backends`.
-
-    A controller may be called from several threads: its per-step methods hold its lock
-    (:mod:`deepc_casadi.concurrency`), so the calls run one at a time; it also works in a
-    child made by ``fork`` (docs/reliability.md, "Threads, processes and files").
+    Pickled and deep-copied as its constructor arguments, ``lambda_g``, ``lambda_y`` and
+    ``settings`` (the library from the disk cache): a copy starts without warm starts, last
+    plan or :meth:`wrap_backends` wrappers. Thread- and fork-safe: the per-step methods hold
+    the controller's lock (:mod:`deepc_casadi.concurrency`; docs/reliability.md).
 
     Examples
     --------
@@ -323,20 +318,14 @@ class DeePC:
     def __repr__(self) -> str:
         # the settings that decide the problem and its solution, not the data arrays
         data = "compiled C" if self.codegen_compiled else "CasADi VM"
+        low = "" if self.low_rank is None else f"; low-rank data: {self.low_rank.summary()}"
         return (
             f"DeePC(m={self.m}, p={self.p}, T_ini={self.T_ini}, horizon={self.horizon}, "
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
             f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: "
-            f"{self.form.label}, {self.form.n} variables, data {data}{self._low_rank_text()})"
+            f"{self.form.label}, {self.form.n} variables, data {data}{low})"
         )
-
-    def _low_rank_text(self) -> str:
-        lr = self.low_rank
-        if lr is None:
-            return ""
-        how = "estimated" if lr.order_estimated else "given"
-        return f"; low-rank data: hankel_rank={lr.rank}, n={lr.order} ({how})"
 
     def __reduce__(self):
         """Pickled and deep-copied as its constructor arguments and current settings (class

@@ -75,6 +75,17 @@ class LowRankResult:
     sv_ratio: float
     singular_values: np.ndarray
 
+    def summary(self) -> str:
+        """One line for the controller's ``repr``: the rank and the order, and how it was had.
+
+        Returns
+        -------
+        str
+            ``"hankel_rank=r, n=n (estimated|given)"``.
+        """
+        how = "estimated" if self.order_estimated else "given"
+        return f"hankel_rank={self.rank}, n={self.order} ({how})"
+
     def __repr__(self) -> str:
         how = "estimated" if self.order_estimated else "given"
         return (

@@ -21,6 +21,7 @@ PKG = Path(deepc_casadi.__file__).parent
 LAYERS = {
     # foundations: no other module of the package below them
     "clock": 0,
+    "concurrency": 0,  # the per-controller lock and the fork hooks
     "fileio": 0,
     "compiler": 0,  # the gcc optimisation-level policy shared by codegen and export
     "hankel": 0,
@@ -52,6 +53,7 @@ LAYERS = {
     # the paper's evaluation and the command line
     "experiments": 5,
     "cli": 5,
+    "gym": 5,  # a scenario's closed loop as a Gymnasium environment (built on experiments)
 }
 #: packages outside the library's core
 OUTSIDE = {"tuners", "plants"}
@@ -95,9 +97,13 @@ def _imports(path: Path, text: str | None = None) -> set[str]:
             target = base + (node.module.split(".") if node.module else [])
             if target:
                 found.add(target[0])
-            else:  # "from . import x" in the package root
-                found |= {a.name for a in node.names}
+            else:  # "from . import x" in the package root (x a module, not a name of __init__)
+                found |= {a.name for a in node.names if _is_module(PKG / a.name)}
     return found
+
+
+def _is_module(path: Path) -> bool:
+    return path.with_suffix(".py").exists() or (path / "__init__.py").exists()
 
 
 def test_every_module_has_a_layer():

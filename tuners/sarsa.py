@@ -255,7 +255,7 @@ class SarsaTuner:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed must be an int or None, got {seed!r}")
         self.seed = None if seed is None else int(seed)
-        self.history = None if history is None else _pos_int(history, "history")
+        self.history = None if history is None else check_integer(history, "history", 1)
 
         shape = (*self.bins, self.actions.size)
         self.q = np.full(shape, self.q_init)
