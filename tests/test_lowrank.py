@@ -252,3 +252,41 @@ def test_paper_data_auto_rank(paper_data):
     assert s[30] / s[0] <= 1e-8
     assert np.all(np.diff(lr.distance) <= 1e-12 * lr.distance[0])
     assert ctrl.solve(u[-2:], y[-2:], [0.0, 0.0]).status == "solved"
+
+
+def test_paper_low_rank_window_daqp_reaches_the_optimum():
+    """A closed-loop window of the paper's low-rank controller (data seed 0, step of
+    ``closed_loop_study --part lowrank``): DAQP's proximal iterations stopped at DAQP's own
+    tolerance were "solved" 1.7e-4 above the optimum (gap 5.2e-4, refused, no fallback
+    here); with the backend's tolerance it is certified at the reference's cost."""
+    from plants import GaussianNoise, collect_data, paper_lti
+    from reference import reference_deepc
+
+    from deepc_casadi.presets import PAPER_LOW_RANK
+
+    u, y = collect_data(paper_lti(), T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    ctrl = DeePC(u, y, **PAPER_LOW_RANK, solver="daqp", fallback_solver=None)
+    u_ini = [
+        [0.0071122565094413285, -0.09330979253036509],
+        [0.007733136065851893, -0.023462566213784085],
+    ]
+    y_ini = [
+        [0.001573347183645107, 0.0005145733880315796],
+        [0.002933361488460416, 0.0014810880604951516],
+    ]
+    sol = ctrl.solve(u_ini, y_ini, [0.0, 0.0])
+    ref = reference_deepc(
+        ctrl.low_rank.u,
+        ctrl.low_rank.y,
+        2,
+        12,
+        u_ini,
+        y_ini,
+        [0.0, 0.0],
+        Q=100.0,
+        R=1.0,
+        lambda_g=0.03,
+        lambda_y=1e4,
+    )
+    assert sol.status == "solved", sol.status
+    assert abs(sol.cost - ref["cost"]) <= 1e-6 * ref["cost"]

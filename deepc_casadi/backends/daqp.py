@@ -45,6 +45,14 @@ _CYCLING = -2
 #: once.
 PROX_WEIGHT = 1e-6
 
+#: ``eta_prox``: DAQP ends its proximal iterations when a step moves no variable by more than
+#: ``eta_prox / eps_prox``, and the step times ``eps_prox`` is the stationarity residual left.
+#: DAQP's own choice (1e-6) stops at steps of 1 with :data:`PROX_WEIGHT`, where the ℓ1 dual's
+#: multipliers reach λ_y = 1e4: "solved" 1e-4..1e-2 above the optimum on low-rank data (the
+#: paper's), whose dual is degenerate. 1e-12 stops at steps of 1e-6, a residual that costs at
+#: most 1e-12·|ν| ≈ 1e-8 of J.
+PROX_TOLERANCE = 1e-12
+
 
 def _takes_time_limit() -> bool:
     """Whether this DAQP's ``solve`` has the ``time_limit`` setting (daqp >= 0.6)."""
@@ -62,7 +70,8 @@ class DAQPBackend(QPBackend):
 
     Equalities are passed as DAQP rows of sense 5 stacked above the rows of ``C``. Options are
     DAQP settings (``eps_prox``, ``primal_tol``, ``dual_tol``, ``iter_limit``) plus
-    ``warm_start`` (pass the previous multipliers as ``dual_start``). ``eps_prox=None`` (the
+    ``warm_start`` (pass the previous multipliers as ``dual_start``); ``eta_prox`` defaults to
+    :data:`PROX_TOLERANCE`. ``eps_prox=None`` (the
     default) chooses per Hessian, whenever its values change: a positive definite one is
     factorized once, ``P = L Lᵀ``, and DAQP solves for ``Lᵀz`` with an identity Hessian and
     no proximal iterations (``eps_prox = 0``); a singular one gets :data:`PROX_WEIGHT`. A
@@ -78,6 +87,7 @@ class DAQPBackend(QPBackend):
     active_set = True
     defaults = {
         "eps_prox": None,
+        "eta_prox": PROX_TOLERANCE,
         "primal_tol": 1e-9,
         "dual_tol": 1e-12,
         "iter_limit": 2000,
