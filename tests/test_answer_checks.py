@@ -682,7 +682,8 @@ def test_stationarity_term_keeps_an_answer_at_the_optimum():
     """The stationarity part of the primal gap is the exact Lagrangian bound (½ sᵀP⁻¹s on the
     block with curvature, the flat slacks' residual moved into their bound multipliers), not
     the first-order estimate 2Σ|sᵢ||xᵢ|: near the equilibrium (J* ~ 1e-7, a review's window)
-    that estimate was 5e-5 of J for a DAQP answer 1.3e-10 above cvxpy's optimum."""
+    that estimate was 5e-5 of J for a DAQP answer 1.3e-10 above cvxpy's optimum. (DAQP's
+    own eta_prox, 1e-6, leaves that residual; the backend's default is tighter.)"""
     from reference import random_data, random_system, window_from_sim
 
     rng = np.random.default_rng(100)
@@ -701,6 +702,7 @@ def test_stationarity_term_keeps_an_answer_at_the_optimum():
         T_ini=Ti,
         horizon=N,
         solver="daqp",
+        solver_options={"eta_prox": 1e-6},
         codegen=False,
         polish="never",
         fallback_solver=None,
