@@ -1009,6 +1009,9 @@ class DeePC:
         lim = [np.where(np.isfinite(v), np.abs(v), 0.0) for v in (self._plan_lo, self._plan_hi)]
         plan_sc = np.concatenate([np.tile(u_sc, N), np.tile(y_sc, N)])
         self._plan_scale = np.maximum(plan_sc, np.maximum(*lim))
+        # the tracking cost of a plan one data scale off in every entry: check_tol times it is
+        # the smallest |J| a gap is relative to (docs/problem.md, "A gap at J ≈ 0")
+        self._cost_scale = N * float(np.diag(spec.Q) @ y_sc**2 + np.diag(spec.R) @ u_sc**2)
         # rows with a missing side (their multiplier must not point at it)
         self._no_hi = np.flatnonzero(~self._fin_hi)
         self._no_lo = np.flatnonzero(~self._fin_lo)
@@ -1316,7 +1319,9 @@ class DeePC:
             # symmetric boxes and sign constraints), which makes the bound rigorous.
             xf, s = (x, 1.0) if pviol == 0.0 else self._feasible_dual(x, Cx, rviol, lo, hi)
             Pxf = Px if xf is x else self._Pd @ xf
-            gap = (cost + 0.5 * s * s * (xf @ Pxf) + s * (q @ xf)) / max(abs(cost), 1e-300)
+            gap = (cost + 0.5 * s * s * (xf @ Pxf) + s * (q @ xf)) / max(
+                abs(cost), tol * self._cost_scale, 1e-300
+            )
         else:
             # Lagrangian gap of the primal QP (stationarity holds): the complementarity of the
             # inequality rows plus y·(Ax - b). The equality multipliers are O(λ_y), and the
@@ -1337,10 +1342,10 @@ class DeePC:
             # the gradient's scale: dres is max|stat| / scale)
             if dres > 2.2e-13:
                 comp += self._stationarity_gap(stat, x, w, Cx, lo, hi)
-            gap = comp / max(abs(cost), 1e-300)
+            gap = comp / max(abs(cost), tol * self._cost_scale, 1e-300)
             if gap > tol and self._has_eq:  # the floor matters only for a failing gap
                 ulps = np.abs(y) @ (self._Ad_abs @ np.abs(x) + np.abs(b))
-                gap = comp / max(abs(cost), 2.2e-13 * ulps / tol, 1e-300)
+                gap = comp / max(abs(cost), tol * self._cost_scale, 2.2e-13 * ulps / tol, 1e-300)
         info["gap"] = float(gap)
         if not (-tol <= gap <= tol):
             return f"inaccurate: optimality gap {gap:.2e} above {tol:g}", info
