@@ -127,3 +127,18 @@ def test_wrong_answer_at_rest_is_refused(excess):
     assert abs(sol.cost - target) <= 1e-6 * target
     assert not sol.solved
     assert sol.status.startswith("inaccurate:"), sol.status
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+@pytest.mark.parametrize("scale", [1e-9, 1e-7, 1e-5])
+def test_tiny_past_window_l1_l1_is_solved_at_the_optimum(solver, scale):
+    """A past window of the plant's own trajectory scaled to 1e-9…1e-5 of the unit-scale
+    data, ℓ1/ℓ1: the answer that puts all of y_ini into σ_y costs ~2800 times the optimum
+    (DAQP's proximal iterations stopped there; refused, max-iter). Certified, at the cvxpy
+    reference's cost to check_tol or to check_tol²·J_data."""
+    ctrl = DeePC(U, Y, T_ini=TI, horizon=N, reg_g="l1", reg_y="l1", solver=solver, **KW)
+    u_ini, y_ini = scale * U[300:304], scale * Y[300:304]
+    sol = ctrl.solve(u_ini, y_ini, np.zeros(4))
+    assert sol.solved, sol.status
+    ref = reference_deepc(U, Y, TI, N, u_ini, y_ini, np.zeros(4), **KW)
+    assert abs(sol.cost - ref["cost"]) <= 1e-6 * ref["cost"] + 1e-12 * _data_cost_scale(ctrl)
