@@ -45,13 +45,19 @@ _CYCLING = -2
 #: once.
 PROX_WEIGHT = 1e-6
 
-#: ``eta_prox``: DAQP ends its proximal iterations when a step moves no variable by more than
-#: ``eta_prox / eps_prox``, and the step times ``eps_prox`` is the stationarity residual left.
-#: DAQP's own choice (1e-6) stops at steps of 1 with :data:`PROX_WEIGHT`, where the ℓ1 dual's
-#: multipliers reach λ_y = 1e4: "solved" 1e-4..1e-2 above the optimum on low-rank data (the
-#: paper's), whose dual is degenerate. 1e-12 stops at steps of 1e-6, a residual that costs at
-#: most 1e-12·|ν| ≈ 1e-8 of J.
+#: ``eta_prox`` of a second, warm-started solve when the first one's Lagrangian gap is above
+#: :data:`GAP_TOLERANCE`. DAQP ends its proximal iterations when a step moves no variable by
+#: more than ``eta_prox / eps_prox``; its own choice (1e-6) with :data:`PROX_WEIGHT` stops at
+#: steps of 1, where the ℓ1 dual's multipliers reach λ_y = 1e4: "solved" 1e-4..3e-3 above
+#: the optimum on the paper's low-rank data (a degenerate dual). 1e-12 stops at steps of 1e-6.
+#: Not the first solve's: on the ℓ2 form with an ℓ1 slack it made steps 40 times slower.
 PROX_TOLERANCE = 1e-12
+
+#: Lagrangian gap (complementarity plus stationarity residual times the point) relative to the
+#: objective above which a proximal solve is finished with :data:`PROX_TOLERANCE`: between the
+#: 1e-7..1.3e-5 of the paper data's ℓ1 and ℓ2 answers (certified, after the polish) and the
+#: 1e-4..1.6e-3 of the low-rank dual's answers stopped short.
+GAP_TOLERANCE = 3e-5
 
 
 def _takes_time_limit() -> bool:
@@ -70,8 +76,9 @@ class DAQPBackend(QPBackend):
 
     Equalities are passed as DAQP rows of sense 5 stacked above the rows of ``C``. Options are
     DAQP settings (``eps_prox``, ``primal_tol``, ``dual_tol``, ``iter_limit``) plus
-    ``warm_start`` (pass the previous multipliers as ``dual_start``); ``eta_prox`` defaults to
-    :data:`PROX_TOLERANCE`. ``eps_prox=None`` (the
+    ``warm_start`` (pass the previous multipliers as ``dual_start``). Unless ``eta_prox`` is
+    given, a proximal solve whose Lagrangian gap is above :data:`GAP_TOLERANCE` is finished
+    from its answer with ``eta_prox =`` :data:`PROX_TOLERANCE`. ``eps_prox=None`` (the
     default) chooses per Hessian, whenever its values change: a positive definite one is
     factorized once, ``P = L Lᵀ``, and DAQP solves for ``Lᵀz`` with an identity Hessian and
     no proximal iterations (``eps_prox = 0``); a singular one gets :data:`PROX_WEIGHT`. A
@@ -87,7 +94,6 @@ class DAQPBackend(QPBackend):
     active_set = True
     defaults = {
         "eps_prox": None,
-        "eta_prox": PROX_TOLERANCE,
         "primal_tol": 1e-9,
         "dual_tol": 1e-12,
         "iter_limit": 2000,
@@ -214,6 +220,20 @@ class DAQPBackend(QPBackend):
             iterations += int(info["iterations"])
             retried = True
         lam = np.asarray(info["lam"], dtype=float)
+        if (
+            flag in (1, 2)
+            and kw.get("eps_prox", 0.0) != 0.0
+            and "eta_prox" not in self.options
+            and not self._late()
+            and self._gap(x, q, lam, bu, bl) > GAP_TOLERANCE
+        ):
+            kw.update(eta_prox=PROX_TOLERANCE, dual_start=lam)
+            self._limit_time(kw, own, clock.now() - t_start)
+            x, _, flag, info = _daqp.solve(
+                self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw
+            )
+            iterations += int(info["iterations"])
+            lam = np.asarray(info["lam"], dtype=float)
         ok = flag in (1, 2)
         if ok:
             self._lam = lam
@@ -228,6 +248,19 @@ class DAQPBackend(QPBackend):
         if retried:
             status += " (after cycling, with DAQP's automatic eps_prox)"
         return BackendResult(x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations)
+
+    def _gap(self, x, q, lam, bu, bl) -> float:
+        """Lagrangian gap of DAQP's answer in its own variables, relative to |f(x)|."""
+        x = np.asarray(x, dtype=float)
+        Kx = self._K_solver @ x
+        Hx = self._H @ x
+        stat = Hx + q + self._K_solver.T @ lam
+        up, dn = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
+        with np.errstate(invalid="ignore"):
+            comp = np.where(up > 0.0, up * np.abs(bu - Kx), 0.0).sum()
+            comp += np.where(dn > 0.0, dn * np.abs(Kx - bl), 0.0).sum()
+        gap = comp + np.abs(stat) @ np.abs(x)
+        return float(gap / max(abs(0.5 * x @ Hx + q @ x), 1e-300))
 
     def _limit_time(self, kw: dict, own: float, spent: float) -> None:
         """Set ``kw["time_limit"]`` to what is left of the step's deadline and of DAQP's own
