@@ -259,10 +259,10 @@ def test_paper_low_rank_window_daqp_reaches_the_optimum():
     ``closed_loop_study --part lowrank``): DAQP's proximal iterations stopped at DAQP's own
     tolerance were "solved" 1.7e-4 above the optimum (gap 5.2e-4, refused, no fallback
     here); with the backend's tolerance it is certified at the reference's cost."""
-    from plants import GaussianNoise, collect_data, paper_lti
-    from reference import reference_deepc
-
     from deepc_casadi.presets import PAPER_LOW_RANK
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    from reference import reference_deepc
 
     u, y = collect_data(paper_lti(), T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
     ctrl = DeePC(u, y, **PAPER_LOW_RANK, solver="daqp", fallback_solver=None)
