@@ -878,7 +878,9 @@ def test_l1_gap_bounds_the_true_excess(lam, factor):
     assert info["row_violation"] == pytest.approx((factor - 1) * lam, rel=1e-6)
     excess = (cost - ref["cost"]) / ref["cost"]
     assert excess > 1e-6  # really suboptimal ...
-    assert info["gap"] >= excess * (1 - 1e-3)  # ... and the certificate says so
+    # ... and the certificate says so, relative to max(|J|, check_tol·J_data) (problem.md)
+    den = max(abs(cost), ctrl.check_tol * ctrl._cost_scale)
+    assert info["gap"] >= (cost - ref["cost"]) / den * (1 - 1e-3)
     assert status.startswith("inaccurate: optimality gap")
 
 
