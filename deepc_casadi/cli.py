@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import __version__
+
 if TYPE_CHECKING:
     from .experiments import RunOptions
 
@@ -76,10 +78,14 @@ def run_demo(
     Raises
     ------
     ValueError
-        For a negative ``seed`` or an ``out`` that cannot be used as a folder (e.g. an
-        existing file), both checked before the closed loops run.
+        For a negative ``seed``, an unknown ``solver`` or an ``out`` that cannot be used as
+        a folder (e.g. an existing file), all checked before the folder is created and the
+        closed loops run.
     """
     _check_seed(seed)
+    from .validation import check_solver_name
+
+    check_solver_name(solver, "--solver")
     # before the closed loops run: a file named like the folder fails here, not at the end
     from .experiments.output import check_out_dir
 
@@ -244,7 +250,7 @@ def run_export(
     name: str | None = None,
     data: str | None = None,
     inputs: int | None = None,
-    preset: str = "paper",
+    preset: str = "recommended",
     seed: int = 0,
     quiet: bool = False,
     solver: str | None = None,
@@ -253,10 +259,10 @@ def run_export(
 
     ``data`` is a CSV file with one sample per row, the ``inputs`` input columns first and
     the outputs after them (a header row, blank lines and ``#`` comments are skipped);
-    without it the paper's data set of
-    ``paper_lti()`` is used. ``preset`` is ``"paper"`` or ``"recommended"``
-    (:mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"`` or ``"qrqp"``) adds
-    the QP solver: a complete C controller.
+    without it the paper's data set of ``paper_lti()`` is used. ``preset`` is
+    ``"recommended"`` (the settings that regulate the paper's plant) or ``"paper"`` (the
+    paper's, which drift; :mod:`deepc_casadi.presets`). ``solver`` (``"daqp"``, ``"osqp"``
+    or ``"qrqp"``) adds the QP solver: a complete C controller.
 
     Parameters
     ----------
@@ -268,8 +274,8 @@ def run_export(
         Path of the CSV data file.
     inputs : int, optional
         Number of input columns of ``data``; required with ``data``.
-    preset : {"paper", "recommended"}
-        Controller settings (default ``"paper"``).
+    preset : {"recommended", "paper"}
+        Controller settings (default ``"recommended"``).
     seed : int
         Seed of the default data set (ignored with ``data``).
     quiet : bool
@@ -329,7 +335,7 @@ def _experiment_options(args, default_out: str) -> RunOptions:
 
     if args.quick and args.full:
         raise ValueError("--quick and --full exclude each other")
-    size = "smoke" if args.quick else "full" if args.full else "quick"
+    size = "quick" if args.quick else "full" if args.full else "default"
     return RunOptions(
         out=args.out or default_out,
         size=size,
@@ -351,7 +357,8 @@ def _add_run_options(
         p.add_argument(
             "--scenario",
             default="gaussian",
-            help="gaussian (default), uniform or spring (the paper's §4.2-4.3)",
+            help="gaussian (default), uniform or spring (the paper's §4.2-4.3), or a TOML "
+            "file (docs/custom_scenario.md)",
         )
     if evaluation:
         # not for train: its episodes are set by --samples, it runs no evaluation
@@ -367,8 +374,17 @@ def _add_run_options(
     p.add_argument("--data-seed", type=int, default=1, help="seed of the data set (default 1)")
     p.add_argument("--solver", default="daqp", help="QP solver of the controllers (daqp)")
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true", help="smoke-test sizes (seconds)")
-    size.add_argument("--full", action="store_true", help="the paper's sizes (10 seeds)")
+    size.add_argument(
+        "--quick",
+        action="store_true",
+        help="size preset 'quick': 1 seed, short runs and trainings, for a check (compare: "
+        "about 20 s on 2 cores); without --quick/--full: preset 'default' (2 seeds, ~1 min)",
+    )
+    size.add_argument(
+        "--full",
+        action="store_true",
+        help="size preset 'full': the paper's training budgets, 10 seeds (tens of minutes)",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
@@ -384,10 +400,30 @@ def _parser() -> argparse.ArgumentParser:
         prog="deepc-casadi",
         description="DeePC in CasADi: the S-DeePC paper's evaluation, a demo and the C export.",
     )
+    parser.add_argument("--version", action="version", version=f"deepc-casadi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
+    from .experiments.registry import BUILTIN
+
+    builtin = ",".join(BUILTIN)
     c.add_argument(
-        "--tuners", default="fixed,sarsa,hanke,hunt", help="comma list (default: all four)"
+        "--tuners",
+        default=builtin,
+        help=f"comma list of {builtin} and installed tuners (default: {builtin})",
+    )
+    c.add_argument(
+        "--tuner",
+        action="append",
+        default=[],
+        metavar="MODULE:FACTORY",
+        help="also compare this tuner: a factory returning a Tuner, or a TunerEntry "
+        "(repeatable; docs/custom_tuner.md)",
+    )
+    c.add_argument(
+        "--reference",
+        choices=["mpc"],
+        help="add the model-based reference row: MPC with the true model (same horizon, "
+        "weights, bounds and past window)",
     )
     c.add_argument("--sarsa-samples", type=int, help="S-DeePC training: samples per λ_g value")
     c.add_argument("--hunt-epochs", type=int, help="DeePC-Hunt training epochs")
@@ -417,7 +453,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--data", help="CSV: inputs then outputs per row (default: paper data)")
     e.add_argument("--inputs", type=int, help="number of input columns in --data")
-    e.add_argument("--preset", default="paper", help="paper (default) or recommended")
+    e.add_argument(
+        "--preset",
+        default="recommended",
+        help="recommended (default: regulates the paper's plant) or paper (the paper's "
+        "settings, which drift: docs/closed_loop.md)",
+    )
     e.add_argument("--seed", type=int, default=0, help="seed of the default data set")
     e.add_argument(
         "--solver", help="daqp, osqp or qrqp: a complete C controller (default: QP data only)"
@@ -491,29 +532,33 @@ def _run_experiment(args) -> None:
     from . import experiments as ex
     from .experiments.commands import parse_tuners
 
-    ex.get_scenario(args.scenario)  # unknown scenario: one clear line before any work
+    # unknown scenario or a bad file: one clear line before any work
+    if args.scenario.endswith(".toml") or Path(args.scenario).is_file():
+        scenario = ex.load_scenario(args.scenario)
+    else:
+        scenario = ex.get_scenario(args.scenario)
+    name = scenario.name
     if args.command == "compare":
-        opts = _experiment_options(args, f"results/compare_{args.scenario}")
+        opts = _experiment_options(args, f"results/compare_{name}")
         path = ex.compare(
-            args.scenario,
-            parse_tuners(args.tuners),
+            scenario,
+            tuple(dict.fromkeys(parse_tuners(args.tuners) + tuple(args.tuner))),
             opts,
             sarsa_samples=args.sarsa_samples,
             hunt_epochs=args.hunt_epochs,
+            reference=args.reference,
         )
     elif args.command == "sweep":
-        opts = _experiment_options(args, f"results/sweep_{args.scenario}")
+        opts = _experiment_options(args, f"results/sweep_{name}")
         lambdas = _floats(args.lambdas, "--lambdas") if args.lambdas else None
-        path = ex.sweep(args.scenario, lambdas, opts)
+        path = ex.sweep(scenario, lambdas, opts)
     elif args.command == "sensitivity":
-        opts = _experiment_options(args, f"results/sensitivity_{args.param}_{args.scenario}")
+        opts = _experiment_options(args, f"results/sensitivity_{args.param}_{name}")
         values = _floats(args.values, "--values") if args.values else None
-        path = ex.sensitivity(
-            args.param, args.scenario, values, opts, sarsa_samples=args.sarsa_samples
-        )
+        path = ex.sensitivity(args.param, scenario, values, opts, sarsa_samples=args.sarsa_samples)
     else:  # train
-        opts = _experiment_options(args, f"results/train_{args.scenario}")
-        table = ex.train_sarsa(args.scenario, opts, samples=args.samples, table=args.table)
+        opts = _experiment_options(args, f"results/train_{name}")
+        table = ex.train_sarsa(scenario, opts, samples=args.samples, table=args.table)
         if not args.quiet:
             info = (table.with_suffix(".json")).read_text()
             print(f"Q-table written to {table}\n{info}")
