@@ -188,6 +188,9 @@ class AnswerChecker:
         lim = [np.where(np.isfinite(v), np.abs(v), 0.0) for v in (self.plan_lo, self.plan_hi)]
         plan_sc = np.concatenate([np.tile(u_sc, N), np.tile(y_sc, N)])
         self.plan_scale = np.maximum(plan_sc, np.maximum(*lim))
+        #: the tracking cost of a plan one data scale off in every entry: check_tol times it
+        #: is the smallest |J| a gap is relative to (docs/problem.md, "A gap at J ≈ 0")
+        self.cost_scale = N * float(np.diag(spec.Q) @ y_sc**2 + np.diag(spec.R) @ u_sc**2)
         # rows with a missing side (their multiplier must not point at it)
         self.no_hi = np.flatnonzero(~self.fin_hi)
         self.no_lo = np.flatnonzero(~self.fin_lo)
@@ -442,7 +445,7 @@ def dual_certificate_gap(chk: AnswerChecker, pt: KKTPoint) -> float:
     Returns
     -------
     float
-        ``(J(g) - dual bound) / |J(g)|``.
+        ``(J(g) - dual bound) / max(|J(g)|, check_tol·cost_scale)``.
     """
     x, cost = pt.x, pt.cost
     if pt.pviol == 0.0:
@@ -450,7 +453,8 @@ def dual_certificate_gap(chk: AnswerChecker, pt: KKTPoint) -> float:
     else:
         xf, s = chk.feasible_dual(x, pt.Cx, pt.rviol, pt.lo, pt.hi)
     Pxf = pt.Px if xf is x else chk.Pd @ xf
-    return (cost + 0.5 * s * s * (xf @ Pxf) + s * (pt.q @ xf)) / max(abs(cost), 1e-300)
+    floor = pt.tol * chk.cost_scale
+    return (cost + 0.5 * s * s * (xf @ Pxf) + s * (pt.q @ xf)) / max(abs(cost), floor, 1e-300)
 
 
 def lagrangian_gap(chk: AnswerChecker, pt: KKTPoint) -> float:
@@ -471,7 +475,7 @@ def lagrangian_gap(chk: AnswerChecker, pt: KKTPoint) -> float:
     Returns
     -------
     float
-        The gap relative to ``|J|``.
+        The gap relative to ``max(|J|, check_tol·cost_scale)``.
     """
     x, y, w, Cx, lo, hi, b = pt.x, pt.y, pt.w, pt.Cx, pt.lo, pt.hi, pt.b
     fh, fl = chk.fin_hi, chk.fin_lo
@@ -483,8 +487,9 @@ def lagrangian_gap(chk: AnswerChecker, pt: KKTPoint) -> float:
     if pt.dres > STATIONARITY_ROUNDOFF:
         comp += chk.stationarity_gap(pt.stat, x, w, Cx, lo, hi)
     cost, tol = pt.cost, pt.tol
-    gap = comp / max(abs(cost), 1e-300)
+    floor = tol * chk.cost_scale
+    gap = comp / max(abs(cost), floor, 1e-300)
     if gap > tol and chk.has_eq:  # the round-off floor matters only for a failing gap
         ulps = np.abs(y) @ (chk.Ad_abs @ np.abs(x) + np.abs(b))
-        gap = comp / max(abs(cost), STATIONARITY_ROUNDOFF * ulps / tol, 1e-300)
+        gap = comp / max(abs(cost), floor, STATIONARITY_ROUNDOFF * ulps / tol, 1e-300)
     return gap
