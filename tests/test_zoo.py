@@ -256,8 +256,9 @@ def test_a_plant_at_rest_on_its_reference_is_certified(reg, offset):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 22: coupled masses at rest (reg_g='l2', noise-free): every closed-loop "
-    "step 'inaccurate: optimality gap ~1e-2' (0 of 8 certified; 97 of 600 in the full run)",
+    reason="issue 22: coupled masses at rest on the reference (reg_g='l2', noise-free): "
+    "every closed-loop step 'inaccurate: optimality gap ~1e-2' at J ~ 3e-8 (bench_zoo: 0 of "
+    "15; the issue: 97 of 600 steps)",
 )
 def test_the_at_rest_closed_loop_is_certified():
     case = zoo.build("at-rest")
@@ -310,16 +311,19 @@ def test_an_infeasible_window_is_not_reported_solved(reg):
             "l2",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="issue 22: infeasible bounds reported 'solver: overdetermined initial "
-                "active set' (daqp fallback) after ~0.9 s of proxqp (1000+ ms vs ~1 ms a step)",
+                reason="issue 22: infeasible bounds: proxqp runs to PROXQP_MAX_ITER_REACHED "
+                "(1000 outer iterations, 0.9-2.6 s here) and the daqp fallback says 'solver: "
+                "overdetermined initial active set' (u_min = u_max rows)",
             ),
         ),
         pytest.param(
             "l1",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="issue 22: infeasible bounds on the ℓ1 dual reported 'solver: iteration "
-                "limit' after ~0.2 s (the dual is unbounded; no Farkas certificate)",
+                reason="issue 22: infeasible bounds on the ℓ1 dual: proxqp reports "
+                "PROXQP_DUAL_INFEASIBLE (a ray of the dual: the Farkas certificate) but it "
+                "becomes a failed solve, is polished (5 KKT factorizations, ~170 ms) and the "
+                "daqp fallback ends 'solver: iteration limit' (0.2-0.7 s in all)",
             ),
         ),
     ],
