@@ -20,13 +20,14 @@ checked feasible to 1e-6 relative). For a case whose windows are all infeasible:
 controller's status and its time relative to the median step of the feasible base case.
 
 Run:  python benchmarks/bench_zoo.py [--quick] [--cases pulley,at-rest] [--windows 20]
-      [--steps 60] [--clean]
+      [--steps 60] [--clean] [--solvers proxqp,daqp]
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import re
 import time
 import warnings
 
@@ -148,7 +149,8 @@ def _sqrt(W: np.ndarray) -> np.ndarray:
 class Runner:
     """All controllers and cvxpy solvers of one (case, regularizer), interleaved per window."""
 
-    def __init__(self, case: zoo.ZooCase, reg: str, solvers=SOLVERS) -> None:
+    def __init__(self, case: zoo.ZooCase, reg: str, solvers=None) -> None:
+        solvers = tuple(solvers or SOLVERS)
         kw = case.deepc_kwargs(reg)
         t0 = time.perf_counter()
         self.ctrls = {s: DeePC(**kw, solver=s) for s in solvers}
@@ -220,7 +222,7 @@ class Runner:
 def _short(status: str) -> str:
     """A status without its figures (so equal failures count together)."""
     head = status.split(" above ")[0].split(" after ")[0]
-    return "".join(ch for ch in head if not (ch.isdigit() or ch in ".e+-")).strip()[:48]
+    return re.sub(r"\s+", " ", re.sub(r"[-+]?\d[\d.]*(e[-+]?\d+)?", "", head)).strip()[:48]
 
 
 def closed_loop(runner: Runner, case: zoo.ZooCase, steps: int, seed: int = 3):
@@ -242,10 +244,10 @@ def closed_loop(runner: Runner, case: zoo.ZooCase, steps: int, seed: int = 3):
     return us, ys
 
 
-def run_case(case: zoo.ZooCase, windows: int, steps: int, regs=None) -> list[dict]:
+def run_case(case: zoo.ZooCase, windows: int, steps: int, solvers=SOLVERS) -> list[dict]:
     rows = []
-    for reg in regs or case.lambda_g:
-        runner = Runner(case, reg)
+    for reg in case.lambda_g:
+        runner = Runner(case, reg, solvers)
         w = min(windows, CAPS.get(case.name.removesuffix("-clean"), windows))
         s = min(steps, 3 * CAPS.get(case.name.removesuffix("-clean"), steps))
         sources = []
@@ -281,8 +283,8 @@ HEADER = (
 
 def _format_row(row: dict) -> str:
     r = row["res"]
-    cert = " / ".join(f"{100 * r[s]['cert']:.0f} %" for s in SOLVERS)
-    ms = " | ".join(f"{r[n]['ms']:.3g}" for n in (*SOLVERS, *CVXPY))
+    cert = " / ".join(f"{100 * r[s]['cert']:.0f} %" if s in r else "—" for s in SOLVERS)
+    ms = " | ".join(f"{r[n]['ms']:.3g}" if n in r else "—" for n in (*SOLVERS, *CVXPY))
     base = r["proxqp"]["ms"]
     ratios = " | ".join(f"{r[n]['ms'] / base:.2g}x" for n in CVXPY)
     err = r["proxqp"]["err"]
@@ -296,6 +298,8 @@ def _failures(rows: list[dict]) -> list[str]:
     out = []
     for row in rows:
         for n in (*SOLVERS, *CVXPY):
+            if n not in row["res"]:
+                continue
             bad = collections.Counter(
                 {
                     k: v
@@ -322,6 +326,8 @@ def infeasible_report(case: zoo.ZooCase, rows: list[dict]) -> list[str]:
         if row["case"] != case.name:
             continue
         for n in (*SOLVERS, *CVXPY):
+            if n not in row["res"]:
+                continue
             res = row["res"][n]
             ref = base.get(row["reg"], {}).get(n, {}).get("ms", float("nan"))
             statuses = ", ".join(f"{v}x '{k}'" for k, v in res["statuses"].most_common(2))
@@ -339,11 +345,17 @@ def main(argv=None) -> None:
     ap.add_argument("--windows", type=int, default=30, help="data windows per case")
     ap.add_argument("--steps", type=int, default=100, help="closed-loop steps per case")
     ap.add_argument("--clean", action="store_true", help="also the noise-free variants")
+    ap.add_argument(
+        "--solvers",
+        default=",".join(SOLVERS),
+        help="controllers' solvers (the first drives the closed loop; left out: '—')",
+    )
     args = ap.parse_args(argv)
     windows, steps = args.windows, args.steps
     if args.quick:
         windows, steps = min(windows, QUICK["windows"]), min(steps, QUICK["steps"])
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     if "infeasible-3x3" in names and "linear-3x3" not in names:
         names.insert(names.index("infeasible-3x3"), "linear-3x3")  # its time scale
     print(f"bench_zoo: {time.strftime('%Y-%m-%d %H:%M')} windows={windows} steps={steps}")
@@ -357,7 +369,7 @@ def main(argv=None) -> None:
         for kw in variants:
             case = zoo.build(name, **kw)
             cases.append(case)
-            rows += run_case(case, windows, steps)
+            rows += run_case(case, windows, steps, solvers)
     print("\nNot certified (status counts):")
     print("\n".join(_failures(rows)) or "none")
     for case in cases:
