@@ -11,11 +11,12 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from . import validation
+from . import clock, validation
 from .backends import BackendResult, make_backend
 from .backends.guard import GuardedBackend
 from .codegen import CompiledFunction, compile_function
 from .hankel import as_signal, as_trajectory, check_persistency, hankel
+from .lowrank import _deepc_low_rank
 from .polish import ActiveSetPolisher
 from .problem import (
     ProblemSpec,
@@ -230,6 +231,14 @@ class DeePC:
         the exact row screening that proxqp gets on the ℓ1 dual (docs/performance.md).
     order : int, optional
         State order, if known: tightens the persistency-of-excitation check.
+    hankel_rank : int or "auto", optional
+        The S-DeePC paper's low-rank step (docs/problem.md): the outputs are replaced by
+        nearby data, found by Cadzow's iteration, whose depth-``T_ini + horizon`` Hankel
+        matrix has this rank (``"auto"``: ``m·L + n``, ``n`` = ``order`` or estimated from
+        the singular values), inputs kept; see
+        :func:`deepc_casadi.lowrank.low_rank_approximation`. Default None: the raw data.
+        The result (new data, rank, order, rounds, residual) is attribute ``low_rank``;
+        ``u_data``/``y_data`` stay the data given.
     codegen : bool
         Compile the QP data to C (default); False evaluates with CasADi's VM.
     check_tol : float
@@ -314,6 +323,7 @@ class DeePC:
         *,
         solver_options: dict | None = None,
         order: int | None = None,
+        hankel_rank: int | str | None = None,
         codegen: bool = True,
         check_tol: float = 1e-6,
         polish: bool | str = "always",
@@ -377,6 +387,10 @@ class DeePC:
                 k = int(np.argmax(lo > hi))
                 raise ValueError(f"{nm}_min > {nm}_max on channel {k}: {lo[k]} > {hi[k]}")
 
+        # the paper's low-rank step: the Hankel blocks are built from the approximated data
+        self.low_rank = _deepc_low_rank(u, y, L, hankel_rank, order)
+        if self.low_rank is not None:
+            u, y = self.low_rank.u, self.low_rank.y
         Hu, Hy = hankel(u, L), hankel(y, L)
         Ti = self.T_ini
         self.spec = ProblemSpec(
@@ -423,7 +437,7 @@ class DeePC:
         #: the fallback solver in use (None: none)
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self.time_limit = time_limit
-        self._deadline = None  # perf_counter() deadline of the current step, or None
+        self._deadline = None  # clock.now() deadline of the current step, or None
         g_rows = self.form.extra.get("g_rows")
         screen = np.arange(g_rows.start, g_rows.stop) if g_rows is not None else None
         self._backends = [[make_backend(solver, solver_options, screen_rows=screen), 0]]
@@ -565,8 +579,15 @@ class DeePC:
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
             f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: {kind}, "
-            f"{self.form.n} variables, data {data})"
+            f"{self.form.n} variables, data {data}{self._low_rank_text()})"
         )
+
+    def _low_rank_text(self) -> str:
+        lr = self.low_rank
+        if lr is None:
+            return ""
+        how = "estimated" if lr.order_estimated else "given"
+        return f"; low-rank data: hankel_rank={lr.rank}, n={lr.order} ({how})"
 
     @property
     def time_limit(self) -> float | None:
@@ -731,7 +752,7 @@ class DeePC:
         DeePCSolution
             ``status == "solved"`` only when the solution passed the checks.
         """
-        t0 = time.perf_counter()
+        t0 = clock.now()
         limit = self.time_limit
         deadline = None if limit is None else t0 + limit
         if deadline is not None or self._deadline is not None:
@@ -749,7 +770,7 @@ class DeePC:
             self._Pd = self._P.toarray()
             self._P_version += 1
         # seconds per phase of this step, for the benchmark's overhead split
-        self._times = times = {"data": time.perf_counter() - t0, "kkt_reuse": 0.0}
+        self._times = times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
         times.update(solver=0.0, polish=0.0, checks=0.0)
         res, Mg, g, sigma, cost, status, info = self._attempt(0, q, b, lo, hi)
         self._last = None
@@ -758,6 +779,12 @@ class DeePC:
             status = f"time limit of {limit:g} s reached: {status}"
         elif status != "solved" and len(self._backends) > 1:
             first = (status, info)
+            fallback = self._backends[1][0]
+            finite = np.isfinite(res.x).all() and np.isfinite(res.w).all()
+            if finite and getattr(fallback, "active_set", False):
+                # an active-set fallback finishes a near-optimal first answer in a few steps,
+                # where its cold start can stop short on an ill-conditioned window
+                fallback.warm_start(res.x, res.y, res.w)
             res, Mg, g, sigma, cost, status, info = self._attempt(1, q, b, lo, hi)
             info["primary"] = {"status": first[0], **first[1]}
             info["fallback_solver"] = self.fallback_solver
@@ -798,7 +825,7 @@ class DeePC:
             sigma_y=np.asarray(sigma).reshape(self.T_ini, self.p),
             cost=float(cost),
             status=status,
-            solve_time=time.perf_counter() - t0,
+            solve_time=clock.now() - t0,
             lambda_g=lam_g,
             lambda_y=lam_y,
             iterations=res.iterations,
@@ -1054,7 +1081,7 @@ class DeePC:
 
     def _late(self) -> bool:
         """Whether this step's time budget is spent."""
-        return self._deadline is not None and time.perf_counter() > self._deadline
+        return self._deadline is not None and clock.now() > self._deadline
 
     def _stationarity_gap(self, stat, x, w, Cx, lo, hi) -> float:
         """What a stationarity residual ``stat = Px + q + Aᵀy + Cᵀw`` adds to the primal gap.

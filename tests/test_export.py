@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,6 +57,7 @@ def _close(a: np.ndarray, b: np.ndarray, what: str) -> None:
     np.testing.assert_allclose(fa, fb, rtol=1e-9, atol=1e-9 * scale, err_msg=what)
 
 
+@pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize(("reg_g", "reg_y", "bounded"), CASES)
 def test_exported_c_matches_python(paper_data, tmp_path, reg_g, reg_y, bounded):
@@ -142,6 +146,7 @@ def test_makefile_and_timing_mode(paper_data, tmp_path):
     assert "deepc_qp_fill" in readme
 
 
+@pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize("name", ["P", "u"])
 def test_names_that_prefix_generated_locals_still_build(paper_data, tmp_path, name):
@@ -266,7 +271,7 @@ def _build_cmd(d, *defines, out="prog"):
         return makefile.split(f"{key} = ")[1].split("\n")[0].split()
 
     cflags = makefile.split("CFLAGS ?= ")[1].split("\n")[0].split()
-    srcs = ["main.c", "deepc.c", "deepc_solver.c"]
+    srcs = makefile.split("$(CPPFLAGS) ")[1].split(" $(LDLIBS)")[0].split()
     return [GCC, *cflags, *defines, *var("CPPFLAGS"), *srcs, *var("LDLIBS"), "-o", out]
 
 
@@ -298,6 +303,7 @@ def exported(request, paper_data, tmp_path_factory):
     return solver, ctrl, d, files, u, y
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_controller_matches_python(exported):
     """The C step's u_plan equals DeePC.solve's plan to 1e-6 whenever it reports success."""
@@ -322,16 +328,11 @@ def test_controller_matches_python(exported):
         assert np.all(np.abs(plan) <= U_BOUND * (1 + 1e-6) + 1e-6)
         assert np.all(out["residuals"] <= 1e-6)
         active.append(bool(np.any(np.isclose(np.abs(sol.u), U_BOUND, atol=1e-9))))
-    if (solver, ctrl.reg_g) == ("daqp", "l1"):
-        # DAQP on the ℓ1 dual: documented to report one window (λ_g = 1e-3, far reference)
-        # infeasible (status 2); it must solve the others, the paper's λ_g first of all
-        assert statuses[0] == STATUS_OK and n_ok >= len(WINDOWS) - 1
-        assert set(statuses) <= {STATUS_OK, STATUS_ESOLVER}
-    else:
-        assert n_ok == len(WINDOWS)
-        assert any(active) and not all(active)  # bounds active in some windows only
+    assert n_ok == len(WINDOWS)
+    assert any(active) and not all(active)  # bounds active in some windows only
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_controller_status_checks(exported):
     """Bad parameters give EPARAM; with a zero tolerance the bound/KKT checks fire."""
@@ -356,13 +357,18 @@ def test_controller_status_checks(exported):
     assert np.any(out["residuals"] > 0)
     _, status, out_ok = _run(d, params)
     assert status == STATUS_OK
-    np.testing.assert_array_equal(out["u_plan"], out_ok["u_plan"])  # the rejected plan
+    # the rejected plan; DAQP's step tried again (fallback proximal weight), so its last try's
+    assert out["attempts"][0] == 2
+    np.testing.assert_allclose(out["u_plan"], out_ok["u_plan"], atol=1e-5)
 
 
 @needs_gcc
 def test_controller_export_files(exported):
     solver, ctrl, d, files, u, y = exported
-    assert {"deepc.c", "deepc.h", "deepc_solver.c", "deepc_solver.h", "main.c"} <= set(files)
+    generated = ["deepc_solver.c", "deepc_solver.h"]
+    if solver == "daqp":
+        generated = ["deepc_data.c", "deepc_data.h", "deepc_structure.h"]
+    assert {"deepc.c", "deepc.h", "main.c", *generated} <= set(files)
     assert {"Makefile", "README.md"} <= set(files)
     header = (d / "deepc.h").read_text()
     assert "int deepc_step(const double* params, double* u_plan);" in header
@@ -384,6 +390,139 @@ def test_controller_export_files(exported):
     assert out["seconds_per_call"][0] > 0
 
 
+_DRIVER = r"""
+#include <stdio.h>
+#include "deepc.h"
+static void show(const char* label, const double* v, int n) {
+  int k;
+  printf("%s", label);
+  for (k = 0; k < n; ++k) printf(" %.17g", v[k]);
+  printf("\n");
+}
+int main(void) {
+  static double p[DEEPC_N_PARAMS], u[DEEPC_N_PLAN];
+  int k, s;
+  const char* labels[3] = {"cold", "warm", "reset"};
+  for (k = 0; k < DEEPC_N_PARAMS; ++k)
+    if (scanf("%lf", &p[k]) != 1) return 2;
+  for (k = 0; k < 3; ++k) {
+    if (k == 2) deepc_reset();
+    s = deepc_step(p, u);
+    printf("%s %d %d %d\n", labels[k], s, deepc_iterations(), deepc_attempts());
+    show(k == 0 ? "plan_cold" : k == 1 ? "plan_warm" : "plan_reset", u, DEEPC_N_PLAN);
+  }
+  show("x", deepc_primal(), DEEPC_N_PRIMAL);
+  show("lam", deepc_multipliers(), DEEPC_N_ROWS);
+  show("residuals", deepc_residuals(), DEEPC_N_RESIDUALS);
+  return 0;
+}
+"""
+
+
+def _daqp_only(exported):
+    if exported[0] != "daqp" or GCC is None:
+        pytest.skip("the warm start is DAQP's")
+    return exported
+
+
+def test_daqp_step_warm_starts_and_resets(exported):
+    """The second call on the same window starts from the first's active set (fewer DAQP
+    iterations, same plan); after deepc_reset() the third repeats the first (cold) exactly.
+    The residuals of the answer equal the README's formulas in numpy on the printed x, λ."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    (d / "driver.c").write_text(_DRIVER)
+    cmd = _build_cmd(d, out="driver")
+    cmd[cmd.index("main.c")] = "driver.c"
+    proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ini, ref = (u[120:122], y[120:122]), [0.3, 0.1]
+    data = ctrl.qp_data(*ini, ref, lambda_g=0.3)
+    run = subprocess.run(
+        ["./driver"],
+        cwd=d,
+        input=" ".join(map(repr, data["params"].tolist())),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    out = _parse(run.stdout)
+    (s_cold, it_cold, _), (s_warm, it_warm, tries_warm), (s_reset, it_reset, _) = (
+        out[k].astype(int) for k in ("cold", "warm", "reset")
+    )
+    assert (s_cold, s_warm, s_reset) == (STATUS_OK,) * 3
+    assert it_warm < it_cold and tries_warm == 1
+    assert it_reset == it_cold
+    np.testing.assert_array_equal(out["plan_reset"], out["plan_cold"])
+    np.testing.assert_allclose(out["plan_warm"], out["plan_cold"], atol=1e-9)
+    sol = ctrl.solve(*ini, ref, lambda_g=0.3)
+    np.testing.assert_allclose(out["plan_cold"].reshape(12, 2), sol.u, atol=1e-6)
+    expected = _kkt_residuals_numpy(data, out["x"], out["lam"])
+    np.testing.assert_allclose(out["residuals"], expected, rtol=1e-6, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_daqp_false_infeasibility_is_retried(exported):
+    """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
+    window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
+    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's
+    (to 1e-9 after the active-set polish, to 1e-6 only without it)."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    if ctrl.reg_g != "l1":
+        pytest.skip("the ℓ1 dual's window")
+    ini, ref = (u[233:235], y[233:235]), [3.0, -2.0]
+    params = ctrl.qp_data(*ini, ref, lambda_g=1e-3)["params"]
+    proc = subprocess.run(
+        _build_cmd(d, "-DDEEPC_FALLBACK=0", out="prog_nofb"), cwd=d, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rc, status, _ = _run(d, params, prog="./prog_nofb")
+    assert (rc, status) == (3, STATUS_ESOLVER)
+    rc, status, out = _run(d, params)
+    assert (rc, status) == (0, STATUS_OK) and out["attempts"][0] == 2
+    sol = ctrl.solve(*ini, ref, lambda_g=1e-3)
+    np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+    # the fallback's proximal answer is 8.5e-7 off; the active-set polish makes it exact
+    assert out["polished"][0] == 1
+    np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-9)
+    proc = subprocess.run(
+        _build_cmd(d, "-DDEEPC_POLISH=0", out="prog_nopolish"),
+        cwd=d,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rc, status, raw = _run(d, params, prog="./prog_nopolish")
+    assert (rc, status) == (0, STATUS_OK) and raw["polished"][0] == 0
+    assert np.abs(raw["u_plan"].reshape(12, 2) - sol.u).max() > 1e-8
+
+
+def test_daqp_step_sequence_mode(exported):
+    """``./prog -s`` steps through consecutive windows with the state carried over: every
+    step certified and equal to DeePC.solve's plan; warm steps need fewer iterations."""
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    windows = [(60 + k, [0.5, 0.2] if k < 4 else [-0.3, 0.1]) for k in range(8)]
+    params = [ctrl.qp_data(u[k : k + 2], y[k : k + 2], r)["params"] for k, r in windows]
+    run = subprocess.run(
+        ["./prog", "-s"],
+        cwd=d,
+        input="\n".join(" ".join(map(repr, p.tolist())) for p in params),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stdout[-2000:]
+    blocks = run.stdout.split("status ")[1:]
+    assert len(blocks) == len(windows)
+    iters = []
+    for (k, r), block in zip(windows, blocks, strict=True):
+        out = _parse("status " + block)
+        assert out["status"][0] == STATUS_OK and out["seconds"][0] >= 0
+        sol = ctrl.solve(u[k : k + 2], y[k : k + 2], r)
+        np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
+        iters.append(out["iterations"][0])
+    assert np.median(iters[1:]) < iters[0]
+
+
 def test_solver_refusals(paper_data, tmp_path):
     _, u, y = paper_data
     l1 = DeePC(u, y, T_ini=2, horizon=12, reg_g="l1", codegen=False)
@@ -395,6 +534,12 @@ def test_solver_refusals(paper_data, tmp_path):
     with pytest.raises(ValueError, match="osqp.*reg_g='l1'"):
         l1.export_c(tmp_path, solver="osqp")
     assert list(tmp_path.iterdir()) == []  # refused before writing anything
+    ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", codegen=False)
+    with pytest.raises(ValueError, match="unknown DAQP settings.*eps_proxx"):
+        ctrl.export_c(tmp_path / "d", solver="daqp", solver_options={"daqp": {"eps_proxx": 1}})
+    with pytest.raises(ValueError, match="must be {'daqp'"):
+        ctrl.export_c(tmp_path / "d", solver="daqp", solver_options={"print_time": False})
+    assert list(tmp_path.iterdir()) == []
 
 
 # mutation pass 3 (backends, simulate, to_function, export, fileio): each test kills a
@@ -459,6 +604,7 @@ def test_exported_kkt_residuals_follow_their_formulas(paper_data, reg_y):
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not found")
 def test_exported_step_checks_each_channel_bound_and_the_kkt_tolerance(paper_data, tmp_path):
     """Kills e09 (every channel checked against channel 0's input bounds), e10 (the KKT
@@ -556,3 +702,154 @@ def test_exported_residuals_flag_a_multiplier_against_an_absent_bound(paper_data
         expected = _kkt_residuals_numpy(d, x, bad)
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15, err_msg=side)
         assert got[2] > 1e3 * max(clean[2], 1e-9), side  # the wrong sign is what shows
+
+
+# ------------------------------------------------------------------ templates and packaging
+
+REPO = Path(__file__).resolve().parents[1]
+
+_WHEEL_SCRIPT = """
+import json, subprocess, sys
+from pathlib import Path
+import numpy as np
+import deepc_casadi
+from deepc_casadi import DeePC
+from plants import GaussianNoise, collect_data, paper_lti
+
+u, y = collect_data(paper_lti(), T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
+ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g="l2", u_min=-0.5, u_max=0.5, codegen=False)
+out = Path(sys.argv[1])
+files = ctrl.export_c(out, solver="daqp")
+subprocess.run(["make"], cwd=out, check=True, capture_output=True)
+params = ctrl.qp_data(u[50:52], y[50:52], [1.0, 0.5])["params"]
+run = subprocess.run(["./prog", *map(repr, params.tolist())], cwd=out, capture_output=True,
+                     text=True)
+lines = {ln.split()[0]: ln.split()[1:] for ln in run.stdout.splitlines()}
+print(json.dumps({
+    "module": deepc_casadi.__file__,
+    "files": sorted(files),
+    "status": int(lines["status"][0]),
+    "plan": [float(v) for v in lines["u_plan"]],
+    "solve": ctrl.solve(u[50:52], y[50:52], [1.0, 0.5]).u.ravel().tolist(),
+}))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(GCC is None or shutil.which("make") is None, reason="needs gcc and make")
+def test_a_wheel_install_exports_a_controller(tmp_path):
+    """The templates ship in the wheel: built from this tree, installed into a fresh venv
+    (its dependencies seen through a .pth of this environment's site-packages, which does
+    not carry this tree's editable install), ``export_c(solver="daqp")`` writes a folder
+    whose ``make`` builds and whose step returns DeePC.solve's plan."""
+    import json
+    import sysconfig
+    import venv
+
+    # from a copy without build leftovers: an old egg-info's file list would add the
+    # templates to the wheel even without the package-data of pyproject.toml
+    src = tmp_path / "src"
+    leftovers = shutil.ignore_patterns(
+        "*.egg-info", ".git", "build", "dist", "__pycache__", ".pytest_cache"
+    )
+    shutil.copytree(REPO, src, ignore=leftovers)
+    wheels = tmp_path / "wheels"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(src)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = wheels.glob("deepc_casadi-*.whl")
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=False)
+    py = env_dir / "bin" / "python"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+         "--no-index", str(wheel)],
+        check=True,
+        capture_output=True,
+    )  # fmt: skip
+    site = subprocess.run(
+        [py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    # this environment's package folders (cmeel's proxsuite lives in a .pth-added one)
+    here = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    here += [p for p in sys.path if p.startswith(sys.prefix) and "site-packages" in p]
+    deps = [p for p in dict.fromkeys(here) if not Path(p).resolve().is_relative_to(REPO)]
+    (Path(site) / "deps.pth").write_text("\n".join(deps) + "\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["DEEPC_CASADI_CACHE"] = str(tmp_path / "cache")
+    work = tmp_path / "work"
+    work.mkdir()
+    run = subprocess.run(
+        [py, "-c", _WHEEL_SCRIPT, str(work / "out")],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    assert Path(got["module"]).resolve().is_relative_to(env_dir.resolve())
+    assert {"deepc.c", "deepc.h", "Makefile", "README.md", "main.c"} <= set(got["files"])
+    assert got["status"] == STATUS_OK
+    np.testing.assert_allclose(got["plan"], got["solve"], rtol=0, atol=1e-6)
+
+
+def test_export_sources_hold_no_c_or_markdown_text():
+    """The C, Makefile and README text lives in templates/export: no string literal of the
+    export module spans more than one line, except docstrings and the joiners of lines."""
+    import ast
+
+    import deepc_casadi.export as export
+
+    tree = ast.parse(Path(export.__file__).read_text())
+    docstrings = {
+        id(n.body[0].value)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.Module, ast.FunctionDef))
+        and n.body
+        and isinstance(n.body[0], ast.Expr)
+        and isinstance(n.body[0].value, ast.Constant)
+    }
+    long = [
+        (n.lineno, n.value[:40])
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Constant)
+        and isinstance(n.value, str)
+        and id(n) not in docstrings
+        and len(n.value.strip("\n{};* /").splitlines()) > 1
+    ]
+    assert long == []
+
+
+def test_every_template_is_used_and_fully_rendered(paper_data, tmp_path, monkeypatch):
+    """Each template file is rendered by some export (none left behind), and no ``${``
+    placeholder survives into an exported file."""
+    import deepc_casadi.export as export
+
+    root = Path(export.__file__).parent / "templates" / "export"
+    templates = {p.relative_to(root).as_posix() for p in root.rglob("*.in")}
+    seen = set()
+    original = export._template
+
+    def recording(rel):
+        seen.add(rel)
+        return original(rel)
+
+    monkeypatch.setattr(export, "_template", recording)
+    _, u, y = paper_data
+    cases = [("l1", "daqp", 1.0), ("l2", "daqp", 1.0), ("l2", "qrqp", 1.0)]
+    cases += [("l1", None, 1e3), ("projection", None, 1.0)]  # inputs in mA: scaled dual blocks
+    for k, (reg_g, solver, scale) in enumerate(cases):
+        ctrl = DeePC(
+            scale * u, y, T_ini=2, horizon=4, reg_g=reg_g, reg_y="l2", u_max=scale, codegen=False
+        )
+        for f in ctrl.export_c(tmp_path / str(k), solver=solver).values():
+            if f.suffix in {".c", ".h", ".md", ""} and "solver" not in f.parts[-3:-1]:
+                assert "${" not in f.read_text(errors="replace"), f
+    assert seen == templates
