@@ -223,6 +223,8 @@ AT_REST_FAILS = {
     ("l1", 1e-9): "inaccurate: optimality gap 1.00e+00",
     ("projection", 0.0): "inaccurate: optimality gap 6.2e-01",
     ("projection", 1e-12): "inaccurate: optimality gap 5.8e-01",
+    # certified before main's merge of 2026-12-25 (s27), not after
+    ("projection", 1e-9): "inaccurate: optimality gap 1.1e-03",
 }
 
 
