@@ -215,16 +215,11 @@ def test_large_cases_are_certified_and_match_the_reference(name):
 
 # ------------------------------------------------------------------ issue 22: known failures
 # measured on this machine (AMD EPYC, proxqp default, fallback daqp), seed 0
+# (the ℓ2 and projection cases were certified after the optimality gap's floor check_tol·cost_scale
+# and DAQP's tight proximal re-solve landed)
 AT_REST_FAILS = {
-    ("l2", 0.0): "inaccurate: optimality gap 1.6e-02 at J = 3.2e-08 (the optimum is 0)",
-    ("l2", 1e-12): "inaccurate: optimality gap 1.0e-01",
-    ("l2", 1e-9): "inaccurate: optimality gap 1.7e-03",
     ("l1", 1e-12): "inaccurate: optimality gap 1.00e+00 (J = λ_y‖y_ini‖₁ = 1.6e-07)",
     ("l1", 1e-9): "inaccurate: optimality gap 1.00e+00",
-    ("projection", 0.0): "inaccurate: optimality gap 6.2e-01",
-    ("projection", 1e-12): "inaccurate: optimality gap 5.8e-01",
-    # certified before main's merge of 2026-12-25 (s27), not after
-    ("projection", 1e-9): "inaccurate: optimality gap 1.1e-03",
 }
 
 
@@ -256,12 +251,6 @@ def test_a_plant_at_rest_on_its_reference_is_certified(reg, offset):
         assert _certificate(case, reg, window, sol)["ok"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 22: coupled masses at rest on the reference (reg_g='l2', noise-free): "
-    "every closed-loop step 'inaccurate: optimality gap ~1e-2' at J ~ 3e-8 (bench_zoo: 0 of "
-    "15; the issue: 97 of 600 steps)",
-)
 def test_the_at_rest_closed_loop_is_certified():
     case = zoo.build("at-rest")
     ctrl = DeePC(**case.deepc_kwargs("l2"))
@@ -272,7 +261,6 @@ def test_the_at_rest_closed_loop_is_certified():
 
 TINY_FAILS = {
     1e-9: "inaccurate: optimality gap 1.00e+00 (J = 1e-4: all of y_ini in σ_y), 0.5 s",
-    1e-7: "inaccurate: optimality gap 1.00e+00, 0.4 s",
 }
 
 
