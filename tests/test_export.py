@@ -778,7 +778,12 @@ def test_a_wheel_install_exports_a_controller(tmp_path):
     # this environment's package folders (cmeel's proxsuite lives in a .pth-added one)
     here = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
     here += [p for p in sys.path if p.startswith(sys.prefix) and "site-packages" in p]
-    deps = [p for p in dict.fromkeys(here) if not Path(p).resolve().is_relative_to(REPO)]
+    # not this tree's sources, but a venv inside the tree (CI's .venv-ci) is kept
+    deps = [
+        p
+        for p in dict.fromkeys(here)
+        if "site-packages" in Path(p).parts or not Path(p).resolve().is_relative_to(REPO)
+    ]
     (Path(site) / "deps.pth").write_text("\n".join(deps) + "\n")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["DEEPC_CASADI_CACHE"] = str(tmp_path / "cache")
