@@ -55,6 +55,7 @@ from .problem import symbol_for
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import DeePC
+    from .forms import QPForm
 
 __all__ = ["export_c", "C_KEYWORDS"]
 
@@ -138,21 +139,19 @@ def _renamed_data_fn(fn: ca.Function, cname: str) -> ca.Function:
     return ca.Function(cname, [p], [out], ["p"], ["data"])
 
 
-def _plan_matrix(ctrl: DeePC) -> tuple[np.ndarray, str]:
-    """Dense matrix of the planned inputs and what it multiplies."""
-    form, spec = ctrl.form, ctrl.spec
-    if form.kind == "reduced":
-        M = np.zeros((spec.Uf.shape[0], form.n))
-        M[:, form.z_slices["beta"]] = spec.Uf @ form.extra["V"]
-        return M, "z"
-    return -spec.Uf, "w"
+def _form_text(form: QPForm, part: str, **common: object) -> str:
+    """The form's README paragraph: its template (``<part>_<stem>.md.in``) or its
+    description."""
+    if form.export_template is None:
+        return form.description
+    return _fragment(f"{part}_{form.export_template}.md.in", **common, **form.export_fields())
 
 
 def _structure_header(ctrl: DeePC, name: str) -> str:
     form, spec = ctrl.form, ctrl.spec
     N = name.upper()
     os_ = form.out_slices
-    plan, plan_of = _plan_matrix(ctrl)
+    plan, plan_of = form.plan_matrix()
     macros = {
         "N": form.n,
         "N_EQ": form.n_eq,
@@ -175,7 +174,7 @@ def _structure_header(ctrl: DeePC, name: str) -> str:
         "N_OUT": os_["u"].stop,
         "N_PLAN": plan.shape[0],
         "PLAN_IN": plan.shape[1],
-        "FORM_REDUCED": int(form.kind == "reduced"),
+        **form.export_macros(),
     }
     for k, s in spec.param_slices().items():
         macros[f"PAR_{k.upper()}"] = s.start
@@ -309,16 +308,7 @@ def _readme(ctrl: DeePC, name: str, opt: str, sizes: dict[str, int]) -> str:
         f"| {k} | {s.start} | {s.stop - s.start} |" for k, s in form.out_slices.items()
     )
     common = {"name": name, "Nc": spec.Nc, "n": form.n, "n_in": form.n_in}
-    if form.kind == "reduced":
-        form_text = _fragment(
-            "qp_data/form_reduced.md.in",
-            reg_g=spec.reg_g,
-            rank=form.extra["rank"],
-            n_plan=spec.m * spec.N,
-            **common,
-        )
-    else:
-        form_text = _fragment("qp_data/form_l1_dual.md.in", n_plan=spec.m * spec.N, **common)
+    form_text = _form_text(form, "qp_data/form", n_plan=spec.m * spec.N, **common)
     hard_note = "a window in which they cannot all be met is an infeasible QP."
     return _render(
         "qp_data/README.md.in",
@@ -407,24 +397,16 @@ def _check_solver(ctrl: DeePC, solver: str) -> None:
             "paper system with an l1 slack it failed on 2 of 3 windows (0.4 s each). Use "
             "solver='daqp'."
         )
-    if solver == "osqp" and ctrl.form.kind == "l1_dual":
-        raise ValueError(
-            "export_c(solver='osqp') is refused for reg_g='l1' (solved through its Fenchel "
-            "dual): OSQP needed 12-18 s per solve on the paper system at the accuracy the "
-            "export requires and hit its iteration limit on 2 of 3 windows. Use "
-            "solver='daqp', or reg_g='l2'/'projection' with osqp."
-        )
+    ctrl.form.check_export(solver)
 
 
 def _export_options(ctrl: DeePC, solver: str) -> dict:
     """Options of the exported solve on top of ``casadi_function._default_options``."""
     # the C step must know when the solver failed: CasADi's generated code then returns 1
     opts: dict = {"error_on_fail": True}
-    if solver == "daqp" and ctrl.form.kind == "l1_dual":
-        # the dual's ν blocks have no curvature: proximal iterations. Swept on 8 windows of
-        # the paper system (λ_g 1e-3..10): eps_prox 1e-2 with the default 1000 iterations hit
-        # the limit on 3; eps_prox 1e-3 and 5000 iterations solved all 8 (plans within 6e-9)
-        opts["daqp"] = {"eps_prox": 1e-3, "eta_prox": 1e-10, "iter_limit": 5000}
+    form_opts = ctrl.form.export_options(solver)
+    if form_opts is not None:
+        opts |= form_opts
     elif solver == "daqp" and ctrl.spec.reg_y == "l1":
         # singular Hessian (ℓ1 slacks): proximal iterations. The library's eta_prox = 1e-12
         # is below what they reach in double precision: DAQP then stops at its iteration
@@ -508,12 +490,10 @@ def _solver_function(
     sol = qp["sol"]
     x, lam = sol["x"], sol["lam_a"]
     n_eq = form.n_eq
-    plan, _ = _plan_matrix(ctrl)
-    if form.kind == "reduced":
-        u_plan = ca.mtimes(ca.DM(plan), x)
-    else:
-        rows = form.extra["g_rows"]
-        u_plan = ca.mtimes(ca.DM(plan), lam[n_eq + rows.start : n_eq + rows.stop])
+    plan, reads = form.plan_matrix()
+    # the plan reads the primal solution or the first multipliers of the rows of C
+    v = x if reads == "z" else lam[n_eq : n_eq + plan.shape[1]]
+    u_plan = ca.mtimes(ca.DM(plan), v)
 
     residuals = _kkt_residuals(qp, x, lam, n_eq, *_structural_infinities(ctrl))
     return ca.Function(fname, [par], [u_plan, residuals], ["p"], ["u_plan", "residuals"])
@@ -695,10 +675,7 @@ def _solver_readme(
     else:
         lib_text = _fragment("controller/lib_qrqp.md.in", name=name)
     sizes_n = {"n": form.n, "n_eq": form.n_eq, "n_in": form.n_in, "Nc": spec.Nc}
-    if form.kind == "reduced":
-        plan_text = _fragment("controller/plan_reduced.md.in", **sizes_n)
-    else:
-        plan_text = _fragment("controller/plan_l1_dual.md.in", **sizes_n)
+    plan_text = _form_text(form, "controller/plan", name=name, n_plan=spec.m * spec.N, **sizes_n)
     status = "\n".join(f"| `{N}_{k}` | {c} | {w} |" for k, (c, w) in STATUS.items())
     if solver == "daqp":
         settings = _daqp_settings(ctrl, solver_options)
@@ -926,7 +903,7 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
     spec = ctrl.spec
     lines = "\n".join(f"  s->{k} = {v!r};" for k, v in settings.items())
     n_eq = ctrl.form.n_eq
-    plan_from = f"{name}_x" if ctrl.form.kind == "reduced" else f"{name}_lam + {n_eq}"
+    plan_from = f"{name}_x" if ctrl.form.plan_matrix()[1] == "z" else f"{name}_lam + {n_eq}"
     # rows of [A; C] that bound one variable (C rows only: an equality stays in the system)
     C = ctrl.form.C.tocsr()
     counts = np.diff(C.indptr)

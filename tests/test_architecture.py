@@ -8,7 +8,6 @@ from __future__ import annotations
 import ast
 import importlib
 import pkgutil
-import re
 from pathlib import Path
 
 import pytest
@@ -57,8 +56,6 @@ LAYERS = {
 }
 #: packages outside the library's core
 OUTSIDE = {"tuners", "plants"}
-#: files still dispatching on the form's name, with the reason (delete once fixed)
-KIND_PENDING = {"export.py": "the C export's templates (another helper's refactor)"}
 
 
 def _modules() -> list[Path]:
@@ -140,23 +137,69 @@ def test_the_layer_check_can_fail():
     assert _imports(PKG / "forms" / "base.py", "from .base import QPForm\n") == {"forms"}
 
 
+def _form_kinds() -> set[str]:
+    from deepc_casadi.forms import FORMS
+
+    return {f.kind for f in FORMS.values()}
+
+
+def _names_a_form(node: ast.AST) -> bool:
+    """``form`` / ``x.form`` / ``x._form`` (the object whose ``kind`` would be compared)."""
+    if isinstance(node, ast.Name):
+        return node.id.lstrip("_") == "form"
+    return isinstance(node, ast.Attribute) and node.attr.lstrip("_") == "form"
+
+
+def _form_dispatch(text: str) -> list[int]:
+    """Lines of ``text`` that branch on the QP form's identity: a comparison with
+    ``<form>.kind`` or with a registered form's kind string, or ``isinstance`` with a form
+    class."""
+    kinds = _form_kinds()
+    classes = {"QPForm", "L1Dual", "ReducedPrimal"}
+    lines = set()
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Compare):
+            for side in (node.left, *node.comparators):
+                if isinstance(side, ast.Attribute) and side.attr == "kind":
+                    if _names_a_form(side.value):
+                        lines.add(node.lineno)
+                elems = side.elts if isinstance(side, (ast.Tuple, ast.List, ast.Set)) else [side]
+                if any(isinstance(e, ast.Constant) and e.value in kinds for e in elems):
+                    lines.add(node.lineno)
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in {"isinstance", "issubclass"}
+            and len(node.args) == 2
+        ):
+            target = node.args[1]
+            elems = target.elts if isinstance(target, ast.Tuple) else [target]
+            names = {e.id if isinstance(e, ast.Name) else getattr(e, "attr", "") for e in elems}
+            if names & classes:
+                lines.add(node.lineno)
+    return sorted(lines)
+
+
+def test_the_form_dispatch_check_can_fail():
+    text = (
+        "if ctrl.form.kind == 'reduced':\n    pass\n"
+        "x = 1 if self._form.kind != k else 2\n"
+        "y = kind in ('l1_dual', 'other')\n"
+        "z = isinstance(f, forms.ReducedPrimal)\n"
+        "ok = spec.kind == 'l1' or noise.kind == 'gaussian'\n"
+    )
+    assert _form_dispatch(text) == [1, 3, 4, 5]
+
+
 def test_no_dispatch_on_the_form_name_outside_the_forms_package():
-    pattern = re.compile(r"\bform\.kind\s*[!=]=|\bkind\s*[!=]=\s*[\"'](l1_dual|reduced)[\"']")
     hits = {}
     for path in _modules():
         if "forms" in path.relative_to(PKG).parts:
             continue
-        lines = [
-            n
-            for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
-            if pattern.search(line.split("#")[0])
-        ]
+        lines = _form_dispatch(path.read_text(encoding="utf-8"))
         if lines:
             hits[str(path.relative_to(PKG))] = lines
-    unexpected = {k: v for k, v in hits.items() if k not in KIND_PENDING}
-    assert not unexpected, f"the form is asked, not named: {unexpected}"
-    fixed = set(KIND_PENDING) - set(hits)
-    assert not fixed, f"fixed, delete from KIND_PENDING: {sorted(fixed)}"
+    assert not hits, f"the form is asked, not named: {hits}"
 
 
 def test_the_controller_is_a_short_public_api():

@@ -5,6 +5,9 @@ compared with tests/reference.py's independent cvxpy solution."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -121,16 +124,43 @@ def test_the_registry_refuses_what_it_cannot_use():
 
 @pytest.mark.parametrize("reg_g", ["l1", "l2"])
 def test_the_library_forms_give_the_exports_plan_matrix(paper_data, reg_g):
-    """``form.plan_matrix()`` is what the C export multiplies (``export._plan_matrix``, which
-    still dispatches on the form's name), and it maps a solution to the solved plan."""
-    from deepc_casadi import export
-
+    """``form.plan_matrix()`` (what the C export multiplies) maps a solution to the solved
+    plan, and the README paragraph it names is the form's own."""
     _, u, y = paper_data
     ctrl = DeePC(u, y, T_ini=2, horizon=6, reg_g=reg_g, codegen=False)
     M, reads = ctrl.form.plan_matrix()
-    M_exp, reads_exp = export._plan_matrix(ctrl)
-    assert reads == reads_exp
-    np.testing.assert_array_equal(M, M_exp)
+    assert reads == ("w" if reg_g == "l1" else "z")
     sol = ctrl.solve(u[100:102], y[100:102], [0.01, 0.0])
     v = ctrl._last.x if reads == "z" else ctrl._last.w[: M.shape[1]]
     np.testing.assert_allclose(M @ v, sol.u.ravel(), atol=1e-9)
+    assert ctrl.form.export_macros() == {"FORM_REDUCED": int(reg_g != "l1")}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs make and gcc")
+def test_a_form_written_outside_the_package_exports_a_c_controller(paper_data, full_l2, tmp_path):
+    """``export_c`` asks the form too: the toy form's C step (DAQP) gives ``solve``'s plan,
+    and the README states the form's description (it names no template of its own)."""
+    _, u, y = paper_data
+    u, y = u[:150], y[:150]
+    common = dict(Q=100.0, R=1.0, lambda_g=0.5, lambda_y=1e3, reg_g="l2", reg_y="l2")
+    ctrl = DeePC(u, y, T_ini=2, horizon=6, u_min=-0.05, u_max=0.05, codegen=False, **common)
+    assert isinstance(ctrl.form, FullL2Primal)
+    ctrl.export_c(tmp_path, solver="daqp")
+    assert FullL2Primal.description in (tmp_path / "README.md").read_text()
+    build = subprocess.run(["make"], cwd=tmp_path, capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr[-3000:]
+    for k, r in ((40, [0.02, -0.01]), (90, [0.2, 0.1])):
+        ini = (u[k - 2 : k], y[k - 2 : k])
+        sol = ctrl.solve(*ini, r)
+        params = ctrl.qp_data(*ini, r)["params"]
+        run = subprocess.run(
+            ["./prog", *map(repr, np.asarray(params, float).tolist())],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        out = {ln.split()[0]: np.array(ln.split()[1:], float) for ln in run.stdout.splitlines()}
+        assert sol.solved and int(out["status"][0]) == 0, run.stdout[-500:]
+        np.testing.assert_allclose(out["u_plan"].reshape(6, 2), sol.u, atol=1e-6)

@@ -219,3 +219,61 @@ class QPForm(ABC):
             When the combination is known to fail.
         """
         return None
+
+    # -- what the C export (deepc_casadi.export) asks of a form
+
+    #: stem of this form's README paragraphs among the export templates
+    #: (``qp_data/form_<stem>.md.in``, ``controller/plan_<stem>.md.in``); None: the README
+    #: states :attr:`description`
+    export_template: ClassVar[str | None] = None
+
+    def export_fields(self) -> dict[str, object]:
+        """Values of this form's README paragraphs beyond the export's common ones.
+
+        Returns
+        -------
+        dict of str to object
+            Template field -> value (the export supplies ``name``, ``n``, ``n_eq``,
+            ``n_in``, ``Nc`` and ``n_plan``).
+        """
+        return {}
+
+    def export_macros(self) -> dict[str, int]:
+        """The form's macros in ``<name>_structure.h`` (without the name's prefix).
+
+        Returns
+        -------
+        dict of str to int
+            ``FORM_REDUCED``: 1 when the plan is read from the reduced primal's ``β``.
+        """
+        return {"FORM_REDUCED": 0}
+
+    def check_export(self, solver: str) -> None:
+        """Refuse an exported solver (``export_c(solver=...)``) that fails on this form.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Raises
+        ------
+        ValueError
+            When the combination is known to fail.
+        """
+        return None
+
+    def export_options(self, solver: str) -> dict | None:
+        """Options of the exported solve that this form needs, or None for the export's own.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Returns
+        -------
+        dict or None
+            ``{plugin: {option: value}}`` merged over the library's defaults.
+        """
+        return None

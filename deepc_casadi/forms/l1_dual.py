@@ -283,3 +283,45 @@ class L1Dual(QPForm):
                 "wrong while the plan was right. Use solver='qpoases' (exact derivatives, and "
                 "milliseconds instead of seconds per call), or pass differentiable=False."
             )
+
+    # -- the C export
+
+    export_template = "l1_dual"
+
+    def check_export(self, solver: str) -> None:
+        """Refuse ``osqp``: far too slow at the export's accuracy on this LP-like dual.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Raises
+        ------
+        ValueError
+        """
+        if solver == "osqp":
+            raise ValueError(
+                "export_c(solver='osqp') is refused for reg_g='l1' (solved through its Fenchel "
+                "dual): OSQP needed 12-18 s per solve on the paper system at the accuracy the "
+                "export requires and hit its iteration limit on 2 of 3 windows. Use "
+                "solver='daqp', or reg_g='l2'/'projection' with osqp."
+            )
+
+    def export_options(self, solver: str) -> dict | None:
+        """DAQP's proximal iterations, which the ν blocks (no curvature) need.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Returns
+        -------
+        dict or None
+        """
+        if solver == "daqp":
+            # a wider proximal weight and more iterations than the library's solve uses
+            # (docs/performance.md, "Figures behind the code")
+            return {"daqp": {"eps_prox": 1e-3, "eta_prox": 1e-10, "iter_limit": 5000}}
+        return None

@@ -208,3 +208,25 @@ class ReducedPrimal(QPForm):
         casadi.MX
         """
         return ca.mtimes(ca.DM(self.extra["V"]), x[self._beta])
+
+    # -- the C export
+
+    export_template = "reduced"
+
+    def export_fields(self) -> dict[str, object]:
+        """The regularizer and the rank of ``V`` (stated in the export's README).
+
+        Returns
+        -------
+        dict of str to object
+        """
+        return {"reg_g": self.spec.reg_g, "rank": self.extra["rank"]}
+
+    def export_macros(self) -> dict[str, int]:
+        """``FORM_REDUCED = 1``: the plan is read from ``β``.
+
+        Returns
+        -------
+        dict of str to int
+        """
+        return {"FORM_REDUCED": 1}
