@@ -2,15 +2,26 @@
 (cost to every digit, u, y, g bytes, iterations, who answered) and status compared, and the
 per-step medians interleaved window by window (A first on even windows, B first on odd).
 
-Run:  python benchmarks/ab_trees.py TREE_B [WINDOWS]   (tree A: /work/main; l1 forms get
-WINDOWS/2 windows, OSQP on l1 three)
+Run:  python benchmarks/ab_trees.py TREE_B [WINDOWS] [--a TREE_A] [--regs l2,projection]
+      [--solvers daqp,proxqp]
+(tree A: /work/main by default; l1 forms get WINDOWS/2 windows, OSQP on l1 three; --regs and
+--solvers keep only those configurations)
 """
 
 # ruff: noqa: E402, E501 - the trees are loaded before plants imports the package; report lines
+import argparse
 import importlib.util
 import sys
 
 import numpy as np
+
+cli = argparse.ArgumentParser()
+cli.add_argument("tree_b", nargs="?", default="/work/wt/arch")
+cli.add_argument("windows", nargs="?", type=int, default=200)
+cli.add_argument("--a", default="/work/main", help="tree A (default /work/main)")
+cli.add_argument("--regs", default="l1,l2,projection")
+cli.add_argument("--solvers", default="proxqp,daqp,osqp")
+ARGS = cli.parse_args()
 
 
 def load(name, path):
@@ -25,12 +36,12 @@ def load(name, path):
     return mod
 
 
-A = load("dc_main", "/work/main")
+A = load("dc_main", ARGS.a)
 import importlib
 
 importlib.import_module("dc_main.presets")
-B = load("dc_arch", sys.argv[1] if len(sys.argv) > 1 else "/work/wt/arch")
-W = int(sys.argv[2]) if len(sys.argv) > 2 else 200
+B = load("dc_arch", ARGS.tree_b)
+W = ARGS.windows
 from plants import GaussianNoise, collect_data, paper_lti
 
 plant = paper_lti()
@@ -53,6 +64,7 @@ for reg in ("l1", "l2", "projection"):
 configs.append(("l1", "proxqp", True, None, "auto"))
 configs.append(("l2", "daqp", True, None, "auto"))
 configs.append(("l1", "daqp", True, None, "never"))
+configs = [c for c in configs if c[0] in ARGS.regs.split(",") and c[1] in ARGS.solvers.split(",")]
 diffs, n_cmp, ratios = 0, 0, []
 for cfg in configs:
     reg, solver, reuse, o = cfg[:4]

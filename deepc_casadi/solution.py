@@ -14,7 +14,7 @@ _SOLVED = Outcome.SOLVED
 __all__ = ["DeePCSolution", "Certified", "Attempt"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Certified:
     """The last certified step's QP answer and data, for :meth:`DeePC.sensitivity`.
 
