@@ -93,18 +93,14 @@ def run_demo(
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     from plants import GaussianNoise, collect_data, paper_lti
 
-    from .controller import DeePC
     from .presets import PAPER_LTI, RECOMMENDED_LTI
-    from .simulate import simulate
 
     plant = paper_lti()
     noise = GaussianNoise(1e-6)
     u_d, y_d = collect_data(plant, T=600, variance=1e-3, noise=noise, seed=seed)
-    x0 = np.array([0.05, 0.0])
     configs = {
         "open loop (u = 0)": None,
         "DeePC, paper settings (N=12, l1, lambda_g=0.03)": PAPER_LTI,
@@ -113,31 +109,8 @@ def run_demo(
     }
     rows, results = [], {}
     for name, kw in configs.items():
-        if kw is None:
-            x = np.zeros((steps + 1, 2))
-            x[0] = x0
-            A = plant.matrices[0]
-            for t in range(steps):
-                x[t + 1] = A @ x[t]
-            v = noise.sample(steps, 2, plant.dt, np.random.default_rng(seed + 1))
-            y = x[:-1] + v
-            res = {"y": y, "u": np.zeros((steps, 2)), "time": np.arange(steps) * plant.dt}
-            solve_ms, failed = float("nan"), 0
-        else:
-            ctrl = DeePC(u_d, y_d, solver=solver, **kw)
-            sim = simulate(
-                plant,
-                ctrl,
-                steps=steps,
-                reference=[0.0, 0.0],
-                noise=noise,
-                x0=x0,
-                seed=seed + 1,
-                progress=not quiet and sys.stderr.isatty(),
-            )
-            res = {"y": sim.y, "u": sim.u, "time": sim.time}
-            solve_ms = float(np.nanmedian(sim.solve_time) * 1e3)
-            failed = sim.n_failed
+        progress = not quiet and sys.stderr.isatty()
+        res, solve_ms, failed = _demo_run(plant, noise, u_d, y_d, kw, steps, solver, seed, progress)
         results[name] = res
         rows.append(
             {
@@ -149,19 +122,7 @@ def run_demo(
                 "failed": failed,
             }
         )
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for name, res in results.items():
-        axes[0].plot(res["time"], res["y"][:, 0], label=name)
-        axes[1].plot(res["time"], res["y"][:, 1], label=name)
-        axes[2].plot(res["time"], res["u"][:, 1], label=name)
-    for ax, lab in zip(axes, ["y1", "y2", "u2"], strict=True):
-        ax.set_ylabel(lab)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("paper_lti: x0 = [0.05, 0], reference 0, output noise N(0, 1e-6)")
-    fig.tight_layout()
-    png = save_figure(fig, out / "demo.png")
+    png = save_figure(_demo_figure(results), out / "demo.png")
     if not quiet:
         print(
             _table(
@@ -178,6 +139,57 @@ def run_demo(
         )
         print(f"\nplot written to {png}")
     return rows
+
+
+def _demo_run(plant, noise, u_d, y_d, kw, steps, solver, seed, progress):
+    """One closed loop of the demo from x0 = [0.05, 0]: ``(signals, median solve ms, failed
+    steps)``; ``kw`` None is the open loop (u = 0)."""
+    from .controller import DeePC
+    from .simulate import simulate
+
+    x0 = np.array([0.05, 0.0])
+    if kw is None:
+        x = np.zeros((steps + 1, 2))
+        x[0] = x0
+        A = plant.matrices[0]
+        for t in range(steps):
+            x[t + 1] = A @ x[t]
+        v = noise.sample(steps, 2, plant.dt, np.random.default_rng(seed + 1))
+        y = x[:-1] + v
+        res = {"y": y, "u": np.zeros((steps, 2)), "time": np.arange(steps) * plant.dt}
+        return res, float("nan"), 0
+    ctrl = DeePC(u_d, y_d, solver=solver, **kw)
+    sim = simulate(
+        plant,
+        ctrl,
+        steps=steps,
+        reference=[0.0, 0.0],
+        noise=noise,
+        x0=x0,
+        seed=seed + 1,
+        progress=progress,
+    )
+    res = {"y": sim.y, "u": sim.u, "time": sim.time}
+    return res, float(np.nanmedian(sim.solve_time) * 1e3), sim.n_failed
+
+
+def _demo_figure(results: dict):
+    """The demo's figure: y1, y2 and u2 of each closed loop."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for name, res in results.items():
+        axes[0].plot(res["time"], res["y"][:, 0], label=name)
+        axes[1].plot(res["time"], res["y"][:, 1], label=name)
+        axes[2].plot(res["time"], res["u"][:, 1], label=name)
+    for ax, lab in zip(axes, ["y1", "y2", "u2"], strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("paper_lti: x0 = [0.05, 0], reference 0, output noise N(0, 1e-6)")
+    fig.tight_layout()
+    return fig
 
 
 def _read_data_csv(path: str, inputs: int) -> np.ndarray:

@@ -280,10 +280,7 @@ def low_rank_approximation(
     (8, 2, True, True)
     """
     u_d, y_d = _check_pair(u, y)
-    T, m = u_d.shape
-    p = y_d.shape[1]
-    q = m + p
-    L = _check_depth(depth, T)
+    L = _check_depth(depth, u_d.shape[0])
     if not isinstance(fix_inputs, (bool, np.bool_)):
         raise TypeError(f"fix_inputs must be a bool, got {type(fix_inputs).__name__}")
     max_iter = _check_int(max_iter, "max_iter", 0)
@@ -292,15 +289,52 @@ def low_rank_approximation(
         raise TypeError(f"tol must be a float, got {type(tol).__name__}")
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol must be finite and >= 0, got {tol!r}")
+    rank, order, sv = _rank_and_order(u_d, y_d, L, rank, order, fix_inputs)
+    estimated = sv is not None
+    m = u_d.shape[1]
+    w_d = np.hstack([u_d, y_d])
+    if sv is None:
+        sv = np.linalg.svd(_block_hankel(w_d, L), compute_uv=False)
+    # the variables: the outputs only when the inputs are kept
+    w, k, d, s1, dist, resid = _cadzow(w_d, L, rank, m if fix_inputs else 0, tol, max_iter, memory)
+    converged = bool(d <= tol * s1)
+    if not converged:
+        warnings.warn(
+            f"low_rank_approximation: max_iter = {max_iter} rounds reached with "
+            f"d/σ_1 = {d / s1 if s1 else 0.0:.2g} > tol = {tol:g}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    s = np.linalg.svd(_block_hankel(w, L), compute_uv=False)
+    ratio = float(s[rank] / s[0]) if rank < s.size and s[0] > 0 else 0.0
+    return LowRankResult(
+        u=w[:, :m].copy(),
+        y=w[:, m:].copy(),
+        rank=int(rank),
+        order=int(order),
+        order_estimated=estimated,
+        depth=L,
+        iterations=k,
+        converged=converged,
+        residual=np.array(resid),
+        distance=np.array(dist),
+        sv_ratio=ratio,
+        singular_values=sv,
+    )
+
+
+def _rank_and_order(u_d, y_d, L: int, rank, order, fix_inputs: bool):
+    """The checked ``(rank, order, singular values or None)`` of :func:`low_rank_approximation`
+    (the singular values when the order was estimated from them)."""
+    T, m = u_d.shape
+    q = m + y_d.shape[1]
     full = min(q * L, T - L + 1)
     sv = None
-    estimated = False
     if order is not None:
         order = _check_int(order, "order", 0)
     if rank is None:
         if order is None:
             order, sv = estimate_order(u_d, y_d, L)
-            estimated = True
         rank = m * L + order
         name = f"m·L + order = {m}·{L} + {order}"
     else:
@@ -318,12 +352,13 @@ def low_rank_approximation(
             f"{name} = {rank} is below m·L = {m * L}, the rank of the inputs' own Hankel rows "
             f"(kept with fix_inputs=True): no data with these inputs have it"
         )
+    return rank, order, sv
 
-    w_d = np.hstack([u_d, y_d])
-    if sv is None:
-        sv = np.linalg.svd(_block_hankel(w_d, L), compute_uv=False)
-    # the variables: the outputs only when the inputs are kept
-    lo = m if fix_inputs else 0
+
+def _cadzow(w_d: np.ndarray, L: int, rank: int, lo: int, tol: float, max_iter: int, memory: int):
+    """Cadzow's rounds on the columns ``lo:`` of ``w_d`` with the safeguarded Anderson mixing
+    of :func:`low_rank_approximation`: ``(w, rounds, d, σ_1, distances, residuals)``."""
+    T, q = w_d.shape
 
     def project(x: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(the plain round from x, d(x), σ_1(H(x)))."""
@@ -364,32 +399,9 @@ def low_rank_approximation(
         k += 1
         dist.append(d)
         resid.append(float(np.linalg.norm(x - x0)))
-    converged = bool(d <= tol * s1)
-    if not converged:
-        warnings.warn(
-            f"low_rank_approximation: max_iter = {max_iter} rounds reached with "
-            f"d/σ_1 = {d / s1 if s1 else 0.0:.2g} > tol = {tol:g}",
-            RuntimeWarning,
-            stacklevel=2,
-        )
     w = w_d.copy()
     w[:, lo:] = x.reshape(T, q - lo)
-    s = np.linalg.svd(_block_hankel(w, L), compute_uv=False)
-    ratio = float(s[rank] / s[0]) if rank < s.size and s[0] > 0 else 0.0
-    return LowRankResult(
-        u=w[:, :m].copy(),
-        y=w[:, m:].copy(),
-        rank=int(rank),
-        order=int(order),
-        order_estimated=estimated,
-        depth=L,
-        iterations=k,
-        converged=converged,
-        residual=np.array(resid),
-        distance=np.array(dist),
-        sv_ratio=ratio,
-        singular_values=sv,
-    )
+    return w, k, d, s1, dist, resid
 
 
 def _deepc_low_rank(

@@ -440,7 +440,24 @@ def simulate(
         callback=callback,
         seed=seed,
     )
-    m, p, N, Ti = controller.m, controller.p, controller.horizon, controller.T_ini
+    r, ur, v = _signals(plant, controller, steps, reference, u_ref, noise, seed)
+    loop = _Loop(plant, controller, steps, r, ur, v, _initial_state(plant, x0))
+    if tuner is not None:
+        tuner.reset()
+    if not isinstance(keep_plans, bool):
+        raise TypeError(f"keep_plans must be True or False, got {keep_plans!r}")
+    loop.keep_plans(keep_plans)
+    step = _PlantStep(plant, controller.m, controller.p)
+    controller.reset()
+    start = _start(control_start, controller.T_ini)
+    loop.run(step, controller, tuner, start, callback, _steps(steps, progress))
+    return loop.result(float(plant.dt), start, controller.spec)
+
+
+def _signals(plant, controller: DeePC, steps: int, reference, u_ref, noise, seed):
+    """The run's output reference ``r``, input reference ``ur`` (None: 0) and output noise
+    ``v``, each checked."""
+    m, p, N = controller.m, controller.p, controller.horizon
     if plant.nu != m or plant.ny != p:
         raise ValueError(
             f"plant has nu={plant.nu}, ny={plant.ny} but the controller was built for m={m}, p={p}"
@@ -457,117 +474,179 @@ def simulate(
             f"({steps}, {p}), got shape {v.shape}"
             + ("" if v.shape != (steps, p) else " with NaN or inf")
         )
-    x = np.zeros((steps + 1, plant.nx))
-    x[0] = _initial_state(plant, x0)
-    y, y_true, u = np.zeros((steps, p)), np.zeros((steps, p)), np.zeros((steps, m))
-    lam = np.full(steps, np.nan)
-    times = np.full(steps, np.nan)
-    status: list[str] = []
-    outcome: list = []
-    spec = controller.spec
-    ulo, uhi = spec.u_min, spec.u_max
-    hist = ClosedLoopHistory(dt, y, u, r[:steps], lam, spec.Q, spec.R, 0, 0, status)
-    if tuner is not None:
-        tuner.reset()
-    if not isinstance(keep_plans, bool):
-        raise TypeError(f"keep_plans must be True or False, got {keep_plans!r}")
-    u_plan = np.full((steps, N, m), np.nan) if keep_plans else None
-    y_plan = np.full((steps, N, p), np.nan) if keep_plans else None
+    return r, ur, v
 
-    # the plant step through a buffer: no DM conversion per step (a buffer holds nonzeros
-    # only, so a step with structurally sparse inputs or outputs is first made dense)
-    buf, trig = _dense(plant.step).buffer()
-    xk, uk = np.zeros(plant.nx), np.zeros(m)
-    xn, yk = np.zeros(plant.nx), np.zeros(p)
-    for i, a in enumerate((xk, uk)):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate((xn, yk)):
-        buf.set_res(i, memoryview(a))
 
-    controller.reset()
-    start = max(int(control_start), Ti)
-    if 0 < control_start < Ti:
+def _start(control_start: int, T_ini: int) -> int:
+    """The first controlled step: ``control_start``, raised to ``T_ini`` (with a warning
+    when it was positive but shorter)."""
+    if 0 < control_start < T_ini:
         warnings.warn(
-            f"control_start={control_start} is shorter than T_ini={Ti}: the controller needs "
-            f"T_ini past samples and starts at step {Ti}",
-            stacklevel=2,
+            f"control_start={control_start} is shorter than T_ini={T_ini}: the controller "
+            f"needs T_ini past samples and starts at step {T_ini}",
+            stacklevel=3,
         )
-    # the plant's actuators saturate whatever the controller asks (counted in the result)
-    p_lo, p_hi = actuator_limits(plant, m)
-    saturated = 0
-    hist.control_start = start
-    it = range(steps)
-    if progress:
-        from tqdm.auto import tqdm
+    return max(int(control_start), T_ini)
 
-        it = tqdm(it, desc="closed loop", unit="step")
-    for t in it:
-        hist.t = t
-        if t < start:
-            u_t = np.clip(np.zeros(m), ulo, uhi)
-            status.append("open-loop")
-            outcome.append(None)
-        else:
-            if tuner is None:
-                lam_t, lam_y_t = controller.lambda_g, None
-            else:
-                lam_t = _proposal(tuner.propose(t, hist), t)
-                # read after propose, which may set it (None: the controller's own λ_y)
-                lam_y_t = _tuner_lambda_y(tuner, t)
-            lam[t] = lam_t
-            u_t = controller.make_step(
-                u[t - Ti : t],
-                y[t - Ti : t],
-                r[t : t + N],
-                u_ref=None if ur is None else ur[t : t + N],
-                lambda_g=lam_t,
-                lambda_y=lam_y_t,
-            )
-            sol = controller.last_solution
-            times[t] = sol.solve_time
-            if keep_plans and sol.status == "solved":
-                u_plan[t], y_plan[t] = sol.u, sol.y
-            if callback is not None:
-                callback(t, sol)
-            status.append(controller.last_step_status)
-            outcome.append(getattr(sol, "outcome", None) or outcome_of(sol.status))
-        if np.any(u_t < p_lo) or np.any(u_t > p_hi):
-            saturated += 1
-            u_t = np.clip(u_t, p_lo, p_hi)
-        xk[:] = x[t]
-        uk[:] = u_t
-        trig()
-        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(yk))):
+
+def _steps(steps: int, progress: bool):
+    """The step indices, through a progress bar (tqdm) when asked."""
+    if not progress:
+        return range(steps)
+    from tqdm.auto import tqdm
+
+    return tqdm(range(steps), desc="closed loop", unit="step")
+
+
+class _PlantStep:
+    """The plant's step ``(x, u) -> (x_next, y)`` through a buffer: no DM conversion per
+    step (a buffer holds nonzeros only, so a step with structurally sparse inputs or
+    outputs is first made dense)."""
+
+    def __init__(self, plant, m: int, p: int) -> None:
+        buf, self._trig = _dense(plant.step).buffer()
+        self.x, self.u = np.zeros(plant.nx), np.zeros(m)
+        self.x_next, self.y = np.zeros(plant.nx), np.zeros(p)
+        for i, a in enumerate((self.x, self.u)):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.x_next, self.y)):
+            buf.set_res(i, memoryview(a))
+        self._buf = buf  # the buffer must outlive its trigger
+
+    def __call__(self, t: int, x: np.ndarray, u: np.ndarray) -> None:
+        """Move from ``x`` under ``u`` into ``x_next``, ``y``; a non-finite result raises."""
+        self.x[:] = x
+        self.u[:] = u
+        self._trig()
+        if not (np.all(np.isfinite(self.x_next)) and np.all(np.isfinite(self.y))):
             # a diverged or broken plant model: the controller would be fed NaN next step
             raise FloatingPointError(
                 f"the plant returned a non-finite state or output at step {t} (input "
-                f"{u_t.tolist()}, state {x[t].tolist()}): the plant model diverged"
+                f"{u.tolist()}, state {x.tolist()}): the plant model diverged"
             )
-        x[t + 1] = xn
-        y_true[t] = yk
-        y[t] = yk + v[t]
-        u[t] = u_t
-        hist.t = t + 1
-        if tuner is not None and t >= start:
-            tuner.observe(t, hist)
 
-    e = y - r[:steps]
-    eu = u if ur is None else u - ur[:steps]
-    stage = np.einsum("ti,ij,tj->t", e, spec.Q, e) + np.einsum("ti,ij,tj->t", eu, spec.R, eu)
-    return SimulationResult(
-        time=np.arange(steps) * dt,
-        y=y,
-        y_true=y_true,
-        x=x,
-        u=u,
-        r=r[:steps],
-        lambda_g=lam,
-        solve_time=times,
-        status=status,
-        stage_cost=stage,
-        control_start=start,
-        info={"saturated_steps": saturated},
-        u_plan=u_plan,
-        y_plan=y_plan,
-        outcome=outcome,
-    )
+
+class _Loop:
+    """The signals of one closed-loop run, filled step by step by :meth:`run`.
+
+    Parameters
+    ----------
+    plant : plants.Plant
+        The plant (its state size and sample time).
+    controller : DeePC
+        The controller (sizes, weights, input bounds).
+    steps : int
+        Number of samples.
+    r, ur, v : ndarray
+        Output reference, input reference (None: 0) and output noise (:func:`_signals`).
+    x0 : ndarray
+        Initial state.
+    """
+
+    def __init__(self, plant, controller: DeePC, steps: int, r, ur, v, x0) -> None:
+        m, p, N = controller.m, controller.p, controller.horizon
+        self.steps, self.N, self.r, self.ur, self.v = steps, N, r, ur, v
+        self.x = np.zeros((steps + 1, plant.nx))
+        self.x[0] = x0
+        self.y, self.y_true = np.zeros((steps, p)), np.zeros((steps, p))
+        self.u = np.zeros((steps, m))
+        self.lam = np.full(steps, np.nan)
+        self.times = np.full(steps, np.nan)
+        self.status: list[str] = []
+        self.outcome: list = []
+        spec = controller.spec
+        self.hist = ClosedLoopHistory(
+            float(plant.dt), self.y, self.u, r[:steps], self.lam, spec.Q, spec.R, 0, 0, self.status
+        )
+        self.u_plan: np.ndarray | None = None
+        self.y_plan: np.ndarray | None = None
+        self.saturated = 0
+        self._plant = plant
+
+    def keep_plans(self, keep: bool) -> None:
+        """Record each solved step's plan (``u_plan``, ``y_plan``; NaN elsewhere)."""
+        if keep:
+            steps, N = self.steps, self.N
+            self.u_plan = np.full((steps, N, self.u.shape[1]), np.nan)
+            self.y_plan = np.full((steps, N, self.y.shape[1]), np.nan)
+
+    def run(self, step: _PlantStep, controller: DeePC, tuner, start: int, callback, it) -> None:
+        """Every step ``t`` of ``it``: the input (open loop before ``start``), the plant's
+        move, the measurement, and the tuner's observation."""
+        hist = self.hist
+        m = self.u.shape[1]
+        ulo, uhi = controller.spec.u_min, controller.spec.u_max
+        # the plant's actuators saturate whatever the controller asks (counted in the result)
+        p_lo, p_hi = actuator_limits(self._plant, m)
+        hist.control_start = start
+        for t in it:
+            hist.t = t
+            if t < start:
+                u_t = np.clip(np.zeros(m), ulo, uhi)
+                self.status.append("open-loop")
+                self.outcome.append(None)
+            else:
+                u_t = self._control(t, controller, tuner, callback)
+            if np.any(u_t < p_lo) or np.any(u_t > p_hi):
+                self.saturated += 1
+                u_t = np.clip(u_t, p_lo, p_hi)
+            step(t, self.x[t], u_t)
+            self.x[t + 1] = step.x_next
+            self.y_true[t] = step.y
+            self.y[t] = step.y + self.v[t]
+            self.u[t] = u_t
+            hist.t = t + 1
+            if tuner is not None and t >= start:
+                tuner.observe(t, hist)
+
+    def _control(self, t: int, controller: DeePC, tuner, callback) -> np.ndarray:
+        """The controller's input at step ``t`` (λ_g, λ_y from the tuner when there is one)."""
+        if tuner is None:
+            lam_t, lam_y_t = controller.lambda_g, None
+        else:
+            lam_t = _proposal(tuner.propose(t, self.hist), t)
+            # read after propose, which may set it (None: the controller's own λ_y)
+            lam_y_t = _tuner_lambda_y(tuner, t)
+        self.lam[t] = lam_t
+        Ti, N, ur = controller.T_ini, self.N, self.ur
+        u_t = controller.make_step(
+            self.u[t - Ti : t],
+            self.y[t - Ti : t],
+            self.r[t : t + N],
+            u_ref=None if ur is None else ur[t : t + N],
+            lambda_g=lam_t,
+            lambda_y=lam_y_t,
+        )
+        sol = controller.last_solution
+        self.times[t] = sol.solve_time
+        if self.u_plan is not None and sol.status == "solved":
+            self.u_plan[t], self.y_plan[t] = sol.u, sol.y
+        if callback is not None:
+            callback(t, sol)
+        self.status.append(controller.last_step_status)
+        self.outcome.append(getattr(sol, "outcome", None) or outcome_of(sol.status))
+        return u_t
+
+    def result(self, dt: float, start: int, spec) -> SimulationResult:
+        """The :class:`SimulationResult` of the finished run."""
+        steps, r, ur = self.steps, self.r, self.ur
+        e = self.y - r[:steps]
+        eu = self.u if ur is None else self.u - ur[:steps]
+        stage = np.einsum("ti,ij,tj->t", e, spec.Q, e) + np.einsum("ti,ij,tj->t", eu, spec.R, eu)
+        return SimulationResult(
+            time=np.arange(steps) * dt,
+            y=self.y,
+            y_true=self.y_true,
+            x=self.x,
+            u=self.u,
+            r=r[:steps],
+            lambda_g=self.lam,
+            solve_time=self.times,
+            status=self.status,
+            stage_cost=stage,
+            control_start=start,
+            info={"saturated_steps": self.saturated},
+            u_plan=self.u_plan,
+            y_plan=self.y_plan,
+            outcome=self.outcome,
+        )

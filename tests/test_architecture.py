@@ -227,6 +227,7 @@ OWNED = [
 
 @pytest.mark.parametrize("name", OWNED)
 def test_no_function_over_100_lines(name):
+    """The step's modules: no function over 100 lines, docstring included."""
     tree = ast.parse((PKG / name).read_text(encoding="utf-8"))
     long = [
         (n.name, n.end_lineno - n.lineno + 1)
@@ -235,6 +236,58 @@ def test_no_function_over_100_lines(name):
         and n.end_lineno - n.lineno + 1 > 100
     ]
     assert not long, f"{name}: {long}"
+
+
+#: functions of the library still over 100 lines of code, with the reason (delete once split)
+LONG_PENDING = {
+    "experiments/commands.py::compare": "the experiments were outside session 28's brief",
+    "experiments/scenario_file.py::load_scenario": "the experiments were outside that brief",
+}
+MAX_CODE_LINES = 100
+
+
+def _code_lines(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of ``fn`` from ``def`` to its end, its docstring not counted (a numpydoc
+    docstring lists every parameter: documentation, not steps to split)."""
+    total = fn.end_lineno - fn.lineno + 1
+    first = fn.body[0] if fn.body else None
+    if (
+        isinstance(first, ast.Expr)
+        and isinstance(first.value, ast.Constant)
+        and isinstance(first.value.value, str)
+    ):
+        total -= first.end_lineno - first.lineno + 1
+    return total
+
+
+def _long_functions(text: str) -> dict[str, int]:
+    return {
+        n.name: _code_lines(n)
+        for n in ast.walk(ast.parse(text))
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and _code_lines(n) > MAX_CODE_LINES
+    }
+
+
+def test_the_function_length_check_can_fail():
+    body = "".join(f"    x{k} = {k}\n" for k in range(100))  # with the def: 101 lines
+    assert _long_functions("def f():\n" + body) == {"f": 101}
+    doc = '    """A docstring\n' + "    text\n" * 50 + '    """\n'
+    assert _long_functions("def f():\n" + doc + body[: body.index("    x99")]) == {}
+    nested = "class C:\n    def g(self):\n" + body.replace("    ", "        ")
+    assert _long_functions(nested) == {"g": 101}
+
+
+def test_no_function_in_the_library_over_100_lines_of_code():
+    found = {}
+    for path in _modules():
+        rel = path.relative_to(PKG).as_posix()
+        for name, n in _long_functions(path.read_text(encoding="utf-8")).items():
+            found[f"{rel}::{name}"] = n
+    unexpected = {k: v for k, v in found.items() if k not in LONG_PENDING}
+    assert not unexpected, f"split these into named steps: {unexpected}"
+    fixed = set(LONG_PENDING) - set(found)
+    assert not fixed, f"now short, delete from LONG_PENDING: {sorted(fixed)}"
 
 
 def test_each_layer_imports():
