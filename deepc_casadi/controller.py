@@ -23,7 +23,7 @@ from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
 from .problem import ProblemSpec
-from .settings import SolverSettings, setting
+from .settings import SolverSettings, setting, settings_slot
 from .solution import DeePCSolution
 from .step import REUSED, Stepper
 
@@ -282,7 +282,8 @@ class DeePC:
         self._stepper.polisher = value
 
     # ------------------------------------------------------------------ settings
-    # the step's settings, stored in ``self.settings`` and checked when set
+    # the step's settings, checked and written under the lock (not in the middle of a step)
+    settings = settings_slot()
     time_limit = setting(
         "time_limit", "Wall-clock budget of one :meth:`solve` in seconds, or None."
     )

@@ -3,7 +3,9 @@
 ``DeePC(..., settings=SolverSettings(...))`` sets them all; the constructor keywords
 ``check_tol``, ``polish`` and ``time_limit``, the ``"screening"`` key of ``solver_options``
 and the attributes ``DeePC.check_tol``, ``.polish``, ``.time_limit`` and
-``.reuse_active_set`` keep working and read or write this object.
+``.reuse_active_set`` keep working and read or write this object. Writing them, or assigning
+``DeePC.settings``, holds the controller's lock (:mod:`deepc_casadi.concurrency`): a step
+that is running finishes with the settings it started with.
 """
 
 from __future__ import annotations
@@ -11,8 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 from . import validation
+from .concurrency import object_lock
 
-__all__ = ["SolverSettings", "POLISH_MODES", "polish_mode", "setting"]
+__all__ = ["SolverSettings", "POLISH_MODES", "polish_mode", "setting", "settings_slot"]
 
 POLISH_MODES = ("auto", "always", "never")
 
@@ -161,4 +164,31 @@ class setting:  # noqa: N801 - used like ``property``
         return self if obj is None else getattr(obj.settings, self.name)
 
     def __set__(self, obj, value) -> None:
-        setattr(obj.settings, self.name, self._check(value))
+        value = self._check(value)
+        with object_lock(obj):  # not in the middle of a step
+            setattr(obj.settings, self.name, value)
+
+
+class settings_slot:  # noqa: N801 - used like ``property``
+    """The ``settings`` attribute of an object whose steps read one shared
+    :class:`SolverSettings`: assigning one copies its values into the shared object, holding
+    the object's lock (:func:`~deepc_casadi.concurrency.object_lock`), so whatever else
+    holds that object (the controller's stepper) sees them from its next step on."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self._key = f"_{name}"
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else obj.__dict__[self._key]
+
+    def __set__(self, obj, value) -> None:
+        if not isinstance(value, SolverSettings):
+            raise TypeError(f"settings must be a SolverSettings, got {value!r}")
+        value = replace(value)  # validated again: its fields may have been set directly
+        with object_lock(obj):
+            current = obj.__dict__.get(self._key)
+            if current is None:
+                obj.__dict__[self._key] = value
+                return
+            for f in fields(value):
+                setattr(current, f.name, getattr(value, f.name))

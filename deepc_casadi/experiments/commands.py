@@ -434,9 +434,9 @@ def compare(
                 y_true=res["y_true"],
                 control_start=res["control_start"],
             )
-            controlled = [s for s in res["status"] if s != "open-loop"]
-            met["solved_share"] = sum(s == "solved" for s in controlled) / max(len(controlled), 1)
-            met["fallbacks"] = sum("fallback" in s for s in controlled)
+            controlled = [o for o in res["outcome"] if o is not None]
+            met["solved_share"] = sum(o.ok for o in controlled) / max(len(controlled), 1)
+            met["fallbacks"] = sum(not o.ok for o in controlled)
             per[tu].append(met)
             metrics_rows.append([sc.name, tu, res["seed"], *met.values()])
             timing_rows.append(
@@ -694,7 +694,7 @@ def sweep(
         nu[i, task.seed] = np.nanmean(a[start:])
         mm[i, task.seed] = np.nanmean(b[start:])
         jj[i, task.seed] = np.nanmean(np.abs(a - b)[start:])
-        fails = sum("fallback" in s for s in res["status"])
+        fails = sum(o is not None and not o.ok for o in res["outcome"])
         rows.append(
             [
                 task.spec.info["lambda_g"],

@@ -297,6 +297,7 @@ def evaluate_reference(task) -> dict:
         r=res.r,
         lambda_g=res.lambda_g,
         status=list(res.status),
+        outcome=list(res.outcome),
         solve_time=res.solve_time,
         control_start=res.control_start,
         wall_time=time.perf_counter() - t0,

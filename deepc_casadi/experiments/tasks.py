@@ -164,8 +164,9 @@ def evaluate(task: RunTask) -> dict:
         :class:`~deepc_casadi.SimulationResult` over the ``steps`` samples: ``y``,
         ``y_true`` and ``r`` of shape ``(steps, p)``, ``u`` of shape ``(steps, m)``,
         ``lambda_g`` and ``solve_time`` (s) of shape ``(steps,)`` (NaN while not
-        controlling), ``status`` (list of str) and ``control_start`` (int); and
-        ``wall_time``, the seconds the closed loop took.
+        controlling), ``status`` (list of str), ``outcome`` (per step the
+        :class:`~deepc_casadi.checks.Outcome`, None while not controlling) and
+        ``control_start`` (int); and ``wall_time``, the seconds the closed loop took.
     """
     from .. import simulate
 
@@ -200,6 +201,7 @@ def evaluate(task: RunTask) -> dict:
         r=res.r,
         lambda_g=res.lambda_g,
         status=list(res.status),
+        outcome=list(res.outcome),
         solve_time=res.solve_time,
         control_start=res.control_start,
         wall_time=wall,
