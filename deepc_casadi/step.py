@@ -123,9 +123,12 @@ class Stepper:
             self.checker.set_hessian(self._Pd, self._P_version)
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
-        if not att.verdict.ok and att.stopped_late:
+        if att.verdict.ok:  # the common case: one test
+            self._remember(att, q, b, lo, hi)
+            return att
+        if att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
-        elif not att.verdict.ok and len(self.backends) > 1:
+        elif len(self.backends) > 1:
             first = att.verdict
             fallback, res = self.backends[1][0], att.res
             if getattr(fallback, "active_set", False) and (
@@ -180,8 +183,9 @@ class Stepper:
         att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
         # decided once, here: a solver that stopped just before the deadline is not reset
         # and then reported late
-        att.stopped_late = not att.verdict.ok and self._late()
-        if not att.verdict.ok and not att.stopped_late:
+        ok = att.verdict.ok
+        att.stopped_late = not ok and self._late()
+        if not ok and not att.stopped_late:
             # a wrong answer must not seed the next one; one stopped by the time limit keeps
             # its warm start (a reset would make the next step a full, slow solve)
             backend.reset()

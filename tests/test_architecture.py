@@ -8,6 +8,7 @@ from __future__ import annotations
 import ast
 import importlib
 import pkgutil
+import re
 from pathlib import Path
 
 import pytest
@@ -294,3 +295,37 @@ def test_each_layer_imports():
     for info in pkgutil.walk_packages(deepc_casadi.__path__, "deepc_casadi."):
         if not info.name.endswith("__main__"):
             importlib.import_module(info.name)
+
+
+ROOT = PKG.parent
+
+
+def _layer_table() -> dict[str, int]:
+    """Module -> layer as docs/architecture.md's table states it (backticked names of the
+    second column; ``forms/ (base, ...)`` counts as ``forms``)."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    table = text.split("## Layers", 1)[1].split("\n## ", 1)[0]
+    out = {}
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not cells[0][:1].isdigit():
+            continue
+        column = re.sub(r"\([^)]*\)", "", cells[1])  # a package's modules in parentheses
+        for name in re.findall(r"`([^`]+)`", column):
+            out[name.rstrip("/")] = int(cells[0].split()[0])
+    return out
+
+
+def test_the_architecture_page_states_the_layer_map():
+    assert _layer_table() == LAYERS
+
+
+def test_the_readme_layout_names_every_module():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = text.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    tops = {_top(p) for p in _modules()} - {"__init__", "__main__"}
+    named = {t for t in tops if re.search(rf"\b{re.escape(t)}(\.py|/)", layout)}
+    assert tops == named, f"missing from the README's layout: {sorted(tops - named)}"
+    tuners = {p.stem for p in (ROOT / "tuners").glob("*.py")} - {"__init__"}
+    missing = [t for t in sorted(tuners) if f"{t}.py" not in layout]
+    assert not missing, f"tuners missing from the README's layout: {missing}"
