@@ -26,6 +26,10 @@ __all__ = [
     "outcome_of",
 ]
 
+# the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
+# np.all add a Python frame per call on the step's path
+_max, _all = np.maximum.reduce, np.logical_and.reduce
+
 #: round-off of the stationarity residual relative to the gradient's scale (1e3 ulps)
 STATIONARITY_ROUNDOFF = 2.2e-13
 
@@ -246,7 +250,7 @@ class AnswerChecker:
             # a failed solve is kept only when its active set gives a verified KKT point
             return Verdict(_SOLVER_FAILED, f"solver: {res.status}", info)
         x, y, w = res.x, res.y, res.w
-        if not (np.isfinite(x).all() and np.isfinite(Mg).all()):
+        if not (_all(np.isfinite(x), axis=None) and _all(np.isfinite(Mg), axis=None)):
             return Verdict(_SOLVER_FAILED, "solver: non-finite solution", info)
         reason = self._window_and_bounds(Mg, sigma, params, sl, tol, info)
         if reason:
@@ -256,8 +260,10 @@ class AnswerChecker:
         stat = grad + self.CdT @ w
         if self.has_eq:
             stat += self.AdT @ y
-        scale = 1.0 + max(np.abs(grad).max(initial=0.0), np.abs(q).max(initial=0.0))
-        dres = float(np.abs(stat).max(initial=0.0)) / scale
+        scale = 1.0 + max(
+            _max(np.abs(grad), axis=None, initial=0.0), _max(np.abs(q), axis=None, initial=0.0)
+        )
+        dres = float(_max(np.abs(stat), axis=None, initial=0.0)) / scale
         info["dual_residual"] = dres
         if dres > tol:
             reason = f"inaccurate: KKT stationarity residual {dres:.2e} above {tol:g}"
@@ -265,15 +271,15 @@ class AnswerChecker:
         Cx = self.Cd @ x
         # inf - finite stays inf: the rows' violation without masks
         rviol = np.maximum(Cx - hi, lo - Cx)
-        pviol = max(0.0, rviol.max(initial=0.0))
-        bscale = 1.0 + np.abs(hi[self.fin_hi]).max(initial=0.0)
+        pviol = max(0.0, _max(rviol, axis=None, initial=0.0))
+        bscale = 1.0 + _max(np.abs(hi[self.fin_hi]), axis=None, initial=0.0)
         info["row_violation"] = float(pviol)
         if pviol > tol * bscale:
             return Verdict(_INACCURATE, f"inaccurate: QP row violation {pviol:.2e}", info)
         # a multiplier on a side without bound is a sign error of the dual
         wrong = max(
-            np.max(w[self.no_hi], initial=0.0) if self.no_hi.size else 0.0,
-            np.max(-w[self.no_lo], initial=0.0) if self.no_lo.size else 0.0,
+            _max(w[self.no_hi], axis=None, initial=0.0) if self.no_hi.size else 0.0,
+            _max(-w[self.no_lo], axis=None, initial=0.0) if self.no_lo.size else 0.0,
         )
         if wrong > tol * scale:
             reason = f"inaccurate: multiplier {wrong:.2e} on an unbounded side"
@@ -293,7 +299,7 @@ class AnswerChecker:
         met, otherwise the status text."""
         s_up, s_yp, s_uf, _ = self.Msl
         eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
-        eq_res = np.abs(eq).max(initial=0.0)
+        eq_res = _max(np.abs(eq), axis=None, initial=0.0)
         info["eq_residual"] = float(eq_res)
         if self.plan_bounded:
             plan = Mg[s_uf.start :]

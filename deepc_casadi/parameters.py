@@ -9,6 +9,10 @@ from .problem import ProblemSpec
 
 __all__ = ["Parameters"]
 
+# the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
+# np.all add a Python frame per call on the step's path
+_all = np.logical_and.reduce
+
 
 class Parameters:
     """Writes ``p = [vec(u_ini); vec(y_ini); vec(y_ref); vec(u_ref); λ_g; λ_y]`` into the
@@ -88,9 +92,9 @@ class Parameters:
             and u_ini.shape == (Ti, m)
             and y_ini.shape == (Ti, p)
             and (y_ref.shape == (p,) or y_ref.shape == (N, p))
-            and np.isfinite(u_ini).all()
-            and np.isfinite(y_ini).all()
-            and np.isfinite(y_ref).all()
+            and _all(np.isfinite(u_ini), axis=None)
+            and _all(np.isfinite(y_ini), axis=None)
+            and _all(np.isfinite(y_ref), axis=None)
         ):
             return None
         self._write(u_ini, y_ini, y_ref, None, lam_g, lam_y)

@@ -18,6 +18,15 @@ from scipy.linalg.lapack import dgetrf, dgetrs
 
 __all__ = ["ActiveSetPolisher"]
 
+# the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
+# np.all add a Python frame per call on the step's path
+_max, _min, _all, _any = (
+    np.maximum.reduce,
+    np.minimum.reduce,
+    np.logical_and.reduce,
+    np.logical_or.reduce,
+)
+
 
 def _relative_excess(Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """``(Cx - hi, lo - Cx)`` per row, each relative to ``1 + |its bound|``; a missing side
@@ -76,12 +85,12 @@ class ActiveSetPolisher:
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
-        Kmax = max(np.abs(K).max(initial=0.0), 1.0)
+        Kmax = max(_max(np.abs(K), axis=None, initial=0.0), 1.0)
         # LAPACK's getrf directly (scipy's lu_factor wrapper and its warning filter cost more
         # than the factorization of these ~80 x 80 systems); a singular K is expected
         # (degenerate active sets) and handled just below
         lu, piv, _ = dgetrf(K)
-        if not np.abs(np.diag(lu)).min(initial=np.inf) >= 1e-13 * Kmax:
+        if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:
             delta = 1e-11 * Kmax
             Kreg = K.copy()
             Kreg[np.arange(n), np.arange(n)] += delta
@@ -223,25 +232,25 @@ class ActiveSetPolisher:
         rhs = np.concatenate([-q, b, hi[up], lo[dn]])
         # LAPACK's getrs directly: scipy's lu_solve wrapper costs more than the solve here
         sol = dgetrs(lu[0], lu[1], rhs)[0]
-        rscale = 1e-14 * (1.0 + np.abs(rhs).max(initial=0.0))
+        rscale = 1e-14 * (1.0 + _max(np.abs(rhs), axis=None, initial=0.0))
         # iterative refinement on the exact system, whose last residual verifies stationarity
         # and the active rows; it stops at round-off (a stalled residual gains nothing) and
         # otherwise goes on while the residual falls, keeping the best iterate
         res = rhs - K @ sol
-        rmax = np.abs(res).max(initial=0.0)
+        rmax = _max(np.abs(res), axis=None, initial=0.0)
         for _ in range(5):
             if not rmax > rscale:  # also leaves the loop on NaN, caught just below
                 break
             step = sol + dgetrs(lu[0], lu[1], res)[0]
             res_step = rhs - K @ step
-            r_step = np.abs(res_step).max(initial=0.0)
+            r_step = _max(np.abs(res_step), axis=None, initial=0.0)
             if not r_step < rmax:  # no progress (or NaN): keep the best iterate
                 break
             stalled = r_step > 0.5 * rmax and r_step < 1e3 * rscale
             sol, res, rmax = step, res_step, r_step
             if stalled:
                 break
-        if not np.all(np.isfinite(sol)):
+        if not _all(np.isfinite(sol), axis=None):
             return self._fail("non-finite KKT solution")
         xp, lam = sol[:n], sol[n:]
         if self.unit_rows is not None:
@@ -259,29 +268,29 @@ class ActiveSetPolisher:
         self.last_point = (xp, y, wp)
         # stationarity of the returned point is checked again by the caller; here the KKT
         # residual only has to show that the linear solve is accurate
-        gscale = 1.0 + np.abs(rhs).max(initial=0.0)
-        stat = np.abs(res[:n]).max(initial=0.0)
+        gscale = 1.0 + _max(np.abs(rhs), axis=None, initial=0.0)
+        stat = _max(np.abs(res[:n]), axis=None, initial=0.0)
         if stat > tol * gscale:
             return self._fail(f"stationarity {stat:.2e}")
         fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
         bscale = 1.0 + max(
-            np.abs(hi[fin_hi]).max(initial=0.0),
-            np.abs(lo[fin_lo]).max(initial=0.0),
-            np.abs(b).max(initial=0.0),
+            _max(np.abs(hi[fin_hi]), axis=None, initial=0.0),
+            _max(np.abs(lo[fin_lo]), axis=None, initial=0.0),
+            _max(np.abs(b), axis=None, initial=0.0),
         )
-        if np.abs(res[n:]).max(initial=0.0) > tol * bscale:
+        if _max(np.abs(res[n:]), axis=None, initial=0.0) > tol * bscale:
             return self._fail("equality / active-row residual")
         # primal feasibility of every row against its own bound (inf - finite stays inf: no
         # masks needed): one scale for all rows let λ_y = 1e4 rows admit violations of 1e-5
         # on the λ_g = 0.03 rows of the ℓ1 dual, which made its certificate invalid
         Cx = C @ xp
         over, under = Cx - hi, lo - Cx
-        viol = np.maximum(over, under).max(initial=-np.inf)
+        viol = _max(np.maximum(over, under), axis=None, initial=-np.inf)
         if viol > tol:  # below it, every row's relative violation is below too
             if np.maximum(*_relative_excess(Cx, lo, hi)).max() > tol:
                 return self._fail(f"row violation {viol:.2e}")
-        wmax = max(np.abs(lam[n_eq:]).max(initial=0.0), 1e-300)
-        if np.any(wp[up] < -tol * wmax) or np.any(wp[dn] > tol * wmax):
+        wmax = max(_max(np.abs(lam[n_eq:]), axis=None, initial=0.0), 1e-300)
+        if _any(wp[up] < -tol * wmax, axis=None) or _any(wp[dn] > tol * wmax, axis=None):
             return self._fail("multiplier sign")
         return xp, y, wp
 
@@ -303,7 +312,7 @@ class ActiveSetPolisher:
         up, dn : ndarray of bool, shape (n_in,)
             Masks of the rows active at the upper and at the lower bound.
         """
-        wmax = max(np.abs(w).max(initial=0.0), 1e-300)
+        wmax = max(_max(np.abs(w), axis=None, initial=0.0), 1e-300)
         return (w > 1e-9 * wmax) & np.isfinite(hi), (w < -1e-9 * wmax) & np.isfinite(lo)
 
     def kkt_solve(self, P, w, lo, hi, rhs: np.ndarray, P_version: int = 0):

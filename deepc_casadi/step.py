@@ -23,6 +23,10 @@ from .solution import Attempt, Certified, DeePCSolution
 
 __all__ = ["Stepper", "REUSED"]
 
+# the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
+# np.all add a Python frame per call on the step's path
+_all = np.logical_and.reduce
+
 #: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
 REUSED = "reused active set"
 
@@ -132,7 +136,7 @@ class Stepper:
             first = att.verdict
             fallback, res = self.backends[1][0], att.res
             if getattr(fallback, "active_set", False) and (
-                np.isfinite(res.x).all() and np.isfinite(res.w).all()
+                _all(np.isfinite(res.x), axis=None) and _all(np.isfinite(res.w), axis=None)
             ):
                 # an active-set fallback finishes a near-optimal first answer in a few steps,
                 # where its cold start can stop short on an ill-conditioned window
@@ -236,7 +240,7 @@ class Stepper:
         att.verdict = Verdict(Outcome.TIME_LIMIT, reason, v.info)
 
     def _polish(self, res, q, b, lo, hi, times: dict) -> bool:
-        if not np.all(np.isfinite(res.x)):
+        if not _all(np.isfinite(res.x), axis=None):
             return False
         t0 = time.perf_counter()
         # with a budget and a failed answer: no polish once it is spent, nor on a degenerate
