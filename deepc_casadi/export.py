@@ -144,7 +144,8 @@ def _form_text(form: QPForm, part: str, **common: object) -> str:
     description."""
     if form.export_template is None:
         return form.description
-    return _fragment(f"{part}_{form.export_template}.md.in", **common, **form.export_fields())
+    fields = {**common, **form.export_fields()}  # the form's values win
+    return _fragment(f"{part}_{form.export_template}.md.in", **fields)
 
 
 def _structure_header(ctrl: DeePC, name: str) -> str:
