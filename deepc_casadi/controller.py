@@ -467,7 +467,7 @@ class DeePC:
             ``status == "solved"`` only when the solution passed the checks.
         """
         t0 = clock.now()
-        limit = self.settings.time_limit
+        limit = self._stepper.settings.time_limit  # the shared object, no descriptor
         self._stepper.set_deadline(None if limit is None else t0 + limit)
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
             u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y

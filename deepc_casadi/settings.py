@@ -179,7 +179,12 @@ class settings_slot:  # noqa: N801 - used like ``property``
         self._key = f"_{name}"
 
     def __get__(self, obj, objtype=None):
-        return self if obj is None else obj.__dict__[self._key]
+        if obj is None:
+            return self
+        try:
+            return obj.__dict__[self._key]
+        except KeyError:  # before the first assignment
+            raise AttributeError(self._key[1:]) from None
 
     def __set__(self, obj, value) -> None:
         if not isinstance(value, SolverSettings):
