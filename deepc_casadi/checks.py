@@ -299,7 +299,7 @@ class AnswerChecker:
         met, otherwise the status text."""
         s_up, s_yp, s_uf, _ = self.Msl
         eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
-        eq_res = _max(np.abs(eq), axis=None, initial=0.0)
+        eq_res = np.abs(eq).max(initial=0.0)
         info["eq_residual"] = float(eq_res)
         if self.plan_bounded:
             plan = Mg[s_uf.start :]

@@ -140,6 +140,13 @@ def test_compare_writes_consistent_files(compare_run):
     runs = read(out / "runs.csv")
     assert len(runs) == 8 and {"J_mean_after", "settling_step", "u_norm"} <= set(runs[0])
     assert all(r["status"] in ("solved", "open-loop") or "fallback" in r["status"] for r in rows)
+    for run in runs:  # the counts (from the outcomes) against the written status text
+        steps = [r for r in rows if (r["tuner"], r["seed"]) == (run["tuner"], run["seed"])]
+        controlled = [r for r in steps if r["status"] != "open-loop"]
+        fallbacks = sum(r["status"].endswith(" -> fallback") for r in controlled)
+        assert int(float(run["fallbacks"])) == fallbacks
+        share = sum(r["status"] == "solved" for r in controlled) / len(controlled)
+        assert float(run["solved_share"]) == pytest.approx(share, rel=1e-12)
 
 
 @pytest.mark.slow
