@@ -23,6 +23,10 @@ from .solution import Attempt, Certified, DeePCSolution
 
 __all__ = ["Stepper", "REUSED"]
 
+# the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
+# np.all add a Python frame per call on the step's path
+_all = np.logical_and.reduce
+
 #: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
 REUSED = "reused active set"
 
@@ -123,13 +127,16 @@ class Stepper:
             self.checker.set_hessian(self._Pd, self._P_version)
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
-        if not att.verdict.ok and att.stopped_late:
+        if att.verdict.ok:  # the common case: one test
+            self._remember(att, q, b, lo, hi)
+            return att
+        if att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
-        elif not att.verdict.ok and len(self.backends) > 1:
+        elif len(self.backends) > 1:
             first = att.verdict
             fallback, res = self.backends[1][0], att.res
             if getattr(fallback, "active_set", False) and (
-                np.isfinite(res.x).all() and np.isfinite(res.w).all()
+                _all(np.isfinite(res.x), axis=None) and _all(np.isfinite(res.w), axis=None)
             ):
                 # an active-set fallback finishes a near-optimal first answer in a few steps,
                 # where its cold start can stop short on an ill-conditioned window
@@ -180,8 +187,9 @@ class Stepper:
         att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
         # decided once, here: a solver that stopped just before the deadline is not reset
         # and then reported late
-        att.stopped_late = not att.verdict.ok and self._late()
-        if not att.verdict.ok and not att.stopped_late:
+        ok = att.verdict.ok
+        att.stopped_late = not ok and self._late()
+        if not ok and not att.stopped_late:
             # a wrong answer must not seed the next one; one stopped by the time limit keeps
             # its warm start (a reset would make the next step a full, slow solve)
             backend.reset()
@@ -232,7 +240,7 @@ class Stepper:
         att.verdict = Verdict(Outcome.TIME_LIMIT, reason, v.info)
 
     def _polish(self, res, q, b, lo, hi, times: dict) -> bool:
-        if not np.all(np.isfinite(res.x)):
+        if not _all(np.isfinite(res.x), axis=None):
             return False
         t0 = time.perf_counter()
         # with a budget and a failed answer: no polish once it is spent, nor on a degenerate

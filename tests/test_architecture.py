@@ -57,8 +57,6 @@ LAYERS = {
 }
 #: packages outside the library's core
 OUTSIDE = {"tuners", "plants"}
-#: files still dispatching on the form's name, with the reason (delete once fixed)
-KIND_PENDING = {"export.py": "the C export's templates (another helper's refactor)"}
 
 
 def _modules() -> list[Path]:
@@ -140,23 +138,69 @@ def test_the_layer_check_can_fail():
     assert _imports(PKG / "forms" / "base.py", "from .base import QPForm\n") == {"forms"}
 
 
+def _form_kinds() -> set[str]:
+    from deepc_casadi.forms import FORMS
+
+    return {f.kind for f in FORMS.values()}
+
+
+def _names_a_form(node: ast.AST) -> bool:
+    """``form`` / ``x.form`` / ``x._form`` (the object whose ``kind`` would be compared)."""
+    if isinstance(node, ast.Name):
+        return node.id.lstrip("_") == "form"
+    return isinstance(node, ast.Attribute) and node.attr.lstrip("_") == "form"
+
+
+def _form_dispatch(text: str) -> list[int]:
+    """Lines of ``text`` that branch on the QP form's identity: a comparison with
+    ``<form>.kind`` or with a registered form's kind string, or ``isinstance`` with a form
+    class."""
+    kinds = _form_kinds()
+    classes = {"QPForm", "L1Dual", "ReducedPrimal"}
+    lines = set()
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Compare):
+            for side in (node.left, *node.comparators):
+                if isinstance(side, ast.Attribute) and side.attr == "kind":
+                    if _names_a_form(side.value):
+                        lines.add(node.lineno)
+                elems = side.elts if isinstance(side, (ast.Tuple, ast.List, ast.Set)) else [side]
+                if any(isinstance(e, ast.Constant) and e.value in kinds for e in elems):
+                    lines.add(node.lineno)
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in {"isinstance", "issubclass"}
+            and len(node.args) == 2
+        ):
+            target = node.args[1]
+            elems = target.elts if isinstance(target, ast.Tuple) else [target]
+            names = {e.id if isinstance(e, ast.Name) else getattr(e, "attr", "") for e in elems}
+            if names & classes:
+                lines.add(node.lineno)
+    return sorted(lines)
+
+
+def test_the_form_dispatch_check_can_fail():
+    text = (
+        "if ctrl.form.kind == 'reduced':\n    pass\n"
+        "x = 1 if self._form.kind != k else 2\n"
+        "y = kind in ('l1_dual', 'other')\n"
+        "z = isinstance(f, forms.ReducedPrimal)\n"
+        "ok = spec.kind == 'l1' or noise.kind == 'gaussian'\n"
+    )
+    assert _form_dispatch(text) == [1, 3, 4, 5]
+
+
 def test_no_dispatch_on_the_form_name_outside_the_forms_package():
-    pattern = re.compile(r"\bform\.kind\s*[!=]=|\bkind\s*[!=]=\s*[\"'](l1_dual|reduced)[\"']")
     hits = {}
     for path in _modules():
         if "forms" in path.relative_to(PKG).parts:
             continue
-        lines = [
-            n
-            for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
-            if pattern.search(line.split("#")[0])
-        ]
+        lines = _form_dispatch(path.read_text(encoding="utf-8"))
         if lines:
             hits[str(path.relative_to(PKG))] = lines
-    unexpected = {k: v for k, v in hits.items() if k not in KIND_PENDING}
-    assert not unexpected, f"the form is asked, not named: {unexpected}"
-    fixed = set(KIND_PENDING) - set(hits)
-    assert not fixed, f"fixed, delete from KIND_PENDING: {sorted(fixed)}"
+    assert not hits, f"the form is asked, not named: {hits}"
 
 
 def test_the_controller_is_a_short_public_api():
@@ -184,6 +228,7 @@ OWNED = [
 
 @pytest.mark.parametrize("name", OWNED)
 def test_no_function_over_100_lines(name):
+    """The step's modules: no function over 100 lines, docstring included."""
     tree = ast.parse((PKG / name).read_text(encoding="utf-8"))
     long = [
         (n.name, n.end_lineno - n.lineno + 1)
@@ -194,7 +239,93 @@ def test_no_function_over_100_lines(name):
     assert not long, f"{name}: {long}"
 
 
+#: functions of the library still over 100 lines of code, with the reason (delete once split)
+LONG_PENDING = {
+    "experiments/commands.py::compare": "the experiments were outside session 28's brief",
+    "experiments/scenario_file.py::load_scenario": "the experiments were outside that brief",
+}
+MAX_CODE_LINES = 100
+
+
+def _code_lines(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of ``fn`` from ``def`` to its end, its docstring not counted (a numpydoc
+    docstring lists every parameter: documentation, not steps to split)."""
+    total = fn.end_lineno - fn.lineno + 1
+    first = fn.body[0] if fn.body else None
+    if (
+        isinstance(first, ast.Expr)
+        and isinstance(first.value, ast.Constant)
+        and isinstance(first.value.value, str)
+    ):
+        total -= first.end_lineno - first.lineno + 1
+    return total
+
+
+def _long_functions(text: str) -> dict[str, int]:
+    return {
+        n.name: _code_lines(n)
+        for n in ast.walk(ast.parse(text))
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and _code_lines(n) > MAX_CODE_LINES
+    }
+
+
+def test_the_function_length_check_can_fail():
+    body = "".join(f"    x{k} = {k}\n" for k in range(100))  # with the def: 101 lines
+    assert _long_functions("def f():\n" + body) == {"f": 101}
+    doc = '    """A docstring\n' + "    text\n" * 50 + '    """\n'
+    assert _long_functions("def f():\n" + doc + body[: body.index("    x99")]) == {}
+    nested = "class C:\n    def g(self):\n" + body.replace("    ", "        ")
+    assert _long_functions(nested) == {"g": 101}
+
+
+def test_no_function_in_the_library_over_100_lines_of_code():
+    found = {}
+    for path in _modules():
+        rel = path.relative_to(PKG).as_posix()
+        for name, n in _long_functions(path.read_text(encoding="utf-8")).items():
+            found[f"{rel}::{name}"] = n
+    unexpected = {k: v for k, v in found.items() if k not in LONG_PENDING}
+    assert not unexpected, f"split these into named steps: {unexpected}"
+    fixed = set(LONG_PENDING) - set(found)
+    assert not fixed, f"now short, delete from LONG_PENDING: {sorted(fixed)}"
+
+
 def test_each_layer_imports():
     for info in pkgutil.walk_packages(deepc_casadi.__path__, "deepc_casadi."):
         if not info.name.endswith("__main__"):
             importlib.import_module(info.name)
+
+
+ROOT = PKG.parent
+
+
+def _layer_table() -> dict[str, int]:
+    """Module -> layer as docs/architecture.md's table states it (backticked names of the
+    second column; ``forms/ (base, ...)`` counts as ``forms``)."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    table = text.split("## Layers", 1)[1].split("\n## ", 1)[0]
+    out = {}
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not cells[0][:1].isdigit():
+            continue
+        column = re.sub(r"\([^)]*\)", "", cells[1])  # a package's modules in parentheses
+        for name in re.findall(r"`([^`]+)`", column):
+            out[name.rstrip("/")] = int(cells[0].split()[0])
+    return out
+
+
+def test_the_architecture_page_states_the_layer_map():
+    assert _layer_table() == LAYERS
+
+
+def test_the_readme_layout_names_every_module():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = text.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    tops = {_top(p) for p in _modules()} - {"__init__", "__main__"}
+    named = {t for t in tops if re.search(rf"\b{re.escape(t)}(\.py|/)", layout)}
+    assert tops == named, f"missing from the README's layout: {sorted(tops - named)}"
+    tuners = {p.stem for p in (ROOT / "tuners").glob("*.py")} - {"__init__"}
+    missing = [t for t in sorted(tuners) if f"{t}.py" not in layout]
+    assert not missing, f"tuners missing from the README's layout: {missing}"
