@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from .general import TermChecker
+
 __all__ = [
     "Outcome",
     "Verdict",
@@ -194,6 +196,14 @@ class AnswerChecker:
         # rows with a missing side (their multiplier must not point at it)
         self.no_hi = np.flatnonzero(~self.fin_hi)
         self.no_lo = np.flatnonzero(~self.fin_lo)
+        # the general terms: per-call bounds, soft output bounds, a u_ini slack, the others
+        self.bound_params = spec.bound_params
+        self.soft_y = spec.y_bounds == "soft"
+        if self.soft_y:
+            self.plan_lo[m * N :], self.plan_hi[m * N :] = -np.inf, np.inf
+            self.plan_bounded = bool(np.any(np.isfinite(self.plan_lo) | np.isfinite(self.plan_hi)))
+        self.eq_rows = slice(k1 if spec.lambda_u is not None else 0, k2)
+        self.terms = None if spec.is_basic() else TermChecker(spec, u_sc, y_sc)
         self.Pd = None
         self._stat_cache: tuple = (None, None)  # (P version, structure)
         self._P_version = None
@@ -210,7 +220,7 @@ class AnswerChecker:
         """
         self.Pd, self._P_version = Pd, version
 
-    def check(self, form, res, Mg, sigma, q, b, lo, hi, cost, polished, params, sl, tol):
+    def check(self, form, res, Mg, sigma, q, b, lo, hi, cost, polished, params, sl, tol, g=None):
         """Independent checks of one answer, all relative to ``tol``.
 
         DeePC-level feasibility of ``(g, σ)`` (from ``Mg = [Up; Yp; Uf; Yf] g``), the KKT
@@ -236,6 +246,8 @@ class AnswerChecker:
             ``ProblemSpec.param_slices()``.
         tol : float
             ``check_tol``.
+        g : ndarray, optional
+            The combination (read by the general terms' checks).
 
         Returns
         -------
@@ -249,6 +261,8 @@ class AnswerChecker:
         if not (np.isfinite(x).all() and np.isfinite(Mg).all()):
             return Verdict(_SOLVER_FAILED, "solver: non-finite solution", info)
         reason = self._window_and_bounds(Mg, sigma, params, sl, tol, info)
+        if not reason and self.terms is not None:
+            reason = self.terms.check(Mg, g, params, sl, tol, info)
         if reason:
             return Verdict(_INACCURATE, reason, info)
         Px = self.Pd @ x
@@ -293,19 +307,30 @@ class AnswerChecker:
         met, otherwise the status text."""
         s_up, s_yp, s_uf, _ = self.Msl
         eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
+        eq_scale = self.eq_scale
+        if self.eq_rows.start:  # a u_ini slack: only the y_ini rows are equalities
+            eq, eq_scale = eq[self.eq_rows], eq_scale[self.eq_rows]
         eq_res = np.abs(eq).max(initial=0.0)
         info["eq_residual"] = float(eq_res)
         if self.plan_bounded:
             plan = Mg[s_uf.start :]
-            over = np.maximum(self.plan_lo - plan, plan - self.plan_hi)
+            p_lo, p_hi = self.plan_lo, self.plan_hi
+            if self.bound_params:  # this call's bounds, on the sides the QP has rows for
+                p_lo = np.where(
+                    np.isfinite(p_lo), np.concatenate([prm[sl["u_lo"]], prm[sl["y_lo"]]]), p_lo
+                )
+                p_hi = np.where(
+                    np.isfinite(p_hi), np.concatenate([prm[sl["u_hi"]], prm[sl["y_hi"]]]), p_hi
+                )
+            over = np.maximum(p_lo - plan, plan - p_hi)
             viol = max(0.0, over.max())
         else:
             viol = 0.0
         info["bound_violation"] = float(viol)
         # each row against tol times its channel's data scale, or its window entry's size
-        if eq_res > tol * self.eq_scale.min():
-            rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])
-            scale = np.maximum(self.eq_scale, np.abs(rhs))
+        if eq_res > tol * eq_scale.min():
+            rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])[self.eq_rows]
+            scale = np.maximum(eq_scale, np.abs(rhs))
             k = int(np.argmax(np.abs(eq) / scale))
             if abs(eq[k]) > tol * scale[k]:
                 return f"inaccurate: equality residual {abs(eq[k]):.2e} above {tol * scale[k]:.1e}"

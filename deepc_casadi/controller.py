@@ -18,11 +18,11 @@ from .checks import Outcome
 from .codegen import CompiledFunction, compile_function
 from .concurrency import serialized
 from .forms import QPForm, form_for
+from .general import build_spec
 from .hankel import as_signal, check_persistency, hankel
 from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
-from .problem import ProblemSpec
 from .settings import SolverSettings, setting
 from .solution import DeePCSolution
 from .step import REUSED, Stepper
@@ -34,7 +34,7 @@ REG_Y = ("l1", "l2")
 _CHECKED = (
     "u_data y_data T_ini horizon u_min u_max y_min y_max solver solver_options order codegen "
     "fallback_solver"
-).split()
+).split() + list(validation.TERM_DEFAULTS)
 
 
 def _rebuild(cls, args: dict, attrs: dict):
@@ -72,6 +72,7 @@ class DeePC:
         Output and input weights (scalar, diagonal ``(p,)``/``(m,)`` or matrix).
     lambda_g, lambda_y : float
         Default regularization weights (> 0); ``solve`` may override them per call.
+        ``lambda_y=None``: the past window is hard, ``Yp g = y_ini``.
     reg_g : {"l1", "l2", "projection"}
         Regularizer on ``g``: ``‖g‖₁``, ``‖g‖²``, ``‖(I - Π)g‖²``.
     reg_y : {"l1", "l2"}
@@ -109,6 +110,15 @@ class DeePC:
     settings : SolverSettings, optional
         All settings of the step at once; ``check_tol``, ``polish`` and ``time_limit``
         given as keywords override its fields.
+    R_delta, du_min, du_max, y_bounds, lambda_s, lambda_u, reg_u, lambda_proj, \
+terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
+        The general problem's terms (docs/problem.md, shapes and units there): the
+        input-rate weight ``(m, m)`` and limits ``(m,)``, soft output bounds (``"soft"``,
+        slack weight ``lambda_s``), a ``u_ini`` slack, a second regularizer
+        ``‖(I - Π)g‖²``, terminal steps pinned to the references, the user's convex
+        quadratic cost and affine constraints ``e <= 0`` of ``(u (N, m), y (N, p), g)``
+        with their parameters (name -> default value), and per-call bounds
+        (``solve(..., u_min=...)``). Problems with them are solved by the primal forms.
 
     Notes
     -----
@@ -159,6 +169,19 @@ class DeePC:
         fallback_solver: str | None = "auto",
         time_limit: float | None = None,
         settings: SolverSettings | None = None,
+        R_delta=None,
+        du_min=None,
+        du_max=None,
+        y_bounds: str = "hard",
+        lambda_s: float = 1e4,
+        lambda_u: float | None = None,
+        reg_u: str = "l1",
+        lambda_proj: float = 0.0,
+        terminal_steps: int = 0,
+        extra_cost: Callable | None = None,
+        extra_constraints: Callable | None = None,
+        params: dict | None = None,
+        per_call_bounds: bool = False,
     ) -> None:
         # what a pickled or deep-copied controller is rebuilt from (__reduce__); copies: the
         # caller's arrays may change later
@@ -170,7 +193,8 @@ class DeePC:
         validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
         if settings is not None and not isinstance(settings, SolverSettings):
             raise TypeError(f"settings must be a SolverSettings or None, got {settings!r}")
-        form_cls = form_for(reg_g)
+        form_for(reg_g)  # refuses an unknown reg_g before any work
+        terms = {k: v for k, v in locals().items() if k in validation.TERM_DEFAULTS}
         if reg_y not in REG_Y:
             raise ValueError(f"reg_y must be one of {REG_Y}, got {reg_y!r}")
         u = as_signal(u_data, "u_data")
@@ -197,27 +221,13 @@ class DeePC:
             Up, Yp, Uf, Yf = self._hankel_blocks(self.low_rank.u, self.low_rank.y)
         else:
             Up, Yp, Uf, Yf = self._hankel_blocks(u, y)
-        bound = validation.bound_vector
-        self.spec = ProblemSpec(
-            Up=Up,
-            Yp=Yp,
-            Uf=Uf,
-            Yf=Yf,
-            m=m,
-            p=p,
-            T_ini=self.T_ini,
-            N=self.horizon,
-            Q=validation.weight_matrix(Q, p, "Q"),
-            R=validation.weight_matrix(R, m, "R"),
-            reg_g=reg_g,
-            reg_y=reg_y,
-            u_min=bound(u_min, m, "u_min", -1),
-            u_max=bound(u_max, m, "u_max", +1),
-            y_min=bound(y_min, p, "y_min", -1),
-            y_max=bound(y_max, p, "y_max", +1),
+        bounds = (u_min, u_max, y_min, y_max)
+        sizes = (m, p, self.T_ini, self.horizon)
+        self.spec = build_spec(
+            (Up, Yp, Uf, Yf), sizes, (Q, R), reg_g, reg_y, bounds, lambda_y, terms
         )
         self.Nc = self.spec.Nc
-        self.form: QPForm = form_cls(self.spec)
+        self.form: QPForm = form_for(self.spec)(self.spec)
         self.evaluator: CompiledFunction = (
             compile_function(self.form.eval_fn)
             if codegen
@@ -307,8 +317,10 @@ class DeePC:
 
     @lambda_y.setter
     @serialized
-    def lambda_y(self, value: float) -> None:
-        self._lambda_y = validation.check_positive(value, "lambda_y")
+    def lambda_y(self, value: float | None) -> None:
+        if (value is None) != (self._init_args["lambda_y"] is None):
+            raise ValueError("lambda_y=None (a hard past window) is chosen at construction")
+        self._lambda_y = None if value is None else validation.check_positive(value, "lambda_y")
 
     @property
     def codegen_compiled(self) -> bool:
@@ -319,10 +331,13 @@ class DeePC:
         # the settings that decide the problem and its solution, not the data arrays
         data = "compiled C" if self.codegen_compiled else "CasADi VM"
         low = "" if self.low_rank is None else f"; low-rank data: {self.low_rank.summary()}"
+        terms = ", ".join(self.spec.general_terms())
+        low += f"; terms: {terms}" if terms else ""
+        lam_y = "None" if self.lambda_y is None else f"{self.lambda_y:g}"
         return (
             f"DeePC(m={self.m}, p={self.p}, T_ini={self.T_ini}, horizon={self.horizon}, "
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
-            f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
+            f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={lam_y}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: "
             f"{self.form.label}, {self.form.n} variables, data {data}{low})"
         )
@@ -413,7 +428,9 @@ class DeePC:
         return to_function(self, solver, solver_options=solver_options, **kw)
 
     @serialized
-    def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
+    def qp_data(
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
+    ) -> dict:
         """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
 
         The QP is ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the controller's form
@@ -421,7 +438,7 @@ class DeePC:
 
         Parameters
         ----------
-        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call
             As for :meth:`solve`.
 
         Returns
@@ -431,7 +448,9 @@ class DeePC:
             (ndarray) and ``"params"``, the flat parameter vector the QP data were evaluated
             at.
         """
-        _, _, (q, b, lo, hi) = self._evaluate_data(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y)
+        _, _, (q, b, lo, hi) = self._evaluate_data(
+            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call
+        )
         return {
             "P": self._P.copy(),
             "q": q.copy(),
@@ -444,7 +463,9 @@ class DeePC:
         }
 
     @serialized
-    def solve(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> DeePCSolution:
+    def solve(
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
+    ) -> DeePCSolution:
         """Solve the DeePC problem for one window.
 
         Parameters
@@ -459,6 +480,11 @@ class DeePC:
             Input reference (default 0).
         lambda_g, lambda_y : float, optional
             Override the weights for this call.
+        **per_call
+            ``u_min``, ``u_max``, ``y_min``, ``y_max``: this call's bounds, ``(m,)``/``(p,)``
+            or ``(horizon, m)``/``(horizon, p)``, on the sides bounded at construction, for a
+            controller whose bounds are parameters (``per_call_bounds=True`` or any general
+            term); ``params``: the user terms' parameters, name -> value.
 
         Returns
         -------
@@ -469,7 +495,7 @@ class DeePC:
         limit = self.settings.time_limit
         self._stepper.set_deadline(None if limit is None else t0 + limit)
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
-            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call
         )
         # seconds per phase of this step, for the benchmark's overhead split
         times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
@@ -479,7 +505,7 @@ class DeePC:
 
     @serialized
     def make_step(
-        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
     ) -> np.ndarray:
         """The input to apply now, ``(m,)``: the first input of the solved plan.
 
@@ -490,7 +516,7 @@ class DeePC:
 
         Parameters
         ----------
-        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call
             As for :meth:`solve`.
 
         Returns
@@ -498,9 +524,9 @@ class DeePC:
         ndarray, shape (m,)
             The input to apply at this step.
         """
-        sol = self.solve(u_ini, y_ini, y_ref, u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y)
+        sol = self.solve(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call)
         self.last_solution = sol
-        lo, hi = self.spec.u_min, self.spec.u_max
+        lo, hi = self._stepper.input_bounds(0)
         if sol.ok:
             self._plan, self._plan_age = sol.u, 0
             self.last_step_status = "solved"
@@ -580,20 +606,35 @@ class DeePC:
             self._P.data[self.form.P_var] = out[s["P"]]
         return out[s["q"]], out[s["b"]], out[s["l"]], out[s["u"]]
 
-    def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
+    def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call):
         """Check the arguments of one window, fill the parameters and evaluate the QP data:
         ``(λ_g, λ_y, (q, b, lo, hi))`` (views of the evaluator's buffer)."""
-        pw = self._param_writer
-        lam = pw.fill_fast(
-            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, self._lambda_g, self._lambda_y
-        )
+        pw, hard = self._param_writer, self._lambda_y is None
+        bad = set(per_call) - {"u_min", "u_max", "y_min", "y_max", "params"}
+        if bad or (hard and lambda_y is not None):
+            what = f"unexpected arguments {sorted(bad)}" if bad else "lambda_y per call"
+            raise TypeError(f"solve(): {what} (a hard past window has no lambda_y)")
+        lam = None
+        if not per_call:
+            lam = pw.fill_fast(
+                u_ini,
+                y_ini,
+                y_ref,
+                u_ref,
+                lambda_g,
+                lambda_y,
+                self._lambda_g,
+                self._lambda_y or 1.0,
+            )
         if lam is not None:
-            return lam[0], lam[1], self._unpack(self.evaluator())
+            return lam[0], None if hard else lam[1], self._unpack(self.evaluator())
         validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
         u_ini = pw.window(u_ini, "u_ini", self.m)
         y_ini = pw.window(y_ini, "y_ini", self.p)
         # check_solve_args has validated the overrides
         lam_g = self.lambda_g if lambda_g is None else float(lambda_g)
         lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
+        params = per_call.pop("params", None)
         pw.fill(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
+        pw.per_call(per_call, params)
         return lam_g, lam_y, self._unpack(self.evaluator())

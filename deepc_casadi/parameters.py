@@ -6,8 +6,12 @@ import numpy as np
 
 from .hankel import as_signal, as_trajectory
 from .problem import ProblemSpec
+from .validation import read_params
 
-__all__ = ["Parameters"]
+__all__ = ["Parameters", "BOUNDS"]
+
+#: the per-call bounds: ``solve`` argument -> parameter block
+BOUNDS = {"u_min": "u_lo", "u_max": "u_hi", "y_min": "y_lo", "y_max": "y_hi"}
 
 
 class Parameters:
@@ -26,6 +30,11 @@ class Parameters:
         self.buffer = buffer
         self.m, self.p, self.T_ini, self.N = spec.m, spec.p, spec.T_ini, spec.N
         self._sl = spec.param_slices()
+        # the constructor's bounds: the per-call bounds' defaults and the sides with rows
+        self._bounds = (
+            dict(zip(BOUNDS, spec.stacked_bounds(), strict=True)) if spec.bound_params else None
+        )
+        self._extra = spec.extra if spec.n_extra else None
 
     def window(self, w, name: str, channels: int) -> np.ndarray:
         """A window ``(T_ini, channels)`` read from ``w``.
@@ -123,4 +132,60 @@ class Parameters:
         prm[sl["y_ref"]].reshape(N, p)[...] = y_ref
         prm[sl["u_ref"]].reshape(N, m)[...] = 0.0 if u_ref is None else u_ref
         prm[sl["lambda_g"]] = lam_g
-        prm[sl["lambda_y"]] = lam_y
+        prm[sl["lambda_y"]] = 1.0 if lam_y is None else lam_y  # unread with a hard window
+        if self._bounds is not None:
+            for arg, block in BOUNDS.items():
+                prm[sl[block]] = self._bounds[arg]
+        if self._extra is not None:
+            prm[sl["extra"]] = self._extra.defaults
+
+    def per_call(self, bounds: dict, params) -> None:
+        """Read and write one call's bounds and user parameters (after :meth:`fill`, which
+        wrote their defaults); nothing is written when one of them is refused.
+
+        Parameters
+        ----------
+        bounds : dict
+            ``u_min``, ``u_max``, ``y_min``, ``y_max`` (None: the constructor's), each
+            ``(m,)``/``(p,)`` or ``(horizon, m)``/``(horizon, p)``.
+        params : dict or None
+            The user terms' parameters.
+
+        Raises
+        ------
+        ValueError
+            A bound on a controller without bound parameters, on a side it has no rows
+            for, of a wrong shape, non-finite, or a lower bound above the upper one.
+        """
+        given = {k: v for k, v in bounds.items() if v is not None}
+        if given and self._bounds is None:
+            raise ValueError(
+                f"{', '.join(given)} per call need the bounds as parameters: build the "
+                "controller with per_call_bounds=True (or any general term, docs/problem.md)"
+            )
+        vals = {}
+        for arg, v in given.items():
+            c = self.m if arg[0] == "u" else self.p
+            a = as_trajectory(v, self.N, c, arg).ravel()
+            if not np.isfinite(self._bounds[arg]).all():
+                k = int(np.argmin(np.isfinite(self._bounds[arg]))) % c
+                raise ValueError(
+                    f"{arg}: channel {k} was not bounded at construction, so the QP has no "
+                    f"rows for it; give DeePC({arg}=...) a finite bound to set it per call"
+                )
+            vals[arg] = a
+        for ch in "uy":
+            lo = vals.get(f"{ch}_min", self._bounds[f"{ch}_min"] if self._bounds else None)
+            hi = vals.get(f"{ch}_max", self._bounds[f"{ch}_max"] if self._bounds else None)
+            if (f"{ch}_min" in vals or f"{ch}_max" in vals) and np.any(lo > hi):
+                raise ValueError(f"{ch}_min > {ch}_max in this call's bounds")
+        writes = [] if params is None else read_params(params, self._shapes())
+        prm, sl = self.buffer, self._sl
+        for arg, a in vals.items():
+            prm[sl[BOUNDS[arg]]] = a
+        base = sl["extra"].start if writes else 0
+        for k, a in writes:
+            prm[base + k : base + k + a.size] = a
+
+    def _shapes(self) -> dict:
+        return {} if self._extra is None else self._extra.shapes

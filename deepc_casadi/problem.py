@@ -31,6 +31,12 @@ __all__ = [
     "SlackRegularizer",
     "InputBounds",
     "OutputBounds",
+    "RateWeight",
+    "SoftOutputBounds",
+    "InputSlack",
+    "ProjectionPenalty",
+    "ExtraCost",
+    "Constraint",
     "qp_data",
     "psd_factor",
     "row_space_basis",
@@ -64,6 +70,27 @@ class ProblemSpec:
         Per-channel bounds ``(m,)``/``(p,)``; ``±inf`` where absent.
     rank_rtol : float
         Relative singular-value tolerance for ranks and projectors.
+    R_delta : ndarray or None
+        Input-rate weight ``(m, m)`` (None: no rate cost).
+    du_min, du_max : ndarray or None
+        Input-rate limits ``(m,)`` (None: none; ``±inf`` where absent).
+    y_bounds : {"hard", "soft"}
+        Output bounds as constraints, or softened with slacks ``s >= 0`` costing
+        ``lambda_s·‖s‖₁``.
+    lambda_s : float
+        Weight of the soft bounds' slacks.
+    lambda_u, reg_u : float or None, {"l1", "l2"}
+        A slack on ``u_ini`` (``Up g = u_ini + σ_u``, cost ``λ_u reg_u(σ_u)``); None: hard.
+    hard_window : bool
+        ``Yp g = y_ini`` exactly (``lambda_y=None``): no slack ``σ_y``.
+    lambda_proj : float
+        Weight of the second regularizer ``‖(I - Π)g‖²`` (0: none).
+    terminal_steps : int
+        The last ``terminal_steps`` plan steps are pinned to the references.
+    per_call_bounds : bool
+        The bounds are parameters (per call) even without another general term.
+    extra : deepc_casadi.general.ExtraTerms or None
+        The user's quadratic cost and affine constraints.
     """
 
     Up: np.ndarray
@@ -83,6 +110,60 @@ class ProblemSpec:
     y_min: np.ndarray = field(default_factory=lambda: np.array([]))
     y_max: np.ndarray = field(default_factory=lambda: np.array([]))
     rank_rtol: float = 1e-10
+    R_delta: np.ndarray | None = None
+    du_min: np.ndarray | None = None
+    du_max: np.ndarray | None = None
+    y_bounds: str = "hard"
+    lambda_s: float = 1e4
+    lambda_u: float | None = None
+    reg_u: str = "l1"
+    hard_window: bool = False
+    lambda_proj: float = 0.0
+    terminal_steps: int = 0
+    per_call_bounds: bool = False
+    extra: object = None
+
+    def general_terms(self) -> list[str]:
+        """The names of the general problem's terms this problem has (docs/problem.md).
+
+        Returns
+        -------
+        list of str
+            Empty for the basic problem, which the fast forms solve as before.
+        """
+        has = {
+            "R_delta": self.R_delta is not None and bool(np.any(self.R_delta)),
+            "du_min/du_max": self.du_min is not None
+            and bool(np.any(np.isfinite(self.du_min)) or np.any(np.isfinite(self.du_max))),
+            "y_bounds='soft'": self.y_bounds == "soft",
+            "lambda_u": self.lambda_u is not None,
+            "lambda_y=None": self.hard_window,
+            "lambda_proj": self.lambda_proj > 0,
+            "terminal_steps": self.terminal_steps > 0,
+            "per-call bounds": self.per_call_bounds,
+            "extra_cost": self.extra is not None and self.extra.has_cost,
+            "extra_constraints": self.extra is not None and self.extra.n_cons > 0,
+        }
+        return [k for k, v in has.items() if v]
+
+    def is_basic(self) -> bool:
+        """True when the problem has none of the general terms (:meth:`general_terms`).
+
+        Returns
+        -------
+        bool
+        """
+        return not self.general_terms()
+
+    @property
+    def bound_params(self) -> bool:
+        """Whether the bounds are parameters: on every problem with a general term."""
+        return not self.is_basic()
+
+    @property
+    def n_extra(self) -> int:
+        """Length of the user terms' parameter block (0 without one)."""
+        return 0 if self.extra is None else self.extra.n_params
 
     @property
     def Nc(self) -> int:
@@ -91,8 +172,10 @@ class ProblemSpec:
 
     @property
     def n_params(self) -> int:
-        """Length of the parameter vector ``p``: ``(m + p)·(T_ini + N) + 2``."""
-        return (self.m + self.p) * (self.T_ini + self.N) + 2
+        """Length of the parameter vector ``p``: ``(m + p)·(T_ini + N) + 2``, plus
+        ``2(m + p)·N`` per-call bounds and the user terms' parameters on a general problem."""
+        sl = self.param_slices()
+        return max(s.stop for s in sl.values())
 
     def param_slices(self) -> dict[str, slice]:
         """Where each part of the parameter vector lies.
@@ -121,7 +204,31 @@ class ProblemSpec:
             k += n
         out["lambda_g"] = slice(k, k + 1)
         out["lambda_y"] = slice(k + 1, k + 2)
+        k += 2
+        extra = [("u_lo", m * N), ("u_hi", m * N), ("y_lo", p * N), ("y_hi", p * N)]
+        for name, n in (extra if self.bound_params else []) + [("extra", self.n_extra)]:
+            if n:
+                out[name] = slice(k, k + n)
+                k += n
         return out
+
+    def plan_bounds(self, prm: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """Bounds over the horizon at the parameters ``prm`` (time-major): the per-call
+        values where the bounds are parameters, else :meth:`stacked_bounds`.
+
+        Parameters
+        ----------
+        prm : ndarray, optional
+            The parameter vector.
+
+        Returns
+        -------
+        u_lo, u_hi, y_lo, y_hi : ndarray
+        """
+        if prm is None or not self.bound_params:
+            return self.stacked_bounds()
+        sl = self.param_slices()
+        return tuple(prm[sl[k]] for k in ("u_lo", "u_hi", "y_lo", "y_hi"))
 
     def stacked_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds over the horizon, time-major.
@@ -151,13 +258,36 @@ class ProblemSpec:
             past-window equalities ``Up g = u_ini``, ``Yp g = y_ini + σ_y`` with their
             slack), :class:`InputBounds` and :class:`OutputBounds`.
         """
-        return (
-            Tracking(self.Q, self.R),
-            GRegularizer(self.reg_g),
-            SlackRegularizer(self.reg_y),
-            InputBounds(self.u_min, self.u_max),
-            OutputBounds(self.y_min, self.y_max),
-        )
+        if self.is_basic():
+            return (
+                Tracking(self.Q, self.R),
+                GRegularizer(self.reg_g),
+                SlackRegularizer(self.reg_y),
+                InputBounds(self.u_min, self.u_max),
+                OutputBounds(self.y_min, self.y_max),
+            )
+        out = [Tracking(self.Q, self.R), GRegularizer(self.reg_g)]
+        out.append(Constraint("hard_window") if self.hard_window else SlackRegularizer(self.reg_y))
+        if self.lambda_u is not None:
+            out.append(InputSlack(self.lambda_u, self.reg_u))
+        out.append(InputBounds(self.u_min, self.u_max))
+        if self.y_bounds == "soft":
+            out.append(SoftOutputBounds(self.lambda_s))
+        else:
+            out.append(OutputBounds(self.y_min, self.y_max))
+        if self.R_delta is not None and np.any(self.R_delta):
+            out.append(RateWeight(self.R_delta))
+        if "du_min/du_max" in self.general_terms():
+            out.append(Constraint("rate_limits"))
+        if self.lambda_proj > 0:
+            out.append(ProjectionPenalty(self.lambda_proj))
+        if self.terminal_steps:
+            out.append(Constraint("terminal"))
+        if self.extra is not None and self.extra.has_cost:
+            out.append(ExtraCost(self.extra))
+        if self.extra is not None and self.extra.n_cons:
+            out.append(Constraint("extra_constraints"))
+        return tuple(out)
 
 
 def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
@@ -624,6 +754,211 @@ class OutputBounds(InputBounds):
     """
 
     name = "output_bounds"
+
+
+def _plan(spec: ProblemSpec, Mg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The planned inputs ``(N, m)`` and outputs ``(N, p)`` in ``M g``."""
+    s_uf, s_yf = _blocks(spec)
+    return Mg[s_uf].reshape(spec.N, spec.m), Mg[s_yf].reshape(spec.N, spec.p)
+
+
+@dataclass(frozen=True, eq=False)
+class RateWeight:
+    """``Σ_k ‖u_k - u_{k-1}‖²_{R_delta}``, ``u_{-1}`` the last row of ``u_ini``.
+
+    Parameters
+    ----------
+    R_delta : ndarray
+        The weight ``(m, m)``.
+    """
+
+    R_delta: np.ndarray
+    name = "R_delta"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+
+        def value(Mg, g, sigma, prm, sl):
+            u, _ = _plan(spec, Mg)
+            du = np.diff(np.vstack([prm[sl["u_ini"]][-spec.m :], u]), axis=0)
+            return float(np.einsum("ki,ij,kj->", du, self.R_delta, du))
+
+        return value
+
+
+@dataclass(frozen=True)
+class SoftOutputBounds:
+    """``λ_s Σ max(0, y - y_max, y_min - y)``: the soft output bounds at their best slack.
+
+    Parameters
+    ----------
+    lambda_s : float
+        The slacks' weight.
+    """
+
+    lambda_s: float
+    name = "soft_output_bounds"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+        s_yf = _blocks(spec)[1]
+
+        def value(Mg, g, sigma, prm, sl):
+            _, _, lo, hi = spec.plan_bounds(prm)
+            y = Mg[s_yf]
+            with np.errstate(invalid="ignore"):
+                over = np.maximum(np.maximum(y - hi, lo - y), 0.0)
+            return self.lambda_s * float(over.sum())
+
+        return value
+
+
+@dataclass(frozen=True)
+class InputSlack:
+    """``λ_u reg_u(σ_u)`` with ``Up g = u_ini + σ_u``.
+
+    Parameters
+    ----------
+    lambda_u : float
+        The slack's weight.
+    kind : {"l1", "l2"}
+        ``reg_u``.
+    """
+
+    lambda_u: float
+    kind: str
+    name = "reg_u"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+        k1 = spec.m * spec.T_ini
+
+        def value(Mg, g, sigma, prm, sl):
+            s = Mg[:k1] - prm[sl["u_ini"]]
+            return self.lambda_u * float(np.abs(s).sum() if self.kind == "l1" else s @ s)
+
+        return value
+
+
+@dataclass(frozen=True)
+class ProjectionPenalty:
+    """``λ_proj ‖(I - Π)g‖²``, the second regularizer.
+
+    Parameters
+    ----------
+    lambda_proj : float
+        Its weight.
+    """
+
+    lambda_proj: float
+    name = "lambda_proj"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+        reg = _projection(spec)
+        return lambda Mg, g, sigma, prm, sl: self.lambda_proj * reg(g)
+
+
+@dataclass(frozen=True, eq=False)
+class ExtraCost:
+    """The user's ``extra_cost(u, y, g)`` (:class:`deepc_casadi.general.ExtraTerms`).
+
+    Parameters
+    ----------
+    extra : ExtraTerms
+        The user terms.
+    """
+
+    extra: object
+    name = "extra_cost"
+
+    def cost_fn(self, spec: ProblemSpec):
+        """``(Mg, g, σ, p, slices) -> value`` of this term.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        callable
+        """
+        s_uf, s_yf = _blocks(spec)
+
+        def value(Mg, g, sigma, prm, sl):
+            pe = prm[sl["extra"]] if "extra" in sl else np.zeros(0)
+            return self.extra.cost_value(np.concatenate([Mg[s_uf], Mg[s_yf], g]), pe)
+
+        return value
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A constraint-only term of the general problem (``hard_window``, ``rate_limits``,
+    ``terminal``, ``extra_constraints``): checked by :mod:`deepc_casadi.checks`.
+
+    Parameters
+    ----------
+    name : str
+        Which one.
+    """
+
+    name: str
+
+    def cost_fn(self, spec: ProblemSpec):
+        """None: a constraint adds nothing to ``J``.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        None
+        """
+        return None
 
 
 class DeePCCost:

@@ -272,6 +272,7 @@ class Stepper:
             prm,
             sl,
             self.settings.check_tol,
+            g,
         )
         times["checks"] += time.perf_counter() - t0
         return Attempt(res, Mg, g, sigma, cost, verdict)
@@ -310,6 +311,8 @@ class Stepper:
             out = self.form.eval_fn(psym)
             self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
         key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
+        if "extra" in self._sl:  # the user terms' data may be nonlinear in their parameters
+            key += tuple(prm[self._sl["extra"]])
         if self._data_jac_cache[0] != key:
             self._data_jac_cache = (key, self._data_jac(prm).full())
         return self._data_jac_cache[1]
@@ -357,6 +360,23 @@ class Stepper:
         dg = self.form.g_sensitivity(dx, dw)
         return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
 
+    def input_bounds(self, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The input bounds of the current parameters (per-call where they are parameters).
+
+        Parameters
+        ----------
+        k : int, optional
+            One step of the horizon (``(m,)`` arrays); None: all, ``(N, m)``.
+
+        Returns
+        -------
+        lo, hi : ndarray
+        """
+        spec = self.spec
+        lo, hi = spec.plan_bounds(self._params)[:2]
+        lo, hi = lo.reshape(spec.N, spec.m), hi.reshape(spec.N, spec.m)
+        return (lo, hi) if k is None else (lo[k], hi[k])
+
     def solution(self, att: Attempt, lam_g, lam_y, t0, times, limit) -> DeePCSolution:
         """The :class:`DeePCSolution` of an answer.
 
@@ -382,7 +402,7 @@ class Stepper:
         u_plan = att.Mg[chk.Msl[2]].reshape(N, spec.m)
         if self._bounded_u:
             # the checks allow a violation of check_tol·(channel's max|data|); an actuator none
-            u_plan = np.clip(u_plan, spec.u_min, spec.u_max)
+            u_plan = np.clip(u_plan, *self.input_bounds())
         v = att.verdict
         sol = DeePCSolution(
             u=u_plan,

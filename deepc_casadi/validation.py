@@ -20,6 +20,9 @@ __all__ = [
     "check_deepc_args",
     "check_simulate_args",
     "check_solve_args",
+    "check_term_args",
+    "read_params",
+    "TERM_DEFAULTS",
     "check_integer",
     "check_positive",
     "check_solver_name",
@@ -236,6 +239,7 @@ def check_deepc_args(
     check_tol=None,
     fallback_solver,
     time_limit=None,
+    **term_args,
 ) -> None:
     """Check the arguments of :class:`~deepc_casadi.DeePC` (see its docstring for their
     meaning). Raises ``TypeError``/``ValueError``; returns nothing (the constructor converts).
@@ -266,6 +270,8 @@ def check_deepc_args(
         ``"auto"``, the name of an installed QP solver, or None.
     time_limit : float or None
         Seconds per solve, finite and ``> 0``, or None.
+    **term_args
+        The general problem's terms (:func:`check_term_args`).
 
     Raises
     ------
@@ -331,6 +337,147 @@ def check_deepc_args(
         check_solver_options(solver, solver_options)
     if not isinstance(codegen, (bool, np.bool_)):
         raise TypeError(f"codegen must be True or False, got {_describe(codegen)}")
+    if term_args:
+        check_term_args(m=m, p=y.shape[1], horizon=N, **term_args)
+
+
+#: the general problem's constructor arguments and their defaults (docs/problem.md)
+TERM_DEFAULTS = {
+    "R_delta": None,
+    "du_min": None,
+    "du_max": None,
+    "y_bounds": "hard",
+    "lambda_s": 1e4,
+    "lambda_u": None,
+    "reg_u": "l1",
+    "lambda_proj": 0.0,
+    "terminal_steps": 0,
+    "extra_cost": None,
+    "extra_constraints": None,
+    "params": None,
+    "per_call_bounds": False,
+}
+
+
+def check_term_args(*, m: int, p: int, horizon: int, **terms) -> None:
+    """Check the general problem's arguments of :class:`~deepc_casadi.DeePC`
+    (:data:`TERM_DEFAULTS`; docs/problem.md). The user terms' CasADi checks (convex
+    quadratic, affine) are made when they are read (:class:`deepc_casadi.general.ExtraTerms`).
+
+    Parameters
+    ----------
+    m, p, horizon : int
+        Channels and horizon.
+    **terms
+        ``R_delta`` (PSD weight), ``du_min``/``du_max`` (bounds, ``du_min <= du_max``),
+        ``y_bounds`` (``"hard"``/``"soft"``), ``lambda_s`` (> 0), ``lambda_u`` (None or
+        > 0), ``reg_u`` (``"l1"``/``"l2"``), ``lambda_proj`` (>= 0), ``terminal_steps``
+        (``0 .. horizon``), ``extra_cost``/``extra_constraints`` (callables or None),
+        ``params`` (dict of str to finite arrays, or None), ``per_call_bounds`` (bool).
+
+    Raises
+    ------
+    TypeError
+        For an argument of the wrong type.
+    ValueError
+        For a value out of range or of the wrong shape.
+    """
+    t = {**TERM_DEFAULTS, **terms}
+    if t["R_delta"] is not None:
+        weight_matrix(t["R_delta"], m, "R_delta")
+    _check_bound_pair(t["du_min"], t["du_max"], "du")
+    for side in ("du_min", "du_max"):
+        if t[side] is not None:
+            bound_vector(t[side], m, side, -1.0)
+    for nm, allowed in (("y_bounds", ("hard", "soft")), ("reg_u", ("l1", "l2"))):
+        if not isinstance(t[nm], str) or t[nm] not in allowed:
+            raise ValueError(f"{nm} must be one of {allowed}, got {_describe(t[nm])}")
+    check_positive(t["lambda_s"], "lambda_s")
+    if t["lambda_u"] is not None:
+        check_positive(t["lambda_u"], "lambda_u")
+    lp = t["lambda_proj"]
+    if isinstance(lp, (bool, np.bool_, str)) or not isinstance(lp, (int, float, np.number)):
+        raise TypeError(f"lambda_proj must be a finite number >= 0, got {_describe(lp)}")
+    if not math.isfinite(float(lp)) or lp < 0:
+        raise ValueError(f"lambda_proj must be a finite number >= 0, got {lp!r}")
+    k = check_integer(t["terminal_steps"], "terminal_steps", 0)
+    if k > horizon:
+        raise ValueError(f"terminal_steps must be <= horizon = {horizon}, got {k}")
+    for nm in ("extra_cost", "extra_constraints"):
+        if t[nm] is not None and not callable(t[nm]):
+            raise TypeError(
+                f"{nm} must be callable(u, y, g[, params]) or None, got {_describe(t[nm])}"
+            )
+    prm = t["params"]
+    if prm is not None:
+        if not isinstance(prm, dict) or not all(isinstance(k, str) for k in prm):
+            raise TypeError(
+                f"params must be a dict of str to arrays (default values), got {_describe(prm)}"
+            )
+        for nm, v in prm.items():
+            a = _finite_array(v, f"params[{nm!r}]")
+            if a.ndim > 2:
+                raise ValueError(
+                    f"params[{nm!r}] must be a scalar, vector or matrix, got shape {a.shape}"
+                )
+    if not isinstance(t["per_call_bounds"], (bool, np.bool_)):
+        raise TypeError(
+            f"per_call_bounds must be True or False, got {_describe(t['per_call_bounds'])}"
+        )
+
+
+def _finite_array(v: object, name: str) -> np.ndarray:
+    """``v`` as a finite real float array (TypeError / ValueError naming it otherwise)."""
+    if np.iscomplexobj(v):
+        raise TypeError(f"{name} must be real, got {_describe(v)}")
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array, got {_describe(v)}") from exc
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+def read_params(given: object, shapes: dict) -> list[tuple[int, np.ndarray]]:
+    """The user terms' parameters of one call, checked against their declared shapes.
+
+    Parameters
+    ----------
+    given : dict
+        ``solve(..., params=...)``: name -> value.
+    shapes : dict of str to tuple
+        The declared shapes (``DeePC(params=...)``), in the order of the parameter block.
+
+    Returns
+    -------
+    list of (int, ndarray)
+        Offset in the block and the flattened value of each given parameter.
+
+    Raises
+    ------
+    TypeError
+        ``given`` is not a dict, or a value is not numeric.
+    ValueError
+        An unknown name, a wrong shape or a non-finite value.
+    """
+    if not shapes:
+        raise ValueError("params: this controller was built without params (DeePC(params=...))")
+    if not isinstance(given, dict):
+        raise TypeError(f"params must be a dict of name to array, got {_describe(given)}")
+    unknown = sorted(set(given) - set(shapes))
+    if unknown:
+        raise ValueError(f"params: unknown names {unknown}; declared: {list(shapes)}")
+    out, k = [], 0
+    for nm, shp in shapes.items():
+        n = int(np.prod(shp))
+        if nm in given:
+            a = _finite_array(given[nm], f"params[{nm!r}]")
+            if a.shape != tuple(shp):
+                raise ValueError(f"params[{nm!r}] must have shape {shp}, got {a.shape}")
+            out.append((k, a.reshape(shp).ravel()))
+        k += n
+    return out
 
 
 def check_solve_args(y_ref, u_ref, lambda_g, lambda_y) -> None:

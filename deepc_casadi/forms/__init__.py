@@ -1,8 +1,10 @@
-"""QP forms of the DeePC problem, one module per form, picked by ``reg_g``.
+"""QP forms of the DeePC problem, one module per form, picked by the problem.
 
 Each form implements :class:`~deepc_casadi.forms.base.QPForm`. :func:`register` adds one
-(a user's or a test's form too); :func:`form_for` and :func:`build_qp` pick the form that
-solves a problem's ``reg_g``.
+(a user's or a test's form too) as the form of its ``reg_g`` values; :func:`form_for` and
+:func:`build_qp` pick, for a problem, the registered form of its ``reg_g`` when it
+``supports`` the problem (the fast forms: the basic problem), else the first of
+:data:`GENERAL` that does (the general problem's terms: docs/problem.md).
 
 Examples
 --------
@@ -15,13 +17,26 @@ from __future__ import annotations
 
 from ..problem import ProblemSpec
 from .base import QPForm
+from .full_primal import FullPrimal
 from .l1_dual import L1Dual
 from .reduced_primal import ReducedPrimal
 
-__all__ = ["QPForm", "L1Dual", "ReducedPrimal", "build_qp", "form_for", "register", "FORMS"]
+__all__ = [
+    "QPForm",
+    "L1Dual",
+    "ReducedPrimal",
+    "FullPrimal",
+    "build_qp",
+    "form_for",
+    "register",
+    "FORMS",
+    "GENERAL",
+]
 
 #: ``reg_g`` -> the form class that solves it
 FORMS: dict[str, type[QPForm]] = {}
+#: the forms tried, in order, for a problem its ``reg_g``'s form does not support
+GENERAL: list[type[QPForm]] = [ReducedPrimal, FullPrimal]
 
 
 def register(form: type[QPForm], *, replace: bool = False) -> type[QPForm]:
@@ -56,13 +71,15 @@ def register(form: type[QPForm], *, replace: bool = False) -> type[QPForm]:
     return form
 
 
-def form_for(reg_g: str) -> type[QPForm]:
-    """The form class registered for ``reg_g``.
+def form_for(reg_g: str | ProblemSpec) -> type[QPForm]:
+    """The form class for ``reg_g``, or for a whole problem.
 
     Parameters
     ----------
-    reg_g : str
-        The regularizer on ``g``.
+    reg_g : str or ProblemSpec
+        The regularizer on ``g`` (its registered form), or a problem: the registered form
+        of its ``reg_g`` when that ``supports`` it, else the first of :data:`GENERAL` that
+        does.
 
     Returns
     -------
@@ -73,10 +90,18 @@ def form_for(reg_g: str) -> type[QPForm]:
     ValueError
         If no form solves it.
     """
+    spec = reg_g if isinstance(reg_g, ProblemSpec) else None
+    key = spec.reg_g if spec is not None else reg_g
     try:
-        return FORMS[reg_g]
+        form = FORMS[key]
     except (KeyError, TypeError):
-        raise ValueError(f"reg_g must be one of {tuple(FORMS)}, got {reg_g!r}") from None
+        raise ValueError(f"reg_g must be one of {tuple(FORMS)}, got {key!r}") from None
+    if spec is None or form.supports(spec):
+        return form
+    for form in GENERAL:
+        if form.supports(spec):
+            return form
+    raise ValueError(f"no QP form supports this problem (terms: {spec.general_terms()})")
 
 
 def build_qp(spec: ProblemSpec) -> QPForm:
@@ -91,9 +116,10 @@ def build_qp(spec: ProblemSpec) -> QPForm:
     -------
     QPForm
         :class:`L1Dual` for ``reg_g = "l1"``, :class:`ReducedPrimal` for ``"l2"`` and
-        ``"projection"`` (unless another form was registered).
+        ``"projection"`` (unless another form was registered); with general terms,
+        :class:`ReducedPrimal` or :class:`FullPrimal` (:func:`form_for`).
     """
-    return form_for(spec.reg_g)(spec)
+    return form_for(spec)(spec)
 
 
 register(L1Dual)

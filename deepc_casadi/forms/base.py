@@ -61,6 +61,23 @@ class QPForm(ABC):
     #: the ``reg_g`` values this form solves (the registry's key)
     reg_g: ClassVar[tuple[str, ...]]
 
+    @classmethod
+    def supports(cls, spec: ProblemSpec) -> bool:
+        """Whether this form writes every term of ``spec`` (the registry's choice, first
+        match wins; :func:`deepc_casadi.forms.form_for`). By default: its ``reg_g`` on a
+        problem without the general terms.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        bool
+        """
+        return spec.reg_g in cls.reg_g and spec.is_basic()
+
     def __init__(self, spec: ProblemSpec) -> None:
         self.spec = spec
         self.z_slices: dict[str, slice] = {}

@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..checks import lagrangian_gap
+from ..general import recover_primal, write_primal
 from ..problem import ProblemSpec, QPData, qp_data, row_space_basis, sym_params
 from .base import QPForm
 
@@ -38,6 +39,22 @@ class ReducedPrimal(QPForm):
         "only adds to the regularizer. The plans are Uf V β and Yf V β."
     )
 
+    @classmethod
+    def supports(cls, spec: ProblemSpec) -> bool:
+        """Its ``reg_g`` with any general term except user terms that read ``g`` itself
+        (their null-space part of ``g`` is not only a cost).
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        bool
+        """
+        return spec.reg_g in cls.reg_g and (spec.extra is None or not spec.extra.reads_g)
+
     def build(self, spec: ProblemSpec) -> QPData:
         """Write the problem in this form and extract its QP data.
 
@@ -53,6 +70,8 @@ class ReducedPrimal(QPForm):
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
         V = row_space_basis(M, spec.rank_rtol)
         r = V.shape[1]
+        if not spec.is_basic():
+            return self._build_general(spec, M, V)
         Ti, N, pp = spec.T_ini, spec.N, spec.p
         UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
         if spec.reg_g == "l2":
@@ -117,6 +136,23 @@ class ReducedPrimal(QPForm):
         self.extra = {"V": V, "rank": r}
         return qp_data(spec, z, p, f, eq, ineq, lo_v, hi_v)
 
+    def _build_general(self, spec: ProblemSpec, M: np.ndarray, V: np.ndarray) -> QPData:
+        """The general problem's terms (:func:`deepc_casadi.general.write_primal`), ``g = Vβ``."""
+        p, par = sym_params(spec)
+        beta = ca.MX.sym("beta", V.shape[1])
+        if spec.reg_g == "l2":
+            reg = ca.dot(beta, beta)
+        else:
+            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+            Gm = V.T @ Vphi
+            W = np.eye(V.shape[1]) - Gm @ Gm.T
+            reg = ca.bilin(ca.DM(0.5 * (W + W.T)), beta, beta)
+        data, zs = write_primal(spec, p, par, beta, V, par["lambda_g"] * reg, False)
+        zs["beta"] = zs["core"]
+        self.z_slices = zs
+        self.extra = {"V": V, "rank": V.shape[1], "G": V, "MG": M @ V}
+        return data
+
     def __init__(self, spec: ProblemSpec) -> None:
         super().__init__(spec)
         # M g = (M V) β: an (m+p)L x r product instead of (m+p)L x Nc
@@ -124,7 +160,7 @@ class ReducedPrimal(QPForm):
         zs = self.z_slices
         self._beta = zs["beta"]
         self._sigma = zs.get("sigma")
-        self._s_pm = (zs["s_plus"], zs["s_minus"]) if self._sigma is None else None
+        self._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
 
     def recover(self, x, w, params, sl):
         """``(M g, g, σ)`` with ``g = V β``.
@@ -142,6 +178,8 @@ class ReducedPrimal(QPForm):
         -------
         Mg, g, sigma : ndarray
         """
+        if "core" in self.z_slices:
+            return recover_primal(self, x, params, sl)
         beta = x[self._beta]
         g = self.extra["V"] @ beta
         Mg = self._MV @ beta
