@@ -611,9 +611,10 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         ``(λ_g, λ_y, (q, b, lo, hi))`` (views of the evaluator's buffer)."""
         pw, hard = self._param_writer, self._lambda_y is None
         bad = set(per_call) - {"u_min", "u_max", "y_min", "y_max", "params"}
-        if bad or (hard and lambda_y is not None):
-            what = f"unexpected arguments {sorted(bad)}" if bad else "lambda_y per call"
-            raise TypeError(f"solve(): {what} (a hard past window has no lambda_y)")
+        if bad:
+            raise TypeError(f"solve() got unexpected keyword arguments {sorted(bad)}")
+        if hard and lambda_y is not None:
+            raise ValueError("lambda_y per call: this controller has a hard past window")
         lam = None
         if not per_call:
             lam = pw.fill_fast(

@@ -137,7 +137,7 @@ class ExtraTerms:
         for xs, pv in () if bad else self._samples(rng):
             c0, g0, H0 = (np.asarray(v) for v in f(np.zeros(x.numel()), pv))
             cx = float(f(xs, pv)[0])
-            model = float(c0 + g0.ravel() @ xs + 0.5 * xs @ H0 @ xs)
+            model = float(c0.item() + g0.ravel() @ xs + 0.5 * xs @ H0 @ xs)
             if abs(cx - model) > 1e-8 * (1.0 + abs(cx) + abs(model)):
                 bad = True
         if bad:
@@ -227,6 +227,7 @@ class _Rows:
     def __init__(self) -> None:
         self.z: list[tuple[str, ca.MX]] = []
         self.f = 0
+        self.P = 0.0  # the numeric Hessian of the core variables' quadratic terms
         self.eq: list = []
         self.rows: list = []
         self.lo: list = []
@@ -271,7 +272,16 @@ def _window(spec: ProblemSpec, par, rows: _Rows, up, yp) -> None:
         rows.f += spec.lambda_u * reg
 
 
-def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y) -> None:
+def _weighted(rows: _Rows, c: ca.MX, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
+    """``‖X c - o‖²_W``: its Hessian ``2XᵀWX`` goes to ``rows.P`` (numeric: CasADi's
+    symbolic Hessian of the products takes seconds on the full primal's ``2·Nc``
+    variables), the rest is returned."""
+    H = X.T @ W @ X
+    rows.P = rows.P + (H + H.T)
+    return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), c) + ca.bilin(ca.DM(W), o, o)
+
+
+def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
     """Bounds (hard or soft, per-call where they are parameters), rates, terminal steps."""
     N, m, p = spec.N, spec.m, spec.p
     u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
@@ -295,7 +305,9 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y) -> None:
         rows.ineq(sel - s, -ca.DM.inf(idx.size), hi_e)
     du = u - ca.vertcat(par["u_ini"][-m:], u[:-m] if N > 1 else ca.MX(0, 1))
     if spec.R_delta is not None and np.any(spec.R_delta):
-        rows.f += ca.bilin(ca.DM(np.kron(np.eye(N), spec.R_delta)), du, du)
+        D = np.eye(N * m) - np.eye(N * m, k=-m)  # Δu = D u - [u_{-1}; 0]
+        prev = ca.vertcat(par["u_ini"][-m:], ca.DM.zeros((N - 1) * m))
+        rows.f += _weighted(rows, c, D @ UfG, np.kron(np.eye(N), spec.R_delta), prev)
     if spec.du_min is not None:
         lo, hi = np.tile(spec.du_min, N), np.tile(spec.du_max, N)
         idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
@@ -337,15 +349,15 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     rows.z.append(("core", c))
     rows.f = reg
     Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-    ey, eu = y - par["y_ref"], u - par["u_ref"]
-    rows.f += ca.bilin(ca.DM(Qb), ey, ey) + ca.bilin(ca.DM(Rb), eu, eu)
+    rows.f += _weighted(rows, c, Mb[3], Qb, par["y_ref"])
+    rows.f += _weighted(rows, c, Mb[2], Rb, par["u_ref"])
     _window(spec, par, rows, up, yp)
-    _plan_terms(spec, par, rows, u, y)
+    _plan_terms(spec, par, rows, u, y, c, Mb[2])
     if spec.lambda_proj > 0:
         B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
         RG = G - B @ (B.T @ G)
         W = RG.T @ RG
-        rows.f += spec.lambda_proj * ca.bilin(ca.DM(0.5 * (W + W.T)), c, c)
+        rows.P = rows.P + spec.lambda_proj * (W + W.T)
     if spec.extra is not None:
         x = ca.vertcat(u, y, ca.mtimes(ca.DM(G), c))
         pe = par["extra"] if "extra" in par else ca.MX(0, 1)
@@ -365,7 +377,8 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     ineq = ca.vertcat(*rows.rows) if rows.rows else ca.MX(0, 1)
     lo = ca.vertcat(*rows.lo) if rows.lo else ca.DM(0, 1)
     hi = ca.vertcat(*rows.hi) if rows.hi else ca.DM(0, 1)
-    data: QPData = qp_data(spec, z, p, rows.f, eq, ineq, lo, hi)
+    P = rows.P if isinstance(rows.P, np.ndarray) else None
+    data: QPData = qp_data(spec, z, p, rows.f, eq, ineq, lo, hi, P)
     return data, z_slices
 
 

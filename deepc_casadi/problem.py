@@ -441,6 +441,7 @@ def qp_data(
     ineq: ca.MX,
     lo: ca.MX,
     hi: ca.MX,
+    P_const: np.ndarray | None = None,
 ) -> QPData:
     """Extract ``P, q, A, b, C, l, u`` from cost and constraint expressions.
 
@@ -456,6 +457,9 @@ def qp_data(
         Equality rows ``eq(z, p) = 0``, affine in ``z``.
     ineq, lo, hi : casadi.MX
         Inequality rows ``lo <= ineq(z, p) <= hi``.
+    P_const : ndarray, optional
+        A constant Hessian block of the first variables added to the Hessian of ``f`` (a
+        large numeric quadratic is given here: CasADi's symbolic Hessian of it is slow).
 
     Returns
     -------
@@ -469,11 +473,20 @@ def qp_data(
     """
     n = z.numel()
     P_expr, grad = ca.hessian(f, z)
+    if P_const is not None:
+        k = P_const.shape[0]
+        Pc = np.zeros((n, n))
+        Pc[:k, :k] = P_const
+        P_expr = P_expr + ca.DM(ca.sparsify(ca.DM(Pc)))
     zero = ca.DM.zeros(n, 1)
     grad_fn = ca.Function("grad", [z, p], [grad])
     q_expr = grad_fn(zero, p)
     A_expr = ca.jacobian(eq, z)
     C_expr = ca.jacobian(ineq, z)
+    mats = ca.vertcat(ca.vec(P_expr), ca.vec(A_expr), ca.vec(C_expr))
+    if any(not ca.is_equal(v, p) for v in ca.symvar(mats)):
+        # derivatives of a called Function (the user terms) keep its inputs as symbols
+        P_expr, A_expr, C_expr = ca.Function("PAC", [z, p], [P_expr, A_expr, C_expr])(zero, p)
     eq_fn = ca.Function("eq", [z, p], [eq])
     b_expr = -eq_fn(zero, p)
     in_fn = ca.Function("ineq", [z, p], [ineq])
