@@ -29,6 +29,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "to_function",
+    "default_solver",
+    "DEFAULT_ORDER",
     "conic_qp",
     "DIFFERENTIABLE_SOLVERS",
     "NON_DIFFERENTIABLE_SOLVERS",
@@ -147,7 +149,7 @@ def _refuse(ctrl: DeePC, solver: str, reference: str, differentiable: bool) -> N
             "function whose derivatives are disabled."
         )
     ctrl.form.check_conic(solver, differentiable, "to_function")
-    if solver == "qrqp" and "l1" in (ctrl.spec.reg_g, ctrl.spec.reg_y):
+    if solver == "qrqp" and _has_l1(ctrl.spec):
         raise ValueError(
             "to_function(solver='qrqp') is refused for problems with an l1 term (reg_g or "
             "reg_y = 'l1'): qrqp returned wrong plans on them while reporting success "
@@ -155,14 +157,101 @@ def _refuse(ctrl: DeePC, solver: str, reference: str, differentiable: bool) -> N
         )
 
 
+def _has_l1(spec) -> bool:
+    """Whether the problem has an ℓ1 term (regularizer, slack or soft bound)."""
+    soft = spec.y_bounds == "soft" or (spec.lambda_u is not None and spec.reg_u == "l1")
+    return "l1" in (spec.reg_g, spec.reg_y) or soft
+
+
+#: the plugins :func:`to_function` tries, in order, when no solver is given
+DEFAULT_ORDER = ("daqp", "qpoases", "osqp", "qrqp", "proxqp", "piqp")
+
+
+def default_solver(ctrl: DeePC, differentiable: bool = True) -> str:
+    """The first plugin of :data:`DEFAULT_ORDER` that is installed and supports the form.
+
+    Parameters
+    ----------
+    ctrl : DeePC
+        A built controller.
+    differentiable : bool
+        Whether derivatives are asked for.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        When none does.
+    """
+    for solver in DEFAULT_ORDER:
+        try:
+            _refuse(ctrl, solver, "constant", differentiable)
+        except ValueError:
+            continue
+        return solver
+    raise ValueError(f"to_function: none of {DEFAULT_ORDER} supports this controller's QP")
+
+
+def _inputs(ctrl: DeePC, reference: str, inputs: str):
+    """The Function's inputs ``[(name, MX)]`` and the parameter vector built from them."""
+    spec = ctrl.spec
+    m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
+    const = reference == "constant"
+
+    def vec_time_major(X: ca.MX) -> ca.MX:  # row-major flatten of a (time, channels) matrix
+        return ca.vec(X.T)
+
+    def ref(nm: str, c: int) -> tuple[ca.MX, ca.MX]:
+        r = ca.MX.sym(nm, c, 1) if const else ca.MX.sym(nm, N, c)
+        return r, ca.repmat(r, N, 1) if const else vec_time_major(r)
+
+    u_ini, y_ini = ca.MX.sym("u_ini", Ti, m), ca.MX.sym("y_ini", Ti, p)
+    y_ref, y_ref_vec = ref("y_ref", p)
+    lam_g = ca.MX.sym("lambda_g")
+    ins = [("u_ini", u_ini), ("y_ini", y_ini), ("y_ref", y_ref), ("lambda_g", lam_g)]
+    u_ref_vec, lam_y = ca.DM.zeros(m * N), ca.DM(1.0 if ctrl.lambda_y is None else ctrl.lambda_y)
+    tail = []
+    if inputs == "all":
+        u_ref, u_ref_vec = ref("u_ref", m)
+        ins.append(("u_ref", u_ref))
+        if ctrl.lambda_y is not None:
+            lam_y = ca.MX.sym("lambda_y")
+            ins.append(("lambda_y", lam_y))
+        if spec.bound_params:
+            for nm, c in (("u_min", m), ("u_max", m), ("y_min", p), ("y_max", p)):
+                b = ca.MX.sym(nm, N, c)
+                ins.append((nm, b))
+                tail.append(vec_time_major(b))
+        if spec.n_extra:
+            e = ca.MX.sym("params", spec.n_extra)
+            ins.append(("params", e))
+            tail.append(e)
+    elif spec.bound_params or spec.n_extra:  # their defaults, frozen
+        lo_u, hi_u, lo_y, hi_y = spec.stacked_bounds()
+        tail = (
+            [ca.DM(np.nan_to_num(v, posinf=1e300, neginf=-1e300)) for v in (lo_u, hi_u, lo_y, hi_y)]
+            if spec.bound_params
+            else []
+        )
+        tail += [ca.DM(spec.extra.defaults)] if spec.n_extra else []
+    par = ca.vertcat(
+        vec_time_major(u_ini), vec_time_major(y_ini), y_ref_vec, u_ref_vec, lam_g, lam_y, *tail
+    )
+    return ins, par
+
+
 def to_function(
     ctrl: DeePC,
-    solver: str = "daqp",
+    solver: str | None = None,
     *,
     reference: str = "constant",
     differentiable: bool = True,
     solver_options: dict | None = None,
     name: str = "deepc",
+    inputs: str | None = None,
 ) -> ca.Function:
     """The controller ``ctrl`` as a ``casadi.Function`` solving its QP with ``casadi.conic``.
 
@@ -171,10 +260,11 @@ def to_function(
     ctrl : DeePC
         A built controller; its data, weights, bounds, ``reg_g``, ``reg_y`` and ``lambda_y``
         are frozen into the function. ``u_ref`` is fixed to 0.
-    solver : str
-        A CasADi ``conic`` plugin: ``"daqp"`` (default), ``"osqp"``, ``"qrqp"``,
-        ``"qpoases"`` (all differentiable), or ``"proxqp"``, ``"piqp"``, ``"ipqp"`` (only with
-        ``differentiable=False``).
+    solver : str, optional
+        A CasADi ``conic`` plugin: ``"daqp"``, ``"osqp"``, ``"qrqp"``, ``"qpoases"`` (all
+        differentiable), or ``"proxqp"``, ``"piqp"``, ``"ipqp"`` (only with
+        ``differentiable=False``). None (default): the first of :data:`DEFAULT_ORDER` that
+        supports the form (:func:`default_solver`; ``"qpoases"`` on the ℓ1 dual).
     reference : {"constant", "trajectory"}
         ``"constant"``: ``y_ref`` is one ``(p, 1)`` output held over the horizon;
         ``"trajectory"``: ``y_ref`` is ``(N, p)``, one row per step of the horizon.
@@ -186,6 +276,14 @@ def to_function(
         Merged into the defaults (one level deep, e.g. ``{"daqp": {"iter_limit": 500}}``).
     name : str
         Name of the returned Function.
+    inputs : {"basic", "all"}, optional
+        ``"basic"``: ``(u_ini, y_ini, y_ref, lambda_g)``, everything else frozen (``u_ref =
+        0``, the controller's ``lambda_y`` and bounds). ``"all"``: also ``u_ref`` (shaped
+        like ``y_ref``), ``lambda_y`` (``(1, 1)``; absent with a hard past window), the
+        bounds ``u_min``, ``u_max`` ``(N, m)`` and ``y_min``, ``y_max`` ``(N, p)`` when they
+        are parameters (entries on sides without rows are not read) and ``params``
+        ``(n, 1)`` (the user terms' parameters flattened row-major in declaration order).
+        None (default): ``"all"`` on a problem with general terms, else ``"basic"``.
 
     Returns
     -------
@@ -211,28 +309,16 @@ def to_function(
         a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
         term).
     """
+    if inputs is None:
+        inputs = "basic" if ctrl.spec.is_basic() else "all"
+    if inputs not in ("basic", "all"):
+        raise ValueError(f"inputs must be 'basic' or 'all', got {inputs!r}")
+    if solver is None:
+        solver = default_solver(ctrl, differentiable)
     _refuse(ctrl, solver, reference, differentiable)
     form, spec = ctrl.form, ctrl.spec
-    m, p, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
-
-    u_ini = ca.MX.sym("u_ini", Ti, m)
-    y_ini = ca.MX.sym("y_ini", Ti, p)
-    y_ref = ca.MX.sym("y_ref", p, 1) if reference == "constant" else ca.MX.sym("y_ref", N, p)
-    lam_g = ca.MX.sym("lambda_g")
-
-    def vec_time_major(X: ca.MX) -> ca.MX:
-        # row-major flatten of a (time, channels) matrix
-        return ca.vec(X.T)
-
-    y_ref_vec = ca.repmat(y_ref, N, 1) if reference == "constant" else vec_time_major(y_ref)
-    par = ca.vertcat(
-        vec_time_major(u_ini),
-        vec_time_major(y_ini),
-        y_ref_vec,
-        ca.DM.zeros(m * N),
-        lam_g,
-        ca.DM(ctrl.lambda_y),
-    )
+    m, p, N = spec.m, spec.p, spec.N
+    ins, par = _inputs(ctrl, reference, inputs)
     qp = conic_qp(ctrl, par, solver, solver_options, name)
     sol, n_eq = qp["sol"], form.n_eq
 
@@ -247,14 +333,8 @@ def to_function(
             "enable_jacobian": False,
             "enable_fd": False,
         }
-    return ca.Function(
-        name,
-        [u_ini, y_ini, y_ref, lam_g],
-        [u_plan, y_plan],
-        ["u_ini", "y_ini", "y_ref", "lambda_g"],
-        ["u_plan", "y_plan"],
-        fopts,
-    )
+    names, syms = [nm for nm, _ in ins], [v for _, v in ins]
+    return ca.Function(name, syms, [u_plan, y_plan], names, ["u_plan", "y_plan"], fopts)
 
 
 def conic_qp(
@@ -318,7 +398,9 @@ def conic_qp(
     uba = ca.vertcat(b, hi)
 
     _check_conic_plugin(solver, "conic_qp")
-    opts = _merge(_default_options(solver, spec.reg_y == "l1"), solver_options)
+    opts = _merge(
+        _default_options(solver, spec.reg_y == "l1" or not spec.is_basic()), solver_options
+    )
     S = ca.conic(f"{name}_qp", solver, {"h": H_sp, "a": K.sparsity()}, opts)
     sol = S(h=H, g=q, a=K, lba=lba, uba=uba)
     return {"sol": sol, "H": H, "q": q, "K": K, "lba": lba, "uba": uba, "b": b, "l": lo, "u": hi}

@@ -19,7 +19,7 @@ from .codegen import CompiledFunction, compile_function
 from .concurrency import serialized
 from .forms import QPForm, form_for
 from .general import build_spec
-from .hankel import as_signal, check_persistency, hankel
+from .hankel import as_signal, check_persistency
 from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
@@ -56,7 +56,8 @@ class DeePC:
     persistent, warm-started QP solver.
 
     The QP forms (exact, :mod:`deepc_casadi.forms`): ``reg_g="l1"`` through its Fenchel
-    dual, ``"l2"`` and ``"projection"`` in the row space of the data (``g = Vβ``).
+    dual, ``"l2"`` and ``"projection"`` in the row space of the data (``g = Vβ``); with the
+    general terms the primal forms (``g = Vβ``, or ``g`` itself).
 
     Parameters
     ----------
@@ -112,13 +113,10 @@ class DeePC:
         given as keywords override its fields.
     R_delta, du_min, du_max, y_bounds, lambda_s, lambda_u, reg_u, lambda_proj, \
 terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
-        The general problem's terms (docs/problem.md, shapes and units there): the
-        input-rate weight ``(m, m)`` and limits ``(m,)``, soft output bounds (``"soft"``,
-        slack weight ``lambda_s``), a ``u_ini`` slack, a second regularizer
-        ``‖(I - Π)g‖²``, terminal steps pinned to the references, the user's convex
-        quadratic cost and affine constraints ``e <= 0`` of ``(u (N, m), y (N, p), g)``
-        with their parameters (name -> default value), and per-call bounds
-        (``solve(..., u_min=...)``). Problems with them are solved by the primal forms.
+        The general problem's terms (docs/problem.md: shapes, units, defaults): input-rate
+        weight and limits, soft output bounds, a ``u_ini`` slack, ``λ_proj‖(I - Π)g‖²``,
+        pinned terminal steps, the user's convex quadratic cost and affine constraints
+        ``e <= 0`` of ``(u (N, m), y (N, p), g)`` with parameters, per-call bounds.
 
     Notes
     -----
@@ -217,15 +215,9 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         self.solver = solver
         # the paper's low-rank step: the Hankel blocks are built from the approximated data
         self.low_rank = _deepc_low_rank(u, y, L, hankel_rank, order)
-        if self.low_rank is not None:
-            Up, Yp, Uf, Yf = self._hankel_blocks(self.low_rank.u, self.low_rank.y)
-        else:
-            Up, Yp, Uf, Yf = self._hankel_blocks(u, y)
-        bounds = (u_min, u_max, y_min, y_max)
-        sizes = (m, p, self.T_ini, self.horizon)
-        self.spec = build_spec(
-            (Up, Yp, Uf, Yf), sizes, (Q, R), reg_g, reg_y, bounds, lambda_y, terms
-        )
+        data = (u, y) if self.low_rank is None else (self.low_rank.u, self.low_rank.y)
+        sizes, bounds = (m, p, self.T_ini, self.horizon), (u_min, u_max, y_min, y_max)
+        self.spec = build_spec(data, sizes, (Q, R), reg_g, reg_y, bounds, lambda_y, terms)
         self.Nc = self.spec.Nc
         self.form: QPForm = form_for(self.spec)(self.spec)
         self.evaluator: CompiledFunction = (
@@ -241,13 +233,6 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         #: the fallback solver in use (None: none)
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self._setup_step(solver_options)
-
-    def _hankel_blocks(self, u: np.ndarray, y: np.ndarray):
-        """``(Up, Yp, Uf, Yf)`` of the data: the depth-``T_ini + horizon`` Hankel matrices
-        split into past and future rows."""
-        L, Ti = self.T_ini + self.horizon, self.T_ini
-        Hu, Hy = hankel(u, L), hankel(y, L)
-        return Hu[: self.m * Ti], Hy[: self.p * Ti], Hu[self.m * Ti :], Hy[self.p * Ti :]
 
     def _setup_step(self, solver_options: dict | None) -> None:
         """Backends set up on the QP at zero data, and the step's machinery."""
@@ -366,66 +351,43 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         solver_options: dict | None = None,
     ) -> dict:
         """Write the QP data (``solver=None``) or a complete controller ``<name>_step`` as
-        standalone C (:func:`deepc_casadi.export.export_c`).
+        standalone C (:func:`deepc_casadi.export.export_c`, its arguments and errors).
 
         Parameters
         ----------
         directory : str or PathLike
-            Target directory (created if missing).
-        name : str, optional
-            Prefix of the files and C symbols (a C identifier; default ``"deepc_qp"``, or
-            ``"deepc"`` with a solver).
-        solver : {None, "daqp", "osqp", "qrqp"}
-            None writes the QP data only; a solver name writes the whole controller.
-        solver_options : dict, optional
-            Options of the exported solver, merged into the export's defaults.
+            Target directory.
+        name, solver, solver_options : optional
+            Files' prefix; None or ``"daqp"``, ``"osqp"``, ``"qrqp"``; the solver's options.
 
         Returns
         -------
         dict of str to Path
-            File name (relative to ``directory``) -> path of every written file (a
-            ``ValueError`` for an invalid ``name`` or an unknown or refused ``solver``).
+            File name -> path of every written file.
         """
         from .export import export_c
 
         return export_c(self, directory, name, solver, solver_options=solver_options)
 
-    def to_function(
-        self,
-        solver: str = "daqp",
-        *,
-        reference: str = "constant",
-        differentiable: bool = True,
-        solver_options: dict | None = None,
-        name: str = "deepc",
-    ):
-        """This controller as a ``casadi.Function`` ``(u_ini, y_ini, y_ref, lambda_g) ->
-        (u_plan, y_plan)`` on CasADi's ``conic``
-        (:func:`deepc_casadi.casadi_function.to_function`).
+    def to_function(self, solver: str | None = None, **options):
+        """This controller as a ``casadi.Function`` on CasADi's ``conic``: ``(u_ini, y_ini,
+        y_ref, lambda_g[, u_ref, lambda_y, bounds, params]) -> (u_plan, y_plan)``
+        (:func:`deepc_casadi.casadi_function.to_function`: the inputs and the options).
 
         Parameters
         ----------
-        solver : str
-            A CasADi ``conic`` plugin (default ``"daqp"``).
-        reference : {"constant", "trajectory"}
-            ``y_ref`` as one ``(p, 1)`` output or an ``(N, p)`` trajectory.
-        differentiable : bool
-            Refuse solvers whose derivatives CasADi gets wrong (True), or disable all
-            derivatives (False).
-        solver_options : dict, optional
-            Merged into the plugin's defaults (one level deep).
-        name : str
-            Name of the returned Function.
+        solver : str, optional
+            A CasADi ``conic`` plugin; None: the first that supports the form.
+        **options
+            ``reference``, ``differentiable``, ``solver_options``, ``name``, ``inputs``.
 
         Returns
         -------
         casadi.Function
-            ``(u_ini, y_ini, y_ref, lambda_g) -> (u_plan, y_plan)``.
         """
         from .casadi_function import to_function
 
-        kw = dict(reference=reference, differentiable=differentiable, name=name)
-        return to_function(self, solver, solver_options=solver_options, **kw)
+        return to_function(self, solver, **options)
 
     @serialized
     def qp_data(
@@ -615,18 +577,9 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
             raise TypeError(f"solve() got unexpected keyword arguments {sorted(bad)}")
         if hard and lambda_y is not None:
             raise ValueError("lambda_y per call: this controller has a hard past window")
-        lam = None
-        if not per_call:
-            lam = pw.fill_fast(
-                u_ini,
-                y_ini,
-                y_ref,
-                u_ref,
-                lambda_g,
-                lambda_y,
-                self._lambda_g,
-                self._lambda_y or 1.0,
-            )
+        lam_y_now = 1.0 if hard else self._lambda_y  # unread with a hard window
+        args = (u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, self._lambda_g, lam_y_now)
+        lam = None if per_call else pw.fill_fast(*args)
         if lam is not None:
             return lam[0], None if hard else lam[1], self._unpack(self.evaluator())
         validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)

@@ -788,12 +788,20 @@ def export_c(
     ------
     ValueError
         ``name`` is not a valid C identifier; ``solver`` is unknown or refused for this
-        problem; ``solver_options`` has keys the solver does not know.
+        problem; ``solver_options`` has keys the solver does not know; the controller has
+        terms of the general problem (``spec.general_terms()``), not exported yet.
     FileNotFoundError
         The solver's static library or headers are missing from the casadi installation.
     OSError
         ``directory`` cannot be created or written.
     """
+    terms = ctrl.spec.general_terms()
+    if terms:  # the C templates write the basic problem's parameters and checks only
+        raise ValueError(
+            f"export_c does not support the general problem's terms yet ({', '.join(terms)}): "
+            "the exported step would miss their parameters and checks. Export a controller "
+            "without them, or use to_function() (CasADi) for these terms"
+        )
     name = _check_name(_default_name(solver) if name is None else name)
     if solver is not None:
         _check_solver(ctrl, solver)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .hankel import hankel
 from .problem import ProblemSpec, QPData, qp_data, row_space_basis
 
 __all__ = ["ExtraTerms", "write_primal", "TermChecker", "recover_primal", "build_spec"]
@@ -498,7 +499,8 @@ def build_spec(blocks, sizes, weights, reg_g: str, reg_y: str, bounds, lambda_y,
     Parameters
     ----------
     blocks : tuple of ndarray
-        ``(Up, Yp, Uf, Yf)``.
+        The data ``(u, y)``, ``(T, m)`` and ``(T, p)``: the Hankel blocks are built from
+        them (depth ``T_ini + N``, split into past and future rows).
     sizes : tuple of int
         ``(m, p, T_ini, N)``.
     weights : tuple
@@ -523,8 +525,9 @@ def build_spec(blocks, sizes, weights, reg_g: str, reg_y: str, bounds, lambda_y,
     """
     from . import validation as v
 
-    Up, Yp, Uf, Yf = blocks
     m, p, Ti, N = sizes
+    Hu, Hy = hankel(blocks[0], Ti + N), hankel(blocks[1], Ti + N)
+    Up, Yp, Uf, Yf = Hu[: m * Ti], Hy[: p * Ti], Hu[m * Ti :], Hy[p * Ti :]
     t = {**v.TERM_DEFAULTS, **terms}
     bv = v.bound_vector
     lo_u, hi_u, lo_y, hi_y = bounds

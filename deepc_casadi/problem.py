@@ -397,6 +397,21 @@ def _affine_nonzeros(J_expr: ca.MX, P_nz: ca.MX, P_var: np.ndarray, p: ca.MX, P0
     return ca.DM(np.asarray(P0_nz)[P_var]) + ca.mtimes(J, p)
 
 
+def _matrices_at_zero(z, p, P_expr, A_expr, C_expr, P_const):
+    """``P`` (plus the numeric block ``P_const`` of the first variables), ``A``, ``C`` free of
+    ``z``: derivatives of a called Function (the user terms) keep its inputs as symbols."""
+    if P_const is not None:
+        n, k = z.numel(), P_const.shape[0]
+        Pc = np.zeros((n, n))
+        Pc[:k, :k] = P_const
+        P_expr = P_expr + ca.DM(ca.sparsify(ca.DM(Pc)))
+    mats = ca.vertcat(ca.vec(P_expr), ca.vec(A_expr), ca.vec(C_expr))
+    if any(not ca.is_equal(v, p) for v in ca.symvar(mats)):
+        zero = ca.DM.zeros(z.numel(), 1)
+        return ca.Function("PAC", [z, p], [P_expr, A_expr, C_expr])(zero, p)
+    return P_expr, A_expr, C_expr
+
+
 @dataclass
 class QPData:
     """The QP data of a form, extracted from its expressions by :func:`qp_data`.
@@ -473,20 +488,12 @@ def qp_data(
     """
     n = z.numel()
     P_expr, grad = ca.hessian(f, z)
-    if P_const is not None:
-        k = P_const.shape[0]
-        Pc = np.zeros((n, n))
-        Pc[:k, :k] = P_const
-        P_expr = P_expr + ca.DM(ca.sparsify(ca.DM(Pc)))
     zero = ca.DM.zeros(n, 1)
     grad_fn = ca.Function("grad", [z, p], [grad])
     q_expr = grad_fn(zero, p)
     A_expr = ca.jacobian(eq, z)
     C_expr = ca.jacobian(ineq, z)
-    mats = ca.vertcat(ca.vec(P_expr), ca.vec(A_expr), ca.vec(C_expr))
-    if any(not ca.is_equal(v, p) for v in ca.symvar(mats)):
-        # derivatives of a called Function (the user terms) keep its inputs as symbols
-        P_expr, A_expr, C_expr = ca.Function("PAC", [z, p], [P_expr, A_expr, C_expr])(zero, p)
+    P_expr, A_expr, C_expr = _matrices_at_zero(z, p, P_expr, A_expr, C_expr, P_const)
     eq_fn = ca.Function("eq", [z, p], [eq])
     b_expr = -eq_fn(zero, p)
     in_fn = ca.Function("ineq", [z, p], [ineq])

@@ -34,6 +34,7 @@ LAYERS = {
     "backends": 1,
     "polish": 1,
     "problem": 1,
+    "general": 1,  # the general problem's terms: user terms, the primal writer, term checks
     "checks": 1,
     # the QP forms (plug-ins): problem + checks only
     "forms": 2,
@@ -178,7 +179,9 @@ OWNED = [
     "forms/base.py",
     "forms/l1_dual.py",
     "forms/reduced_primal.py",
+    "forms/full_primal.py",
     "forms/__init__.py",
+    "general.py",
 ]
 
 

@@ -326,3 +326,34 @@ def test_bad_per_call_input(data):
     with pytest.raises(ValueError, match="chosen at construction"):
         ctrl.lambda_y = 10.0
     assert ctrl.solve(ui, yi, r).solved
+
+
+def test_to_function_picks_a_solver_and_takes_the_new_inputs(data):
+    u, y, ui, yi = data
+    f = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False).to_function()  # the ℓ1 dual
+    assert f.name_in() == ["u_ini", "y_ini", "y_ref", "lambda_g"]
+    kw = dict(T_ini=T_INI, horizon=N, lambda_g=1e-2, codegen=False, R_delta=2.0)
+    kw.update(u_min=-2.0, u_max=2.0, du_min=-0.8, du_max=0.8, terminal_steps=1)
+    r = np.array([0.4])
+    for reg_g in ("l2", "l1"):
+        ctrl = DeePC(u, y, reg_g=reg_g, **kw)
+        f = ctrl.to_function()
+        assert f.name_in()[4:] == ["u_ref", "lambda_y", "u_min", "u_max", "y_min", "y_max"]
+        hi = np.full((N, 1), 1.5)
+        big = np.full((N, 1), 1e9)
+        out = f(ui, yi, r, 1e-2, 0.0, 1e4, -2.0 * np.ones((N, 1)), hi, -big, big)
+        sol = ctrl.solve(ui, yi, r, u_max=hi)
+        assert sol.solved, sol.status
+        np.testing.assert_allclose(np.asarray(out[0]), sol.u, atol=1e-6)
+        # the basic inputs: everything else frozen at the controller's values
+        fb = ctrl.to_function(inputs="basic")
+        plain = ctrl.solve(ui, yi, r)
+        np.testing.assert_allclose(np.asarray(fb(ui, yi, r, 1e-2)[0]), plain.u, atol=1e-6)
+
+
+def test_export_c_refuses_the_general_terms(data, tmp_path):
+    u, y, _, _ = data
+    ctrl = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l2", R_delta=1.0)
+    with pytest.raises(ValueError, match="export_c does not support .*R_delta"):
+        ctrl.export_c(tmp_path / "x")
+    assert not (tmp_path / "x").exists()

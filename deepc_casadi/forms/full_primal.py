@@ -158,3 +158,27 @@ class FullPrimal(QPForm):
         M = np.zeros((self.spec.Uf.shape[0], self.n))
         M[:, self.z_slices["core"]] = self.spec.Uf @ self.extra["G"]
         return M, "z"
+
+    def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
+        """Refuse ``daqp`` and ``osqp`` on the split ``g = g⁺ - g⁻`` (CasADi 3.8.2's plugins
+        reported a failed solve on it in tests/test_terms.py, where qpoases solves it).
+
+        Parameters
+        ----------
+        solver : str
+            The plugin.
+        differentiable : bool
+            Whether derivatives are asked for.
+        what : str
+            The caller.
+
+        Raises
+        ------
+        ValueError
+        """
+        if self.spec.reg_g == "l1" and solver in ("daqp", "osqp"):
+            raise ValueError(
+                f"{what}(solver={solver!r}) does not support this problem's full primal form "
+                "(reg_g='l1' with general terms): the conic plugin failed on its singular "
+                "Hessian in the tests. Use solver='qpoases' (or None to pick it)."
+            )
