@@ -357,3 +357,77 @@ def test_export_c_refuses_the_general_terms(data, tmp_path):
     with pytest.raises(ValueError, match="export_c does not support .*R_delta"):
         ctrl.export_c(tmp_path / "x")
     assert not (tmp_path / "x").exists()
+
+
+def test_rate_terms_equal_a_model_based_mpc_on_exact_data():
+    """Coulson's equivalence with the Δu terms: on noise-free data, with the hard past window
+    and a tiny λ_g, the DeePC plan is the MPC plan of the true model with the same Δu cost
+    and limits (that MPC written here in cvxpy from the state)."""
+    from tests.reference import state_from_window
+
+    rng = np.random.default_rng(3)
+    A, B, C, D = random_system(3, 1, 1, rng)
+    u, y = random_data(A, B, C, D, 60, rng)
+    ui, yi = u[-T_INI:], y[-T_INI:]
+    r, Rd, dlim = 0.5, 3.0, 0.3
+    ctrl = DeePC(
+        u, y, T_ini=T_INI, horizon=N, Q=10.0, R=0.1, reg_g="l2", lambda_g=1e-10, lambda_y=None,
+        R_delta=Rd, du_min=-dlim, du_max=dlim, codegen=False,
+    )  # fmt: skip
+    sol = ctrl.solve(ui, yi, [r])
+    assert sol.solved, sol.status
+    x = cp.Variable((3, N + 1))
+    uu = cp.Variable((1, N))
+    x0 = state_from_window(A, B, C, D, ui, yi)
+    cons = [x[:, 0] == x0] + [x[:, k + 1] == A @ x[:, k] + B @ uu[:, k] for k in range(N)]
+    du = cp.hstack([uu[:, :1] - ui[-1], uu[:, 1:] - uu[:, :-1]])
+    cons += [du <= dlim, du >= -dlim]
+    J = 10.0 * cp.sum_squares(C @ x[:, :N] - r) + 0.1 * cp.sum_squares(uu) + Rd * cp.sum_squares(du)
+    prob = cp.Problem(cp.Minimize(J), cons)
+    prob.solve(solver="CLARABEL", **CLARABEL)
+    assert np.abs(du.value).max() > dlim - 1e-6  # a limit is active
+    np.testing.assert_allclose(sol.u.ravel(), uu.value.ravel(), atol=1e-6)
+    assert sol.cost == pytest.approx(prob.value, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_coupled_masses_with_the_peers_rate_limits_closed_loop():
+    """The zoo's coupled masses with DeePC-Sandbox's |Δu| <= 2: every controlled step
+    certified, the limits met by the applied inputs."""
+    from plants import zoo
+
+    from deepc_casadi.simulate import simulate
+
+    case = zoo.coupled_masses(steps=200)
+    ctrl = DeePC(
+        case.u, case.y, T_ini=case.T_ini, horizon=case.horizon, Q=case.Q, R=case.R,
+        reg_g="l2", lambda_g=10.0, reg_y="l1", lambda_y=1e4, u_min=-5.0, u_max=5.0,
+        du_min=-2.0, du_max=2.0,
+    )  # fmt: skip
+    res = simulate(case.plant, ctrl, steps=200, reference=case.reference, x0=case.x0, seed=1)
+    controlled = [s for s in res.status if s != "open-loop"]
+    assert controlled and all(s == "solved" for s in controlled), set(res.status)
+    assert np.abs(np.diff(res.u, axis=0)).max() <= 2.0 + 1e-6
+    assert np.abs(res.u).max() <= 5.0 + 1e-9
+
+
+def test_sensitivity_of_a_general_problem_matches_finite_differences(data):
+    u, y, ui, yi = data
+    ctrl = DeePC(
+        u, y, T_ini=T_INI, horizon=N, lambda_g=1e-2, reg_g="l2", reg_y="l2", codegen=False,
+        R_delta=2.0, y_bounds="soft", y_max=0.45, lambda_s=5.0, terminal_steps=1,
+    )  # fmt: skip
+    r = np.array([0.4])
+    assert ctrl.solve(ui, yi, r).solved
+    S = ctrl.sensitivity()
+    sl = S["slices"]["y_ref"]
+    h = 1e-6
+    fd = []
+    for k in range(N):
+        rr = np.tile(r, (N, 1))
+        rr[k] += h
+        up = ctrl.solve(ui, yi, rr).u.ravel()
+        rr[k] -= 2 * h
+        dn = ctrl.solve(ui, yi, rr).u.ravel()
+        fd.append((up - dn) / (2 * h))
+    np.testing.assert_allclose(S["u"][:, sl], np.array(fd).T, atol=1e-4)
