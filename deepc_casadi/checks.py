@@ -254,6 +254,9 @@ class AnswerChecker:
         Verdict
         """
         info = {"solver_status": res.status}
+        if self.bound_params:  # a per-call bound may open or close a side
+            self.fin_hi, self.fin_lo = np.isfinite(hi), np.isfinite(lo)
+            self.no_hi, self.no_lo = np.flatnonzero(~self.fin_hi), np.flatnonzero(~self.fin_lo)
         if not res.ok and not polished:
             # a failed solve is kept only when its active set gives a verified KKT point
             return Verdict(_SOLVER_FAILED, f"solver: {res.status}", info)

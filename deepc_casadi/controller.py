@@ -195,8 +195,7 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         terms = {k: v for k, v in locals().items() if k in validation.TERM_DEFAULTS}
         if reg_y not in REG_Y:
             raise ValueError(f"reg_y must be one of {REG_Y}, got {reg_y!r}")
-        u = as_signal(u_data, "u_data")
-        y = as_signal(y_data, "y_data")
+        u, y = as_signal(u_data, "u_data"), as_signal(y_data, "y_data")
         T, m = u.shape
         p = y.shape[1]
         L = int(T_ini) + int(horizon)
@@ -316,8 +315,7 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         # the settings that decide the problem and its solution, not the data arrays
         data = "compiled C" if self.codegen_compiled else "CasADi VM"
         low = "" if self.low_rank is None else f"; low-rank data: {self.low_rank.summary()}"
-        terms = ", ".join(self.spec.general_terms())
-        low += f"; terms: {terms}" if terms else ""
+        low += "".join(f"; terms: {', '.join(t)}" for t in [self.spec.general_terms()] if t)
         lam_y = "None" if self.lambda_y is None else f"{self.lambda_y:g}"
         return (
             f"DeePC(m={self.m}, p={self.p}, T_ini={self.T_ini}, horizon={self.horizon}, "
@@ -393,10 +391,8 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
     def qp_data(
         self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
     ) -> dict:
-        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
-
-        The QP is ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the controller's form
-        (:mod:`deepc_casadi.backends.base`); nothing is solved.
+        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection):
+        ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the form; nothing is solved.
 
         Parameters
         ----------
@@ -444,9 +440,9 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
             Override the weights for this call.
         **per_call
             ``u_min``, ``u_max``, ``y_min``, ``y_max``: this call's bounds, ``(m,)``/``(p,)``
-            or ``(horizon, m)``/``(horizon, p)``, on the sides bounded at construction, for a
-            controller whose bounds are parameters (``per_call_bounds=True`` or any general
-            term); ``params``: the user terms' parameters, name -> value.
+            or ``(horizon, m)``/``(horizon, p)`` (parameters of the QP data; a controller
+            built without ``per_call_bounds=True`` is rebuilt once, at the first bound on a
+            side its QP has no rows for); ``params``: the user terms' parameters.
 
         Returns
         -------
@@ -486,7 +482,8 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         ndarray, shape (m,)
             The input to apply at this step.
         """
-        sol = self.solve(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call)
+        kw = dict(u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y, **per_call)
+        sol = self.solve(u_ini, y_ini, y_ref, **kw)
         self.last_solution = sol
         lo, hi = self._stepper.input_bounds(0)
         if sol.ok:
@@ -562,6 +559,12 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         return self._stepper.sensitivity()
 
     # ------------------------------------------------------------------ the step
+    def _add_bound_rows(self) -> None:
+        """Rebuilt once as with ``per_call_bounds=True`` (rows for every bound) at the first
+        per-call bound on a side without rows; warm starts and backend wrappers are lost."""
+        new = type(self)(**{**self.__reduce__()[1][1], "per_call_bounds": True})
+        self.__dict__.update({k: v for k, v in new.__dict__.items() if k != "_deepc_lock"})
+
     def _unpack(self, out: np.ndarray):
         s = self.form.out_slices
         if self.form.P_var.size:
@@ -589,6 +592,9 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         lam_g = self.lambda_g if lambda_g is None else float(lambda_g)
         lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
         params = per_call.pop("params", None)
+        if pw.needs_rows({k: v for k, v in per_call.items() if v is not None}):
+            self._add_bound_rows()  # once: the rows of every bound
+            pw = self._param_writer
         pw.fill(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
         pw.per_call(per_call, params)
         return lam_g, lam_y, self._unpack(self.evaluator())

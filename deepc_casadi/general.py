@@ -210,12 +210,13 @@ class ExtraTerms:
         return e, np.maximum(Jx + np.abs(e), 1e-12)
 
 
-def _bound_expr(const: np.ndarray, par, idx: np.ndarray) -> ca.MX:
+def _bound_expr(const: np.ndarray, par, idx: np.ndarray, every: bool) -> ca.MX:
     """The bounds ``const[idx]`` as rows: the parameter entries where finite (per-call
-    bounds), ``±inf`` constants where the side is absent."""
+    bounds; all of them with ``every``, where a default may be ``±inf``), ``±inf``
+    constants where the side is absent."""
     c = const[idx]
-    fin = np.flatnonzero(np.isfinite(c))
-    base = np.where(np.isfinite(c), 0.0, c)
+    fin = np.arange(c.size) if every else np.flatnonzero(np.isfinite(c))
+    base = np.where(np.isfinite(c) | every, 0.0, c)
     if par is None or not fin.size:
         return ca.MX(ca.DM(c))
     E = ca.DM(ca.Sparsity.triplet(c.size, fin.size, fin.tolist(), list(range(fin.size))), 1.0)
@@ -291,11 +292,12 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
         (u, u_lo, u_hi, "u_lo", "u_hi", False),
         (y, y_lo, y_hi, "y_lo", "y_hi", spec.y_bounds == "soft"),
     ):
-        idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
+        every = spec.per_call_bounds  # rows on every side: any bound may come per call
+        idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi) | every)
         if not idx.size:
             continue
-        lo_e = _bound_expr(lo, par[nl] if bp else None, idx)
-        hi_e = _bound_expr(hi, par[nh] if bp else None, idx)
+        lo_e = _bound_expr(lo, par[nl] if bp else None, idx, every)
+        hi_e = _bound_expr(hi, par[nh] if bp else None, idx, every)
         sel = v[idx.tolist()]
         if not soft:
             rows.ineq(sel, lo_e, hi_e)

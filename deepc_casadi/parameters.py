@@ -35,6 +35,7 @@ class Parameters:
             dict(zip(BOUNDS, spec.stacked_bounds(), strict=True)) if spec.bound_params else None
         )
         self._extra = spec.extra if spec.n_extra else None
+        self._every = spec.per_call_bounds  # rows on every side
 
     def window(self, w, name: str, channels: int) -> np.ndarray:
         """A window ``(T_ini, channels)`` read from ``w``.
@@ -154,26 +155,15 @@ class Parameters:
         Raises
         ------
         ValueError
-            A bound on a controller without bound parameters, on a side it has no rows
-            for, of a wrong shape, non-finite, or a lower bound above the upper one.
+            A bound on a side the QP has no rows for (:meth:`needs_rows`), of a wrong
+            shape, non-finite, or a lower bound above the upper one.
         """
         given = {k: v for k, v in bounds.items() if v is not None}
-        if given and self._bounds is None:
-            raise ValueError(
-                f"{', '.join(given)} per call need the bounds as parameters: build the "
-                "controller with per_call_bounds=True (or any general term, docs/problem.md)"
-            )
+        if given and self.needs_rows(given):
+            raise ValueError(f"{', '.join(given)}: the QP has no rows for these bounds")
         vals = {}
         for arg, v in given.items():
-            c = self.m if arg[0] == "u" else self.p
-            a = as_trajectory(v, self.N, c, arg).ravel()
-            if not np.isfinite(self._bounds[arg]).all():
-                k = int(np.argmin(np.isfinite(self._bounds[arg]))) % c
-                raise ValueError(
-                    f"{arg}: channel {k} was not bounded at construction, so the QP has no "
-                    f"rows for it; give DeePC({arg}=...) a finite bound to set it per call"
-                )
-            vals[arg] = a
+            vals[arg] = as_trajectory(v, self.N, self.m if arg[0] == "u" else self.p, arg).ravel()
         for ch in "uy":
             lo = vals.get(f"{ch}_min", self._bounds[f"{ch}_min"] if self._bounds else None)
             hi = vals.get(f"{ch}_max", self._bounds[f"{ch}_max"] if self._bounds else None)
@@ -186,6 +176,23 @@ class Parameters:
         base = sl["extra"].start if writes else 0
         for k, a in writes:
             prm[base + k : base + k + a.size] = a
+
+    def needs_rows(self, bounds: dict) -> bool:
+        """Whether a per-call bound falls on a side the QP has no rows for (the controller
+        then adds them, once: ``per_call_bounds=True``).
+
+        Parameters
+        ----------
+        bounds : dict
+            The per-call bounds given (argument -> value, not None).
+
+        Returns
+        -------
+        bool
+        """
+        if self._bounds is None:
+            return bool(bounds)
+        return not self._every and any(not np.isfinite(self._bounds[k]).all() for k in bounds)
 
     def _shapes(self) -> dict:
         return {} if self._extra is None else self._extra.shapes

@@ -198,16 +198,23 @@ def test_per_call_bounds_are_parameters(data):
     assert np.all(sol.u <= hi + 1e-9)
     assert sol.cost == pytest.approx(ref_cost, rel=1e-6)
     # the next call without them is back at the constructor's bounds
-    plain = DeePC(u, y, u_min=-1.0, u_max=1.0, y_max=1.0, **kw).solve(ui, yi, r)
-    assert ctrl.solve(ui, yi, r).cost == pytest.approx(plain.cost, rel=1e-7)
-    with pytest.raises(ValueError, match="y_min: channel 0 was not bounded"):
-        ctrl.solve(ui, yi, r, y_min=[0.0])
+    base = DeePC(u, y, u_min=-1.0, u_max=1.0, y_max=1.0, **kw).solve(ui, yi, r)
+    assert ctrl.solve(ui, yi, r).cost == pytest.approx(base.cost, rel=1e-7)
+    # a side not bounded at construction: per_call_bounds=True has its rows too
+    evaluator = ctrl.evaluator
+    sol = ctrl.solve(ui, yi, r, y_min=[0.39])
+    assert sol.solved and sol.y.min() >= 0.39 - 1e-8 and ctrl.evaluator is evaluator
     with pytest.raises(ValueError, match="u_max"):
         ctrl.solve(ui, yi, r, u_max=np.ones((N + 1, 1)))
     with pytest.raises(ValueError, match="u_min > u_max"):
         ctrl.solve(ui, yi, r, u_min=[0.5], u_max=[0.2])
-    with pytest.raises(ValueError, match="per_call_bounds=True"):
-        DeePC(u, y, u_max=1.0, **kw).solve(ui, yi, r, u_max=[0.5])
+    with pytest.raises(ValueError, match="y_max"):
+        ctrl.solve(ui, yi, r, y_max=[np.nan])
+    # a plain controller is rebuilt once with the rows of every bound
+    plain = DeePC(u, y, u_max=1.0, **kw)
+    again = plain.solve(ui, yi, r, u_max=hi, y_max=[0.35], u_min=-1.0)
+    assert again.solved and plain.spec.per_call_bounds
+    assert again.cost == pytest.approx(ref_cost, rel=1e-6)
 
 
 def test_extra_cost_and_constraints_with_parameters(data):
