@@ -401,9 +401,8 @@ def test_rate_terms_equal_a_model_based_mpc_on_exact_data():
 def test_coupled_masses_with_the_peers_rate_limits_closed_loop():
     """The zoo's coupled masses with DeePC-Sandbox's |Δu| <= 2: every controlled step
     certified, the limits met by the applied inputs."""
-    from plants import zoo
-
     from deepc_casadi.simulate import simulate
+    from plants import zoo
 
     case = zoo.coupled_masses(steps=200)
     ctrl = DeePC(
