@@ -257,21 +257,46 @@ class _Rows:
         return s, ca.dot(s, s)
 
 
-def _window(spec: ProblemSpec, par, rows: _Rows, up, yp) -> None:
+def _window(spec: ProblemSpec, par, rows: _Rows, c, UpG: np.ndarray, YpG: np.ndarray) -> None:
     """The past window: ``Up g = u_ini (+ σ_u)``, ``Yp g = y_ini (+ σ_y)`` and the slacks'
-    costs. The σ_y slack is named as in the row-space form (``sigma`` or ``s_plus/s_minus``)."""
+    costs. The σ_y slack is named as in the row-space form (``sigma`` or ``s_plus/s_minus``).
+    The hard rows are kept independent (:func:`_independent_rows`)."""
+    up, yp = ca.mtimes(ca.DM(UpG), c), ca.mtimes(ca.DM(YpG), c)
+    hard_E, hard_b = [], []
     if spec.hard_window:
-        rows.eq.append(yp - par["y_ini"])
+        hard_E.append(YpG)
+        hard_b.append(par["y_ini"])
     else:
         sig, reg = rows.slack("s" if spec.reg_y == "l1" else "sigma", yp.numel(), spec.reg_y)
         rows.eq.append(yp - sig - par["y_ini"])
         rows.f += par["lambda_y"] * reg
     if spec.lambda_u is None:
-        rows.eq.append(up - par["u_ini"])
+        hard_E.insert(0, UpG)
+        hard_b.insert(0, par["u_ini"])
     else:
         sig, reg = rows.slack("sigma_u", up.numel(), spec.reg_u)
         rows.eq.append(up - sig - par["u_ini"])
         rows.f += spec.lambda_u * reg
+    if hard_E:
+        rows.eq.insert(0, _independent_rows(np.vstack(hard_E), ca.vertcat(*hard_b), c, spec))
+
+
+def _independent_rows(E: np.ndarray, b, c, spec: ProblemSpec) -> ca.MX:
+    """``E c = b`` as rows: themselves when independent, else ``Uᵣᵀ D (E c - b)`` on the
+    rank-``r`` left singular vectors of ``D E`` (``D`` scales the rows to unit norm).
+
+    Exact data make the hard past window's rows dependent, which active-set solvers report as
+    infeasible; the reduced rows have the same solutions whenever ``b`` is in the range of
+    ``E``, and when it is not, the window check (``Up g = u_ini``, ``Yp g = y_ini`` per row)
+    refuses the answer."""
+    nr = np.linalg.norm(E, axis=1)
+    D = 1.0 / np.where(nr > 0, nr, 1.0)
+    U, sv, _ = np.linalg.svd(D[:, None] * E, full_matrices=False)
+    r = int(np.sum(sv > spec.rank_rtol * sv[0])) if sv.size else 0
+    if r == E.shape[0]:
+        return ca.mtimes(ca.DM(E), c) - b
+    T = U[:, :r].T * D
+    return ca.mtimes(ca.DM(T @ E), c) - ca.mtimes(ca.DM(T), b)
 
 
 def _weighted(rows: _Rows, c: ca.MX, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
@@ -347,14 +372,14 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     """
     N = spec.N
     Mb = [X @ G for X in (spec.Up, spec.Yp, spec.Uf, spec.Yf)]
-    up, yp, u, y = (ca.mtimes(ca.DM(X), c) for X in Mb)
+    u, y = (ca.mtimes(ca.DM(X), c) for X in Mb[2:])
     rows = _Rows()
     rows.z.append(("core", c))
     rows.f = reg
     Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
     rows.f += _weighted(rows, c, Mb[3], Qb, par["y_ref"])
     rows.f += _weighted(rows, c, Mb[2], Rb, par["u_ref"])
-    _window(spec, par, rows, up, yp)
+    _window(spec, par, rows, c, Mb[0], Mb[1])
     _plan_terms(spec, par, rows, u, y, c, Mb[2])
     if spec.lambda_proj > 0:
         B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
