@@ -198,10 +198,15 @@ class AnswerChecker:
         self.no_lo = np.flatnonzero(~self.fin_lo)
         # the general terms: per-call bounds, soft output bounds, a u_ini slack, the others
         self.bound_params = spec.bound_params
-        self.soft_y = spec.y_bounds == "soft"
-        if self.soft_y:
+        # the plan entries whose bounds are this call's (all with per_call_bounds) and are
+        # checked here (the soft output bounds are a cost)
+        lo_mask = np.isfinite(self.plan_lo) | spec.per_call_bounds
+        hi_mask = np.isfinite(self.plan_hi) | spec.per_call_bounds
+        if spec.y_bounds == "soft":
             self.plan_lo[m * N :], self.plan_hi[m * N :] = -np.inf, np.inf
-            self.plan_bounded = bool(np.any(np.isfinite(self.plan_lo) | np.isfinite(self.plan_hi)))
+            lo_mask[m * N :] = hi_mask[m * N :] = False
+        self.bound_masks = (lo_mask, hi_mask)
+        self.plan_bounded = bool(np.any(lo_mask | hi_mask))
         self.eq_rows = slice(k1 if spec.lambda_u is not None else 0, k2)
         self.terms = None if spec.is_basic() else TermChecker(spec, u_sc, y_sc)
         self.Pd = None
@@ -319,12 +324,9 @@ class AnswerChecker:
             plan = Mg[s_uf.start :]
             p_lo, p_hi = self.plan_lo, self.plan_hi
             if self.bound_params:  # this call's bounds, on the sides the QP has rows for
-                p_lo = np.where(
-                    np.isfinite(p_lo), np.concatenate([prm[sl["u_lo"]], prm[sl["y_lo"]]]), p_lo
-                )
-                p_hi = np.where(
-                    np.isfinite(p_hi), np.concatenate([prm[sl["u_hi"]], prm[sl["y_hi"]]]), p_hi
-                )
+                lo_m, hi_m = self.bound_masks
+                p_lo = np.where(lo_m, np.concatenate([prm[sl["u_lo"]], prm[sl["y_lo"]]]), p_lo)
+                p_hi = np.where(hi_m, np.concatenate([prm[sl["u_hi"]], prm[sl["y_hi"]]]), p_hi)
             over = np.maximum(p_lo - plan, plan - p_hi)
             viol = max(0.0, over.max())
         else:

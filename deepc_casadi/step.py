@@ -74,7 +74,8 @@ class Stepper:
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
-        self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
+        fin_u = np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)
+        self._bounded_u = bool(np.any(fin_u)) or self.spec.per_call_bounds
         # the backends were just set up: a reset would change their first start
         self._active, self._reuse_misses, self._step = None, 0, 0
 
