@@ -437,3 +437,38 @@ def test_sensitivity_of_a_general_problem_matches_finite_differences(data):
         dn = ctrl.solve(ui, yi, rr).u.ravel()
         fd.append((up - dn) / (2 * h))
     np.testing.assert_allclose(S["u"][:, sl], np.array(fd).T, atol=1e-4)
+
+
+def test_the_checks_refuse_an_answer_that_breaks_a_new_constraint(data):
+    """The term checks on a certified answer, then on the same answer moved off each new
+    constraint: a rate limit, a terminal equality, a user constraint, a per-call bound."""
+    u, y, ui, yi = data
+    ctrl = DeePC(
+        u, y, T_ini=T_INI, horizon=N, lambda_g=1e-2, reg_g="l2", codegen=False,
+        du_min=-5.0, du_max=5.0, terminal_steps=1, u_max=2.0, per_call_bounds=True,
+        extra_constraints=lambda uu, yy, g: [uu[1, 0] - 0.3],
+    )  # fmt: skip
+    r = np.array([0.4])
+    sol = ctrl.solve(ui, yi, r, u_max=[1.5])
+    assert sol.solved, sol.status
+    chk, att = ctrl._checker, ctrl._stepper
+    prm, sl = att._params, att._sl
+    Mg = ctrl.form.M @ sol.g
+    info: dict = {}
+    assert chk.terms.check(Mg, sol.g, prm, sl, 1e-6, info) == ""
+    k_u = (ctrl.m + ctrl.p) * T_INI  # u_0 in M g
+    k_y = k_u + ctrl.m * N
+    for where, delta, text in (
+        (k_u, 6.0, "input-rate limit"),
+        (k_y + N - 1, 1e-3, "terminal equality"),
+        (k_u + 1, 0.31 - Mg[k_u + 1], "extra_constraints"),
+    ):
+        bad = Mg.copy()
+        bad[where] += delta
+        if text == "input-rate limit":
+            bad[k_u + 1] += delta  # the next step's rate unchanged, the first one broken
+        assert text in chk.terms.check(bad, sol.g, prm, sl, 1e-6, info)
+    bad = Mg.copy()
+    bad[k_u + 2] = 1.6  # above this call's u_max = 1.5 (the constructor's 2.0 is met)
+    reason = chk._window_and_bounds(bad, sol.sigma_y.ravel(), prm, sl, 1e-6, info)
+    assert "bound violated" in reason
