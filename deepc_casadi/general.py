@@ -229,7 +229,7 @@ class _Rows:
     def __init__(self) -> None:
         self.z: list[tuple[str, ca.MX]] = []
         self.f = 0
-        self.P = 0.0  # the numeric Hessian of the core variables' quadratic terms
+        self.quad: list = []  # (variable name, Hessian block) of the numeric quadratics
         self.eq: list = []
         self.rows: list = []
         self.lo: list = []
@@ -299,16 +299,16 @@ def _independent_rows(E: np.ndarray, b, c, spec: ProblemSpec) -> ca.MX:
     return ca.mtimes(ca.DM(T @ E), c) - ca.mtimes(ca.DM(T), b)
 
 
-def _weighted(rows: _Rows, c: ca.MX, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
-    """``‖X c - o‖²_W``: its Hessian ``2XᵀWX`` goes to ``rows.P`` (numeric: CasADi's
-    symbolic Hessian of the products takes seconds on the full primal's ``2·Nc``
-    variables), the rest is returned."""
+def _weighted(rows: _Rows, v: tuple, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
+    """``‖X v - o‖²_W`` of the variable ``v = (name, symbol)``: its Hessian ``2XᵀWX`` goes
+    to ``rows.quad`` (numeric: CasADi's symbolic Hessian of the products takes seconds on
+    the full primal's ``2·Nc`` variables), the rest is returned."""
     H = X.T @ W @ X
-    rows.P = rows.P + (H + H.T)
-    return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), c) + ca.bilin(ca.DM(W), o, o)
+    rows.quad.append((v[0], H + H.T))
+    return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), v[1]) + ca.bilin(ca.DM(W), o, o)
 
 
-def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
+def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, v_u: tuple, X_u) -> None:
     """Bounds (hard or soft, per-call where they are parameters), rates, terminal steps."""
     N, m, p = spec.N, spec.m, spec.p
     u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
@@ -335,7 +335,7 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
     if spec.R_delta is not None and np.any(spec.R_delta):
         D = np.eye(N * m) - np.eye(N * m, k=-m)  # Δu = D u - [u_{-1}; 0]
         prev = ca.vertcat(par["u_ini"][-m:], ca.DM.zeros((N - 1) * m))
-        rows.f += _weighted(rows, c, D @ UfG, np.kron(np.eye(N), spec.R_delta), prev)
+        rows.f += _weighted(rows, v_u, D @ X_u, np.kron(np.eye(N), spec.R_delta), prev)
     if spec.du_min is not None:
         lo, hi = np.tile(spec.du_min, N), np.tile(spec.du_max, N)
         idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
@@ -347,7 +347,9 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
         rows.eq.append(u[(N - k) * m :] - par["u_ref"][(N - k) * m :])
 
 
-def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_nonneg: bool):
+def write_primal(
+    spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_nonneg: bool, lift=False
+):
     """Write every term of ``spec`` for a primal form with ``g = G c`` and extract the QP.
 
     Parameters
@@ -364,6 +366,9 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
         The form's ``λ_g reg_g(g)`` as an expression of ``c``.
     core_nonneg : bool
         Add the rows ``c >= 0`` (the split ``g = g⁺ - g⁻``).
+    lift : bool
+        The plans as variables ``u``, ``y`` with the rows ``u = Uf G c``, ``y = Yf G c``:
+        a sparse Hessian instead of the dense ``(Yf G)ᵀ Q (Yf G)`` (large ``c``).
 
     Returns
     -------
@@ -372,20 +377,30 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     """
     N = spec.N
     Mb = [X @ G for X in (spec.Up, spec.Yp, spec.Uf, spec.Yf)]
-    u, y = (ca.mtimes(ca.DM(X), c) for X in Mb[2:])
     rows = _Rows()
     rows.z.append(("core", c))
     rows.f = reg
+    if lift:
+        v_u, v_y = (
+            ("u_plan", rows.var("u_plan", spec.m * N)),
+            ("y_plan", rows.var("y_plan", spec.p * N)),
+        )
+        rows.eq += [v_u[1] - ca.mtimes(ca.DM(Mb[2]), c), v_y[1] - ca.mtimes(ca.DM(Mb[3]), c)]
+        X_u, X_y = np.eye(spec.m * N), np.eye(spec.p * N)
+    else:
+        v_u = v_y = ("core", c)
+        X_u, X_y = Mb[2], Mb[3]
+    u, y = ca.mtimes(ca.DM(X_u), v_u[1]), ca.mtimes(ca.DM(X_y), v_y[1])
     Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-    rows.f += _weighted(rows, c, Mb[3], Qb, par["y_ref"])
-    rows.f += _weighted(rows, c, Mb[2], Rb, par["u_ref"])
+    rows.f += _weighted(rows, v_y, X_y, Qb, par["y_ref"])
+    rows.f += _weighted(rows, v_u, X_u, Rb, par["u_ref"])
     _window(spec, par, rows, c, Mb[0], Mb[1])
-    _plan_terms(spec, par, rows, u, y, c, Mb[2])
+    _plan_terms(spec, par, rows, u, y, v_u, X_u)
     if spec.lambda_proj > 0:
         B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
         RG = G - B @ (B.T @ G)
         W = RG.T @ RG
-        rows.P = rows.P + spec.lambda_proj * (W + W.T)
+        rows.quad.append(("core", spec.lambda_proj * (W + W.T)))
     if spec.extra is not None:
         x = ca.vertcat(u, y, ca.mtimes(ca.DM(G), c))
         pe = par["extra"] if "extra" in par else ca.MX(0, 1)
@@ -405,7 +420,9 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     ineq = ca.vertcat(*rows.rows) if rows.rows else ca.MX(0, 1)
     lo = ca.vertcat(*rows.lo) if rows.lo else ca.DM(0, 1)
     hi = ca.vertcat(*rows.hi) if rows.hi else ca.DM(0, 1)
-    P = rows.P if isinstance(rows.P, np.ndarray) else None
+    P = np.zeros((k, k)) if rows.quad else None
+    for nm, H in rows.quad:
+        P[z_slices[nm], z_slices[nm]] += H
     data: QPData = qp_data(spec, z, p, rows.f, eq, ineq, lo, hi, P)
     return data, z_slices
 

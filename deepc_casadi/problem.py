@@ -401,10 +401,10 @@ def _matrices_at_zero(z, p, P_expr, A_expr, C_expr, P_const):
     """``P`` (plus the numeric block ``P_const`` of the first variables), ``A``, ``C`` free of
     ``z``: derivatives of a called Function (the user terms) keep its inputs as symbols."""
     if P_const is not None:
-        n, k = z.numel(), P_const.shape[0]
-        Pc = np.zeros((n, n))
-        Pc[:k, :k] = P_const
-        P_expr = P_expr + ca.DM(ca.sparsify(ca.DM(Pc)))
+        n = z.numel()
+        c, r = np.nonzero(P_const.T)  # column-major: CasADi's nonzero order
+        sp_ = ca.Sparsity.triplet(n, n, r.tolist(), c.tolist())
+        P_expr = P_expr + ca.DM(sp_, P_const[r, c])
     mats = ca.vertcat(ca.vec(P_expr), ca.vec(A_expr), ca.vec(C_expr))
     if any(not ca.is_equal(v, p) for v in ca.symvar(mats)):
         zero = ca.DM.zeros(z.numel(), 1)

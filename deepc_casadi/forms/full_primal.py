@@ -77,7 +77,10 @@ class FullPrimal(QPForm):
             else:
                 B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
                 reg = ca.bilin(ca.DM(np.eye(Nc) - B @ B.T), c, c)
-        data, zs = write_primal(spec, p, par, c, G, par["lambda_g"] * reg, spec.reg_g == "l1")
+        # the plans as variables: a sparse Hessian on 2·Nc variables instead of a dense one
+        data, zs = write_primal(
+            spec, p, par, c, G, par["lambda_g"] * reg, spec.reg_g == "l1", lift=True
+        )
         self.z_slices = zs
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
         self.extra = {"G": G, "MG": M @ G}
