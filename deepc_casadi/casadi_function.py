@@ -231,11 +231,7 @@ def _inputs(ctrl: DeePC, reference: str, inputs: str):
             tail.append(e)
     elif spec.bound_params or spec.n_extra:  # their defaults, frozen
         lo_u, hi_u, lo_y, hi_y = spec.stacked_bounds()
-        tail = (
-            [ca.DM(np.nan_to_num(v, posinf=1e300, neginf=-1e300)) for v in (lo_u, hi_u, lo_y, hi_y)]
-            if spec.bound_params
-            else []
-        )
+        tail = [ca.DM(v) for v in (lo_u, hi_u, lo_y, hi_y)] if spec.bound_params else []
         tail += [ca.DM(spec.extra.defaults)] if spec.n_extra else []
     par = ca.vertcat(
         vec_time_major(u_ini), vec_time_major(y_ini), y_ref_vec, u_ref_vec, lam_g, lam_y, *tail
