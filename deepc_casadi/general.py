@@ -301,8 +301,8 @@ def _independent_rows(E: np.ndarray, b, c, spec: ProblemSpec) -> ca.MX:
 
 def _weighted(rows: _Rows, v: tuple, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
     """``‖X v - o‖²_W`` of the variable ``v = (name, symbol)``: its Hessian ``2XᵀWX`` goes
-    to ``rows.quad`` (numeric: CasADi's symbolic Hessian of the products takes seconds on
-    the full primal's ``2·Nc`` variables), the rest is returned."""
+    to ``rows.quad`` (numeric: a symbolic Hessian of the products is slow on large forms,
+    docs/performance.md), the rest is returned."""
     H = X.T @ W @ X
     rows.quad.append((v[0], H + H.T))
     return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), v[1]) + ca.bilin(ca.DM(W), o, o)
