@@ -42,7 +42,13 @@ def cvx_reference(u, y, ui, yi, r, *, lam_g, lam_y, reg_g, reg_y, **t):
     u_ref = np.zeros(m * N)
     J = Q * cp.sum_squares(yy - r_vec) + R * cp.sum_squares(uu - u_ref)
     cons = []
-    J += lam_g * (cp.norm1(g) if reg_g == "l1" else cp.sum_squares(g))
+    Phi = np.vstack([Up, Yp, Uf])
+    _, sv, Vt = np.linalg.svd(Phi)
+    Nb = Vt[int(np.sum(sv > 1e-10 * sv[0] * max(Phi.shape))) :].T  # null(Φ): (I - Π)g = Nb Nbᵀg
+    if reg_g == "projection":
+        J += lam_g * cp.sum_squares(Nb.T @ g)
+    else:
+        J += lam_g * (cp.norm1(g) if reg_g == "l1" else cp.sum_squares(g))
     if lam_y is None:
         cons.append(Yp @ g == yi.ravel())
     else:
@@ -72,10 +78,6 @@ def cvx_reference(u, y, ui, yi, r, *, lam_g, lam_y, reg_g, reg_y, **t):
         if hi is not None:
             cons.append(v - s <= np.broadcast_to(np.asarray(hi, float), (N, c)).ravel())
     if t.get("lambda_proj"):
-        Phi = np.vstack([Up, Yp, Uf])
-        _, sv, Vt = np.linalg.svd(Phi)
-        rank = int(np.sum(sv > 1e-10 * sv[0] * max(Phi.shape)))
-        Nb = Vt[rank:].T  # null space of Phi: (I - Π) g = Nb Nbᵀ g
         J += t["lambda_proj"] * cp.sum_squares(Nb.T @ g)
     k = t.get("terminal_steps", 0)
     if k:
@@ -121,8 +123,11 @@ def _solve_both(data, reg_g, reg_y, case, solver="proxqp"):
     return ctrl, sol, ref_cost, ref_u
 
 
+REGS = [("l2", "l1"), ("l2", "l2"), ("l1", "l1"), ("l1", "l2"), ("projection", "l1")]
+
+
 @pytest.mark.parametrize("case", list(CASES))
-@pytest.mark.parametrize("reg_g,reg_y", [("l2", "l1"), ("l2", "l2"), ("l1", "l1")])
+@pytest.mark.parametrize("reg_g,reg_y", REGS)
 def test_each_term_matches_an_independent_formulation(data, case, reg_g, reg_y):
     ctrl, sol, ref_cost, ref_u = _solve_both(data, reg_g, reg_y, case)
     assert sol.solved, sol.status
@@ -130,6 +135,23 @@ def test_each_term_matches_an_independent_formulation(data, case, reg_g, reg_y):
     assert sol.cost == pytest.approx(ref_cost, rel=1e-6)
     if reg_g == "l2":  # strictly convex in the plan: unique
         np.testing.assert_allclose(sol.u, ref_u, atol=1e-5 * max(1.0, np.abs(ref_u).max()))
+
+
+def test_a_general_controller_copies_and_pickles(data):
+    import copy
+    import pickle
+
+    u, y, ui, yi = data
+    ctrl = DeePC(
+        u, y, T_ini=T_INI, horizon=N, reg_g="l2", codegen=False, R_delta=1.0, lambda_y=None,
+        du_min=-0.5, du_max=0.5, per_call_bounds=True,
+    )  # fmt: skip
+    r = np.array([0.4])
+    want = ctrl.solve(ui, yi, r, u_max=[1.0])
+    for other in (copy.deepcopy(ctrl), pickle.loads(pickle.dumps(ctrl))):
+        got = other.solve(ui, yi, r, u_max=[1.0])
+        assert got.solved and got.cost == pytest.approx(want.cost, rel=1e-9)
+        assert other.spec.general_terms() == ctrl.spec.general_terms()
 
 
 @pytest.mark.parametrize("solver", ["osqp", "daqp"])
