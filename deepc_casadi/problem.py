@@ -212,6 +212,12 @@ class ProblemSpec:
                 k += n
         return out
 
+    def _slices_cache(self) -> dict[str, slice]:
+        # read per step by the soft bounds' cost: the slices of a built problem do not change
+        if "_sl" not in self.__dict__:
+            self.__dict__["_sl"] = self.param_slices()
+        return self.__dict__["_sl"]
+
     def plan_bounds(self, prm: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """Bounds over the horizon at the parameters ``prm`` (time-major): the per-call
         values where the bounds are parameters, else :meth:`stacked_bounds`.
@@ -227,7 +233,7 @@ class ProblemSpec:
         """
         if prm is None or not self.bound_params:
             return self.stacked_bounds()
-        sl = self.param_slices()
+        sl = self._slices_cache()
         return tuple(prm[sl[k]] for k in ("u_lo", "u_hi", "y_lo", "y_hi"))
 
     def stacked_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

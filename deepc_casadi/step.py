@@ -74,6 +74,7 @@ class Stepper:
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
+        self._u_sl = (sl["u_lo"], sl["u_hi"]) if self.spec.bound_params else None
         fin_u = np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)
         self._bounded_u = bool(np.any(fin_u)) or self.spec.per_call_bounds
         # the backends were just set up: a reset would change their first start
@@ -367,15 +368,18 @@ class Stepper:
         Parameters
         ----------
         k : int, optional
-            One step of the horizon (``(m,)`` arrays); None: all, ``(N, m)``.
+            One step of the horizon (``(m,)`` arrays); None: all, ``(N, m)``. Constant
+            bounds are returned as the per-channel ``(m,)`` arrays either way.
 
         Returns
         -------
         lo, hi : ndarray
         """
         spec = self.spec
-        lo, hi = spec.plan_bounds(self._params)[:2]
-        lo, hi = lo.reshape(spec.N, spec.m), hi.reshape(spec.N, spec.m)
+        if self._u_sl is None:  # constant bounds: the fast path's per-step cost unchanged
+            return spec.u_min, spec.u_max
+        prm, (s_lo, s_hi) = self._params, self._u_sl
+        lo, hi = prm[s_lo].reshape(spec.N, spec.m), prm[s_hi].reshape(spec.N, spec.m)
         return (lo, hi) if k is None else (lo[k], hi[k])
 
     def solution(self, att: Attempt, lam_g, lam_y, t0, times, limit) -> DeePCSolution:
