@@ -93,7 +93,7 @@ class DeePCSolution:
     solve_time : float
         Seconds spent in the step (data evaluation + solver + recovery + checks).
     lambda_g, lambda_y : float
-        Weights used.
+        Weights used (``lambda_y`` None with a hard past window).
     iterations : int
         Solver iterations.
     info : dict
@@ -114,7 +114,7 @@ class DeePCSolution:
     status: str
     solve_time: float
     lambda_g: float
-    lambda_y: float
+    lambda_y: float | None
     iterations: int = 0
     info: dict = field(default_factory=dict)
     outcome: Outcome = field(init=False)
