@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from .general import TermChecker
+
 __all__ = [
     "Outcome",
     "Verdict",
@@ -198,6 +200,19 @@ class AnswerChecker:
         # rows with a missing side (their multiplier must not point at it)
         self.no_hi = np.flatnonzero(~self.fin_hi)
         self.no_lo = np.flatnonzero(~self.fin_lo)
+        # the general terms: per-call bounds, soft output bounds, a u_ini slack, the others
+        self.bound_params = spec.bound_params
+        # the plan entries whose bounds are this call's (all with per_call_bounds) and are
+        # checked here (the soft output bounds are a cost)
+        lo_mask = np.isfinite(self.plan_lo) | spec.per_call_bounds
+        hi_mask = np.isfinite(self.plan_hi) | spec.per_call_bounds
+        if spec.y_bounds == "soft":
+            self.plan_lo[m * N :], self.plan_hi[m * N :] = -np.inf, np.inf
+            lo_mask[m * N :] = hi_mask[m * N :] = False
+        self.bound_masks = (lo_mask, hi_mask)
+        self.plan_bounded = bool(np.any(lo_mask | hi_mask))
+        self.eq_rows = slice(k1 if spec.lambda_u is not None else 0, k2)
+        self.terms = None if spec.is_basic() else TermChecker(spec, u_sc, y_sc)
         self.Pd = None
         self._stat_cache: tuple = (None, None)  # (P version, structure)
         self._P_version = None
@@ -214,7 +229,7 @@ class AnswerChecker:
         """
         self.Pd, self._P_version = Pd, version
 
-    def check(self, form, res, Mg, sigma, q, b, lo, hi, cost, polished, params, sl, tol):
+    def check(self, form, res, Mg, sigma, q, b, lo, hi, cost, polished, params, sl, tol, g=None):
         """Independent checks of one answer, all relative to ``tol``.
 
         DeePC-level feasibility of ``(g, σ)`` (from ``Mg = [Up; Yp; Uf; Yf] g``), the KKT
@@ -240,12 +255,17 @@ class AnswerChecker:
             ``ProblemSpec.param_slices()``.
         tol : float
             ``check_tol``.
+        g : ndarray, optional
+            The combination (read by the general terms' checks).
 
         Returns
         -------
         Verdict
         """
         info = {"solver_status": res.status}
+        if self.bound_params:  # a per-call bound may open or close a side
+            self.fin_hi, self.fin_lo = np.isfinite(hi), np.isfinite(lo)
+            self.no_hi, self.no_lo = np.flatnonzero(~self.fin_hi), np.flatnonzero(~self.fin_lo)
         if not res.ok and not polished:
             # a failed solve is kept only when its active set gives a verified KKT point
             return Verdict(_SOLVER_FAILED, f"solver: {res.status}", info)
@@ -253,6 +273,8 @@ class AnswerChecker:
         if not (_all(np.isfinite(x), axis=None) and _all(np.isfinite(Mg), axis=None)):
             return Verdict(_SOLVER_FAILED, "solver: non-finite solution", info)
         reason = self._window_and_bounds(Mg, sigma, params, sl, tol, info)
+        if not reason and self.terms is not None:
+            reason = self.terms.check(Mg, g, params, sl, tol, info)
         if reason:
             return Verdict(_INACCURATE, reason, info)
         Px = self.Pd @ x
@@ -299,19 +321,27 @@ class AnswerChecker:
         met, otherwise the status text."""
         s_up, s_yp, s_uf, _ = self.Msl
         eq = np.concatenate([Mg[s_up] - prm[sl["u_ini"]], Mg[s_yp] - sigma - prm[sl["y_ini"]]])
+        eq_scale = self.eq_scale
+        if self.eq_rows.start:  # a u_ini slack: only the y_ini rows are equalities
+            eq, eq_scale = eq[self.eq_rows], eq_scale[self.eq_rows]
         eq_res = np.abs(eq).max(initial=0.0)
         info["eq_residual"] = float(eq_res)
         if self.plan_bounded:
             plan = Mg[s_uf.start :]
-            over = np.maximum(self.plan_lo - plan, plan - self.plan_hi)
+            p_lo, p_hi = self.plan_lo, self.plan_hi
+            if self.bound_params:  # this call's bounds, on the sides the QP has rows for
+                lo_m, hi_m = self.bound_masks
+                p_lo = np.where(lo_m, np.concatenate([prm[sl["u_lo"]], prm[sl["y_lo"]]]), p_lo)
+                p_hi = np.where(hi_m, np.concatenate([prm[sl["u_hi"]], prm[sl["y_hi"]]]), p_hi)
+            over = np.maximum(p_lo - plan, plan - p_hi)
             viol = max(0.0, over.max())
         else:
             viol = 0.0
         info["bound_violation"] = float(viol)
         # each row against tol times its channel's data scale, or its window entry's size
-        if eq_res > tol * self.eq_scale.min():
-            rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])
-            scale = np.maximum(self.eq_scale, np.abs(rhs))
+        if eq_res > tol * eq_scale.min():
+            rhs = np.concatenate([prm[sl["u_ini"]], prm[sl["y_ini"]]])[self.eq_rows]
+            scale = np.maximum(eq_scale, np.abs(rhs))
             k = int(np.argmax(np.abs(eq) / scale))
             if abs(eq[k]) > tol * scale[k]:
                 return f"inaccurate: equality residual {abs(eq[k]):.2e} above {tol * scale[k]:.1e}"

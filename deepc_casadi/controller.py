@@ -18,11 +18,11 @@ from .checks import Outcome
 from .codegen import CompiledFunction, compile_function
 from .concurrency import serialized
 from .forms import QPForm, form_for
-from .hankel import as_signal, check_persistency, hankel
+from .general import build_spec
+from .hankel import as_signal, check_persistency
 from .lowrank import _deepc_low_rank
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
-from .problem import ProblemSpec
 from .settings import SolverSettings, setting, settings_slot
 from .solution import DeePCSolution
 from .step import REUSED, Stepper
@@ -34,7 +34,7 @@ REG_Y = ("l1", "l2")
 _CHECKED = (
     "u_data y_data T_ini horizon u_min u_max y_min y_max solver solver_options order codegen "
     "fallback_solver"
-).split()
+).split() + list(validation.TERM_DEFAULTS)
 
 
 def _rebuild(cls, args: dict, attrs: dict):
@@ -56,7 +56,8 @@ class DeePC:
     persistent, warm-started QP solver.
 
     The QP forms (exact, :mod:`deepc_casadi.forms`): ``reg_g="l1"`` through its Fenchel
-    dual, ``"l2"`` and ``"projection"`` in the row space of the data (``g = Vβ``).
+    dual, ``"l2"`` and ``"projection"`` in the row space of the data (``g = Vβ``); with the
+    general terms the primal forms (``g = Vβ``, or ``g`` itself).
 
     Parameters
     ----------
@@ -72,6 +73,7 @@ class DeePC:
         Output and input weights (scalar, diagonal ``(p,)``/``(m,)`` or matrix).
     lambda_g, lambda_y : float
         Default regularization weights (> 0); ``solve`` may override them per call.
+        ``lambda_y=None``: the past window is hard, ``Yp g = y_ini``.
     reg_g : {"l1", "l2", "projection"}
         Regularizer on ``g``: ``‖g‖₁``, ``‖g‖²``, ``‖(I - Π)g‖²``.
     reg_y : {"l1", "l2"}
@@ -109,6 +111,12 @@ class DeePC:
     settings : SolverSettings, optional
         All settings of the step at once; ``check_tol``, ``polish`` and ``time_limit``
         given as keywords override its fields.
+    R_delta, du_min, du_max, y_bounds, lambda_s, lambda_u, reg_u, lambda_proj, \
+terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
+        The general problem's terms (docs/problem.md: shapes, units, defaults): input-rate
+        weight and limits, soft output bounds, a ``u_ini`` slack, ``λ_proj‖(I - Π)g‖²``,
+        pinned terminal steps, the user's convex quadratic cost and affine constraints
+        ``e <= 0`` of ``(u (N, m), y (N, p), g)`` with parameters, per-call bounds.
 
     Notes
     -----
@@ -159,6 +167,19 @@ class DeePC:
         fallback_solver: str | None = "auto",
         time_limit: float | None = None,
         settings: SolverSettings | None = None,
+        R_delta=None,
+        du_min=None,
+        du_max=None,
+        y_bounds: str = "hard",
+        lambda_s: float = 1e4,
+        lambda_u: float | None = None,
+        reg_u: str = "l1",
+        lambda_proj: float = 0.0,
+        terminal_steps: int = 0,
+        extra_cost: Callable | None = None,
+        extra_constraints: Callable | None = None,
+        params: dict | None = None,
+        per_call_bounds: bool = False,
     ) -> None:
         # what a pickled or deep-copied controller is rebuilt from (__reduce__); copies: the
         # caller's arrays may change later
@@ -170,11 +191,11 @@ class DeePC:
         validation.check_deepc_args(**{k: v for k, v in locals().items() if k in _CHECKED})
         if settings is not None and not isinstance(settings, SolverSettings):
             raise TypeError(f"settings must be a SolverSettings or None, got {settings!r}")
-        form_cls = form_for(reg_g)
+        form_for(reg_g)  # refuses an unknown reg_g before any work
+        terms = {k: v for k, v in locals().items() if k in validation.TERM_DEFAULTS}
         if reg_y not in REG_Y:
             raise ValueError(f"reg_y must be one of {REG_Y}, got {reg_y!r}")
-        u = as_signal(u_data, "u_data")
-        y = as_signal(y_data, "y_data")
+        u, y = as_signal(u_data, "u_data"), as_signal(y_data, "y_data")
         T, m = u.shape
         p = y.shape[1]
         L = int(T_ini) + int(horizon)
@@ -193,31 +214,11 @@ class DeePC:
         self.solver = solver
         # the paper's low-rank step: the Hankel blocks are built from the approximated data
         self.low_rank = _deepc_low_rank(u, y, L, hankel_rank, order)
-        if self.low_rank is not None:
-            Up, Yp, Uf, Yf = self._hankel_blocks(self.low_rank.u, self.low_rank.y)
-        else:
-            Up, Yp, Uf, Yf = self._hankel_blocks(u, y)
-        bound = validation.bound_vector
-        self.spec = ProblemSpec(
-            Up=Up,
-            Yp=Yp,
-            Uf=Uf,
-            Yf=Yf,
-            m=m,
-            p=p,
-            T_ini=self.T_ini,
-            N=self.horizon,
-            Q=validation.weight_matrix(Q, p, "Q"),
-            R=validation.weight_matrix(R, m, "R"),
-            reg_g=reg_g,
-            reg_y=reg_y,
-            u_min=bound(u_min, m, "u_min", -1),
-            u_max=bound(u_max, m, "u_max", +1),
-            y_min=bound(y_min, p, "y_min", -1),
-            y_max=bound(y_max, p, "y_max", +1),
-        )
+        data = (u, y) if self.low_rank is None else (self.low_rank.u, self.low_rank.y)
+        sizes, bounds = (m, p, self.T_ini, self.horizon), (u_min, u_max, y_min, y_max)
+        self.spec = build_spec(data, sizes, (Q, R), reg_g, reg_y, bounds, lambda_y, terms)
         self.Nc = self.spec.Nc
-        self.form: QPForm = form_cls(self.spec)
+        self.form: QPForm = form_for(self.spec)(self.spec)
         self.evaluator: CompiledFunction = (
             compile_function(self.form.eval_fn)
             if codegen
@@ -231,13 +232,6 @@ class DeePC:
         #: the fallback solver in use (None: none)
         self.fallback_solver = fallback_solver if fallback_solver != solver else None
         self._setup_step(solver_options)
-
-    def _hankel_blocks(self, u: np.ndarray, y: np.ndarray):
-        """``(Up, Yp, Uf, Yf)`` of the data: the depth-``T_ini + horizon`` Hankel matrices
-        split into past and future rows."""
-        L, Ti = self.T_ini + self.horizon, self.T_ini
-        Hu, Hy = hankel(u, L), hankel(y, L)
-        return Hu[: self.m * Ti], Hy[: self.p * Ti], Hu[self.m * Ti :], Hy[self.p * Ti :]
 
     def _setup_step(self, solver_options: dict | None) -> None:
         """Backends set up on the QP at zero data, and the step's machinery."""
@@ -308,8 +302,10 @@ class DeePC:
 
     @lambda_y.setter
     @serialized
-    def lambda_y(self, value: float) -> None:
-        self._lambda_y = validation.check_positive(value, "lambda_y")
+    def lambda_y(self, value: float | None) -> None:
+        if (value is None) != (self._init_args["lambda_y"] is None):
+            raise ValueError("lambda_y=None (a hard past window) is chosen at construction")
+        self._lambda_y = None if value is None else validation.check_positive(value, "lambda_y")
 
     @property
     def codegen_compiled(self) -> bool:
@@ -320,10 +316,12 @@ class DeePC:
         # the settings that decide the problem and its solution, not the data arrays
         data = "compiled C" if self.codegen_compiled else "CasADi VM"
         low = "" if self.low_rank is None else f"; low-rank data: {self.low_rank.summary()}"
+        low += "".join(f"; terms: {', '.join(t)}" for t in [self.spec.general_terms()] if t)
+        lam_y = "None" if self.lambda_y is None else f"{self.lambda_y:g}"
         return (
             f"DeePC(m={self.m}, p={self.p}, T_ini={self.T_ini}, horizon={self.horizon}, "
             f"T={self.u_data.shape[0]} samples (Nc={self.Nc}), reg_g={self.reg_g!r}, "
-            f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={self.lambda_y:g}, "
+            f"reg_y={self.reg_y!r}, lambda_g={self.lambda_g:g}, lambda_y={lam_y}, "
             f"solver={self.solver!r}, fallback_solver={self.fallback_solver!r}; QP: "
             f"{self.form.label}, {self.form.n} variables, data {data}{low})"
         )
@@ -352,77 +350,54 @@ class DeePC:
         solver_options: dict | None = None,
     ) -> dict:
         """Write the QP data (``solver=None``) or a complete controller ``<name>_step`` as
-        standalone C (:func:`deepc_casadi.export.export_c`).
+        standalone C (:func:`deepc_casadi.export.export_c`, its arguments and errors).
 
         Parameters
         ----------
         directory : str or PathLike
-            Target directory (created if missing).
-        name : str, optional
-            Prefix of the files and C symbols (a C identifier; default ``"deepc_qp"``, or
-            ``"deepc"`` with a solver).
-        solver : {None, "daqp", "osqp", "qrqp"}
-            None writes the QP data only; a solver name writes the whole controller.
-        solver_options : dict, optional
-            Options of the exported solver, merged into the export's defaults.
+            Target directory.
+        name, solver, solver_options : optional
+            Files' prefix; None or ``"daqp"``, ``"osqp"``, ``"qrqp"``; the solver's options.
 
         Returns
         -------
         dict of str to Path
-            File name (relative to ``directory``) -> path of every written file (a
-            ``ValueError`` for an invalid ``name`` or an unknown or refused ``solver``).
+            File name -> path of every written file.
         """
         from .export import export_c
 
         return export_c(self, directory, name, solver, solver_options=solver_options)
 
-    def to_function(
-        self,
-        solver: str = "daqp",
-        *,
-        reference: str = "constant",
-        differentiable: bool = True,
-        solver_options: dict | None = None,
-        name: str = "deepc",
-    ):
-        """This controller as a ``casadi.Function`` ``(u_ini, y_ini, y_ref, lambda_g) ->
-        (u_plan, y_plan)`` on CasADi's ``conic``
-        (:func:`deepc_casadi.casadi_function.to_function`).
+    def to_function(self, solver: str | None = None, **options):
+        """This controller as a ``casadi.Function`` on CasADi's ``conic``: ``(u_ini, y_ini,
+        y_ref, lambda_g[, u_ref, lambda_y, bounds, params]) -> (u_plan, y_plan)``
+        (:func:`deepc_casadi.casadi_function.to_function`: the inputs and the options).
 
         Parameters
         ----------
-        solver : str
-            A CasADi ``conic`` plugin (default ``"daqp"``).
-        reference : {"constant", "trajectory"}
-            ``y_ref`` as one ``(p, 1)`` output or an ``(N, p)`` trajectory.
-        differentiable : bool
-            Refuse solvers whose derivatives CasADi gets wrong (True), or disable all
-            derivatives (False).
-        solver_options : dict, optional
-            Merged into the plugin's defaults (one level deep).
-        name : str
-            Name of the returned Function.
+        solver : str, optional
+            A CasADi ``conic`` plugin; None: the first that supports the form.
+        **options
+            ``reference``, ``differentiable``, ``solver_options``, ``name``, ``inputs``.
 
         Returns
         -------
         casadi.Function
-            ``(u_ini, y_ini, y_ref, lambda_g) -> (u_plan, y_plan)``.
         """
         from .casadi_function import to_function
 
-        kw = dict(reference=reference, differentiable=differentiable, name=name)
-        return to_function(self, solver, solver_options=solver_options, **kw)
+        return to_function(self, solver, **options)
 
     @serialized
-    def qp_data(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> dict:
-        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection).
-
-        The QP is ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the controller's form
-        (:mod:`deepc_casadi.backends.base`); nothing is solved.
+    def qp_data(
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
+    ) -> dict:
+        """The QP ``(P, q, A, b, C, l, u)`` for the given parameters (copies, for inspection):
+        ``min ½zᵀPz + qᵀz  s.t.  A z = b,  l <= C z <= u`` of the form; nothing is solved.
 
         Parameters
         ----------
-        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call
             As for :meth:`solve`.
 
         Returns
@@ -432,7 +407,9 @@ class DeePC:
             (ndarray) and ``"params"``, the flat parameter vector the QP data were evaluated
             at.
         """
-        _, _, (q, b, lo, hi) = self._evaluate_data(u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y)
+        _, _, (q, b, lo, hi) = self._evaluate_data(
+            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call
+        )
         return {
             "P": self._P.copy(),
             "q": q.copy(),
@@ -445,7 +422,9 @@ class DeePC:
         }
 
     @serialized
-    def solve(self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None) -> DeePCSolution:
+    def solve(
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
+    ) -> DeePCSolution:
         """Solve the DeePC problem for one window.
 
         Parameters
@@ -460,6 +439,11 @@ class DeePC:
             Input reference (default 0).
         lambda_g, lambda_y : float, optional
             Override the weights for this call.
+        **per_call
+            ``u_min``, ``u_max``, ``y_min``, ``y_max``: this call's bounds, ``(m,)``/``(p,)``
+            or ``(horizon, m)``/``(horizon, p)`` (parameters of the QP data; a controller
+            built without ``per_call_bounds=True`` is rebuilt once, at the first bound on a
+            side its QP has no rows for); ``params``: the user terms' parameters.
 
         Returns
         -------
@@ -470,17 +454,16 @@ class DeePC:
         limit = self._stepper.settings.time_limit  # the shared object, no descriptor
         self._stepper.set_deadline(None if limit is None else t0 + limit)
         lam_g, lam_y, (q, b, lo, hi) = self._evaluate_data(
-            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call
         )
         # seconds per phase of this step, for the benchmark's overhead split
-        times = {"data": clock.now() - t0, "kkt_reuse": 0.0}
-        times.update(solver=0.0, polish=0.0, checks=0.0)
+        times = dict(data=clock.now() - t0, kkt_reuse=0.0, solver=0.0, polish=0.0, checks=0.0)
         att = self._stepper.run(q, b, lo, hi, times, limit)
         return self._stepper.solution(att, lam_g, lam_y, t0, times, limit)
 
     @serialized
     def make_step(
-        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None
+        self, u_ini, y_ini, y_ref, u_ref=None, lambda_g=None, lambda_y=None, **per_call
     ) -> np.ndarray:
         """The input to apply now, ``(m,)``: the first input of the solved plan.
 
@@ -491,7 +474,7 @@ class DeePC:
 
         Parameters
         ----------
-        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y
+        u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, **per_call
             As for :meth:`solve`.
 
         Returns
@@ -499,9 +482,10 @@ class DeePC:
         ndarray, shape (m,)
             The input to apply at this step.
         """
-        sol = self.solve(u_ini, y_ini, y_ref, u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y)
+        kw = dict(u_ref=u_ref, lambda_g=lambda_g, lambda_y=lambda_y, **per_call)
+        sol = self.solve(u_ini, y_ini, y_ref, **kw)
         self.last_solution = sol
-        lo, hi = self.spec.u_min, self.spec.u_max
+        lo, hi = self._stepper.input_bounds(0)
         if sol.ok:
             self._plan, self._plan_age = sol.u, 0
             self.last_step_status = "solved"
@@ -575,26 +559,42 @@ class DeePC:
         return self._stepper.sensitivity()
 
     # ------------------------------------------------------------------ the step
+    def _add_bound_rows(self) -> None:
+        """Rebuilt once as with ``per_call_bounds=True`` (rows for every bound) at the first
+        per-call bound on a side without rows; warm starts and backend wrappers are lost."""
+        new = type(self)(**{**self.__reduce__()[1][1], "per_call_bounds": True})
+        self.__dict__.update({k: v for k, v in new.__dict__.items() if k != "_deepc_lock"})
+
     def _unpack(self, out: np.ndarray):
         s = self.form.out_slices
         if self.form.P_var.size:
             self._P.data[self.form.P_var] = out[s["P"]]
         return out[s["q"]], out[s["b"]], out[s["l"]], out[s["u"]]
 
-    def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y):
+    def _evaluate_data(self, u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, per_call):
         """Check the arguments of one window, fill the parameters and evaluate the QP data:
         ``(λ_g, λ_y, (q, b, lo, hi))`` (views of the evaluator's buffer)."""
-        pw = self._param_writer
-        lam = pw.fill_fast(
-            u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, self._lambda_g, self._lambda_y
-        )
+        pw, hard = self._param_writer, self._lambda_y is None
+        bad = set(per_call) - {"u_min", "u_max", "y_min", "y_max", "params"}
+        if bad:
+            raise TypeError(f"solve() got unexpected keyword arguments {sorted(bad)}")
+        if hard and lambda_y is not None:
+            raise ValueError("lambda_y per call: this controller has a hard past window")
+        lam_y_now = 1.0 if hard else self._lambda_y  # unread with a hard window
+        args = (u_ini, y_ini, y_ref, u_ref, lambda_g, lambda_y, self._lambda_g, lam_y_now)
+        lam = None if per_call else pw.fill_fast(*args)
         if lam is not None:
-            return lam[0], lam[1], self._unpack(self.evaluator())
+            return lam[0], None if hard else lam[1], self._unpack(self.evaluator())
         validation.check_solve_args(y_ref, u_ref, lambda_g, lambda_y)
         u_ini = pw.window(u_ini, "u_ini", self.m)
         y_ini = pw.window(y_ini, "y_ini", self.p)
         # check_solve_args has validated the overrides
         lam_g = self.lambda_g if lambda_g is None else float(lambda_g)
         lam_y = self.lambda_y if lambda_y is None else float(lambda_y)
+        params = per_call.pop("params", None)
+        if pw.needs_rows({k: v for k, v in per_call.items() if v is not None}):
+            self._add_bound_rows()  # once: the rows of every bound
+            pw = self._param_writer
         pw.fill(u_ini, y_ini, y_ref, u_ref, lam_g, lam_y)
+        pw.per_call(per_call, params)
         return lam_g, lam_y, self._unpack(self.evaluator())

@@ -78,7 +78,9 @@ class Stepper:
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
-        self._bounded_u = bool(np.any(np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)))
+        self._u_sl = (sl["u_lo"], sl["u_hi"]) if self.spec.bound_params else None
+        fin_u = np.isfinite(self.spec.u_min) | np.isfinite(self.spec.u_max)
+        self._bounded_u = bool(np.any(fin_u)) or self.spec.per_call_bounds
         # the backends were just set up: a reset would change their first start
         self._active, self._reuse_misses, self._step = None, 0, 0
 
@@ -280,6 +282,7 @@ class Stepper:
             prm,
             sl,
             self.settings.check_tol,
+            g,
         )
         times["checks"] += time.perf_counter() - t0
         return Attempt(res, Mg, g, sigma, cost, verdict)
@@ -318,6 +321,8 @@ class Stepper:
             out = self.form.eval_fn(psym)
             self._data_jac = ca.Function("deepc_qp_data_jac", [psym], [ca.jacobian(out, psym)])
         key = (float(prm[self._sl["lambda_g"]][0]), float(prm[self._sl["lambda_y"]][0]))
+        if "extra" in self._sl:  # the user terms' data may be nonlinear in their parameters
+            key += tuple(prm[self._sl["extra"]])
         if self._data_jac_cache[0] != key:
             self._data_jac_cache = (key, self._data_jac(prm).full())
         return self._data_jac_cache[1]
@@ -365,6 +370,26 @@ class Stepper:
         dg = self.form.g_sensitivity(dx, dw)
         return {"u": self.spec.Uf @ dg, "y": self.spec.Yf @ dg, "g": dg, "slices": self._sl}
 
+    def input_bounds(self, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The input bounds of the current parameters (per-call where they are parameters).
+
+        Parameters
+        ----------
+        k : int, optional
+            One step of the horizon (``(m,)`` arrays); None: all, ``(N, m)``. Constant
+            bounds are returned as the per-channel ``(m,)`` arrays either way.
+
+        Returns
+        -------
+        lo, hi : ndarray
+        """
+        spec = self.spec
+        if self._u_sl is None:  # constant bounds: the fast path's per-step cost unchanged
+            return spec.u_min, spec.u_max
+        prm, (s_lo, s_hi) = self._params, self._u_sl
+        lo, hi = prm[s_lo].reshape(spec.N, spec.m), prm[s_hi].reshape(spec.N, spec.m)
+        return (lo, hi) if k is None else (lo[k], hi[k])
+
     def solution(self, att: Attempt, lam_g, lam_y, t0, times, limit) -> DeePCSolution:
         """The :class:`DeePCSolution` of an answer.
 
@@ -390,7 +415,7 @@ class Stepper:
         u_plan = att.Mg[chk.Msl[2]].reshape(N, spec.m)
         if self._bounded_u:
             # the checks allow a violation of check_tol·(channel's max|data|); an actuator none
-            u_plan = np.clip(u_plan, spec.u_min, spec.u_max)
+            u_plan = np.clip(u_plan, *self.input_bounds())
         v = att.verdict
         sol = DeePCSolution(
             u=u_plan,
