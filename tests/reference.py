@@ -12,7 +12,12 @@ Contents
 * :func:`deepc_cost` -- J(g, sigma_y) of DESIGN.md §4 evaluated in numpy (from Uf, Yf).
 * :func:`evaluate_deepc` -- J and the constraint residuals at any given g (from the data).
 * :func:`kkt_certificate` -- KKT optimality certificate of the problem in numpy form.
-* :func:`mpc_reference` -- the model-based (condensed) MPC plan from the true state.
+* :func:`mpc_reference` -- the model-based (condensed) MPC plan from the true state (with an
+  optional input-rate weight and rate limits).
+* :func:`reference_general` -- the general problem of issue 21 (every term of
+  docs/problem.md: rate weight and limits, soft output bounds, u_ini slack, hard past window,
+  the second regulariser, terminal steps, time-varying bounds, extra cost/constraints as
+  matrices), cvxpy + the certified polish; :func:`general_cost` its J in numpy.
 * :func:`state_from_window` -- the true state after an online window, by least squares.
 * :func:`random_system`, :func:`random_data`, :func:`window_from_sim` -- test data.
 
@@ -65,6 +70,8 @@ __all__ = [
     "random_system",
     "random_data",
     "window_from_sim",
+    "general_cost",
+    "reference_general",
 ]
 
 #: Clarabel settings used by every cvxpy solve of this module.
@@ -343,10 +350,11 @@ def _multipliers(grad, E, Ga, F):
     return mult[: E.shape[0]], mult[E.shape[0] :], res
 
 
-def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
+def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9, lin=None) -> dict:
     """KKT certificate of optimality of ``x`` for the convex problem
 
-    ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h``  (``w = l1_w >= 0``).
+    ``min ||M x - b||^2 + lin' x + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h``
+    (``w = l1_w >= 0``; ``lin`` a linear cost, default 0).
 
     Checks primal feasibility, then looks for multipliers: ``nu`` free for ``E``;
     ``xi_i in [-w_i, w_i]`` for every l1 component at zero (``|x_i| <= 1e-12 max(1, |x|)``);
@@ -363,6 +371,8 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
     at_zero = is_l1 & (np.abs(x) <= 1e-12 * xscale)
     nonzero = is_l1 & ~at_zero
     c = np.where(nonzero, l1_w * np.sign(x), 0.0)
+    if lin is not None:
+        c = c + lin
     grad = 2.0 * M.T @ (M @ x - b) + c
     gscale = _gradient_scale(M, b, c, x)
     eq_res = float(np.max(np.abs(E @ x - e), initial=0.0)) if E.shape[0] else 0.0
@@ -420,23 +430,24 @@ def kkt_certificate(M, b, l1_w, E, e, G, h, x, tol: float = 1e-9) -> dict:
     return out
 
 
-def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 500):
+def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 500, lin=None):
     """Primal active-set refinement, with a KKT certificate, of a convex l1 QP.
 
-    Problem: ``min ||M x - b||^2 + sum_i w_i |x_i|  s.t.  E x = e,  G x <= h`` (``w_i = 0``
-    for the components without an l1 term). Start: the solver's point ``x0``; l1 components
-    with ``|x_i| <= thr * max(1, |x0|_inf)`` form the zero set, the others keep their signs,
-    inequalities with slack ``<= thr * (1 + |h|)`` are active (each only if independent of
-    the working set, so that multipliers are unique). Each iteration solves the equality-
-    constrained least-squares problem of the working set exactly, in the free components
-    (null-space method with SVDs, no normal equations: accurate for lambda_y = 1e8 next to
-    lambda_g = 1e-8), steps towards it until a sign change or an inactive inequality blocks
-    (which then joins the working set; such a row is independent automatically), and at a
-    working-set optimum either certifies (:func:`kkt_certificate`, sufficient for optimality
-    of this convex problem) or releases the worst multiplier (``|xi_i| > w_i`` for a zero l1
+    Problem: ``min ||M x - b||^2 + lin' x + sum_i w_i |x_i| s.t. E x = e, G x <= h`` (``w_i =
+    0`` for the components without an l1 term; ``lin`` default 0). Start: the solver's point
+    ``x0``; l1 components with ``|x_i| <= thr * max(1, |x0|_inf)`` form the zero set, the others
+    keep their signs, inequalities with slack ``<= thr * (1 + |h|)`` are active (each only if
+    independent of the working set, so that multipliers are unique). Each iteration solves the
+    equality- constrained least-squares problem of the working set exactly, in the free
+    components (null-space method with SVDs, no normal equations: accurate for lambda_y = 1e8
+    next to lambda_g = 1e-8), steps towards it until a sign change or an inactive inequality
+    blocks (which then joins the working set; such a row is independent automatically), and at a
+    working-set optimum either certifies (:func:`kkt_certificate`, sufficient for optimality of
+    this convex problem) or releases the worst multiplier (``|xi_i| > w_i`` for a zero l1
     component, ``eta_j < 0`` for an inequality). Returns ``(x, info)`` or ``(None, info)``.
     """
     nx = x0.size
+    lin0 = np.zeros(nx) if lin is None else np.asarray(lin, dtype=float)
     is_l1 = l1_w > 0
     xscale = max(1.0, float(np.max(np.abs(x0))) if nx else 1.0)
     rank_E = numerical_rank(E) if E.shape[0] else 0
@@ -486,7 +497,7 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
     for it in range(max_iter):
         info["iterations"] = it + 1
         F, act, CF, d = reduced_working_set()
-        c = np.where(is_l1 & ~zero, l1_w * sign, 0.0)
+        c = np.where(is_l1 & ~zero, l1_w * sign, 0.0) + lin0
         xp, Zb = _null_space_lstsq(CF, d, F.size)
         dx = np.zeros(nx)
         ray = False
@@ -545,7 +556,7 @@ def _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr: float, max_iter: int = 50
             else:
                 active[block[1]] = True
             continue
-        cert = kkt_certificate(M, b, l1_w, E, e, G, h, x)
+        cert = kkt_certificate(M, b, l1_w, E, e, G, h, x, lin=lin)
         if cert["ok"]:
             info.update(cert)
             info["certified"] = True
@@ -588,11 +599,11 @@ def _gram_schmidt_add(basis: list, row: np.ndarray) -> bool:
     return False
 
 
-def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 50):
+def _polish_l1_qp(M, b, l1_w, E, e, G, h, x0, max_iter: int = 50, lin=None):
     """Run :func:`_active_set_l1_qp` from ``x0`` with two zero-set thresholds."""
     tried = []
     for thr in (1e-7, 1e-5):
-        x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr, max_iter=max_iter)
+        x, info = _active_set_l1_qp(M, b, l1_w, E, e, G, h, x0, thr, max_iter=max_iter, lin=lin)
         tried.append(info)
         if x is not None:
             info["tried"] = tried[:-1]
@@ -1102,8 +1113,16 @@ def mpc_reference(
     u_max=None,
     y_min=None,
     y_max=None,
+    R_delta=0.0,
+    du_min=None,
+    du_max=None,
+    u_prev=None,
 ) -> dict:
     """Model-based MPC plan from the true state (condensed least squares).
+
+    With ``R_delta`` (scalar or ``(m, m)``) the cost gets ``sum_k |u_k - u_{k-1}|^2_{R_delta}``
+    and ``du_min <= u_k - u_{k-1} <= du_max`` (``k = 0 .. N-1``), ``u_{-1} = u_prev`` (the
+    last applied input; default 0).
 
     ``y = O x0 + Gamma u``; minimises ``sum_k (y_k - r_k)'Q(y_k - r_k) + (u_k - u_r,k)'R(...)``
     (the tracking part of DESIGN.md §4, no 1/2, constants included). Without bounds: closed form
@@ -1129,15 +1148,25 @@ def mpc_reference(
     ymax = _bound(y_max, p, "y_max", +1.0)
     _check_bounds(umin, umax, "u")
     _check_bounds(ymin, ymax, "y")
+    Dm = _weight(R_delta, m, "R_delta")
+    dmin = _bound(du_min, m, "du_min", -1.0)
+    dmax = _bound(du_max, m, "du_max", +1.0)
+    _check_bounds(dmin, dmax, "du")
+    uprev = np.zeros(m) if u_prev is None else np.asarray(u_prev, dtype=float).reshape(m)
 
     Ob, G = condensed_prediction(A, B, C, D, N)
     free = Ob @ x0
     FQ = np.kron(np.eye(N), _sqrt_factor(Qm))
     FR = np.kron(np.eye(N), _sqrt_factor(Rm))
-    M = np.vstack([FQ @ G, FR])
-    b = np.concatenate([FQ @ (r.reshape(-1) - free), FR @ ur.reshape(-1)])
+    FD = np.kron(np.eye(N), _sqrt_factor(Dm))
+    # Delta u = Dd u - d0 with u_{-1} = u_prev
+    Dd = np.eye(N * m) - np.eye(N * m, k=-m)
+    d0 = np.zeros(N * m)
+    d0[:m] = uprev
+    M = np.vstack([FQ @ G, FR, FD @ Dd])
+    b = np.concatenate([FQ @ (r.reshape(-1) - free), FR @ ur.reshape(-1), FD @ d0])
 
-    bounded = any(v is not None for v in (umin, umax, ymin, ymax))
+    bounded = any(v is not None for v in (umin, umax, ymin, ymax, dmin, dmax))
     certified = False
     if not bounded:
         u_vec = np.linalg.lstsq(M, b, rcond=None)[0]
@@ -1157,6 +1186,12 @@ def mpc_reference(
                 idx = np.flatnonzero(np.isfinite(lv))
                 Gi_rows.append(-rows[idx])
                 hi_rows.append(-lv[idx])
+        for bnd, sign in ((dmax, 1.0), (dmin, -1.0)):
+            if bnd is not None:
+                hv = np.tile(bnd, N) + d0
+                idx = np.flatnonzero(np.isfinite(hv))
+                Gi_rows.append(sign * Dd[idx])
+                hi_rows.append(sign * hv[idx])
         Gi = np.vstack(Gi_rows)
         hi_vec = np.concatenate(hi_rows)
         u = cp.Variable(N * m, name="u")
@@ -1184,7 +1219,8 @@ def mpc_reference(
     for k in range(N):
         ey = Y[k] - r[k]
         eu = U[k] - ur[k]
-        cost += float(ey @ Qm @ ey + eu @ Rm @ eu)
+        du = U[k] - (uprev if k == 0 else U[k - 1])
+        cost += float(ey @ Qm @ ey + eu @ Rm @ eu + du @ Dm @ du)
     return {"u": U, "y": Y, "cost": cost, "status": status, "certified": certified}
 
 
@@ -1322,3 +1358,452 @@ def window_from_sim(
     u = u_std * rng.standard_normal((T_ini, m))
     x, y = _simulate(A, B, C, D, np.asarray(x0, dtype=float), u)
     return u, y, x[-1].copy()
+
+
+# --------------------------------------------------------------------------------------------
+# the general problem (issue 21): every term of docs/problem.md
+# --------------------------------------------------------------------------------------------
+
+
+def _bound_trajectory(b, N: int, c: int, name: str, sign: float) -> np.ndarray | None:
+    """None, scalar, (c,) or (N, c) -> (N, c) with +-inf where missing, or None."""
+    if b is None:
+        return None
+    a = np.asarray(b, dtype=float)
+    if a.ndim == 0:
+        a = np.full((N, c), float(a))
+    elif a.shape == (c,):
+        a = np.tile(a, (N, 1))
+    elif a.shape != (N, c):
+        raise ValueError(f"{name} must be a scalar, ({c},) or ({N}, {c}), got {a.shape}")
+    return np.where(np.isnan(a), sign * np.inf, a)
+
+
+def _rows_box(rows: np.ndarray, lo, hi):
+    """Inequality rows ``G x <= h`` of ``lo <= rows x <= hi`` (finite entries only)."""
+    G, h = [], []
+    if hi is not None:
+        idx = np.flatnonzero(np.isfinite(hi))
+        G.append(rows[idx])
+        h.append(hi[idx])
+    if lo is not None:
+        idx = np.flatnonzero(np.isfinite(lo))
+        G.append(-rows[idx])
+        h.append(-lo[idx])
+    return G, h
+
+
+def general_cost(
+    g, sigma_y, sigma_u, s, Uf, Yf, y_ref, u_ref, u_prev, Q, R, R_delta, lambda_g, lambda_y,
+    reg_g, reg_y, lambda_u, reg_u, lambda_s, lambda_proj, Pi=None, extra_cost=None,
+) -> dict:  # fmt: skip
+    """The general objective (docs/problem.md) evaluated in numpy term by term (loops over k).
+
+    ``sigma_y``/``sigma_u``/``s`` may be None (term absent). ``extra_cost`` is ``(P, q, c)``:
+    ``z' P z + q' z + c`` with ``z = [vec(u); vec(y); g]`` (time-major vec). Returns a dict of
+    the terms (unweighted regularisers) and ``cost``.
+    """
+    N, p = y_ref.shape
+    m = u_ref.shape[1]
+    u = (Uf @ g).reshape(N, m)
+    y = (Yf @ g).reshape(N, p)
+    t = {"tracking": 0.0, "input": 0.0, "rate": 0.0}
+    prev = np.asarray(u_prev, dtype=float)
+    for k in range(N):
+        ey, eu, du = y[k] - y_ref[k], u[k] - u_ref[k], u[k] - prev
+        t["tracking"] += float(ey @ Q @ ey)
+        t["input"] += float(eu @ R @ eu)
+        t["rate"] += float(du @ R_delta @ du)
+        prev = u[k]
+    if reg_g == "l1":
+        t["reg_g"] = float(np.sum(np.abs(g)))
+    elif reg_g == "l2":
+        t["reg_g"] = float(g @ g)
+    else:
+        e = g - Pi @ g
+        t["reg_g"] = float(e @ e)
+    t["proj"] = 0.0
+    if lambda_proj:
+        e = g - Pi @ g
+        t["proj"] = float(e @ e)
+    norm = {"l1": lambda v: float(np.sum(np.abs(v))), "l2": lambda v: float(v @ v)}
+    t["reg_y"] = 0.0 if sigma_y is None else norm[reg_y](np.ravel(sigma_y))
+    t["reg_u"] = 0.0 if sigma_u is None else norm[reg_u](np.ravel(sigma_u))
+    t["soft"] = 0.0 if s is None else float(np.sum(np.abs(s)))
+    t["extra"] = 0.0
+    if extra_cost is not None:
+        P, q, c0 = extra_cost
+        z = np.concatenate([u.ravel(), y.ravel(), g])
+        t["extra"] = float(z @ P @ z + q @ z + c0)
+    cost = t["tracking"] + t["input"] + t["rate"] + lambda_g * t["reg_g"]
+    cost += lambda_proj * t["proj"] + t["extra"] + lambda_s * t["soft"]
+    if sigma_y is not None:
+        cost += lambda_y * t["reg_y"]
+    if sigma_u is not None:
+        cost += lambda_u * t["reg_u"]
+    t["cost"] = cost
+    return t
+
+
+def reference_general(
+    u_data,
+    y_data,
+    T_ini: int,
+    N: int,
+    u_ini,
+    y_ini,
+    y_ref,
+    *,
+    Q=100.0,
+    R=1.0,
+    lambda_g: float = 0.03,
+    lambda_y: float | None = 1e4,
+    reg_g: str = "l1",
+    reg_y: str = "l1",
+    u_ref=None,
+    u_min=None,
+    u_max=None,
+    y_min=None,
+    y_max=None,
+    R_delta=0.0,
+    du_min=None,
+    du_max=None,
+    y_bounds: str = "hard",
+    lambda_s: float = 1e4,
+    lambda_u: float | None = None,
+    reg_u: str = "l1",
+    lambda_proj: float = 0.0,
+    terminal_steps: int = 0,
+    extra_cost=None,
+    extra_constraints=None,
+    solver: str = "CLARABEL",
+    solver_opts: dict | None = None,
+) -> dict:
+    """The general DeePC problem of issue 21 (docs/problem.md), written from its math, solved
+    with cvxpy and certified by the exact active-set polish (:func:`kkt_certificate`).
+
+    Decision ``g``; ``sigma_y`` unless ``lambda_y is None`` (hard past window
+    ``Yp g = y_ini``); ``sigma_u`` when ``lambda_u`` is given (``Up g = u_ini + sigma_u``);
+    ``s >= 0`` per bounded output entry with ``y_bounds="soft"``::
+
+        J = sum_k |y_k - r_k|_Q^2 + |u_k - u_r,k|_R^2 + |u_k - u_{k-1}|_{R_delta}^2
+            + lambda_g reg_g(g) + lambda_proj |(I - Pi) g|^2 + lambda_y reg_y(sigma_y)
+            + lambda_u reg_u(sigma_u) + lambda_s sum(s) + extra(z)
+        s.t. u_min,k <= u_k <= u_max,k;  y_min,k - s_k <= y_k <= y_max,k + s_k (s = 0: hard);
+             du_min <= u_k - u_{k-1} <= du_max;  u_k = u_r,k, y_k = r_k for k >= N - terminal;
+             A z + b <= 0  (extra_constraints = (A, b)),
+
+    ``u_{-1}`` the last row of ``u_ini``, ``z = [vec(u); vec(y); g]``, ``extra_cost = (P, q,
+    c)`` meaning ``z' P z + q' z + c`` (``P`` symmetric PSD). Bounds are scalars, ``(c,)`` or
+    time-varying ``(N, c)``. No 1/2, constants included.
+
+    Returns a dict: ``cost`` (J recomputed in numpy by :func:`general_cost`), ``g``,
+    ``sigma_y`` ``(T_ini, p)`` or None, ``sigma_u`` ``(T_ini, m)`` or None, ``s`` ``(N, p)``
+    (zeros where unbounded) or None, ``u``, ``y``, ``terms``, ``certified`` (KKT certificate
+    to 1e-9), ``solver``, ``attempts``. Raises ``RuntimeError`` when no point can be
+    certified and cvxpy did not report "optimal"; ``ValueError`` for bad arguments and when
+    cvxpy finds the problem infeasible (message starts with ``"infeasible"``).
+    """
+    u_data = _as_signal(u_data, "u_data")
+    y_data = _as_signal(y_data, "y_data")
+    m, p = u_data.shape[1], y_data.shape[1]
+    T_ini, N = int(T_ini), int(N)
+    Hu, Hy = block_hankel(u_data, T_ini + N), block_hankel(y_data, T_ini + N)
+    Up, Uf = Hu[: m * T_ini], Hu[m * T_ini :]
+    Yp, Yf = Hy[: p * T_ini], Hy[p * T_ini :]
+    Nc = Hu.shape[1]
+    u_ini = _window(u_ini, T_ini, m, "u_ini")
+    y_ini = _window(y_ini, T_ini, p, "y_ini")
+    Qm, Rm, Dm = _weight(Q, p, "Q"), _weight(R, m, "R"), _weight(R_delta, m, "R_delta")
+    r = _trajectory(y_ref, N, p, "y_ref")
+    ur = _trajectory(u_ref, N, m, "u_ref", default_zero=True)
+    umin = _bound_trajectory(u_min, N, m, "u_min", -1.0)
+    umax = _bound_trajectory(u_max, N, m, "u_max", +1.0)
+    ymin = _bound_trajectory(y_min, N, p, "y_min", -1.0)
+    ymax = _bound_trajectory(y_max, N, p, "y_max", +1.0)
+    dmin = _bound(du_min, m, "du_min", -1.0)
+    dmax = _bound(du_max, m, "du_max", +1.0)
+    for lo, hi, name in ((umin, umax, "u"), (ymin, ymax, "y"), (dmin, dmax, "du")):
+        _check_bounds(lo, hi, name)
+    if y_bounds not in ("hard", "soft"):
+        raise ValueError(f"y_bounds must be 'hard' or 'soft', got {y_bounds!r}")
+    if reg_g not in ("l1", "l2", "projection") or reg_y not in ("l1", "l2"):
+        raise ValueError(f"bad reg_g/reg_y {reg_g!r}/{reg_y!r}")
+    if reg_u not in ("l1", "l2"):
+        raise ValueError(f"reg_u must be 'l1' or 'l2', got {reg_u!r}")
+    k_term = int(terminal_steps)
+    if not 0 <= k_term <= N:
+        raise ValueError(f"terminal_steps must be in 0..{N}, got {terminal_steps}")
+    hard_y = lambda_y is None
+    slack_u = lambda_u is not None
+    lambda_g, lambda_s, lambda_proj = float(lambda_g), float(lambda_s), float(lambda_proj)
+    lam_y = 0.0 if hard_y else float(lambda_y)
+    lam_u = float(lambda_u) if slack_u else 0.0
+
+    # soft entries: (k, channel) with a finite bound on either side
+    has_bound = np.zeros((N, p), dtype=bool)
+    for b in (ymin, ymax):
+        if b is not None:
+            has_bound |= np.isfinite(b)
+    soft = y_bounds == "soft" and bool(has_bound.any())
+    soft_idx = np.flatnonzero(has_bound.ravel()) if soft else np.zeros(0, dtype=int)
+
+    ny_s = 0 if hard_y else p * T_ini
+    nu_s = m * T_ini if slack_u else 0
+    ns = soft_idx.size
+    nx = Nc + ny_s + nu_s + ns
+    oy, ou, os_ = Nc, Nc + ny_s, Nc + ny_s + nu_s  # offsets in x (g first)
+
+    # selectors: u = Su x, y = Sy x, z = [u; y; g] = Sz x
+    Su = np.zeros((N * m, nx))
+    Su[:, :Nc] = Uf
+    Sy = np.zeros((N * p, nx))
+    Sy[:, :Nc] = Yf
+    Sg = np.zeros((Nc, nx))
+    Sg[:, :Nc] = np.eye(Nc)
+    Sz = np.vstack([Su, Sy, Sg])
+    # Delta u = Dd u - d0 (u_{-1} = last row of u_ini)
+    Dd = np.eye(N * m) - np.eye(N * m, k=-m)
+    d0 = np.zeros(N * m)
+    d0[:m] = u_ini[-1]
+
+    Pi = Nb = None
+    if reg_g == "projection" or lambda_proj > 0:
+        Phi = np.vstack([Up, Yp, Uf])
+        _, sv, Vt = np.linalg.svd(Phi, full_matrices=True)
+        rk = int(np.sum(sv > rank_tolerance(Phi, sv)))
+        Pi = Vt[:rk].T @ Vt[:rk]
+        Nb = Vt[rk:].T
+
+    # ---- numpy data: min |M x - b|^2 + lin'x + sum w|x| + const, E x = e, G x <= h -------
+    Ms, bs = [], []
+
+    def add_rows(F, rows, target):
+        Ms.append(F @ rows)
+        bs.append(F @ target)
+
+    add_rows(np.kron(np.eye(N), _sqrt_factor(Qm)), Sy, r.ravel())
+    add_rows(np.kron(np.eye(N), _sqrt_factor(Rm)), Su, ur.ravel())
+    add_rows(np.kron(np.eye(N), _sqrt_factor(Dm)), Dd @ Su, d0)
+    if reg_g == "l2":
+        add_rows(np.sqrt(lambda_g) * np.eye(Nc), Sg, np.zeros(Nc))
+    w_proj = (lambda_g if reg_g == "projection" else 0.0) + lambda_proj
+    if w_proj > 0 and Nb.shape[1]:
+        add_rows(np.sqrt(w_proj) * Nb.T, Sg, np.zeros(Nc))
+    if not hard_y and reg_y == "l2":
+        Sel = np.zeros((ny_s, nx))
+        Sel[:, oy : oy + ny_s] = np.eye(ny_s)
+        add_rows(np.sqrt(lam_y) * np.eye(ny_s), Sel, np.zeros(ny_s))
+    if slack_u and reg_u == "l2":
+        Sel = np.zeros((nu_s, nx))
+        Sel[:, ou : ou + nu_s] = np.eye(nu_s)
+        add_rows(np.sqrt(lam_u) * np.eye(nu_s), Sel, np.zeros(nu_s))
+    lin = np.zeros(nx)
+    const = 0.0
+    if extra_cost is not None:
+        P, q, c0 = (np.asarray(extra_cost[0], float), np.asarray(extra_cost[1], float),
+                    float(extra_cost[2]))  # fmt: skip
+        P = _weight(P, Sz.shape[0], "extra_cost P")
+        add_rows(_sqrt_factor(P), Sz, np.zeros(Sz.shape[0]))
+        lin += Sz.T @ q
+        const += c0
+    lin[os_:] += lambda_s
+    M, bvec = np.vstack(Ms), np.concatenate(bs)
+    l1_w = np.zeros(nx)
+    if reg_g == "l1":
+        l1_w[:Nc] = lambda_g
+    if not hard_y and reg_y == "l1":
+        l1_w[oy : oy + ny_s] = lam_y
+    if slack_u and reg_u == "l1":
+        l1_w[ou : ou + nu_s] = lam_u
+
+    Eu = np.zeros((m * T_ini, nx))
+    Eu[:, :Nc] = Up
+    if slack_u:
+        Eu[:, ou : ou + nu_s] = -np.eye(nu_s)
+    Ey = np.zeros((p * T_ini, nx))
+    Ey[:, :Nc] = Yp
+    if not hard_y:
+        Ey[:, oy : oy + ny_s] = -np.eye(ny_s)
+    E_blocks, e_blocks = [Eu, Ey], [u_ini.ravel(), y_ini.ravel()]
+    if k_term:
+        tu = np.arange((N - k_term) * m, N * m)
+        ty = np.arange((N - k_term) * p, N * p)
+        E_blocks += [Su[tu], Sy[ty]]
+        e_blocks += [ur.ravel()[tu], r.ravel()[ty]]
+    E, e = np.vstack(E_blocks), np.concatenate(e_blocks)
+
+    G_b, h_b = [], []
+    if umin is not None or umax is not None:
+        Gs, hs = _rows_box(Su, None if umin is None else umin.ravel(), None if umax is None
+                           else umax.ravel())  # fmt: skip
+        G_b += Gs
+        h_b += hs
+    if dmin is not None or dmax is not None:
+        lo = None if dmin is None else np.tile(dmin, N) + d0
+        hi = None if dmax is None else np.tile(dmax, N) + d0
+        Gs, hs = _rows_box(Dd @ Su, lo, hi)
+        G_b += Gs
+        h_b += hs
+    if ymin is not None or ymax is not None:
+        Ssoft = np.zeros((N * p, nx))  # s at its (k, channel) entry
+        if soft:
+            Ssoft[soft_idx, os_ + np.arange(ns)] = 1.0
+        if ymax is not None:
+            idx = np.flatnonzero(np.isfinite(ymax.ravel()))
+            G_b.append((Sy - Ssoft)[idx])
+            h_b.append(ymax.ravel()[idx])
+        if ymin is not None:
+            idx = np.flatnonzero(np.isfinite(ymin.ravel()))
+            G_b.append((-Sy - Ssoft)[idx])
+            h_b.append(-ymin.ravel()[idx])
+        if soft:
+            Gs = np.zeros((ns, nx))
+            Gs[:, os_:] = -np.eye(ns)
+            G_b.append(Gs)
+            h_b.append(np.zeros(ns))
+    if extra_constraints is not None:
+        Ac, bc = (
+            np.atleast_2d(np.asarray(extra_constraints[0], float)),
+            np.ravel(np.asarray(extra_constraints[1], float)),
+        )
+        G_b.append(Ac @ Sz)
+        h_b.append(-bc)
+    G = np.vstack(G_b) if G_b else np.zeros((0, nx))
+    h = np.concatenate(h_b) if h_b else np.zeros(0)
+
+    # ---- cvxpy, written from the same math with expressions --------------------------------
+    x = cp.Variable(nx, name="x")
+    gv = x[:Nc]
+    u_e, y_e = Uf @ gv, Yf @ gv
+    obj = 0
+    cons = []
+    for k in range(N):
+        uk, yk = u_e[k * m : (k + 1) * m], y_e[k * p : (k + 1) * p]
+        uprev = u_ini[-1] if k == 0 else u_e[(k - 1) * m : k * m]
+        obj += cp.quad_form(yk - r[k], Qm) + cp.quad_form(uk - ur[k], Rm)
+        if np.any(Dm):
+            obj += cp.quad_form(uk - uprev, Dm)
+        if umin is not None:
+            fin = np.isfinite(umin[k])
+            if fin.any():
+                cons.append(uk[np.flatnonzero(fin)] >= umin[k][fin])
+        if umax is not None:
+            fin = np.isfinite(umax[k])
+            if fin.any():
+                cons.append(uk[np.flatnonzero(fin)] <= umax[k][fin])
+        for bnd, sign in ((dmin, -1.0), (dmax, 1.0)):
+            if bnd is not None:
+                fin = np.flatnonzero(np.isfinite(bnd))
+                if fin.size:
+                    cons.append(sign * (uk - uprev)[fin] <= sign * bnd[fin])
+        if k >= N - k_term:
+            cons += [uk == ur[k], yk == r[k]]
+    if reg_g == "l1":
+        obj += lambda_g * cp.norm1(gv)
+    elif reg_g == "l2":
+        obj += lambda_g * cp.sum_squares(gv)
+    if w_proj > 0 and Nb.shape[1]:
+        obj += w_proj * cp.sum_squares(Nb.T @ gv)
+    sig_y = x[oy : oy + ny_s] if not hard_y else 0.0
+    sig_u = x[ou : ou + nu_s] if slack_u else 0.0
+    if not hard_y:
+        obj += lam_y * (cp.norm1(sig_y) if reg_y == "l1" else cp.sum_squares(sig_y))
+    if slack_u:
+        obj += lam_u * (cp.norm1(sig_u) if reg_u == "l1" else cp.sum_squares(sig_u))
+    cons += [Up @ gv == u_ini.ravel() + sig_u, Yp @ gv == y_ini.ravel() + sig_y]
+    y_hi = y_e if not soft else y_e - _scatter(x[os_:], soft_idx, N * p)
+    y_lo = y_e if not soft else y_e + _scatter(x[os_:], soft_idx, N * p)
+    for bnd, expr, sign in ((ymax, y_hi, 1.0), (ymin, y_lo, -1.0)):
+        if bnd is not None:
+            fin = np.flatnonzero(np.isfinite(bnd.ravel()))
+            if fin.size:
+                cons.append(sign * expr[fin] <= sign * bnd.ravel()[fin])
+    if soft:
+        cons.append(x[os_:] >= 0)
+        obj += lambda_s * cp.sum(x[os_:])
+    z_e = cp.hstack([u_e, y_e, gv])
+    if extra_cost is not None:
+        obj += cp.quad_form(z_e, cp.psd_wrap(P)) + q @ z_e + const
+    if extra_constraints is not None:
+        cons.append(Ac @ z_e + bc <= 0)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+
+    def unpack(xv):
+        g = xv[:Nc]
+        sy = None if hard_y else xv[oy : oy + ny_s]
+        su = xv[ou : ou + nu_s] if slack_u else None
+        sv_ = xv[os_:] if soft else None
+        return g, sy, su, sv_
+
+    def cost_of(xv):
+        g, sy, su, sv_ = unpack(xv)
+        return general_cost(
+            g, sy, su, sv_, Uf, Yf, r, ur, u_ini[-1], Qm, Rm, Dm, lambda_g, lam_y, reg_g,
+            reg_y, lam_u, reg_u, lambda_s, lambda_proj, Pi=Pi,
+            extra_cost=None if extra_cost is None else (P, q, const),
+        )  # fmt: skip
+
+    history, result = [], None
+    attempts = [(solver, solver_opts)]
+    if solver.upper() == "CLARABEL":
+        attempts.append((solver, {**(solver_opts or {}), "dynamic_regularization_enable": False}))
+    attempts.append(("PROXQP", dict(PROXQP_OPTIONS)))
+    for name, opts in attempts:
+        x.value = None
+        status = _solve(prob, name, opts, require_optimal=False)
+        rec = {"solver": name, "solver_status": status}
+        history.append(rec)
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE) and name == attempts[0][0]:
+            rec["infeasible"] = True
+        if x.value is None:
+            continue
+        x0 = np.asarray(x.value, dtype=float).copy()
+        J0 = cost_of(x0)["cost"]
+        # cvxpy's expression and the numpy term-by-term cost are the same function
+        if not np.isclose(J0, float(prob.objective.value), rtol=1e-8, atol=1e-10):
+            raise RuntimeError(f"numpy cost {J0!r} != cvxpy objective {prob.objective.value!r}")
+        # and the QP data give the same value (M, b, lin, l1 weights, constant)
+        Jq = float(np.sum((M @ x0 - bvec) ** 2) + lin @ x0 + l1_w @ np.abs(x0) + const)
+        if not np.isclose(J0, Jq, rtol=1e-8, atol=1e-10):
+            raise RuntimeError(f"numpy cost {J0!r} != QP-data cost {Jq!r}")
+        xp, info = _polish_l1_qp(M, bvec, l1_w, E, e, G, h, x0, lin=lin)
+        rec["polish"] = info
+        if xp is not None:
+            result = {"x": xp, "certified": True, "solver": name, "status": status}
+            break
+        if status == cp.OPTIMAL and result is None:
+            result = {"x": x0, "certified": False, "solver": name, "status": status}
+    if result is None:
+        if any(h_.get("infeasible") for h_ in history):
+            raise ValueError(f"infeasible: the reference problem has no solution ({history})")
+        raise RuntimeError(f"reference solve not optimal and no KKT certificate: {history}")
+    xv = result["x"]
+    terms = cost_of(xv)
+    g, sy, su, sv_ = unpack(xv)
+    s_full = None
+    if soft:
+        s_full = np.zeros(N * p)
+        s_full[soft_idx] = sv_
+        s_full = s_full.reshape(N, p)
+    return {
+        "cost": terms["cost"],
+        "terms": terms,
+        "g": g,
+        "sigma_y": None if sy is None else sy.reshape(T_ini, p),
+        "sigma_u": None if su is None else su.reshape(T_ini, m),
+        "s": s_full,
+        "u": (Uf @ g).reshape(N, m),
+        "y": (Yf @ g).reshape(N, p),
+        "certified": result["certified"],
+        "solver": result["solver"],
+        "solver_status": result["status"],
+        "attempts": history,
+    }
+
+
+def _scatter(v, idx: np.ndarray, n: int):
+    """The length-``n`` cvxpy expression with ``v`` at ``idx`` and 0 elsewhere."""
+    S = np.zeros((n, idx.size))
+    S[idx, np.arange(idx.size)] = 1.0
+    return S @ v
