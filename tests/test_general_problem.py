@@ -15,6 +15,8 @@ The quick set (``-m "not slow"``) runs one case per term; the sweep over every t
 
 from __future__ import annotations
 
+import inspect
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -30,6 +32,15 @@ from reference import (
 )
 
 SOLVERS = ("proxqp", "osqp", "daqp")
+#: constructor bounds that never bind: the sides the per-call bounds are given on
+LOOSE = dict(u_min=-10.0, u_max=10.0, y_min=-100.0, y_max=100.0)
+#: s28-gen makes the bounds parameters only with a general term or this flag (not in the
+#: issue's table; test_per_call_bounds_on_a_plain_controller asks for the issue's API)
+PER_CALL_FLAG = (
+    {"per_call_bounds": True}
+    if "per_call_bounds" in inspect.signature(DeePC.__init__).parameters
+    else {}
+)
 REGS = [(g, y) for g in ("l1", "l2", "projection") for y in ("l1", "l2")]
 T_INI, N = 3, 6
 COST_RTOL = 1e-6
@@ -129,6 +140,7 @@ def _term(name: str, pb: Problem):
             hi = np.linspace(0.3, 1.0, N)[:, None] * np.ones(m)
             yhi = np.abs(pb.y_ref) + 0.05
             call.update(u_min=lo, u_max=hi[0], y_min=-3.0 * np.ones(p), y_max=yhi)
+            ctor.update(LOOSE, **PER_CALL_FLAG)
         elif part == "extra":
             extra_cost, P, q, c0, a, b_in = _extra_terms(pb)
             ctor["extra_cost"] = extra_cost
@@ -152,12 +164,13 @@ def _case(name, reg_g, reg_y, seed=0, m=2, p=2):
     ctor, call, ref = _term(name, pb)
     base = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g=reg_g, reg_y=reg_y)
     base.update(ctor)
+    skip = ("extra_cost", "extra_constraints", "per_call_bounds")
     rkw = dict(
         u_data=pb.u, y_data=pb.y, T_ini=T_INI, N=N, u_ini=pb.u_ini, y_ini=pb.y_ini,
         y_ref=pb.y_ref, u_ref=pb.u_ref,
-        **{k: v for k, v in base.items() if k not in ("extra_cost", "extra_constraints")},
-        **call,
     )  # fmt: skip
+    rkw.update({k: v for k, v in base.items() if k not in skip})
+    rkw.update(call)  # this call's bounds replace the constructor's
     if "extra_cost" in ref:
         rkw["extra_cost"] = ref["extra_cost"]
         a, b_in = ref["_extra_rows"]
@@ -311,16 +324,17 @@ def test_reference_soft_bounds_are_an_exact_penalty():
 
 @pytest.mark.parametrize("solver", ["proxqp", "daqp"])
 def test_soft_bounds_solve_what_hard_bounds_cannot(solver):
-    """y_max below the first plan output (fixed by the past): hard is infeasible (reported
-    as such), soft is solved with s_0 > 0, matching the reference."""
-    pb = Problem(6)
+    """Noise-free data and a hard past window fix the first plan output y_0 = C x_t; with
+    y_max below it hard bounds are infeasible (reported as such), soft ones are solved with
+    s_0 > 0, matching the reference."""
+    pb = Problem(6, noise=0.0)
     A, B, C, D = pb.sys
     y0 = C @ pb.x_t
     ymax = y0 - 0.1 * (1 + np.abs(y0))  # below y_0 in every channel
-    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=1e4, reg_g="l2", y_max=ymax)
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=None, reg_g="l2", y_max=ymax)
     hard = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, solver=solver, **kw)
     sol = hard.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
-    assert sol.status != "solved" and "infeasible" in str(sol.status)
+    assert not sol.solved and "infeasible" in sol.status.lower()
     soft = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, solver=solver, y_bounds="soft", **kw)
     sol = soft.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
     ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref,
@@ -355,20 +369,24 @@ def test_per_call_bounds_change_without_a_rebuild():
     """Three calls on one controller: time-varying bounds, other bounds, none; each equals
     the reference with the bounds of that call (the generated code is not rebuilt)."""
     pb = Problem(9)
-    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2")
-    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw)
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2", **LOOSE)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, **PER_CALL_FLAG)
     compiled = ctrl._compiled if hasattr(ctrl, "_compiled") else None
     lo = -np.linspace(0.8, 0.1, N)[:, None] * np.ones(pb.m)
     calls = [
         dict(u_min=lo, u_max=np.linspace(0.05, 0.6, N)[:, None] * np.ones(pb.m)),
-        dict(u_min=-0.2, u_max=0.2 * np.ones(pb.m), y_max=0.5 * np.abs(pb.y_ref) + 0.05),
+        dict(
+            u_min=np.full(pb.m, -0.2),
+            u_max=0.2 * np.ones(pb.m),
+            y_max=0.5 * np.abs(pb.y_ref) + 0.05,
+        ),
         {},
     ]
     args = (pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref)
     costs = []
     for call in calls:
         sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
-        ref = reference_general(*args, u_ref=pb.u_ref, **kw, **call)
+        ref = reference_general(*args, u_ref=pb.u_ref, **{**kw, **call})
         _assert_matches(sol, ref, "l2")
         costs.append(ref["cost"])
         if "u_min" in call:
@@ -377,6 +395,21 @@ def test_per_call_bounds_change_without_a_rebuild():
     assert costs[0] > costs[2] + 1e-3 and costs[1] > costs[2] + 1e-3  # the bounds bite
     if compiled is not None:
         assert ctrl._compiled is compiled
+
+
+@pytest.mark.parametrize("ctor", [LOOSE, {}], ids=["bounded-sides", "no-bounds"])
+def test_per_call_bounds_on_a_plain_controller(ctor):
+    """The issue's API: ``solve(..., u_min=, u_max=, y_min=, y_max=)`` on a controller
+    built with none of the other terms (and on sides not bounded at construction)."""
+    pb = Problem(10)
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2")
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, **ctor)
+    call = dict(u_min=np.full(pb.m, -0.2), u_max=np.linspace(0.05, 0.6, N)[:, None] * np.ones(pb.m),
+                y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
+    ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref,
+                            u_ref=pb.u_ref, **{**kw, **ctor, **call})  # fmt: skip
+    _assert_matches(sol, ref, "l2")
 
 
 # --------------------------------------------------------------------------------------------
