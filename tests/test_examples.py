@@ -38,6 +38,7 @@ def numbers(line: str) -> list[float]:
 def test_every_example_has_a_test():
     tested = {"first_controller.py", "custom_plant.py", "custom_tuner.py"}
     tested |= {"compare_tuners_small.py", "measure_export.py", "gym_agent.py"}
+    tested |= {"oscillating_masses.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -105,3 +106,20 @@ def test_gym_agent_is_a_row_of_the_comparison(tmp_path):
     labels = [r.split("|")[1].strip() for r in rows]
     assert labels[0].startswith("fixed") and labels[-1] == "Q-learning agent (Gymnasium)"
     assert rows[-1].rstrip().endswith("100.0 % |")  # every controlled step solved
+
+
+def test_oscillating_masses_reproduces_do_mpc(tmp_path):
+    """do-mpc's oscillating_masses_discrete with DeePC on noise-free data of the plant: every
+    step solved and the closed loop equal to the model-based MPC's (Coulson's equivalence
+    with the rate weight, |u| <= 0.5 active)."""
+    out = run_example("oscillating_masses.py", "--steps", "15", cwd=tmp_path)
+    head, mpc_line, deepc_line, diff_line = out.splitlines()
+    assert "horizon 7, 15 steps" in head
+    assert numbers(head.split("=")[1]) == [1.0337, -0.0715, 1.953, -2.8113]  # seed 99
+    J_mpc = numbers(mpc_line.split("sum |x|^2 =")[1])[0]
+    J_dpc = numbers(deepc_line.split("sum |x|^2 =")[1])[0]
+    assert deepc_line.endswith("solved 15/15")
+    assert J_dpc == pytest.approx(J_mpc, rel=1e-6)
+    rel, u_diff, u_max, x_ratio, _ = numbers(diff_line)
+    assert rel < 1e-6 and u_diff < 1e-6
+    assert u_max == pytest.approx(0.5, abs=1e-9) and x_ratio <= 1.0
