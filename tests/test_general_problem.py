@@ -572,3 +572,119 @@ def test_coupled_masses_with_rate_limits_closed_loop():
     assert np.all(np.abs(res.u) <= 5.0 + 1e-9)
     # it still follows the position step (x1 -> 1.0 at t = 100 steps)
     assert abs(res.y_true[-1, 0] - 1.0) < 0.1
+
+
+# --------------------------------------------------------------------------------------------
+# user-term parameters, sensitivity() and to_function() on the general problem
+# --------------------------------------------------------------------------------------------
+
+
+def test_user_term_parameters_per_call():
+    """``params``: a cost ``w‖u - θ_u‖²`` with a per-call target ``θ_u`` (N, m) and an affine
+    constraint ``Σ_k u_k[0] <= θ_c``; two calls with other values on one controller, each
+    equal to the reference with the matrices of that call's values."""
+    pb = Problem(13)
+    m, p, Nc = pb.m, pb.p, pb.Nc
+    nz = N * (m + p) + Nc
+    w = 0.7
+
+    def cost(u, y, g, prm):
+        return w * ca.sumsqr(u - prm["target"])
+
+    def cons(u, y, g, prm):
+        return [ca.sum1(u[:, 0]) - prm["cap"]]
+
+    defaults = {"target": np.zeros((N, m)), "cap": np.array(10.0)}
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2")
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, extra_cost=cost,
+                 extra_constraints=cons, params=defaults)  # fmt: skip
+    a = np.zeros(nz)
+    a[0 : N * m : m] = 1.0  # Σ_k u_k[0]
+    P = np.zeros((nz, nz))
+    P[: N * m, : N * m] = w * np.eye(N * m)
+    args = (pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref)
+    for target, cap in (
+        (0.3 * np.ones((N, m)), -0.5),
+        (np.linspace(-0.4, 0.4, N * m).reshape(N, m), 0.2),
+    ):
+        tv = target.ravel()  # time-major, as vec(u)
+        q = np.zeros(nz)
+        q[: N * m] = -2 * w * tv
+        ref = reference_general(*args, u_ref=pb.u_ref, **kw, extra_cost=(P, q, w * tv @ tv),
+                                extra_constraints=(a[None, :], np.array([-cap])))  # fmt: skip
+        assert ref["u"][:, 0].sum() == pytest.approx(cap, abs=1e-8)  # the constraint is active
+        sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref,
+                         params={"target": target, "cap": cap})  # fmt: skip
+        _assert_matches(sol, ref, "l2")
+
+
+def test_sensitivity_of_the_general_problem_by_finite_differences():
+    """``sensitivity()`` of a plan with the rate weight, an active rate limit and a soft
+    bound: ∂u/∂y_ref equals central differences of the solved plans (same active set)."""
+    pb = Problem(14)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,
+                 lambda_y=50.0, reg_g="l2", R_delta=0.5, du_min=-0.15, du_max=0.1,
+                 y_bounds="soft", lambda_s=0.3, y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
+    r = np.tile(pb.y_ref, (N, 1))
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, r, u_ref=pb.u_ref)
+    assert sol.solved, sol.status
+    S = ctrl.sensitivity()
+    cols = S["slices"]["y_ref"]
+    h = 1e-6
+    for j in (0, 3, N * pb.p - 1):
+        d = np.zeros(N * pb.p)
+        d[j] = h
+        up = ctrl.solve(pb.u_ini, pb.y_ini, r + d.reshape(N, -1), u_ref=pb.u_ref)
+        dn = ctrl.solve(pb.u_ini, pb.y_ini, r - d.reshape(N, -1), u_ref=pb.u_ref)
+        assert up.solved and dn.solved
+        fd = (up.u - dn.u).ravel() / (2 * h)
+        col = np.asarray(S["u"])[:, cols][:, j]
+        np.testing.assert_allclose(col, fd, atol=1e-5 * (1 + np.abs(fd).max()))
+
+
+def _call_function(f, values: dict) -> dict:
+    """Evaluate a CasADi Function by its input names, shaping each value to the input."""
+    args = {}
+    for name in f.name_in():
+        assert name in values, f"to_function input {name!r} not known to the test"
+        v = np.asarray(values[name], dtype=float)
+        shape = f.size_in(name)
+        args[name] = v.reshape(shape) if v.size == shape[0] * shape[1] else v[0].reshape(shape)
+    return {k: np.asarray(v) for k, v in f(**args).items()}
+
+
+def test_to_function_picks_a_solver_by_itself():
+    """The issue: ``DeePC(u, y).to_function()`` works (the default ℓ1 problem) and gives
+    solve()'s plan."""
+    pb = Problem(15)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N)
+    f = ctrl.to_function()
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref)
+    out = f(pb.u_ini, pb.y_ini, pb.y_ref, ctrl.lambda_g)
+    np.testing.assert_allclose(np.asarray(out[0]), sol.u, atol=1e-5 * (1 + np.abs(sol.u).max()))
+
+
+def test_to_function_of_the_general_problem_takes_u_ref_lambda_y_and_bounds():
+    pb = Problem(16)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,
+                 lambda_y=50.0, reg_g="l2", R_delta=0.5, du_min=-0.15, du_max=0.1,
+                 **LOOSE)  # fmt: skip
+    f = ctrl.to_function()
+    assert {"u_ref", "lambda_y", "u_min", "u_max", "y_min", "y_max"} <= set(f.name_in())
+    bounds = dict(u_min=np.full((N, pb.m), -0.3), u_max=np.full((N, pb.m), 0.25),
+                  y_min=np.full((N, pb.p), -2.0), y_max=np.full((N, pb.p), 2.0))  # fmt: skip
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, lambda_y=80.0, **bounds)
+    assert sol.solved, sol.status
+    values = dict(
+        u_ini=pb.u_ini,
+        y_ini=pb.y_ini,
+        y_ref=np.tile(pb.y_ref, (N, 1)),
+        u_ref=np.tile(pb.u_ref, (N, 1)),
+        lambda_g=[0.2],
+        lambda_y=[80.0],
+        **bounds,
+    )
+    out = _call_function(f, values)  # fmt: skip
+    u_plan = out[f.name_out(0)]
+    np.testing.assert_allclose(u_plan.reshape(sol.u.shape), sol.u,
+                               atol=1e-5 * (1 + np.abs(sol.u).max()))  # fmt: skip
