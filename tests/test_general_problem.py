@@ -249,7 +249,7 @@ def test_term_matches_reference(name, reg_g, reg_y, solver):
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("reg_g,reg_y", REGS)
-@pytest.mark.parametrize("name", TERMS + COMBOS)
+@pytest.mark.parametrize("name", ["none", *TERMS, *COMBOS])
 def test_every_term_every_regulariser_every_solver(name, reg_g, reg_y, solver):
     for seed, (m, p) in ((1, (1, 2)), (2, (2, 1))):
         pb, ctrl, call, ref = _build(name, reg_g, reg_y, solver, seed=seed, m=m, p=p)
@@ -555,15 +555,8 @@ def _coupled_masses(steps: int, **extra):
     return case, res
 
 
-@pytest.mark.slow
-def test_coupled_masses_need_the_rate_limit():
-    """Without du limits the loop moves by more than 2 per step after the reference step:
-    the limits of the next test are not idle."""
-    _, res = _coupled_masses(140)
-    assert np.abs(np.diff(res.u[res.control_start - 1 :], axis=0)).max() > 2.5
-
-
 def test_coupled_masses_with_rate_limits_closed_loop():
+    """The peer's |Δu| <= 2 (idle here: this loop moves at most 0.59 per step without it)."""
     case, res = _coupled_masses(140, du_min=-2.0, du_max=2.0)
     controlled = res.status[res.control_start :]
     assert controlled and all(s == "solved" for s in controlled), sorted(set(controlled))
@@ -571,6 +564,28 @@ def test_coupled_masses_with_rate_limits_closed_loop():
     assert np.abs(du).max() <= 2.0 + 1e-6
     assert np.all(np.abs(res.u) <= 5.0 + 1e-9)
     # it still follows the position step (x1 -> 1.0 at t = 100 steps)
+    assert abs(res.y_true[-1, 0] - 1.0) < 0.1
+
+
+@pytest.mark.slow
+def test_coupled_masses_peer_run_with_rate_limits():
+    """The case's whole 600-step run (both position steps) with |Δu| <= 2."""
+    case, res = _coupled_masses(600, du_min=-2.0, du_max=2.0)
+    controlled = res.status[res.control_start :]
+    assert all(s == "solved" for s in controlled), sorted(set(controlled))
+    assert np.abs(np.diff(res.u[res.control_start - 1 :], axis=0)).max() <= 2.0 + 1e-6
+    assert abs(res.y_true[-1, 0] + 0.5) < 0.1 and abs(res.y_true[-1, 2] - 0.5) < 0.1
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp", pytest.param("osqp", marks=pytest.mark.slow)])
+def test_coupled_masses_with_binding_rate_limits(solver):
+    """|Δu| <= 0.2, a limit the loop meets (24 of the 136 controlled steps): every step
+    certified, the limit held, the step still followed."""
+    case, res = _coupled_masses(140, du_min=-0.2, du_max=0.2, solver=solver)
+    controlled = res.status[res.control_start :]
+    assert all(s == "solved" for s in controlled), sorted(set(controlled))
+    du = np.abs(np.diff(res.u[res.control_start - 1 :], axis=0))
+    assert du.max() <= 0.2 + 1e-6 and int(np.sum(du >= 0.2 - 1e-6)) >= 10
     assert abs(res.y_true[-1, 0] - 1.0) < 0.1
 
 
