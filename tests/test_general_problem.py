@@ -468,7 +468,9 @@ def test_coulson_equivalence_with_rate_terms(reg_g):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", SOLVERS)
-@pytest.mark.parametrize("lambda_y", [None, 1e6], ids=["hard", "l2-1e6"])
+# an ℓ2 slack moves the plan from the MPC's by O(1/λ_y) (1.2e-6 at λ_y = 1e6 in the
+# reference itself), so the soft variant is 1e8
+@pytest.mark.parametrize("lambda_y", [None, 1e8], ids=["hard", "l2-1e8"])
 @pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
 def test_coulson_equivalence_with_rate_terms_sweep(reg_g, lambda_y, solver):
     _coulson(reg_g, lambda_y, solver, seed=12)
