@@ -1429,7 +1429,7 @@ def general_cost(
     norm = {"l1": lambda v: float(np.sum(np.abs(v))), "l2": lambda v: float(v @ v)}
     t["reg_y"] = 0.0 if sigma_y is None else norm[reg_y](np.ravel(sigma_y))
     t["reg_u"] = 0.0 if sigma_u is None else norm[reg_u](np.ravel(sigma_u))
-    t["soft"] = 0.0 if s is None else float(np.sum(np.abs(s)))
+    t["soft"] = 0.0 if s is None else float(np.sum(s))  # s >= 0 is a constraint
     t["extra"] = 0.0
     if extra_cost is not None:
         P, q, c0 = extra_cost

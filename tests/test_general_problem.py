@@ -111,7 +111,7 @@ def _term(name: str, pb: Problem):
     parts = name.split("+")
     if "terminal" in parts and len(parts) > 1:
         # a steady end the rate limits and per-call bounds can reach: near the last input
-        pb.u_ref = np.clip(pb.u_ini[-1], -0.15, 0.25)
+        pb.u_ref = np.clip(pb.u_ini[-1], -0.05, 0.1)
         pb.y_ref = pb.gain @ pb.u_ref
     for part in parts:
         if part == "none":
@@ -123,10 +123,11 @@ def _term(name: str, pb: Problem):
         elif part == "soft_y":  # exact penalty, bounds that cut the plan
             ymax = np.abs(pb.y_ref) * 0.5 + 0.05
             ctor.update(y_bounds="soft", lambda_s=0.3, y_min=-ymax, y_max=ymax)
-        elif part == "soft_exact":  # the default λ_s on feasible bounds: as hard bounds
-            ctor.update(y_bounds="soft", y_min=-2.0, y_max=0.8 * np.abs(pb.y_ref).max() + 0.1)
+        elif part == "soft_exact":  # the default λ_s on bounds hard ones meet: as hard
+            ymax = np.abs(pb.y_ref) * 0.5 + 0.05
+            ctor.update(y_bounds="soft", y_min=-ymax, y_max=ymax)
         elif part == "u_slack_l1":
-            ctor.update(lambda_u=5.0, reg_u="l1")
+            ctor.update(lambda_u=0.05, reg_u="l1")  # an exact penalty: small to act
         elif part == "u_slack_l2":
             ctor.update(lambda_u=5.0, reg_u="l2")
         elif part == "hard_past":
@@ -136,9 +137,9 @@ def _term(name: str, pb: Problem):
         elif part == "terminal":
             ctor["terminal_steps"] = 2
         elif part == "per_call":
-            lo = -np.linspace(1.0, 0.2, N)[:, None] * np.ones(m)  # (N, m): tightening
-            hi = np.linspace(0.3, 1.0, N)[:, None] * np.ones(m)
-            yhi = np.abs(pb.y_ref) + 0.05
+            lo = -np.linspace(0.6, 0.05, N)[:, None] * np.ones(m)  # (N, m): tightening
+            hi = np.linspace(0.1, 1.0, N)[:, None] * np.ones(m)
+            yhi = (1.0 if "terminal" in parts else 0.6) * np.abs(pb.y_ref) + 0.05
             call.update(u_min=lo, u_max=hi[0], y_min=-3.0 * np.ones(p), y_max=yhi)
             ctor.update(LOOSE, **PER_CALL_FLAG)
         elif part == "extra":
@@ -162,7 +163,8 @@ def _case(name, reg_g, reg_y, seed=0, m=2, p=2):
     """Problem, constructor kwargs, solve kwargs and the reference answer of one case."""
     pb = Problem(seed, m=m, p=p)
     ctor, call, ref = _term(name, pb)
-    base = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g=reg_g, reg_y=reg_y)
+    # λ_y small enough that the ℓ1 slack acts on these noisy data (a hard window differs)
+    base = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=0.5, reg_g=reg_g, reg_y=reg_y)
     base.update(ctor)
     skip = ("extra_cost", "extra_constraints", "per_call_bounds")
     rkw = dict(
