@@ -210,12 +210,13 @@ class ExtraTerms:
         return e, np.maximum(Jx + np.abs(e), 1e-12)
 
 
-def _bound_expr(const: np.ndarray, par, idx: np.ndarray) -> ca.MX:
+def _bound_expr(const: np.ndarray, par, idx: np.ndarray, every: bool) -> ca.MX:
     """The bounds ``const[idx]`` as rows: the parameter entries where finite (per-call
-    bounds), ``±inf`` constants where the side is absent."""
+    bounds; all of them with ``every``, where a default may be ``±inf``), ``±inf``
+    constants where the side is absent."""
     c = const[idx]
-    fin = np.flatnonzero(np.isfinite(c))
-    base = np.where(np.isfinite(c), 0.0, c)
+    fin = np.arange(c.size) if every else np.flatnonzero(np.isfinite(c))
+    base = np.where(np.isfinite(c) | every, 0.0, c)
     if par is None or not fin.size:
         return ca.MX(ca.DM(c))
     E = ca.DM(ca.Sparsity.triplet(c.size, fin.size, fin.tolist(), list(range(fin.size))), 1.0)
@@ -228,7 +229,7 @@ class _Rows:
     def __init__(self) -> None:
         self.z: list[tuple[str, ca.MX]] = []
         self.f = 0
-        self.P = 0.0  # the numeric Hessian of the core variables' quadratic terms
+        self.quad: list = []  # (variable name, Hessian block) of the numeric quadratics
         self.eq: list = []
         self.rows: list = []
         self.lo: list = []
@@ -256,33 +257,58 @@ class _Rows:
         return s, ca.dot(s, s)
 
 
-def _window(spec: ProblemSpec, par, rows: _Rows, up, yp) -> None:
+def _window(spec: ProblemSpec, par, rows: _Rows, c, UpG: np.ndarray, YpG: np.ndarray) -> None:
     """The past window: ``Up g = u_ini (+ σ_u)``, ``Yp g = y_ini (+ σ_y)`` and the slacks'
-    costs. The σ_y slack is named as in the row-space form (``sigma`` or ``s_plus/s_minus``)."""
+    costs. The σ_y slack is named as in the row-space form (``sigma`` or ``s_plus/s_minus``).
+    The hard rows are kept independent (:func:`_independent_rows`)."""
+    up, yp = ca.mtimes(ca.DM(UpG), c), ca.mtimes(ca.DM(YpG), c)
+    hard_E, hard_b = [], []
     if spec.hard_window:
-        rows.eq.append(yp - par["y_ini"])
+        hard_E.append(YpG)
+        hard_b.append(par["y_ini"])
     else:
         sig, reg = rows.slack("s" if spec.reg_y == "l1" else "sigma", yp.numel(), spec.reg_y)
         rows.eq.append(yp - sig - par["y_ini"])
         rows.f += par["lambda_y"] * reg
     if spec.lambda_u is None:
-        rows.eq.append(up - par["u_ini"])
+        hard_E.insert(0, UpG)
+        hard_b.insert(0, par["u_ini"])
     else:
         sig, reg = rows.slack("sigma_u", up.numel(), spec.reg_u)
         rows.eq.append(up - sig - par["u_ini"])
         rows.f += spec.lambda_u * reg
+    if hard_E:
+        rows.eq.insert(0, _independent_rows(np.vstack(hard_E), ca.vertcat(*hard_b), c, spec))
 
 
-def _weighted(rows: _Rows, c: ca.MX, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
-    """``‖X c - o‖²_W``: its Hessian ``2XᵀWX`` goes to ``rows.P`` (numeric: CasADi's
-    symbolic Hessian of the products takes seconds on the full primal's ``2·Nc``
-    variables), the rest is returned."""
+def _independent_rows(E: np.ndarray, b, c, spec: ProblemSpec) -> ca.MX:
+    """``E c = b`` as rows: themselves when independent, else ``Uᵣᵀ D (E c - b)`` on the
+    rank-``r`` left singular vectors of ``D E`` (``D`` scales the rows to unit norm).
+
+    Exact data make the hard past window's rows dependent, which active-set solvers report as
+    infeasible; the reduced rows have the same solutions whenever ``b`` is in the range of
+    ``E``, and when it is not, the window check (``Up g = u_ini``, ``Yp g = y_ini`` per row)
+    refuses the answer."""
+    nr = np.linalg.norm(E, axis=1)
+    D = 1.0 / np.where(nr > 0, nr, 1.0)
+    U, sv, _ = np.linalg.svd(D[:, None] * E, full_matrices=False)
+    r = int(np.sum(sv > spec.rank_rtol * sv[0])) if sv.size else 0
+    if r == E.shape[0]:
+        return ca.mtimes(ca.DM(E), c) - b
+    T = U[:, :r].T * D
+    return ca.mtimes(ca.DM(T @ E), c) - ca.mtimes(ca.DM(T), b)
+
+
+def _weighted(rows: _Rows, v: tuple, X: np.ndarray, W: np.ndarray, o) -> ca.MX:
+    """``‖X v - o‖²_W`` of the variable ``v = (name, symbol)``: its Hessian ``2XᵀWX`` goes
+    to ``rows.quad`` (numeric: a symbolic Hessian of the products is slow on large forms,
+    docs/performance.md), the rest is returned."""
     H = X.T @ W @ X
-    rows.P = rows.P + (H + H.T)
-    return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), c) + ca.bilin(ca.DM(W), o, o)
+    rows.quad.append((v[0], H + H.T))
+    return -2.0 * ca.dot(ca.mtimes(ca.DM((W @ X).T), o), v[1]) + ca.bilin(ca.DM(W), o, o)
 
 
-def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
+def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, v_u: tuple, X_u) -> None:
     """Bounds (hard or soft, per-call where they are parameters), rates, terminal steps."""
     N, m, p = spec.N, spec.m, spec.p
     u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
@@ -291,11 +317,12 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
         (u, u_lo, u_hi, "u_lo", "u_hi", False),
         (y, y_lo, y_hi, "y_lo", "y_hi", spec.y_bounds == "soft"),
     ):
-        idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
+        every = spec.per_call_bounds  # rows on every side: any bound may come per call
+        idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi) | every)
         if not idx.size:
             continue
-        lo_e = _bound_expr(lo, par[nl] if bp else None, idx)
-        hi_e = _bound_expr(hi, par[nh] if bp else None, idx)
+        lo_e = _bound_expr(lo, par[nl] if bp else None, idx, every)
+        hi_e = _bound_expr(hi, par[nh] if bp else None, idx, every)
         sel = v[idx.tolist()]
         if not soft:
             rows.ineq(sel, lo_e, hi_e)
@@ -308,7 +335,7 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
     if spec.R_delta is not None and np.any(spec.R_delta):
         D = np.eye(N * m) - np.eye(N * m, k=-m)  # Δu = D u - [u_{-1}; 0]
         prev = ca.vertcat(par["u_ini"][-m:], ca.DM.zeros((N - 1) * m))
-        rows.f += _weighted(rows, c, D @ UfG, np.kron(np.eye(N), spec.R_delta), prev)
+        rows.f += _weighted(rows, v_u, D @ X_u, np.kron(np.eye(N), spec.R_delta), prev)
     if spec.du_min is not None:
         lo, hi = np.tile(spec.du_min, N), np.tile(spec.du_max, N)
         idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
@@ -320,7 +347,9 @@ def _plan_terms(spec: ProblemSpec, par, rows: _Rows, u, y, c, UfG) -> None:
         rows.eq.append(u[(N - k) * m :] - par["u_ref"][(N - k) * m :])
 
 
-def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_nonneg: bool):
+def write_primal(
+    spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_nonneg: bool, lift=False
+):
     """Write every term of ``spec`` for a primal form with ``g = G c`` and extract the QP.
 
     Parameters
@@ -337,6 +366,9 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
         The form's ``λ_g reg_g(g)`` as an expression of ``c``.
     core_nonneg : bool
         Add the rows ``c >= 0`` (the split ``g = g⁺ - g⁻``).
+    lift : bool
+        The plans as variables ``u``, ``y`` with the rows ``u = Uf G c``, ``y = Yf G c``:
+        a sparse Hessian instead of the dense ``(Yf G)ᵀ Q (Yf G)`` (large ``c``).
 
     Returns
     -------
@@ -345,20 +377,30 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     """
     N = spec.N
     Mb = [X @ G for X in (spec.Up, spec.Yp, spec.Uf, spec.Yf)]
-    up, yp, u, y = (ca.mtimes(ca.DM(X), c) for X in Mb)
     rows = _Rows()
     rows.z.append(("core", c))
     rows.f = reg
+    if lift:
+        v_u, v_y = (
+            ("u_plan", rows.var("u_plan", spec.m * N)),
+            ("y_plan", rows.var("y_plan", spec.p * N)),
+        )
+        rows.eq += [v_u[1] - ca.mtimes(ca.DM(Mb[2]), c), v_y[1] - ca.mtimes(ca.DM(Mb[3]), c)]
+        X_u, X_y = np.eye(spec.m * N), np.eye(spec.p * N)
+    else:
+        v_u = v_y = ("core", c)
+        X_u, X_y = Mb[2], Mb[3]
+    u, y = ca.mtimes(ca.DM(X_u), v_u[1]), ca.mtimes(ca.DM(X_y), v_y[1])
     Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-    rows.f += _weighted(rows, c, Mb[3], Qb, par["y_ref"])
-    rows.f += _weighted(rows, c, Mb[2], Rb, par["u_ref"])
-    _window(spec, par, rows, up, yp)
-    _plan_terms(spec, par, rows, u, y, c, Mb[2])
+    rows.f += _weighted(rows, v_y, X_y, Qb, par["y_ref"])
+    rows.f += _weighted(rows, v_u, X_u, Rb, par["u_ref"])
+    _window(spec, par, rows, c, Mb[0], Mb[1])
+    _plan_terms(spec, par, rows, u, y, v_u, X_u)
     if spec.lambda_proj > 0:
         B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
         RG = G - B @ (B.T @ G)
         W = RG.T @ RG
-        rows.P = rows.P + spec.lambda_proj * (W + W.T)
+        rows.quad.append(("core", spec.lambda_proj * (W + W.T)))
     if spec.extra is not None:
         x = ca.vertcat(u, y, ca.mtimes(ca.DM(G), c))
         pe = par["extra"] if "extra" in par else ca.MX(0, 1)
@@ -378,7 +420,9 @@ def write_primal(spec: ProblemSpec, p, par, c: ca.MX, G: np.ndarray, reg, core_n
     ineq = ca.vertcat(*rows.rows) if rows.rows else ca.MX(0, 1)
     lo = ca.vertcat(*rows.lo) if rows.lo else ca.DM(0, 1)
     hi = ca.vertcat(*rows.hi) if rows.hi else ca.DM(0, 1)
-    P = rows.P if isinstance(rows.P, np.ndarray) else None
+    P = np.zeros((k, k)) if rows.quad else None
+    for nm, H in rows.quad:
+        P[z_slices[nm], z_slices[nm]] += H
     data: QPData = qp_data(spec, z, p, rows.f, eq, ineq, lo, hi, P)
     return data, z_slices
 

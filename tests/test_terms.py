@@ -198,16 +198,23 @@ def test_per_call_bounds_are_parameters(data):
     assert np.all(sol.u <= hi + 1e-9)
     assert sol.cost == pytest.approx(ref_cost, rel=1e-6)
     # the next call without them is back at the constructor's bounds
-    plain = DeePC(u, y, u_min=-1.0, u_max=1.0, y_max=1.0, **kw).solve(ui, yi, r)
-    assert ctrl.solve(ui, yi, r).cost == pytest.approx(plain.cost, rel=1e-7)
-    with pytest.raises(ValueError, match="y_min: channel 0 was not bounded"):
-        ctrl.solve(ui, yi, r, y_min=[0.0])
+    base = DeePC(u, y, u_min=-1.0, u_max=1.0, y_max=1.0, **kw).solve(ui, yi, r)
+    assert ctrl.solve(ui, yi, r).cost == pytest.approx(base.cost, rel=1e-7)
+    # a side not bounded at construction: per_call_bounds=True has its rows too
+    evaluator = ctrl.evaluator
+    sol = ctrl.solve(ui, yi, r, y_min=[0.39])
+    assert sol.solved and sol.y.min() >= 0.39 - 1e-8 and ctrl.evaluator is evaluator
     with pytest.raises(ValueError, match="u_max"):
         ctrl.solve(ui, yi, r, u_max=np.ones((N + 1, 1)))
     with pytest.raises(ValueError, match="u_min > u_max"):
         ctrl.solve(ui, yi, r, u_min=[0.5], u_max=[0.2])
-    with pytest.raises(ValueError, match="per_call_bounds=True"):
-        DeePC(u, y, u_max=1.0, **kw).solve(ui, yi, r, u_max=[0.5])
+    with pytest.raises(ValueError, match="y_max"):
+        ctrl.solve(ui, yi, r, y_max=[np.nan])
+    # a plain controller is rebuilt once with the rows of every bound
+    plain = DeePC(u, y, u_max=1.0, **kw)
+    again = plain.solve(ui, yi, r, u_max=hi, y_max=[0.35], u_min=-1.0)
+    assert again.solved and plain.spec.per_call_bounds
+    assert again.cost == pytest.approx(ref_cost, rel=1e-6)
 
 
 def test_extra_cost_and_constraints_with_parameters(data):
@@ -394,9 +401,8 @@ def test_rate_terms_equal_a_model_based_mpc_on_exact_data():
 def test_coupled_masses_with_the_peers_rate_limits_closed_loop():
     """The zoo's coupled masses with DeePC-Sandbox's |Δu| <= 2: every controlled step
     certified, the limits met by the applied inputs."""
-    from plants import zoo
-
     from deepc_casadi.simulate import simulate
+    from plants import zoo
 
     case = zoo.coupled_masses(steps=200)
     ctrl = DeePC(
@@ -431,3 +437,38 @@ def test_sensitivity_of_a_general_problem_matches_finite_differences(data):
         dn = ctrl.solve(ui, yi, rr).u.ravel()
         fd.append((up - dn) / (2 * h))
     np.testing.assert_allclose(S["u"][:, sl], np.array(fd).T, atol=1e-4)
+
+
+def test_the_checks_refuse_an_answer_that_breaks_a_new_constraint(data):
+    """The term checks on a certified answer, then on the same answer moved off each new
+    constraint: a rate limit, a terminal equality, a user constraint, a per-call bound."""
+    u, y, ui, yi = data
+    ctrl = DeePC(
+        u, y, T_ini=T_INI, horizon=N, lambda_g=1e-2, reg_g="l2", codegen=False,
+        du_min=-5.0, du_max=5.0, terminal_steps=1, u_max=2.0, per_call_bounds=True,
+        extra_constraints=lambda uu, yy, g: [uu[1, 0] - 0.3],
+    )  # fmt: skip
+    r = np.array([0.4])
+    sol = ctrl.solve(ui, yi, r, u_max=[1.5])
+    assert sol.solved, sol.status
+    chk, att = ctrl._checker, ctrl._stepper
+    prm, sl = att._params, att._sl
+    Mg = ctrl.form.M @ sol.g
+    info: dict = {}
+    assert chk.terms.check(Mg, sol.g, prm, sl, 1e-6, info) == ""
+    k_u = (ctrl.m + ctrl.p) * T_INI  # u_0 in M g
+    k_y = k_u + ctrl.m * N
+    for where, delta, text in (
+        (k_u, 6.0, "input-rate limit"),
+        (k_y + N - 1, 1e-3, "terminal equality"),
+        (k_u + 1, 0.31 - Mg[k_u + 1], "extra_constraints"),
+    ):
+        bad = Mg.copy()
+        bad[where] += delta
+        if text == "input-rate limit":
+            bad[k_u + 1] += delta  # the next step's rate unchanged, the first one broken
+        assert text in chk.terms.check(bad, sol.g, prm, sl, 1e-6, info)
+    bad = Mg.copy()
+    bad[k_u + 2] = 1.6  # above this call's u_max = 1.5 (the constructor's 2.0 is met)
+    reason = chk._window_and_bounds(bad, sol.sigma_y.ravel(), prm, sl, 1e-6, info)
+    assert "bound violated" in reason
