@@ -373,7 +373,7 @@ def test_per_call_bounds_change_without_a_rebuild():
     pb = Problem(9)
     kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2", **LOOSE)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, **PER_CALL_FLAG)
-    compiled = ctrl._compiled if hasattr(ctrl, "_compiled") else None
+    form, evaluator = ctrl.form, ctrl.evaluator
     lo = -np.linspace(0.8, 0.1, N)[:, None] * np.ones(pb.m)
     calls = [
         dict(u_min=lo, u_max=np.linspace(0.05, 0.6, N)[:, None] * np.ones(pb.m)),
@@ -395,8 +395,7 @@ def test_per_call_bounds_change_without_a_rebuild():
             assert np.all(sol.u >= np.broadcast_to(call["u_min"], sol.u.shape) - 1e-6)
             assert np.all(sol.u <= np.broadcast_to(call["u_max"], sol.u.shape) + 1e-6)
     assert costs[0] > costs[2] + 1e-3 and costs[1] > costs[2] + 1e-3  # the bounds bite
-    if compiled is not None:
-        assert ctrl._compiled is compiled
+    assert ctrl.form is form and ctrl.evaluator is evaluator  # the same generated code
 
 
 @pytest.mark.parametrize("ctor", [LOOSE, {}], ids=["bounded-sides", "no-bounds"])
