@@ -159,8 +159,19 @@ def _active_limit(pb: Problem, kw: dict, a: np.ndarray) -> float:
     return v - 0.05 * (1.0 + abs(v))
 
 
+_CASES: dict = {}
+
+
 def _case(name, reg_g, reg_y, seed=0, m=2, p=2):
-    """Problem, constructor kwargs, solve kwargs and the reference answer of one case."""
+    """Problem, constructor kwargs, solve kwargs and the reference answer of one case
+    (computed once per case: the three solvers share it; read-only)."""
+    key = (name, reg_g, reg_y, seed, m, p)
+    if key not in _CASES:
+        _CASES[key] = _new_case(name, reg_g, reg_y, seed, m, p)
+    return _CASES[key]
+
+
+def _new_case(name, reg_g, reg_y, seed, m, p):
     pb = Problem(seed, m=m, p=p)
     ctor, call, ref = _term(name, pb)
     # λ_y small enough that the ℓ1 slack acts on these noisy data (a hard window differs)
