@@ -42,6 +42,9 @@ class Outcome(enum.Enum):
     SOLVER_FAILED = "solver failed"
     #: no certified answer within ``time_limit``
     TIME_LIMIT = "time limit"
+    #: no plan meets the window's constraints: a verified Farkas certificate
+    #: (:mod:`deepc_casadi.infeasibility`)
+    INFEASIBLE = "infeasible"
 
     @property
     def ok(self) -> bool:
@@ -54,6 +57,7 @@ Outcome.__signature__ = inspect.Signature()
 # the members as plain names: an Enum class attribute costs a lookup per step
 _SOLVED, _INACCURATE = Outcome.SOLVED, Outcome.INACCURATE
 _SOLVER_FAILED, _TIME_LIMIT = Outcome.SOLVER_FAILED, Outcome.TIME_LIMIT
+_INFEASIBLE = Outcome.INFEASIBLE
 
 
 def outcome_of(status: str) -> Outcome:
@@ -62,7 +66,8 @@ def outcome_of(status: str) -> Outcome:
     Parameters
     ----------
     status : str
-        ``"solved"``, ``"inaccurate: ..."``, ``"solver: ..."`` or ``"time limit of ..."``.
+        ``"solved"``, ``"inaccurate: ..."``, ``"solver: ..."``, ``"time limit of ..."`` or
+        ``"infeasible: ..."``.
 
     Returns
     -------
@@ -75,6 +80,8 @@ def outcome_of(status: str) -> Outcome:
         return _INACCURATE
     if status.startswith("time limit"):
         return _TIME_LIMIT
+    if status.startswith("infeasible"):
+        return _INFEASIBLE
     return _SOLVER_FAILED
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from . import clock
 from .backends import BackendResult
 from .checks import AnswerChecker, Outcome, Verdict
+from .infeasibility import FarkasCertifier
 from .polish import ActiveSetPolisher
 from .problem import DeePCCost, symbol_for
 from .solution import Attempt, Certified, DeePCSolution
@@ -70,6 +71,7 @@ class Stepper:
         self.checker.set_hessian(self._Pd, self._P_version)
         self.polisher = ActiveSetPolisher(self.checker.Ad, self.checker.Cd, unit_rows)
         self._cost = DeePCCost(form.spec)
+        self.farkas = FarkasCertifier(form.spec)
         self._deadline = None  # clock.now() deadline of the current step, or None
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
@@ -123,7 +125,13 @@ class Stepper:
             self.checker.set_hessian(self._Pd, self._P_version)
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
-        if not att.verdict.ok and att.stopped_late:
+        tried = False
+        if not att.verdict.ok and not att.stopped_late and att.res.no_optimum:
+            # the solver says there is no optimum: verified, that is the answer
+            tried = self._infeasible(att, times)
+        if att.verdict.outcome is Outcome.INFEASIBLE:
+            pass
+        elif not att.verdict.ok and att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
         elif not att.verdict.ok and len(self.backends) > 1:
             first = att.verdict
@@ -139,11 +147,33 @@ class Stepper:
             att.verdict.info["fallback_solver"] = self.fallback_solver
             if not att.verdict.ok and att.stopped_late:
                 self._time_out(att, limit)  # the fallback ran out of what was left
+        if not (att.verdict.ok or att.stopped_late or tried):
+            # every solver failed: the phase-1 LP tells an infeasible window apart
+            self._infeasible(att, times)
         if att.verdict.ok:
             self._remember(att, q, b, lo, hi)
         else:
             self._active = None
         return att
+
+    def _infeasible(self, att: Attempt, times: dict) -> bool:
+        """Try to certify the window infeasible (the solver's ray, else the phase-1 LP); on
+        success ``att.verdict`` becomes :attr:`Outcome.INFEASIBLE`. True when tried."""
+        t0 = time.perf_counter()
+        u_ini, tol = self._params[self._sl["u_ini"]], self.settings.check_tol
+        res, cert = att.res, None
+        if res.no_optimum and np.isfinite(res.x).all():
+            cand = self.form.farkas_candidate(res.x)
+            if cand is not None:
+                cert = self.farkas.check(*cand, u_ini, tol, "solver's ray")
+        if cert is None:
+            cert = self.farkas.phase1(u_ini, tol)
+        times["infeasibility"] = times.get("infeasibility", 0.0) + time.perf_counter() - t0
+        if cert is not None:
+            info = att.verdict.info
+            info.update(farkas_radius=cert.radius, farkas_residual=cert.residual)
+            att.verdict = Verdict(Outcome.INFEASIBLE, cert.status(), info)
+        return True
 
     def _attempt(self, k: int, q, b, lo, hi, times: dict) -> Attempt:
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
@@ -161,6 +191,8 @@ class Stepper:
         raw = (res.x, res.y, res.w)
         polished = False
         pol = self.settings.polish
+        if res.no_optimum and not res.ok:
+            pol = "never"  # no optimum to polish: the step verifies the claim instead
         if pol == "always" or (pol == "auto" and self.spec.reg_y == "l1"):
             # an ℓ1 slack's raw σ ≈ 1e-13 instead of 0 is a visible cost error at λ_y
             polished = self._polish(res, q, b, lo, hi, times)

@@ -35,6 +35,7 @@ LAYERS = {
     "polish": 1,
     "problem": 1,
     "checks": 1,
+    "infeasibility": 1,  # the Farkas certificate of an infeasible window
     # the QP forms (plug-ins): problem + checks only
     "forms": 2,
     # one step: parameters, records, the attempts

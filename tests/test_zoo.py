@@ -14,6 +14,7 @@ import pytest
 import scipy.signal
 
 from deepc_casadi import DeePC, simulate
+from deepc_casadi.checks import Outcome
 from plants import zoo
 
 from reference import (
@@ -294,35 +295,15 @@ def test_an_infeasible_window_is_not_reported_solved(reg):
     assert not sol.solved
 
 
-@pytest.mark.parametrize(
-    "reg",
-    [
-        pytest.param(
-            "l2",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 22: infeasible bounds: proxqp runs to PROXQP_MAX_ITER_REACHED "
-                "(1000 outer iterations, 0.9-2.6 s here) and the daqp fallback says 'solver: "
-                "overdetermined initial active set' (u_min = u_max rows)",
-            ),
-        ),
-        pytest.param(
-            "l1",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 22: infeasible bounds on the ℓ1 dual: proxqp reports "
-                "PROXQP_DUAL_INFEASIBLE (a ray of the dual: the Farkas certificate) but it "
-                "becomes a failed solve, is polished (5 KKT factorizations, ~170 ms) and the "
-                "daqp fallback ends 'solver: iteration limit' (0.2-0.7 s in all)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("reg", ["l2", "l1"])
 def test_an_infeasible_window_is_reported_infeasible(reg):
     case = zoo.build("infeasible-3x3")
     window = zoo.replay_windows(case, 1, seed=5)[0]
     sol = DeePC(**case.deepc_kwargs(reg)).solve(*window)
     assert sol.status.startswith("infeasible: "), sol.status
+    assert sol.outcome is Outcome.INFEASIBLE and not sol.ok
+    # the solver's claim verified at once: no polish of a non-answer, no fallback solver
+    assert "fallback_solver" not in sol.info and sol.info["times"]["polish"] == 0.0
 
 
 @pytest.mark.slow

@@ -44,6 +44,10 @@ class BackendResult:
         The solver's status message (or the reason of the failure).
     iterations : int, default 0
         Iterations the solver reports (0 when it reports none).
+    no_optimum : bool, default False
+        The solver says this QP has no optimum (primal infeasible, or unbounded: dual
+        infeasible); ``x``, ``y``, ``w`` are then its last iterate (for an unbounded QP
+        ``x`` points along the ray). A claim for the controller to verify, not a status.
     """
 
     x: np.ndarray
@@ -52,6 +56,7 @@ class BackendResult:
     ok: bool
     status: str
     iterations: int = 0
+    no_optimum: bool = False
 
 
 @dataclass(frozen=True)

@@ -277,7 +277,9 @@ class DAQPBackend(QPBackend):
         status = _MESSAGES.get(flag, f"exitflag {flag}")
         if retried:
             status += " (after cycling, with DAQP's automatic eps_prox)"
-        return BackendResult(x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations)
+        return BackendResult(
+            x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations, flag in (-1, -3)
+        )
 
     def _gap(self, x, q, lam, bu, bl) -> float:
         """Lagrangian gap of DAQP's answer in its own variables, relative to |f(x)|."""

@@ -17,6 +17,11 @@ from .base import BackendResult, Option, QPBackend
 
 __all__ = ["OSQPBackend"]
 
+_S = _osqp.SolverStatus
+#: OSQP's statuses saying the QP has no optimum, and those of them with a ray (unbounded)
+_UNBOUNDED = {_S.OSQP_DUAL_INFEASIBLE, _S.OSQP_DUAL_INFEASIBLE_INACCURATE}
+_NO_OPTIMUM = _UNBOUNDED | {_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE}
+
 # OSQP.update_settings takes these besides the fields of OSQPSettings (``rho`` updates the
 # solver, the other two are translated); "polish" and "warm_start" are OSQP's deprecated
 # aliases of polishing/warm_starting, still accepted (with its DeprecationWarning), not listed
@@ -189,6 +194,16 @@ class OSQPBackend(QPBackend):
         ok = res.info.status_val == _osqp.SolverStatus.OSQP_SOLVED
         y_all = np.array(res.y)
         x = np.array(res.x)
+        sv = res.info.status_val
+        no_optimum = sv in _NO_OPTIMUM
+        if sv in _UNBOUNDED and getattr(res, "dual_inf_cert", None) is not None:
+            x = np.array(res.dual_inf_cert)  # the ray of the unbounded QP
         return BackendResult(
-            x, y_all[: self._n_eq], y_all[self._n_eq :], ok, status, int(res.info.iter)
+            x,
+            y_all[: self._n_eq],
+            y_all[self._n_eq :],
+            ok,
+            status,
+            int(res.info.iter),
+            no_optimum,
         )

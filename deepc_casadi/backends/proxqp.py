@@ -80,6 +80,20 @@ class ProxQPBackend(QPBackend):
             (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
             ``(n_in,)``).
         """
+        # rows with l == u go to proxsuite as equalities: as two-sided rows of zero width its
+        # primal infeasibility detection never fired (1000 outer iterations, 0.7-2.5 s, on
+        # bounds u_min = u_max that no trajectory meets) where as equalities it does at once
+        self._Pd, self._Ad, self._Cd = dense(P), dense(A), dense(C)
+        self._pinned = _pinned(l, u)
+        self._init(q, b, l, u)
+
+    def _init(self, q, b, l, u) -> None:
+        P, pin = self._Pd, self._pinned
+        A = np.vstack([self._Ad, self._Cd[pin]]) if pin.any() else self._Ad
+        C = self._Cd[~pin] if pin.any() else self._Cd
+        if pin.any():
+            b = np.concatenate([b, u[pin]])
+            l, u = l[~pin], u[~pin]
         n, n_eq, n_in = P.shape[0], A.shape[0], C.shape[0]
         pq = proxsuite.proxqp.dense
         choice = self.options["dense_backend"]
@@ -104,11 +118,11 @@ class ProxQPBackend(QPBackend):
                 # μ_eq and ρ when init is given a proximal parameter (and no update follows,
                 # as in setup_and_solve); with the setting every init starts from the defaults
                 s.default_mu_in = float(self.options["mu_in"])
-        self._A = dense(A) if n_eq else None
-        self._C = dense(C) if n_in else None
+        self._A = A if n_eq else None
+        self._C = C if n_in else None
         self._n_eq, self._n_in = n_eq, n_in
         self._qp.init(
-            dense(P),
+            P,
             q,
             self._A,
             b if n_eq else None,
@@ -132,7 +146,11 @@ class ProxQPBackend(QPBackend):
             Primal point ``(n,)``, equality multipliers ``(n_eq,)`` and row multipliers
             ``(n_in,)`` (upper side positive).
         """
-        self._warm = (np.asarray(x, float), np.asarray(y, float), np.asarray(w, float))
+        y, w = np.asarray(y, float), np.asarray(w, float)
+        pin = self._pinned
+        if pin.any():  # the pinned rows' multipliers are proxsuite's equality multipliers
+            y, w = np.concatenate([y, w[pin]]), w[~pin]
+        self._warm = (np.asarray(x, float), y, w)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
         """Update the QP's numbers and solve, warm-started from the last successful solve.
@@ -152,10 +170,24 @@ class ProxQPBackend(QPBackend):
         BackendResult
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
+        if P_changed:
+            self._Pd = P.toarray()
+        pin = _pinned(l, u)
+        if not np.array_equal(pin, self._pinned):
+            # other rows pinned than at setup: another split, initialised anew
+            warm = None if self._warm is None else self._unsplit(*self._warm)
+            self._pinned = pin
+            self._init(q, b, l, u)
+            if warm is not None:
+                self.warm_start(*warm)
+            return self._run()
         qp = self._qp
         kw = {"g": q}
+        if pin.any():
+            b = np.concatenate([b, u[pin]])
+            l, u = l[~pin], u[~pin]
         if P_changed:
-            kw["H"] = P.toarray()
+            kw["H"] = self._Pd
         if self._n_eq:
             kw["b"] = b
         if self._n_in:
@@ -178,10 +210,28 @@ class ProxQPBackend(QPBackend):
             qp.solve()
         r = qp.results
         status = r.info.status
-        ok = status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        out = proxsuite.proxqp.QPSolverOutput
+        ok = status == out.PROXQP_SOLVED
         x, y, w = np.array(r.x), np.array(r.y), np.array(r.z)
         if ok:
             self._warm = (x, y, w)
         else:
             self._warm = None
-        return BackendResult(x, y, w, ok, str(status).split(".")[-1], int(r.info.iter))
+        y, w = self._unsplit(x, y, w)[1:]
+        no_optimum = status in (out.PROXQP_PRIMAL_INFEASIBLE, out.PROXQP_DUAL_INFEASIBLE)
+        return BackendResult(x, y, w, ok, str(status).split(".")[-1], int(r.info.iter), no_optimum)
+
+    def _unsplit(self, x, y, w):
+        """``(x, y, w)`` of proxsuite's split (pinned rows as equalities) on the rows given."""
+        pin = self._pinned
+        if not pin.any():
+            return x, y, w
+        n_eq = self._Ad.shape[0]
+        full = np.empty(pin.size)
+        full[pin], full[~pin] = y[n_eq:], w
+        return x, y[:n_eq], full
+
+
+def _pinned(l, u) -> np.ndarray:
+    """Rows whose two finite bounds are equal."""
+    return (np.asarray(l) == np.asarray(u)) & np.isfinite(u)

@@ -192,6 +192,26 @@ class QPForm(ABC):
             columns of ``M``).
         """
 
+    def farkas_candidate(self, x: np.ndarray):
+        """A Farkas certificate's candidate from the ray ``x`` of an unbounded QP, or None.
+
+        A dual form whose QP is unbounded points along a ray whose multipliers of the
+        ``u_ini`` and bound rows prove the window infeasible
+        (:mod:`deepc_casadi.infeasibility`); a primal form has none (None, the default).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            The solver's last iterate along the ray.
+
+        Returns
+        -------
+        tuple of ndarray or None
+            ``(y, z)``: multipliers of ``Up g = u_ini`` and of the finite bounds (upper
+            then lower, u then y, as :class:`~deepc_casadi.infeasibility.FarkasCertifier`).
+        """
+        return None
+
     def screen_rows(self) -> np.ndarray | None:
         """Rows of ``C`` that are mostly inactive (for the row screening), or None.
 

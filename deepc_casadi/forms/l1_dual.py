@@ -199,6 +199,24 @@ class L1Dual(QPForm):
         """
         return dual_certificate_gap(checker, point)
 
+    def farkas_candidate(self, x):
+        """``(ν_up, μ)`` of the ray ``x``: ``Mᵀν = 0`` with ``ν_yp = η = 0`` on a ray, which is
+        ``Upᵀν_up + Gᵀμ = 0``, and ``ψ*`` decreasing along it is ``u_iniᵀν_up + hᵀμ < 0``.
+
+        Parameters
+        ----------
+        x : ndarray
+            The QP's last iterate along the ray.
+
+        Returns
+        -------
+        tuple of ndarray
+        """
+        nu = self.extra["z_scale"] * x
+        zs = self.z_slices
+        mu = [nu[zs[k]] for k in ("mu_u_hi", "mu_u_lo", "mu_y_hi", "mu_y_lo")]
+        return nu[zs["nu_up"]], np.concatenate(mu)
+
     def g_sensitivity(self, dx, dw):
         """``∂g = -∂w`` of the ``g`` rows.
 
