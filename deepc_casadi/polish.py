@@ -124,6 +124,33 @@ class ActiveSetPolisher:
                 out = self._repair(P, q, b, lo, hi, P_version, alt, go=go)
         return out
 
+    def from_guess(self, P, q, b, lo, hi, P_version: int, active, steps: int = 3):
+        """Polished ``(x, y, w)`` from a guessed active set ``(up, dn)``, with up to ``steps``
+        active-set steps (:meth:`_repair`) when the guess itself does not verify; None
+        otherwise (reason in ``last_reason``).
+
+        Parameters
+        ----------
+        P : ndarray
+            Dense Hessian.
+        q, b, lo, hi : ndarray
+            The QP vectors.
+        P_version : int
+            Tag of ``P``'s values (the factorization cache).
+        active : tuple of ndarray
+            ``(up, dn)`` boolean row masks.
+        steps : int
+            Active-set steps at most.
+
+        Returns
+        -------
+        tuple of ndarray or None
+        """
+        out = self._solve(P, q, b, lo, hi, P_version, active)
+        if out is None:
+            out = self._repair(P, q, b, lo, hi, P_version, active, steps=steps)
+        return out
+
     def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3, go=None):
         """Up to ``steps`` primal-dual active-set steps from the last KKT point: rows whose
         multiplier has the wrong sign leave the set, violated rows join it.

@@ -21,11 +21,14 @@ from .infeasibility import FarkasCertifier
 from .polish import ActiveSetPolisher
 from .problem import DeePCCost, symbol_for
 from .solution import Attempt, Certified, DeePCSolution
+from .tiny import TINY_WINDOW, l1_limit, window_scale
 
-__all__ = ["Stepper", "REUSED"]
+__all__ = ["Stepper", "REUSED", "TINY"]
 
 #: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
 REUSED = "reused active set"
+#: ``info["solver"]`` of a tiny window answered from the active set of its ℓ1 limit
+TINY = "ℓ1 limit of a tiny window"
 
 
 class Stepper:
@@ -72,6 +75,9 @@ class Stepper:
         self.polisher = ActiveSetPolisher(self.checker.Ad, self.checker.Cd, unit_rows)
         self._cost = DeePCCost(form.spec)
         self.farkas = FarkasCertifier(form.spec)
+        self._channel_scales = tuple(
+            np.maximum(np.abs(d).max(axis=0), 1e-300) for d in (u_data, y_data)
+        )
         self._deadline = None  # clock.now() deadline of the current step, or None
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
@@ -129,7 +135,10 @@ class Stepper:
         if not att.verdict.ok and not att.stopped_late and att.res.no_optimum:
             # the solver says there is no optimum: verified, that is the answer
             tried = self._infeasible(att, times)
-        if att.verdict.outcome is Outcome.INFEASIBLE:
+        if not (att.verdict.ok or att.stopped_late or att.verdict.outcome is Outcome.INFEASIBLE):
+            # before the fallback, whose solver has the same absolute tolerances
+            att = self._tiny_window(att, q, b, lo, hi, times) or att
+        if att.verdict.ok or att.verdict.outcome is Outcome.INFEASIBLE:
             pass
         elif not att.verdict.ok and att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
@@ -155,6 +164,35 @@ class Stepper:
         else:
             self._active = None
         return att
+
+    def _tiny_window(self, att: Attempt, q, b, lo, hi, times: dict) -> Attempt | None:
+        """A tiny window's answer from the active set of its ℓ1 limit (:mod:`.tiny`), when it
+        is certified; None otherwise."""
+        prm, sl = self._params, self._sl
+        if self.spec.reg_g != "l1" or window_scale(prm, sl, *self._channel_scales) > TINY_WINDOW:
+            return None
+        t0 = time.perf_counter()
+        u_ini, y_ini = prm[sl["u_ini"]], prm[sl["y_ini"]]
+        lam_g, lam_y = float(prm[sl["lambda_g"]][0]), float(prm[sl["lambda_y"]][0])
+        limit = l1_limit(self.spec, u_ini, y_ini, lam_g, lam_y)
+        guess = None
+        if limit is not None:
+            g, _, g_side, sigma_side = limit
+            guess = self.form.active_set_of(g_side, sigma_side, self.form.M @ g, lo, hi)
+        pol = None
+        if guess is not None:
+            pol = self.polisher.from_guess(self._Pd, q, b, lo, hi, self._P_version, guess)
+        times["polish"] += time.perf_counter() - t0
+        if pol is None:
+            return None
+        res = BackendResult(*pol, True, "active set of the window's ℓ1 limit")
+        new = self._evaluate(res, q, b, lo, hi, True, times)
+        if not new.verdict.ok:
+            return None
+        info = new.verdict.info
+        info.update(polished=True, solver=TINY, solver_time=time.perf_counter() - t0)
+        info["primary"] = {"status": att.verdict.reason, **att.verdict.info}
+        return new
 
     def _infeasible(self, att: Attempt, times: dict) -> bool:
         """Try to certify the window infeasible (the solver's ray, else the phase-1 LP); on

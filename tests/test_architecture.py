@@ -36,6 +36,7 @@ LAYERS = {
     "problem": 1,
     "checks": 1,
     "infeasibility": 1,  # the Farkas certificate of an infeasible window
+    "tiny": 1,  # the active set of a tiny window from its ℓ1 limit
     # the QP forms (plug-ins): problem + checks only
     "forms": 2,
     # one step: parameters, records, the attempts

@@ -217,21 +217,14 @@ def test_large_cases_are_certified_and_match_the_reference(name):
 # ------------------------------------------------------------------ issue 22: known failures
 # measured on this machine (AMD EPYC, proxqp default, fallback daqp), seed 0
 # (the ℓ2 and projection cases were certified after the optimality gap's floor check_tol·cost_scale
-# and DAQP's tight proximal re-solve landed)
-AT_REST_FAILS = {
-    ("l1", 1e-12): "inaccurate: optimality gap 1.00e+00 (J = λ_y‖y_ini‖₁ = 1.6e-07)",
-    ("l1", 1e-9): "inaccurate: optimality gap 1.00e+00",
-}
+# and DAQP's tight proximal re-solve landed; the ℓ1 ones, and the tiny ℓ1/ℓ1 windows, since the
+# active set of the window's ℓ1 limit, deepc_casadi/tiny.py)
 
 
 def _at_rest_params():
     for reg in ("l1", "l2", "projection"):
         for off in (0.0, 1e-12, 1e-9):
-            marks = ()
-            if (reg, off) in AT_REST_FAILS:
-                reason = f"issue 22: plant at rest on its reference: {AT_REST_FAILS[reg, off]}"
-                marks = pytest.mark.xfail(strict=True, reason=reason)
-            yield pytest.param(reg, off, marks=marks, id=f"{reg}-{off:g}")
+            yield pytest.param(reg, off, id=f"{reg}-{off:g}")
 
 
 @pytest.mark.parametrize(("reg", "offset"), list(_at_rest_params()))
@@ -260,19 +253,9 @@ def test_the_at_rest_closed_loop_is_certified():
     assert all(s == "solved" for s in controlled), set(controlled)
 
 
-TINY_FAILS = {
-    1e-9: "inaccurate: optimality gap 1.00e+00 (J = 1e-4: all of y_ini in σ_y), 0.5 s",
-}
-
-
 def _tiny_params():
     for k, scale in enumerate((1e-9, 1e-7, 1e-5, 1e-4)):
-        marks = ()
-        if scale in TINY_FAILS:
-            marks = pytest.mark.xfail(
-                strict=True, reason=f"issue 22: tiny past window, ℓ1/ℓ1: {TINY_FAILS[scale]}"
-            )
-        yield pytest.param(k, marks=marks, id=f"{scale:g}")
+        yield pytest.param(k, id=f"{scale:g}")
 
 
 @pytest.mark.parametrize("k", list(_tiny_params()))

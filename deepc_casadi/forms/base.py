@@ -212,6 +212,28 @@ class QPForm(ABC):
         """
         return None
 
+    def active_set_of(self, g: np.ndarray, sigma: np.ndarray, Mg: np.ndarray, lo, hi):
+        """The rows of ``C`` active at the QP point of a DeePC point ``(g, σ)``, or None.
+
+        A guess for the active-set polish (:mod:`deepc_casadi.tiny`): ``(up, dn)`` boolean
+        masks as :meth:`deepc_casadi.polish.ActiveSetPolisher.active_sets`. None (the
+        default): the form has no such map.
+
+        Parameters
+        ----------
+        g, sigma : ndarray
+            The DeePC point.
+        Mg : ndarray
+            ``[Up; Yp; Uf; Yf] g``.
+        lo, hi : ndarray
+            The step's row bounds.
+
+        Returns
+        -------
+        tuple of ndarray or None
+        """
+        return None
+
     def screen_rows(self) -> np.ndarray | None:
         """Rows of ``C`` that are mostly inactive (for the row screening), or None.
 

@@ -217,6 +217,44 @@ class L1Dual(QPForm):
         mu = [nu[zs[k]] for k in ("mu_u_hi", "mu_u_lo", "mu_y_hi", "mu_y_lo")]
         return nu[zs["nu_up"]], np.concatenate(mu)
 
+    def active_set_of(self, g, sigma, Mg, lo, hi):
+        """Rows active at the dual point of ``(g, σ)`` (or of their signs): ``g_i > 0`` at
+        ``-λ_g``, ``g_i < 0`` at ``+λ_g``; ``σ_i`` likewise at ``±λ_y`` (an ℓ1 slack);
+        ``μ = 0`` for every bound the plan ``Mg`` does not reach.
+
+        Parameters
+        ----------
+        g, sigma, Mg : ndarray
+            The DeePC point and ``M g``.
+        lo, hi : ndarray
+            Row bounds.
+
+        Returns
+        -------
+        tuple of ndarray
+        """
+        up, dn = np.zeros(lo.size, bool), np.zeros(lo.size, bool)
+        rows = self.extra["g_rows"]
+        cut = 1e-9 * max(np.abs(g).max(initial=0.0), 1e-300)
+        up[rows], dn[rows] = g < -cut, g > cut
+        k = rows.stop
+        if self.spec.reg_y == "l1":
+            ks = sigma.size
+            cut = 1e-9 * max(np.abs(sigma).max(initial=0.0), 1e-300)
+            up[k : k + ks], dn[k : k + ks] = sigma > cut, sigma < -cut
+            k += ks
+        s = self.spec
+        plan = Mg[(s.m + s.p) * s.T_ini :]
+        ulo, uhi, ylo, yhi = s.stacked_bounds()
+        mm, slack = s.m * s.N, []
+        # the μ blocks' order: u upper, u lower, y upper, y lower (finite bounds only)
+        for bound, base, sign in ((uhi, 0, 1.0), (ulo, 0, -1.0), (yhi, mm, 1.0), (ylo, mm, -1.0)):
+            idx = np.flatnonzero(np.isfinite(bound))
+            slack.append(sign * (bound[idx] - plan[base + idx]) / (1.0 + np.abs(bound[idx])))
+        slack = np.concatenate(slack)
+        dn[k : k + slack.size] = slack > 1e-9
+        return up, dn
+
     def g_sensitivity(self, dx, dw):
         """``∂g = -∂w`` of the ``g`` rows.
 
