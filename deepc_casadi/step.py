@@ -135,7 +135,8 @@ class Stepper:
         if not att.verdict.ok and not att.stopped_late and att.res.no_optimum:
             # the solver says there is no optimum: verified, that is the answer
             tried = self._infeasible(att, times)
-        if not (att.verdict.ok or att.stopped_late or att.verdict.outcome is Outcome.INFEASIBLE):
+        small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
+        if small and not (att.verdict.ok or att.stopped_late or tried):
             # before the fallback, whose solver has the same absolute tolerances
             att = self._tiny_window(att, q, b, lo, hi, times) or att
         if att.verdict.ok or att.verdict.outcome is Outcome.INFEASIBLE:
@@ -156,6 +157,8 @@ class Stepper:
             att.verdict.info["fallback_solver"] = self.fallback_solver
             if not att.verdict.ok and att.stopped_late:
                 self._time_out(att, limit)  # the fallback ran out of what was left
+        if not (small or att.verdict.ok or att.stopped_late or tried):
+            att = self._tiny_window(att, q, b, lo, hi, times) or att
         if not (att.verdict.ok or att.stopped_late or tried):
             # every solver failed: the phase-1 LP tells an infeasible window apart
             self._infeasible(att, times)
@@ -166,18 +169,17 @@ class Stepper:
         return att
 
     def _tiny_window(self, att: Attempt, q, b, lo, hi, times: dict) -> Attempt | None:
-        """A tiny window's answer from the active set of its ℓ1 limit (:mod:`.tiny`), when it
-        is certified; None otherwise."""
+        """An answer from the active set of the window's ℓ1 limit (:mod:`.tiny`: tiny past
+        windows, and small ``g`` such as a plant at rest told to move), when it is
+        certified; None otherwise."""
         prm, sl = self._params, self._sl
-        if self.spec.reg_g != "l1" or window_scale(prm, sl, *self._channel_scales) > TINY_WINDOW:
+        if self.spec.reg_g != "l1" or self._late():
             return None
         t0 = time.perf_counter()
-        u_ini, y_ini = prm[sl["u_ini"]], prm[sl["y_ini"]]
-        lam_g, lam_y = float(prm[sl["lambda_g"]][0]), float(prm[sl["lambda_y"]][0])
-        limit = l1_limit(self.spec, u_ini, y_ini, lam_g, lam_y)
+        limit = l1_limit(self.spec, prm, sl)
         guess = None
         if limit is not None:
-            g, _, g_side, sigma_side = limit
+            g, g_side, sigma_side = limit
             guess = self.form.active_set_of(g_side, sigma_side, self.form.M @ g, lo, hi)
         pol = None
         if guess is not None:

@@ -22,7 +22,7 @@ TINY_WINDOW = 1e-3
 
 
 def window_scale(params: np.ndarray, sl: dict, u_sc: np.ndarray, y_sc: np.ndarray) -> float:
-    """``max |entry| / channel scale`` over ``u_ini``, ``y_ini``, ``y_ref`` and ``u_ref``.
+    """``max |entry| / channel scale`` over the past window ``u_ini``, ``y_ini``.
 
     Parameters
     ----------
@@ -38,66 +38,63 @@ def window_scale(params: np.ndarray, sl: dict, u_sc: np.ndarray, y_sc: np.ndarra
     float
     """
     m, p = u_sc.size, y_sc.size
-    parts = (("u_ini", u_sc, m), ("y_ini", y_sc, p), ("y_ref", y_sc, p), ("u_ref", u_sc, m))
+    parts = (("u_ini", u_sc, m), ("y_ini", y_sc, p))
     return max(
         float(np.abs(params[sl[k]].reshape(-1, n) / sc).max(initial=0.0)) for k, sc, n in parts
     )
 
 
-def l1_limit(spec, u_ini, y_ini, lam_g: float, lam_y: float):
-    """The ℓ1 limit of a window (module docstring), or None when HiGHS fails.
+def l1_limit(spec, params: np.ndarray, sl: dict):
+    """The ℓ1 limit of a window (module docstring), or None when it is unbounded or HiGHS
+    fails.
 
-    The sides returned mark the support of ``g`` and ``σ`` and also the entries at zero
-    whose dual constraint is tight (``|(Mᵀy)_i| = λ_g``, ``|y_i| = λ_y``): the limit is
-    degenerate (fewer nonzeros than equality rows), its dual is then not fixed by the support
-    alone, and the tight rows are what pin it in the active-set solve.
+    The limit keeps the tracking cost's gradient at ``g = 0`` (``-2 Yfᵀ Q y_ref - 2 Ufᵀ R
+    u_ref``, linear, so the limit stays homogeneous in the window): a small past window with
+    a reference far away (a plant at rest told to move) has a small ``g`` too. The sides
+    returned mark the support of ``g`` and ``σ`` and also the entries at zero whose reduced
+    cost is 0: the limit is degenerate (fewer nonzeros than equality rows), its dual is then
+    not fixed by the support alone, and those tight rows pin it in the active-set solve.
 
     Parameters
     ----------
     spec : ProblemSpec
         The problem (``reg_g = "l1"``); with ``reg_y = "l2"`` the slack is free in the limit.
-    u_ini, y_ini : ndarray
-        The window, time-major.
-    lam_g, lam_y : float
-        The weights.
+    params : ndarray
+        The step's parameter vector (window, references, weights); ``sl`` its slices.
+    sl : dict
+        ``ProblemSpec.param_slices()``.
 
     Returns
     -------
-    g, sigma : ndarray
-        The limit's point (at the window's scale).
+    g : ndarray
+        The limit's ``g`` (at the window's scale).
     g_side, sigma_side : ndarray
         ``±1`` on the entries taken as active with that sign (``-1``: ``g_i < 0``), 0 else.
     None
-        When HiGHS does not solve the limit.
+        When the limit is unbounded or HiGHS does not solve it.
     """
     from scipy.optimize import linprog  # only on a failed step
 
+    lam_g, lam_y = float(params[sl["lambda_g"]][0]), float(params[sl["lambda_y"]][0])
     Nc, ku, ks = spec.Up.shape[1], spec.Up.shape[0], spec.Yp.shape[0]
-    rhs = np.concatenate([u_ini, y_ini])
+    rhs = np.concatenate([params[sl["u_ini"]], params[sl["y_ini"]]])
     alpha = float(np.abs(rhs).max(initial=0.0))
     if not alpha > 0.0:
-        return None  # the window is 0: no direction to scale to
+        return None  # a zero past window: no direction to scale to
+    N = spec.N
+    Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
+    d = -2.0 * (spec.Yf.T @ (Qb @ params[sl["y_ref"]]) + spec.Uf.T @ (Rb @ params[sl["u_ref"]]))
     w_s = lam_y if spec.reg_y == "l1" else 0.0
-    c = np.concatenate([np.full(2 * Nc, lam_g), np.full(2 * ks, w_s)])
+    c = np.concatenate([lam_g + d, lam_g - d, np.full(2 * ks, w_s)])
     I, Z = np.eye(ks), np.zeros((ku, 2 * ks))
     A = np.block([[spec.Up, -spec.Up, Z], [spec.Yp, -spec.Yp, -I, I]])
     out = linprog(c, A_eq=A, b_eq=rhs / alpha, bounds=(0.0, None), method="highs")
     if out.status != 0:
-        return None
-    x = out.x * alpha
-    g, sigma = x[:Nc] - x[Nc : 2 * Nc], x[2 * Nc : 2 * Nc + ks] - x[2 * Nc + ks :]
-    y = np.asarray(out.eqlin.marginals)  # the limit's dual: |[Up; Yp]ᵀy| <= λ_g
-    r = np.vstack([spec.Up, spec.Yp]).T @ y
-    g_side = _side(g, r, lam_g)
-    sigma_side = _side(sigma, y[ku:], lam_y) if spec.reg_y == "l1" else np.zeros(ks)
-    return g, sigma, g_side, sigma_side
-
-
-def _side(v: np.ndarray, dual: np.ndarray, lam: float) -> np.ndarray:
-    """``sign(v)`` on the support of ``v``; on its zeros ``sign(dual)`` where ``|dual| = λ``
-    (HiGHS' dual has the sign of ``v`` on the support)."""
-    cut = 1e-9 * max(np.abs(v).max(initial=0.0), 1e-300)
-    side = np.where(np.abs(v) > cut, np.sign(v), 0.0)
-    tight = (side == 0.0) & (np.abs(dual) >= lam * (1.0 - 1e-7))
-    side[tight] = np.sign(dual[tight])
-    return side
+        return None  # unbounded: the reference pulls harder than λ_g, curvature matters
+    x, rc = out.x * alpha, np.asarray(out.lower.marginals)  # reduced costs: tight where 0
+    tight = (x > 1e-9 * max(x.max(initial=0.0), 1e-300)) | (rc <= 1e-7 * (np.abs(c) + lam_g))
+    side = tight[:Nc].astype(float) - tight[Nc : 2 * Nc]
+    sigma_side = tight[2 * Nc : 2 * Nc + ks].astype(float) - tight[2 * Nc + ks :]
+    if spec.reg_y != "l1":
+        sigma_side[:] = 0.0
+    return x[:Nc] - x[Nc : 2 * Nc], side, sigma_side

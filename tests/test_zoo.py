@@ -290,11 +290,5 @@ def test_an_infeasible_window_is_reported_infeasible(reg):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 22: rocket-like (Hankel condition 5e9), ℓ1, closed loop from hover: every "
-    "step 'inaccurate: optimality gap 1e-3..6e-3' (proxqp PROXQP_MAX_ITER_REACHED after ~1 s, "
-    "the daqp fallback's answer not optimal); 0 of 15 certified in bench_zoo, any solver",
-)
 def test_the_ill_conditioned_rocket_closed_loop_is_certified():
     _closed_loop_certified("rocket-like", "l1", steps=3)
