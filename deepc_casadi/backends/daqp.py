@@ -288,9 +288,16 @@ class DAQPBackend(QPBackend):
         Hx = self._H @ x
         stat = Hx + q + self._K_solver.T @ lam
         up, dn = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
+        # a row within DAQP's primal tolerance of its bound is on it (the polish puts it
+        # there): λ_y = 1e4 times a 1e-9 slack is no sign of a solve stopped short, and
+        # counting it sent 129 of 200 paper steps of the ℓ2 form with an ℓ1 slack to the
+        # second solve (3x the step)
+        ptol = self._settings.get("primal_tol", 1e-9)
         with np.errstate(invalid="ignore"):
-            comp = np.where(up > 0.0, up * np.abs(bu - Kx), 0.0).sum()
-            comp += np.where(dn > 0.0, dn * np.abs(Kx - bl), 0.0).sum()
+            s_up = np.maximum(np.abs(bu - Kx) - ptol * (1.0 + np.abs(bu)), 0.0)
+            s_dn = np.maximum(np.abs(Kx - bl) - ptol * (1.0 + np.abs(bl)), 0.0)
+            comp = np.where(up > 0.0, up * s_up, 0.0).sum()
+            comp += np.where(dn > 0.0, dn * s_dn, 0.0).sum()
         gap = comp + np.abs(stat) @ np.abs(x)
         return float(gap / max(abs(0.5 * x @ Hx + q @ x), 1e-300))
 
