@@ -79,6 +79,7 @@ class Stepper:
             np.maximum(np.abs(d).max(axis=0), 1e-300) for d in (u_data, y_data)
         )
         self._deadline = None  # clock.now() deadline of the current step, or None
+        self._farkas_tried = False  # this step's infeasibility certificate was searched
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
@@ -129,17 +130,15 @@ class Stepper:
             self._Pd = self._P.toarray()
             self._P_version += 1
             self.checker.set_hessian(self._Pd, self._P_version)
+        self._farkas_tried = False
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
-        tried = False
-        if not att.verdict.ok and not att.stopped_late and att.res.no_optimum:
-            # the solver says there is no optimum: verified, that is the answer
-            tried = self._infeasible(att, times)
+        infeasible = att.verdict.outcome is Outcome.INFEASIBLE
         small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
-        if small and not (att.verdict.ok or att.stopped_late or tried):
+        if small and not (att.verdict.ok or att.stopped_late or infeasible):
             # before the fallback, whose solver has the same absolute tolerances
             att = self._tiny_window(att, q, b, lo, hi, times) or att
-        if att.verdict.ok or att.verdict.outcome is Outcome.INFEASIBLE:
+        if att.verdict.ok or infeasible:
             pass
         elif not att.verdict.ok and att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
@@ -157,10 +156,11 @@ class Stepper:
             att.verdict.info["fallback_solver"] = self.fallback_solver
             if not att.verdict.ok and att.stopped_late:
                 self._time_out(att, limit)  # the fallback ran out of what was left
-        if not (small or att.verdict.ok or att.stopped_late or tried):
+        infeasible = att.verdict.outcome is Outcome.INFEASIBLE
+        if not (small or att.verdict.ok or att.stopped_late or infeasible):
             att = self._tiny_window(att, q, b, lo, hi, times) or att
-        if not (att.verdict.ok or att.stopped_late or tried):
-            # every solver failed: the phase-1 LP tells an infeasible window apart
+        if not (att.verdict.ok or att.stopped_late or infeasible or self._farkas_tried):
+            # every solver failed: the phase-1 least squares tells an infeasible window apart
             self._infeasible(att, times)
         if att.verdict.ok:
             self._remember(att, q, b, lo, hi)
@@ -197,8 +197,8 @@ class Stepper:
         return new
 
     def _infeasible(self, att: Attempt, times: dict) -> bool:
-        """Try to certify the window infeasible (the solver's ray, else the phase-1 LP); on
-        success ``att.verdict`` becomes :attr:`Outcome.INFEASIBLE`. True when tried."""
+        """Try to certify the window infeasible (the solver's ray, else the phase 1); on
+        success ``att.verdict`` becomes :attr:`Outcome.INFEASIBLE` (and True is returned)."""
         t0 = time.perf_counter()
         u_ini, tol = self._params[self._sl["u_ini"]], self.settings.check_tol
         res, cert = att.res, None
@@ -209,11 +209,12 @@ class Stepper:
         if cert is None:
             cert = self.farkas.phase1(u_ini, tol)
         times["infeasibility"] = times.get("infeasibility", 0.0) + time.perf_counter() - t0
+        self._farkas_tried = True
         if cert is not None:
             info = att.verdict.info
             info.update(farkas_radius=cert.radius, farkas_residual=cert.residual)
             att.verdict = Verdict(Outcome.INFEASIBLE, cert.status(), info)
-        return True
+        return cert is not None
 
     def _attempt(self, k: int, q, b, lo, hi, times: dict) -> Attempt:
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
@@ -228,11 +229,16 @@ class Stepper:
         t_solver = time.perf_counter() - t0
         times["solver"] += t_solver
         self.backends[k][1] = self._P_version
+        if res.no_optimum and not res.ok and not self._farkas_tried and not self._late():
+            # the solver says there is no optimum: verified, that is the answer (no polish,
+            # no fallback); a claim that does not verify goes the usual way
+            att = self._evaluate(res, q, b, lo, hi, False, times)
+            if self._infeasible(att, times):
+                att.verdict.info.update(polished=False, solver=backend.name, solver_time=t_solver)
+                return att
         raw = (res.x, res.y, res.w)
         polished = False
         pol = self.settings.polish
-        if res.no_optimum and not res.ok:
-            pol = "never"  # no optimum to polish: the step verifies the claim instead
         if pol == "always" or (pol == "auto" and self.spec.reg_y == "l1"):
             # an ℓ1 slack's raw σ ≈ 1e-13 instead of 0 is a visible cost error at λ_y
             polished = self._polish(res, q, b, lo, hi, times)
