@@ -382,6 +382,7 @@ STATUS = {
     "ENONFINITE": (3, "u_plan or a residual is NaN or infinite"),
     "EBOUNDS": (4, "u_plan violates an input bound by more than TOL (1 + abs(bound))"),
     "EKKT": (5, "a scaled KKT residual of the QP exceeds TOL"),
+    "EGAP": (6, "the optimality certificate (l1 dual, daqp) exceeds TOL: not certified optimal"),
 }
 CHECKS = ("primal", "dual", "complementarity")
 DEFAULT_TOL = 1e-6
@@ -952,7 +953,37 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
         unit_coef=_c_array("casadi_real", f"{name}_unit_coef", coefs),
         has_fallback=int(fallback is not None),
         fallback_eps=repr(fallback if fallback is not None else 0.0),
+        **_gap_template(ctrl, name),
     )
+
+
+def _gap_template(ctrl: DeePC, name: str) -> dict:
+    """The C optimality certificate's constants: the dual forms (their plan read from the
+    row multipliers) only; the data and weights of ``J(g)`` and the gap's floor."""
+    if ctrl.form.plan_matrix()[1] != "w":
+        return {"gap_enabled": 0, "gap_arrays": ""}
+    spec, N = ctrl.spec, name.upper()
+    M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+    k1, k2 = spec.m * spec.T_ini, (spec.m + spec.p) * spec.T_ini
+    macros = {
+        "GAP_NM": M.shape[0],
+        "GAP_UP": k1,
+        "GAP_NY": spec.p * spec.T_ini,
+        "GAP_UF": k2,
+        "GAP_YF": k2 + spec.m * spec.N,
+        "GAP_HORIZON": spec.N,
+        "GAP_P": spec.p,
+        "GAP_MU": spec.m,
+        "GAP_L1_SLACK": int(spec.reg_y == "l1"),
+        "GAP_FLOOR": repr(max(ctrl.check_tol * ctrl._checker.cost_scale, 1e-300)),
+    }
+    arrays = [
+        _macro_lines(N, macros),
+        _c_array("casadi_real", f"{name}_gap_M", M.ravel(), "row-major [Up; Yp; Uf; Yf]"),
+        _c_array("casadi_real", f"{name}_gap_Q", spec.Q.ravel(), "output weight (p x p)"),
+        _c_array("casadi_real", f"{name}_gap_R", spec.R.ravel(), "input weight (m x m)"),
+    ]
+    return {"gap_enabled": 1, "gap_arrays": "\n".join(arrays)}
 
 
 def _opt_level_for(data_fn: ca.Function) -> str:

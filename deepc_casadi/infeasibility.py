@@ -51,7 +51,13 @@ class Infeasibility:
     source: str
 
     def status(self) -> str:
-        """The ``DeePCSolution.status`` text: ``"infeasible: ..."``."""
+        """The ``DeePCSolution.status`` text.
+
+        Returns
+        -------
+        str
+            ``"infeasible: ..."`` with the rows combined and the radius.
+        """
         return (
             f"infeasible: no plan meets the past window and the bounds (Farkas certificate "
             f"from the {self.source} on the {self.rows} rows: every g meeting them has "

@@ -80,6 +80,7 @@ class Stepper:
         )
         self._deadline = None  # clock.now() deadline of the current step, or None
         self._farkas_tried = False  # this step's infeasibility certificate was searched
+        self._small = False  # this step's past window is tiny (deepc_casadi/tiny.py)
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
@@ -131,13 +132,10 @@ class Stepper:
             self._P_version += 1
             self.checker.set_hessian(self._Pd, self._P_version)
         self._farkas_tried = False
+        self._small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
         infeasible = att.verdict.outcome is Outcome.INFEASIBLE
-        small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
-        if small and not (att.verdict.ok or att.stopped_late or infeasible):
-            # before the fallback, whose solver has the same absolute tolerances
-            att = self._tiny_window(att, q, b, lo, hi, times) or att
         if att.verdict.ok or infeasible:
             pass
         elif not att.verdict.ok and att.stopped_late:
@@ -157,7 +155,7 @@ class Stepper:
             if not att.verdict.ok and att.stopped_late:
                 self._time_out(att, limit)  # the fallback ran out of what was left
         infeasible = att.verdict.outcome is Outcome.INFEASIBLE
-        if not (small or att.verdict.ok or att.stopped_late or infeasible):
+        if not (self._small or att.verdict.ok or att.stopped_late or infeasible):
             att = self._tiny_window(att, q, b, lo, hi, times) or att
         if not (att.verdict.ok or att.stopped_late or infeasible or self._farkas_tried):
             # every solver failed: the phase-1 least squares tells an infeasible window apart
@@ -184,7 +182,7 @@ class Stepper:
         pol = None
         if guess is not None:
             pol = self.polisher.from_guess(self._Pd, q, b, lo, hi, self._P_version, guess)
-        times["polish"] += time.perf_counter() - t0
+        times["l1_limit"] = times.get("l1_limit", 0.0) + time.perf_counter() - t0
         if pol is None:
             return None
         res = BackendResult(*pol, True, "active set of the window's ℓ1 limit")
@@ -193,7 +191,8 @@ class Stepper:
             return None
         info = new.verdict.info
         info.update(polished=True, solver=TINY, solver_time=time.perf_counter() - t0)
-        info["primary"] = {"status": att.verdict.reason, **att.verdict.info}
+        if att is not None:
+            info["primary"] = {"status": att.verdict.reason, **att.verdict.info}
         return new
 
     def _infeasible(self, att: Attempt, times: dict) -> bool:
@@ -224,6 +223,13 @@ class Stepper:
             reused = self._reuse(backend, q, b, lo, hi, times)
             if reused is not None:
                 return reused
+            if self._small:
+                # the solvers' absolute tolerances are of a tiny window's own size: its ℓ1
+                # limit first (the rocket from hover: 30 ms instead of proxqp's 1000
+                # iterations and then the limit)
+                limit = self._tiny_window(None, q, b, lo, hi, times)
+                if limit is not None:
+                    return limit
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0
@@ -255,6 +261,18 @@ class Stepper:
                 att, polished = second, True
             else:
                 res.x, res.y, res.w = raw
+        if not att.verdict.ok and hasattr(backend, "refine"):
+            # a solver's own second, tighter pass (DAQP's proximal iterations), asked only
+            # for an answer that failed (it keeps the step's deadline itself)
+            t1 = time.perf_counter()
+            res2 = backend.refine()
+            t_solver += time.perf_counter() - t1
+            times["solver"] += time.perf_counter() - t1
+            if res2 is not None and res2.ok:
+                done = pol != "never" and self._polish(res2, q, b, lo, hi, times)
+                second = self._evaluate(res2, q, b, lo, hi, done, times)
+                if second.verdict.ok:
+                    att, polished = second, done
         att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
         # decided once, here: a solver that stopped just before the deadline is not reset
         # and then reported late
@@ -372,7 +390,8 @@ class Stepper:
         self._active = self.polisher.active_sets(res.w, lo, hi)
         primary = self.backends[0][0]
         # answered without the screening, or its failed answer rescued by the polish
-        not_its_answer = "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
+        not_its_answer = "fallback_solver" in info or info.get("solver") in (REUSED, TINY)
+        not_its_answer = not_its_answer or not res.ok
         if not_its_answer and getattr(primary, "uses_prediction", False):
             # the row screening builds its next working set around the latest solution
             primary.warm_start(res.x, res.y, res.w)

@@ -243,7 +243,7 @@ def test_readme_without_bounds_says_so(paper_data, tmp_path):
 # ------------------------------------------------------------------ exported controllers
 
 STATUS_OK, STATUS_EPARAM, STATUS_ESOLVER = 0, 1, 2
-STATUS_EBOUNDS, STATUS_EKKT = 4, 5
+STATUS_EBOUNDS, STATUS_EKKT, STATUS_EGAP = 4, 5, 6
 U_BOUND = 0.5
 
 # (solver, reg_g, reg_y): one build each, every one with input bounds |u| <= 0.5, which are
@@ -316,7 +316,7 @@ def test_controller_matches_python(exported):
         sol = ctrl.solve(*ini, y_ref, u_ref=u_ref, lambda_g=lam)
         params = ctrl.qp_data(*ini, y_ref, u_ref=u_ref, lambda_g=lam)["params"]
         rc, status, out = _run(d, params)
-        assert status in range(6), out
+        assert status in range(7), out
         assert rc == (0 if status == STATUS_OK else 3)
         statuses.append(status)
         if status != STATUS_OK:
@@ -492,8 +492,91 @@ def test_daqp_false_infeasibility_is_retried(exported):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rc, status, raw = _run(d, params, prog="./prog_nopolish")
-    assert (rc, status) == (0, STATUS_OK) and raw["polished"][0] == 0
+    # unpolished, the answer is off by more than the certificate allows: EGAP, not success
+    assert (rc, status) == (3, STATUS_EGAP) and raw["polished"][0] == 0
+    assert abs(raw["gap"][0]) > 1e-6
     assert np.abs(raw["u_plan"].reshape(12, 2) - sol.u).max() > 1e-8
+
+
+_GAP_DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "deepc.h"
+static void show(const char* label, const double* v, int n) {
+  int k;
+  printf("%s", label);
+  for (k = 0; k < n; ++k) printf(" %.17g", v[k]);
+  printf("\n");
+}
+int main(int argc, char** argv) {
+  static double p[DEEPC_N_PARAMS], u[DEEPC_N_PLAN];
+  int k;
+  for (k = 0; k < DEEPC_N_PARAMS && k + 1 < argc; ++k) p[k] = atof(argv[k + 1]);
+  printf("status %d\n", deepc_step(p, u));
+  printf("gap %.17g\n", deepc_gap());
+  show("x", deepc_primal(), DEEPC_N_PRIMAL);
+  show("lam", deepc_multipliers(), DEEPC_N_ROWS);
+  return 0;
+}
+"""
+
+
+@pytest.mark.slow
+def test_daqp_l1_step_certifies_its_answer_like_python(exported):
+    """The exported ℓ1 step's optimality certificate (J(g) minus the dual bound at ν scaled
+    into the feasible set, relative to max(|J|, check_tol·cost_scale)) equals the same
+    certificate computed here in numpy from the C answer (x, λ) and the reference's J(g); a
+    window is status 0 only with the gap within TOL, and every window DeePC.solve certifies
+    is status 0."""
+    from reference import evaluate_deepc
+
+    solver, ctrl, d, _, u, y = _daqp_only(exported)
+    if ctrl.reg_g != "l1":
+        pytest.skip("the certificate of the ℓ1 dual")
+    checked = 0
+    (d / "gap_driver.c").write_text(_GAP_DRIVER)
+    cmd = _build_cmd(d, out="gap_driver")
+    cmd[cmd.index("main.c")] = "gap_driver.c"
+    proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rng = np.random.default_rng(3)
+    for k, y_ref, lam, u_ref_scale in WINDOWS:
+        u_ref = rng.normal(scale=u_ref_scale, size=(12, 2)) if u_ref_scale else None
+        ini = (u[k : k + 2], y[k : k + 2])
+        sol = ctrl.solve(*ini, y_ref, u_ref=u_ref, lambda_g=lam)
+        data = ctrl.qp_data(*ini, y_ref, u_ref=u_ref, lambda_g=lam)
+        rc, status, out = _run(d, data["params"], prog="./gap_driver")
+        x, w = out["x"], out["lam"]
+        g = -w[: ctrl.spec.Nc]
+        lam_g = ctrl.lambda_g if lam is None else lam
+        J = evaluate_deepc(
+            u, y, 2, 12, *ini, np.tile(y_ref, (12, 1)), g,
+            Q=ctrl.spec.Q, R=ctrl.spec.R, lambda_g=lam_g,
+            lambda_y=ctrl.lambda_y, reg_g="l1", reg_y=ctrl.reg_y,
+            u_ref=np.zeros((12, 2)) if u_ref is None else u_ref,
+        )["cost"]  # fmt: skip
+        P, q, C = data["P"].toarray(), data["q"], data["C"].toarray()
+        lo, hi = data["l"], data["u"]
+        # ν into the dual's feasible set: single-variable rows clipped, then scaled
+        xf = x.copy()
+        single = np.flatnonzero((C != 0).sum(axis=1) == 1)
+        for r in single:
+            j = int(np.flatnonzero(C[r])[0])
+            xf[j] = np.clip(C[r, j] * xf[j], lo[r], hi[r]) / C[r, j]
+        Cx = C @ xf
+        ratio = np.ones_like(Cx)
+        ratio[Cx > hi] = hi[Cx > hi] / Cx[Cx > hi]
+        ratio[Cx < lo] = lo[Cx < lo] / Cx[Cx < lo]
+        s = max(ratio.min(), 0.0)
+        floor = ctrl.check_tol * ctrl._checker.cost_scale
+        gap = (J + 0.5 * s * s * xf @ P @ xf + s * q @ xf) / max(abs(J), floor)
+        if status in (STATUS_OK, STATUS_EGAP):
+            assert out["gap"][0] == pytest.approx(gap, rel=1e-6, abs=1e-10), k
+            assert (status == STATUS_OK) == (abs(gap) <= 1e-6)
+            checked += 1
+        if sol.status == "solved":
+            assert status == STATUS_OK, (k, status, out.get("gap"))
+    assert checked == len(WINDOWS)
 
 
 def test_daqp_step_sequence_mode(exported):

@@ -67,5 +67,4 @@ def test_tiny_windows_are_answered_from_the_limit(k):
     case = zoo.build("tiny-windows")
     sol = DeePC(**case.deepc_kwargs("l1")).solve(*case.windows[k])
     assert sol.status == "solved" and sol.info["solver"] == TINY
-    # the primary's answer (all of y_ini in σ) is kept in the record
-    assert sol.info["primary"]["status"].startswith(("inaccurate", "solver"))
+    assert sol.info["times"]["l1_limit"] > 0.0

@@ -220,6 +220,7 @@ class DAQPBackend(QPBackend):
         BackendResult
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
+        self._pending = None
         if P_changed:
             self._set_hessian(P.toarray())
         bu = np.concatenate([b, u])
@@ -257,13 +258,38 @@ class DAQPBackend(QPBackend):
             and not self._late()
             and self._gap(x, q, lam, bu, bl) > GAP_TOLERANCE
         ):
+            # not now: the controller asks for it (refine) only when this answer fails its
+            # checks; run every time, it ran to the iteration limit on the coupled masses'
+            # ℓ1 dual (2000 iterations, ~3 s per step) whose first answers are certified
             kw.update(eta_prox=PROX_TOLERANCE, dual_start=lam)
-            self._limit_time(kw, own, clock.now() - t_start)
-            x, _, flag, info = _daqp.solve(
-                self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw
-            )
-            iterations += int(info["iterations"])
-            lam = np.asarray(info["lam"], dtype=float)
+            self._pending = (kw, q, bu, bl, own)
+        status = _MESSAGES.get(flag, f"exitflag {flag}")
+        if retried:
+            status += " (after cycling, with DAQP's automatic eps_prox)"
+        return self._result(x, lam, flag, status, iterations)
+
+    def refine(self) -> BackendResult | None:
+        """The last solve finished with ``eta_prox =`` :data:`PROX_TOLERANCE`, warm-started
+        from its multipliers, when its Lagrangian gap was above :data:`GAP_TOLERANCE`; None
+        otherwise (and after this call: one refinement per solve).
+
+        Returns
+        -------
+        BackendResult or None
+            As :meth:`solve`; a refinement that does not converge is ``ok=False``.
+        """
+        pending, self._pending = getattr(self, "_pending", None), None
+        if pending is None or self._late():
+            return None
+        kw, q, bu, bl, own = pending
+        self._limit_time(kw, own, 0.0)
+        x, _, flag, info = _daqp.solve(self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw)
+        lam = np.asarray(info["lam"], dtype=float)
+        status = _MESSAGES.get(flag, f"exitflag {flag}") + " (refined, eta_prox 1e-12)"
+        return self._result(x, lam, flag, status, int(info["iterations"]))
+
+    def _result(self, x, lam, flag: int, status: str, iterations: int) -> BackendResult:
+        """The answer in the library's variables; keeps a successful one's multipliers."""
         ok = flag in (1, 2)
         if ok:
             self._lam = lam
@@ -274,9 +300,6 @@ class DAQPBackend(QPBackend):
         x = np.asarray(x, dtype=float)
         if self._factor is not None:
             x = _triangular(self._factor, x, lower=True, trans="T", check_finite=False)
-        status = _MESSAGES.get(flag, f"exitflag {flag}")
-        if retried:
-            status += " (after cycling, with DAQP's automatic eps_prox)"
         return BackendResult(
             x, lam[: self._n_eq], lam[self._n_eq :], ok, status, iterations, flag in (-1, -3)
         )

@@ -130,6 +130,28 @@ class GuardedBackend(QPBackend):
         except Exception as exc:  # noqa: BLE001 - whatever the solver raises, the step failed
             self.inner.reset()
             return self._failed(f"raised {type(exc).__name__}: {exc}")
+        return self._checked(res)
+
+    def refine(self) -> BackendResult | None:
+        """The inner backend's refinement of its last answer (``refine()``), checked like a
+        solve; None when it has none.
+
+        Returns
+        -------
+        BackendResult or None
+        """
+        method = getattr(self.inner, "refine", None)
+        if method is None:
+            return None
+        try:
+            res = method()
+        except Exception as exc:  # noqa: BLE001 - whatever the solver raises, the step failed
+            self.inner.reset()
+            return self._failed(f"raised {type(exc).__name__}: {exc}")
+        return None if res is None else self._checked(res)
+
+    def _checked(self, res) -> BackendResult:
+        """``res`` as flat float arrays of the set-up sizes, or a failure saying why not."""
         n, n_eq, n_in = self._sizes
         try:
             x = np.asarray(res.x, dtype=float).reshape(-1)
