@@ -18,7 +18,7 @@ import numpy as np
 __all__ = ["TINY_WINDOW", "window_scale", "l1_limit"]
 
 #: largest window entry, relative to its channel's data scale, that counts as tiny
-TINY_WINDOW = 1e-3
+TINY_WINDOW = 1e-5
 
 
 def window_scale(params: np.ndarray, sl: dict, u_sc: np.ndarray, y_sc: np.ndarray) -> float:
