@@ -17,11 +17,13 @@ import numpy as np
 from . import clock
 from .backends import BackendResult
 from .checks import AnswerChecker, Outcome, Verdict
+from .infeasibility import FarkasCertifier
 from .polish import ActiveSetPolisher
 from .problem import DeePCCost, symbol_for
 from .solution import Attempt, Certified, DeePCSolution
+from .tiny import TINY_WINDOW, l1_limit, window_scale
 
-__all__ = ["Stepper", "REUSED"]
+__all__ = ["Stepper", "REUSED", "TINY"]
 
 # the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
 # np.all add a Python frame per call on the step's path
@@ -29,6 +31,8 @@ _all = np.logical_and.reduce
 
 #: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
 REUSED = "reused active set"
+#: ``info["solver"]`` of a tiny window answered from the active set of its ℓ1 limit
+TINY = "ℓ1 limit of a tiny window"
 
 
 class Stepper:
@@ -74,7 +78,13 @@ class Stepper:
         self.checker.set_hessian(self._Pd, self._P_version)
         self.polisher = ActiveSetPolisher(self.checker.Ad, self.checker.Cd, unit_rows)
         self._cost = DeePCCost(form.spec)
+        self.farkas = FarkasCertifier(form.spec)
+        self._channel_scales = tuple(
+            np.maximum(np.abs(d).max(axis=0), 1e-300) for d in (u_data, y_data)
+        )
         self._deadline = None  # clock.now() deadline of the current step, or None
+        self._farkas_tried = False  # this step's infeasibility certificate was searched
+        self._small = False  # this step's past window is tiny (deepc_casadi/tiny.py)
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
@@ -127,12 +137,16 @@ class Stepper:
             self._Pd = self._P.toarray()
             self._P_version += 1
             self.checker.set_hessian(self._Pd, self._P_version)
+        self._farkas_tried = False
+        self._small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
         if att.verdict.ok:  # the common case: one test
             self._remember(att, q, b, lo, hi)
             return att
-        if att.stopped_late:
+        if att.verdict.outcome is Outcome.INFEASIBLE:
+            pass  # a verified certificate: no second opinion
+        elif att.stopped_late:
             self._time_out(att, limit)  # the budget is spent: no second opinion
         elif len(self.backends) > 1:
             first = att.verdict
@@ -148,11 +162,66 @@ class Stepper:
             att.verdict.info["fallback_solver"] = self.fallback_solver
             if not att.verdict.ok and att.stopped_late:
                 self._time_out(att, limit)  # the fallback ran out of what was left
+        infeasible = att.verdict.outcome is Outcome.INFEASIBLE
+        if not (self._small or att.verdict.ok or att.stopped_late or infeasible):
+            att = self._tiny_window(att, q, b, lo, hi, times) or att
+        if not (att.verdict.ok or att.stopped_late or infeasible or self._farkas_tried):
+            # every solver failed: the phase-1 least squares tells an infeasible window apart
+            self._infeasible(att, times)
         if att.verdict.ok:
             self._remember(att, q, b, lo, hi)
         else:
             self._active = None
         return att
+
+    def _tiny_window(self, att: Attempt, q, b, lo, hi, times: dict) -> Attempt | None:
+        """An answer from the active set of the window's ℓ1 limit (:mod:`.tiny`: tiny past
+        windows, and small ``g`` such as a plant at rest told to move), when it is
+        certified; None otherwise."""
+        prm, sl = self._params, self._sl
+        if self.spec.reg_g != "l1" or self._late():
+            return None
+        t0 = time.perf_counter()
+        limit = l1_limit(self.spec, prm, sl)
+        guess = None
+        if limit is not None:
+            g, g_side, sigma_side = limit
+            guess = self.form.active_set_of(g_side, sigma_side, self.form.M @ g, lo, hi)
+        pol = None
+        if guess is not None:
+            pol = self.polisher.from_guess(self._Pd, q, b, lo, hi, self._P_version, guess)
+        times["l1_limit"] = times.get("l1_limit", 0.0) + time.perf_counter() - t0
+        if pol is None:
+            return None
+        res = BackendResult(*pol, True, "active set of the window's ℓ1 limit")
+        new = self._evaluate(res, q, b, lo, hi, True, times)
+        if not new.verdict.ok:
+            return None
+        info = new.verdict.info
+        info.update(polished=True, solver=TINY, solver_time=time.perf_counter() - t0)
+        if att is not None:
+            info["primary"] = {"status": att.verdict.reason, **att.verdict.info}
+        return new
+
+    def _infeasible(self, att: Attempt, times: dict) -> bool:
+        """Try to certify the window infeasible (the solver's ray, else the phase 1); on
+        success ``att.verdict`` becomes :attr:`Outcome.INFEASIBLE` (and True is returned)."""
+        t0 = time.perf_counter()
+        u_ini, tol = self._params[self._sl["u_ini"]], self.settings.check_tol
+        res, cert = att.res, None
+        if res.no_optimum and np.isfinite(res.x).all():
+            cand = self.form.farkas_candidate(res.x)
+            if cand is not None:
+                cert = self.farkas.check(*cand, u_ini, tol, "solver's ray")
+        if cert is None:
+            cert = self.farkas.phase1(u_ini, tol)
+        times["infeasibility"] = times.get("infeasibility", 0.0) + time.perf_counter() - t0
+        self._farkas_tried = True
+        if cert is not None:
+            info = att.verdict.info
+            info.update(farkas_radius=cert.radius, farkas_residual=cert.residual)
+            att.verdict = Verdict(Outcome.INFEASIBLE, cert.status(), info)
+        return cert is not None
 
     def _attempt(self, k: int, q, b, lo, hi, times: dict) -> Attempt:
         """Solve with backend ``k`` (0 primary, 1 fallback), polish, recover, check."""
@@ -162,11 +231,25 @@ class Stepper:
             reused = self._reuse(backend, q, b, lo, hi, times)
             if reused is not None:
                 return reused
+            if self._small:
+                # the solvers' absolute tolerances are of a tiny window's own size: its ℓ1
+                # limit first (the rocket from hover: 30 ms instead of proxqp's 1000
+                # iterations and then the limit)
+                limit = self._tiny_window(None, q, b, lo, hi, times)
+                if limit is not None:
+                    return limit
         t0 = time.perf_counter()
         res = backend.solve(self._P, seen != self._P_version, q, b, lo, hi)
         t_solver = time.perf_counter() - t0
         times["solver"] += t_solver
         self.backends[k][1] = self._P_version
+        if res.no_optimum and not res.ok and not self._farkas_tried and not self._late():
+            # the solver says there is no optimum: verified, that is the answer (no polish,
+            # no fallback); a claim that does not verify goes the usual way
+            att = self._evaluate(res, q, b, lo, hi, False, times)
+            if self._infeasible(att, times):
+                att.verdict.info.update(polished=False, solver=backend.name, solver_time=t_solver)
+                return att
         raw = (res.x, res.y, res.w)
         polished = False
         pol = self.settings.polish
@@ -186,6 +269,18 @@ class Stepper:
                 att, polished = second, True
             else:
                 res.x, res.y, res.w = raw
+        if not att.verdict.ok and hasattr(backend, "refine"):
+            # a solver's own second, tighter pass (DAQP's proximal iterations), asked only
+            # for an answer that failed (it keeps the step's deadline itself)
+            t1 = time.perf_counter()
+            res2 = backend.refine()
+            t_solver += time.perf_counter() - t1
+            times["solver"] += time.perf_counter() - t1
+            if res2 is not None and res2.ok:
+                done = pol != "never" and self._polish(res2, q, b, lo, hi, times)
+                second = self._evaluate(res2, q, b, lo, hi, done, times)
+                if second.verdict.ok:
+                    att, polished = second, done
         att.verdict.info.update(polished=polished, solver=backend.name, solver_time=t_solver)
         # decided once, here: a solver that stopped just before the deadline is not reset
         # and then reported late
@@ -305,7 +400,8 @@ class Stepper:
         self._active = self.polisher.active_sets(res.w, lo, hi)
         primary = self.backends[0][0]
         # answered without the screening, or its failed answer rescued by the polish
-        not_its_answer = "fallback_solver" in info or info.get("solver") == REUSED or not res.ok
+        not_its_answer = "fallback_solver" in info or info.get("solver") in (REUSED, TINY)
+        not_its_answer = not_its_answer or not res.ok
         if not_its_answer and getattr(primary, "uses_prediction", False):
             # the row screening builds its next working set around the latest solution
             primary.warm_start(res.x, res.y, res.w)

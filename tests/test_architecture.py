@@ -36,6 +36,8 @@ LAYERS = {
     "problem": 1,
     "general": 1,  # the general problem's terms: user terms, the primal writer, term checks
     "checks": 1,
+    "infeasibility": 1,  # the Farkas certificate of an infeasible window
+    "tiny": 1,  # the active set of a tiny window from its ℓ1 limit
     # the QP forms (plug-ins): problem + checks only
     "forms": 2,
     # one step: parameters, records, the attempts

@@ -14,6 +14,7 @@ import pytest
 import scipy.signal
 
 from deepc_casadi import DeePC, simulate
+from deepc_casadi.checks import Outcome
 from plants import zoo
 
 from reference import (
@@ -216,21 +217,14 @@ def test_large_cases_are_certified_and_match_the_reference(name):
 # ------------------------------------------------------------------ issue 22: known failures
 # measured on this machine (AMD EPYC, proxqp default, fallback daqp), seed 0
 # (the ℓ2 and projection cases were certified after the optimality gap's floor check_tol·cost_scale
-# and DAQP's tight proximal re-solve landed)
-AT_REST_FAILS = {
-    ("l1", 1e-12): "inaccurate: optimality gap 1.00e+00 (J = λ_y‖y_ini‖₁ = 1.6e-07)",
-    ("l1", 1e-9): "inaccurate: optimality gap 1.00e+00",
-}
+# and DAQP's tight proximal re-solve landed; the ℓ1 ones, and the tiny ℓ1/ℓ1 windows, since the
+# active set of the window's ℓ1 limit, deepc_casadi/tiny.py)
 
 
 def _at_rest_params():
     for reg in ("l1", "l2", "projection"):
         for off in (0.0, 1e-12, 1e-9):
-            marks = ()
-            if (reg, off) in AT_REST_FAILS:
-                reason = f"issue 22: plant at rest on its reference: {AT_REST_FAILS[reg, off]}"
-                marks = pytest.mark.xfail(strict=True, reason=reason)
-            yield pytest.param(reg, off, marks=marks, id=f"{reg}-{off:g}")
+            yield pytest.param(reg, off, id=f"{reg}-{off:g}")
 
 
 @pytest.mark.parametrize(("reg", "offset"), list(_at_rest_params()))
@@ -259,19 +253,9 @@ def test_the_at_rest_closed_loop_is_certified():
     assert all(s == "solved" for s in controlled), set(controlled)
 
 
-TINY_FAILS = {
-    1e-9: "inaccurate: optimality gap 1.00e+00 (J = 1e-4: all of y_ini in σ_y), 0.5 s",
-}
-
-
 def _tiny_params():
     for k, scale in enumerate((1e-9, 1e-7, 1e-5, 1e-4)):
-        marks = ()
-        if scale in TINY_FAILS:
-            marks = pytest.mark.xfail(
-                strict=True, reason=f"issue 22: tiny past window, ℓ1/ℓ1: {TINY_FAILS[scale]}"
-            )
-        yield pytest.param(k, marks=marks, id=f"{scale:g}")
+        yield pytest.param(k, id=f"{scale:g}")
 
 
 @pytest.mark.parametrize("k", list(_tiny_params()))
@@ -294,43 +278,17 @@ def test_an_infeasible_window_is_not_reported_solved(reg):
     assert not sol.solved
 
 
-@pytest.mark.parametrize(
-    "reg",
-    [
-        pytest.param(
-            "l2",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 22: infeasible bounds: proxqp runs to PROXQP_MAX_ITER_REACHED "
-                "(1000 outer iterations, 0.9-2.6 s here) and the daqp fallback says 'solver: "
-                "overdetermined initial active set' (u_min = u_max rows)",
-            ),
-        ),
-        pytest.param(
-            "l1",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 22: infeasible bounds on the ℓ1 dual: proxqp reports "
-                "PROXQP_DUAL_INFEASIBLE (a ray of the dual: the Farkas certificate) but it "
-                "becomes a failed solve, is polished (5 KKT factorizations, ~170 ms) and the "
-                "daqp fallback ends 'solver: iteration limit' (0.2-0.7 s in all)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("reg", ["l2", "l1"])
 def test_an_infeasible_window_is_reported_infeasible(reg):
     case = zoo.build("infeasible-3x3")
     window = zoo.replay_windows(case, 1, seed=5)[0]
     sol = DeePC(**case.deepc_kwargs(reg)).solve(*window)
     assert sol.status.startswith("infeasible: "), sol.status
+    assert sol.outcome is Outcome.INFEASIBLE and not sol.ok
+    # the solver's claim verified at once: no polish of a non-answer, no fallback solver
+    assert "fallback_solver" not in sol.info and sol.info["times"]["polish"] == 0.0
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 22: rocket-like (Hankel condition 5e9), ℓ1, closed loop from hover: every "
-    "step 'inaccurate: optimality gap 1e-3..6e-3' (proxqp PROXQP_MAX_ITER_REACHED after ~1 s, "
-    "the daqp fallback's answer not optimal); 0 of 15 certified in bench_zoo, any solver",
-)
 def test_the_ill_conditioned_rocket_closed_loop_is_certified():
     _closed_loop_certified("rocket-like", "l1", steps=3)

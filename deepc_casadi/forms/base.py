@@ -209,6 +209,48 @@ class QPForm(ABC):
             columns of ``M``).
         """
 
+    def farkas_candidate(self, x: np.ndarray):
+        """A Farkas certificate's candidate from the ray ``x`` of an unbounded QP, or None.
+
+        A dual form whose QP is unbounded points along a ray whose multipliers of the
+        ``u_ini`` and bound rows prove the window infeasible
+        (:mod:`deepc_casadi.infeasibility`); a primal form has none (None, the default).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            The solver's last iterate along the ray.
+
+        Returns
+        -------
+        tuple of ndarray or None
+            ``(y, z)``: multipliers of ``Up g = u_ini`` and of the finite bounds (upper
+            then lower, u then y, as :class:`~deepc_casadi.infeasibility.FarkasCertifier`).
+        """
+        return None
+
+    def active_set_of(self, g: np.ndarray, sigma: np.ndarray, Mg: np.ndarray, lo, hi):
+        """The rows of ``C`` active at the QP point of a DeePC point ``(g, σ)``, or None.
+
+        A guess for the active-set polish (:mod:`deepc_casadi.tiny`): ``(up, dn)`` boolean
+        masks as :meth:`deepc_casadi.polish.ActiveSetPolisher.active_sets`. None (the
+        default): the form has no such map.
+
+        Parameters
+        ----------
+        g, sigma : ndarray
+            The DeePC point.
+        Mg : ndarray
+            ``[Up; Yp; Uf; Yf] g``.
+        lo, hi : ndarray
+            The step's row bounds.
+
+        Returns
+        -------
+        tuple of ndarray or None
+        """
+        return None
+
     def screen_rows(self) -> np.ndarray | None:
         """Rows of ``C`` that are mostly inactive (for the row screening), or None.
 

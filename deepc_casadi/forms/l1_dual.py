@@ -199,6 +199,62 @@ class L1Dual(QPForm):
         """
         return dual_certificate_gap(checker, point)
 
+    def farkas_candidate(self, x):
+        """``(ν_up, μ)`` of the ray ``x``: ``Mᵀν = 0`` with ``ν_yp = η = 0`` on a ray, which is
+        ``Upᵀν_up + Gᵀμ = 0``, and ``ψ*`` decreasing along it is ``u_iniᵀν_up + hᵀμ < 0``.
+
+        Parameters
+        ----------
+        x : ndarray
+            The QP's last iterate along the ray.
+
+        Returns
+        -------
+        tuple of ndarray
+        """
+        nu = self.extra["z_scale"] * x
+        zs = self.z_slices
+        mu = [nu[zs[k]] for k in ("mu_u_hi", "mu_u_lo", "mu_y_hi", "mu_y_lo")]
+        return nu[zs["nu_up"]], np.concatenate(mu)
+
+    def active_set_of(self, g, sigma, Mg, lo, hi):
+        """Rows active at the dual point of ``(g, σ)`` (or of their signs): ``g_i > 0`` at
+        ``-λ_g``, ``g_i < 0`` at ``+λ_g``; ``σ_i`` likewise at ``±λ_y`` (an ℓ1 slack);
+        ``μ = 0`` for every bound the plan ``Mg`` does not reach.
+
+        Parameters
+        ----------
+        g, sigma, Mg : ndarray
+            The DeePC point and ``M g``.
+        lo, hi : ndarray
+            Row bounds.
+
+        Returns
+        -------
+        tuple of ndarray
+        """
+        up, dn = np.zeros(lo.size, bool), np.zeros(lo.size, bool)
+        rows = self.extra["g_rows"]
+        cut = 1e-9 * max(np.abs(g).max(initial=0.0), 1e-300)
+        up[rows], dn[rows] = g < -cut, g > cut
+        k = rows.stop
+        if self.spec.reg_y == "l1":
+            ks = sigma.size
+            cut = 1e-9 * max(np.abs(sigma).max(initial=0.0), 1e-300)
+            up[k : k + ks], dn[k : k + ks] = sigma > cut, sigma < -cut
+            k += ks
+        s = self.spec
+        plan = Mg[(s.m + s.p) * s.T_ini :]
+        ulo, uhi, ylo, yhi = s.stacked_bounds()
+        mm, slack = s.m * s.N, []
+        # the μ blocks' order: u upper, u lower, y upper, y lower (finite bounds only)
+        for bound, base, sign in ((uhi, 0, 1.0), (ulo, 0, -1.0), (yhi, mm, 1.0), (ylo, mm, -1.0)):
+            idx = np.flatnonzero(np.isfinite(bound))
+            slack.append(sign * (bound[idx] - plan[base + idx]) / (1.0 + np.abs(bound[idx])))
+        slack = np.concatenate(slack)
+        dn[k : k + slack.size] = slack > 1e-9
+        return up, dn
+
     def g_sensitivity(self, dx, dw):
         """``∂g = -∂w`` of the ``g`` rows.
 
