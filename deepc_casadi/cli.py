@@ -342,6 +342,8 @@ def _experiment_options(args, default_out: str) -> RunOptions:
         workers=args.workers,
         dask=args.dask,
         data_seed=args.data_seed,
+        data_sets=getattr(args, "data_sets", None),
+        data_method=getattr(args, "data_method", None),
         solver=args.solver,
         progress=not args.quiet and sys.stderr.isatty(),
         command="deepc-casadi " + " ".join(args.argv),
@@ -355,8 +357,15 @@ def _add_run_options(
         p.add_argument(
             "--scenario",
             default="gaussian",
-            help="gaussian (default), uniform or spring (the paper's §4.2-4.3), or a TOML "
+            help="gaussian (default), uniform or spring (the paper's §4.2-4.3), plant_change "
+            "(2×2, A and B stepped at 6 s), spring_change (springs halved at 5 s), or a TOML "
             "file (docs/custom_scenario.md)",
+        )
+        p.add_argument(
+            "--data-method",
+            choices=["raw", "low-rank"],
+            help="raw data (the scenario's default) or low-rank: the paper's own DeePC, the "
+            "data replaced by their rank-(m·L + n) Cadzow approximation",
         )
     if evaluation:
         # not for train: its episodes are set by --samples, it runs no evaluation
@@ -370,6 +379,12 @@ def _add_run_options(
     )
     p.add_argument("--out", help="output folder (default results/<command>_<scenario>)")
     p.add_argument("--data-seed", type=int, default=1, help="seed of the data set (default 1)")
+    p.add_argument(
+        "--data-sets",
+        type=int,
+        help="data sets: seeds data-seed .. data-seed + K - 1, each tuner trained and run on "
+        "each (default 1; --full 5)",
+    )
     p.add_argument("--solver", default="daqp", help="QP solver of the controllers (daqp)")
     size = p.add_mutually_exclusive_group()
     size.add_argument(
@@ -381,7 +396,8 @@ def _add_run_options(
     size.add_argument(
         "--full",
         action="store_true",
-        help="size preset 'full': the paper's training budgets, 10 seeds (tens of minutes)",
+        help="size preset 'full': the paper's training budgets, 5 data sets × 5 seeds "
+        "(tens of minutes)",
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -401,9 +417,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"deepc-casadi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="compare the tuners on one of the paper's scenarios")
-    from .experiments.registry import BUILTIN
+    from .experiments.registry import DEFAULT_TUNERS
 
-    builtin = ",".join(BUILTIN)
+    builtin = ",".join(DEFAULT_TUNERS)
     c.add_argument(
         "--tuners",
         default=builtin,

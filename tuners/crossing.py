@@ -104,6 +104,10 @@ class CrossingTuner:
     default : float, optional
         λ_g proposed while fewer than ``T_ini`` samples exist (default: the grid's geometric
         middle).
+    every : int, optional
+        Recompute the crossing every ``every`` controlled steps and hold it in between
+        (default 1: every step, the paper's rule; a larger value divides the cost, one QP per
+        grid value per decision).
 
     Attributes
     ----------
@@ -124,7 +128,11 @@ class CrossingTuner:
         grid: ArrayLike | None = None,
         running_mean: bool = False,
         default: float | None = None,
+        every: int = 1,
     ) -> None:
+        from deepc_casadi.validation import check_integer
+
+        self.every = check_integer(every, "every", 1)
         self.controller = controller
         var = np.asarray(noise_var, dtype=float)
         var = np.full(controller.p, float(var)) if var.ndim == 0 else var.ravel()
@@ -150,6 +158,8 @@ class CrossingTuner:
         self.den: list[np.ndarray] = []
         self._k = 0
         self._mean = math.nan
+        self._held: float | None = None
+        self._since = 0
 
     @property
     def lambda_history(self) -> np.ndarray:
@@ -206,6 +216,10 @@ class CrossingTuner:
         if t < Ti:
             self.history.append(self.default)
             return self.default
+        if self._held is not None and self._since < self.every:
+            self._since += 1
+            self.history.append(self._held)
+            return self._held
         r = np.asarray(history.r[t : t + N], dtype=float)
         if len(r) < N:  # the reference holds its last value past the end of the run
             r = np.vstack([r, np.repeat(r[-1:], N - len(r), axis=0)])
@@ -223,6 +237,7 @@ class CrossingTuner:
                 lam = self._mean
             else:
                 lam = star
+        self._held, self._since = float(lam), 1
         self.history.append(float(lam))
         return float(lam)
 

@@ -19,9 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import knee_index, mean_ci95, run_metrics, window_features, window_objective
+from .metrics import knee_index, mean_ci95, window_features, window_objective
 from .output import atomic_write, check_out_dir, write_csv, write_json
-from .registry import BUILTIN, TunerEntry, available_tuners, resolve_tuner
+from .registry import BUILTIN, DEFAULT_TUNERS, TunerEntry, available_tuners, resolve_tuner
+from .report import (
+    TIMING_COLUMNS,
+    PhaseClock,
+    full_metrics,
+    paired_sections,
+    phase_section,
+    training_steps,
+)
 from .runner import run_tasks
 from .scenarios import Scenario, get_scenario
 from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
@@ -44,13 +52,13 @@ TUNERS = {name: e.short for name, e in BUILTIN.items()}
 REFERENCE = "mpc_reference"
 REFERENCE_LABEL = "MPC, true model (reference)"
 
-#: Size presets: evaluation seeds and the cap on run length (None: the scenario's own
-#: length; the spring scenario's runs are capped by the ``"spring"`` value). Training
-#: budgets per preset are in each tuner's registry entry.
+#: Size presets: evaluation seeds per data set, data sets, and the cap on run length
+#: (None: the scenario's own length; the spring scenarios' runs are capped by the
+#: ``"spring"`` value). Training budgets per preset are in each tuner's registry entry.
 SIZES = {
-    "quick": dict(seeds=1, steps={"lti": 800, "spring": 60}),
-    "default": dict(seeds=2, steps=None),
-    "full": dict(seeds=10, steps=None),
+    "quick": dict(seeds=1, data_sets=1, steps={"lti": 800, "spring": 60}),
+    "default": dict(seeds=2, data_sets=1, steps=None),
+    "full": dict(seeds=5, data_sets=5, steps=None),
 }
 
 
@@ -74,7 +82,13 @@ class RunOptions:
     dask : str or None
         Address of a Dask scheduler to send the tasks to instead.
     data_seed : int
-        Seed of the data set every controller is built on.
+        Seed of the (first) data set the controllers are built on.
+    data_sets : int or None
+        Data sets: seeds ``data_seed .. data_seed + data_sets − 1`` (default: the size
+        preset's, 5 for ``"full"``); every tuner is trained and evaluated on each.
+    data_method : str or None
+        ``"raw"`` or ``"low-rank"`` (the paper's low-rank step), replacing the scenario's
+        :attr:`~deepc_casadi.experiments.Scenario.data_method` (None: the scenario's).
     solver : str
         QP solver of the controllers (daqp: the fastest certified one on these problems).
     progress : bool
@@ -90,6 +104,8 @@ class RunOptions:
     workers: int = 1
     dask: str | None = None
     data_seed: int = 1
+    data_sets: int | None = None
+    data_method: str | None = None
     solver: str = "daqp"
     progress: bool = False
     command: str = ""
@@ -97,7 +113,7 @@ class RunOptions:
     def __post_init__(self) -> None:
         if self.size not in SIZES:
             raise ValueError(f"size must be one of {', '.join(SIZES)}, got {self.size!r}")
-        for name in ("seeds", "steps"):
+        for name in ("seeds", "steps", "data_sets"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"--{name} must be a positive integer, got {v!r}")
@@ -108,6 +124,18 @@ class RunOptions:
         from ..validation import check_solver_name
 
         check_solver_name(self.solver, "--solver")
+        from .scenarios import DATA_METHODS
+
+        if self.data_method is not None and self.data_method not in DATA_METHODS:
+            raise ValueError(
+                f"--data-method must be one of {', '.join(DATA_METHODS)}, got {self.data_method!r}"
+            )
+
+    @property
+    def data_seeds(self) -> tuple[int, ...]:
+        """Seeds of the data sets: ``data_seed`` and the next ones (:attr:`data_sets`)."""
+        k = self.data_sets if self.data_sets is not None else SIZES[self.size]["data_sets"]
+        return tuple(range(self.data_seed, self.data_seed + k))
 
     @property
     def n_seeds(self) -> int:
@@ -136,10 +164,12 @@ class RunOptions:
             starts (``window + max(control_start, T_ini)`` steps).
         """
         sc = name if isinstance(name, Scenario) else get_scenario(name)
+        if self.data_method is not None:
+            sc = sc.with_data_method(self.data_method)
         cap = SIZES[self.size]["steps"]
         steps = self.steps
         if steps is None and cap is not None:
-            steps = min(sc.steps, cap["spring" if sc.plant == "triple_mass_spring" else "lti"])
+            steps = min(sc.steps, cap["spring" if sc.is_spring else "lti"])
         if steps is not None:
             window = sc.window
             if steps < window + max(sc.control_start, sc.controller["T_ini"]):
@@ -284,7 +314,7 @@ def _entries(tuners) -> dict[str, TunerEntry]:
 # ----------------------------------------------------------------------------- compare
 def compare(
     scenario: str | Scenario = "gaussian",
-    tuners: Sequence[str | TunerEntry] = ("fixed", "sarsa", "hanke", "hunt"),
+    tuners: Sequence[str | TunerEntry] = DEFAULT_TUNERS,
     opts: RunOptions | None = None,
     *,
     sarsa_samples: int | None = None,
@@ -375,39 +405,49 @@ def compare(
             f"--reference mpc needs a plant with matrices (A, B, C, D); {sc.plant!r} has none"
         )
     out = check_out_dir(opts.out)
+    data_seeds = opts.data_seeds
+    phases = PhaseClock()
 
     train_tasks = [
-        TrainTask(
-            sc, name, n, trainer=entries[name].train, data_seed=opts.data_seed, solver=opts.solver
-        )
+        TrainTask(sc, name, n, trainer=entries[name].train, data_seed=ds, solver=opts.solver)
+        for ds in data_seeds
         for name, n in budget.items()
     ]
-    infos = _train_all(train_tasks, out / "tuners", opts)
-    trained = {t.name: info for t, info in zip(train_tasks, infos, strict=True)}
+    with phases.phase("training"):
+        infos = _train_all(train_tasks, out / "tuners", opts)
+    trained: dict[str, dict[int, dict]] = {}
+    for t, info in zip(train_tasks, infos, strict=True):
+        trained.setdefault(t.name, {})[t.data_seed] = info
 
     specs, labels = {}, {}
     for tu, e in entries.items():
-        info = trained.get(tu, {})
-        keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
-        specs[tu] = TunerSpec(tu, keep, e.build)
-        labels[tu] = e.label_for(sc, info)
+        by_ds = trained.get(tu, {})
+        for ds in data_seeds:
+            info = by_ds.get(ds, {})
+            keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
+            specs[tu, ds] = TunerSpec(tu, keep, e.build)
+        labels[tu] = _label(e, sc, by_ds, data_seeds)
     colors = {tu: e.color for tu, e in entries.items()}
 
     tasks = [
-        RunTask(sc, tu, specs[tu], seed, data_seed=opts.data_seed, solver=opts.solver)
+        RunTask(sc, tu, specs[tu, ds], seed, data_seed=ds, solver=opts.solver)
+        for ds in data_seeds
         for seed in range(opts.n_seeds)
         for tu in tuners
     ]
-    results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
+    with phases.phase("evaluation"):
+        results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
     ranked = tuners
     if reference:
         from .model_mpc import evaluate_reference
 
         ref_tasks = [
-            RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, opts.data_seed, opts.solver)
+            RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, ds, opts.solver)
+            for ds in data_seeds
             for seed in range(opts.n_seeds)
         ]
-        results += opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model-based MPC")
+        with phases.phase("reference"):
+            results += opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model MPC")
         tuners = (*tuners, REFERENCE)
         labels[REFERENCE] = REFERENCE_LABEL
         colors[REFERENCE] = "tab:gray"
@@ -424,29 +464,32 @@ def compare(
         for res in runs[tu]:
             J = window_objective(res["y"], res["u"], res["r"], sc.window)
             Js.append(J)
-            met = run_metrics(
-                res["y"],
-                res["u"],
-                res["r"],
-                window=sc.window,
-                change_step=sc.change_step,
-                settle=sc.settle,
-                y_true=res["y_true"],
-                control_start=res["control_start"],
-            )
-            controlled = [s for s in res["status"] if s != "open-loop"]
-            met["solved_share"] = sum(s == "solved" for s in controlled) / max(len(controlled), 1)
-            met["fallbacks"] = sum("fallback" in s for s in controlled)
+            met = full_metrics(res, sc)
+            met["data_seed"] = res.get("data_seed", opts.data_seed)
             per[tu].append(met)
-            metrics_rows.append([sc.name, tu, res["seed"], *met.values()])
+            ds = met["data_seed"]
+            metrics_rows.append(
+                [sc.name, sc.data_method, tu, ds, res["seed"]]
+                + [met[k] for k in met if k != "data_seed"]
+            )
             timing_rows.append(
-                [tu, res["seed"], float(np.nanmedian(res["solve_time"]) * 1e3), res["wall_time"]]
+                [
+                    "evaluation",
+                    tu,
+                    ds,
+                    res["seed"],
+                    res["wall_time"],
+                    int(np.isfinite(res["lambda_g"]).sum()),
+                    1e3 * res["wall_time"] / max(int(np.isfinite(res["lambda_g"]).sum()), 1),
+                    float(np.nanmedian(res["solve_time"]) * 1e3),
+                ]
             )
             for k in range(J.size):
                 step_rows.append(
                     [
                         sc.name,
                         tu,
+                        ds,
                         res["seed"],
                         k,
                         k * sc.dt,
@@ -458,26 +501,55 @@ def compare(
                     ]
                 )
         J_all[tu] = np.array(Js)
-    metric_names = list(per[tuners[0]][0])
+    for t, info in zip(train_tasks, infos, strict=True):
+        steps_trained = training_steps(t.name, info, sc)
+        tt = float(info.get("train_time", math.nan))
+        timing_rows.append(
+            [
+                f"training:{t.name}" + (" (loaded)" if info.get("loaded") else ""),
+                t.name,
+                t.data_seed,
+                "",
+                tt,
+                steps_trained,
+                1e3 * tt / steps_trained if steps_trained else math.nan,
+                math.nan,
+            ]
+        )
+    metric_names = [k for k in per[tuners[0]][0] if k != "data_seed"]
     write_csv(
         out / "results.csv",
-        ["scenario", "tuner", "seed", "step", "time", "lambda_g", "J"]
+        ["scenario", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J"]
         + [f"y{i + 1}" for i in range(p)]
         + [f"u{i + 1}" for i in range(m)]
         + ["status"],
         step_rows,
     )
-    write_csv(out / "runs.csv", ["scenario", "tuner", "seed", *metric_names], metrics_rows)
-    write_csv(out / "timings.csv", ["tuner", "seed", "median_solve_ms", "wall_s"], timing_rows)
+    write_csv(
+        out / "runs.csv",
+        ["scenario", "data_method", "tuner", "data_seed", "seed", *metric_names],
+        metrics_rows,
+    )
+    write_csv(out / "timings.csv", TIMING_COLUMNS, timing_rows)
     summary = _compare_summary(
         sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
     )
+    summary += "\n" + phase_section(phases, timing_rows, sc) + "\n"
     path = atomic_write(out / "summary.md", summary)
     if plots:
         from .plots import plot_compare
 
         plot_compare(out, sc, labels, runs, J_all, colors=colors)
     return path
+
+
+def _label(entry: TunerEntry, sc: Scenario, by_ds: dict, data_seeds) -> str:
+    """The row label: the entry's, with the fitted λ_g of one data set or their median."""
+    infos = [by_ds[ds] for ds in data_seeds if ds in by_ds]
+    if len(infos) <= 1 or not all("lambda_g" in i for i in infos):
+        return entry.label_for(sc, infos[0] if infos else {})
+    lam = np.median([float(i["lambda_g"]) for i in infos])
+    return f"{entry.short} (median λ_g = {lam:.3g})"
 
 
 def _fmt(mu: float, h: float, digits: str = ".3g") -> str:
@@ -512,7 +584,7 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
                 # the mean is over the seeds that settled: say how many did
                 cell += f" ({n_ok}/{vals.size} settled)"
             cells.append(cell)
-        solve = np.median([t[2] for t in timing_rows if t[0] == tu])
+        solve = np.median([t[7] for t in timing_rows if t[0] == "evaluation" and t[1] == tu])
         solved = 100 * np.mean([r["solved_share"] for r in per[tu]])
         lines.append(
             f"| {labels[tu]} | " + " | ".join(cells) + f" | {solve:.2f} | {solved:.1f} % |"
@@ -527,9 +599,11 @@ def _compare_summary(
     lines = [
         f"# Tuner comparison: scenario `{sc.name}`",
         "",
-        f"{sc.title}. {sc.steps} steps of {sc.dt:g} s, data seed {opts.data_seed}, "
-        f"evaluation seeds 0..{n - 1} (the same noise for every tuner), solver {opts.solver}, "
-        f"size preset `{opts.size}`.",
+        f"{sc.title}. {sc.steps} steps of {sc.dt:g} s, data seeds "
+        f"{', '.join(map(str, opts.data_seeds))} (data method `{sc.data_method}`), "
+        f"evaluation seeds 0..{n - 1} per data set (the same noise for every tuner), solver "
+        f"{opts.solver}, size preset `{opts.size}`. Every figure below is over the "
+        f"{len(opts.data_seeds) * n} (data set, seed) pairs.",
         "",
     ]
     if opts.command:
@@ -547,8 +621,8 @@ def _compare_summary(
         ch = None
     else:
         split = (
-            f"('before' = windows ending before the noise change at step {ch}, 'after' = "
-            "windows lying entirely after it). "
+            f"('before' = windows ending before the {sc.change_kind} change at step {ch}, "
+            "'after' = windows lying entirely after it). "
         )
     lines += [
         f"J is the paper's window objective |‖u‖₂ − M| on {sc.window}-sample windows "
@@ -593,10 +667,12 @@ def _compare_summary(
                 d = np.array([r[k] for r in per[tu]], float) - base
                 cells.append(f"{labels[tu]} {_fmt(*mean_ci95(d), '+.3g')}")
             lines.append(f"- {dict(SUMMARY_COLUMNS).get(k, k)}: " + "; ".join(cells))
+    lines += ["", *paired_sections(sc, ranked, labels, per)]
     if trained:
         lines += ["", "## Training", ""]
-        for name, info in trained.items():
-            lines.append(entries[name].training_line(info))
+        for name, by_ds in trained.items():
+            for ds, info in by_ds.items():
+                lines.append(f"{entries[name].training_line(info)[:-1]} [data set {ds}].")
     lines += ["", f"Wall time {time.perf_counter() - t_start:.0f} s.", ""]
     return "\n".join(lines)
 

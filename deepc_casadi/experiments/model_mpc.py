@@ -291,6 +291,7 @@ def evaluate_reference(task) -> dict:
     return dict(
         tuner=task.tuner,
         seed=task.seed,
+        data_seed=task.data_seed,
         y=res.y,
         y_true=res.y_true,
         u=res.u,

@@ -29,10 +29,11 @@ def plot_compare(
     ``runs[tuner]`` is the list of run dicts (one per seed), ``J[tuner]`` the matching
     ``(seeds, steps)`` array of window objectives.
 
-    ``J.png`` shows the median over seeds of J against time (with the quartiles as a band
-    for more than two seeds), ``lambda.png`` the λ_g of each
-    tuner's first run, ``outputs.png`` that run's outputs (the middle disc of the spring, both
-    outputs otherwise) and first input; the noise change is marked in each.
+    ``J.png`` shows the median over runs of J against time (with the quartiles as a band
+    for more than two runs), ``lambda.png`` the λ_g of each tuner's first run (a λ that
+    switches: faint per-step markers and a running median over a window), ``outputs.png``
+    that run's outputs (the middle disc of the spring, both outputs otherwise) and every
+    input; line styles differ per tuner, the noise or plant change is marked in each.
 
     Parameters
     ----------
@@ -74,57 +75,115 @@ def plot_compare(
             warnings.simplefilter("ignore", RuntimeWarning)  # no full window yet: NaN
             # median and quartiles: a few seeds that blow up must not hide the typical run
             lo, mid, hi = np.nanpercentile(Jt, [25, 50, 75], axis=0)
-        ax.semilogy(t, mid, color=colors[tu], lw=1.0, label=labels[tu])
+        ax.semilogy(t, mid, color=colors[tu], ls=_styles(list(J))[tu], lw=1.0, label=labels[tu])
         if Jt.shape[0] > 2:
             ax.fill_between(t, lo, hi, color=colors[tu], alpha=0.15, lw=0)
     if change is not None:
-        ax.axvline(change * dt, color="0.4", ls="--", lw=0.8, label="noise change")
+        ax.axvline(
+            change * dt, color="0.4", ls="--", lw=0.8, label=f"{scenario.change_kind} change"
+        )
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"J = |‖u‖₂ − M| ({scenario.window}-sample windows)")
+    ax.set_ylabel(f"J = |‖u‖₂ − M| ({scenario.window}-sample windows; plant units)")
     ax.set_title(
-        f"{scenario.name}: window objective, median (band: quartiles) over {Jt.shape[0]} seed(s)"
+        f"{scenario.name}: window objective, median (band: quartiles) over {Jt.shape[0]} runs"
     )
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(save_figure(fig, out / "J.png"))
 
-    fig, ax = plt.subplots(figsize=(9, 3.6))
+    styles = _styles(list(runs))
+    fig, ax = plt.subplots(figsize=(9, 4.0))
     for tu, rs in runs.items():
-        lam = rs[0]["lambda_g"]
-        ax.semilogy(np.arange(lam.size) * dt, lam, color=colors[tu], lw=0.8, label=labels[tu])
+        lam = np.asarray(rs[0]["lambda_g"], float)
+        t = np.arange(lam.size) * dt
+        if _switches(lam):
+            # a λ that changes every step would paint a solid band over the other traces:
+            # the steps as faint markers, the running median over a window as the line
+            ax.plot(t, lam, ".", ms=1.5, alpha=0.25, color=colors[tu])
+            ax.semilogy(
+                t,
+                _running_median(lam, scenario.window),
+                color=colors[tu],
+                ls=styles[tu],
+                lw=1.4,
+                label=f"{labels[tu]} (dots: per step; line: running median, "
+                f"{scenario.window} steps)",
+            )
+        else:
+            ax.semilogy(t, lam, color=colors[tu], ls=styles[tu], lw=1.4, label=labels[tu])
+    ax.set_yscale("log")
     if change is not None:
-        ax.axvline(change * dt, color="0.4", ls="--", lw=0.8)
+        ax.axvline(
+            change * dt, color="0.4", ls="--", lw=0.8, label=f"{scenario.change_kind} change"
+        )
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("λ_g")
-    ax.set_title(f"{scenario.name}: λ_g over time (seed {runs[next(iter(runs))][0]['seed']})")
+    ax.set_ylabel("λ_g (dimensionless weight)")
+    first = runs[next(iter(runs))][0]
+    ax.set_title(
+        f"{scenario.name}: λ_g over time (data set {first.get('data_seed', '?')}, "
+        f"seed {first['seed']})"
+    )
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     files.append(save_figure(fig, out / "lambda.png"))
 
-    # the spring's middle disc lags most (the paper plots it); the 2×2 plant: both outputs
-    p = next(iter(runs.values()))[0]["y"].shape[1]
-    channels = [1] if scenario.plant == "triple_mass_spring" else list(range(min(p, 2)))
-    fig, axes = plt.subplots(len(channels) + 1, 1, figsize=(9, 2.4 * (len(channels) + 1)))
+    # the spring's middle disc lags most (the paper plots it); the 2×2 plant: both outputs;
+    # every input channel
+    r0 = first
+    p, m = r0["y"].shape[1], r0["u"].shape[1]
+    channels = [1] if scenario.is_spring else list(range(min(p, 2)))
+    unit = " (rad)" if scenario.is_spring else " (plant units)"
+    rows = len(channels) + m
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.1 * rows), sharex=True)
+    axes = np.atleast_1d(axes)
     for tu, rs in runs.items():
         r0 = rs[0]
         t = np.arange(r0["y"].shape[0]) * dt
+        kw = dict(color=colors[tu], ls=styles[tu], lw=1.0)
         for ax, ch in zip(axes, channels, strict=False):
-            ax.plot(t, r0["y"][:, ch], color=colors[tu], lw=0.8, label=labels[tu])
-            ax.set_ylabel(f"y{ch + 1}")
-        axes[-1].step(t, r0["u"][:, 0], where="post", color=colors[tu], lw=0.8)
-        axes[-1].set_ylabel("u1")
+            ax.plot(t, r0["y"][:, ch], label=labels[tu], **kw)
+            ax.set_ylabel(f"y{ch + 1}{unit}")
+        for j in range(m):
+            ax = axes[len(channels) + j]
+            ax.step(t, r0["u"][:, j], where="post", **kw)
+            ax.set_ylabel(f"u{j + 1}{unit}")
     for ax in axes:
         ax.grid(alpha=0.3)
         if change is not None:
             ax.axvline(change * dt, color="0.4", ls="--", lw=0.8)
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(f"{scenario.name}: outputs and first input (seed {r0['seed']})")
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(
+        f"{scenario.name}: measured outputs and every input (data set "
+        f"{r0.get('data_seed', '?')}, seed {r0['seed']})"
+    )
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     files.append(save_figure(fig, out / "outputs.png"))
     return files
+
+
+def _styles(keys: list[str]) -> dict:
+    # distinct dashes: traces that coincide (e.g. two constant λ) stay visible
+    cycle = ["-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1))]
+    return {k: cycle[i % len(cycle)] for i, k in enumerate(keys)}
+
+
+def _switches(lam: np.ndarray) -> bool:
+    v = lam[np.isfinite(lam)]
+    return v.size > 1 and float(np.mean(np.diff(v) != 0)) > 0.05
+
+
+def _running_median(x: np.ndarray, n: int) -> np.ndarray:
+    """Median of the last ``n`` finite values at each step (NaN before the first)."""
+    out = np.full(x.shape, np.nan)
+    for k in range(x.size):
+        w = x[max(0, k - n + 1) : k + 1]
+        w = w[np.isfinite(w)]
+        if w.size:
+            out[k] = np.median(w)
+    return out
 
 
 def _colors(keys: list[str], given: dict) -> dict:

@@ -7,7 +7,9 @@ writing the tuner and its entry; nothing else changes.
 
 Three sources of entries, looked up in this order by :func:`resolve_tuner`:
 
-* the built-in ones in :data:`BUILTIN` (the paper's four);
+* the built-in ones in :data:`BUILTIN`: the paper's four, the best fixed λ_g of a sweep on
+  held-out seeds, the data-length normalization ``λ = β·Nc`` of Mattsson et al. (2024) around
+  the baseline, and the crossing rule adapted from Breschi et al. (2023);
 * installed packages, through the ``deepc_casadi.tuners`` entry-point group (the entry
   point's name is the tuner's name, its object a :class:`TunerEntry` or a factory);
 * a ``module:attribute`` reference (``--tuner mypkg.tuning:make``), importable from the
@@ -20,7 +22,7 @@ Examples
 --------
 >>> from deepc_casadi.experiments.registry import BUILTIN, resolve_tuner
 >>> list(BUILTIN)
-['fixed', 'sarsa', 'hanke', 'hunt']
+['fixed', 'sarsa', 'hanke', 'hunt', 'best_fixed', 'normalized', 'crossing']
 >>> resolve_tuner("hanke").short
 'Hanke-Raus'
 """
@@ -39,9 +41,11 @@ from typing import Any
 import numpy as np
 
 from .scenarios import Scenario
+from .training import train_best_fixed, train_hanke, train_hunt, train_sarsa
 
 __all__ = [
     "BUILTIN",
+    "DEFAULT_TUNERS",
     "ENTRY_POINT_GROUP",
     "TrainContext",
     "TunerContext",
@@ -250,95 +254,37 @@ def _build_sarsa(ctx: TunerContext):
     return tuner
 
 
-def _train_hanke(ctx: TrainContext) -> dict:
-    from tuners import HankeRausTuner
+def _build_normalized(ctx: TunerContext):
+    from tuners import DataNormalizedTuner, FixedTuner
 
-    hr = HankeRausTuner(on_l1="ignore")
-    ref = np.asarray(ctx.scenario.hanke_ref, float)[: ctx.plant.ny]
-    return {"lambda_g": float(hr.fit(ctx.controller, y_ref=ref))}
+    # the baseline λ_g was tuned on data of normalize_T samples: λ = β·Nc with β = λ/Nc_ref
+    sc = ctx.scenario
+    L = int(sc.controller["T_ini"]) + int(sc.controller["horizon"])
+    nc_ref = _normalize_T(sc, ctx.info) - L + 1
+    inner = FixedTuner(float(ctx.info.get("lambda_g", sc.baseline_lambda)))
+    return DataNormalizedTuner(inner, nc=int(ctx.controller.Nc), nc_ref=nc_ref)
 
 
-def _train_sarsa(ctx: TrainContext) -> dict:
-    from tuners import SarsaTuner
+def _build_crossing(ctx: TunerContext):
+    from tuners import CrossingTuner
 
     sc = ctx.scenario
-    kw = dict(dict(window=sc.window, actions=sc.action_grid), **ctx.options)
-    tuner = SarsaTuner(**kw, seed=ctx.seed)
-    log = tuner.train(
-        ctx.plant,
-        ctx.controller,
-        mode="grid",
-        samples_per_action=ctx.budget,
-        noise=sc.make_noise(),
-        x0=sc.initial_state(),
-        control_start=sc.control_start,
-        seed=ctx.seed,
-        progress=False,
-    )
-    path = ctx.path if ctx.path.endswith(".npz") else ctx.path + ".npz"
-    tuner.save(path)
-    return dict(
-        path=path,
-        runs=int(log["runs"]),
-        decisions=int(log["decisions"]),
-        visited_states=float(log["visited_states"]),
-        ranges=[float(v) for v in log["ranges"]],
-    )
+    first, last, count = ctx.info.get("grid", CROSSING_GRID)
+    grid = np.geomspace(float(first), float(last), int(count))
+    every = int(ctx.info.get("every", CROSSING_EVERY))
+    return CrossingTuner(ctx.controller, noise_var=float(sc.noise[1]), grid=grid, every=every)
 
 
-def _surrogate(plant, seed: int = 7):
-    """The plant with every entry of A perturbed by 1 % and B by +5 % (DeePC-Hunt's model)."""
-    from plants import from_matrices
-
-    A, B, C, D = plant.matrices
-    rng = np.random.default_rng(seed)
-    A2 = A * (1.0 + 0.01 * rng.standard_normal(A.shape))
-    return from_matrices(A2, 1.05 * B, C, D, dt=plant.dt, name="surrogate")
+def _normalize_T(sc: Scenario, info: Mapping[str, Any]) -> int:
+    # default: the baseline λ_g was tuned on the scenario's own data length
+    return int(info.get("normalize_T", sc.data.get("T", 0)))
 
 
-def _train_hunt(ctx: TrainContext) -> dict:
-    from tuners import DeePCHuntTuner
+#: ``(first, last, count)`` of the crossing rule's log grid of λ_g.
+CROSSING_GRID = (1e-3, 10.0, 7)
 
-    sc = ctx.scenario
-    sur = _surrogate(ctx.plant)
-    x_c = sc.initial_state()
-    std = sc.hunt_x0_std
-    errors, best = [], None
-    # a step whose QP fails gets the fallback input and no derivative, which biases the
-    # epoch's gradient: retry with the next x0 stream (and noise), keep the attempt with the
-    # fewest failed steps. An error of the fit itself (e.g. a solver whose answers cannot be
-    # differentiated) is also retried, then raised.
-    for attempt in range(5):
-        hunt = DeePCHuntTuner(
-            sur,
-            epochs=ctx.budget,
-            steps=sc.hunt_steps,
-            x0=lambda rng, x_c=x_c, std=std: x_c + rng.normal(0.0, std, x_c.size),
-            seed=ctx.seed + attempt,
-            noise_variance=float(sc.noise[1]),
-        )
-        try:
-            lam = float(hunt.fit(ctx.controller))
-        except RuntimeError as err:
-            errors.append(f"attempt {attempt}: {err}")
-            continue
-        failed = sum(h.failed_steps for h in hunt.history)
-        result = dict(
-            lambda_g=lam,
-            epochs=[float(h.lambdas["lambda_g"]) for h in hunt.history],
-            costs=[float(h.cost) for h in hunt.history],
-            attempts=attempt + 1,
-            failed_steps=failed,
-            training_steps=ctx.budget * sc.hunt_steps,
-        )
-        if best is None or failed < best["failed_steps"]:
-            best = result
-        if failed == 0:
-            return result
-    if best is None:
-        raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
-    best["attempts"] = attempt + 1  # attempts made (the one kept had the fewest failures)
-    return best
+#: The crossing rule decides every this many steps (one QP per grid value each time).
+CROSSING_EVERY = 10
 
 
 def _describe_sarsa(info: Mapping[str, Any]) -> str:
@@ -368,11 +314,19 @@ def _describe_hunt(info: Mapping[str, Any]) -> str:
     )
 
 
+def _describe_best(info: Mapping[str, Any]) -> str:
+    return (
+        f"λ_g = {info['lambda_g']:.4g}, the lowest median stage cost of "
+        f"{len(info['grid'])} λ_g values on {len(info['train_seeds'])} held-out training "
+        f"seed(s) ({info['runs']} runs, {info['train_time']:.1f} s)"
+    )
+
+
 def _fitted(title: str) -> Callable[[Scenario, Mapping[str, Any]], str]:
     return lambda sc, info: f"{title} (λ_g = {info['lambda_g']:.3g})"
 
 
-#: The paper's four tuners.
+#: The built-in tuners: the paper's four, then the literature's three.
 BUILTIN: dict[str, TunerEntry] = {
     e.name: e
     for e in (
@@ -388,7 +342,7 @@ BUILTIN: dict[str, TunerEntry] = {
             "S-DeePC (SARSA)",
             _build_sarsa,
             color="tab:red",
-            train=_train_sarsa,
+            train=train_sarsa,
             budgets={"quick": 45, "default": 60, "full": 1000},
             budget_name="samples per λ_g value",
             describe=_describe_sarsa,
@@ -399,7 +353,7 @@ BUILTIN: dict[str, TunerEntry] = {
             _fitted("Hanke-Raus"),
             _build_constant,
             color="tab:blue",
-            train=_train_hanke,
+            train=train_hanke,
             describe=_describe_hanke,
             title="Hanke-Raus",
         ),
@@ -408,14 +362,42 @@ BUILTIN: dict[str, TunerEntry] = {
             _fitted("DeePC-Hunt"),
             _build_constant,
             color="tab:green",
-            train=_train_hunt,
+            train=train_hunt,
             budgets={"quick": 2, "default": 5, "full": 20},
             budget_name="epochs",
             describe=_describe_hunt,
             title="DeePC-Hunt",
         ),
+        TunerEntry(
+            "best_fixed",
+            _fitted("best fixed"),
+            _build_constant,
+            color="tab:gray",
+            train=train_best_fixed,
+            budgets={"quick": 1, "default": 2, "full": 3},
+            budget_name="training seeds",
+            describe=_describe_best,
+            title="best fixed λ_g",
+        ),
+        TunerEntry(
+            "normalized",
+            lambda sc, info: f"β·Nc (λ_g = {sc.baseline_lambda:g} at T = {_normalize_T(sc, info)})",
+            _build_normalized,
+            color="tab:purple",
+            title="data-normalized λ_g",
+        ),
+        TunerEntry(
+            "crossing",
+            "crossing rule (per step)",
+            _build_crossing,
+            color="tab:orange",
+            title="crossing rule",
+        ),
     )
 }
+
+#: The tuners ``compare`` runs by default: the paper's four and the literature's three.
+DEFAULT_TUNERS = tuple(BUILTIN)
 
 
 # ----------------------------------------------------------------------------- plug-ins

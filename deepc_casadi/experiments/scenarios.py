@@ -7,7 +7,7 @@ serial, multi-process and Dask runs see the same problem.
 
 >>> from deepc_casadi.experiments import SCENARIOS
 >>> sorted(SCENARIOS)
-['gaussian', 'spring', 'uniform']
+['gaussian', 'plant_change', 'spring', 'spring_change', 'uniform']
 >>> SCENARIOS["gaussian"].change_step
 600
 """
@@ -23,7 +23,12 @@ import numpy as np
 
 from ..presets import FIEDLER_SPRING, PAPER_LTI
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario"]
+__all__ = ["Scenario", "SCENARIOS", "DATA_METHODS", "get_scenario"]
+
+#: How the controller uses its data: ``"raw"`` (the measured data as they are) or
+#: ``"low-rank"`` (the paper's step: the Cadzow approximation of rank ``m·L + n``,
+#: :data:`~deepc_casadi.presets.PAPER_LOW_RANK`).
+DATA_METHODS = ("raw", "low-rank")
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,19 @@ class Scenario:
     reference : float or tuple
         Output reference of the evaluation runs (a scalar for every output, or one value
         per output).
+    plant_options : dict
+        Keywords of the plant constructor (e.g. :func:`plants.paper_lti_change`'s ``A``,
+        ``B_gain`` and ``change_step``). A plant with a ``nominal`` attribute (a
+        :class:`plants.ChangingPlant`) has its data collected on the nominal plant, and its
+        ``change_step`` is the scenario's change when the noise does not change.
+    data_method : {"raw", "low-rank"}
+        ``"low-rank"``: the controller uses the paper's low-rank approximation of the data
+        (``hankel_rank="auto"`` with the plant's order), see :data:`DATA_METHODS`.
+    blowup : float
+        A run has blown up when ``max |y_true − r|`` over its last window exceeds this (or
+        is not finite).
+    best_fixed_grid : tuple
+        ``(first, last, count)`` of the log grid the best-fixed-λ row is chosen from.
     """
 
     name: str
@@ -113,19 +131,73 @@ class Scenario:
     sample_time: float | None = None
     noise_factor: float = 2.0
     reference: float | tuple = 0.0
+    plant_options: dict = field(default_factory=dict)
+    data_method: str = "raw"
+    blowup: float = 1.0
+    best_fixed_grid: tuple = (1e-3, 10.0, 9)
+
+    def __post_init__(self) -> None:
+        if self.data_method not in DATA_METHODS:
+            raise ValueError(
+                f"data_method must be one of {', '.join(DATA_METHODS)}, got {self.data_method!r}"
+            )
+
+    @property
+    def is_spring(self) -> bool:
+        """True for the triple-mass-spring plants (changing or not)."""
+        return self.plant.startswith("triple_mass_spring")
 
     @property
     def dt(self) -> float:
         """Sample time of the plant (s)."""
         if self.sample_time is not None:
             return float(self.sample_time)
-        return 0.1 if self.plant == "triple_mass_spring" else 0.01
+        return 0.1 if self.is_spring else 0.01
 
     @property
-    def change_step(self) -> int | None:
+    def noise_change_step(self) -> int | None:
         """Index of the first sample with the changed noise (``None`` without a change)."""
         t_change = self.noise[2]
         return None if t_change is None else int(round(t_change / self.dt))
+
+    @property
+    def plant_change_step(self) -> int | None:
+        """First step of the plant's parameter change (``None``: the plant does not change)."""
+        k = self.plant_options.get("change_step")
+        return None if k is None else int(k)
+
+    @property
+    def change_step(self) -> int | None:
+        """The change the metrics split at: the noise change, else the plant change."""
+        k = self.noise_change_step
+        return self.plant_change_step if k is None else k
+
+    @property
+    def change_kind(self) -> str:
+        """``"noise"``, ``"plant"`` or ``"none"``: what changes at :attr:`change_step`."""
+        if self.noise_change_step is not None:
+            return "noise"
+        return "plant" if self.plant_change_step is not None else "none"
+
+    def with_data_method(self, method: str) -> Scenario:
+        """The same scenario with the controller on ``"raw"`` or ``"low-rank"`` data.
+
+        Parameters
+        ----------
+        method : {"raw", "low-rank"}
+            See :data:`DATA_METHODS`.
+
+        Returns
+        -------
+        Scenario
+            A copy with :attr:`data_method` replaced (its :meth:`key` differs).
+
+        Raises
+        ------
+        ValueError
+            For an unknown method.
+        """
+        return replace(self, data_method=method)
 
     @property
     def action_grid(self) -> np.ndarray:
@@ -188,8 +260,30 @@ class Scenario:
         if ":" in self.plant:
             from .registry import _import_ref
 
-            return _import_ref(self.plant, what="plant")()
-        return getattr(plants, self.plant)()
+            return _import_ref(self.plant, what="plant")(**self.plant_options)
+        return getattr(plants, self.plant)(**self.plant_options)
+
+    def make_nominal_plant(self):
+        """The plant before any parameter change (the one the data are collected on).
+
+        Returns
+        -------
+        plants.Plant
+            ``make_plant().nominal`` for a :class:`plants.ChangingPlant`, else
+            :meth:`make_plant`.
+        """
+        plant = self.make_plant()
+        return getattr(plant, "nominal", None) or plant
+
+    def nominal_state(self) -> np.ndarray:
+        """:meth:`initial_state` without a changing plant's clock (the nominal plant's state).
+
+        Returns
+        -------
+        ndarray, shape (nominal nx,)
+            The physical initial state.
+        """
+        return self.initial_state()[: self.make_nominal_plant().nx]
 
     def make_data(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """The data set ``(u_data, y_data)`` drawn with ``seed``.
@@ -209,7 +303,7 @@ class Scenario:
         """
         from plants import collect_data
 
-        plant = self.make_plant()
+        plant = self.make_nominal_plant()
         kind, variance = self.data_noise
         return collect_data(plant, noise=_noise(kind, variance), seed=seed, **self.data)
 
@@ -273,7 +367,10 @@ class Scenario:
         from ..controller import DeePC
 
         u_d, y_d = self.make_data(data_seed)
-        kw = dict(self.controller, **overrides)
+        kw = dict(self.controller)
+        if self.data_method == "low-rank":
+            kw.update(hankel_rank="auto", order=int(self.make_nominal_plant().nx))
+        kw.update(overrides)
         return DeePC(u_d, y_d, solver=solver, **kw)
 
 
@@ -323,6 +420,46 @@ SCENARIOS: dict[str, Scenario] = {
         steps=150,
         x0=None,
         # the paper starts control at t = 0.3 s; T_ini = 4 past samples are needed first
+        control_start=4,
+        actions=(0.01, 0.01, 100),
+        settle=("y", 0.05),
+        hanke_ref=(1.0, 0.5, 0.25),
+        hunt_x0_std=0.5,
+        hunt_steps=60,
+        window=10,
+        budgets={"sarsa": {"quick": 15, "default": 30, "full": 150}},
+    ),
+    "plant_change": Scenario(
+        name="plant_change",
+        title=(
+            "paper_lti_change: A stepped to an unstable A₁ (|eig| 1.0019) and B halved at "
+            "t = 6 s, N(0, 1e-6) output noise (no noise change)"
+        ),
+        plant="paper_lti_change",
+        plant_options=dict(
+            A=((0.49, 4.0), (-0.066, 1.51)), B_gain=0.5, change_step=600, ramp_steps=0
+        ),
+        data=dict(T=600, variance=1e-3),
+        data_noise=("gaussian", 1e-6),
+        controller=dict(PAPER_LTI),
+        noise=("gaussian", 1e-6, None),
+        steps=2200,
+        x0=(0.0, 0.0, 0.0),
+    ),
+    "spring_change": Scenario(
+        name="spring_change",
+        title=(
+            "triple_mass_spring_change from 10 rad: every spring constant halved at t = 5 s, "
+            "N(0, 2.5e-9) noise, control from t = 0.4 s"
+        ),
+        plant="triple_mass_spring_change",
+        plant_options=dict(spring_scale=(0.5, 0.5, 0.5, 0.5), change_step=50),
+        data=dict(T=400, excitation="uniform", variance=0.7**2 / 3, x0=(0.0,) * 8),
+        data_noise=("gaussian", 2.5e-9),
+        controller=dict(FIEDLER_SPRING),
+        noise=("gaussian", 2.5e-9, None),
+        steps=150,
+        x0=None,
         control_start=4,
         actions=(0.01, 0.01, 100),
         settle=("y", 0.05),

@@ -160,7 +160,7 @@ def evaluate(task: RunTask) -> dict:
     Returns
     -------
     dict
-        ``tuner`` (the label) and ``seed`` of the task; the signals of
+        ``tuner`` (the label), ``seed`` and ``data_seed`` of the task; the signals of
         :class:`~deepc_casadi.SimulationResult` over the ``steps`` samples: ``y``,
         ``y_true`` and ``r`` of shape ``(steps, p)``, ``u`` of shape ``(steps, m)``,
         ``lambda_g`` and ``solve_time`` (s) of shape ``(steps,)`` (NaN while not
@@ -194,6 +194,7 @@ def evaluate(task: RunTask) -> dict:
     return dict(
         tuner=task.tuner,
         seed=task.seed,
+        data_seed=task.data_seed,
         y=res.y,
         y_true=res.y_true,
         u=res.u,
