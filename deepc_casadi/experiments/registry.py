@@ -374,7 +374,7 @@ BUILTIN: dict[str, TunerEntry] = {
             _build_constant,
             color="tab:gray",
             train=train_best_fixed,
-            budgets={"quick": 1, "default": 2, "full": 3},
+            budgets={"quick": 1, "default": 2, "full": 2},
             budget_name="training seeds",
             describe=_describe_best,
             title="best fixed λ_g",
@@ -388,7 +388,7 @@ BUILTIN: dict[str, TunerEntry] = {
         ),
         TunerEntry(
             "crossing",
-            "crossing rule (per step)",
+            f"crossing rule (every {CROSSING_EVERY} steps)",
             _build_crossing,
             color="tab:orange",
             title="crossing rule",
