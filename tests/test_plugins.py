@@ -94,7 +94,9 @@ def toy_package(tmp_path, monkeypatch):
 
 
 def test_builtin_entries_carry_everything_compare_needs():
-    assert list(BUILTIN) == ["fixed", "sarsa", "hanke", "hunt"]
+    assert list(BUILTIN) == [
+        "fixed", "sarsa", "hanke", "hunt", "best_fixed", "normalized", "crossing",
+    ]  # fmt: skip
     for e in BUILTIN.values():
         assert e.color and callable(e.build)
     assert BUILTIN["sarsa"].budgets["full"] == 1000 and BUILTIN["fixed"].train is None

@@ -432,7 +432,7 @@ SCENARIOS: dict[str, Scenario] = {
     "plant_change": Scenario(
         name="plant_change",
         title=(
-            "paper_lti_change: A stepped to an unstable A₁ (|eig| 1.0019) and B halved at "
+            "paper_lti_change: A₂₂ stepped 1.5 → 1.51 (|eig| 0.9995 → 1.0019) and B halved at "
             "t = 6 s, N(0, 1e-6) output noise (no noise change)"
         ),
         plant="paper_lti_change",

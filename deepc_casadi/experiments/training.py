@@ -163,7 +163,10 @@ def train_hunt(ctx) -> dict:
     sc = ctx.scenario
     sur = hunt_surrogate(ctx.plant)
     data = (np.asarray(ctx.controller.u_data), np.asarray(ctx.controller.y_data))
-    errors = []
+    errors, best = [], None
+    # a step whose QP fails gets the fallback input and no derivative, which biases the
+    # epoch's gradient: retry with the next seed, keep the attempt with the fewest failed
+    # steps; an error of the fit itself is also retried, then raised
     for attempt in range(5):
         hunt = DeePCHuntTuner(
             sur,
@@ -175,20 +178,19 @@ def train_hunt(ctx) -> dict:
             seed=ctx.seed + attempt,
             noise_variance=float(sc.noise[1]),
             starts=("controller", "hanke_raus"),
-            reference=np.asarray(sc.hanke_ref, float)[: sur.ny] * 0.0,
         )
         try:
             lam = float(hunt.fit(ctx.controller))
         except RuntimeError as err:
             errors.append(f"attempt {attempt}: {err}")
             continue
-        return dict(
+        result = dict(
             lambda_g=lam,
             epochs=[float(h.lambdas["lambda_g"]) for h in hunt.history],
             costs=[float(h.cost) for h in hunt.history],
             starts=[
                 dict(
-                    start=str(r["start"]),
+                    start=float(r["start"]),
                     lambda_g=float(r["lambda_g"]),
                     eval_cost=float(r["eval_cost"]),
                 )
@@ -198,7 +200,14 @@ def train_hunt(ctx) -> dict:
             failed_steps=int(sum(h.failed_steps for h in hunt.history)),
             training_steps=ctx.budget * sc.hunt_steps,
         )
-    raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
+        if best is None or result["failed_steps"] < best["failed_steps"]:
+            best = result
+        if result["failed_steps"] == 0:
+            return result
+    if best is None:
+        raise RuntimeError("DeePC-Hunt training failed on every attempt: " + "; ".join(errors))
+    best["attempts"] = attempt + 1  # attempts made (the one kept had the fewest failures)
+    return best
 
 
 def score_run(res: Mapping[str, Any], scenario) -> float:
