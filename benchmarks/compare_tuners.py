@@ -11,8 +11,9 @@ the paper's window objective on sliding 40-sample windows::
                                                         inputs, RMSE over samples and channels)
 
 Tuners: FixedTuner(0.03) (the paper's baseline); HankeRausTuner (fit once with y_ref = [1, 0.5],
-on_l1="ignore"); DeePCHuntTuner (Rprop on log λ_g over 40-step episodes of a perturbed copy of
-the plant from small random initial states); SarsaTuner trained offline on the simulator —
+on_l1="ignore"); DeePCHuntTuner trained by deepc_casadi.experiments.training.train_hunt (the pipeline of
+``deepc-casadi compare``: Rprop on log λ_g over noisy 40-step episodes of a perturbed copy of
+the plant, initial windows from the data, starts at 0.03 and at Hanke-Raus's λ_g); SarsaTuner trained offline on the simulator —
 mode "grid" (the paper's data set: λ_g held at each of the 101 grid values for
 ``--grid-samples`` samples) and mode "episodes" (``--sarsa-episodes`` 2200-step ε-greedy runs)
 — then deployed with learning on (the paper's online stage), ε = 0.35 and, as an extra row,
@@ -50,11 +51,10 @@ from deepc_casadi.presets import PAPER_LTI
 from plants import (  # noqa: E402
     GaussianNoise,
     collect_data,
-    from_matrices,
     gaussian_doubling,
     paper_lti,
 )
-from tuners import DeePCHuntTuner, FixedTuner, HankeRausTuner, SarsaTuner  # noqa: E402
+from tuners import FixedTuner, HankeRausTuner, SarsaTuner  # noqa: E402
 
 DT = 0.01
 T_CHANGE = 6.0
@@ -116,63 +116,33 @@ def open_loop(plant, x0, steps: int, seed: int):
     return y + v, np.zeros((steps, plant.nu))
 
 
-def make_surrogate(plant, seed: int = 7):
-    """The plant with a 1 % relative perturbation of every entry of A and +5 % on B."""
-    A, B, C, D = plant.matrices
-    rng = np.random.default_rng(seed)
-    A2 = A * (1.0 + 0.01 * rng.standard_normal(A.shape))
-    return from_matrices(A2, 1.05 * B, C, D, dt=plant.dt, name="surrogate"), A2
+def train_hunt(plant, ctrl, epochs: int) -> tuple[FixedTuner, dict]:
+    """DeePC-Hunt through the experiments' pipeline (the one ``deepc-casadi compare`` uses):
+    noisy episodes, initial windows from the data, starts at the controller's λ_g and
+    Hanke-Raus's (deepc_casadi/experiments/training.py)."""
+    from deepc_casadi.experiments import get_scenario
+    from deepc_casadi.experiments.registry import TrainContext
+    from deepc_casadi.experiments.training import hunt_surrogate
+    from deepc_casadi.experiments.training import train_hunt as pipeline
 
-
-def train_hunt(plant, ctrl, epochs: int) -> tuple[DeePCHuntTuner, dict]:
-    sur, A2 = make_surrogate(plant)
-    # an episode step whose QP is not solved applies the fallback input without a derivative;
-    # should fit still raise (RuntimeError), it is repeated with the next seed of the
-    # initial-state sampler (failures reported)
-    failures = []
     t0 = time.perf_counter()
-    for seed in range(5):
-        hunt = DeePCHuntTuner(
-            sur,
-            epochs=epochs,
-            steps=40,
-            x0=lambda rng: rng.normal(0.0, HUNT_X0_STD, 2),
-            seed=seed,
-        )
-        try:
-            hunt.fit(ctrl)
-            break
-        except RuntimeError as err:
-            failures.append((seed, len(hunt.history), str(err)))
-            log(f"DeePC-Hunt fit with seed {seed} aborted after {len(hunt.history)} epochs: {err}")
-    else:
-        raise RuntimeError(f"DeePC-Hunt failed for every seed: {failures}")
+    ctx = TrainContext(get_scenario("gaussian"), ctrl, plant, epochs, 12345, "")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = pipeline(ctx)
     t_fit = time.perf_counter() - t0
-    # validation: every epoch's λ_g on 8 fixed initial states (same draws for all epochs), so
-    # that the curve is not confounded by the random x0 of each training episode
-    vx = np.random.default_rng(99).normal(0.0, HUNT_X0_STD, (8, 2))
-    lam_y = ctrl.lambda_y
-    val = []
-    for h in hunt.history:
-        lam = {"lambda_g": h.lambdas["lambda_g"], "lambda_y": lam_y}
-        costs = []
-        for x in vx:
-            try:
-                costs.append(hunt.episode(ctrl, lam, x, gradient=False)[0])
-            except RuntimeError:
-                costs.append(np.nan)
-        val.append(np.nanmean(costs) if np.isfinite(costs).any() else np.nan)
     info = dict(
         fit_time=t_fit,
-        lambdas=np.array([h.lambdas["lambda_g"] for h in hunt.history]),
-        cost=np.array([h.cost for h in hunt.history]),
-        grad=np.array([h.gradient["lambda_g"] for h in hunt.history]),
-        val=np.array(val),
-        eig=np.abs(np.linalg.eigvals(A2)),
-        failures=failures,
-        seed=hunt.seed,
+        lambdas=np.array(out["epochs"]),
+        cost=np.array(out["costs"]),
+        # the pipeline compares its starts on common evaluation episodes instead
+        val=np.full(len(out["costs"]), np.nan),
+        eig=np.abs(np.linalg.eigvals(hunt_surrogate(plant).matrices[0])),
+        failures=out["attempts"] - 1,
+        seed=12345,
+        starts=out["starts"],
     )
-    return hunt, info
+    return FixedTuner(out["lambda_g"]), info
 
 
 def train_sarsa(plant, ctrl, mode: str, budget: int, seed: int, path: str) -> dict:
@@ -339,7 +309,7 @@ def fig_training(sarsa_logs, hunt_info, figdir):
     a2 = ax[2].twinx()
     a2.semilogy(k, h["lambdas"], "k.-", lw=0.8, label="λ_g")
     a2.set_ylabel("λ_g")
-    ax[2].set_title("DeePC-Hunt (surrogate, noise-free episodes)")
+    ax[2].set_title("DeePC-Hunt (surrogate, noisy episodes, windows from the data)")
     ax[2].legend(fontsize=7, loc="upper right")
     ax[2].grid(alpha=0.3, which="both")
     fig.tight_layout()
