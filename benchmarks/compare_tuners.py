@@ -11,9 +11,10 @@ the paper's window objective on sliding 40-sample windows::
                                                         inputs, RMSE over samples and channels)
 
 Tuners: FixedTuner(0.03) (the paper's baseline); HankeRausTuner (fit once with y_ref = [1, 0.5],
-on_l1="ignore"); DeePCHuntTuner trained by deepc_casadi.experiments.training.train_hunt (the pipeline of
-``deepc-casadi compare``: Rprop on log λ_g over noisy 40-step episodes of a perturbed copy of
-the plant, initial windows from the data, starts at 0.03 and at Hanke-Raus's λ_g); SarsaTuner trained offline on the simulator —
+on_l1="ignore"); DeePCHuntTuner trained by deepc_casadi.experiments.training.train_hunt (the
+pipeline of ``deepc-casadi compare``: Rprop on log λ_g over noisy 40-step episodes of a
+perturbed copy of the plant, initial windows from the data, starts at 0.03 and at
+Hanke-Raus's λ_g); SarsaTuner trained offline on the simulator —
 mode "grid" (the paper's data set: λ_g held at each of the 101 grid values for
 ``--grid-samples`` samples) and mode "episodes" (``--sarsa-episodes`` 2200-step ε-greedy runs)
 — then deployed with learning on (the paper's online stage), ε = 0.35 and, as an extra row,
