@@ -374,7 +374,7 @@ BUILTIN: dict[str, TunerEntry] = {
             _build_constant,
             color="tab:gray",
             train=train_best_fixed,
-            budgets={"quick": 1, "default": 2, "full": 2},
+            budgets={"quick": 1, "default": 1, "full": 2},
             budget_name="training seeds",
             describe=_describe_best,
             title="best fixed λ_g",
