@@ -246,3 +246,20 @@ def test_compare_plant_change_quick_writes_every_file(tmp_path):
     assert "## Time per phase" in text and "| training | sarsa |" in text
     phases = {r["phase"] for r in read(out / "timings.csv")}
     assert {"evaluation", "training:sarsa", "training:hunt", "training:best_fixed"} <= phases
+
+
+def test_scenario_file_reads_data_method_and_blowup(tmp_path):
+    from deepc_casadi.experiments import ScenarioFileError, load_scenario
+
+    text = (
+        'name = "di"\nsteps = 300\ndata_method = "low-rank"\nblowup = 2.5\n[plant]\n'
+        "A = [[1.0, 0.1], [0.0, 1.0]]\nB = [[0.005], [0.1]]\nC = [[1.0, 0.0]]\ndt = 0.1\n"
+        "[controller]\nT_ini = 4\nhorizon = 10\n"
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    assert (sc.data_method, sc.blowup) == ("low-rank", 2.5)
+    path.write_text(text.replace('"low-rank"', '"svd"'))
+    with pytest.raises(ScenarioFileError, match="data_method"):
+        load_scenario(path)

@@ -68,6 +68,8 @@ _TOP = {
     "controller",
     "tuners",
     "budgets",
+    "data_method",
+    "blowup",
 }
 _PLANT_MATRICES = {"A", "B", "C", "D", "dt", "x0", "u_min", "u_max"}
 _DATA = {"T", "variance", "excitation", "x0", "noise", "noise_variance"}
@@ -283,6 +285,14 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
             n = rd.integer(b, key)
             budgets[tname] = dict.fromkeys(_SIZES, n)
     kw["budgets"] = budgets
+    if "data_method" in doc:
+        from .scenarios import DATA_METHODS
+
+        if doc["data_method"] not in DATA_METHODS:
+            rd.fail("data_method", f"must be one of {', '.join(DATA_METHODS)}")
+        kw["data_method"] = doc["data_method"]
+    if "blowup" in doc:
+        kw["blowup"] = rd.number(doc["blowup"], "blowup")
 
     sc = Scenario(**kw)
     need = sc.window + max(sc.control_start, int(sc.controller["T_ini"]))
