@@ -244,6 +244,10 @@ def test_compare_plant_change_quick_writes_every_file(tmp_path):
     assert "Paired Wilcoxon signed-rank tests" in text and "Holm p" in text
     assert "| best_fixed − fixed |" in text and "Clopper-Pearson" in text
     assert "## Time per phase" in text and "| training | sarsa |" in text
+    import json
+
+    metas = [json.loads(f.read_text()) for f in (out / "tuners").glob("*.json")]
+    assert sorted(m["data_seed"] for m in metas if m["kind"] == "sarsa") == [1, 2]
     phases = {r["phase"] for r in read(out / "timings.csv")}
     assert {"evaluation", "training:sarsa", "training:hunt", "training:best_fixed"} <= phases
 

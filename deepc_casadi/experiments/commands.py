@@ -293,7 +293,7 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
     if todo:
         done = opts.run(train, [t for _, t, _, _ in todo], desc="training")
         for (i, _task, meta, key), info in zip(todo, done, strict=True):
-            info = dict(info, key=key, loaded=False, data_seed=task.data_seed)
+            info = dict(info, key=key, loaded=False, data_seed=_task.data_seed)
             write_json(meta, info)
             results[i] = info
     return results  # type: ignore[return-value]
