@@ -325,15 +325,19 @@ def compare(
 ) -> Path:
     """Compare tuners on one scenario over seeds; write results, summary and plots.
 
-    Files in ``opts.out``: ``results.csv`` (one row per tuner × seed × step: λ_g, J,
-    outputs, inputs, status), ``runs.csv`` (one row per tuner × seed: the figures of
-    :func:`~deepc_casadi.experiments.metrics.run_metrics`), ``timings.csv`` (solve and wall
-    times: the only file that differs between identical runs), ``summary.md``, and
+    Files in ``opts.out``: ``results.csv`` (one row per tuner × data set × seed × step: λ_g,
+    J, outputs, inputs, status), ``runs.csv`` (one row per tuner × data set × seed: the
+    figures of :func:`~deepc_casadi.experiments.report.full_metrics`), ``timings.csv`` (one
+    row per evaluation run and training task: wall time, steps, ms per step, median solve;
+    the only file that differs between identical runs), ``summary.md`` (with the paired
+    statistics of :func:`~deepc_casadi.experiments.report.paired_sections` and the time per
+    phase), and
     ``J.png``, ``lambda.png``, ``outputs.png``.
 
     The tuners that train offline are trained first, in ``opts.out/tuners`` (an earlier
     training with the same settings is loaded instead); the fixed baseline uses the preset's
-    λ_g. Every tuner then runs on the same noise seeds ``0 .. opts.n_seeds - 1``.
+    λ_g. Every tuner is trained and run on every data set of ``opts.data_seeds``, with the
+    same noise seeds ``0 .. opts.n_seeds - 1`` on each.
 
     Parameters
     ----------
@@ -342,7 +346,9 @@ def compare(
         scenario (:func:`~deepc_casadi.experiments.load_scenario` reads one from TOML).
     tuners : sequence of str or TunerEntry, optional
         Tuner names (built-in, installed through the ``deepc_casadi.tuners`` entry points,
-        or ``module:factory``) or registry entries (default the paper's four).
+        or ``module:factory``) or registry entries (default
+        :data:`~deepc_casadi.experiments.registry.DEFAULT_TUNERS`: the paper's four and the
+        literature's three).
     opts : RunOptions, optional
         Output folder, size preset, seeds, run length, parallelism and solver (default
         ``RunOptions()``).
