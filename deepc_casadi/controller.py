@@ -21,6 +21,7 @@ from .forms import QPForm, form_for
 from .general import build_spec
 from .hankel import as_signal, check_persistency
 from .lowrank import _deepc_low_rank
+from .online import OnlineDataMixin
 from .parameters import Parameters
 from .polish import ActiveSetPolisher
 from .settings import SolverSettings, setting, settings_slot
@@ -45,7 +46,7 @@ def _rebuild(cls, args: dict, attrs: dict):
     return ctrl
 
 
-class DeePC:
+class DeePC(OnlineDataMixin):
     """Data-enabled Predictive Control built in CasADi (the problem: docs/problem.md).
 
     ``min_g,σ  Σ_k ‖y_k - r_k‖²_Q + ‖u_k - u_r,k‖²_R + λ_g reg_g(g) + λ_y reg_y(σ_y)``
@@ -181,8 +182,7 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         params: dict | None = None,
         per_call_bounds: bool = False,
     ) -> None:
-        # what a pickled or deep-copied controller is rebuilt from (__reduce__); copies: the
-        # caller's arrays may change later
+        # copies (the caller's arrays may change) that __reduce__ rebuilds a controller from
         self._init_args = {
             k: copy.deepcopy(v)
             for k, v in locals().items()

@@ -46,6 +46,7 @@ LAYERS = {
     "step": 3,
     # the public API and what is built on one controller
     "controller": 4,
+    "online": 4,  # new data for a running controller (update_data)
     "casadi_function": 4,
     "export": 4,
     "simulate": 4,

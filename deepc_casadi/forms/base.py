@@ -8,6 +8,7 @@ DeePC variables back from a QP solution. Its callers (the controller, ``to_funct
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
@@ -17,7 +18,33 @@ import scipy.sparse as sp
 
 from ..problem import ProblemSpec, QPData
 
-__all__ = ["QPForm"]
+__all__ = ["QPForm", "fill_pattern"]
+
+
+def fill_pattern(old: sp.csc_matrix, dense: np.ndarray, tol: float = 0.0) -> sp.csc_matrix | None:
+    """``dense`` in the sparsity pattern of ``old`` (the same nonzero order), or None when
+    ``dense`` has an entry above ``tol`` outside that pattern (the structure changed).
+
+    Parameters
+    ----------
+    old : scipy.sparse.csc_matrix
+        The pattern (explicit zeros kept).
+    dense : ndarray
+        The new values, of ``old``'s shape.
+    tol : float
+        Entries of at most this size outside the pattern are taken as zeros.
+
+    Returns
+    -------
+    scipy.sparse.csc_matrix or None
+    """
+    rows = old.indices
+    cols = np.repeat(np.arange(old.shape[1]), np.diff(old.indptr))
+    outside = np.abs(dense).copy()
+    outside[rows, cols] = 0.0
+    if outside.size and outside.max() > tol:
+        return None
+    return sp.csc_matrix((dense[rows, cols], rows.copy(), old.indptr.copy()), shape=old.shape)
 
 
 class QPForm(ABC):
@@ -93,6 +120,43 @@ class QPForm(ABC):
         self.out_slices: dict[str, slice] = data.out_slices
         # one product M g gives the past-window residuals, the plans and the cost terms
         self.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+
+    #: the QP data of a form refreshed numerically (:meth:`refresh`) as ``(d0, J)``, the
+    #: evaluated vector being ``d0 + J p``; None: evaluate :attr:`eval_fn`
+    affine_data: tuple[np.ndarray, np.ndarray] | None = None
+    #: ``(fn, s)`` of a form refreshed by a rescaling only: the data are ``s * fn(p)`` with
+    #: ``fn`` the ``eval_fn`` of the form first built (its compiled code stays valid)
+    scaled_data: tuple[ca.Function, np.ndarray] | None = None
+
+    def refresh(self, spec: ProblemSpec) -> QPForm:
+        """This form on new data of the same sizes (``spec``: the new Hankel blocks, every
+        other field as in :attr:`spec`), without code generation (``DeePC.update_data``).
+
+        The default builds the form again symbolically; the fast forms override it with a
+        numeric update of their constant matrices and an affine or rescaled data map
+        (:attr:`affine_data`, :attr:`scaled_data`), falling back to this default when the
+        structure (a rank, a sparsity pattern) changed.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem on the new data.
+
+        Returns
+        -------
+        QPForm
+            A new form; ``self`` is not changed.
+        """
+        return type(self)(spec)
+
+    def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, **extra) -> QPForm:
+        """A shallow copy of this form with new constant matrices and data map."""
+        new = copy.copy(self)
+        new.spec, new.P, new.A, new.C = spec, P, A, C
+        new.data_fn = new.eval_fn = eval_fn
+        new.extra = {**self.extra, **extra}
+        new.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+        return new
 
     @property
     def n_eq(self) -> int:

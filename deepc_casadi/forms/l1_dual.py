@@ -381,3 +381,79 @@ class L1Dual(QPForm):
             # (docs/performance.md, "Figures behind the code")
             return {"daqp": {"eps_prox": 1e-3, "eta_prox": 1e-10, "iter_limit": 5000}}
         return None
+
+    # -- new data (DeePC.update_data)
+
+    def _nu_map(self, spec: ProblemSpec) -> np.ndarray:
+        """``T`` with ``ν = T (d·z)``, ``ν = [ν1; ν2; ν3; ν4]`` the multipliers of the rows
+        of ``M = [Up; Yp; Uf; Yf]`` (data-free: the weights' factors and the bounds)."""
+        zs, Ti, N, m, pp = self.z_slices, spec.T_ini, spec.N, spec.m, spec.p
+        T = np.zeros(((m + pp) * (Ti + N), self.n))
+        k3 = (m + pp) * Ti
+        k4 = k3 + m * N
+        T[: m * Ti, zs["nu_up"]] = np.eye(m * Ti)
+        T[m * Ti : k3, zs["nu_yp"]] = np.eye(pp * Ti)
+        T[k3:k4, zs["eta_u"]] = self.extra["Fu"].T
+        T[k4:, zs["eta_y"]] = self.extra["Fy"].T
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        for nm, b, base, sign in (
+            ("mu_u_hi", u_hi, k3, 1.0),
+            ("mu_u_lo", u_lo, k3, -1.0),
+            ("mu_y_hi", y_hi, k4, 1.0),
+            ("mu_y_lo", y_lo, k4, -1.0),
+        ):
+            idx = np.flatnonzero(np.isfinite(b))
+            T[base + idx, np.arange(zs[nm].start, zs[nm].stop)] = sign
+        return T
+
+    def refresh(self, spec: ProblemSpec) -> QPForm:
+        """This form on new data (:meth:`QPForm.refresh`): only the ``|Mᵀν| <= λ_g`` rows of
+        ``C`` hold the data; a change of the power-of-2 scale ``d`` rescales ``P``, ``q`` and
+        the other rows, and the generated data are rescaled accordingly
+        (:attr:`~QPForm.scaled_data`).
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem on the new data.
+
+        Returns
+        -------
+        QPForm
+        """
+        from .base import fill_pattern
+
+        zs = self.z_slices
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        pairs = (("mu_u_hi", u_hi), ("mu_u_lo", u_lo), ("mu_y_hi", y_hi), ("mu_y_lo", y_lo))
+        sel = {nm: np.flatnonzero(np.isfinite(b)) for nm, b in pairs}
+        d = _dual_scaling(spec, zs, sel)
+        ratio = d / self.extra["z_scale"]
+        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        Nc = spec.Nc
+        Cd = self.C.toarray()
+        Cd[:Nc] = (M.T @ self._nu_map(spec)) * d
+        Cd[Nc:] *= ratio
+        C = fill_pattern(self.C, Cd)
+        if C is None:
+            return super().refresh(spec)
+        # f_new(z) = f_old(ratio·z): P -> R P R, q -> R q
+        Pc = self.P
+        rows, cols = Pc.indices, np.repeat(np.arange(self.n), np.diff(Pc.indptr))
+        P = Pc.copy()
+        P.data = Pc.data * ratio[rows] * ratio[cols]
+        s = np.ones(self.eval_fn.numel_out(0))
+        var = self.P_var
+        s[self.out_slices["P"]] = ratio[rows[var]] * ratio[cols[var]]
+        s[self.out_slices["q"]] = ratio
+        base, s0 = self.scaled_data or (self.eval_fn, np.ones_like(s))
+        s = s0 * s
+        new = self._with_numbers(spec, P, self.A, C, base, z_scale=d)
+        new.scaled_data = None
+        if np.any(s != 1.0):
+            p = ca.MX.sym("p", base.numel_in(0))
+            new.data_fn = new.eval_fn = ca.Function(
+                base.name(), [p], [ca.DM(s) * base(p)], ["p"], ["data"]
+            )
+            new.scaled_data = (base, s)
+        return new

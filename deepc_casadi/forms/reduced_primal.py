@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..checks import lagrangian_gap
 from ..general import recover_primal, write_primal
@@ -268,3 +269,101 @@ class ReducedPrimal(QPForm):
         dict of str to int
         """
         return {"FORM_REDUCED": 1}
+
+    # -- new data (DeePC.update_data)
+
+    def refresh(self, spec: ProblemSpec) -> QPForm:
+        """This form on new data (:meth:`QPForm.refresh`): the basis ``V`` and the QP's
+        numbers recomputed with NumPy, the data as ``d0 + J p`` (:attr:`~QPForm.affine_data`);
+        a general problem, a new rank or a new sparsity pattern: the symbolic build.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem on the new data.
+
+        Returns
+        -------
+        QPForm
+        """
+        from .base import fill_pattern
+
+        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        V = row_space_basis(M, spec.rank_rtol)
+        if not spec.is_basic() or V.shape[1] != self.extra["rank"]:
+            return super().refresh(spec)
+        n, zs, Ti, N, m, pp = self.n, self.z_slices, spec.T_ini, spec.N, spec.m, spec.p
+        b_, ns = zs["beta"], pp * Ti
+        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
+        Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
+        W = np.eye(V.shape[1])
+        if spec.reg_g == "projection":
+            G = V.T @ row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+            W = W - G @ G.T
+            W = 0.5 * (W + W.T)
+        # P = P0 + λ_g Pg + λ_y Py (the Hessian of the cost, no factor ½)
+        P0, Pg, Py = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+        P0[b_, b_] = 2.0 * (YfV.T @ Qb @ YfV + UfV.T @ Rb @ UfV)
+        Pg[b_, b_] = 2.0 * W
+        if spec.reg_y == "l2":
+            Py[zs["sigma"], zs["sigma"]] = 2.0 * np.eye(ns)
+        Pc, var = self.P, self.P_var
+        rows, cols = Pc.indices, np.repeat(np.arange(n), np.diff(Pc.indptr))
+        fixed = np.ones(rows.size, bool)
+        fixed[var] = False
+        P = fill_pattern(Pc, np.abs(P0) + np.abs(Pg) + np.abs(Py))
+        lam_fixed = np.abs(Pg[rows[fixed], cols[fixed]]) + np.abs(Py[rows[fixed], cols[fixed]])
+        if P is None or np.any(lam_fixed):
+            return super().refresh(spec)
+        P.data = P0[rows, cols]
+        # equalities Up V β = u_ini, Yp V β - σ = y_ini; rows of the finite bounds
+        A = np.zeros((m * Ti + ns, n))
+        A[: m * Ti, b_], A[m * Ti :, b_] = UpV, YpV
+        if spec.reg_y == "l1":
+            A[m * Ti :, zs["s_plus"]], A[m * Ti :, zs["s_minus"]] = -np.eye(ns), np.eye(ns)
+        else:
+            A[m * Ti :, zs["sigma"]] = -np.eye(ns)
+        crow, lo, hi = [], [], []
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
+            keep = np.isfinite(blo) | np.isfinite(bhi)
+            row = np.zeros((int(keep.sum()), n))
+            row[:, b_] = mat[keep]
+            crow.append(row)
+            lo.append(blo[keep])
+            hi.append(bhi[keep])
+        if spec.reg_y == "l1":
+            row = np.zeros((2 * ns, n))
+            row[:, zs["s_plus"].start : zs["s_minus"].stop] = np.eye(2 * ns)
+            crow.append(row)
+            lo.append(np.zeros(2 * ns))
+            hi.append(np.full(2 * ns, INF))
+        A_new = fill_pattern(self.A, A)
+        C_new = fill_pattern(self.C, np.vstack(crow))
+        if A_new is None or C_new is None:
+            return super().refresh(spec)
+        # the data vector [P.data[P_var]; q; b; l; u] = d0 + J p
+        so, sl = self.out_slices, spec.param_slices()
+        d0 = np.zeros(self.eval_fn.numel_out(0))
+        J = np.zeros((d0.size, spec.n_params))
+        kq, kb = so["q"].start, so["b"].start
+        d0[so["P"]] = P0[rows[var], cols[var]]
+        J[so["P"], sl["lambda_g"].start] = Pg[rows[var], cols[var]]
+        J[so["P"], sl["lambda_y"].start] = Py[rows[var], cols[var]]
+        qb = slice(kq + b_.start, kq + b_.stop)
+        J[qb, sl["y_ref"]] = -2.0 * YfV.T @ Qb
+        J[qb, sl["u_ref"]] = -2.0 * UfV.T @ Rb
+        if spec.reg_y == "l1":
+            J[kq + zs["s_plus"].start : kq + zs["s_minus"].stop, sl["lambda_y"].start] = 1.0
+        J[kb : kb + m * Ti, sl["u_ini"]] = np.eye(m * Ti)
+        J[kb + m * Ti : kb + m * Ti + ns, sl["y_ini"]] = np.eye(ns)
+        d0[so["l"]], d0[so["u"]] = np.concatenate(lo), np.concatenate(hi)
+        p = ca.MX.sym("p", spec.n_params)
+        Js = ca.DM(sp.csc_matrix(J))
+        fn = ca.Function(
+            "deepc_qp_data", [p], [ca.densify(ca.DM(d0) + ca.mtimes(Js, p))], ["p"], ["data"]
+        )
+        new = self._with_numbers(spec, P, A_new, C_new, fn, V=V)
+        new.affine_data = (d0, J)
+        new._MV = new.M @ V
+        return new

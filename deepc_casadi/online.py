@@ -1,0 +1,221 @@
+"""New data for a running controller, without code generation (``DeePC.update_data``).
+
+The form refreshes its numbers from the new Hankel blocks (:meth:`QPForm.refresh`): the ℓ1
+dual keeps its generated C (only its data rows of ``C`` and a rescaling change), the row-space
+form evaluates ``d0 + J p`` with NumPy, and any other form is built again symbolically and
+evaluated by CasADi's virtual machine. Backends are set up again on the new matrices (no
+compilation either). Everything new is built aside and swapped in at the end, so a failed
+update leaves the controller as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .codegen import CompiledFunction
+from .concurrency import serialized
+from .hankel import as_signal, check_persistency, hankel
+from .lowrank import _deepc_low_rank
+from .step import Stepper
+
+__all__ = ["DataUpdate", "OnlineDataMixin", "excitation_margin"]
+
+
+@dataclass(frozen=True)
+class DataUpdate:
+    """What :meth:`DeePC.update_data` did.
+
+    Attributes
+    ----------
+    rank : int
+        Rank of the input Hankel matrix found by the persistency check.
+    margin : float
+        :func:`excitation_margin` of the new input data.
+    path : str
+        ``"generated C, rescaled"``, ``"numeric affine"`` or ``"rebuilt (virtual machine)"``:
+        how the new QP data are evaluated.
+    """
+
+    rank: int
+    margin: float
+    path: str
+
+
+def excitation_margin(u: np.ndarray, depth: int) -> float:
+    """``σ_min / σ_max`` of the depth-``depth`` input Hankel matrix (0: not exciting).
+
+    Parameters
+    ----------
+    u : ndarray, shape (T, m)
+        Input data.
+    depth : int
+        Hankel depth (``T_ini + N``, plus the order when known).
+
+    Returns
+    -------
+    float
+        In ``[0, 1]``; the persistency check needs it above round-off.
+    """
+    H = hankel(np.asarray(u, float), depth)
+    if H.shape[1] < H.shape[0]:
+        return 0.0
+    s = np.linalg.svd(H, compute_uv=False)
+    return float(s[-1] / s[0]) if s[0] > 0 else 0.0
+
+
+class _Scaled:
+    """The compiled data of the first form times a fixed vector (the ℓ1 dual's rescaling)."""
+
+    def __init__(self, base: CompiledFunction, scale: np.ndarray) -> None:
+        self.base, self.scale, self.arg = base, scale, base.arg
+        self.res = np.zeros_like(base.res)
+        self.compiled = base.compiled
+
+    def __call__(self) -> np.ndarray:
+        np.multiply(self.base(), self.scale, out=self.res)
+        return self.res
+
+
+class _Affine:
+    """``d0 + J p`` with NumPy into a fixed output buffer."""
+
+    compiled = False
+
+    def __init__(self, arg: np.ndarray, d0: np.ndarray, J: np.ndarray) -> None:
+        self.arg, self.d0, self.J = arg, d0, np.ascontiguousarray(J)
+        self.res = np.zeros_like(d0)
+
+    def __call__(self) -> np.ndarray:
+        np.dot(self.J, self.arg, out=self.res)
+        self.res += self.d0
+        return self.res
+
+
+def _evaluator(ctrl, form):
+    """How the controller evaluates the QP data of a refreshed ``form``, and its name."""
+    base = ctrl.__dict__.setdefault("_first_evaluator", ctrl.evaluator)
+    first_fn = ctrl.__dict__.setdefault("_first_eval_fn", ctrl.form.eval_fn)
+    if form.eval_fn is first_fn:
+        return base, "generated C" if base.compiled else "virtual machine"
+    if form.scaled_data is not None and form.scaled_data[0] is first_fn:
+        return _Scaled(base, form.scaled_data[1]), "generated C, rescaled"
+    if form.affine_data is not None:
+        return _Affine(ctrl._params, *form.affine_data), "numeric affine"
+    fn = form.eval_fn
+    res = np.zeros(fn.numel_out(0))
+    return CompiledFunction(fn, False, None, ctrl._params, res), "rebuilt (virtual machine)"
+
+
+def _zero_data(ctrl, form, evaluator, P):
+    """``(q, b, lo, hi)`` at zero windows (the backends' setup), ``P`` written in place."""
+    ctrl._param_writer.fill(
+        np.zeros((ctrl.T_ini, ctrl.m)),
+        np.zeros((ctrl.T_ini, ctrl.p)),
+        np.zeros(ctrl.p),
+        None,
+        ctrl.lambda_g,
+        ctrl.lambda_y,
+    )
+    out = evaluator()
+    s = form.out_slices
+    if form.P_var.size:
+        P.data[form.P_var] = out[s["P"]]
+    return tuple(out[s[k]].copy() for k in ("q", "b", "l", "u"))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.setflags(write=False)
+    return a
+
+
+def update_data(ctrl, u_data, y_data) -> DataUpdate:
+    """The body of :meth:`OnlineDataMixin.update_data` (the caller holds the lock)."""
+    u = as_signal(u_data, "u_data", ctrl.m)
+    y = as_signal(y_data, "y_data", ctrl.p)
+    for name, new, old in (("u_data", u, ctrl.u_data), ("y_data", y, ctrl.y_data)):
+        if new.shape != old.shape:
+            raise ValueError(
+                f"{name} must keep the controller's shape {old.shape} (got {new.shape}): "
+                "the data were not changed; a new size needs a new DeePC"
+            )
+    args = ctrl._init_args
+    L = ctrl.T_ini + ctrl.horizon
+    rank = check_persistency(u, L, args["order"])
+    low = _deepc_low_rank(u, y, L, args["hankel_rank"], args["order"])
+    du, dy = (u, y) if low is None else (low.u, low.y)
+    m, p, Ti = ctrl.m, ctrl.p, ctrl.T_ini
+    Hu, Hy = hankel(du, L), hankel(dy, L)
+    spec = dataclasses.replace(
+        ctrl.spec, Up=Hu[: m * Ti], Yp=Hy[: p * Ti], Uf=Hu[m * Ti :], Yf=Hy[p * Ti :]
+    )
+    spec.__dict__.pop("_sl", None)
+    form = ctrl.form.refresh(spec)
+    evaluator, path = _evaluator(ctrl, form)
+    P = form.P.copy()
+    q, b, lo, hi = _zero_data(ctrl, form, evaluator, P)
+    for name, v in (("q", q), ("b", b)):
+        if not np.isfinite(v).all():
+            raise ValueError(f"the new data give a QP with non-finite {name}: data not changed")
+    u_ro, y_ro = _read_only(u), _read_only(y)
+    backends = [[entry[0], 0] for entry in ctrl._backends]
+    stepper = Stepper(
+        form, ctrl.settings, ctrl._params, ctrl._sl, P, backends, lo, hi, u_ro, y_ro,
+        ctrl.fallback_solver,
+    )  # fmt: skip
+    old = (ctrl._P, *_zero_data(ctrl, ctrl.form, ctrl.evaluator, ctrl._P.copy()))
+    try:
+        for backend, _ in backends:
+            backend.setup(P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
+    except Exception:
+        P0, q0, b0, l0, h0 = old
+        for backend, _ in backends:  # back on the old QP, then say why
+            backend.setup(P0, q0, ctrl.form.A, b0, ctrl.form.C, l0, h0)
+        raise
+    ctrl.u_data, ctrl.y_data, ctrl.low_rank = u_ro, y_ro, low
+    ctrl.spec, ctrl.form, ctrl.evaluator, ctrl._P, ctrl._stepper = spec, form, evaluator, P, stepper
+    ctrl.last_solution = None
+    return DataUpdate(rank, excitation_margin(u, L + (args["order"] or 0)), path)
+
+
+class OnlineDataMixin:
+    """The controller's :meth:`update_data` (kept out of controller.py)."""
+
+    @serialized
+    def update_data(self, u_data, y_data) -> DataUpdate:
+        """Replace the data by new ones of the same sizes, without code generation.
+
+        The new data are checked first (shapes, finite values, persistency of excitation:
+        the constructor's error); the QP form recomputes its numbers from them
+        (:meth:`~deepc_casadi.forms.QPForm.refresh`) and the solvers are set up again on the
+        new matrices, so the plans are those of a controller built from scratch on the new
+        data. On any error the controller keeps its old data. Holds the controller's lock: an
+        update asked during a :meth:`solve` in another thread waits for it to end.
+
+        The solvers' warm starts and the last active set are dropped (the variables of the
+        reduced form change meaning with the basis); the fallback plan is kept. A
+        ``to_function()``/``export_c()`` made before keeps the old data (frozen in it).
+
+        Parameters
+        ----------
+        u_data : array_like (T, m)
+            New input data, the shape of :attr:`u_data`.
+        y_data : array_like (T, p)
+            New output data, the shape of :attr:`y_data`.
+
+        Returns
+        -------
+        DataUpdate
+            The rank, the excitation margin and how the QP data are now evaluated.
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape, NaN/inf or data that are not persistently exciting.
+        TypeError
+            On non-numeric data.
+        """
+        return update_data(self, u_data, y_data)
