@@ -32,15 +32,12 @@ class DataUpdate:
     ----------
     rank : int
         Rank of the input Hankel matrix found by the persistency check.
-    margin : float
-        :func:`excitation_margin` of the new input data.
     path : str
         ``"generated C, rescaled"``, ``"numeric affine"`` or ``"rebuilt (virtual machine)"``:
         how the new QP data are evaluated.
     """
 
     rank: int
-    margin: float
     path: str
 
 
@@ -178,7 +175,7 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
     ctrl.u_data, ctrl.y_data, ctrl.low_rank = u_ro, y_ro, low
     ctrl.spec, ctrl.form, ctrl.evaluator, ctrl._P, ctrl._stepper = spec, form, evaluator, P, stepper
     ctrl.last_solution = None
-    return DataUpdate(rank, excitation_margin(u, L + (args["order"] or 0)), path)
+    return DataUpdate(rank, path)
 
 
 class OnlineDataMixin:
@@ -209,7 +206,7 @@ class OnlineDataMixin:
         Returns
         -------
         DataUpdate
-            The rank, the excitation margin and how the QP data are now evaluated.
+            The rank and how the QP data are now evaluated.
 
         Raises
         ------
