@@ -65,8 +65,8 @@ def _same_plans(a: DeePC, b: DeePC, u, y, ref=(0.6, -0.4)):
 def _same_qp(a: DeePC, b: DeePC, ui, yi):
     qa, qb = a.qp_data(ui, yi, [1.0, 0.5]), b.qp_data(ui, yi, [1.0, 0.5])
     for k in "PAC":
-        d = (qa[k] - qb[k]).toarray()
-        assert np.abs(d).max(initial=0.0) <= 1e-10 * max(1.0, np.abs(qb[k].toarray()).max(initial=0))
+        d, ref = (qa[k] - qb[k]).toarray(), qb[k].toarray()
+        assert np.abs(d).max(initial=0.0) <= 1e-10 * max(1.0, np.abs(ref).max(initial=0.0))
     for k in "qblu":
         np.testing.assert_allclose(qa[k], qb[k], rtol=1e-10, atol=1e-10)
 
