@@ -8,6 +8,7 @@
 from .backends import available_solvers
 from .controller import DeePC, DeePCSolution
 from .hankel import check_persistency, hankel
+from .online import OnlineData
 from .simulate import ClosedLoopHistory, SimulationResult, simulate
 from .tuning import Tuner
 
@@ -17,6 +18,7 @@ __all__ = [
     "hankel",
     "check_persistency",
     "simulate",
+    "OnlineData",
     "SimulationResult",
     "ClosedLoopHistory",
     "Tuner",

@@ -21,7 +21,14 @@ from .hankel import as_signal, check_persistency, hankel
 from .lowrank import _deepc_low_rank
 from .step import Stepper
 
-__all__ = ["DataUpdate", "OnlineDataMixin", "excitation_margin"]
+__all__ = [
+    "DataEvent",
+    "DataPolicyRun",
+    "DataUpdate",
+    "OnlineData",
+    "OnlineDataMixin",
+    "excitation_margin",
+]
 
 
 @dataclass(frozen=True)
@@ -216,3 +223,147 @@ class OnlineDataMixin:
             On non-numeric data.
         """
         return update_data(self, u_data, y_data)
+
+
+# ---------------------------------------------------------------------------- closed loop
+@dataclass(frozen=True)
+class OnlineData:
+    """The closed loop's data policy of :func:`deepc_casadi.simulate` (``data=``).
+
+    The closed loop's applied inputs and measured outputs are collected; every ``every``
+    controlled steps, once ``window`` samples exist, the controller's data are replaced by the
+    last ``window`` of them (:meth:`DeePC.update_data`) unless their excitation margin is
+    below ``min_rank_margin`` or the update is refused (both recorded, the old data kept).
+
+    Parameters
+    ----------
+    every : int
+        Steps between updates (>= 1).
+    window : int, optional
+        Samples per update; must equal the controller's data length (the default), since
+        an update keeps the sizes. The first update comes when the run has this many
+        samples: columns spanning the built-in data and the closed loop would not be
+        trajectories of one experiment.
+    probe : float, optional
+        Standard deviation of a Gaussian probing signal added to every controlled input
+        (before the plant's actuator limits), to keep closed-loop data exciting; None or 0:
+        none.
+    min_rank_margin : float
+        The least :func:`excitation_margin` (``σ_min/σ_max`` of the input Hankel matrix of
+        depth ``T_ini + N`` (+ the order)) an update needs; 0: only the persistency check.
+    seed : int, optional
+        Seed of the probing signal.
+    """
+
+    every: int
+    window: int | None = None
+    probe: float | None = None
+    min_rank_margin: float = 0.0
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every, bool) or not isinstance(self.every, (int, np.integer)):
+            raise TypeError(f"OnlineData.every must be an int, got {self.every!r}")
+        if self.every < 1:
+            raise ValueError(f"OnlineData.every must be >= 1, got {self.every}")
+        if self.window is not None and (
+            isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer))
+        ):
+            raise TypeError(f"OnlineData.window must be an int or None, got {self.window!r}")
+        for name in ("probe", "min_rank_margin"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"OnlineData.{name} must be finite and >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class DataEvent:
+    """One update decision of an :class:`OnlineData` policy (``SimulationResult.data_updates``).
+
+    Attributes
+    ----------
+    step : int
+        The step after whose measurement the update was tried (it applies from ``step + 1``).
+    margin : float
+        :func:`excitation_margin` of the window's inputs.
+    updated : bool
+        Whether the controller now runs on the window.
+    reason : str
+        ``"updated"``, or why not (margin below the minimum, the update's error).
+    """
+
+    step: int
+    margin: float
+    updated: bool
+    reason: str
+
+
+class DataPolicyRun:
+    """An :class:`OnlineData` policy during one run (used by :func:`deepc_casadi.simulate`).
+
+    Parameters
+    ----------
+    policy : OnlineData
+        The policy.
+    controller : DeePC
+        The controller whose data it replaces.
+    """
+
+    def __init__(self, policy: OnlineData, controller) -> None:
+        T = controller.u_data.shape[0]
+        if policy.window is not None and policy.window != T:
+            raise ValueError(
+                f"OnlineData.window={policy.window} must equal the controller's data length "
+                f"{T}: update_data keeps the sizes (build the controller on {policy.window} "
+                "samples instead)"
+            )
+        self.policy, self.window = policy, T
+        self.depth = controller.T_ini + controller.horizon + (controller._init_args["order"] or 0)
+        self.rng = np.random.default_rng(policy.seed)
+        self.events: list[DataEvent] = []
+        self._since = 0
+
+    def probe(self, u: np.ndarray) -> np.ndarray:
+        """``u`` plus this step's probing signal.
+
+        Parameters
+        ----------
+        u : ndarray
+            The controller's input.
+
+        Returns
+        -------
+        ndarray
+        """
+        if not self.policy.probe:
+            return u
+        return u + self.policy.probe * self.rng.standard_normal(u.shape)
+
+    def after(self, t: int, u: np.ndarray, y: np.ndarray, controller) -> None:
+        """After the measurement of controlled step ``t``: update when it is time.
+
+        Parameters
+        ----------
+        t : int
+            The step.
+        u, y : ndarray
+            The run's applied inputs and measured outputs (rows ``0 .. t`` filled).
+        controller : DeePC
+            The controller.
+        """
+        self._since += 1
+        if self._since < self.policy.every or t + 1 < self.window:
+            return
+        self._since = 0
+        uw, yw = u[t + 1 - self.window : t + 1], y[t + 1 - self.window : t + 1]
+        margin = excitation_margin(uw, self.depth)
+        if margin < self.policy.min_rank_margin:
+            reason = f"refused: margin {margin:.3g} < min_rank_margin {self.policy.min_rank_margin}"
+            self.events.append(DataEvent(t, margin, False, reason))
+            return
+        try:
+            controller.update_data(uw, yw)
+        except ValueError as err:
+            self.events.append(DataEvent(t, margin, False, f"refused: {err}"))
+            return
+        self.events.append(DataEvent(t, margin, True, "updated"))

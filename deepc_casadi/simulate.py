@@ -25,6 +25,7 @@ import numpy as np
 from . import validation
 from .checks import outcome_of
 from .controller import DeePC
+from .online import DataPolicyRun, OnlineData
 
 __all__ = ["ClosedLoopHistory", "SimulationResult", "actuator_limits", "simulate"]
 
@@ -104,6 +105,9 @@ class SimulationResult:
     outcome : list
         Per step the controller's :class:`~deepc_casadi.checks.Outcome` (None while not
         controlling); a step whose outcome is not ``SOLVED`` applied the fallback input.
+    data_updates : list of DataEvent
+        With ``simulate(..., data=OnlineData(...))``: every update tried (step, excitation
+        margin, updated or the refusal's reason); empty otherwise.
     """
 
     time: np.ndarray
@@ -121,6 +125,7 @@ class SimulationResult:
     u_plan: np.ndarray | None = None
     y_plan: np.ndarray | None = None
     outcome: list = field(default_factory=list)
+    data_updates: list = field(default_factory=list)
 
     def __repr__(self) -> str:
         steps = len(self.status)
@@ -354,6 +359,7 @@ def simulate(
     progress: bool = False,
     callback: Callable | None = None,
     keep_plans: bool = False,
+    data: OnlineData | None = None,
 ) -> SimulationResult:
     """Run ``plant`` in closed loop with ``controller`` for ``steps`` samples.
 
@@ -398,6 +404,11 @@ def simulate(
     keep_plans : bool
         Record every solved step's plan (``u_plan``, ``y_plan`` of the result, for
         ``plot(predictions=True)``); off by default: ``steps × horizon × (m + p)`` floats.
+    data : OnlineData, optional
+        Replace the controller's data from the closed loop while it runs (every ``k`` steps,
+        the last ``T`` samples, optionally with a probing signal;
+        :class:`~deepc_casadi.online.OnlineData`). Each decision is recorded in the result's
+        ``data_updates``. The controller keeps the last data after the run.
 
     Returns
     -------
@@ -447,6 +458,9 @@ def simulate(
     if not isinstance(keep_plans, bool):
         raise TypeError(f"keep_plans must be True or False, got {keep_plans!r}")
     loop.keep_plans(keep_plans)
+    if data is not None and not isinstance(data, OnlineData):
+        raise TypeError(f"data must be an OnlineData or None, got {data!r}")
+    loop.policy = None if data is None else DataPolicyRun(data, controller)
     step = _PlantStep(plant, controller.m, controller.p)
     controller.reset()
     start = _start(control_start, controller.T_ini)
@@ -562,6 +576,7 @@ class _Loop:
         self.y_plan: np.ndarray | None = None
         self.saturated = 0
         self._plant = plant
+        self.policy: DataPolicyRun | None = None
 
     def keep_plans(self, keep: bool) -> None:
         """Record each solved step's plan (``u_plan``, ``y_plan``; NaN elsewhere)."""
@@ -587,6 +602,8 @@ class _Loop:
                 self.outcome.append(None)
             else:
                 u_t = self._control(t, controller, tuner, callback)
+                if self.policy is not None:
+                    u_t = self.policy.probe(u_t)
             if np.any(u_t < p_lo) or np.any(u_t > p_hi):
                 self.saturated += 1
                 u_t = np.clip(u_t, p_lo, p_hi)
@@ -598,6 +615,8 @@ class _Loop:
             hist.t = t + 1
             if tuner is not None and t >= start:
                 tuner.observe(t, hist)
+            if self.policy is not None and t >= start:
+                self.policy.after(t, self.u, self.y, controller)
 
     def _control(self, t: int, controller: DeePC, tuner, callback) -> np.ndarray:
         """The controller's input at step ``t`` (λ_g, λ_y from the tuner when there is one)."""
@@ -649,4 +668,5 @@ class _Loop:
             u_plan=self.u_plan,
             y_plan=self.y_plan,
             outcome=self.outcome,
+            data_updates=[] if self.policy is None else self.policy.events,
         )
