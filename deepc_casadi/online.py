@@ -100,14 +100,17 @@ class _Affine:
 
 def _evaluator(ctrl, form):
     """How the controller evaluates the QP data of a refreshed ``form``, and its name."""
-    base = ctrl.__dict__.setdefault("_first_evaluator", ctrl.evaluator)
-    first_fn = ctrl.__dict__.setdefault("_first_eval_fn", ctrl.form.eval_fn)
-    if form.eval_fn is first_fn:
-        return base, "generated C" if base.compiled else "virtual machine"
-    if form.scaled_data is not None and form.scaled_data[0] is first_fn:
-        return _Scaled(base, form.scaled_data[1]), "generated C, rescaled"
+    cur, old = ctrl.evaluator, ctrl.form
+    # the evaluator of the current form's own data function (the generated C, unscaled)
+    root = cur.base if isinstance(cur, _Scaled) else cur
+    root_fn = old.scaled_data[0] if old.scaled_data is not None else old.__dict__["_eval_fn"]
+    kind = "generated C" if root.compiled else "virtual machine"
+    if form.scaled_data is not None and form.scaled_data[0] is root_fn:
+        return _Scaled(root, form.scaled_data[1]), kind + ", rescaled"
     if form.affine_data is not None:
         return _Affine(ctrl._params, *form.affine_data), "numeric affine"
+    if root_fn is not None and form.__dict__.get("_eval_fn") is root_fn:
+        return root, kind
     fn = form.eval_fn
     res = np.zeros(fn.numel_out(0))
     return CompiledFunction(fn, False, None, ctrl._params, res), "rebuilt (virtual machine)"

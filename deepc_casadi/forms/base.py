@@ -149,11 +149,48 @@ class QPForm(ABC):
         """
         return type(self)(spec)
 
+    @property
+    def eval_fn(self) -> ca.Function:
+        """``p -> [P.data[P_var]; q; b; l; u]`` as evaluated per step (a refreshed form's is
+        made on first use: the step evaluates :attr:`affine_data` or :attr:`scaled_data`)."""
+        fn = self.__dict__.get("_eval_fn")
+        if fn is None:
+            fn = self.__dict__["_eval_fn"] = self._data_function()
+        return fn
+
+    @eval_fn.setter
+    def eval_fn(self, fn: ca.Function | None) -> None:
+        self.__dict__["_eval_fn"] = fn
+
+    @property
+    def data_fn(self) -> ca.Function:
+        """The data map for symbolic use (the built form's SX function; a refreshed form's
+        :attr:`eval_fn`)."""
+        fn = self.__dict__.get("_data_fn")
+        return self.eval_fn if fn is None else fn
+
+    @data_fn.setter
+    def data_fn(self, fn: ca.Function | None) -> None:
+        self.__dict__["_data_fn"] = fn
+
+    def _data_function(self) -> ca.Function:
+        """The CasADi function of a refreshed form's :attr:`affine_data`/:attr:`scaled_data`."""
+        if self.affine_data is not None:
+            d0, J = self.affine_data
+            p = ca.MX.sym("p", J.shape[1])
+            out = ca.densify(ca.DM(d0) + ca.mtimes(ca.DM(sp.csc_matrix(J)), p))
+        else:
+            base, s = self.scaled_data
+            p = ca.MX.sym("p", base.numel_in(0))
+            out = ca.DM(s) * base(p)
+        return ca.Function("deepc_qp_data", [p], [out], ["p"], ["data"])
+
     def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, **extra) -> QPForm:
-        """A shallow copy of this form with new constant matrices and data map."""
+        """A shallow copy of this form with new constant matrices and data map (None: made
+        on first use from :attr:`affine_data` or :attr:`scaled_data`)."""
         new = copy.copy(self)
         new.spec, new.P, new.A, new.C = spec, P, A, C
-        new.data_fn = new.eval_fn = eval_fn
+        new.eval_fn, new.data_fn = eval_fn, None
         new.extra = {**self.extra, **extra}
         new.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
         return new

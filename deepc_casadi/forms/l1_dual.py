@@ -442,18 +442,13 @@ class L1Dual(QPForm):
         rows, cols = Pc.indices, np.repeat(np.arange(self.n), np.diff(Pc.indptr))
         P = Pc.copy()
         P.data = Pc.data * ratio[rows] * ratio[cols]
-        s = np.ones(self.eval_fn.numel_out(0))
+        s = np.ones(max(k.stop for k in self.out_slices.values()))
         var = self.P_var
         s[self.out_slices["P"]] = ratio[rows[var]] * ratio[cols[var]]
         s[self.out_slices["q"]] = ratio
         base, s0 = self.scaled_data or (self.eval_fn, np.ones_like(s))
         s = s0 * s
-        new = self._with_numbers(spec, P, self.A, C, base, z_scale=d)
-        new.scaled_data = None
-        if np.any(s != 1.0):
-            p = ca.MX.sym("p", base.numel_in(0))
-            new.data_fn = new.eval_fn = ca.Function(
-                base.name(), [p], [ca.DM(s) * base(p)], ["p"], ["data"]
-            )
-            new.scaled_data = (base, s)
+        rescaled = bool(np.any(s != 1.0))
+        new = self._with_numbers(spec, P, self.A, C, None if rescaled else base, z_scale=d)
+        new.scaled_data = (base, s) if rescaled else None
         return new

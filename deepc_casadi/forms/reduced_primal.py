@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
 from ..checks import lagrangian_gap
 from ..general import recover_primal, write_primal
@@ -344,7 +343,7 @@ class ReducedPrimal(QPForm):
             return super().refresh(spec)
         # the data vector [P.data[P_var]; q; b; l; u] = d0 + J p
         so, sl = self.out_slices, spec.param_slices()
-        d0 = np.zeros(self.eval_fn.numel_out(0))
+        d0 = np.zeros(max(s.stop for s in so.values()))
         J = np.zeros((d0.size, spec.n_params))
         kq, kb = so["q"].start, so["b"].start
         d0[so["P"]] = P0[rows[var], cols[var]]
@@ -358,12 +357,7 @@ class ReducedPrimal(QPForm):
         J[kb : kb + m * Ti, sl["u_ini"]] = np.eye(m * Ti)
         J[kb + m * Ti : kb + m * Ti + ns, sl["y_ini"]] = np.eye(ns)
         d0[so["l"]], d0[so["u"]] = np.concatenate(lo), np.concatenate(hi)
-        p = ca.MX.sym("p", spec.n_params)
-        Js = ca.DM(sp.csc_matrix(J))
-        fn = ca.Function(
-            "deepc_qp_data", [p], [ca.densify(ca.DM(d0) + ca.mtimes(Js, p))], ["p"], ["data"]
-        )
-        new = self._with_numbers(spec, P, A_new, C_new, fn, V=V)
+        new = self._with_numbers(spec, P, A_new, C_new, None, V=V)
         new.affine_data = (d0, J)
         new._MV = new.M @ V
         return new
