@@ -4,7 +4,7 @@ Paper system: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, 
 settings (PAPER_LTI) with each regularizer pair; zoo: every case of ``plants.zoo`` and each
 of its regularizers, the second data set the case built with ``seed=1``. Per controller: the
 median over ``--repeats`` updates (alternating between the two data sets) of the whole
-``update_data`` call, how the new data are evaluated (its ``path``), and the median over
+``update_data`` call (and the fastest), how the new data are evaluated (its ``path``), and the median over
 ``--windows`` windows of one ``DeePC.solve`` on the new data; the ratio update / step.
 Targets (issue 26): <= 5 ms on the paper system, <= 50x one step on every zoo case.
 
@@ -41,7 +41,9 @@ def measure(ctrl: DeePC, sets, windows, repeats: int) -> dict:
         steps.append(sol.solve_time)
         ok += sol.solved
     up, st = float(np.median(ups)), float(np.median(steps))
-    return dict(update=up, step=st, ratio=up / st, path=path, solved=ok, n=len(windows))
+    return dict(
+        update=up, low=min(ups), step=st, ratio=up / st, path=path, solved=ok, n=len(windows)
+    )
 
 
 def paper(args) -> list[str]:
@@ -65,7 +67,8 @@ def _row(name: str, r: dict, target: float | None = None) -> str:
     else:
         verdict = "ok" if r["ratio"] <= 50 else "OVER 50x"
     return (
-        f"| {name} | {r['path']} | {1e3 * r['update']:.2f} | {1e3 * r['step']:.2f} | "
+        f"| {name} | {r['path']} | {1e3 * r['update']:.2f} ({1e3 * r['low']:.2f}) | "
+        f"{1e3 * r['step']:.2f} | "
         f"{r['ratio']:.1f} | {r['solved']}/{r['n']} | {verdict} |"
     )
 
@@ -100,7 +103,7 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", default=",".join(zoo.CASES))
     ap.add_argument("--no-paper", action="store_true")
     args = ap.parse_args(argv)
-    print("| controller | path | update ms | step ms | update / step | solved | target |")
+    print("| controller | path | update ms (min) | step ms | update / step | solved | target |")
     print("|---|---|---|---|---|---|---|")
     rows = [] if args.no_paper else paper(args)
     for row in rows:

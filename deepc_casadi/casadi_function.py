@@ -255,7 +255,9 @@ def to_function(
     ----------
     ctrl : DeePC
         A built controller; its data, weights, bounds, ``reg_g``, ``reg_y`` and ``lambda_y``
-        are frozen into the function. ``u_ref`` is fixed to 0.
+        are frozen into the function. ``u_ref`` is fixed to 0. The data are constants of the
+        Function: after :meth:`DeePC.update_data` it still solves on the data it was made
+        with (make it again for the new ones); data as inputs are not offered.
     solver : str, optional
         A CasADi ``conic`` plugin: ``"daqp"``, ``"osqp"``, ``"qrqp"``, ``"qpoases"`` (all
         differentiable), or ``"proxqp"``, ``"piqp"``, ``"ipqp"`` (only with
@@ -307,6 +309,12 @@ def to_function(
     """
     if inputs is None:
         inputs = "basic" if ctrl.spec.is_basic() else "all"
+    if inputs in ("data", "u_data", "y_data"):
+        raise ValueError(
+            f"to_function(inputs={inputs!r}): the data are frozen in the Function as constants "
+            "(the forms' numbers are computed from them in NumPy, outside CasADi); after "
+            "update_data() call to_function() again for the new data"
+        )
     if inputs not in ("basic", "all"):
         raise ValueError(f"inputs must be 'basic' or 'all', got {inputs!r}")
     if solver is None:

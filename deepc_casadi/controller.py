@@ -350,7 +350,7 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
         solver_options: dict | None = None,
     ) -> dict:
         """Write the QP data (``solver=None``) or a complete controller ``<name>_step`` as
-        standalone C (:func:`deepc_casadi.export.export_c`, its arguments and errors).
+        standalone C, the current data frozen in (:func:`deepc_casadi.export.export_c`).
 
         Parameters
         ----------
@@ -371,7 +371,7 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
     def to_function(self, solver: str | None = None, **options):
         """This controller as a ``casadi.Function`` on CasADi's ``conic``: ``(u_ini, y_ini,
         y_ref, lambda_g[, u_ref, lambda_y, bounds, params]) -> (u_plan, y_plan)``
-        (:func:`deepc_casadi.casadi_function.to_function`: the inputs and the options).
+        (:func:`deepc_casadi.casadi_function.to_function`); the current data frozen in.
 
         Parameters
         ----------

@@ -736,6 +736,10 @@ def export_c(
 ) -> dict[str, Path]:
     """Write ``ctrl`` as standalone C: its QP data, or a complete controller with a QP solver.
 
+    The data are frozen: the generated code holds the Hankel blocks (and everything computed
+    from them) of the controller at the time of the call, as constants; a later
+    :meth:`DeePC.update_data` does not change an export (export again for the new data).
+
     Parameters
     ----------
     ctrl : DeePC

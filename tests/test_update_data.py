@@ -224,3 +224,16 @@ def test_update_during_a_solve_waits_for_it(data):
         new.solve(u2[-2:], y2[-2:], [0.5, 0.5]).u,
         atol=1e-9,
     )
+
+
+def test_to_function_refuses_data_inputs_and_keeps_its_data(data):
+    (u1, y1), (u2, y2) = data
+    ctrl = DeePC(u1, y1, **dict(BASE, reg_g="l2", reg_y="l2"))
+    with pytest.raises(ValueError, match="frozen"):
+        ctrl.to_function(inputs="data")
+    fn = ctrl.to_function()
+    before = np.asarray(fn(u1[-2:], y1[-2:], [0.5, 0.5], 0.03)[0])
+    ctrl.update_data(u2, y2)
+    np.testing.assert_array_equal(np.asarray(fn(u1[-2:], y1[-2:], [0.5, 0.5], 0.03)[0]), before)
+    new = np.asarray(ctrl.to_function()(u1[-2:], y1[-2:], [0.5, 0.5], 0.03)[0])
+    np.testing.assert_allclose(new, ctrl.solve(u1[-2:], y1[-2:], [0.5, 0.5]).u, atol=1e-6)
