@@ -4,8 +4,9 @@ Paper system: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, 
 settings (PAPER_LTI) with each regularizer pair; zoo: every case of ``plants.zoo`` and each
 of its regularizers, the second data set the case built with ``seed=1``. Per controller: the
 median over ``--repeats`` updates (alternating between the two data sets) of the whole
-``update_data`` call (and the fastest), how the new data are evaluated (its ``path``), and the median over
-``--windows`` windows of one ``DeePC.solve`` on the new data; the ratio update / step.
+``update_data`` call (and the fastest), how the new data are evaluated (its ``path``), and
+the median over ``--windows`` windows of one ``DeePC.solve`` on the new data; the ratio
+update / step.
 Targets (issue 26): <= 5 ms on the paper system, <= 50x one step on every zoo case.
 
 Run:  python benchmarks/bench_update.py [--repeats 20] [--windows 20] [--cases pulley,...]
