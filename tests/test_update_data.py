@@ -237,3 +237,22 @@ def test_to_function_refuses_data_inputs_and_keeps_its_data(data):
     np.testing.assert_array_equal(np.asarray(fn(u1[-2:], y1[-2:], [0.5, 0.5], 0.03)[0]), before)
     new = np.asarray(ctrl.to_function()(u1[-2:], y1[-2:], [0.5, 0.5], 0.03)[0])
     np.testing.assert_allclose(new, ctrl.solve(u1[-2:], y1[-2:], [0.5, 0.5]).u, atol=1e-6)
+
+
+@pytest.mark.parametrize("reg_y", ["l1", "l2"])
+def test_a_new_rank_of_the_row_space(no_compile, reg_y):
+    """Noisy data (full row rank) replaced by exact ones (rank m·L + n): the reduced form
+    gets fewer variables, still without C."""
+    plant = paper_lti()
+    u1, y1 = collect_data(plant, T=160, noise=GaussianNoise(1e-6), seed=0)
+    u2, y2 = collect_data(plant, T=160, seed=1)
+    kw = dict(BASE, reg_g="l2", reg_y=reg_y, u_max=0.5, u_min=-0.5)
+    ctrl, fresh = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
+    assert fresh.form.n < ctrl.form.n
+    no_compile.clear()
+    assert ctrl.update_data(u2, y2).path == "numeric affine"
+    assert no_compile == [] and ctrl.form.n == fresh.form.n
+    _same_qp(ctrl, fresh, u2[-2:], y2[-2:])
+    _same_plans(ctrl, fresh, u2, y2)
+    ctrl.update_data(u1, y1)  # and back to the larger basis
+    _same_plans(ctrl, DeePC(u1, y1, **kw), u1, y1)

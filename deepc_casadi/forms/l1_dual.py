@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..checks import dual_certificate_gap
 from ..problem import ProblemSpec, QPData, psd_factor, qp_data, sym_params
@@ -430,13 +431,16 @@ class L1Dual(QPForm):
         d = _dual_scaling(spec, zs, sel)
         ratio = d / self.extra["z_scale"]
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        Nc = spec.Nc
-        Cd = self.C.toarray()
-        Cd[:Nc] = (M.T @ self._nu_map(spec)) * d
-        Cd[Nc:] *= ratio
-        C = fill_pattern(self.C, Cd)
-        if C is None:
-            return super().refresh(spec)
+        C0 = self.C
+        rows, cols = C0.indices, np.repeat(np.arange(self.n), np.diff(C0.indptr))
+        top = rows < spec.Nc
+        Ct = (M.T @ self._nu_map(spec)) * d
+        if np.count_nonzero(top) != Ct.size:  # a sparse data block: its pattern must hold
+            if fill_pattern(C0[: spec.Nc], Ct) is None:
+                return super().refresh(spec)
+        data = C0.data * ratio[cols]  # the other rows: ν_yp and μ, scaled
+        data[top] = Ct[rows[top], cols[top]]
+        C = sp.csc_matrix((data, C0.indices.copy(), C0.indptr.copy()), shape=C0.shape)
         # f_new(z) = f_old(ratio·z): P -> R P R, q -> R q
         Pc = self.P
         rows, cols = Pc.indices, np.repeat(np.arange(self.n), np.diff(Pc.indptr))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..checks import lagrangian_gap
 from ..general import recover_primal, write_primal
@@ -272,9 +273,9 @@ class ReducedPrimal(QPForm):
     # -- new data (DeePC.update_data)
 
     def refresh(self, spec: ProblemSpec) -> QPForm:
-        """This form on new data (:meth:`QPForm.refresh`): the basis ``V`` and the QP's
-        numbers recomputed with NumPy, the data as ``d0 + J p`` (:attr:`~QPForm.affine_data`);
-        a general problem, a new rank or a new sparsity pattern: the symbolic build.
+        """This form on new data (:meth:`QPForm.refresh`): the basis ``V`` (its rank may
+        change) and the QP's numbers recomputed with NumPy, the data as ``d0 + J p``
+        (:attr:`~QPForm.affine_data`); a general problem: the symbolic build.
 
         Parameters
         ----------
@@ -285,17 +286,24 @@ class ReducedPrimal(QPForm):
         -------
         QPForm
         """
-        from .base import fill_pattern
-
+        if not spec.is_basic():
+            return super().refresh(spec)
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
         V = row_space_basis(M, spec.rank_rtol)
-        if not spec.is_basic() or V.shape[1] != self.extra["rank"]:
-            return super().refresh(spec)
-        n, zs, Ti, N, m, pp = self.n, self.z_slices, spec.T_ini, spec.N, spec.m, spec.p
-        b_, ns = zs["beta"], pp * Ti
+        r, Ti, N, m, pp = V.shape[1], spec.T_ini, spec.N, spec.m, spec.p
+        ns = pp * Ti
+        if spec.reg_y == "l1":
+            zs = {
+                "beta": slice(0, r),
+                "s_plus": slice(r, r + ns),
+                "s_minus": slice(r + ns, r + 2 * ns),
+            }
+        else:
+            zs = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
+        n, b_ = max(z.stop for z in zs.values()), zs["beta"]
         UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
         Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-        W = np.eye(V.shape[1])
+        W = np.eye(r)
         if spec.reg_g == "projection":
             G = V.T @ row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
             W = W - G @ G.T
@@ -306,45 +314,19 @@ class ReducedPrimal(QPForm):
         Pg[b_, b_] = 2.0 * W
         if spec.reg_y == "l2":
             Py[zs["sigma"], zs["sigma"]] = 2.0 * np.eye(ns)
-        Pc, var = self.P, self.P_var
-        rows, cols = Pc.indices, np.repeat(np.arange(n), np.diff(Pc.indptr))
-        fixed = np.ones(rows.size, bool)
-        fixed[var] = False
-        P = fill_pattern(Pc, np.abs(P0) + np.abs(Pg) + np.abs(Py))
-        lam_fixed = np.abs(Pg[rows[fixed], cols[fixed]]) + np.abs(Py[rows[fixed], cols[fixed]])
-        if P is None or np.any(lam_fixed):
-            return super().refresh(spec)
-        P.data = P0[rows, cols]
-        # equalities Up V β = u_ini, Yp V β - σ = y_ini; rows of the finite bounds
-        A = np.zeros((m * Ti + ns, n))
-        A[: m * Ti, b_], A[m * Ti :, b_] = UpV, YpV
-        if spec.reg_y == "l1":
-            A[m * Ti :, zs["s_plus"]], A[m * Ti :, zs["s_minus"]] = -np.eye(ns), np.eye(ns)
-        else:
-            A[m * Ti :, zs["sigma"]] = -np.eye(ns)
-        crow, lo, hi = [], [], []
-        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
-        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
-            keep = np.isfinite(blo) | np.isfinite(bhi)
-            row = np.zeros((int(keep.sum()), n))
-            row[:, b_] = mat[keep]
-            crow.append(row)
-            lo.append(blo[keep])
-            hi.append(bhi[keep])
-        if spec.reg_y == "l1":
-            row = np.zeros((2 * ns, n))
-            row[:, zs["s_plus"].start : zs["s_minus"].stop] = np.eye(2 * ns)
-            crow.append(row)
-            lo.append(np.zeros(2 * ns))
-            hi.append(np.full(2 * ns, INF))
-        A_new = fill_pattern(self.A, A)
-        C_new = fill_pattern(self.C, np.vstack(crow))
-        if A_new is None or C_new is None:
-            return super().refresh(spec)
+        dense = np.zeros((n, n), bool)
+        dense[b_, b_] = True  # the β block is dense in the built form too
+        P, rows, cols = _csc(P0, dense | (Pg != 0) | (Py != 0))
+        var = np.flatnonzero((Pg[rows, cols] != 0) | (Py[rows, cols] != 0))
+        A, C, lo, hi = self._rows(spec, zs, n, UpV, YpV, UfV, YfV)
+        sizes = (("P", var.size), ("q", n), ("b", A.shape[0]), ("l", lo.size), ("u", hi.size))
+        so, k = {}, 0
+        for nm, size in sizes:
+            so[nm] = slice(k, k + size)
+            k += size
         # the data vector [P.data[P_var]; q; b; l; u] = d0 + J p
-        so, sl = self.out_slices, spec.param_slices()
-        d0 = np.zeros(max(s.stop for s in so.values()))
-        J = np.zeros((d0.size, spec.n_params))
+        sl = spec.param_slices()
+        d0, J = np.zeros(k), np.zeros((k, spec.n_params))
         kq, kb = so["q"].start, so["b"].start
         d0[so["P"]] = P0[rows[var], cols[var]]
         J[so["P"], sl["lambda_g"].start] = Pg[rows[var], cols[var]]
@@ -356,8 +338,50 @@ class ReducedPrimal(QPForm):
             J[kq + zs["s_plus"].start : kq + zs["s_minus"].stop, sl["lambda_y"].start] = 1.0
         J[kb : kb + m * Ti, sl["u_ini"]] = np.eye(m * Ti)
         J[kb + m * Ti : kb + m * Ti + ns, sl["y_ini"]] = np.eye(ns)
-        d0[so["l"]], d0[so["u"]] = np.concatenate(lo), np.concatenate(hi)
-        new = self._with_numbers(spec, P, A_new, C_new, None, V=V)
+        d0[so["l"]], d0[so["u"]] = lo, hi
+        new = self._with_numbers(spec, P, A, C, None, V=V, rank=r)
+        new.n, new.z_slices, new.P_var, new.out_slices = n, zs, var, so
         new.affine_data = (d0, J)
         new._MV = new.M @ V
+        new._beta, new._sigma = zs["beta"], zs.get("sigma")
+        new._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
         return new
+
+    @staticmethod
+    def _rows(spec: ProblemSpec, zs: dict, n: int, UpV, YpV, UfV, YfV):
+        """``A`` (``Up V β = u_ini``, ``Yp V β - σ = y_ini``), ``C`` (finite bounds, the ℓ1
+        slack's signs) and the rows' bounds of the basic problem."""
+        Ti, m, ns, b_ = spec.T_ini, spec.m, spec.p * spec.T_ini, zs["beta"]
+        A = np.zeros((m * Ti + ns, n))
+        A[: m * Ti, b_], A[m * Ti :, b_] = UpV, YpV
+        if spec.reg_y == "l1":
+            A[m * Ti :, zs["s_plus"]], A[m * Ti :, zs["s_minus"]] = -np.eye(ns), np.eye(ns)
+        else:
+            A[m * Ti :, zs["sigma"]] = -np.eye(ns)
+        crow, lo, hi = [np.zeros((0, n))], [np.zeros(0)], [np.zeros(0)]
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        for mat, blo, bhi in ((UfV, u_lo, u_hi), (YfV, y_lo, y_hi)):
+            keep = np.isfinite(blo) | np.isfinite(bhi)
+            row = np.zeros((int(keep.sum()), n))
+            row[:, b_] = mat[keep]
+            crow.append(row)
+            lo.append(blo[keep])
+            hi.append(bhi[keep])
+        if spec.reg_y == "l1":
+            crow.append(np.eye(2 * ns, n, zs["s_plus"].start))
+            lo.append(np.zeros(2 * ns))
+            hi.append(np.full(2 * ns, INF))
+        C = np.vstack(crow)
+        mask_a, mask_c = A != 0, C != 0
+        mask_a[:, b_] = True  # the data blocks are dense in the built form too
+        mask_c[: C.shape[0] - (2 * ns if spec.reg_y == "l1" else 0), b_] = True
+        return _csc(A, mask_a)[0], _csc(C, mask_c)[0], np.concatenate(lo), np.concatenate(hi)
+
+
+def _csc(dense: np.ndarray, mask: np.ndarray):
+    """``dense`` as CSC on the pattern ``mask`` (explicit zeros kept), with the rows and
+    columns of its nonzeros in their order."""
+    cols, rows = np.nonzero(mask.T)  # column-major: CSC's nonzero order
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=dense.shape[1]))])
+    M = sp.csc_matrix((dense[rows, cols], rows, indptr), shape=dense.shape)
+    return M, rows, cols
