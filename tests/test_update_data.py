@@ -256,3 +256,15 @@ def test_a_new_rank_of_the_row_space(no_compile, reg_y):
     _same_plans(ctrl, fresh, u2, y2)
     ctrl.update_data(u1, y1)  # and back to the larger basis
     _same_plans(ctrl, DeePC(u1, y1, **kw), u1, y1)
+
+
+def test_low_rank_data_are_approximated_again(data, no_compile):
+    """``hankel_rank``: the paper's low-rank step runs on the new data too."""
+    (u1, y1), (u2, y2) = data
+    kw = dict(BASE, reg_g="l1", hankel_rank="auto", order=2)
+    ctrl, fresh = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
+    no_compile.clear()
+    ctrl.update_data(u2, y2)
+    assert no_compile == []
+    np.testing.assert_allclose(ctrl.low_rank.y, fresh.low_rank.y, atol=1e-12)
+    _same_plans(ctrl, fresh, u2, y2)
