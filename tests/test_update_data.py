@@ -268,3 +268,31 @@ def test_low_rank_data_are_approximated_again(data, no_compile):
     assert no_compile == []
     np.testing.assert_allclose(ctrl.low_rank.y, fresh.low_rank.y, atol=1e-12)
     _same_plans(ctrl, fresh, u2, y2)
+
+
+class _SetupFails(_Blocking):
+    """A backend whose next ``setup`` raises (then works again)."""
+
+    fail = False
+
+    def setup(self, *args):
+        if self.fail:
+            self.fail = False
+            raise RuntimeError("setup refused (test)")
+        self.inner.setup(*args)
+
+    def solve(self, *args):
+        return self.inner.solve(*args)
+
+
+def test_a_failing_solver_setup_restores_the_old_qp(data):
+    (u1, y1), (u2, y2) = data
+    kw = dict(BASE, reg_g="l1")
+    ctrl, old = DeePC(u1, y1, **kw), DeePC(u1, y1, **kw)
+    wrapped = []
+    ctrl.wrap_backends(lambda b, k: wrapped.append(_SetupFails(b)) or wrapped[-1])
+    wrapped[0].fail = True
+    with pytest.raises(RuntimeError, match="setup refused"):
+        ctrl.update_data(u2, y2)
+    np.testing.assert_array_equal(ctrl.u_data, u1)
+    _same_plans(ctrl, old, u1, y1)
