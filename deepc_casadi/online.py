@@ -182,6 +182,9 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
         for backend, _ in backends:  # back on the old QP, then say why
             backend.setup(P0, q0, ctrl.form.A, b0, ctrl.form.C, l0, h0)
         raise
+    if form.n_in == ctrl.form.n_in:
+        # the last active set as the first guess (its KKT point is checked like any answer)
+        stepper._active = ctrl._stepper._active
     ctrl.u_data, ctrl.y_data, ctrl.low_rank = u_ro, y_ro, low
     ctrl.spec, ctrl.form, ctrl.evaluator, ctrl._P, ctrl._stepper = spec, form, evaluator, P, stepper
     ctrl.last_solution = None
@@ -202,8 +205,10 @@ class OnlineDataMixin:
         data. On any error the controller keeps its old data. Holds the controller's lock: an
         update asked during a :meth:`solve` in another thread waits for it to end.
 
-        The solvers' warm starts and the last active set are dropped (the variables of the
-        reduced form change meaning with the basis); the fallback plan is kept. A
+        The solvers are set up again on the new matrices, so their warm starts are dropped
+        (the reduced form's variables change meaning with the basis); the last active set is
+        kept as the next step's first guess when the number of rows is unchanged (its KKT
+        point is checked like any answer), and so is the fallback plan. A
         ``to_function()``/``export_c()`` made before keeps the old data (frozen in it).
 
         Parameters
