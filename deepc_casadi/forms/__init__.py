@@ -19,11 +19,13 @@ from ..problem import ProblemSpec
 from .base import QPForm
 from .full_primal import FullPrimal
 from .l1_dual import L1Dual
+from .l1_dual_terms import L1DualTerms
 from .reduced_primal import ReducedPrimal
 
 __all__ = [
     "QPForm",
     "L1Dual",
+    "L1DualTerms",
     "ReducedPrimal",
     "FullPrimal",
     "build_qp",
@@ -36,7 +38,7 @@ __all__ = [
 #: ``reg_g`` -> the form class that solves it
 FORMS: dict[str, type[QPForm]] = {}
 #: the forms tried, in order, for a problem its ``reg_g``'s form does not support
-GENERAL: list[type[QPForm]] = [ReducedPrimal, FullPrimal]
+GENERAL: list[type[QPForm]] = [ReducedPrimal, L1DualTerms, FullPrimal]
 
 
 def register(form: type[QPForm], *, replace: bool = False) -> type[QPForm]:

@@ -1,0 +1,278 @@
+"""The Fenchel dual of the ℓ1-regularized problem with the general terms of the plans.
+
+The general terms that act on the past window and on the plans ``(u, y) = (Uf g, Yf g)``
+only (input-rate weight and limits, soft output bounds, a ``u_ini`` slack, a hard past
+window, terminal steps, per-call bounds, user constraints that do not read ``g``) keep the
+structure of :class:`~deepc_casadi.forms.l1_dual.L1Dual`: a dual of about ``(m+p)·L`` plus
+one variable per bound row, whose constraint matrix and Hessian are constant, ``λ_g`` moving
+only the bounds of the ``|Mᵀν| <= λ_g`` rows. The plan terms' conjugate is written as a sum
+``Σ φᵢ*(νᵢ)`` over the pieces ``φ = Σ φᵢ(Fᵢ x)`` of the cost, ``x = [u; y]``: a quadratic
+``‖L x - o‖²`` adds a factor ``η`` (``Lᵀη`` to ``ν_x``, ``ηᵀo + ¼‖η‖²`` to the dual cost), a
+row ``lo <= F x <= hi`` a multiplier ``μ >= 0`` per finite side (``±Fᵀμ``, ``±μᵀ(hi or lo)``;
+at most ``λ_s`` for a soft bound), an equality a free ``κ``. ``φ* <= Σ φᵢ*`` holds for any
+such split, so every feasible point of this dual bounds the optimum from below and its gap
+is a certificate (:func:`deepc_casadi.checks.dual_certificate_gap`).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..problem import ProblemSpec, QPData, psd_factor, qp_data, sym_params
+from .l1_dual import L1Dual
+
+__all__ = ["L1DualTerms"]
+
+INF = np.inf
+
+
+def _pow2_scale(norms: np.ndarray) -> np.ndarray:
+    """Scale of a dual block from its data rows' norms (as :func:`l1_dual._dual_scaling`):
+    the power of 2 nearest the inverse norm where that lies more than 8 times from 1."""
+    e = -np.log2(np.where(norms > 0.0, norms, 1.0))
+    return np.where(np.abs(e) > 3.0, 2.0 ** np.round(e), 1.0)
+
+
+def _finite_or_zero(b: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """``(b where finite else 0, 1 where finite else 0)`` of per-call bound entries."""
+    fin = ca.fabs(b) < INF
+    return ca.if_else(fin, b, 0.0), fin
+
+
+class L1DualTerms(L1Dual):
+    """Fenchel dual of ``reg_g = "l1"`` with the general terms of the window and the plans.
+
+    Variables ``ν_up``, ``ν_yp`` (past window), ``η`` per quadratic of the plans (``R``,
+    ``Q``, ``R_delta``), ``μ >= 0`` per finite side of a bound row (input and output bounds,
+    rate limits, user constraints) and free ``κ`` for the terminal equalities. ``g`` is minus
+    the multiplier of the first ``Nc`` rows ``|Mᵀν| <= λ_g``, as in :class:`L1Dual`.
+
+    Parameters
+    ----------
+    spec : ProblemSpec
+        The problem (``reg_g = "l1"``, without ``lambda_proj`` and without a user cost or
+        user constraints that read ``g``).
+    """
+
+    kind = "l1_dual_terms"
+    label = "Fenchel dual with plan terms"
+    description = (
+        "ℓ1 dual with the plan terms: the Fenchel dual of the ℓ1-regularized problem with its "
+        "input-rate, soft-bound, slack, terminal and per-call-bound terms written as "
+        "conjugates of the plans; constant Hessian and constraint matrices, λ_g only in the "
+        "bounds -λ_g <= (Mᵀν)_i <= λ_g of the first Nc rows of C (g is minus their "
+        "multipliers)."
+    )
+    export_template = None
+
+    @classmethod
+    def supports(cls, spec: ProblemSpec) -> bool:
+        """``reg_g = "l1"`` with general terms of the window and the plans only: no
+        ``lambda_proj``, no user cost, no user constraint that reads ``g``.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        bool
+        """
+        ex = spec.extra
+        return (
+            spec.reg_g == "l1"
+            and not spec.is_basic()
+            and spec.lambda_proj == 0
+            and (ex is None or (not ex.has_cost and not ex.reads_g))
+        )
+
+    def build(self, spec: ProblemSpec) -> QPData:
+        """Write the problem in this form and extract its QP data.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem.
+
+        Returns
+        -------
+        QPData
+        """
+        Ti, N, m, pp = spec.T_ini, spec.N, spec.m, spec.p
+        nu_, ny_ = m * N, pp * N
+        nx = nu_ + ny_
+        p, par = sym_params(spec)
+        Xf = np.vstack([spec.Uf, spec.Yf])  # x = [u; y] = Xf g
+        Iu = np.hstack([np.eye(nu_), np.zeros((nu_, ny_))])
+        Iy = np.hstack([np.zeros((ny_, nu_)), np.eye(ny_)])
+        zero_prev = ca.DM.zeros((N - 1) * m)
+        d0 = ca.vertcat(par["u_ini"][-m:], zero_prev)  # Δu = D u - d0
+        D = np.eye(nu_) - np.eye(nu_, k=-m)
+
+        # (name, L, offset): ‖L x - offset‖²
+        quads = []
+        Fu = psd_factor(np.kron(np.eye(N), spec.R))
+        Fy = psd_factor(np.kron(np.eye(N), spec.Q))
+        quads.append(("eta_u", Fu @ Iu, ca.mtimes(ca.DM(Fu), par["u_ref"])))
+        quads.append(("eta_y", Fy @ Iy, ca.mtimes(ca.DM(Fy), par["y_ref"])))
+        if spec.R_delta is not None and np.any(spec.R_delta):
+            Fd = psd_factor(np.kron(np.eye(N), spec.R_delta))
+            quads.append(("eta_du", Fd @ D @ Iu, ca.mtimes(ca.DM(Fd), d0)))
+
+        # (name, F, bound expression, sign, cap expression or None): sign +1 an upper side
+        sides = []
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        every = spec.per_call_bounds
+        soft = spec.y_bounds == "soft"
+        for ch, lo, hi, I_ch, cap in (
+            ("u", u_lo, u_hi, Iu, INF),
+            ("y", y_lo, y_hi, Iy, spec.lambda_s if soft else INF),
+        ):
+            for side, const, sign in (("hi", hi, 1.0), ("lo", lo, -1.0)):
+                idx = np.arange(const.size) if every else np.flatnonzero(np.isfinite(const))
+                if not idx.size:
+                    continue
+                b = par[f"{ch}_{side}"][idx.tolist()]
+                cap_e = None
+                if every:  # a side may be absent in a call: its multiplier is then 0
+                    b, fin = _finite_or_zero(b)
+                    cap_e = ca.if_else(fin, cap, 0.0)
+                elif cap < INF:
+                    cap_e = cap * ca.DM.ones(idx.size)
+                sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e))
+        if "du_min/du_max" in spec.general_terms():
+            for side, lim, sign in (("hi", spec.du_max, 1.0), ("lo", spec.du_min, -1.0)):
+                lim = np.tile(lim, N)
+                idx = np.flatnonzero(np.isfinite(lim))
+                if idx.size:
+                    b = ca.DM(lim[idx]) + d0[idx.tolist()]
+                    sides.append((f"mu_du_{side}", (D @ Iu)[idx], b, 1.0 * sign, None))
+        ex = spec.extra
+        if ex is not None and ex.n_cons:
+            # e(x) = J x + e(0) <= 0 with e(0) from the parameters
+            pe = par["extra"] if "extra" in par else ca.MX(0, 1)
+            nxg = nx + spec.Nc
+            xs = ca.SX.sym("x", nxg)
+            pes = ca.SX.sym("pe", ex.n_params)
+            Jf = ca.Function("Jc", [xs, pes], [ca.jacobian(ex.cons_fn(xs, pes), xs)])
+            J = np.asarray(ca.DM(Jf(np.zeros(nxg), ex.defaults)))[:, :nx]
+            e0 = ex.cons_fn(ca.DM.zeros(nxg), pe)
+            sides.append(("mu_extra", J, -e0, 1.0, None))
+        # (name, F, value): F x = value
+        eqs = []
+        k = spec.terminal_steps
+        if k:
+            eqs.append(("kappa_u", Iu[(N - k) * m :], par["u_ref"][(N - k) * m :]))
+            eqs.append(("kappa_y", Iy[(N - k) * pp :], par["y_ref"][(N - k) * pp :]))
+
+        blocks = [("nu_up", m * Ti, np.linalg.norm(spec.Up, axis=1))]
+        blocks.append(("nu_yp", pp * Ti, np.linalg.norm(spec.Yp, axis=1)))
+        blocks += [(nm, L.shape[0], None) for nm, L, _ in quads]
+        blocks += [(s[0], s[1].shape[0], np.linalg.norm(s[1] @ Xf, axis=1)) for s in sides]
+        blocks += [(nm, F.shape[0], np.linalg.norm(F @ Xf, axis=1)) for nm, F, _ in eqs]
+        z_slices, d_parts, kz = {}, [], 0
+        for nm, n, norms in blocks:
+            z_slices[nm] = slice(kz, kz + n)
+            kz += n
+            d_parts.append(np.ones(n) if norms is None else _pow2_scale(norms))
+        n = kz
+        d = np.concatenate(d_parts) if d_parts else np.zeros(0)
+        z = ca.MX.sym("z", n)
+        v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
+
+        nu_x = ca.MX.zeros(nx)
+        lin = ca.dot(v["nu_up"], par["u_ini"]) + ca.dot(v["nu_yp"], par["y_ini"])
+        quad = 0
+        for nm, L, o in quads:
+            nu_x += ca.mtimes(ca.DM(L.T), v[nm])
+            lin += ca.dot(v[nm], o)
+            quad += 0.25 * ca.dot(v[nm], v[nm])
+        for nm, F, b, sign, _ in sides:
+            nu_x += sign * ca.mtimes(ca.DM(F.T), v[nm])
+            lin += sign * ca.dot(v[nm], b)
+        for nm, F, val in eqs:
+            nu_x += ca.mtimes(ca.DM(F.T), v[nm])
+            lin += ca.dot(v[nm], val)
+        if not spec.hard_window and spec.reg_y == "l2":
+            quad += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
+        if spec.lambda_u is not None and spec.reg_u == "l2":
+            quad += ca.dot(v["nu_up"], v["nu_up"]) / (4.0 * spec.lambda_u)
+        Mt_nu = (
+            ca.mtimes(ca.DM(spec.Up.T), v["nu_up"])
+            + ca.mtimes(ca.DM(spec.Yp.T), v["nu_yp"])
+            + ca.mtimes(ca.DM(Xf.T), nu_x)
+        )
+        Nc, lam_g = spec.Nc, par["lambda_g"]
+        rows, lo_r, hi_r = [Mt_nu], [-lam_g * ca.DM.ones(Nc)], [lam_g * ca.DM.ones(Nc)]
+        if not spec.hard_window and spec.reg_y == "l1":
+            rows.append(v["nu_yp"])
+            lo_r.append(-par["lambda_y"] * ca.DM.ones(pp * Ti))
+            hi_r.append(par["lambda_y"] * ca.DM.ones(pp * Ti))
+        if spec.lambda_u is not None and spec.reg_u == "l1":
+            rows.append(v["nu_up"])
+            lo_r.append(-spec.lambda_u * ca.DM.ones(m * Ti))
+            hi_r.append(spec.lambda_u * ca.DM.ones(m * Ti))
+        for nm, F, _, _, cap in sides:
+            rows.append(v[nm])
+            lo_r.append(ca.DM.zeros(F.shape[0]))
+            hi_r.append(ca.DM.inf(F.shape[0]) if cap is None else cap)
+        self.z_slices = z_slices
+        self.extra = {"g_rows": slice(0, Nc), "z_scale": d}
+        return qp_data(
+            spec, z, p, lin + quad, ca.MX(0, 1), ca.vertcat(*rows), ca.vertcat(*lo_r),
+            ca.vertcat(*hi_r),
+        )
+
+    def recover(self, x, w, params, sl):
+        """``(M g, g, σ)``: ``g`` minus the multipliers of the ``g`` rows; ``σ = 0`` with a
+        hard past window (its rows are then checked as equalities).
+
+        Parameters
+        ----------
+        x, w : ndarray
+            Primal solution and row multipliers.
+        params : ndarray
+            The parameter vector.
+        sl : dict
+            Its slices.
+
+        Returns
+        -------
+        Mg, g, sigma : ndarray
+        """
+        Mg, g, sigma = super().recover(x, w, params, sl)
+        if self.spec.hard_window:
+            sigma = np.zeros_like(sigma)
+        return Mg, g, sigma
+
+    def farkas_candidate(self, x):
+        """None: the rate and terminal rows are not among the Farkas certifier's rows.
+
+        Parameters
+        ----------
+        x : ndarray
+            The QP's last iterate along the ray.
+
+        Returns
+        -------
+        None
+        """
+        return None
+
+    def active_set_of(self, g, sigma, Mg, lo, hi):
+        """None: no map from a DeePC point to this dual's active set.
+
+        Parameters
+        ----------
+        g, sigma, Mg : ndarray
+            The DeePC point and ``M g``.
+        lo, hi : ndarray
+            Row bounds.
+
+        Returns
+        -------
+        None
+        """
+        return None
