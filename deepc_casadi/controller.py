@@ -235,14 +235,14 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
 
     def _setup_step(self, solver_options: dict | None) -> None:
         """Backends set up on the QP at zero data, and the step's machinery."""
-        opts = solver_options
+        opts = self.form.solver_options(self.solver, solver_options)
         if opts is not None and "screening" in opts:
             self.settings.screening = bool(opts["screening"])
         elif not self.settings.screening:
             opts = {**(opts or {}), "screening": False}
         backends = [[make_backend(self.solver, opts, screen_rows=self.form.screen_rows()), 0]]
-        if self.fallback_solver:
-            backends.append([make_backend(self.fallback_solver), 0])
+        if fb := self.fallback_solver:
+            backends.append([make_backend(fb, self.form.solver_options(fb, None)), 0])
         backends = [[GuardedBackend(b), v] for b, v in backends]
         self._P = self.form.P.copy()
         Ti, m, p = self.T_ini, self.m, self.p

@@ -485,12 +485,6 @@ def test_coulson_equivalence_with_rate_terms(reg_g):
 @pytest.mark.parametrize("lambda_y", [None, 1e8], ids=["hard", "l2-1e8"])
 @pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
 def test_coulson_equivalence_with_rate_terms_sweep(reg_g, lambda_y, solver):
-    if (reg_g, lambda_y, solver) == ("l1", 1e8, "osqp"):
-        pytest.xfail(
-            "issue 21: ℓ1 + Δu terms on FullPrimal at λ_y = 1e8, osqp: 'solved inaccurate' "
-            "after ~3 s, the daqp fallback stops at stationarity 9.4e-6 > 1e-6 (refused, "
-            "not wrong; certified before FullPrimal's plans became variables, c833a85)"
-        )
     _coulson(reg_g, lambda_y, solver, seed=12)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from deepc_casadi import DeePC
-from deepc_casadi.forms import FullPrimal, L1Dual, ReducedPrimal
+from deepc_casadi.forms import FullPrimal, L1Dual, L1DualTerms, ReducedPrimal
 from tests.reference import block_hankel, random_data, random_system
 
 T_INI, N = 3, 6
@@ -131,7 +131,10 @@ REGS = [("l2", "l1"), ("l2", "l2"), ("l1", "l1"), ("l1", "l2"), ("projection", "
 def test_each_term_matches_an_independent_formulation(data, case, reg_g, reg_y):
     ctrl, sol, ref_cost, ref_u = _solve_both(data, reg_g, reg_y, case)
     assert sol.solved, sol.status
-    assert isinstance(ctrl.form, FullPrimal if reg_g == "l1" else ReducedPrimal)
+    if reg_g != "l1":
+        assert isinstance(ctrl.form, ReducedPrimal)
+    else:  # the second regularizer reads g itself: only the full primal carries it
+        assert isinstance(ctrl.form, FullPrimal if case == "lambda_proj" else L1DualTerms)
     assert sol.cost == pytest.approx(ref_cost, rel=1e-6)
     if reg_g == "l2":  # strictly convex in the plan: unique
         np.testing.assert_allclose(sol.u, ref_u, atol=1e-5 * max(1.0, np.abs(ref_u).max()))
@@ -191,14 +194,19 @@ def test_problems_without_new_terms_keep_the_fast_forms(data):
     assert isinstance(c.form, ReducedPrimal) and "terms" not in repr(c)
 
 
-def test_l1_with_per_call_bounds_equals_the_dual(data):
-    """The same basic ℓ1 problem through the full primal (per_call_bounds forces it) and
-    through the Fenchel dual: one optimum."""
+@pytest.mark.parametrize("form", [FullPrimal, L1DualTerms])
+def test_l1_with_per_call_bounds_equals_the_dual(data, form, monkeypatch):
+    """The same basic ℓ1 problem through a general form (per_call_bounds forces one: the dual
+    with the plan terms, or the full primal when it is the only general ℓ1 form) and through
+    the Fenchel dual: one optimum."""
+    import deepc_casadi.forms as forms
+
+    monkeypatch.setattr(forms, "GENERAL", [f for f in forms.GENERAL if f in (form, FullPrimal)])
     u, y, ui, yi = data
     kw = dict(T_ini=T_INI, horizon=N, lambda_g=1e-2, u_min=-0.3, u_max=0.3, codegen=False)
     a = DeePC(u, y, **kw)
     b = DeePC(u, y, per_call_bounds=True, **kw)
-    assert isinstance(b.form, FullPrimal)
+    assert type(b.form) is form
     r = np.array([0.4])
     sa, sb = a.solve(ui, yi, r), b.solve(ui, yi, r)
     assert sa.solved and sb.solved

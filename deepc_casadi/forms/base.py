@@ -251,6 +251,23 @@ class QPForm(ABC):
         """
         return None
 
+    def solver_options(self, solver: str, given: dict | None) -> dict | None:
+        """The options of the backend ``solver`` on this form: ``given`` (the user's
+        ``solver_options``, None for the fallback) over the form's own; the default has none.
+
+        Parameters
+        ----------
+        solver : str
+            The backend's name.
+        given : dict or None
+            The user's options.
+
+        Returns
+        -------
+        dict or None
+        """
+        return given
+
     def screen_rows(self) -> np.ndarray | None:
         """Rows of ``C`` that are mostly inactive (for the row screening), or None.
 

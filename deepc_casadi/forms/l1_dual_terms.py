@@ -25,6 +25,8 @@ from .l1_dual import L1Dual
 __all__ = ["L1DualTerms"]
 
 INF = np.inf
+#: DAQP's absolute primal tolerance on this form (:meth:`L1DualTerms.solver_options`)
+DAQP_PRIMAL_TOL = 1e-13
 
 
 def _pow2_scale(norms: np.ndarray) -> np.ndarray:
@@ -38,6 +40,17 @@ def _finite_or_zero(b: ca.MX) -> tuple[ca.MX, ca.MX]:
     """``(b where finite else 0, 1 where finite else 0)`` of per-call bound entries."""
     fin = ca.fabs(b) < INF
     return ca.if_else(fin, b, 0.0), fin
+
+
+def _independent(E: np.ndarray, rtol: float) -> np.ndarray | None:
+    """``T = Uᵣᵀ D`` whose rows ``T E`` are independent and span the rows of ``E`` (``D``
+    scales them to unit norm; ``Uᵣ`` the rank-``r`` left singular vectors of ``D E``), or
+    None when the rows of ``E`` are independent already."""
+    nr = np.linalg.norm(E, axis=1)
+    D = 1.0 / np.where(nr > 0, nr, 1.0)
+    U, sv, _ = np.linalg.svd(D[:, None] * E, full_matrices=False)
+    r = int(np.sum(sv > rtol * sv[0])) if sv.size else 0
+    return None if r == E.shape[0] else U[:, :r].T * D
 
 
 class L1DualTerms(L1Dual):
@@ -167,8 +180,23 @@ class L1DualTerms(L1Dual):
             eqs.append(("kappa_u", Iu[(N - k) * m :], par["u_ref"][(N - k) * m :]))
             eqs.append(("kappa_y", Iy[(N - k) * pp :], par["y_ref"][(N - k) * pp :]))
 
-        blocks = [("nu_up", m * Ti, np.linalg.norm(spec.Up, axis=1))]
-        blocks.append(("nu_yp", pp * Ti, np.linalg.norm(spec.Yp, axis=1)))
+        # the past window: (name, rows E of g, right-hand side); a hard past window's rows
+        # kept independent (exact data make them dependent, which leaves the dual flat
+        # directions along which its ν grows and its rows lose their accuracy)
+        win = []
+        if not spec.hard_window or spec.lambda_u is not None:
+            win.append(("nu_up", spec.Up, par["u_ini"]))
+        if spec.hard_window:
+            E, b = spec.Yp, par["y_ini"]
+            if spec.lambda_u is None:
+                E, b = np.vstack([spec.Up, spec.Yp]), ca.vertcat(par["u_ini"], par["y_ini"])
+            T = _independent(E, spec.rank_rtol)
+            win.append(
+                ("nu_hard", E if T is None else T @ E, b if T is None else ca.mtimes(ca.DM(T), b))
+            )
+        else:
+            win.append(("nu_yp", spec.Yp, par["y_ini"]))
+        blocks = [(nm, E.shape[0], np.linalg.norm(E, axis=1)) for nm, E, _ in win]
         blocks += [(nm, L.shape[0], None) for nm, L, _ in quads]
         blocks += [(s[0], s[1].shape[0], np.linalg.norm(s[1] @ Xf, axis=1)) for s in sides]
         blocks += [(nm, F.shape[0], np.linalg.norm(F @ Xf, axis=1)) for nm, F, _ in eqs]
@@ -183,7 +211,9 @@ class L1DualTerms(L1Dual):
         v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
 
         nu_x = ca.MX.zeros(nx)
-        lin = ca.dot(v["nu_up"], par["u_ini"]) + ca.dot(v["nu_yp"], par["y_ini"])
+        lin = 0
+        for nm, _, b in win:
+            lin += ca.dot(v[nm], b)
         quad = 0
         for nm, L, o in quads:
             nu_x += ca.mtimes(ca.DM(L.T), v[nm])
@@ -199,11 +229,9 @@ class L1DualTerms(L1Dual):
             quad += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
         if spec.lambda_u is not None and spec.reg_u == "l2":
             quad += ca.dot(v["nu_up"], v["nu_up"]) / (4.0 * spec.lambda_u)
-        Mt_nu = (
-            ca.mtimes(ca.DM(spec.Up.T), v["nu_up"])
-            + ca.mtimes(ca.DM(spec.Yp.T), v["nu_yp"])
-            + ca.mtimes(ca.DM(Xf.T), nu_x)
-        )
+        Mt_nu = ca.mtimes(ca.DM(Xf.T), nu_x)
+        for nm, E, _ in win:
+            Mt_nu += ca.mtimes(ca.DM(E.T), v[nm])
         Nc, lam_g = spec.Nc, par["lambda_g"]
         rows, lo_r, hi_r = [Mt_nu], [-lam_g * ca.DM.ones(Nc)], [lam_g * ca.DM.ones(Nc)]
         if not spec.hard_window and spec.reg_y == "l1":
@@ -221,7 +249,13 @@ class L1DualTerms(L1Dual):
         self.z_slices = z_slices
         self.extra = {"g_rows": slice(0, Nc), "z_scale": d}
         return qp_data(
-            spec, z, p, lin + quad, ca.MX(0, 1), ca.vertcat(*rows), ca.vertcat(*lo_r),
+            spec,
+            z,
+            p,
+            lin + quad,
+            ca.MX(0, 1),
+            ca.vertcat(*rows),
+            ca.vertcat(*lo_r),
             ca.vertcat(*hi_r),
         )
 
@@ -246,6 +280,28 @@ class L1DualTerms(L1Dual):
         if self.spec.hard_window:
             sigma = np.zeros_like(sigma)
         return Mg, g, sigma
+
+    def solver_options(self, solver: str, given: dict | None) -> dict | None:
+        """DAQP with an absolute primal tolerance far below ``λ_g`` unless ``given`` sets it.
+
+        The certificate scales ``ν`` into its feasible set and loses the square of the rows'
+        relative violation; on exact data with a small ``λ_g`` DAQP's default 1e-9 stopped at
+        a vertex whose one extra row was 0.5 % over ``λ_g = 1e-7`` (docs/performance.md).
+
+        Parameters
+        ----------
+        solver : str
+            The backend's name.
+        given : dict or None
+            The user's options.
+
+        Returns
+        -------
+        dict or None
+        """
+        if solver.lower() == "daqp":
+            return {"primal_tol": DAQP_PRIMAL_TOL, **(given or {})}
+        return given
 
     def farkas_candidate(self, x):
         """None: the rate and terminal rows are not among the Farkas certifier's rows.
