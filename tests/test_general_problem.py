@@ -259,6 +259,68 @@ def test_term_matches_reference(name, reg_g, reg_y, solver):
     _assert_matches(sol, ref, reg_g)
 
 
+#: the ℓ1 problems the Fenchel dual with the plan terms carries (no lambda_proj, no user cost)
+DUAL_TERMS = [
+    "rate",
+    "rate_limits",
+    "soft_y",
+    "u_slack_l1",
+    "u_slack_l2",
+    "hard_past",
+    "terminal",
+    "per_call",
+    "rate_limits+soft_y",
+    "rate+terminal+per_call",
+]
+
+
+@pytest.mark.parametrize("name", DUAL_TERMS)
+@pytest.mark.parametrize(
+    "form,solver",
+    [("L1DualTerms", "proxqp"), ("L1DualTerms", "daqp"), ("FullPrimal", "proxqp")],
+)
+def test_l1_general_forms_match_the_reference(name, form, solver, monkeypatch):
+    """ℓ1 with the plan terms is written as the dual with the plan terms; it, and the full
+    primal (the registry's last resort, forced here), match the reference."""
+    import deepc_casadi.forms as forms
+
+    if form == "FullPrimal":
+        monkeypatch.setattr(forms, "GENERAL", [forms.ReducedPrimal, forms.FullPrimal])
+    pb, ctrl, call, ref = _build(name, "l1", "l1", solver, seed=4)
+    assert type(ctrl.form).__name__ == form
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
+    _assert_matches(sol, ref, "l1")
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_l1_user_constraints_on_the_plans_use_the_dual(solver):
+    """A user constraint on (u, y) only (not on g) keeps the ℓ1 problem on the dual with the
+    plan terms; the constraint binds and the answer matches the reference."""
+    from deepc_casadi.forms import L1DualTerms
+
+    pb = Problem(3)
+    m, p = pb.m, pb.p
+    base = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=0.5, reg_g="l1", reg_y="l1", R_delta=0.5)
+    rkw = dict(u_data=pb.u, y_data=pb.y, T_ini=T_INI, N=N, u_ini=pb.u_ini, y_ini=pb.y_ini,
+               y_ref=pb.y_ref, u_ref=pb.u_ref, **base)  # fmt: skip
+    a = np.zeros(N * (m + p))
+    a[0], a[N * m] = 1.0, 0.5  # u_0[0] + y_0[0] / 2
+    lim = _active_limit(pb, rkw, a)
+    a_z = np.zeros(N * (m + p) + pb.Nc)
+    a_z[: a.size] = a
+    ref = reference_general(**rkw, extra_constraints=(a_z[None, :], np.array([-lim])))
+
+    def cons(u, y, g):
+        return [u[0, 0] + 0.5 * y[0, 0] - lim]
+
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, solver=solver, extra_constraints=cons,
+                 **base)  # fmt: skip
+    assert isinstance(ctrl.form, L1DualTerms)
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
+    _assert_matches(sol, ref, "l1")
+    assert sol.u[0, 0] + 0.5 * sol.y[0, 0] == pytest.approx(lim, abs=1e-7)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("reg_g,reg_y", REGS)

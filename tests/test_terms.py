@@ -502,3 +502,22 @@ def test_the_checks_refuse_an_answer_that_breaks_a_new_constraint(data):
     bad[k_u + 2] = 1.6  # above this call's u_max = 1.5 (the constructor's 2.0 is met)
     reason = chk._window_and_bounds(bad, sol.sigma_y.ravel(), prm, sl, 1e-6, info)
     assert "bound violated" in reason
+
+
+def test_to_function_of_l1_with_plan_terms(data):
+    """ℓ1 with the plan terms (the dual with the plan terms): to_function picks a plugin
+    that solves it, equal to solve(); osqp and daqp are refused naming the solver."""
+    u, y, ui, yi = data
+    kw = dict(T_ini=T_INI, horizon=N, lambda_g=1e-2, R_delta=1.0, du_min=-0.3, du_max=0.3)
+    ctrl = DeePC(u, y, codegen=False, **kw)
+    assert isinstance(ctrl.form, L1DualTerms)
+    r = np.array([0.4])
+    sol = ctrl.solve(ui, yi, r)
+    assert sol.solved, sol.status
+    f = ctrl.to_function()
+    free = dict(u_min=-np.inf, u_max=np.inf, y_min=-np.inf, y_max=np.inf)
+    out = f(u_ini=ui, y_ini=yi, y_ref=r, lambda_g=1e-2, lambda_y=ctrl.lambda_y, u_ref=0, **free)
+    np.testing.assert_allclose(np.asarray(out["u_plan"]).reshape(sol.u.shape), sol.u, atol=1e-7)
+    for solver in ("osqp", "daqp"):
+        with pytest.raises(ValueError, match=f"solver='{solver}'"):
+            ctrl.to_function(solver=solver, differentiable=False)

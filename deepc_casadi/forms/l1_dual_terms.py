@@ -53,6 +53,99 @@ def _independent(E: np.ndarray, rtol: float) -> np.ndarray | None:
     return None if r == E.shape[0] else U[:, :r].T * D
 
 
+def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
+    """The plan terms as pieces of ``x = [u; y]``: quadratics ``(name, L, o)`` for
+    ``‖L x - o‖²``; bound sides ``(name, F, b, sign, cap)`` for ``F x <= b`` (sign +1) or
+    ``F x >= b`` (sign -1), ``cap`` the multipliers' upper bound (None: none); equalities
+    ``(name, F, value)``."""
+    N, m, pp = spec.N, spec.m, spec.p
+    nu_, ny_ = m * N, pp * N
+    nx = nu_ + ny_
+    Iu = np.hstack([np.eye(nu_), np.zeros((nu_, ny_))])
+    Iy = np.hstack([np.zeros((ny_, nu_)), np.eye(ny_)])
+    zero_prev = ca.DM.zeros((N - 1) * m)
+    d0 = ca.vertcat(par["u_ini"][-m:], zero_prev)  # Δu = D u - d0
+    D = np.eye(nu_) - np.eye(nu_, k=-m)
+
+    # (name, L, offset): ‖L x - offset‖²
+    quads = []
+    Fu = psd_factor(np.kron(np.eye(N), spec.R))
+    Fy = psd_factor(np.kron(np.eye(N), spec.Q))
+    quads.append(("eta_u", Fu @ Iu, ca.mtimes(ca.DM(Fu), par["u_ref"])))
+    quads.append(("eta_y", Fy @ Iy, ca.mtimes(ca.DM(Fy), par["y_ref"])))
+    if spec.R_delta is not None and np.any(spec.R_delta):
+        Fd = psd_factor(np.kron(np.eye(N), spec.R_delta))
+        quads.append(("eta_du", Fd @ D @ Iu, ca.mtimes(ca.DM(Fd), d0)))
+
+    # (name, F, bound expression, sign, cap expression or None): sign +1 an upper side
+    sides = []
+    u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+    every = spec.per_call_bounds
+    soft = spec.y_bounds == "soft"
+    for ch, lo, hi, I_ch, cap in (
+        ("u", u_lo, u_hi, Iu, INF),
+        ("y", y_lo, y_hi, Iy, spec.lambda_s if soft else INF),
+    ):
+        for side, const, sign in (("hi", hi, 1.0), ("lo", lo, -1.0)):
+            idx = np.arange(const.size) if every else np.flatnonzero(np.isfinite(const))
+            if not idx.size:
+                continue
+            b = par[f"{ch}_{side}"][idx.tolist()]
+            cap_e = None
+            if every:  # a side may be absent in a call: its multiplier is then 0
+                b, fin = _finite_or_zero(b)
+                cap_e = ca.if_else(fin, cap, 0.0)
+            elif cap < INF:
+                cap_e = cap * ca.DM.ones(idx.size)
+            sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e))
+    if "du_min/du_max" in spec.general_terms():
+        for side, lim, sign in (("hi", spec.du_max, 1.0), ("lo", spec.du_min, -1.0)):
+            lim = np.tile(lim, N)
+            idx = np.flatnonzero(np.isfinite(lim))
+            if idx.size:
+                b = ca.DM(lim[idx]) + d0[idx.tolist()]
+                sides.append((f"mu_du_{side}", (D @ Iu)[idx], b, 1.0 * sign, None))
+    ex = spec.extra
+    if ex is not None and ex.n_cons:
+        # e(x) = J x + e(0) <= 0 with e(0) from the parameters
+        pe = par["extra"] if "extra" in par else ca.MX(0, 1)
+        nxg = nx + spec.Nc
+        xs = ca.SX.sym("x", nxg)
+        pes = ca.SX.sym("pe", ex.n_params)
+        Jf = ca.Function("Jc", [xs, pes], [ca.jacobian(ex.cons_fn(xs, pes), xs)])
+        J = np.asarray(ca.DM(Jf(np.zeros(nxg), ex.defaults)))[:, :nx]
+        e0 = ex.cons_fn(ca.DM.zeros(nxg), pe)
+        sides.append(("mu_extra", J, -e0, 1.0, None))
+    # (name, F, value): F x = value
+    eqs = []
+    k = spec.terminal_steps
+    if k:
+        eqs.append(("kappa_u", Iu[(N - k) * m :], par["u_ref"][(N - k) * m :]))
+        eqs.append(("kappa_y", Iy[(N - k) * pp :], par["y_ref"][(N - k) * pp :]))
+    return quads, sides, eqs
+
+
+def _window_pieces(spec: ProblemSpec, par: dict) -> list:
+    """The past window as ``(name, rows E of g, right-hand side)``."""
+    # the past window: (name, rows E of g, right-hand side); a hard past window's rows
+    # kept independent (exact data make them dependent, which leaves the dual flat
+    # directions along which its ν grows and its rows lose their accuracy)
+    win = []
+    if not spec.hard_window or spec.lambda_u is not None:
+        win.append(("nu_up", spec.Up, par["u_ini"]))
+    if spec.hard_window:
+        E, b = spec.Yp, par["y_ini"]
+        if spec.lambda_u is None:
+            E, b = np.vstack([spec.Up, spec.Yp]), ca.vertcat(par["u_ini"], par["y_ini"])
+        T = _independent(E, spec.rank_rtol)
+        win.append(
+            ("nu_hard", E if T is None else T @ E, b if T is None else ca.mtimes(ca.DM(T), b))
+        )
+    else:
+        win.append(("nu_yp", spec.Yp, par["y_ini"]))
+    return win
+
+
 class L1DualTerms(L1Dual):
     """Fenchel dual of ``reg_g = "l1"`` with the general terms of the window and the plans.
 
@@ -113,89 +206,12 @@ class L1DualTerms(L1Dual):
         -------
         QPData
         """
-        Ti, N, m, pp = spec.T_ini, spec.N, spec.m, spec.p
-        nu_, ny_ = m * N, pp * N
-        nx = nu_ + ny_
+        Ti, m, pp = spec.T_ini, spec.m, spec.p
+        nx = (m + pp) * spec.N
         p, par = sym_params(spec)
         Xf = np.vstack([spec.Uf, spec.Yf])  # x = [u; y] = Xf g
-        Iu = np.hstack([np.eye(nu_), np.zeros((nu_, ny_))])
-        Iy = np.hstack([np.zeros((ny_, nu_)), np.eye(ny_)])
-        zero_prev = ca.DM.zeros((N - 1) * m)
-        d0 = ca.vertcat(par["u_ini"][-m:], zero_prev)  # Δu = D u - d0
-        D = np.eye(nu_) - np.eye(nu_, k=-m)
-
-        # (name, L, offset): ‖L x - offset‖²
-        quads = []
-        Fu = psd_factor(np.kron(np.eye(N), spec.R))
-        Fy = psd_factor(np.kron(np.eye(N), spec.Q))
-        quads.append(("eta_u", Fu @ Iu, ca.mtimes(ca.DM(Fu), par["u_ref"])))
-        quads.append(("eta_y", Fy @ Iy, ca.mtimes(ca.DM(Fy), par["y_ref"])))
-        if spec.R_delta is not None and np.any(spec.R_delta):
-            Fd = psd_factor(np.kron(np.eye(N), spec.R_delta))
-            quads.append(("eta_du", Fd @ D @ Iu, ca.mtimes(ca.DM(Fd), d0)))
-
-        # (name, F, bound expression, sign, cap expression or None): sign +1 an upper side
-        sides = []
-        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
-        every = spec.per_call_bounds
-        soft = spec.y_bounds == "soft"
-        for ch, lo, hi, I_ch, cap in (
-            ("u", u_lo, u_hi, Iu, INF),
-            ("y", y_lo, y_hi, Iy, spec.lambda_s if soft else INF),
-        ):
-            for side, const, sign in (("hi", hi, 1.0), ("lo", lo, -1.0)):
-                idx = np.arange(const.size) if every else np.flatnonzero(np.isfinite(const))
-                if not idx.size:
-                    continue
-                b = par[f"{ch}_{side}"][idx.tolist()]
-                cap_e = None
-                if every:  # a side may be absent in a call: its multiplier is then 0
-                    b, fin = _finite_or_zero(b)
-                    cap_e = ca.if_else(fin, cap, 0.0)
-                elif cap < INF:
-                    cap_e = cap * ca.DM.ones(idx.size)
-                sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e))
-        if "du_min/du_max" in spec.general_terms():
-            for side, lim, sign in (("hi", spec.du_max, 1.0), ("lo", spec.du_min, -1.0)):
-                lim = np.tile(lim, N)
-                idx = np.flatnonzero(np.isfinite(lim))
-                if idx.size:
-                    b = ca.DM(lim[idx]) + d0[idx.tolist()]
-                    sides.append((f"mu_du_{side}", (D @ Iu)[idx], b, 1.0 * sign, None))
-        ex = spec.extra
-        if ex is not None and ex.n_cons:
-            # e(x) = J x + e(0) <= 0 with e(0) from the parameters
-            pe = par["extra"] if "extra" in par else ca.MX(0, 1)
-            nxg = nx + spec.Nc
-            xs = ca.SX.sym("x", nxg)
-            pes = ca.SX.sym("pe", ex.n_params)
-            Jf = ca.Function("Jc", [xs, pes], [ca.jacobian(ex.cons_fn(xs, pes), xs)])
-            J = np.asarray(ca.DM(Jf(np.zeros(nxg), ex.defaults)))[:, :nx]
-            e0 = ex.cons_fn(ca.DM.zeros(nxg), pe)
-            sides.append(("mu_extra", J, -e0, 1.0, None))
-        # (name, F, value): F x = value
-        eqs = []
-        k = spec.terminal_steps
-        if k:
-            eqs.append(("kappa_u", Iu[(N - k) * m :], par["u_ref"][(N - k) * m :]))
-            eqs.append(("kappa_y", Iy[(N - k) * pp :], par["y_ref"][(N - k) * pp :]))
-
-        # the past window: (name, rows E of g, right-hand side); a hard past window's rows
-        # kept independent (exact data make them dependent, which leaves the dual flat
-        # directions along which its ν grows and its rows lose their accuracy)
-        win = []
-        if not spec.hard_window or spec.lambda_u is not None:
-            win.append(("nu_up", spec.Up, par["u_ini"]))
-        if spec.hard_window:
-            E, b = spec.Yp, par["y_ini"]
-            if spec.lambda_u is None:
-                E, b = np.vstack([spec.Up, spec.Yp]), ca.vertcat(par["u_ini"], par["y_ini"])
-            T = _independent(E, spec.rank_rtol)
-            win.append(
-                ("nu_hard", E if T is None else T @ E, b if T is None else ca.mtimes(ca.DM(T), b))
-            )
-        else:
-            win.append(("nu_yp", spec.Yp, par["y_ini"]))
+        quads, sides, eqs = _plan_pieces(spec, par)
+        win = _window_pieces(spec, par)
         blocks = [(nm, E.shape[0], np.linalg.norm(E, axis=1)) for nm, E, _ in win]
         blocks += [(nm, L.shape[0], None) for nm, L, _ in quads]
         blocks += [(s[0], s[1].shape[0], np.linalg.norm(s[1] @ Xf, axis=1)) for s in sides]
@@ -302,6 +318,33 @@ class L1DualTerms(L1Dual):
         if solver.lower() == "daqp":
             return {"primal_tol": DAQP_PRIMAL_TOL, **(given or {})}
         return given
+
+    def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
+        """Refuse ``daqp`` and a differentiable ``osqp`` (as :class:`L1Dual`), and ``osqp``
+        at all: at the tight tolerances of :func:`deepc_casadi.to_function` CasADi's osqp
+        plugin reported a failed solve on this dual (tests/test_terms.py).
+
+        Parameters
+        ----------
+        solver : str
+            The plugin.
+        differentiable : bool
+            Whether derivatives are asked for.
+        what : str
+            The caller.
+
+        Raises
+        ------
+        ValueError
+        """
+        super().check_conic(solver, differentiable, what)
+        if solver == "osqp":
+            raise ValueError(
+                f"{what}(solver='osqp') does not support reg_g='l1' with general terms (solved "
+                "through its Fenchel dual with the plan terms): CasADi's osqp plugin reported a "
+                "failed solve on that LP-like QP at the tolerances it needs. Use "
+                "solver='qpoases' (or None to pick it), or 'proxqp' with differentiable=False."
+            )
 
     def farkas_candidate(self, x):
         """None: the rate and terminal rows are not among the Farkas certifier's rows.
