@@ -27,6 +27,8 @@ __all__ = ["L1DualTerms"]
 INF = np.inf
 #: DAQP's absolute primal tolerance on this form (:meth:`L1DualTerms.solver_options`)
 DAQP_PRIMAL_TOL = 1e-13
+#: proxqp's initial inequality penalty on this form (as the ℓ1 dual's screened working sets)
+PROXQP_MU_IN = 1e-3
 
 
 def _pow2_scale(norms: np.ndarray) -> np.ndarray:
@@ -298,11 +300,13 @@ class L1DualTerms(L1Dual):
         return Mg, g, sigma
 
     def solver_options(self, solver: str, given: dict | None) -> dict | None:
-        """DAQP with an absolute primal tolerance far below ``λ_g`` unless ``given`` sets it.
+        """DAQP with an absolute primal tolerance far below ``λ_g``, proxqp with a smaller
+        initial inequality penalty, unless ``given`` sets them.
 
         The certificate scales ``ν`` into its feasible set and loses the square of the rows'
         relative violation; on exact data with a small ``λ_g`` DAQP's default 1e-9 stopped at
-        a vertex whose one extra row was 0.5 % over ``λ_g = 1e-7`` (docs/performance.md).
+        a vertex whose one extra row was 0.5 % over ``λ_g = 1e-7``. proxqp's default
+        ``mu_in`` (0.1) took 3-4 times longer on the paper system (docs/performance.md).
 
         Parameters
         ----------
@@ -315,9 +319,19 @@ class L1DualTerms(L1Dual):
         -------
         dict or None
         """
-        if solver.lower() == "daqp":
-            return {"primal_tol": DAQP_PRIMAL_TOL, **(given or {})}
+        own = {"daqp": {"primal_tol": DAQP_PRIMAL_TOL}, "proxqp": {"mu_in": PROXQP_MU_IN}}
+        if solver.lower() in own:
+            return {**own[solver.lower()], **(given or {})}
         return given
+
+    def screen_rows(self):
+        """None: proxqp solves this dual faster on all its rows (docs/performance.md).
+
+        Returns
+        -------
+        None
+        """
+        return None
 
     def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
         """Refuse ``daqp`` and a differentiable ``osqp`` (as :class:`L1Dual`), and ``osqp``

@@ -1,0 +1,127 @@
+"""Speed of one DeePC step with and without the general terms, against cvxpy in the same run.
+
+Problem: paper_lti, data u ~ N(0, 1e-3), output noise N(0, 1e-6), T = 600, T_ini = 2, N = 12,
+Q = 100, R = 1, λ_y = 1e4 with an ℓ1 slack (Nc = 587 Hankel columns); ℓ1 with λ_g = 0.03
+and ℓ2 with λ_g = 1e3. The "terms" controllers add ``R_delta = 1`` and ``|Δu| <= 0.05``.
+Windows: W consecutive windows of a second data record (seed 5). For each controller and
+solver: the median and the maximum of ``DeePCSolution.solve_time`` (the whole ``solve``) and
+how many steps were certified; the QP form the registry chose; the relative cost difference
+to cvxpy → Clarabel on the same problem written in ``g`` (``cp.Parameter`` windows, so that
+cvxpy compiles once), whose median step is timed in the same run. ``--full-primal W`` also
+runs ℓ1 + terms on the full primal (the form before the dual with the plan terms) for W
+windows.
+
+Run:  python benchmarks/bench_terms.py [--windows 100] [--solvers proxqp,daqp]
+      [--full-primal 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cvxpy as cp
+import numpy as np
+
+import deepc_casadi.forms as forms
+from deepc_casadi import DeePC
+from plants import GaussianNoise, collect_data, paper_lti
+
+BASE = dict(T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_y=1e4, reg_y="l1")
+TERMS = dict(R_delta=1.0, du_min=-0.05, du_max=0.05)
+LAMBDA = {"l1": 0.03, "l2": 1e3}
+
+
+def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool):
+    """The problem in ``g`` as cvxpy (Clarabel): ``solve(u_ini, y_ini) -> (cost, time)``."""
+    s = ctrl.spec
+    m, p, Ti = s.m, s.p, s.T_ini
+    g, sig = cp.Variable(s.Nc), cp.Variable(p * Ti)
+    u_ini, y_ini = cp.Parameter(m * Ti), cp.Parameter(p * Ti)
+    u, y = s.Uf @ g, s.Yf @ g
+    lam = LAMBDA[reg_g]
+    cost = 100.0 * cp.sum_squares(y) + cp.sum_squares(u)
+    cost += lam * (cp.norm1(g) if reg_g == "l1" else cp.sum_squares(g))
+    cost += 1e4 * cp.norm1(sig)
+    cons = [s.Up @ g == u_ini, s.Yp @ g == y_ini + sig]
+    if terms:
+        du = u - cp.hstack([u_ini[-m:], u[:-m]])
+        cost += TERMS["R_delta"] * cp.sum_squares(du)
+        cons += [du <= TERMS["du_max"], du >= TERMS["du_min"]]
+    prob = cp.Problem(cp.Minimize(cost), cons)
+
+    def solve(ui: np.ndarray, yi: np.ndarray):
+        u_ini.value, y_ini.value = ui.ravel(), yi.ravel()
+        t0 = time.perf_counter()
+        prob.solve(solver="CLARABEL")
+        return float(prob.value), time.perf_counter() - t0
+
+    return solve
+
+
+def run(ctrl: DeePC, uw, yw, windows: int, ref: list) -> dict:
+    steps, bad, dev = [], 0, []
+    for k in range(windows):
+        sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], [0.0, 0.0])
+        steps.append(sol.solve_time)
+        bad += not sol.solved
+        if k < len(ref):
+            dev.append(abs(sol.cost - ref[k]) / abs(ref[k]))
+    return {
+        "median_ms": 1e3 * float(np.median(steps)),
+        "max_ms": 1e3 * float(np.max(steps)),
+        "certified": f"{windows - bad}/{windows}",
+        "dev": float(np.max(dev)) if dev else np.nan,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--windows", type=int, default=100)
+    ap.add_argument("--cvxpy-windows", type=int, default=20)
+    ap.add_argument("--solvers", default="proxqp,daqp")
+    ap.add_argument("--full-primal", type=int, default=0, metavar="W")
+    args = ap.parse_args()
+    plant = paper_lti()
+    u_d, y_d = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    uw, yw = collect_data(plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6),
+                          seed=5)  # fmt: skip
+    rows = []
+    cases = [(reg, terms) for reg in ("l1", "l2") for terms in (False, True)]
+    if args.full_primal:
+        cases.append(("l1", "full primal"))
+    for reg_g, terms in cases:
+        kw = dict(BASE, reg_g=reg_g, lambda_g=LAMBDA[reg_g], **(TERMS if terms else {}))
+        saved = list(forms.GENERAL)
+        if terms == "full primal":
+            forms.GENERAL[:] = [forms.ReducedPrimal, forms.FullPrimal]
+        try:
+            peer = cvxpy_step(DeePC(u_d, y_d, **kw), reg_g, bool(terms))
+            ref = [peer(uw[k : k + 2], yw[k : k + 2]) for k in range(args.cvxpy_windows)]
+            t_cvx = 1e3 * float(np.median([t for _, t in ref]))
+            costs = [c for c, _ in ref]
+            for solver in args.solvers.split(","):
+                t0 = time.perf_counter()
+                ctrl = DeePC(u_d, y_d, solver=solver, **kw)
+                build = time.perf_counter() - t0
+                n = args.full_primal if terms == "full primal" else args.windows
+                r = run(ctrl, uw, yw, n, costs[:n])
+                label = {False: "basic", True: "R_delta + |Δu|"}.get(terms, "R_delta + |Δu|")
+                rows.append((reg_g, label, ctrl.form.label, ctrl.form.n, solver, build, r, t_cvx))
+                print(*rows[-1][:6], r, f"cvxpy {t_cvx:.1f} ms", flush=True)
+        finally:
+            forms.GENERAL[:] = saved
+    print()
+    print("| reg_g | terms | form (variables) | solver | build s | median ms | max ms | "
+          "certified | cvxpy+Clarabel median ms | x cvxpy | max rel. cost dev. |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for reg_g, label, form, n, solver, build, r, t_cvx in rows:
+        print(
+            f"| {reg_g} | {label} | {form} ({n}) | {solver} | {build:.1f} | "
+            f"{r['median_ms']:.1f} | {r['max_ms']:.1f} | {r['certified']} | {t_cvx:.1f} | "
+            f"{t_cvx / r['median_ms']:.1f} | {r['dev']:.1e} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
