@@ -9,10 +9,11 @@ how many steps were certified; the QP form the registry chose; the relative cost
 to cvxpy → Clarabel on the same problem written in ``g`` (``cp.Parameter`` windows, so that
 cvxpy compiles once), whose median step is timed in the same run. ``--full-primal W`` also
 runs ℓ1 + terms on the full primal (the form before the dual with the plan terms) for W
-windows.
+windows; ``--per-call`` the plain ℓ1 controller with ``solve(..., u_max=[0.05, 0.05])``
+(rebuilt at its first call with rows on every bound side; "build s" includes that call).
 
 Run:  python benchmarks/bench_terms.py [--windows 100] [--solvers proxqp,daqp]
-      [--full-primal 3]
+      [--full-primal 3] [--per-call] [--only l1]
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ TERMS = dict(R_delta=1.0, du_min=-0.05, du_max=0.05)
 LAMBDA = {"l1": 0.03, "l2": 1e3}
 
 
-def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool):
+def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool, u_max=None):
     """The problem in ``g`` as cvxpy (Clarabel): ``solve(u_ini, y_ini) -> (cost, time)``."""
     s = ctrl.spec
     m, p, Ti = s.m, s.p, s.T_ini
@@ -48,6 +49,8 @@ def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool):
         du = u - cp.hstack([u_ini[-m:], u[:-m]])
         cost += TERMS["R_delta"] * cp.sum_squares(du)
         cons += [du <= TERMS["du_max"], du >= TERMS["du_min"]]
+    if u_max is not None:
+        cons.append(u <= np.tile(u_max, s.N))
     prob = cp.Problem(cp.Minimize(cost), cons)
 
     def solve(ui: np.ndarray, yi: np.ndarray):
@@ -59,10 +62,10 @@ def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool):
     return solve
 
 
-def run(ctrl: DeePC, uw, yw, windows: int, ref: list) -> dict:
+def run(ctrl: DeePC, uw, yw, windows: int, ref: list, call: dict) -> dict:
     steps, bad, dev = [], 0, []
     for k in range(windows):
-        sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], [0.0, 0.0])
+        sol = ctrl.solve(uw[k : k + 2], yw[k : k + 2], [0.0, 0.0], **call)
         steps.append(sol.solve_time)
         bad += not sol.solved
         if k < len(ref):
@@ -81,22 +84,29 @@ def main() -> None:
     ap.add_argument("--cvxpy-windows", type=int, default=20)
     ap.add_argument("--solvers", default="proxqp,daqp")
     ap.add_argument("--full-primal", type=int, default=0, metavar="W")
+    ap.add_argument("--per-call", action="store_true", help="also plain ℓ1 + a per-call u_max")
+    ap.add_argument("--only", default=None, help="run only these reg_g (e.g. l1)")
     args = ap.parse_args()
     plant = paper_lti()
     u_d, y_d = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
     uw, yw = collect_data(plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6),
                           seed=5)  # fmt: skip
     rows = []
-    cases = [(reg, terms) for reg in ("l1", "l2") for terms in (False, True)]
+    regs = ("l1", "l2") if args.only is None else tuple(args.only.split(","))
+    cases = [(reg, terms) for reg in regs for terms in (False, True)]
     if args.full_primal:
         cases.append(("l1", "full primal"))
+    if args.per_call:
+        cases.append(("l1", "per-call"))
     for reg_g, terms in cases:
-        kw = dict(BASE, reg_g=reg_g, lambda_g=LAMBDA[reg_g], **(TERMS if terms else {}))
+        with_terms = terms in (True, "full primal")
+        kw = dict(BASE, reg_g=reg_g, lambda_g=LAMBDA[reg_g], **(TERMS if with_terms else {}))
+        call = {"u_max": [0.05, 0.05]} if terms == "per-call" else {}
         saved = list(forms.GENERAL)
         if terms == "full primal":
             forms.GENERAL[:] = [forms.ReducedPrimal, forms.FullPrimal]
         try:
-            peer = cvxpy_step(DeePC(u_d, y_d, **kw), reg_g, bool(terms))
+            peer = cvxpy_step(DeePC(u_d, y_d, **kw), reg_g, with_terms, call.get("u_max"))
             ref = [peer(uw[k : k + 2], yw[k : k + 2]) for k in range(args.cvxpy_windows)]
             t_cvx = 1e3 * float(np.median([t for _, t in ref]))
             costs = [c for c, _ in ref]
@@ -105,8 +115,14 @@ def main() -> None:
                 ctrl = DeePC(u_d, y_d, solver=solver, **kw)
                 build = time.perf_counter() - t0
                 n = args.full_primal if terms == "full primal" else args.windows
-                r = run(ctrl, uw, yw, n, costs[:n])
-                label = {False: "basic", True: "R_delta + |Δu|"}.get(terms, "R_delta + |Δu|")
+                if call:  # the first call rebuilds the controller with rows on every side
+                    t0 = time.perf_counter()
+                    ctrl.solve(uw[:2], yw[:2], [0.0, 0.0], **call)
+                    build += time.perf_counter() - t0
+                r = run(ctrl, uw, yw, n, costs[:n], call)
+                label = {False: "basic", "per-call": "solve(u_max=0.05)"}.get(
+                    terms, "R_delta + |Δu|"
+                )
                 rows.append((reg_g, label, ctrl.form.label, ctrl.form.n, solver, build, r, t_cvx))
                 print(*rows[-1][:6], r, f"cvxpy {t_cvx:.1f} ms", flush=True)
         finally:
