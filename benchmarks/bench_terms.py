@@ -14,6 +14,7 @@ windows; ``--per-call`` the plain ℓ1 controller with ``solve(..., u_max=[0.05,
 
 Run:  python benchmarks/bench_terms.py [--windows 100] [--solvers proxqp,daqp]
       [--full-primal 3] [--per-call] [--only l1]
+      python benchmarks/bench_terms.py --closed-loop 400   (PAPER_LOW_RANK + the terms)
 """
 
 from __future__ import annotations
@@ -78,6 +79,29 @@ def run(ctrl: DeePC, uw, yw, windows: int, ref: list, call: dict) -> dict:
     }
 
 
+def closed_loop(u_d, y_d, steps: int, solvers: list[str]) -> None:
+    """The paper's low-rank settings with the terms in closed loop (``simulate``)."""
+    from deepc_casadi import simulate
+    from deepc_casadi.presets import PAPER_LOW_RANK
+    from tuners import FixedTuner
+
+    print("\n| closed loop, PAPER_LOW_RANK + R_delta + |Δu| | solver | steps not certified | "
+          "median ms | max ms | tail max abs(y) | max abs(Δu) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for solver in solvers:
+        ctrl = DeePC(u_d, y_d, **PAPER_LOW_RANK, **TERMS, solver=solver)
+        loop = dict(reference=[0.0, 0.0], noise=GaussianNoise(1e-6), x0=[0.1, 0.01], seed=1)
+        res = simulate(paper_lti(), ctrl, FixedTuner(0.03), steps=steps, **loop)
+        st = np.asarray(res.solve_time, dtype=float)
+        u, y = np.asarray(res.u), np.asarray(res.y)
+        du = np.abs(np.diff(u[res.control_start - 1 :], axis=0)).max()
+        tail = np.abs(y[-min(100, steps) :]).max()
+        print(
+            f"| {ctrl.form.label} ({ctrl.form.n}) | {solver} | {res.n_failed} of {st.size} | "
+            f"{1e3 * np.nanmedian(st):.1f} | {1e3 * np.nanmax(st):.1f} | {tail:.4f} | {du:.4f} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--windows", type=int, default=100)
@@ -86,9 +110,14 @@ def main() -> None:
     ap.add_argument("--full-primal", type=int, default=0, metavar="W")
     ap.add_argument("--per-call", action="store_true", help="also plain ℓ1 + a per-call u_max")
     ap.add_argument("--only", default=None, help="run only these reg_g (e.g. l1)")
+    ap.add_argument("--closed-loop", type=int, default=0, metavar="STEPS",
+                    help="only the closed loop of PAPER_LOW_RANK + the terms")  # fmt: skip
     args = ap.parse_args()
     plant = paper_lti()
     u_d, y_d = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    if args.closed_loop:
+        closed_loop(u_d, y_d, args.closed_loop, args.solvers.split(","))
+        return
     uw, yw = collect_data(plant, T=args.windows + 2, variance=1e-3, noise=GaussianNoise(1e-6),
                           seed=5)  # fmt: skip
     rows = []
