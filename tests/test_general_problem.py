@@ -271,6 +271,9 @@ DUAL_TERMS = [
     "per_call",
     "rate_limits+soft_y",
     "rate+terminal+per_call",
+    "soft_y+per_call",
+    "hard_past+u_slack_l1",
+    "rate_limits+u_slack_l2+terminal",
 ]
 
 
@@ -471,19 +474,22 @@ def test_per_call_bounds_change_without_a_rebuild():
     assert ctrl.form is form and ctrl.evaluator is evaluator  # the same generated code
 
 
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
 @pytest.mark.parametrize("ctor", [LOOSE, {}], ids=["bounded-sides", "no-bounds"])
-def test_per_call_bounds_on_a_plain_controller(ctor):
+def test_per_call_bounds_on_a_plain_controller(ctor, reg_g):
     """The issue's API: ``solve(..., u_min=, u_max=, y_min=, y_max=)`` on a controller
-    built with none of the other terms (and on sides not bounded at construction)."""
+    built with none of the other terms (and on sides not bounded at construction; ℓ1: the
+    dual with the plan terms, whose absent sides are multipliers fixed at 0)."""
     pb = Problem(10)
-    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2")
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g=reg_g)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, **ctor)
     call = dict(u_min=np.full(pb.m, -0.2), u_max=np.linspace(0.05, 0.6, N)[:, None] * np.ones(pb.m),
                 y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
     sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
     ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref,
                             u_ref=pb.u_ref, **{**kw, **ctor, **call})  # fmt: skip
-    _assert_matches(sol, ref, "l2")
+    _assert_matches(sol, ref, reg_g)
+    assert type(ctrl.form).__name__ == {"l1": "L1DualTerms", "l2": "ReducedPrimal"}[reg_g]
 
 
 # --------------------------------------------------------------------------------------------
