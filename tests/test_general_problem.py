@@ -715,12 +715,14 @@ def test_user_term_parameters_per_call():
         _assert_matches(sol, ref, "l2")
 
 
-def test_sensitivity_of_the_general_problem_by_finite_differences():
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
+def test_sensitivity_of_the_general_problem_by_finite_differences(reg_g):
     """``sensitivity()`` of a plan with the rate weight, an active rate limit and a soft
-    bound: ∂u/∂y_ref equals central differences of the solved plans (same active set)."""
+    bound: ∂u/∂y_ref equals central differences of the solved plans (same active set; ℓ1:
+    the dual with the plan terms, ``g`` from its row multipliers)."""
     pb = Problem(14)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,
-                 lambda_y=50.0, reg_g="l2", R_delta=0.5, du_min=-0.15, du_max=0.1,
+                 lambda_y=50.0, reg_g=reg_g, R_delta=0.5, du_min=-0.15, du_max=0.1,
                  y_bounds="soft", lambda_s=0.3, y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
     r = np.tile(pb.y_ref, (N, 1))
     sol = ctrl.solve(pb.u_ini, pb.y_ini, r, u_ref=pb.u_ref)
