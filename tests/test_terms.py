@@ -140,13 +140,14 @@ def test_each_term_matches_an_independent_formulation(data, case, reg_g, reg_y):
         np.testing.assert_allclose(sol.u, ref_u, atol=1e-5 * max(1.0, np.abs(ref_u).max()))
 
 
-def test_a_general_controller_copies_and_pickles(data):
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
+def test_a_general_controller_copies_and_pickles(data, reg_g):
     import copy
     import pickle
 
     u, y, ui, yi = data
     ctrl = DeePC(
-        u, y, T_ini=T_INI, horizon=N, reg_g="l2", codegen=False, R_delta=1.0, lambda_y=None,
+        u, y, T_ini=T_INI, horizon=N, reg_g=reg_g, codegen=False, R_delta=1.0, lambda_y=None,
         du_min=-0.5, du_max=0.5, per_call_bounds=True,
     )  # fmt: skip
     r = np.array([0.4])
