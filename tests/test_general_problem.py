@@ -259,6 +259,71 @@ def test_term_matches_reference(name, reg_g, reg_y, solver):
     _assert_matches(sol, ref, reg_g)
 
 
+#: the ℓ1 problems the Fenchel dual with the plan terms carries (no lambda_proj, no user cost)
+DUAL_TERMS = [
+    "rate",
+    "rate_limits",
+    "soft_y",
+    "u_slack_l1",
+    "u_slack_l2",
+    "hard_past",
+    "terminal",
+    "per_call",
+    "rate_limits+soft_y",
+    "rate+terminal+per_call",
+    "soft_y+per_call",
+    "hard_past+u_slack_l1",
+    "rate_limits+u_slack_l2+terminal",
+]
+
+
+@pytest.mark.parametrize("name", DUAL_TERMS)
+@pytest.mark.parametrize(
+    "form,solver",
+    [("L1DualTerms", "proxqp"), ("L1DualTerms", "daqp"), ("FullPrimal", "proxqp")],
+)
+def test_l1_general_forms_match_the_reference(name, form, solver, monkeypatch):
+    """ℓ1 with the plan terms is written as the dual with the plan terms; it, and the full
+    primal (the registry's last resort, forced here), match the reference."""
+    import deepc_casadi.forms as forms
+
+    if form == "FullPrimal":
+        monkeypatch.setattr(forms, "GENERAL", [forms.ReducedPrimal, forms.FullPrimal])
+    pb, ctrl, call, ref = _build(name, "l1", "l1", solver, seed=4)
+    assert type(ctrl.form).__name__ == form
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
+    _assert_matches(sol, ref, "l1")
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_l1_user_constraints_on_the_plans_use_the_dual(solver):
+    """A user constraint on (u, y) only (not on g) keeps the ℓ1 problem on the dual with the
+    plan terms; the constraint binds and the answer matches the reference."""
+    from deepc_casadi.forms import L1DualTerms
+
+    pb = Problem(3)
+    m, p = pb.m, pb.p
+    base = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=0.5, reg_g="l1", reg_y="l1", R_delta=0.5)
+    rkw = dict(u_data=pb.u, y_data=pb.y, T_ini=T_INI, N=N, u_ini=pb.u_ini, y_ini=pb.y_ini,
+               y_ref=pb.y_ref, u_ref=pb.u_ref, **base)  # fmt: skip
+    a = np.zeros(N * (m + p))
+    a[0], a[N * m] = 1.0, 0.5  # u_0[0] + y_0[0] / 2
+    lim = _active_limit(pb, rkw, a)
+    a_z = np.zeros(N * (m + p) + pb.Nc)
+    a_z[: a.size] = a
+    ref = reference_general(**rkw, extra_constraints=(a_z[None, :], np.array([-lim])))
+
+    def cons(u, y, g):
+        return [u[0, 0] + 0.5 * y[0, 0] - lim]
+
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, solver=solver, extra_constraints=cons,
+                 **base)  # fmt: skip
+    assert isinstance(ctrl.form, L1DualTerms)
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
+    _assert_matches(sol, ref, "l1")
+    assert sol.u[0, 0] + 0.5 * sol.y[0, 0] == pytest.approx(lim, abs=1e-7)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("reg_g,reg_y", REGS)
@@ -409,19 +474,22 @@ def test_per_call_bounds_change_without_a_rebuild():
     assert ctrl.form is form and ctrl.evaluator is evaluator  # the same generated code
 
 
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
 @pytest.mark.parametrize("ctor", [LOOSE, {}], ids=["bounded-sides", "no-bounds"])
-def test_per_call_bounds_on_a_plain_controller(ctor):
+def test_per_call_bounds_on_a_plain_controller(ctor, reg_g):
     """The issue's API: ``solve(..., u_min=, u_max=, y_min=, y_max=)`` on a controller
-    built with none of the other terms (and on sides not bounded at construction)."""
+    built with none of the other terms (and on sides not bounded at construction; ℓ1: the
+    dual with the plan terms, whose absent sides are multipliers fixed at 0)."""
     pb = Problem(10)
-    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l2")
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g=reg_g)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, **ctor)
     call = dict(u_min=np.full(pb.m, -0.2), u_max=np.linspace(0.05, 0.6, N)[:, None] * np.ones(pb.m),
                 y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
     sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
     ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref,
                             u_ref=pb.u_ref, **{**kw, **ctor, **call})  # fmt: skip
-    _assert_matches(sol, ref, "l2")
+    _assert_matches(sol, ref, reg_g)
+    assert type(ctrl.form).__name__ == {"l1": "L1DualTerms", "l2": "ReducedPrimal"}[reg_g]
 
 
 # --------------------------------------------------------------------------------------------
@@ -485,12 +553,6 @@ def test_coulson_equivalence_with_rate_terms(reg_g):
 @pytest.mark.parametrize("lambda_y", [None, 1e8], ids=["hard", "l2-1e8"])
 @pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
 def test_coulson_equivalence_with_rate_terms_sweep(reg_g, lambda_y, solver):
-    if (reg_g, lambda_y, solver) == ("l1", 1e8, "osqp"):
-        pytest.xfail(
-            "issue 21: ℓ1 + Δu terms on FullPrimal at λ_y = 1e8, osqp: 'solved inaccurate' "
-            "after ~3 s, the daqp fallback stops at stationarity 9.4e-6 > 1e-6 (refused, "
-            "not wrong; certified before FullPrimal's plans became variables, c833a85)"
-        )
     _coulson(reg_g, lambda_y, solver, seed=12)
 
 
@@ -653,12 +715,14 @@ def test_user_term_parameters_per_call():
         _assert_matches(sol, ref, "l2")
 
 
-def test_sensitivity_of_the_general_problem_by_finite_differences():
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
+def test_sensitivity_of_the_general_problem_by_finite_differences(reg_g):
     """``sensitivity()`` of a plan with the rate weight, an active rate limit and a soft
-    bound: ∂u/∂y_ref equals central differences of the solved plans (same active set)."""
+    bound: ∂u/∂y_ref equals central differences of the solved plans (same active set; ℓ1:
+    the dual with the plan terms, ``g`` from its row multipliers)."""
     pb = Problem(14)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,
-                 lambda_y=50.0, reg_g="l2", R_delta=0.5, du_min=-0.15, du_max=0.1,
+                 lambda_y=50.0, reg_g=reg_g, R_delta=0.5, du_min=-0.15, du_max=0.1,
                  y_bounds="soft", lambda_s=0.3, y_max=0.5 * np.abs(pb.y_ref) + 0.05)  # fmt: skip
     r = np.tile(pb.y_ref, (N, 1))
     sol = ctrl.solve(pb.u_ini, pb.y_ini, r, u_ref=pb.u_ref)
