@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from ..problem import ProblemSpec, QPData, psd_factor, qp_data, sym_params
+from .base import QPForm
 from .l1_dual import L1Dual
 
 __all__ = ["L1DualTerms"]
@@ -389,3 +390,18 @@ class L1DualTerms(L1Dual):
         None
         """
         return None
+
+    def refresh(self, spec: ProblemSpec) -> QPForm:
+        """This form on new data, built again symbolically (no code generation): the numeric
+        update of :class:`L1Dual` knows only the basic dual's rows.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem on the new data.
+
+        Returns
+        -------
+        QPForm
+        """
+        return QPForm.refresh(self, spec)
