@@ -158,6 +158,44 @@ def test_controller_used_in_forked_children(paper_data, solver):
         np.testing.assert_allclose(uu, s.u, rtol=1e-5, atol=1e-6)
 
 
+def _dask_child_solves(ctrl, window):
+    s = ctrl.solve(*window)
+    return s.status, s.u
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
+def test_the_dask_path_with_forked_workers(paper_data):
+    """The experiments' Dask path with workers made by ``fork`` (dask's default is spawn):
+    a controller sent to a forked worker answers as in the parent, through the runner."""
+    import dask
+    import dask.distributed as distributed  # a test dependency: fail, never skip
+
+    from deepc_casadi.experiments.runner import run_tasks
+
+    _, u, y = paper_data
+    ctrl = DeePC(u, y, T_ini=T_INI, horizon=12, solver="proxqp")
+    windows = _windows(u, y, 3, 31, scale=1.0)
+    want = [ctrl.solve(*w) for w in windows]  # the parent's OpenMP pool runs before the fork
+    _PARENT.update(ctrl=ctrl, windows=windows)
+    with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}):
+        with distributed.LocalCluster(
+            n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None
+        ) as cluster:
+            with distributed.Client(cluster) as client:
+                # a forked worker holds what the parent had at fork time (spawn would not)
+                inherited = client.run(lambda: "ctrl" in _PARENT)
+                assert list(inherited.values()) == [True]
+                got = client.gather(
+                    [client.submit(_dask_child_solves, ctrl, w, pure=False) for w in windows]
+                )
+            runner = run_tasks(_child_solves, range(3), dask=cluster.scheduler_address)
+    for (st, uu), (st2, uu2), s in zip(got, runner, want, strict=True):
+        assert st == st2 == s.status
+        np.testing.assert_allclose(uu, s.u, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(uu2, s.u, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
 def test_fork_while_another_thread_is_inside_a_step(paper_data):
     """A thread of the parent holds the controller's lock when the fork happens: the child
