@@ -102,7 +102,9 @@ def test_measure_export_quick(tmp_path):
 def test_gym_agent_is_a_row_of_the_comparison(tmp_path):
     pytest.importorskip("gymnasium")
     out = run_example("gym_agent.py", "--steps", "200", "--episodes", "1", cwd=tmp_path)
-    rows = [ln for ln in out.splitlines() if ln.startswith("| ")][1:]
+    lines = [ln for ln in out.splitlines() if ln.startswith("|")]
+    seps = [i for i, ln in enumerate(lines) if ln.startswith("|---")] + [len(lines) + 1]
+    rows = lines[seps[0] + 1 : seps[1] - 1]  # the results table: up to the next one's header
     labels = [r.split("|")[1].strip() for r in rows]
     assert labels[0].startswith("fixed") and labels[-1] == "Q-learning agent (Gymnasium)"
     assert rows[-1].rstrip().endswith("100.0 % |")  # every controlled step solved

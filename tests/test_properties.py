@@ -8,6 +8,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from deepc_casadi import DeePC
+from deepc_casadi.step import TINY
 
 from reference import block_hankel, numerical_rank, random_data, random_system, reference_deepc
 
@@ -102,7 +103,10 @@ def test_faulty_solver_never_gives_an_unchecked_plan(prob, kind, which, polish):
         np.testing.assert_array_equal(u0, np.clip(np.zeros(m), ctrl.spec.u_min, ctrl.spec.u_max))
         assert ctrl.last_step_status == f"{sol.status} -> fallback"
         return
-    assert not (which == "both" and kind in ("raise", "nan", "malformed"))
+    if which == "both" and kind in ("raise", "nan", "malformed"):
+        # no solver answered: only the ℓ1 limit of a small window (deepc_casadi/tiny.py,
+        # no QP solver) may, and its answer is checked against the reference below
+        assert sol.info.get("solver") == TINY, sol.info.get("solver")
     ref = reference_deepc(u, y, Ti, N, u_ini, y_ini, y_ref, **kw)
     assert abs(sol.cost - ref["cost"]) <= 1e-5 * max(abs(ref["cost"]), 1e-9)
     np.testing.assert_array_equal(u0, sol.u[0])
