@@ -246,10 +246,7 @@ def test_no_function_over_100_lines(name):
 
 
 #: functions of the library still over 100 lines of code, with the reason (delete once split)
-LONG_PENDING = {
-    "experiments/commands.py::compare": "the experiments were outside session 28's brief",
-    "experiments/scenario_file.py::load_scenario": "the experiments were outside that brief",
-}
+LONG_PENDING: dict[str, str] = {}
 MAX_CODE_LINES = 100
 
 

@@ -386,30 +386,7 @@ def compare(
     tuners = tuple(entries)
     t_start = time.perf_counter()
     sc = opts.scenario(scenario)
-    given = dict(budgets or {})
-    for name, v in (("sarsa", sarsa_samples), ("hunt", hunt_epochs)):
-        if v is not None:
-            given[name] = v
-    flags = {"sarsa": "--sarsa-samples", "hunt": "--hunt-epochs"}
-    for name, v in given.items():
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            flag = flags.get(name, f"the budget of {name!r}")
-            raise ValueError(f"{flag} must be a positive integer, got {v!r}")
-    budget = {
-        name: given.get(name, e.budget_for(sc, opts.size))
-        for name, e in entries.items()
-        if e.train is not None
-    }
-    if "sarsa" in budget and budget["sarsa"] <= sc.window:
-        raise ValueError(
-            f"--sarsa-samples must exceed the {sc.window}-sample window, got {budget['sarsa']}"
-        )
-    if reference not in (None, "mpc"):
-        raise ValueError(f"--reference must be mpc (or not given), got {reference!r}")
-    if reference and getattr(sc.make_plant(), "matrices", None) is None:
-        raise ValueError(
-            f"--reference mpc needs a plant with matrices (A, B, C, D); {sc.plant!r} has none"
-        )
+    budget = _budgets(entries, sc, opts, budgets, sarsa_samples, hunt_epochs, reference)
     out = check_out_dir(opts.out)
     data_seeds = opts.data_seeds
     phases = PhaseClock()
@@ -461,10 +438,58 @@ def compare(
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
         runs[res["tuner"]].append(res)
+    per, J_all, metrics_rows, step_rows, timing_rows = _run_rows(sc, tuners, runs, opts)
+    timing_rows += _training_rows(train_tasks, infos, sc)
+    p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
+    metric_names = [k for k in per[tuners[0]][0] if k != "data_seed"]
+    _write_tables(out, p, m, metric_names, step_rows, metrics_rows, timing_rows)
+    summary = _compare_summary(
+        sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
+    )
+    summary += "\n" + phase_section(phases, timing_rows, sc) + "\n"
+    path = atomic_write(out / "summary.md", summary)
+    if plots:
+        from .plots import plot_compare
+
+        plot_compare(out, sc, labels, runs, J_all, colors=colors)
+    return path
+
+
+def _budgets(entries, sc, opts, budgets, sarsa_samples, hunt_epochs, reference) -> dict:
+    """The training budget of each tuner that trains (checked), and the reference checked."""
+    given = dict(budgets or {})
+    for name, v in (("sarsa", sarsa_samples), ("hunt", hunt_epochs)):
+        if v is not None:
+            given[name] = v
+    flags = {"sarsa": "--sarsa-samples", "hunt": "--hunt-epochs"}
+    for name, v in given.items():
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            flag = flags.get(name, f"the budget of {name!r}")
+            raise ValueError(f"{flag} must be a positive integer, got {v!r}")
+    budget = {
+        name: given.get(name, e.budget_for(sc, opts.size))
+        for name, e in entries.items()
+        if e.train is not None
+    }
+    if "sarsa" in budget and budget["sarsa"] <= sc.window:
+        raise ValueError(
+            f"--sarsa-samples must exceed the {sc.window}-sample window, got {budget['sarsa']}"
+        )
+    if reference not in (None, "mpc"):
+        raise ValueError(f"--reference must be mpc (or not given), got {reference!r}")
+    if reference and getattr(sc.make_plant(), "matrices", None) is None:
+        raise ValueError(
+            f"--reference mpc needs a plant with matrices (A, B, C, D); {sc.plant!r} has none"
+        )
+    return budget
+
+
+def _run_rows(sc, tuners, runs, opts) -> tuple:
+    """Per tuner, the runs' figures and window objectives; the rows of ``runs.csv``,
+    ``results.csv`` and the evaluation rows of ``timings.csv``."""
     metrics_rows, step_rows, timing_rows = [], [], []
     J_all: dict[str, np.ndarray] = {}
     per: dict[str, list[dict]] = {tu: [] for tu in tuners}
-    p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
     for tu in tuners:
         Js = []
         for res in runs[tu]:
@@ -507,6 +532,12 @@ def compare(
                     ]
                 )
         J_all[tu] = np.array(Js)
+    return per, J_all, metrics_rows, step_rows, timing_rows
+
+
+def _training_rows(train_tasks, infos, sc) -> list:
+    """The training rows of ``timings.csv``."""
+    timing_rows = []
     for t, info in zip(train_tasks, infos, strict=True):
         steps_trained = training_steps(t.name, info, sc)
         tt = float(info.get("train_time", math.nan))
@@ -522,7 +553,11 @@ def compare(
                 math.nan,
             ]
         )
-    metric_names = [k for k in per[tuners[0]][0] if k != "data_seed"]
+    return timing_rows
+
+
+def _write_tables(out, p, m, metric_names, step_rows, metrics_rows, timing_rows) -> None:
+    """``results.csv``, ``runs.csv`` and ``timings.csv``."""
     write_csv(
         out / "results.csv",
         ["scenario", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J"]
@@ -537,16 +572,6 @@ def compare(
         metrics_rows,
     )
     write_csv(out / "timings.csv", TIMING_COLUMNS, timing_rows)
-    summary = _compare_summary(
-        sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
-    )
-    summary += "\n" + phase_section(phases, timing_rows, sc) + "\n"
-    path = atomic_write(out / "summary.md", summary)
-    if plots:
-        from .plots import plot_compare
-
-        plot_compare(out, sc, labels, runs, J_all, colors=colors)
-    return path
 
 
 def _label(entry: TunerEntry, sc: Scenario, by_ds: dict, data_seeds) -> str:

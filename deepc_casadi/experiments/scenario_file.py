@@ -161,6 +161,23 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         rd.fail("name", f"must be a non-empty string without / \\ or commas, got {name!r}")
     kw: dict[str, Any] = {"name": name}
 
+    plant = _plant_section(rd, doc, kw)
+    _run_section(rd, doc, kw, plant, name, path)
+    _data_section(rd, doc, kw)
+    _noise_section(rd, doc, kw)
+    kw["controller"] = _controller(rd, rd.table(doc, "controller", None), plant)
+    _tuners_section(rd, doc, kw, plant)
+    _budgets_section(rd, doc, kw)
+
+    sc = Scenario(**kw)
+    need = sc.window + max(sc.control_start, int(sc.controller["T_ini"]))
+    if sc.steps < need:
+        rd.fail("steps", f"{sc.steps} is too short: a run needs at least {need} steps")
+    return sc
+
+
+def _plant_section(rd: _Reader, doc: dict, kw: dict):
+    """``[plant]``: the plant (matrices or ``module:function``), built once to check it."""
     # plant
     pl = rd.table(doc, "plant", _PLANT_MATRICES | {"function"})
     if "function" in pl:
@@ -195,6 +212,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         rd.fail("plant.function", f"returned {type(plant).__name__}, not a plants.Plant")
     kw["sample_time"] = float(plant.dt)
 
+    return plant
+
+
+def _run_section(rd: _Reader, doc: dict, kw: dict, plant, name: str, path: Path) -> None:
+    """The run's keys: steps, control start, window, title, reference, x0."""
     # run
     kw["steps"] = rd.integer(doc.get("steps", 1000), "steps")
     kw["control_start"] = rd.integer(doc.get("control_start", 0), "control_start", 0)
@@ -215,6 +237,9 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
             rd.fail("x0", f"needs {plant.nx} values (one per state), got {len(x0)}")
         kw["x0"] = tuple(x0)
 
+
+def _data_section(rd: _Reader, doc: dict, kw: dict) -> None:
+    """``[data]``: the identification experiment and its noise."""
     # data
     data = rd.table(doc, "data", _DATA)
     d: dict[str, Any] = {"T": rd.integer(data.get("T", 600), "data.T", 2)}
@@ -231,6 +256,9 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         rd.fail("data.noise", f"must be gaussian or uniform, got {dn!r}")
     kw["data_noise"] = (dn, rd.number(data.get("noise_variance", 1e-6), "data.noise_variance"))
 
+
+def _noise_section(rd: _Reader, doc: dict, kw: dict) -> None:
+    """``[noise]``: the evaluation noise and its change."""
     # evaluation noise
     noise = rd.table(doc, "noise", _NOISE)
     nk = noise.get("kind", "gaussian")
@@ -243,9 +271,9 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     kw["noise"] = (nk, var, change)
     kw["noise_factor"] = rd.number(noise.get("change_factor", 2.0), "noise.change_factor")
 
-    # controller
-    kw["controller"] = _controller(rd, rd.table(doc, "controller", None), plant)
 
+def _tuners_section(rd: _Reader, doc: dict, kw: dict, plant) -> None:
+    """``[tuners]``: actions, settling rule, Hanke-Raus reference, DeePC-Hunt's start."""
     # tuners
     tu = rd.table(doc, "tuners", _TUNERS)
     if "actions" in tu:
@@ -272,6 +300,9 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     if "hunt_steps" in tu:
         kw["hunt_steps"] = rd.integer(tu["hunt_steps"], "tuners.hunt_steps")
 
+
+def _budgets_section(rd: _Reader, doc: dict, kw: dict) -> None:
+    """``[budgets]`` and the top-level ``data_method`` and ``blowup``."""
     # budgets: a number for every size preset, or a table per preset
     budgets = {}
     for tname, b in rd.table(doc, "budgets", None).items():
@@ -293,12 +324,6 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         kw["data_method"] = doc["data_method"]
     if "blowup" in doc:
         kw["blowup"] = rd.number(doc["blowup"], "blowup")
-
-    sc = Scenario(**kw)
-    need = sc.window + max(sc.control_start, int(sc.controller["T_ini"]))
-    if sc.steps < need:
-        rd.fail("steps", f"{sc.steps} is too short: a run needs at least {need} steps")
-    return sc
 
 
 def _controller(rd: _Reader, table: dict, plant) -> dict:
