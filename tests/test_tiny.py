@@ -37,13 +37,13 @@ def test_the_limit_is_homogeneous_and_optimal():
     g2, side2, _ = l1_limit(s, 1e3 * p * np.r_[np.ones(p.size - 2), 1e-3, 1e-3], sl)
     np.testing.assert_allclose(g2, 1e3 * g, rtol=1e-6, atol=1e-9 * np.abs(g2).max())
     np.testing.assert_array_equal(side, side2)
-    # ECOS's value of the same LP (y_ref = 0 here), at unit scale: at the window's own
+    # Clarabel's value of the same LP (y_ref = 0 here), at unit scale: at the window's own
     # (1e-5) the interior-point solvers stop 9 % above it, their tolerances being absolute
     al = np.abs(p[sl["y_ini"]]).max()
     gv, sv = cp.Variable(s.Nc), cp.Variable(s.Yp.shape[0])
     cons = [s.Up @ gv == p[sl["u_ini"]] / al, s.Yp @ gv - sv == p[sl["y_ini"]] / al]
     obj = ctrl.lambda_g * cp.norm1(gv) + ctrl.lambda_y * cp.norm1(sv)
-    ref = al * cp.Problem(cp.Minimize(obj), cons).solve(solver="ECOS")
+    ref = al * cp.Problem(cp.Minimize(obj), cons).solve(solver="CLARABEL")
     sigma = s.Yp @ g - p[sl["y_ini"]]
     ours = ctrl.lambda_g * np.abs(g).sum() + ctrl.lambda_y * np.abs(sigma).sum()
     assert ours == pytest.approx(ref, rel=1e-6)
