@@ -2,9 +2,9 @@
 
 A small version of each case: its windows certified and their costs equal to the
 independent cvxpy reference (tests/reference.py), a short closed loop certified at every
-step. What the library gets wrong on these cases today (issue 22) is written as tests of
-the right behaviour, marked ``xfail(strict=True)`` with the failure measured, so that the
-fix flips them.
+step; the hard cases of issue 22 (a plant at rest, tiny past windows, infeasible bounds,
+the ill-conditioned rocket) as tests of the right behaviour. A failure found later goes in
+as ``xfail(strict=True)`` with the failure measured, so that the fix flips it.
 """
 
 from __future__ import annotations
