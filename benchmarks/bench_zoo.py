@@ -42,8 +42,8 @@ CVXPY = ("ECOS", "CLARABEL")
 
 # a short closed loop / few windows per case when --quick (the machine is shared)
 QUICK = {"windows": 5, "steps": 15}
-# per-case caps of the data windows (closed-loop steps: 3x) that keep one run near 10 min of
-# CPU: a window of these cases costs 1-10 s over all solvers
+# per-case caps of the data windows (closed-loop steps: 3x) that keep one run's CPU time
+# bounded on the slow cases (docs/performance.md, "The zoo")
 CAPS = {"chain-scale": 2, "pulley-long": 3, "at-rest": 3, "tiny-windows": 4}
 
 

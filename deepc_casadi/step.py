@@ -233,8 +233,7 @@ class Stepper:
                 return reused
             if self._small:
                 # the solvers' absolute tolerances are of a tiny window's own size: its ℓ1
-                # limit first (the rocket from hover: 30 ms instead of proxqp's 1000
-                # iterations and then the limit)
+                # limit first (docs/performance.md, "Figures behind the code")
                 limit = self._tiny_window(None, q, b, lo, hi, times)
                 if limit is not None:
                     return limit

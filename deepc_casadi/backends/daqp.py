@@ -259,8 +259,7 @@ class DAQPBackend(QPBackend):
             and self._gap(x, q, lam, bu, bl) > GAP_TOLERANCE
         ):
             # not now: the controller asks for it (refine) only when this answer fails its
-            # checks; run every time, it ran to the iteration limit on the coupled masses'
-            # ℓ1 dual (2000 iterations, ~3 s per step) whose first answers are certified
+            # checks, since most first answers are certified (docs/performance.md)
             kw.update(eta_prox=PROX_TOLERANCE, dual_start=lam)
             self._pending = (kw, q, bu, bl, own)
         status = _MESSAGES.get(flag, f"exitflag {flag}")
@@ -313,8 +312,7 @@ class DAQPBackend(QPBackend):
         up, dn = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
         # a row within DAQP's primal tolerance of its bound is on it (the polish puts it
         # there): λ_y = 1e4 times a 1e-9 slack is no sign of a solve stopped short, and
-        # counting it sent 129 of 200 paper steps of the ℓ2 form with an ℓ1 slack to the
-        # second solve (3x the step)
+        # counting it would send most ℓ1-slack steps to the second solve
         ptol = self._settings.get("primal_tol", 1e-9)
         with np.errstate(invalid="ignore"):
             s_up = np.maximum(np.abs(bu - Kx) - ptol * (1.0 + np.abs(bu)), 0.0)

@@ -81,8 +81,7 @@ class ProxQPBackend(QPBackend):
             ``(n_in,)``).
         """
         # rows with l == u go to proxsuite as equalities: as two-sided rows of zero width its
-        # primal infeasibility detection never fired (1000 outer iterations, 0.7-2.5 s, on
-        # bounds u_min = u_max that no trajectory meets) where as equalities it does at once
+        # primal infeasibility detection does not fire (docs/performance.md)
         self._Pd, self._Ad, self._Cd = dense(P), dense(A), dense(C)
         self._pinned = _pinned(l, u)
         self._init(q, b, l, u)
