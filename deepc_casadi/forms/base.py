@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from ..checks import lagrangian_gap
 from ..problem import ProblemSpec, QPData
 
 __all__ = ["QPForm", "fill_pattern"]
@@ -247,9 +248,10 @@ class QPForm(ABC):
             Time-major slack on ``y_ini``.
         """
 
-    @abstractmethod
     def optimality_gap(self, checker, point) -> float:
-        """The relative optimality gap of a checked answer (a certificate of this form).
+        """The relative optimality gap of a checked answer (a certificate of this form); by
+        default the Lagrangian gap (:func:`deepc_casadi.checks.lagrangian_gap`), valid for
+        any convex QP form.
 
         Parameters
         ----------
@@ -262,6 +264,7 @@ class QPForm(ABC):
         -------
         float
         """
+        return lagrangian_gap(checker, point)
 
     @abstractmethod
     def g_sensitivity(self, dx: np.ndarray, dw: np.ndarray) -> np.ndarray:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..checks import lagrangian_gap
 from ..general import recover_primal, write_primal
 from ..problem import ProblemSpec, QPData, row_space_basis, sym_params
 from .base import QPForm
@@ -103,22 +102,6 @@ class FullPrimal(QPForm):
         Mg, g, sigma : ndarray
         """
         return recover_primal(self, x, params, sl)
-
-    def optimality_gap(self, checker, point) -> float:
-        """The Lagrangian gap (:func:`deepc_casadi.checks.lagrangian_gap`).
-
-        Parameters
-        ----------
-        checker : AnswerChecker
-            The controller's checker.
-        point : KKTPoint
-            The answer.
-
-        Returns
-        -------
-        float
-        """
-        return lagrangian_gap(checker, point)
 
     def g_sensitivity(self, dx, dw):
         """``∂g = G ∂c``.

@@ -12,7 +12,6 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..checks import lagrangian_gap
 from ..general import recover_primal, write_primal
 from ..problem import ProblemSpec, QPData, qp_data, row_space_basis, sym_params
 from .base import QPForm
@@ -189,22 +188,6 @@ class ReducedPrimal(QPForm):
         else:
             sigma = x[self._s_pm[0]] - x[self._s_pm[1]]
         return Mg, g, sigma
-
-    def optimality_gap(self, checker, point) -> float:
-        """The Lagrangian gap (:func:`deepc_casadi.checks.lagrangian_gap`).
-
-        Parameters
-        ----------
-        checker : AnswerChecker
-            The controller's checker.
-        point : KKTPoint
-            The answer.
-
-        Returns
-        -------
-        float
-        """
-        return lagrangian_gap(checker, point)
 
     def g_sensitivity(self, dx, dw):
         """``∂g = V ∂β``.
