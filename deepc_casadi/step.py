@@ -138,7 +138,9 @@ class Stepper:
             self._P_version += 1
             self.checker.set_hessian(self._Pd, self._P_version)
         self._farkas_tried = False
-        self._small = window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
+        self._small = self.spec.reg_g == "l1" and (  # the ℓ1 limit exists for ℓ1 only
+            window_scale(self._params, self._sl, *self._channel_scales) <= TINY_WINDOW
+        )
         att = self._attempt(0, q, b, lo, hi, times)
         self.last = None
         if att.verdict.ok:  # the common case: one test

@@ -256,12 +256,12 @@ class DAQPBackend(QPBackend):
             and kw.get("eps_prox", 0.0) != 0.0
             and "eta_prox" not in self.options
             and not self._late()
-            and self._gap(x, q, lam, bu, bl) > GAP_TOLERANCE
         ):
             # not now: the controller asks for it (refine) only when this answer fails its
-            # checks, since most first answers are certified (docs/performance.md)
+            # checks, since most first answers are certified (docs/performance.md); the gap
+            # that decides it is computed then too, off the step's usual path
             kw.update(eta_prox=PROX_TOLERANCE, dual_start=lam)
-            self._pending = (kw, q, bu, bl, own)
+            self._pending = (kw, q, bu, bl, own, x)
         status = _MESSAGES.get(flag, f"exitflag {flag}")
         if retried:
             status += " (after cycling, with DAQP's automatic eps_prox)"
@@ -280,7 +280,9 @@ class DAQPBackend(QPBackend):
         pending, self._pending = getattr(self, "_pending", None), None
         if pending is None or self._late():
             return None
-        kw, q, bu, bl, own = pending
+        kw, q, bu, bl, own, x0 = pending
+        if self._gap(x0, q, kw["dual_start"], bu, bl) <= GAP_TOLERANCE:
+            return None
         self._limit_time(kw, own, 0.0)
         x, _, flag, info = _daqp.solve(self._H, q, self._K_solver, bu, bl, self._sense.copy(), **kw)
         lam = np.asarray(info["lam"], dtype=float)
