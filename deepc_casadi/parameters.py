@@ -6,7 +6,7 @@ import numpy as np
 
 from .hankel import as_signal, as_trajectory
 from .problem import ProblemSpec
-from .validation import read_params
+from .validation import per_call_bound, read_params
 
 __all__ = ["Parameters", "BOUNDS"]
 
@@ -35,9 +35,8 @@ class Parameters:
         self.m, self.p, self.T_ini, self.N = spec.m, spec.p, spec.T_ini, spec.N
         self._sl = spec.param_slices()
         # the constructor's bounds: the per-call bounds' defaults and the sides with rows
-        self._bounds = (
-            dict(zip(BOUNDS, spec.stacked_bounds(), strict=True)) if spec.bound_params else None
-        )
+        self._stacked = dict(zip(BOUNDS, spec.stacked_bounds(), strict=True))
+        self._bounds = self._stacked if spec.bound_params else None
         self._extra = spec.extra if spec.n_extra else None
         self._every = spec.per_call_bounds  # rows on every side
 
@@ -151,8 +150,9 @@ class Parameters:
         Parameters
         ----------
         bounds : dict
-            ``u_min``, ``u_max``, ``y_min``, ``y_max`` (None: the constructor's), each
-            ``(m,)``/``(p,)`` or ``(horizon, m)``/``(horizon, p)``.
+            ``u_min``, ``u_max``, ``y_min``, ``y_max`` (None: the constructor's), each a
+            scalar, ``(m,)``/``(p,)`` or ``(horizon, m)``/``(horizon, p)``; ``±inf`` entries
+            are sides without a bound in this call.
         params : dict or None
             The user terms' parameters.
 
@@ -160,43 +160,69 @@ class Parameters:
         ------
         ValueError
             A bound on a side the QP has no rows for (:meth:`needs_rows`), of a wrong
-            shape, non-finite, or a lower bound above the upper one.
+            shape, NaN, an infinity on the wrong side, or a lower bound above the upper one.
         """
-        given = {k: v for k, v in bounds.items() if v is not None}
-        if given and self.needs_rows(given):
-            raise ValueError(f"{', '.join(given)}: the QP has no rows for these bounds")
-        vals = {}
-        for arg, v in given.items():
-            vals[arg] = as_trajectory(v, self.N, self.m if arg[0] == "u" else self.p, arg).ravel()
+        vals = self.read_bounds(bounds)
+        if vals and self._needs(vals):
+            raise ValueError(f"{', '.join(vals)}: the QP has no rows for these bounds")
         for ch in "uy":
-            lo = vals.get(f"{ch}_min", self._bounds[f"{ch}_min"] if self._bounds else None)
-            hi = vals.get(f"{ch}_max", self._bounds[f"{ch}_max"] if self._bounds else None)
+            lo = vals.get(f"{ch}_min", self._stacked[f"{ch}_min"])
+            hi = vals.get(f"{ch}_max", self._stacked[f"{ch}_max"])
             if (f"{ch}_min" in vals or f"{ch}_max" in vals) and np.any(lo > hi):
                 raise ValueError(f"{ch}_min > {ch}_max in this call's bounds")
         writes = [] if params is None else read_params(params, self._shapes())
         prm, sl = self.buffer, self._sl
-        for arg, a in vals.items():
-            prm[sl[BOUNDS[arg]]] = a
+        if self._bounds is not None:  # else the given bounds are the constructor's
+            for arg, a in vals.items():
+                prm[sl[BOUNDS[arg]]] = a
         base = sl["extra"].start if writes else 0
         for k, a in writes:
             prm[base + k : base + k + a.size] = a
 
-    def needs_rows(self, bounds: dict) -> bool:
-        """Whether a per-call bound falls on a side the QP has no rows for (the controller
-        then adds them, once: ``per_call_bounds=True``).
+    def read_bounds(self, bounds: dict) -> dict:
+        """The given per-call bounds (None: not given) as time-major ``(horizon·c,)`` arrays.
 
         Parameters
         ----------
         bounds : dict
-            The per-call bounds given (argument -> value, not None).
+            Argument name -> value or None.
+
+        Returns
+        -------
+        dict of str to ndarray
+        """
+        out = {}
+        for arg, v in bounds.items():
+            if v is not None:
+                c, sign = (self.m if arg[0] == "u" else self.p), (-1.0 if arg[2:] == "min" else 1.0)
+                out[arg] = per_call_bound(v, self.N, c, arg, sign)
+        return out
+
+    def needs_rows(self, bounds: dict) -> bool:
+        """Whether a per-call bound is finite on a side the QP has no rows for (the
+        controller then adds them, once: ``per_call_bounds=True``).
+
+        Parameters
+        ----------
+        bounds : dict
+            The per-call bounds given (argument -> value, not None; read with
+            :meth:`read_bounds`).
 
         Returns
         -------
         bool
         """
-        if self._bounds is None:
-            return bool(bounds)
-        return not self._every and any(not np.isfinite(self._bounds[k]).all() for k in bounds)
+        return self._needs(self.read_bounds(bounds))
+
+    def _needs(self, vals: dict) -> bool:
+        if self._bounds is None:  # no bound parameters: any change needs them
+            return any(not np.array_equal(a, self._stacked[k]) for k, a in vals.items())
+        if self._every:
+            return False
+        # rows exist where the constructor's bound is finite (docs/problem.md)
+        return any(
+            bool(np.any(np.isfinite(a) & ~np.isfinite(self._stacked[k]))) for k, a in vals.items()
+        )
 
     def _shapes(self) -> dict:
         return {} if self._extra is None else self._extra.shapes

@@ -22,6 +22,7 @@ __all__ = [
     "check_solve_args",
     "check_term_args",
     "read_params",
+    "per_call_bound",
     "TERM_DEFAULTS",
     "check_integer",
     "check_positive",
@@ -665,6 +666,57 @@ def weight_matrix(W: object, n: int, name: str) -> np.ndarray:
     ):
         raise ValueError(f"{name} must be positive semidefinite, smallest eigenvalue {ev.min():g}")
     return a
+
+
+def per_call_bound(b: object, horizon: int, n: int, name: str, sign: float) -> np.ndarray:
+    """One call's bound as a time-major ``(horizon·n,)`` array (``sign·inf`` where absent).
+
+    The shapes of the constructor's bounds and more: a scalar (every channel, every step),
+    ``(n,)`` per channel held over the horizon, or ``(horizon, n)`` time-varying; ``±inf``
+    entries (``-inf`` below, ``+inf`` above) are sides without a bound.
+
+    Parameters
+    ----------
+    b : float or array_like
+        The bound.
+    horizon, n : int
+        Steps and channels.
+    name : str
+        Argument name for the error message (``u_min``, ...).
+    sign : float
+        -1 for a lower bound, +1 for an upper one.
+
+    Returns
+    -------
+    ndarray, shape (horizon·n,)
+
+    Raises
+    ------
+    TypeError
+        For complex or non-numeric values.
+    ValueError
+        For another shape, NaN, or an infinity on the wrong side (``u_min = +inf``).
+    """
+    if np.iscomplexobj(b):
+        raise TypeError(f"{name} must be real, got {_describe(b)}")
+    try:
+        a = np.asarray(b, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a number or a numeric array, got {_describe(b)}") from exc
+    if a.ndim == 0 or a.shape == (n,):
+        a = np.broadcast_to(a, (horizon, n))
+    if a.shape != (horizon, n):
+        raise ValueError(
+            f"{name} must be a scalar, ({n},) or (horizon={horizon}, {n}), got shape {a.shape}"
+        )
+    if np.any(np.isnan(a)):
+        raise ValueError(f"{name} contains NaN")
+    if np.any(a == -sign * np.inf):
+        raise ValueError(
+            f"{name} contains {-sign * np.inf:+}: no plan meets it; use {sign * np.inf:+} "
+            "for a side without a bound"
+        )
+    return a.ravel()
 
 
 def bound_vector(b: object, n: int, name: str, sign: float) -> np.ndarray:

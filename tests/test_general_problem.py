@@ -492,6 +492,79 @@ def test_per_call_bounds_on_a_plain_controller(ctor, reg_g):
     assert type(ctrl.form).__name__ == {"l1": "L1DualTerms", "l2": "ReducedPrimal"}[reg_g]
 
 
+#: per-call bounds in every accepted shape, ±inf entries a side without a bound (issue 21,
+#: remainder): a scalar, (m,)/(p,) with an infinite channel, (N, m) with infinite steps
+INF_CALLS = {
+    "scalar": dict(u_min=-0.2, u_max=0.25),
+    "channel-inf": dict(u_min=[-0.2, -np.inf], y_max=[np.inf, 0.1]),
+    "steps-inf": dict(
+        u_max=np.where(np.arange(N)[:, None] % 2 == 0, 0.15, np.inf) * np.ones((N, 2)),
+        y_min=-np.inf,
+    ),
+}
+#: constructor bounds that bind: a per-call ±inf must remove them, not keep them
+TIGHT = dict(u_min=-0.1, u_max=0.1, y_max=0.05)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("reg_g", ["l1", "l2", "projection"])
+@pytest.mark.parametrize(
+    "ctor",
+    [{"R_delta": 0.3, **TIGHT}, {}, {"per_call_bounds": True, **TIGHT}],
+    ids=["term+tight", "plain", "flag+tight"],
+)
+@pytest.mark.parametrize("call", list(INF_CALLS), ids=list(INF_CALLS))
+def test_per_call_bounds_any_shape_and_inf(call, ctor, reg_g, solver):
+    """``solve(..., u_min=0.3)`` (a scalar, as the constructor takes) and ±inf entries (a side
+    without a bound in this call, which replaces the constructor's side) equal the reference
+    with those bounds, on every form and solver; make_step applies the plan's first input."""
+    pb = Problem(10)
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g=reg_g, solver=solver, **ctor)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw)
+    bounds = {**{k: v for k, v in ctor.items() if k in TIGHT}, **INF_CALLS[call]}
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **INF_CALLS[call])
+    rkw = {k: v for k, v in kw.items() if k not in ("solver", "per_call_bounds", *TIGHT)}
+    ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref,
+                            u_ref=pb.u_ref, **rkw, **bounds)  # fmt: skip
+    _assert_matches(sol, ref, reg_g)
+    u0 = ctrl.make_step(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **INF_CALLS[call])
+    assert ctrl.last_step_status == "solved"
+    np.testing.assert_allclose(u0, ref["u"][0], atol=PLAN_ATOL * (1 + np.abs(ref["u"]).max()))
+
+
+def test_a_per_call_inf_removes_a_binding_constructor_bound():
+    """The tight constructor ``y_max`` binds; ``y_max=inf`` per call gives the unbounded
+    problem's lower cost, the next call without it the constructor's again."""
+    pb = Problem(10)
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l1", R_delta=0.3)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, y_max=0.05, **kw)
+    args = (pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref)
+    free = reference_general(*args, u_ref=pb.u_ref, **kw)
+    tight = reference_general(*args, u_ref=pb.u_ref, y_max=0.05, **kw)
+    assert free["cost"] < tight["cost"] - 1e-3  # the bound binds
+    for call, ref in ((dict(y_max=np.inf), free), ({}, tight), (dict(y_max=[np.inf] * 2), free)):
+        sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
+        _assert_matches(sol, ref, "l1")
+
+
+def test_to_function_takes_scalar_and_inf_bounds():
+    """The Function's bound inputs are ``(N, m)``/``(N, p)``; a scalar is broadcast by
+    CasADi and ±inf entries are sides without a bound, as in solve()."""
+    pb = Problem(16)
+    for reg_g in ("l1", "l2"):
+        ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,
+                     lambda_y=50.0, reg_g=reg_g, R_delta=0.5, **TIGHT)  # fmt: skip
+        f = ctrl.to_function()
+        y_max = np.tile([np.inf, 0.1], (N, 1))
+        sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, u_min=-0.3,
+                         u_max=np.inf, y_min=-np.inf, y_max=y_max)  # fmt: skip
+        assert sol.solved, sol.status
+        out = f(u_ini=pb.u_ini, y_ini=pb.y_ini, y_ref=pb.y_ref, u_ref=pb.u_ref, lambda_g=0.2,
+                lambda_y=50.0, u_min=-0.3, u_max=np.inf, y_min=-np.inf, y_max=y_max)  # fmt: skip
+        u_plan = np.asarray(out["u_plan"]).reshape(sol.u.shape)
+        np.testing.assert_allclose(u_plan, sol.u, atol=1e-5 * (1 + np.abs(sol.u).max()))
+
+
 # --------------------------------------------------------------------------------------------
 # Coulson's equivalence with the rate terms
 # --------------------------------------------------------------------------------------------
@@ -612,6 +685,10 @@ BAD_CALL = [
     ("y_max", dict(y_max=np.zeros((N, 3)))),
     ("u_m", dict(u_min=1.0, u_max=0.0)),
     ("y_m", dict(y_min=np.ones((N, 2)), y_max=np.zeros((N, 2)))),
+    ("u_min", dict(u_min=np.inf)),
+    ("y_max", dict(y_max=[0.0, -np.inf])),
+    ("u_max", dict(u_max=np.zeros((N, 2, 1)))),
+    ("y_min", dict(y_min="low")),
 ]
 
 

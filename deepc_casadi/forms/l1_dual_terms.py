@@ -93,13 +93,9 @@ def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
             idx = np.arange(const.size) if every else np.flatnonzero(np.isfinite(const))
             if not idx.size:
                 continue
-            b = par[f"{ch}_{side}"][idx.tolist()]
-            cap_e = None
-            if every:  # a side may be absent in a call: its multiplier is then 0
-                b, fin = _finite_or_zero(b)
-                cap_e = ca.if_else(fin, cap, 0.0)
-            elif cap < INF:
-                cap_e = cap * ca.DM.ones(idx.size)
+            # a side may be absent in a call (a per-call ±inf): its multiplier is then 0
+            b, fin = _finite_or_zero(par[f"{ch}_{side}"][idx.tolist()])
+            cap_e = ca.if_else(fin, cap, 0.0)
             sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e))
     if "du_min/du_max" in spec.general_terms():
         for side, lim, sign in (("hi", spec.du_max, 1.0), ("lo", spec.du_min, -1.0)):
