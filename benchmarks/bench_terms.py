@@ -10,10 +10,12 @@ to cvxpy → Clarabel on the same problem written in ``g`` (``cp.Parameter`` win
 cvxpy compiles once), whose median step is timed in the same run. ``--full-primal W`` also
 runs ℓ1 + terms on the full primal (the form before the dual with the plan terms) for W
 windows; ``--per-call`` the plain ℓ1 controller with ``solve(..., u_max=[0.05, 0.05])``
-(rebuilt at its first call with rows on every bound side; "build s" includes that call).
+(rebuilt at its first call with rows on every bound side; "build s" includes that call);
+``--proj L`` ℓ1 + ``lambda_proj = L`` and ``--extra`` ℓ1 + a user cost ``10 Σ (u_k,0 − 0.005)²``,
+each on the dual with the plan terms and on the full primal (``--full-primal W`` windows).
 
 Run:  python benchmarks/bench_terms.py [--windows 100] [--solvers proxqp,daqp]
-      [--full-primal 3] [--per-call] [--only l1]
+      [--full-primal 3] [--per-call] [--only l1] [--proj 10] [--extra]
       python benchmarks/bench_terms.py --closed-loop 400   (PAPER_LOW_RANK + the terms)
 """
 
@@ -22,11 +24,13 @@ from __future__ import annotations
 import argparse
 import time
 
+import casadi as ca
 import cvxpy as cp
 import numpy as np
 
 import deepc_casadi.forms as forms
 from deepc_casadi import DeePC
+from deepc_casadi.problem import row_space_basis
 from plants import GaussianNoise, collect_data, paper_lti
 
 BASE = dict(T_ini=2, horizon=12, Q=100.0, R=1.0, lambda_y=1e4, reg_y="l1")
@@ -34,7 +38,16 @@ TERMS = dict(R_delta=1.0, du_min=-0.05, du_max=0.05)
 LAMBDA = {"l1": 0.03, "l2": 1e3}
 
 
-def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool, u_max=None):
+#: ℓ1 with a user cost with a linear part (--extra)
+EXTRA_W, EXTRA_U0 = 10.0, 0.005
+
+
+def extra_cost(u, y, g):
+    """A user cost: input channel 0 held near ``EXTRA_U0`` (quadratic with a linear part)."""
+    return EXTRA_W * ca.sumsqr(u[:, 0] - EXTRA_U0)
+
+
+def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool, u_max=None, kind: str = ""):
     """The problem in ``g`` as cvxpy (Clarabel): ``solve(u_ini, y_ini) -> (cost, time)``."""
     s = ctrl.spec
     m, p, Ti = s.m, s.p, s.T_ini
@@ -52,6 +65,11 @@ def cvxpy_step(ctrl: DeePC, reg_g: str, terms: bool, u_max=None):
         cons += [du <= TERMS["du_max"], du >= TERMS["du_min"]]
     if u_max is not None:
         cons.append(u <= np.tile(u_max, s.N))
+    if kind == "proj":
+        B = row_space_basis(np.vstack([s.Up, s.Yp, s.Uf]), s.rank_rtol)
+        cost += s.lambda_proj * cp.sum_squares(g - B @ (B.T @ g))
+    if kind == "extra":
+        cost += EXTRA_W * cp.sum_squares(s.Uf[:: s.m] @ g - EXTRA_U0)
     prob = cp.Problem(cp.Minimize(cost), cons)
 
     def solve(ui: np.ndarray, yi: np.ndarray):
@@ -110,6 +128,9 @@ def main() -> None:
     ap.add_argument("--full-primal", type=int, default=0, metavar="W")
     ap.add_argument("--per-call", action="store_true", help="also plain ℓ1 + a per-call u_max")
     ap.add_argument("--only", default=None, help="run only these reg_g (e.g. l1)")
+    ap.add_argument("--proj", type=float, default=0.0, metavar="LAMBDA_PROJ",
+                    help="also ℓ1 + this lambda_proj (dual, primal)")  # fmt: skip
+    ap.add_argument("--extra", action="store_true", help="also ℓ1 + a user cost (dual, primal)")
     ap.add_argument("--closed-loop", type=int, default=0, metavar="STEPS",
                     help="only the closed loop of PAPER_LOW_RANK + the terms")  # fmt: skip
     args = ap.parse_args()
@@ -127,15 +148,21 @@ def main() -> None:
         cases.append(("l1", "full primal"))
     if args.per_call:
         cases.append(("l1", "per-call"))
+    for kind in ("proj", "extra"):
+        if getattr(args, kind):
+            cases += [("l1", kind), ("l1", f"{kind} full primal")]
     for reg_g, terms in cases:
         with_terms = terms in (True, "full primal")
+        kind = str(terms).split(" ")[0] if str(terms)[:4] in ("proj", "extr") else ""
         kw = dict(BASE, reg_g=reg_g, lambda_g=LAMBDA[reg_g], **(TERMS if with_terms else {}))
+        kw.update({"lambda_proj": args.proj} if kind == "proj" else {})
+        kw.update({"extra_cost": extra_cost} if kind == "extra" else {})
         call = {"u_max": [0.05, 0.05]} if terms == "per-call" else {}
         saved = list(forms.GENERAL)
-        if terms == "full primal":
+        if str(terms).endswith("full primal"):
             forms.GENERAL[:] = [forms.ReducedPrimal, forms.FullPrimal]
         try:
-            peer = cvxpy_step(DeePC(u_d, y_d, **kw), reg_g, with_terms, call.get("u_max"))
+            peer = cvxpy_step(DeePC(u_d, y_d, **kw), reg_g, with_terms, call.get("u_max"), kind)
             ref = [peer(uw[k : k + 2], yw[k : k + 2]) for k in range(args.cvxpy_windows)]
             t_cvx = 1e3 * float(np.median([t for _, t in ref]))
             costs = [c for c, _ in ref]
@@ -143,15 +170,16 @@ def main() -> None:
                 t0 = time.perf_counter()
                 ctrl = DeePC(u_d, y_d, solver=solver, **kw)
                 build = time.perf_counter() - t0
-                n = args.full_primal if terms == "full primal" else args.windows
+                n = args.full_primal if str(terms).endswith("full primal") else args.windows
                 if call:  # the first call rebuilds the controller with rows on every side
                     t0 = time.perf_counter()
                     ctrl.solve(uw[:2], yw[:2], [0.0, 0.0], **call)
                     build += time.perf_counter() - t0
                 r = run(ctrl, uw, yw, n, costs[:n], call)
-                label = {False: "basic", "per-call": "solve(u_max=0.05)"}.get(
-                    terms, "R_delta + |Δu|"
-                )
+                label = {False: "basic", "per-call": "solve(u_max=0.05)",
+                         "proj": f"lambda_proj = {args.proj:g}", "extra": "extra_cost"}.get(
+                    kind or terms, "R_delta + |Δu|"
+                )  # fmt: skip
                 rows.append((reg_g, label, ctrl.form.label, ctrl.form.n, solver, build, r, t_cvx))
                 print(*rows[-1][:6], r, f"cvxpy {t_cvx:.1f} ms", flush=True)
         finally:

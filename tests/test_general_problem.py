@@ -274,6 +274,10 @@ DUAL_TERMS = [
     "soft_y+per_call",
     "hard_past+u_slack_l1",
     "rate_limits+u_slack_l2+terminal",
+    "proj",
+    "extra",
+    "hard_past+u_slack_l1+proj",
+    "rate_limits+soft_y+u_slack_l2+proj+terminal+extra",
 ]
 
 
@@ -322,6 +326,87 @@ def test_l1_user_constraints_on_the_plans_use_the_dual(solver):
     sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
     _assert_matches(sol, ref, "l1")
     assert sol.u[0, 0] + 0.5 * sol.y[0, 0] == pytest.approx(lim, abs=1e-7)
+
+
+#: ℓ1 with the terms that read g itself: lambda_proj, a user cost (quadratic with a linear
+#: part), a user constraint on g; all on the dual with the plan terms
+G_TERMS = ["proj", "extra", "proj+extra", "rate_limits+proj+extra", "hard_past+proj"]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("reg_y", ["l1", "l2"])
+@pytest.mark.parametrize("seed", [0, 5, 21])
+@pytest.mark.parametrize("name", G_TERMS)
+def test_l1_terms_on_g_use_the_dual_and_match_the_reference(name, seed, reg_y, solver):
+    """``lambda_proj`` and ``extra_cost`` with ``reg_g="l1"`` are carried by the dual with the
+    plan terms (``‖K g‖²`` pieces; the cost's linear part absorbed into their offsets, its
+    constant into the certificate): cost equal to the reference to 1e-6 on random systems."""
+    from deepc_casadi.forms import L1DualTerms
+
+    pb, ctrl, call, ref = _build(name, "l1", reg_y, solver, seed=seed)
+    assert isinstance(ctrl.form, L1DualTerms)
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref, **call)
+    _assert_matches(sol, ref, "l1")
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_l1_user_terms_with_parameters_on_the_dual(solver):
+    """A user cost whose linear part moves with ``params`` (a per-call input target) and a
+    user constraint that reads ``g``: the dual with the plan terms, each call equal to the
+    reference of its values (the absorbed constant depends on the parameters)."""
+    from deepc_casadi.forms import L1DualTerms
+
+    pb = Problem(13)
+    m, p, Nc = pb.m, pb.p, pb.Nc
+    nz, w = N * (m + p) + Nc, 0.7
+
+    def cost(u, y, g, prm):
+        return w * ca.sumsqr(u - prm["target"])
+
+    def cons(u, y, g, prm):
+        return [ca.sum1(g) - prm["cap"]]
+
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l1", solver=solver)
+    defaults = {"target": np.zeros((N, m)), "cap": np.array(10.0)}
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw, extra_cost=cost,
+                 extra_constraints=cons, params=defaults)  # fmt: skip
+    assert isinstance(ctrl.form, L1DualTerms)
+    a = np.zeros(nz)
+    a[N * (m + p) :] = 1.0  # Σ g
+    P = np.zeros((nz, nz))
+    P[: N * m, : N * m] = w * np.eye(N * m)
+    rkw = {k: v for k, v in kw.items() if k != "solver"}
+    args = (pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref)
+    free = reference_general(*args, u_ref=pb.u_ref, **rkw)
+    for target, cap in ((0.3 * np.ones((N, m)), free["g"].sum() - 0.05),
+                        (np.linspace(-0.4, 0.4, N * m).reshape(N, m), 10.0)):  # fmt: skip
+        tv = target.ravel()
+        q = np.zeros(nz)
+        q[: N * m] = -2 * w * tv
+        ref = reference_general(*args, u_ref=pb.u_ref, **rkw, extra_cost=(P, q, w * tv @ tv),
+                                extra_constraints=(a[None, :], np.array([-cap])))  # fmt: skip
+        sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref,
+                         params={"target": target, "cap": cap})  # fmt: skip
+        _assert_matches(sol, ref, "l1")
+
+
+def test_l1_user_cost_the_dual_cannot_carry_uses_the_full_primal():
+    """A linear term in ``g`` outside the range of every quadratic's rows (no curvature in
+    that direction) cannot be absorbed: the registry picks the full primal, which matches."""
+    from deepc_casadi.forms import FullPrimal
+
+    pb = Problem(3)
+    c = np.random.default_rng(3).standard_normal(pb.Nc) * 1e-3
+    kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l1")
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw,
+                 extra_cost=lambda u, y, g: ca.dot(ca.DM(c), g))  # fmt: skip
+    assert isinstance(ctrl.form, FullPrimal)
+    nz = N * (pb.m + pb.p) + pb.Nc
+    q = np.concatenate([np.zeros(N * (pb.m + pb.p)), c])
+    ref = reference_general(pb.u, pb.y, T_INI, N, pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref,
+                            **kw, extra_cost=(np.zeros((nz, nz)), q, 0.0))  # fmt: skip
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref, u_ref=pb.u_ref)
+    _assert_matches(sol, ref, "l1")
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..problem import ProblemSpec, QPData, psd_factor, qp_data, sym_params
+from ..problem import ProblemSpec, QPData, psd_factor, qp_data, row_space_basis, sym_params
 from .base import QPForm
 from .l1_dual import L1Dual
 
@@ -56,6 +56,28 @@ def _independent(E: np.ndarray, rtol: float) -> np.ndarray | None:
     return None if r == E.shape[0] else U[:, :r].T * D
 
 
+def _x_parts(spec: ProblemSpec) -> list:
+    """``(name, F, S)`` of the plan's quadratics ``‖F (S x − o)‖²`` on ``x = [u; y]``:
+    ``R`` on ``u``, ``Q`` on ``y``, ``R_delta`` on ``Δu = D u − d0``."""
+    N, m, pp = spec.N, spec.m, spec.p
+    nu_, ny_ = m * N, pp * N
+    Iu = np.hstack([np.eye(nu_), np.zeros((nu_, ny_))])
+    Iy = np.hstack([np.zeros((ny_, nu_)), np.eye(ny_)])
+    out = [
+        ("eta_u", psd_factor(np.kron(np.eye(N), spec.R)), Iu),
+        ("eta_y", psd_factor(np.kron(np.eye(N), spec.Q)), Iy),
+    ]
+    if spec.R_delta is not None and np.any(spec.R_delta):
+        D = np.eye(nu_) - np.eye(nu_, k=-m)
+        out.append(("eta_du", psd_factor(np.kron(np.eye(N), spec.R_delta)), D @ Iu))
+    return out
+
+
+def _x_factors(spec: ProblemSpec) -> list:
+    """``(name, L)`` of the plan's quadratics ``‖L x − o‖²`` (:func:`_x_parts`)."""
+    return [(nm, F @ S) for nm, F, S in _x_parts(spec)]
+
+
 def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
     """The plan terms as pieces of ``x = [u; y]``: quadratics ``(name, L, o)`` for
     ``‖L x - o‖²``; bound sides ``(name, F, b, sign, cap)`` for ``F x <= b`` (sign +1) or
@@ -70,17 +92,12 @@ def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
     d0 = ca.vertcat(par["u_ini"][-m:], zero_prev)  # Δu = D u - d0
     D = np.eye(nu_) - np.eye(nu_, k=-m)
 
-    # (name, L, offset): ‖L x - offset‖²
-    quads = []
-    Fu = psd_factor(np.kron(np.eye(N), spec.R))
-    Fy = psd_factor(np.kron(np.eye(N), spec.Q))
-    quads.append(("eta_u", Fu @ Iu, ca.mtimes(ca.DM(Fu), par["u_ref"])))
-    quads.append(("eta_y", Fy @ Iy, ca.mtimes(ca.DM(Fy), par["y_ref"])))
-    if spec.R_delta is not None and np.any(spec.R_delta):
-        Fd = psd_factor(np.kron(np.eye(N), spec.R_delta))
-        quads.append(("eta_du", Fd @ D @ Iu, ca.mtimes(ca.DM(Fd), d0)))
+    # (name, L, offset): ‖L x - offset‖², L = F·(selection) as in _x_factors
+    targets = {"eta_u": par["u_ref"], "eta_y": par["y_ref"], "eta_du": d0}
+    quads = [(nm, L @ sel, ca.mtimes(ca.DM(L), targets[nm])) for nm, L, sel in _x_parts(spec)]
 
-    # (name, F, bound expression, sign, cap expression or None): sign +1 an upper side
+    # (name, F, bound expression, sign, cap expression or None, F_g or None): sign +1 an
+    # upper side; F_g the rows' part on g itself (user constraints that read g)
     sides = []
     u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
     every = spec.per_call_bounds
@@ -96,14 +113,14 @@ def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
             # a side may be absent in a call (a per-call ±inf): its multiplier is then 0
             b, fin = _finite_or_zero(par[f"{ch}_{side}"][idx.tolist()])
             cap_e = ca.if_else(fin, cap, 0.0)
-            sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e))
+            sides.append((f"mu_{ch}_{side}", I_ch[idx], b, sign, cap_e, None))
     if "du_min/du_max" in spec.general_terms():
         for side, lim, sign in (("hi", spec.du_max, 1.0), ("lo", spec.du_min, -1.0)):
             lim = np.tile(lim, N)
             idx = np.flatnonzero(np.isfinite(lim))
             if idx.size:
                 b = ca.DM(lim[idx]) + d0[idx.tolist()]
-                sides.append((f"mu_du_{side}", (D @ Iu)[idx], b, 1.0 * sign, None))
+                sides.append((f"mu_du_{side}", (D @ Iu)[idx], b, 1.0 * sign, None, None))
     ex = spec.extra
     if ex is not None and ex.n_cons:
         # e(x) = J x + e(0) <= 0 with e(0) from the parameters
@@ -112,9 +129,10 @@ def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
         xs = ca.SX.sym("x", nxg)
         pes = ca.SX.sym("pe", ex.n_params)
         Jf = ca.Function("Jc", [xs, pes], [ca.jacobian(ex.cons_fn(xs, pes), xs)])
-        J = np.asarray(ca.DM(Jf(np.zeros(nxg), ex.defaults)))[:, :nx]
+        J = np.asarray(ca.DM(Jf(np.zeros(nxg), ex.defaults)))
         e0 = ex.cons_fn(ca.DM.zeros(nxg), pe)
-        sides.append(("mu_extra", J, -e0, 1.0, None))
+        # the part on g (a constraint that reads g) enters Mᵀν directly
+        sides.append(("mu_extra", J[:, :nx], -e0, 1.0, None, J[:, nx:] if ex.reads_g else None))
     # (name, F, value): F x = value
     eqs = []
     k = spec.terminal_steps
@@ -122,6 +140,97 @@ def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
         eqs.append(("kappa_u", Iu[(N - k) * m :], par["u_ref"][(N - k) * m :]))
         eqs.append(("kappa_y", Iy[(N - k) * pp :], par["y_ref"][(N - k) * pp :]))
     return quads, sides, eqs
+
+
+def _null_basis(spec: ProblemSpec) -> np.ndarray:
+    """Orthonormal columns spanning ``null(Φ)``, ``Φ = [Up; Yp; Uf]``: ``(I - Π) = Nb Nbᵀ``,
+    so ``‖(I - Π) g‖² = ‖Nbᵀ g‖²`` (Π as in :func:`~deepc_casadi.problem.row_space_basis`)."""
+    B = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
+    if not B.shape[1]:
+        return np.eye(spec.Nc)
+    Qc = np.linalg.qr(B, mode="complete")[0]
+    return Qc[:, B.shape[1] :]
+
+
+def _cost_function(spec: ProblemSpec) -> ca.Function:
+    """The user cost at ``x = [vec(u); vec(y); g]``: ``(c(x), ∇c(x), ∇²c)`` of ``(x, θ)``."""
+    ex = spec.extra
+    xs = ca.SX.sym("x", (spec.m + spec.p) * spec.N + spec.Nc)
+    ps = ca.SX.sym("pe", ex.n_params)
+    c = ex.cost_fn(xs, ps)
+    H, grad = ca.hessian(c, xs)
+    return ca.Function("user_cost", [xs, ps], [c, grad, H])
+
+
+def _g_factors(spec: ProblemSpec, Xf: np.ndarray) -> list:
+    """The quadratics that read ``g`` as ``(name, K)`` for ``‖K g‖²``: ``λ_proj‖Nbᵀ g‖²`` and
+    the user cost's ``½ xᵀ H x`` at ``x = [Xf g; g]`` (its linear part: :func:`_absorption`)."""
+    out = []
+    if spec.lambda_proj > 0:
+        Nb = _null_basis(spec)
+        if Nb.shape[1]:
+            out.append(("eta_proj", np.sqrt(spec.lambda_proj) * Nb.T))
+    ex = spec.extra
+    if ex is not None and ex.has_cost:
+        nxg = Xf.shape[0] + spec.Nc
+        H = np.asarray(ca.DM(_cost_function(spec)(np.zeros(nxg), ex.defaults)[2]))
+        L = psd_factor(0.5 * H)
+        if L.shape[0]:
+            out.append(("eta_cost", L @ np.vstack([Xf, np.eye(spec.Nc)])))
+    return out
+
+
+def _absorption(spec: ProblemSpec) -> dict | None:
+    """How the user cost's linear part ``b(θ)ᵀx`` is carried: ``b`` is written as
+    ``c = Tᵀb = K_allᵀ a`` (``T = [Xf; I]``, ``K_all`` every quadratic's rows on ``g``), so that
+    ``‖K g − o‖² + aᵀK g = ‖K g − (o − a/2)‖² + aᵀo − ¼‖a‖²``: offsets shifted by ``a/2`` and
+    a constant. ``{"A": a = A b, "Z": null(K_all)}``, or None without a user cost. Cached on
+    ``spec``; ``"ok"`` is False when a sampled ``θ`` leaves ``c`` outside ``range(K_allᵀ)``
+    (the form then does not support the problem)."""
+    ex = spec.extra
+    if ex is None or not ex.has_cost:
+        return None
+    if "_l1_absorption" in spec.__dict__:
+        return spec.__dict__["_l1_absorption"]
+    Xf = np.vstack([spec.Uf, spec.Yf])
+    K_all = np.vstack([L @ Xf for _, L in _x_factors(spec)] + [K for _, K in _g_factors(spec, Xf)])
+    T = np.vstack([Xf, np.eye(spec.Nc)])
+    U, sv, Vt = np.linalg.svd(K_all.T, full_matrices=True)
+    r = int(np.sum(sv > 1e-12 * sv[0])) if sv.size else 0
+    A = (Vt[:r].T / sv[:r]) @ (U[:, :r].T @ T.T)  # pinv(K_allᵀ) Tᵀ
+    Z = U[:, r:]  # Zᵀ c = 0 exactly when c lies in range(K_allᵀ)
+    f = _cost_function(spec)
+    rng = np.random.default_rng(0)
+    ok = True
+    for k in range(4):
+        th = ex.defaults + (rng.normal(size=ex.n_params) * 10.0**k if k else 0.0)
+        c = T.T @ np.asarray(f(np.zeros(T.shape[0]), th)[1]).ravel()
+        ok &= bool(np.linalg.norm(Z.T @ c) <= 1e-9 * (1.0 + np.linalg.norm(c)))
+    out = {"A": A, "Z": Z, "T": T, "ok": ok}
+    spec.__dict__["_l1_absorption"] = out
+    return out
+
+
+def _absorb(spec: ProblemSpec, par: dict, pieces: list):
+    """Shift the offsets of ``pieces`` (``[name, K, o]`` lists, the order of
+    :func:`_absorption`'s ``K_all``) by the user cost's linear part; returns the constant
+    ``Σ aᵢᵀoᵢ − ¼‖a‖² + c(0)`` and ``Zᵀ Tᵀ b`` (0 when the linear part is carried exactly),
+    expressions of the parameters, and ``c = Tᵀb`` (its scale); None without a user cost."""
+    ab = _absorption(spec)
+    if ab is None:
+        return None
+    pe = par["extra"] if "extra" in par else ca.MX(0, 1)
+    c0, b = _cost_function(spec)(ca.DM.zeros(ab["T"].shape[0]), pe)[:2]
+    a = ca.mtimes(ca.DM(ab["A"]), b)
+    const, k = c0 - 0.25 * ca.dot(a, a), 0
+    for piece in pieces:
+        n = piece[1].shape[0]
+        ai = a[k : k + n]
+        const += ca.dot(ai, piece[2])
+        piece[2] = piece[2] - 0.5 * ai
+        k += n
+    c = ca.mtimes(ca.DM(ab["T"].T), b)
+    return const, ca.mtimes(ca.DM(ab["Z"].T), c), c
 
 
 def _window_pieces(spec: ProblemSpec, par: dict) -> list:
@@ -143,6 +252,29 @@ def _window_pieces(spec: ProblemSpec, par: dict) -> list:
     else:
         win.append(("nu_yp", spec.Yp, par["y_ini"]))
     return win
+
+
+def _on_g(side: tuple, Xf: np.ndarray) -> np.ndarray:
+    """A side's rows as rows on ``g``: ``F Xf`` plus its own part on ``g``."""
+    return side[1] @ Xf + (0.0 if side[5] is None else side[5])
+
+
+def _reads_g(sides: list) -> bool:
+    return any(s[5] is not None for s in sides)
+
+
+def _dual_variables(blocks: list):
+    """``z``, the scaled blocks ``v[name] = d·z[slice]`` (:func:`_pow2_scale` of their data
+    rows' norms), ``d`` and the slices, for ``blocks = [(name, size, norms or None)]``."""
+    z_slices, d_parts, kz = {}, [], 0
+    for nm, n, norms in blocks:
+        z_slices[nm] = slice(kz, kz + n)
+        kz += n
+        d_parts.append(np.ones(n) if norms is None else _pow2_scale(norms))
+    d = np.concatenate(d_parts) if d_parts else np.zeros(0)
+    z = ca.MX.sym("z", kz)
+    v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
+    return z, v, d, z_slices
 
 
 class L1DualTerms(L1Dual):
@@ -173,8 +305,8 @@ class L1DualTerms(L1Dual):
 
     @classmethod
     def supports(cls, spec: ProblemSpec) -> bool:
-        """``reg_g = "l1"`` with general terms of the window and the plans only: no
-        ``lambda_proj``, no user cost, no user constraint that reads ``g``.
+        """``reg_g = "l1"`` with general terms, unless a user cost has a linear part this
+        dual cannot carry (outside the range of the quadratics' rows, :func:`_absorption`).
 
         Parameters
         ----------
@@ -185,13 +317,10 @@ class L1DualTerms(L1Dual):
         -------
         bool
         """
-        ex = spec.extra
-        return (
-            spec.reg_g == "l1"
-            and not spec.is_basic()
-            and spec.lambda_proj == 0
-            and (ex is None or (not ex.has_cost and not ex.reads_g))
-        )
+        if spec.reg_g != "l1" or spec.is_basic():
+            return False
+        ab = _absorption(spec)
+        return ab is None or ab["ok"]
 
     def build(self, spec: ProblemSpec) -> QPData:
         """Write the problem in this form and extract its QP data.
@@ -210,32 +339,33 @@ class L1DualTerms(L1Dual):
         p, par = sym_params(spec)
         Xf = np.vstack([spec.Uf, spec.Yf])  # x = [u; y] = Xf g
         quads, sides, eqs = _plan_pieces(spec, par)
+        quads = [list(q) for q in quads]  # [name, L on x, offset]
+        gfs = [[nm, K, ca.DM.zeros(K.shape[0])] for nm, K in _g_factors(spec, Xf)]
+        absorbed = _absorb(spec, par, quads + gfs)  # the user cost's linear part
         win = _window_pieces(spec, par)
         blocks = [(nm, E.shape[0], np.linalg.norm(E, axis=1)) for nm, E, _ in win]
-        blocks += [(nm, L.shape[0], None) for nm, L, _ in quads]
-        blocks += [(s[0], s[1].shape[0], np.linalg.norm(s[1] @ Xf, axis=1)) for s in sides]
+        blocks += [(q[0], q[1].shape[0], None) for q in quads + gfs]
+        blocks += [(s[0], s[1].shape[0], np.linalg.norm(_on_g(s, Xf), axis=1)) for s in sides]
         blocks += [(nm, F.shape[0], np.linalg.norm(F @ Xf, axis=1)) for nm, F, _ in eqs]
-        z_slices, d_parts, kz = {}, [], 0
-        for nm, n, norms in blocks:
-            z_slices[nm] = slice(kz, kz + n)
-            kz += n
-            d_parts.append(np.ones(n) if norms is None else _pow2_scale(norms))
-        n = kz
-        d = np.concatenate(d_parts) if d_parts else np.zeros(0)
-        z = ca.MX.sym("z", n)
-        v = {nm: z[s] if np.all(d[s] == 1.0) else ca.DM(d[s]) * z[s] for nm, s in z_slices.items()}
+        z, v, d, z_slices = _dual_variables(blocks)
 
-        nu_x = ca.MX.zeros(nx)
+        nu_x, nu_g = ca.MX.zeros(nx), ca.MX.zeros(spec.Nc)  # Mᵀν's parts via Xf and on g
         lin = 0
         for nm, _, b in win:
             lin += ca.dot(v[nm], b)
         quad = 0
-        for nm, L, o in quads:
-            nu_x += ca.mtimes(ca.DM(L.T), v[nm])
+        on_g = {q[0] for q in gfs}
+        for nm, L, o in quads + gfs:
+            if nm in on_g:
+                nu_g += ca.mtimes(ca.DM(L.T), v[nm])
+            else:
+                nu_x += ca.mtimes(ca.DM(L.T), v[nm])
             lin += ca.dot(v[nm], o)
             quad += 0.25 * ca.dot(v[nm], v[nm])
-        for nm, F, b, sign, _ in sides:
+        for nm, F, b, sign, _, Fg in sides:
             nu_x += sign * ca.mtimes(ca.DM(F.T), v[nm])
+            if Fg is not None:
+                nu_g += sign * ca.mtimes(ca.DM(Fg.T), v[nm])
             lin += sign * ca.dot(v[nm], b)
         for nm, F, val in eqs:
             nu_x += ca.mtimes(ca.DM(F.T), v[nm])
@@ -244,7 +374,7 @@ class L1DualTerms(L1Dual):
             quad += ca.dot(v["nu_yp"], v["nu_yp"]) / (4.0 * par["lambda_y"])
         if spec.lambda_u is not None and spec.reg_u == "l2":
             quad += ca.dot(v["nu_up"], v["nu_up"]) / (4.0 * spec.lambda_u)
-        Mt_nu = ca.mtimes(ca.DM(Xf.T), nu_x)
+        Mt_nu = ca.mtimes(ca.DM(Xf.T), nu_x) + (nu_g if gfs or _reads_g(sides) else 0)
         for nm, E, _ in win:
             Mt_nu += ca.mtimes(ca.DM(E.T), v[nm])
         Nc, lam_g = spec.Nc, par["lambda_g"]
@@ -257,12 +387,14 @@ class L1DualTerms(L1Dual):
             rows.append(v["nu_up"])
             lo_r.append(-spec.lambda_u * ca.DM.ones(m * Ti))
             hi_r.append(spec.lambda_u * ca.DM.ones(m * Ti))
-        for nm, F, _, _, cap in sides:
+        for nm, F, _, _, cap, _ in sides:
             rows.append(v[nm])
             lo_r.append(ca.DM.zeros(F.shape[0]))
             hi_r.append(ca.DM.inf(F.shape[0]) if cap is None else cap)
         self.z_slices = z_slices
         self.extra = {"g_rows": slice(0, Nc), "z_scale": d}
+        # the constant of the absorbed linear part and its residual, read by the certificate
+        self._absorbed = None if absorbed is None else ca.Function("absorbed", [p], absorbed)
         return qp_data(
             spec,
             z,
@@ -276,7 +408,8 @@ class L1DualTerms(L1Dual):
 
     def recover(self, x, w, params, sl):
         """``(M g, g, σ)``: ``g`` minus the multipliers of the ``g`` rows; ``σ = 0`` with a
-        hard past window (its rows are then checked as equalities).
+        hard past window (its rows are then checked as equalities). The parameters are kept
+        for :meth:`optimality_gap` (the user cost's constant depends on them).
 
         Parameters
         ----------
@@ -292,9 +425,35 @@ class L1DualTerms(L1Dual):
         Mg, g, sigma : ndarray
         """
         Mg, g, sigma = super().recover(x, w, params, sl)
+        self._params_now = params
         if self.spec.hard_window:
             sigma = np.zeros_like(sigma)
         return Mg, g, sigma
+
+    def optimality_gap(self, checker, point) -> float:
+        """The duality certificate (:class:`L1Dual`'s), with the constant of the user cost's
+        absorbed linear part added to the dual bound; ``inf`` (refused) when this call's
+        parameters put that linear part outside what the dual carries.
+
+        Parameters
+        ----------
+        checker : AnswerChecker
+            The controller's checker.
+        point : KKTPoint
+            The answer.
+
+        Returns
+        -------
+        float
+        """
+        gap = super().optimality_gap(checker, point)
+        if getattr(self, "_absorbed", None) is None:
+            return gap
+        const, res, c = (np.asarray(v).ravel() for v in self._absorbed(self._params_now))
+        if res.size and np.linalg.norm(res) > 1e-9 * (1.0 + np.linalg.norm(c)):
+            return np.inf
+        den = max(abs(point.cost), point.tol * checker.cost_scale, 1e-300)
+        return gap - float(const[0]) / den
 
     def solver_options(self, solver: str, given: dict | None) -> dict | None:
         """DAQP with an absolute primal tolerance far below ``λ_g``, proxqp with a smaller
