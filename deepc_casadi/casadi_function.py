@@ -93,6 +93,10 @@ def _check_conic_plugin(solver: str, what: str = "to_function") -> str:
     )
 
 
+#: qpOASES's limit of working-set changes per solve in :func:`to_function`
+QPOASES_NWSR = 100_000
+
+
 def _default_options(solver: str, singular_hessian: bool) -> dict:
     """Quiet, tight options for the conic plugin ``solver``."""
     opts: dict = {"print_time": False, "error_on_fail": True}
@@ -116,7 +120,9 @@ def _default_options(solver: str, singular_hessian: bool) -> dict:
     elif solver == "qrqp":
         opts.update({"print_iter": False, "print_header": False, "print_info": False})
     elif solver == "qpoases":
-        opts.update({"printLevel": "none"})
+        # its default limit, 5·(variables + rows) working-set changes, ended the ℓ1 dual
+        # with a u_ini slack unsolved ("maximum number of working set recalculations")
+        opts.update({"printLevel": "none", "nWSR": QPOASES_NWSR})
     elif solver == "proxqp":
         opts["proxqp"] = {"eps_abs": 1e-9, "verbose": False}
     elif solver == "piqp":

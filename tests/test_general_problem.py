@@ -925,6 +925,48 @@ def test_to_function_picks_a_solver_by_itself():
     np.testing.assert_allclose(np.asarray(out[0]), sol.u, atol=1e-5 * (1 + np.abs(sol.u).max()))
 
 
+#: one controller per QP form and term family: to_function() with no solver must work on each
+FORM_CASES = {
+    "l1": {},
+    "l2": {"reg_g": "l2"},
+    "projection+u_slack": {"reg_g": "projection", "lambda_u": 1.0},
+    "l1+rate": {"R_delta": 0.5, "du_min": -0.2, "du_max": 0.2},
+    "l1+u_slack": {"lambda_u": 1.0},
+    "l1+hard_past+u_slack": {"lambda_y": None, "lambda_u": 1.0},
+    "l1+soft_y": {"y_bounds": "soft", "y_max": 1.0},
+    "l1+terminal": {"terminal_steps": 2},
+    "l1+per_call": {"per_call_bounds": True},
+    "l1+proj": {"lambda_proj": 0.5},
+    "l1+extra": {"extra_cost": lambda u, y, g: ca.sumsqr(u - 0.1)},
+    "l1+full_primal": {"extra_cost": "linear in g"},
+}
+
+
+@pytest.mark.parametrize("case", list(FORM_CASES))
+def test_to_function_with_no_solver_works_on_every_form(case):
+    """``ctrl.to_function()`` picks a plugin that solves the controller's form (qpoases with
+    its working-set limit raised on the ℓ1 duals) and equals ``solve()``; on the dual with the
+    plan terms ``osqp`` is refused naming the solver."""
+    pb = Problem(15)
+    kw = dict(FORM_CASES[case])
+    if kw.get("extra_cost") == "linear in g":  # no quadratic carries it: the full primal
+        c = np.random.default_rng(3).standard_normal(pb.Nc) * 1e-3
+        kw["extra_cost"] = lambda u, y, g: ca.dot(ca.DM(c), g)
+    ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, **kw)
+    sol = ctrl.solve(pb.u_ini, pb.y_ini, pb.y_ref)
+    assert sol.solved, sol.status
+    f = ctrl.to_function()
+    vals = dict(u_ini=pb.u_ini, y_ini=pb.y_ini, y_ref=pb.y_ref, lambda_g=ctrl.lambda_g,
+                lambda_y=ctrl.lambda_y, u_ref=0.0, u_min=-np.inf, u_max=np.inf,
+                y_min=-np.inf, y_max=kw.get("y_max", np.inf))  # fmt: skip
+    out = f(**{k: vals[k] for k in f.name_in()})
+    u_plan = np.asarray(out["u_plan"]).reshape(sol.u.shape)
+    np.testing.assert_allclose(u_plan, sol.u, atol=1e-6 * (1 + np.abs(sol.u).max()))
+    if type(ctrl.form).__name__ == "L1DualTerms":
+        with pytest.raises(ValueError, match="solver='osqp'.*ADMM"):
+            ctrl.to_function(solver="osqp", differentiable=False)
+
+
 def test_to_function_of_the_general_problem_takes_u_ref_lambda_y_and_bounds():
     pb = Problem(16)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, Q=pb.Q, R=0.5, lambda_g=0.2,

@@ -491,8 +491,8 @@ class L1DualTerms(L1Dual):
 
     def check_conic(self, solver: str, differentiable: bool, what: str) -> None:
         """Refuse ``daqp`` and a differentiable ``osqp`` (as :class:`L1Dual`), and ``osqp``
-        at all: at the tight tolerances of :func:`deepc_casadi.to_function` CasADi's osqp
-        plugin reported a failed solve on this dual (tests/test_terms.py).
+        at all: OSQP's ADMM does not reach :func:`deepc_casadi.to_function`'s tolerances on
+        this LP-like dual (docs/problem.md, "The other paths").
 
         Parameters
         ----------
@@ -511,9 +511,11 @@ class L1DualTerms(L1Dual):
         if solver == "osqp":
             raise ValueError(
                 f"{what}(solver='osqp') does not support reg_g='l1' with general terms (solved "
-                "through its Fenchel dual with the plan terms): CasADi's osqp plugin reported a "
-                "failed solve on that LP-like QP at the tolerances it needs. Use "
-                "solver='qpoases' (or None to pick it), or 'proxqp' with differentiable=False."
+                "through its Fenchel dual with the plan terms): OSQP's ADMM stalls on that "
+                "LP-like QP (on a 1-input test system: its 200000-iteration limit with a primal "
+                "residual of 4e-4 and the plan 5e-3 off, where a call with CasADi's error_on_fail "
+                "raises 'conic process failed'; where it converged, 2-26 s per call). Use "
+                "solver=None (qpoases, exact) or 'proxqp'/'piqp' with differentiable=False."
             )
 
     def farkas_candidate(self, x):
