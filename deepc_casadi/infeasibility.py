@@ -71,14 +71,23 @@ class FarkasCertifier:
     Rows are scaled to unit infinity norm (a row of zeros keeps scale 1), so that the
     certificate's entries weigh the constraints in comparable units.
 
+    Only the hard constraints of the problem enter (a certificate on some of the rows proves
+    the whole problem infeasible): no output bounds with ``y_bounds="soft"`` and no
+    ``u_ini`` rows with a ``u_ini`` slack (``lambda_u``), whose rows are penalties.
+
     Parameters
     ----------
     spec : ProblemSpec
         The problem (Hankel blocks and bounds).
+    bounds : tuple of ndarray, optional
+        ``(u_lo, u_hi, y_lo, y_hi)`` over the horizon (this call's per-call bounds); None:
+        the constructor's (:meth:`~deepc_casadi.problem.ProblemSpec.stacked_bounds`).
     """
 
-    def __init__(self, spec) -> None:
-        ulo, uhi, ylo, yhi = spec.stacked_bounds()
+    def __init__(self, spec, bounds=None) -> None:
+        ulo, uhi, ylo, yhi = spec.stacked_bounds() if bounds is None else bounds
+        if spec.y_bounds == "soft":
+            ylo, yhi = np.full_like(ylo, -np.inf), np.full_like(yhi, np.inf)
         blocks, rhs, kinds = [], [], []
         for rows, lo, hi, what in ((spec.Uf, ulo, uhi, "u"), (spec.Yf, ylo, yhi, "y")):
             for bound, sign in ((hi, 1.0), (lo, -1.0)):
@@ -90,9 +99,11 @@ class FarkasCertifier:
         G = np.vstack(blocks) if blocks else np.zeros((0, Nc))
         h = np.concatenate(rhs) if rhs else np.zeros(0)
         self.kinds = np.concatenate(kinds) if kinds else np.zeros(0, dtype=str)
-        self.e_scale = _row_scale(spec.Up)
+        Up = spec.Up if spec.lambda_u is None else spec.Up[:0]
+        self._n_e = Up.shape[0]  # the u_ini entries the certificate reads
+        self.e_scale = _row_scale(Up)
         self.G_scale = _row_scale(G)
-        self.Ue = spec.Up / self.e_scale[:, None]
+        self.Ue = Up / self.e_scale[:, None]
         self.G = G / self.G_scale[:, None]
         self.h = h / self.G_scale
         self.has_bounds = self.G.shape[0] > 0
@@ -129,7 +140,7 @@ class FarkasCertifier:
         z = np.maximum(np.asarray(z, dtype=float) * self.G_scale, 0.0)
         if not np.isfinite(z).all() or not z.any():
             return None
-        e = np.asarray(u_ini, dtype=float) / self.e_scale
+        e = np.asarray(u_ini, dtype=float)[: self._n_e] / self.e_scale
         Gz = self.G.T @ z
         if self.Ue.shape[0]:
             # the best y for this z: the residual's least-squares minimum
@@ -183,7 +194,7 @@ class FarkasCertifier:
             K = np.linalg.pinv(self.Ue.T)  # (m·T_ini, Nc)
             self._GK = self.G @ K.T
             self._B = self.G.T - self.Ue.T @ (K @ self.G.T)
-        e = np.asarray(u_ini, dtype=float) / self.e_scale
+        e = np.asarray(u_ini, dtype=float)[: self._n_e] / self.e_scale
         c = self.h - self._GK @ e
         M = np.vstack([self._B, c[None, :]])
         rhs = np.zeros(M.shape[0])

@@ -210,13 +210,15 @@ class Stepper:
         success ``att.verdict`` becomes :attr:`Outcome.INFEASIBLE` (and True is returned)."""
         t0 = time.perf_counter()
         u_ini, tol = self._params[self._sl["u_ini"]], self.settings.check_tol
-        res, cert = att.res, None
+        res, cert, farkas = att.res, None, self.farkas
+        if self.spec.bound_params:  # this call's bounds, not the constructor's
+            farkas = FarkasCertifier(self.spec, self.spec.plan_bounds(self._params))
         if res.no_optimum and np.isfinite(res.x).all():
             cand = self.form.farkas_candidate(res.x)
             if cand is not None:
-                cert = self.farkas.check(*cand, u_ini, tol, "solver's ray")
+                cert = farkas.check(*cand, u_ini, tol, "solver's ray")
         if cert is None:
-            cert = self.farkas.phase1(u_ini, tol)
+            cert = farkas.phase1(u_ini, tol)
         times["infeasibility"] = times.get("infeasibility", 0.0) + time.perf_counter() - t0
         self._farkas_tried = True
         if cert is not None:

@@ -991,3 +991,45 @@ def test_to_function_of_the_general_problem_takes_u_ref_lambda_y_and_bounds():
     u_plan = out[f.name_out(0)]
     np.testing.assert_allclose(u_plan.reshape(sol.u.shape), sol.u,
                                atol=1e-5 * (1 + np.abs(sol.u).max()))  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# the Farkas certificate reads only the hard constraints of this call
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("reg_g", ["l2", "l1"])
+@pytest.mark.parametrize("extra", ["per_call", "soft_y", "u_slack"])
+def test_infeasibility_is_certified_on_this_calls_hard_constraints(extra, reg_g):
+    """A window that is infeasible only under the constructor's hard bounds: with this call's
+    looser bounds, with the bounds soft, the solved answer; when every solver fails it is
+    not reported infeasible (the certificate once read the constructor's bounds and every
+    u_ini row). With a u_ini slack a certificate may not use the u_ini rows."""
+    import dataclasses
+
+    from faults import inject
+    from plants import zoo
+
+    from deepc_casadi.checks import Outcome
+
+    case = dataclasses.replace(zoo.build("infeasible-3x3"), u_min=4.9, u_max=5.0, y_min=9.9,
+                               y_max=10.0)  # fmt: skip
+    window = zoo.replay_windows(case, 1, seed=5)[0]
+    kw = case.deepc_kwargs(reg_g)
+    kw.update({"per_call": {"R_delta": 1e-3}, "soft_y": {"y_bounds": "soft", "lambda_s": 1.0},
+               "u_slack": {"lambda_u": 1.0}}[extra])  # fmt: skip
+    call = (
+        dict(u_min=-np.inf, u_max=np.inf, y_min=-np.inf, y_max=np.inf)
+        if extra == "per_call"
+        else {}
+    )
+    ctrl = DeePC(**kw)
+    plain = ctrl.solve(*window, **call)
+    inject(ctrl, {0: "raise"}, which="both")
+    failed = ctrl.solve(*window, **call)
+    if extra == "u_slack":  # the bounds alone admit no plan here
+        assert plain.outcome is Outcome.INFEASIBLE and failed.outcome is Outcome.INFEASIBLE
+        assert "u_ini" not in failed.status.split("rows")[0].split("on the ")[-1]
+    else:
+        assert plain.status == "solved", plain.status
+        assert failed.outcome is not Outcome.INFEASIBLE, failed.status
