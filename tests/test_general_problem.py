@@ -1008,9 +1008,9 @@ def test_infeasibility_is_certified_on_this_calls_hard_constraints(extra, reg_g)
     import dataclasses
 
     from faults import inject
-    from plants import zoo
 
     from deepc_casadi.checks import Outcome
+    from plants import zoo
 
     case = dataclasses.replace(zoo.build("infeasible-3x3"), u_min=4.9, u_max=5.0, y_min=9.9,
                                y_max=10.0)  # fmt: skip

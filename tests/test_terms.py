@@ -133,8 +133,8 @@ def test_each_term_matches_an_independent_formulation(data, case, reg_g, reg_y):
     assert sol.solved, sol.status
     if reg_g != "l1":
         assert isinstance(ctrl.form, ReducedPrimal)
-    else:  # the second regularizer reads g itself: only the full primal carries it
-        assert isinstance(ctrl.form, FullPrimal if case == "lambda_proj" else L1DualTerms)
+    else:  # every term on the dual with the plan terms (lambda_proj as a factor on g)
+        assert isinstance(ctrl.form, L1DualTerms)
     assert sol.cost == pytest.approx(ref_cost, rel=1e-6)
     if reg_g == "l2":  # strictly convex in the plan: unique
         np.testing.assert_allclose(sol.u, ref_u, atol=1e-5 * max(1.0, np.abs(ref_u).max()))
