@@ -1,15 +1,18 @@
-"""The Fenchel dual of the ℓ1-regularized problem with the general terms of the plans.
+"""The Fenchel dual of the ℓ1-regularized problem with the general terms.
 
-The general terms that act on the past window and on the plans ``(u, y) = (Uf g, Yf g)``
-only (input-rate weight and limits, soft output bounds, a ``u_ini`` slack, a hard past
-window, terminal steps, per-call bounds, user constraints that do not read ``g``) keep the
+The general terms (input-rate weight and limits, soft output bounds, a ``u_ini`` slack, a
+hard past window, terminal steps, per-call bounds, ``lambda_proj``, user costs and
+constraints) keep the
 structure of :class:`~deepc_casadi.forms.l1_dual.L1Dual`: a dual of about ``(m+p)·L`` plus
 one variable per bound row, whose constraint matrix and Hessian are constant, ``λ_g`` moving
 only the bounds of the ``|Mᵀν| <= λ_g`` rows. The plan terms' conjugate is written as a sum
 ``Σ φᵢ*(νᵢ)`` over the pieces ``φ = Σ φᵢ(Fᵢ x)`` of the cost, ``x = [u; y]``: a quadratic
 ``‖L x - o‖²`` adds a factor ``η`` (``Lᵀη`` to ``ν_x``, ``ηᵀo + ¼‖η‖²`` to the dual cost), a
 row ``lo <= F x <= hi`` a multiplier ``μ >= 0`` per finite side (``±Fᵀμ``, ``±μᵀ(hi or lo)``;
-at most ``λ_s`` for a soft bound), an equality a free ``κ``. ``φ* <= Σ φᵢ*`` holds for any
+at most ``λ_s`` for a soft bound), an equality a free ``κ``. Quadratics of ``g`` itself
+(``λ_proj‖Nbᵀg‖²``, a user cost's Hessian) add their factor to ``Mᵀν`` directly; a user
+cost's linear part is absorbed into the quadratics' offsets (:func:`_absorption`), its
+constant added to the certificate's bound. ``φ* <= Σ φᵢ*`` holds for any
 such split, so every feasible point of this dual bounds the optimum from below and its gap
 is a certificate (:func:`deepc_casadi.checks.dual_certificate_gap`).
 """
@@ -80,7 +83,8 @@ def _x_factors(spec: ProblemSpec) -> list:
 
 def _plan_pieces(spec: ProblemSpec, par: dict) -> tuple[list, list, list]:
     """The plan terms as pieces of ``x = [u; y]``: quadratics ``(name, L, o)`` for
-    ``‖L x - o‖²``; bound sides ``(name, F, b, sign, cap)`` for ``F x <= b`` (sign +1) or
+    ``‖L x - o‖²``; bound sides ``(name, F, b, sign, cap, F_g)`` for ``F x (+ F_g g) <= b``
+    (sign +1) or
     ``F x >= b`` (sign -1), ``cap`` the multipliers' upper bound (None: none); equalities
     ``(name, F, value)``."""
     N, m, pp = spec.N, spec.m, spec.p
@@ -278,18 +282,19 @@ def _dual_variables(blocks: list):
 
 
 class L1DualTerms(L1Dual):
-    """Fenchel dual of ``reg_g = "l1"`` with the general terms of the window and the plans.
+    """Fenchel dual of ``reg_g = "l1"`` with the general terms.
 
-    Variables ``ν_up``, ``ν_yp`` (past window), ``η`` per quadratic of the plans (``R``,
-    ``Q``, ``R_delta``), ``μ >= 0`` per finite side of a bound row (input and output bounds,
-    rate limits, user constraints) and free ``κ`` for the terminal equalities. ``g`` is minus
-    the multiplier of the first ``Nc`` rows ``|Mᵀν| <= λ_g``, as in :class:`L1Dual`.
+    Variables ``ν_up``, ``ν_yp`` (past window), ``η`` per quadratic (``R``, ``Q``,
+    ``R_delta``; ``λ_proj`` and a user cost on ``g``), ``μ >= 0`` per side of a bound row
+    (input and output bounds, rate limits, user constraints) and free ``κ`` for the terminal
+    equalities. ``g`` is minus the multiplier of the first ``Nc`` rows ``|Mᵀν| <= λ_g``, as
+    in :class:`L1Dual`.
 
     Parameters
     ----------
     spec : ProblemSpec
-        The problem (``reg_g = "l1"``, without ``lambda_proj`` and without a user cost or
-        user constraints that read ``g``).
+        The problem (``reg_g = "l1"``; a user cost's linear part in the range of the
+        quadratics' rows, :meth:`supports`).
     """
 
     kind = "l1_dual_terms"
