@@ -165,11 +165,6 @@ class Parameters:
         vals = self.read_bounds(bounds)
         if vals and self._needs(vals):
             raise ValueError(f"{', '.join(vals)}: the QP has no rows for these bounds")
-        for ch in "uy":
-            lo = vals.get(f"{ch}_min", self._stacked[f"{ch}_min"])
-            hi = vals.get(f"{ch}_max", self._stacked[f"{ch}_max"])
-            if (f"{ch}_min" in vals or f"{ch}_max" in vals) and np.any(lo > hi):
-                raise ValueError(f"{ch}_min > {ch}_max in this call's bounds")
         writes = [] if params is None else read_params(params, self._shapes())
         prm, sl = self.buffer, self._sl
         if self._bounds is not None:  # else the given bounds are the constructor's
@@ -190,12 +185,23 @@ class Parameters:
         Returns
         -------
         dict of str to ndarray
+
+        Raises
+        ------
+        ValueError, TypeError
+            A bound of a wrong shape or type, NaN, an infinity on the wrong side, or a lower
+            bound above the upper one (the constructor's on the sides not given).
         """
         out = {}
         for arg, v in bounds.items():
             if v is not None:
                 c, sign = (self.m if arg[0] == "u" else self.p), (-1.0 if arg[2:] == "min" else 1.0)
                 out[arg] = per_call_bound(v, self.N, c, arg, sign)
+        for ch in "uy":  # with the constructor's on the sides not given
+            lo = out.get(f"{ch}_min", self._stacked[f"{ch}_min"])
+            hi = out.get(f"{ch}_max", self._stacked[f"{ch}_max"])
+            if (f"{ch}_min" in out or f"{ch}_max" in out) and np.any(lo > hi):
+                raise ValueError(f"{ch}_min > {ch}_max in this call's bounds")
         return out
 
     def needs_rows(self, bounds: dict) -> bool:

@@ -780,8 +780,10 @@ BAD_CALL = [
 @pytest.mark.parametrize("arg,kw", BAD_CALL, ids=[f"{a}-{i}" for i, (a, _) in enumerate(BAD_CALL)])
 def test_bad_per_call_bound_is_refused_naming_it(small, arg, kw):
     ctrl = DeePC(small.u, small.y, T_ini=T_INI, horizon=N, reg_g="l2")
+    form = ctrl.form
     with pytest.raises((ValueError, TypeError), match=arg):
         ctrl.solve(small.u_ini, small.y_ini, small.y_ref, **kw)
+    assert ctrl.form is form  # refused before the controller adds rows for the bounds
 
 
 # --------------------------------------------------------------------------------------------
