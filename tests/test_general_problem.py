@@ -1035,3 +1035,19 @@ def test_infeasibility_is_certified_on_this_calls_hard_constraints(extra, reg_g)
     else:
         assert plain.status == "solved", plain.status
         assert failed.outcome is not Outcome.INFEASIBLE, failed.status
+
+
+def test_simulate_with_bounds_given_as_the_per_call_ones_are():
+    """The constructor takes the per-call shapes' per-channel forms too (a scalar, ``(m,)``
+    with ``±inf`` for a side without a bound): simulate runs them, every step certified and
+    the bounded channel's inputs within their bound."""
+    from deepc_casadi.presets import PAPER_LTI
+    from plants import GaussianNoise, collect_data, paper_lti
+
+    u, y = collect_data(paper_lti(), T=300, variance=1e-3, noise=GaussianNoise(1e-6), seed=0)
+    ctrl = DeePC(u, y, **PAPER_LTI, R_delta=1.0, u_min=[-0.02, -np.inf],
+                 u_max=[0.02, np.inf], y_max=[np.inf, 0.05], solver="daqp")  # fmt: skip
+    res = simulate(paper_lti(), ctrl, steps=40, reference=[0.0, 0.0], x0=[0.1, 0.01], seed=1)
+    assert res.n_failed == 0
+    u_run = np.asarray(res.u)[res.control_start :]
+    assert np.abs(u_run[:, 0]).max() <= 0.02 + 1e-9
