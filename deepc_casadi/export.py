@@ -390,16 +390,28 @@ def _check_solver(ctrl: DeePC, solver: str) -> None:
             f"solver must be None or one of {SOLVERS} (the conic plugins whose C CasADi can "
             f"generate), got {solver!r}"
         )
-    spec = ctrl.spec
-    if solver == "qrqp" and "l1" in (spec.reg_g, spec.reg_y):
+    l1 = _l1_terms(ctrl.spec)
+    if solver == "qrqp" and l1:
         raise ValueError(
-            "export_c(solver='qrqp') is refused for problems with an l1 term (reg_g or reg_y "
-            "= 'l1'): qrqp returned wrong plans on them while reporting success "
+            f"export_c(solver='qrqp') is refused for problems with an l1 term ({', '.join(l1)}"
+            "): qrqp returned wrong plans on them while reporting success "
             "(docs/solver_notes.md), its generated C for the l1 dual is 7.4 MB, and on the "
             "paper system with an l1 slack it failed on 2 of 3 windows (0.4 s each). Use "
             "solver='daqp'."
         )
     ctrl.form.check_export(solver)
+
+
+def _l1_terms(spec) -> list[str]:
+    """The terms of ``spec`` that make an ℓ1 norm (slacks without curvature in the QP)."""
+    out = [f"{k}='l1'" for k in ("reg_g", "reg_y") if getattr(spec, k) == "l1"]
+    if spec.hard_window and "reg_y='l1'" in out:
+        out.remove("reg_y='l1'")  # no σ_y with a hard past window
+    if spec.y_bounds == "soft":
+        out.append("y_bounds='soft'")
+    if spec.lambda_u is not None and spec.reg_u == "l1":
+        out.append("lambda_u with reg_u='l1'")
+    return out
 
 
 def _export_options(ctrl: DeePC, solver: str) -> dict:
@@ -409,7 +421,7 @@ def _export_options(ctrl: DeePC, solver: str) -> dict:
     form_opts = ctrl.form.export_options(solver)
     if form_opts is not None:
         opts |= form_opts
-    elif solver == "daqp" and ctrl.spec.reg_y == "l1":
+    elif solver == "daqp" and _l1_terms(ctrl.spec):
         # singular Hessian (ℓ1 slacks): proximal iterations. The library's eta_prox = 1e-12
         # is below what they reach in double precision: DAQP then stops at its iteration
         # limit (exit -4) with a good point, which error_on_fail rejects; 1e-10 converges
@@ -453,8 +465,11 @@ def _kkt_residuals(
     Ax, Cx, lam_c = Kx[:n_eq], Kx[n_eq:], lam[n_eq:]
     fl, fh = np.flatnonzero(~inf_lo).tolist(), np.flatnonzero(~inf_hi).tolist()
     il, ih = np.flatnonzero(inf_lo).tolist(), np.flatnonzero(inf_hi).tolist()
+    # a per-call bound may be ±inf in a call: it then scales nothing, and a multiplier on
+    # it counts as one against an absent side
+    fin_l, fin_h = ca.fabs(lo[fl]) < np.inf, ca.fabs(hi[fh]) < np.inf
     viol = ca.vertcat(Ax - b, ca.fmax(0, lo[fl] - Cx[fl]), ca.fmax(0, Cx[fh] - hi[fh]))
-    bound_scale = ca.vertcat(b, lo[fl], hi[fh])
+    bound_scale = ca.vertcat(b, ca.if_else(fin_l, lo[fl], 0), ca.if_else(fin_h, hi[fh], 0))
     s_prim = 1 + ca.fmax(_inf_norm(Kx), _inf_norm(bound_scale))
     r_prim = _inf_norm(viol) / s_prim
 
@@ -463,8 +478,8 @@ def _kkt_residuals(
         1 + ca.fmax(_inf_norm(Hx), ca.fmax(_inf_norm(q), _inf_norm(Kt_lam)))
     )
     comp = ca.vertcat(
-        ca.fmax(0, lam_c[fh]) * ca.fmax(0, hi[fh] - Cx[fh]),
-        ca.fmax(0, -lam_c[fl]) * ca.fmax(0, Cx[fl] - lo[fl]),
+        ca.fmax(0, lam_c[fh]) * ca.if_else(fin_h, ca.fmax(0, hi[fh] - Cx[fh]), 1),
+        ca.fmax(0, -lam_c[fl]) * ca.if_else(fin_l, ca.fmax(0, Cx[fl] - lo[fl]), 1),
         ca.fmax(0, lam_c[ih]),  # a multiplier pushing against an absent upper bound
         ca.fmax(0, -lam_c[il]),
     )
@@ -508,6 +523,56 @@ def _bounds_array(cname: str, values: np.ndarray) -> str:
     return f"static const double {cname}[{len(items)}] = {{{', '.join(items)}}};\n"
 
 
+#: kinds of a per-call bound entry in the C parameter check (``<name>_bound_kind``)
+_SIDE_ABSENT, _SIDE_FINITE, _SIDE_ANY = 0, 1, 2
+
+
+def _bound_kinds(spec) -> np.ndarray:
+    """Per entry of ``[u_lo; u_hi; y_lo; y_hi]``: a side the QP has no rows for (its value
+    must stay the constructor's ``±inf``), a row whose bound must be finite, or (with
+    ``per_call_bounds``) a row whose bound may be ``±inf`` in a call."""
+    if not spec.bound_params:
+        return np.zeros(0, dtype=int)
+    out = []
+    for v in spec.stacked_bounds():
+        if spec.per_call_bounds:
+            out.append(np.full(v.size, _SIDE_ANY))
+        else:
+            out.append(np.where(np.isfinite(v), _SIDE_FINITE, _SIDE_ABSENT))
+    return np.concatenate(out)
+
+
+def _step_checks(ctrl: DeePC, name: str) -> dict[str, str]:
+    """The C step's parameter check (``<name>_params_ok``) and the input bounds its plan is
+    checked against: constants per channel, or this call's bounds where they are
+    parameters."""
+    spec, N = ctrl.spec, name.upper()
+    kinds = _bound_kinds(spec)
+    params_ok = _render(
+        "controller/params_ok.c.in",
+        name=name,
+        NAME=N,
+        hard_window=int(spec.hard_window),
+        n_bound=kinds.size,
+        bound_kinds=_c_array("int", f"{name}_bound_kind", kinds) if kinds.size else "",
+        bound_start=f"{N}_PAR_U_LO" if kinds.size else "0",
+    )
+    if spec.bound_params:
+        return {
+            "u_bound_arrays": "",
+            "params_ok": params_ok,
+            "u_lo_k": f"params[{N}_PAR_U_LO + k]",
+            "u_hi_k": f"params[{N}_PAR_U_HI + k]",
+        }
+    arrays = _bounds_array(f"{name}_u_min", spec.u_min) + _bounds_array(f"{name}_u_max", spec.u_max)
+    return {
+        "u_bound_arrays": "/* Input bounds per channel (+-INFINITY where absent). */\n" + arrays,
+        "params_ok": params_ok,
+        "u_lo_k": f"{name}_u_min[k % {N}_N_U]",
+        "u_hi_k": f"{name}_u_max[k % {N}_N_U]",
+    }
+
+
 def _step_header(ctrl: DeePC, name: str, solver: str) -> str:
     spec = ctrl.spec
     N = name.upper()
@@ -539,7 +604,6 @@ def _step_header(ctrl: DeePC, name: str, solver: str) -> str:
 
 
 def _step_source(ctrl: DeePC, name: str, solver: str) -> str:
-    spec = ctrl.spec
     return _render(
         "controller/step.c.in",
         name=name,
@@ -547,8 +611,7 @@ def _step_source(ctrl: DeePC, name: str, solver: str) -> str:
         solver=solver,
         solver_fn=f"{name}_solver",
         tol=repr(DEFAULT_TOL),
-        u_min_array=_bounds_array(f"{name}_u_min", spec.u_min),
-        u_max_array=_bounds_array(f"{name}_u_max", spec.u_max),
+        **_step_checks(ctrl, name),
     )
 
 
@@ -641,12 +704,37 @@ def _param_table(ctrl: DeePC) -> str:
         "y_ref": f"output reference, {spec.N} samples × {spec.p} channels, time-major",
         "u_ref": f"input reference, {spec.N} samples × {spec.m} channels, time-major",
         "lambda_g": "weight λ_g of the regularizer on g (> 0)",
-        "lambda_y": "weight λ_y of the slack regularizer (> 0)",
+        "lambda_y": "weight λ_y of the slack regularizer (> 0)"
+        if not spec.hard_window
+        else "not read (a hard past window, `lambda_y=None`); any finite value",
+        **_bound_param_text(spec),
     }
+    if spec.extra is not None and spec.n_extra:
+        shapes = ", ".join(f"`{k}` {v}" for k, v in spec.extra.shapes.items())
+        what["extra"] = f"parameters of extra_cost/extra_constraints, row-major: {shapes}"
     return "\n".join(
         f"| `{k}` | {s.start} | {s.stop - s.start} | {what[k]} |"
         for k, s in spec.param_slices().items()
     )
+
+
+def _bound_param_text(spec) -> dict[str, str]:
+    """The README's meaning of the per-call bound blocks, with the rule the C step checks."""
+    if not spec.bound_params:
+        return {}
+    if spec.per_call_bounds:
+        rule = "±inf where a step has none (a row on every side)"
+    else:
+        rule = "finite where the controller has the bound, ±inf (unchanged) where it has none"
+    out = {}
+    for k, ch, n, side in (
+        ("u_lo", "input", spec.m, "lower"),
+        ("u_hi", "input", spec.m, "upper"),
+        ("y_lo", "output", spec.p, "lower"),
+        ("y_hi", "output", spec.p, "upper"),
+    ):
+        out[k] = f"{ch} {side} bounds, {spec.N} steps × {n} channels, time-major; {rule}"
+    return out
 
 
 def _solver_readme(
@@ -771,20 +859,13 @@ def export_c(
     ------
     ValueError
         ``name`` is not a valid C identifier; ``solver`` is unknown or refused for this
-        problem; ``solver_options`` has keys the solver does not know; the controller has
-        terms of the general problem (``spec.general_terms()``), not exported yet.
+        problem (naming the term and the solver: :func:`_check_solver` and the form's
+        ``check_export``); ``solver_options`` has keys the solver does not know.
     FileNotFoundError
         The solver's static library or headers are missing from the casadi installation.
     OSError
         ``directory`` cannot be created or written.
     """
-    terms = ctrl.spec.general_terms()
-    if terms:  # the C templates write the basic problem's parameters and checks only
-        raise ValueError(
-            f"export_c does not support the general problem's terms yet ({', '.join(terms)}): "
-            "the exported step would miss their parameters and checks. Export a controller "
-            "without them, or use to_function() (CasADi) for these terms"
-        )
     name = _check_name(_default_name(solver) if name is None else name)
     if solver is not None:
         _check_solver(ctrl, solver)
@@ -814,12 +895,19 @@ def export_c(
     return written
 
 
-def _generate_into(fn: ca.Function, d: Path, stem: str) -> dict[str, Path]:
-    """Generate ``fn`` as ``d/<stem>.c`` and ``.h`` (through a temporary directory)."""
+def _generate_into(fn: ca.Function, d: Path, stem: str, *more: ca.Function) -> dict[str, Path]:
+    """Generate ``fn`` (and the functions ``more``) as ``d/<stem>.c`` and ``.h`` (through a
+    temporary directory)."""
     work = Path(tempfile.mkdtemp(prefix=".export_", dir=d))
     written: dict[str, Path] = {}
     try:
-        generate_source(fn, work, f"{stem}.c")
+        if more:
+            gen = ca.CodeGenerator(f"{stem}.c", {"with_header": True})
+            for f in (fn, *more):
+                gen.add(f)
+            gen.generate(os.path.join(os.fspath(work), ""))
+        else:
+            generate_source(fn, work, f"{stem}.c")
         for fname in (f"{stem}.c", f"{stem}.h"):
             os.replace(work / fname, d / fname)
             written[fname] = d / fname
@@ -834,7 +922,8 @@ def _export_controller(
     if solver == "daqp":
         settings = _daqp_settings(ctrl, solver_options)
         fn = _renamed_data_fn(ctrl.form.eval_fn, f"{name}_data")
-        written = _generate_into(fn, d, f"{name}_data")
+        more = [_cost_function(ctrl, f"{name}_cost")] if _has_certificate(ctrl) else []
+        written = _generate_into(fn, d, f"{name}_data", *more)
         step = _daqp_step_source(ctrl, name, settings)
         texts = {f"{name}_structure.h": _structure_header(ctrl, name)}
     else:
@@ -902,7 +991,7 @@ def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float 
             f"solver_options['daqp'] has unknown DAQP settings {sorted(unknown)}; known: "
             f"{sorted(DAQP_SETTINGS)}"
         )
-    opts = _default_options("daqp", ctrl.spec.reg_y == "l1")
+    opts = _default_options("daqp", bool(_l1_terms(ctrl.spec)))
     opts = _merge_options(_merge_options(opts, _export_options(ctrl, "daqp")), extra)
     out: dict[str, float | int] = {}
     for k, v in opts["daqp"].items():
@@ -914,7 +1003,6 @@ def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float 
 
 
 def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) -> str:
-    spec = ctrl.spec
     lines = "\n".join(f"  s->{k} = {v!r};" for k, v in settings.items())
     n_eq = ctrl.form.n_eq
     plan_from = f"{name}_x" if ctrl.form.plan_matrix()[1] == "z" else f"{name}_lam + {n_eq}"
@@ -935,45 +1023,89 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
         name=name,
         NAME=name.upper(),
         tol=repr(DEFAULT_TOL),
-        u_min_array=_bounds_array(f"{name}_u_min", spec.u_min),
-        u_max_array=_bounds_array(f"{name}_u_max", spec.u_max),
         settings=lines,
         plan_from=plan_from,
         unit_col=_c_array("int", f"{name}_unit_col", cols),
         unit_coef=_c_array("casadi_real", f"{name}_unit_coef", coefs),
         has_fallback=int(fallback is not None),
+        pin_enabled=int(ctrl.spec.per_call_bounds),
         fallback_eps=repr(fallback if fallback is not None else 0.0),
         **_gap_template(ctrl, name),
+        **_step_checks(ctrl, name),
     )
 
 
 def _gap_template(ctrl: DeePC, name: str) -> dict:
     """The C optimality certificate's constants: the dual forms (their plan read from the
-    row multipliers) only; the data and weights of ``J(g)`` and the gap's floor."""
-    if ctrl.form.plan_matrix()[1] != "w":
+    row multipliers) only; the data of ``M g`` and the gap's floor (``J(g)`` itself is the
+    generated ``<name>_cost``, :func:`_cost_function`)."""
+    if not _has_certificate(ctrl):
         return {"gap_enabled": 0, "gap_arrays": ""}
     spec, N = ctrl.spec, name.upper()
     M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-    k1, k2 = spec.m * spec.T_ini, (spec.m + spec.p) * spec.T_ini
     macros = {
         "GAP_NM": M.shape[0],
-        "GAP_UP": k1,
-        "GAP_NY": spec.p * spec.T_ini,
-        "GAP_UF": k2,
-        "GAP_YF": k2 + spec.m * spec.N,
-        "GAP_HORIZON": spec.N,
-        "GAP_P": spec.p,
-        "GAP_MU": spec.m,
-        "GAP_L1_SLACK": int(spec.reg_y == "l1"),
         "GAP_FLOOR": repr(max(ctrl.check_tol * ctrl._checker.cost_scale, 1e-300)),
     }
     arrays = [
         _macro_lines(N, macros),
         _c_array("casadi_real", f"{name}_gap_M", M.ravel(), "row-major [Up; Yp; Uf; Yf]"),
-        _c_array("casadi_real", f"{name}_gap_Q", spec.Q.ravel(), "output weight (p x p)"),
-        _c_array("casadi_real", f"{name}_gap_R", spec.R.ravel(), "input weight (m x m)"),
     ]
     return {"gap_enabled": 1, "gap_arrays": "\n".join(arrays)}
+
+
+def _has_certificate(ctrl: DeePC) -> bool:
+    """Whether the DAQP step checks the duality certificate: the dual forms, whose plan is
+    read from the row multipliers."""
+    return ctrl.form.plan_matrix()[1] == "w"
+
+
+def _cost_function(ctrl: DeePC, cname: str) -> ca.Function:
+    """``cname(p, Mg, g) -> J``: the DeePC cost ``J(g, σ)`` of every term of the problem
+    (:class:`~deepc_casadi.problem.DeePCCost`, no factor ½) at ``Mg = [Up; Yp; Uf; Yf] g``,
+    with ``σ_y = Yp g - y_ini`` (none with a hard past window) and ``σ_u = Up g - u_ini``.
+
+    Raises
+    ------
+    ValueError
+        A ``reg_g`` or term the dual forms do not carry (``"projection"``, ``lambda_proj``).
+    """
+    spec = ctrl.spec
+    if spec.reg_g != "l1" or spec.lambda_proj > 0:
+        raise ValueError("internal error: the C certificate's cost is that of the l1 duals")
+    m, pp, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
+    p = ca.SX.sym("p", spec.n_params)
+    Mg = ca.SX.sym("Mg", (m + pp) * (Ti + N))
+    g = ca.SX.sym("g", spec.Nc)
+    sl = spec.param_slices()
+
+    def par(k: str) -> ca.SX:
+        return p[sl[k]]
+
+    k1, k2, k3 = m * Ti, (m + pp) * Ti, (m + pp) * Ti + m * N
+    up, yp, uf, yf = Mg[:k1], Mg[k1:k2], Mg[k2:k3], Mg[k3:]
+    ey, eu = yf - par("y_ref"), uf - par("u_ref")
+    J = ca.bilin(ca.DM(np.kron(np.eye(N), spec.Q)), ey, ey)
+    J += ca.bilin(ca.DM(np.kron(np.eye(N), spec.R)), eu, eu)
+    J += par("lambda_g") * ca.sum1(ca.fabs(g))
+
+    def reg(kind: str, v: ca.SX) -> ca.SX:
+        return ca.sum1(ca.fabs(v)) if kind == "l1" else ca.dot(v, v)
+
+    if not spec.hard_window:
+        J += par("lambda_y") * reg(spec.reg_y, yp - par("y_ini"))
+    if spec.lambda_u is not None:
+        J += spec.lambda_u * reg(spec.reg_u, up - par("u_ini"))
+    if spec.R_delta is not None and np.any(spec.R_delta):
+        du = uf - ca.vertcat(par("u_ini")[-m:], uf[:-m])
+        J += ca.bilin(ca.DM(np.kron(np.eye(N), spec.R_delta)), du, du)
+    if spec.y_bounds == "soft":
+        over = ca.fmax(0, ca.fmax(yf - par("y_hi"), par("y_lo") - yf))
+        J += spec.lambda_s * ca.sum1(over)
+    if spec.extra is not None and spec.extra.has_cost:
+        pe = par("extra") if "extra" in sl else ca.SX(0, 1)
+        J += spec.extra.cost_fn(ca.vertcat(uf, yf, g), pe)
+    return ca.Function(cname, [p, Mg, g], [J], ["p", "Mg", "g"], ["J"])
 
 
 def _opt_level_for(data_fn: ca.Function) -> str:
