@@ -288,9 +288,36 @@ def _problem_section(ctrl: DeePC, hard_note: str) -> str:
         Q=_weight(spec.Q),
         R=_weight(spec.R),
         lambda_g=_num(ctrl.lambda_g),
-        lambda_y=_num(ctrl.lambda_y),
+        lambda_y="none" if ctrl.lambda_y is None else _num(ctrl.lambda_y),
         bounds=bounds,
+        terms=_terms_text(spec),
     )
+
+
+def _terms_text(spec) -> str:
+    """The README's table of the general terms (empty for the basic problem)."""
+    if spec.is_basic():
+        return ""
+
+    def vec(v) -> str:
+        return "[" + ", ".join(_num(x) for x in np.atleast_1d(v)) + "]"
+
+    values = {
+        "R_delta": lambda: _weight(spec.R_delta),
+        "du_min/du_max": lambda: f"{vec(spec.du_min)} / {vec(spec.du_max)} (every step)",
+        "y_bounds='soft'": lambda: f"λ_s = {_num(spec.lambda_s)}",
+        "lambda_u": lambda: f"λ_u = {_num(spec.lambda_u)}, reg_u = '{spec.reg_u}'",
+        "lambda_y=None": lambda: "Yp g = y_ini exactly (no slack σ_y)",
+        "lambda_proj": lambda: f"λ_proj = {_num(spec.lambda_proj)}",
+        "terminal_steps": lambda: f"the last {spec.terminal_steps} steps: y = y_ref, u = u_ref",
+        "per-call bounds": lambda: "rows on every side of every bound (parameters below)",
+        "extra_cost": lambda: "the user's convex quadratic of (u, y, g)",
+        "extra_constraints": lambda: f"{spec.extra.n_cons} affine rows e(u, y, g) <= 0",
+    }
+    rows = [f"| `{k}` | {values[k]()} |" for k in spec.general_terms()]
+    if spec.bound_params:
+        rows.append("| bounds | parameters of each call (`u_lo` ... `y_hi` below) |")
+    return "\n" + _fragment("terms.md.in", rows="\n".join(rows))
 
 
 def _readme(ctrl: DeePC, name: str, opt: str, sizes: dict[str, int]) -> str:
@@ -776,7 +803,7 @@ def _solver_readme(
             NAME=N,
             plan_text=plan_text,
             eps_prox=_num(eps),
-            fallback_eps=_num(DAQP_FALLBACK_EPS_PROX),
+            fallback_eps=" then ".join(map(_num, DAQP_FALLBACK_EPS_PROX)),
         )
     else:
         solve_text = _fragment(
@@ -968,10 +995,12 @@ DAQP_SETTINGS = {
 }
 
 
-#: proximal weight of the exported DAQP step's last try: with the export's 1e-3 DAQP reported
-#: the paper's window (λ_g = 1e-3, y_ref = [3, -2]) infeasible; 1e-5 solved it (plan within
-#: 8.5e-7 of DeePC.solve), 1e-4, 1e-6 and 1e-7 left plans 2.7e-6 off
-DAQP_FALLBACK_EPS_PROX = 1e-5
+#: proximal weights of the exported DAQP step's last tries, in order: with the export's 1e-3
+#: DAQP reported the paper's window (λ_g = 1e-3, y_ref = [3, -2]) infeasible; 1e-5 solved it
+#: (plan within 8.5e-7 of DeePC.solve, polished 4e-11); with a hard past window that window
+#: needed 1e-6 (1e-2 to 1e-5: infeasible). A small weight's answer is certified like any other
+#: (residuals, polish, the ℓ1 duals' gap), so a loose one is refused, not returned
+DAQP_FALLBACK_EPS_PROX = (1e-5, 1e-6)
 
 
 def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float | int]:
@@ -1015,9 +1044,9 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
     one = one[C.data[C.indptr[one]] != 0]
     cols[n_eq + one] = C.indices[C.indptr[one]]
     coefs[n_eq + one] = C.data[C.indptr[one]]
-    # proximal iterations (a singular Hessian) get a second try with another weight
+    # proximal iterations (a singular Hessian) get more tries with other weights
     eps = settings.get("eps_prox", 0.0)
-    fallback = DAQP_FALLBACK_EPS_PROX if eps > 0 and eps != DAQP_FALLBACK_EPS_PROX else None
+    fallback = [e for e in DAQP_FALLBACK_EPS_PROX if eps > 0 and e != eps]
     return _render(
         "controller/daqp_step.c.in",
         name=name,
@@ -1027,9 +1056,9 @@ def _daqp_step_source(ctrl: DeePC, name: str, settings: dict[str, float | int]) 
         plan_from=plan_from,
         unit_col=_c_array("int", f"{name}_unit_col", cols),
         unit_coef=_c_array("casadi_real", f"{name}_unit_coef", coefs),
-        has_fallback=int(fallback is not None),
+        n_fallback=len(fallback),
         pin_enabled=int(ctrl.spec.per_call_bounds),
-        fallback_eps=repr(fallback if fallback is not None else 0.0),
+        fallback_eps=", ".join(map(repr, fallback)) or "0.0",
         **_gap_template(ctrl, name),
         **_step_checks(ctrl, name),
     )
