@@ -168,3 +168,29 @@ class FullPrimal(QPForm):
                 "(reg_g='l1' with general terms): the conic plugin failed on its singular "
                 "Hessian in the tests. Use solver='qpoases' (or None to pick it)."
             )
+
+    # -- the C export
+
+    def check_export(self, solver: str) -> None:
+        """Refuse every exported solver on the split ``g = g⁺ - g⁻`` (``reg_g = "l1"``):
+        ``daqp`` and ``osqp`` fail on it (:meth:`check_conic`), ``qrqp`` on any ℓ1 term.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Raises
+        ------
+        ValueError
+        """
+        if self.spec.reg_g == "l1":
+            terms = ", ".join(self.spec.general_terms())
+            raise ValueError(
+                f"export_c(solver={solver!r}) is refused for reg_g='l1' with these terms "
+                f"({terms}): they need the full primal form (g = g⁺ - g⁻), on which the "
+                "exported DAQP step failed on every window of the paper system (KKT residuals "
+                "near 1) and CasADi's osqp plugin in the tests. Export its QP data "
+                "(solver=None), or leave out what needs that form (lambda_proj, an "
+                "extra_cost, user terms that read g)."
+            )
