@@ -357,8 +357,11 @@ def test_controller_status_checks(exported):
     assert np.any(out["residuals"] > 0)
     _, status, out_ok = _run(d, params)
     assert status == STATUS_OK
-    # the rejected plan; DAQP's step tried again (fallback proximal weight), so its last try's
-    assert out["attempts"][0] == 2
+    # the rejected plan; DAQP's step tried again (each fallback proximal weight), so its last
+    # try's
+    from deepc_casadi.export import DAQP_FALLBACK_EPS_PROX
+
+    assert out["attempts"][0] == 1 + len(DAQP_FALLBACK_EPS_PROX)
     np.testing.assert_allclose(out["u_plan"], out_ok["u_plan"], atol=1e-5)
 
 
@@ -940,4 +943,8 @@ def test_every_template_is_used_and_fully_rendered(paper_data, tmp_path, monkeyp
         for f in ctrl.export_c(tmp_path / str(k), solver=solver).values():
             if f.suffix in {".c", ".h", ".md", ""} and "solver" not in f.parts[-3:-1]:
                 assert "${" not in f.read_text(errors="replace"), f
+    # a general term: the README's table of the terms
+    ctrl = DeePC(u, y, T_ini=2, horizon=4, reg_g="l1", R_delta=1.0, codegen=False)
+    readme = ctrl.export_c(tmp_path / "general", solver="daqp")["README.md"].read_text()
+    assert "| `R_delta` |" in readme and "${" not in readme
     assert seen == templates

@@ -389,11 +389,15 @@ def test_to_function_picks_a_solver_and_takes_the_new_inputs(data):
         np.testing.assert_allclose(np.asarray(fb(ui, yi, r, 1e-2)[0]), plain.u, atol=1e-6)
 
 
-def test_export_c_refuses_the_general_terms(data, tmp_path):
+def test_export_c_refuses_what_its_solvers_cannot_do(data, tmp_path):
+    """The general terms export (tests/test_export_general.py); the full primal form of
+    reg_g='l1' is refused with a solver, naming the terms."""
     u, y, _, _ = data
     ctrl = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l2", R_delta=1.0)
-    with pytest.raises(ValueError, match="export_c does not support .*R_delta"):
-        ctrl.export_c(tmp_path / "x")
+    assert "deepc_qp_data.c" in ctrl.export_c(tmp_path / "ok")
+    full = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l1", lambda_proj=1.0)
+    with pytest.raises(ValueError, match="solver='daqp'.*lambda_proj"):
+        full.export_c(tmp_path / "x", solver="daqp")
     assert not (tmp_path / "x").exists()
 
 
