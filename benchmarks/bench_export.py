@@ -15,11 +15,15 @@ default "proxqp") on one sequence of consecutive data windows (references switch
 its warm start carried from step to step, ``clock()`` CPU time per step), the Python steps
 in this process (``time.process_time`` CPU time and wall time), rounds interleaved C / Python,
 each round from a cold start (``DeePC.reset``). Prints the median ms per step over all steps
-of all rounds, the steps each certified and the largest plan difference.
+of all rounds, the steps each certified, the steps Python certified (daqp or proxqp) and the
+C step did not, and the largest plan difference. ``--zoo`` adds the same comparison on zoo
+cases (``plants.zoo``, their ℓ1 settings), on the windows of the case's closed loop driven by
+``DeePC.make_step`` (proxqp), replayed in order.
 
 Run:  python benchmarks/bench_export.py [--out /tmp/bench_export] [--windows 8] [--budget 0.3]
       [--cases daqp:l2:l1:b,osqp:l2:l2]
       python benchmarks/bench_export.py --compare [--steps 60] [--rounds 3] [--segment 20]
+          [--zoo oscillating-masses,linear-3x3]
 """
 
 from __future__ import annotations
@@ -111,72 +115,137 @@ def _blocks(text: str) -> list[dict]:
     return out
 
 
+def _build_step(ctrl: DeePC, d: Path, polish_variant: bool) -> list[str]:
+    """Export ``ctrl`` with DAQP into ``d`` and build ``./prog`` (and ``./prog_nopolish``)."""
+    ctrl.export_c(d, solver="daqp")
+    progs = ["./prog"]
+    if polish_variant:  # the same step without its active-set polish, as ./prog_nopolish
+        opt = (d / "Makefile").read_text().split("CFLAGS ?= ")[1].split("\n")[0]
+        cflags = f"CFLAGS={opt} -DDEEPC_POLISH=0"
+        subprocess.run(["make", "-B", cflags], cwd=d, check=True, capture_output=True)
+        (d / "prog").rename(d / "prog_nopolish")
+        progs.append("./prog_nopolish")
+    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
+    return progs
+
+
+def _rounds(ctrls: dict, d: Path, progs: list[str], windows: list, rounds: int) -> dict:
+    """Each round: every C program on the whole sequence (``-s``: its warm start carried from
+    step to step), then each Python controller from a cold start (``DeePC.reset``)."""
+    stdin = "\n".join(
+        " ".join(map(repr, ctrls["daqp"].qp_data(ui, yi, r)["params"].tolist()))
+        for ui, yi, r in windows
+    )
+    rec = {p: {"ms": [], "blocks": []} for p in progs}
+    py = {s: {"cpu": [], "wall": [], "ok": [], "u": []} for s in ctrls}
+    for _ in range(rounds):
+        for prog in progs:
+            run = subprocess.run([prog, "-s"], cwd=d, input=stdin, capture_output=True, text=True)
+            blocks = _blocks(run.stdout)
+            rec[prog]["ms"] += [1e3 * b["seconds"][0] for b in blocks]
+            rec[prog]["blocks"].append(blocks)
+        for s, ctrl in ctrls.items():
+            ctrl.reset()
+            for ui, yi, r in windows:
+                t_cpu, t_wall = time.process_time(), time.perf_counter()
+                sol = ctrl.solve(ui, yi, r)
+                py[s]["cpu"].append(1e3 * (time.process_time() - t_cpu))
+                py[s]["wall"].append(1e3 * (time.perf_counter() - t_wall))
+                py[s]["ok"].append(sol.status == "solved")
+                py[s]["u"].append(sol.u.ravel())
+    return {"c": rec, "py": py}
+
+
+def _report(title: str, res: dict, n: int, rounds: int) -> None:
+    """Print one sequence's table: medians, certified steps, the C step's misses."""
+    c, py = res["c"], res["py"]
+    blocks = [b for bl in c["./prog"]["blocks"] for b in bl]
+    ok_c = [int(b["status"][0]) == 0 for b in blocks]
+    # a window Python certifies (with either solver) and the C step does not
+    ok_py = np.any([py[s]["ok"] for s in py], axis=0)
+    missed = int(np.sum(ok_py & ~np.array(ok_c)))
+    diff = max(
+        (
+            float(np.abs(b["u_plan"] - u_py).max())
+            for b, u_py, good in zip(blocks, py["daqp"]["u"], py["daqp"]["ok"], strict=True)
+            if int(b["status"][0]) == 0 and good
+        ),
+        default=float("nan"),
+    )
+    its = np.median([b["iterations"][0] for b in blocks])
+    total = n * rounds
+    print(title)
+    print("| step | median ms (CPU) | median ms (wall) | certified |")
+    print("|---|---:|---:|---:|")
+    labels = {"./prog": "exported C, daqp (warm)", "./prog_nopolish": "same, without polish"}
+    for prog, r in c.items():
+        n_ok = sum(int(b["status"][0]) == 0 for bl in r["blocks"] for b in bl)
+        print(f"| {labels[prog]} | {np.median(r['ms']):.3f} | - | {n_ok}/{total} |")
+    for s in py:
+        print(
+            f"| DeePC.solve, {s} | {np.median(py[s]['cpu']):.3f} | "
+            f"{np.median(py[s]['wall']):.3f} | {sum(py[s]['ok'])}/{total} |"
+        )
+    ratio = np.median(c["./prog"]["ms"]) / np.median(py["daqp"]["cpu"])
+    print(
+        f"C / Python daqp (CPU medians): {ratio:.2f}; C median DAQP iterations per step "
+        f"{its:g}; steps Python certified and C did not: {missed}; largest |u_plan C - Python "
+        f"daqp| where both certified {diff:.1e}",
+        flush=True,
+    )
+
+
 def compare(u, y, root: Path, steps: int, rounds: int, segment: int) -> None:
     """The exported ℓ1 DAQP step against DeePC.solve on one replayed window sequence."""
     kw = dict(T_ini=2, horizon=12, reg_g="l1", reg_y="l1", u_min=-0.5, u_max=0.5)
     ctrls = {s: DeePC(u, y, solver=s, **kw) for s in ("daqp", "proxqp")}
     d = root / "compare_l1_daqp"
-    ctrls["daqp"].export_c(d, solver="daqp")
-    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
-    opt = (d / "Makefile").read_text().split("CFLAGS ?= ")[1].split("\n")[0]
-    # the same step without its active-set polish, as ./prog_nopolish
-    cflags = f"CFLAGS={opt} -DDEEPC_POLISH=0"
-    subprocess.run(["make", "-B", cflags], cwd=d, check=True, capture_output=True)
-    (d / "prog").rename(d / "prog_nopolish")
-    subprocess.run(["make", "-B"], cwd=d, check=True, capture_output=True)
+    progs = _build_step(ctrls["daqp"], d, polish_variant=True)
     refs = ([1.0, 0.5], [-0.5, 0.2], [0.3, -0.4])
     seq = [(100 + j, refs[(j // segment) % len(refs)]) for j in range(steps)]
-    ini = [(u[k : k + 2], y[k : k + 2]) for k, _ in seq]
-    stdin = "\n".join(
-        " ".join(map(repr, ctrls["daqp"].qp_data(*w, r)["params"].tolist()))
-        for w, (_, r) in zip(ini, seq, strict=True)
+    windows = [(u[k : k + 2], y[k : k + 2], r) for k, r in seq]
+    res = _rounds(ctrls, d, progs, windows, rounds)
+    title = f"paper system, l1/l1, |u| <= 0.5, {steps} consecutive windows x {rounds} rounds"
+    _report(title, res, steps, rounds)
+
+
+def _closed_loop_windows(case, ctrl: DeePC, steps: int, seed: int = 3) -> list:
+    """The windows of the case's closed loop driven by ``ctrl.make_step``."""
+    A, B, C, _ = case.plant.matrices
+    rng = np.random.default_rng(seed)
+    Ti = case.T_ini
+    x = np.asarray(case.x0, dtype=float).copy()
+    us, ys = np.zeros((steps + Ti, case.m)), np.zeros((steps + Ti, case.p))
+    windows = []
+    for t in range(steps + Ti):
+        ys[t] = C @ x
+        if case.noise is not None:
+            ys[t] += case.noise.sample(1, case.p, case.plant.dt, rng)[0]
+        if t >= Ti:
+            w = (us[t - Ti : t].copy(), ys[t - Ti : t].copy(), case.reference_at(t - Ti))
+            windows.append(w)
+            us[t] = ctrl.make_step(*w)
+        x = A @ x + B @ us[t]
+    ctrl.reset()
+    return windows
+
+
+def compare_zoo(name: str, root: Path, steps: int, rounds: int) -> None:
+    """The exported ℓ1 DAQP step against DeePC.solve on a zoo case's closed-loop windows."""
+    from plants import zoo
+
+    case = zoo.build(name)
+    kw = case.deepc_kwargs("l1")
+    ctrls = {s: DeePC(**kw, solver=s) for s in ("daqp", "proxqp")}
+    windows = _closed_loop_windows(case, ctrls["proxqp"], steps)
+    d = root / f"compare_{name}"
+    progs = _build_step(ctrls["daqp"], d, polish_variant=False)
+    res = _rounds(ctrls, d, progs, windows, rounds)
+    title = (
+        f"{case.name}, l1 (λ_g = {kw['lambda_g']:g}) / {case.reg_y}, T = {case.T}, "
+        f"T_ini = {case.T_ini}, N = {case.horizon}: {steps} closed-loop windows x {rounds} rounds"
     )
-    c_ms, c_ok, py = [], [], {s: {"cpu": [], "wall": [], "ok": [], "u": []} for s in ctrls}
-    raw_ms, raw_ok = [], 0
-    for _ in range(rounds):
-        run = subprocess.run(["./prog", "-s"], cwd=d, input=stdin, capture_output=True, text=True)
-        blocks = _blocks(run.stdout)
-        c_ms += [1e3 * b["seconds"][0] for b in blocks]
-        c_ok.append(blocks)
-        run = subprocess.run(
-            ["./prog_nopolish", "-s"], cwd=d, input=stdin, capture_output=True, text=True
-        )
-        raw = _blocks(run.stdout)
-        raw_ms += [1e3 * b["seconds"][0] for b in raw]
-        raw_ok += sum(int(b["status"][0]) == 0 for b in raw)
-        for s, ctrl in ctrls.items():
-            ctrl.reset()
-            for w, (_, r) in zip(ini, seq, strict=True):
-                t_cpu, t_wall = time.process_time(), time.perf_counter()
-                sol = ctrl.solve(*w, r)
-                py[s]["cpu"].append(1e3 * (time.process_time() - t_cpu))
-                py[s]["wall"].append(1e3 * (time.perf_counter() - t_wall))
-                py[s]["ok"].append(sol.status == "solved")
-                py[s]["u"].append(sol.u.ravel())
-    last = c_ok[-1]
-    ok = sum(int(b["status"][0]) == 0 for blocks in c_ok for b in blocks)
-    diff = max(
-        float(np.abs(b["u_plan"] - u_py).max())
-        for b, u_py in zip(last, py["daqp"]["u"][-steps:], strict=True)
-        if int(b["status"][0]) == 0
-    )
-    its = np.median([b["iterations"][0] for blocks in c_ok for b in blocks])
-    print(f"paper system, l1/l1, |u| <= 0.5, {steps} consecutive windows x {rounds} rounds")
-    print("| step | median ms (CPU) | median ms (wall) | certified |")
-    print("|---|---:|---:|---:|")
-    print(f"| exported C, daqp (warm) | {np.median(c_ms):.3f} | - | {ok}/{steps * rounds} |")
-    print(f"| same, without polish | {np.median(raw_ms):.3f} | - | {raw_ok}/{steps * rounds} |")
-    for s in ctrls:
-        n_ok = sum(py[s]["ok"])
-        print(
-            f"| DeePC.solve, {s} | {np.median(py[s]['cpu']):.3f} | "
-            f"{np.median(py[s]['wall']):.3f} | {n_ok}/{steps * rounds} |"
-        )
-    print(
-        f"C / Python daqp (CPU medians): {np.median(c_ms) / np.median(py['daqp']['cpu']):.2f}; "
-        f"C median DAQP iterations per step {its:g}; largest |u_plan C - Python daqp| on the "
-        f"certified steps of the last round {diff:.1e}"
-    )
+    _report(title, res, steps, rounds)
 
 
 def main() -> None:
@@ -189,12 +258,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--segment", type=int, default=20, help="steps per reference")
+    ap.add_argument("--zoo", default="", help="with --compare: zoo cases, e.g. linear-3x3")
     args = ap.parse_args()
     plant = paper_lti()
     u, y = collect_data(plant, T=600, variance=1e-3, noise=GaussianNoise(1e-6), seed=1)
     root = Path(args.out)
     if args.compare:
         compare(u, y, root, args.steps, args.rounds, args.segment)
+        for name in filter(None, args.zoo.split(",")):
+            compare_zoo(name, root, args.steps, args.rounds)
         return
     print(
         "| solver:reg_g:reg_y[:b] | n | generated C [kB] | static lib [kB] | export [s] "

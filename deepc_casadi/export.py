@@ -995,12 +995,13 @@ DAQP_SETTINGS = {
 }
 
 
-#: proximal weights of the exported DAQP step's last tries, in order: with the export's 1e-3
-#: DAQP reported the paper's window (λ_g = 1e-3, y_ref = [3, -2]) infeasible; 1e-5 solved it
-#: (plan within 8.5e-7 of DeePC.solve, polished 4e-11); with a hard past window that window
-#: needed 1e-6 (1e-2 to 1e-5: infeasible). A small weight's answer is certified like any other
-#: (residuals, polish, the ℓ1 duals' gap), so a loose one is refused, not returned
-DAQP_FALLBACK_EPS_PROX = (1e-5, 1e-6)
+#: proximal weights of the exported DAQP step's other tries, in order (the export's own weight
+#: left out): DAQP's proximal iterations reported feasible windows of the paper system
+#: infeasible with one weight and solved them with another (λ_g = 1e-3, y_ref = [3, -2]: 1e-3
+#: infeasible, 1e-5 solved; with a hard past window only 1e-6 did), and the weight 1e-3 ran
+#: into the iteration limit on oscillating-masses where 1e-5 solved. A small weight's loose
+#: answer is refused by the checks (residuals, polish, the ℓ1 duals' gap), not returned
+DAQP_FALLBACK_EPS_PROX = (1e-5, 1e-6, 1e-3)
 
 
 def _daqp_settings(ctrl: DeePC, solver_options: dict | None) -> dict[str, float | int]:

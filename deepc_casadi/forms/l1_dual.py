@@ -378,9 +378,10 @@ class L1Dual(QPForm):
         dict or None
         """
         if solver == "daqp":
-            # a wider proximal weight and more iterations than the library's solve uses
-            # (docs/performance.md, "Figures behind the code")
-            return {"daqp": {"eps_prox": 1e-3, "eta_prox": 1e-10, "iter_limit": 5000}}
+            # the library's proximal weight: the fastest of 1e-3, 1e-5, 1e-6 on the paper
+            # system and two zoo cases (docs/export.md); the C step's polish and certificate
+            # refuse a loose answer, its other weights are the retries
+            return {"daqp": {"eps_prox": 1e-6, "eta_prox": 1e-10, "iter_limit": 5000}}
         return None
 
     # -- new data (DeePC.update_data)
