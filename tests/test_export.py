@@ -465,13 +465,18 @@ def test_daqp_step_warm_starts_and_resets(exported):
 
 @pytest.mark.slow
 def test_daqp_false_infeasibility_is_retried(exported):
-    """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
-    window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
-    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's
-    (to 1e-9 after the active-set polish, to 1e-6 only without it)."""
+    """On the paper system DAQP's proximal iterations with the weight 1e-3 (the export's until
+    2026-12-25; now a retry) report the feasible window λ_g = 1e-3, y_ref = [3, -2]
+    infeasible: built without the fallback the step returns ESOLVER there; with it, the
+    second try solves it and the plan is DeePC.solve's (to 1e-9 after the active-set polish,
+    to 1e-6 only without it)."""
     solver, ctrl, d, _, u, y = _daqp_only(exported)
     if ctrl.reg_g != "l1":
         pytest.skip("the ℓ1 dual's window")
+    d = d.parent / f"{d.name}_eps1e-3"
+    ctrl.export_c(d, solver="daqp", solver_options={"daqp": {"eps_prox": 1e-3}})
+    proc = subprocess.run(_build_cmd(d), cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     ini, ref = (u[233:235], y[233:235]), [3.0, -2.0]
     params = ctrl.qp_data(*ini, ref, lambda_g=1e-3)["params"]
     proc = subprocess.run(
