@@ -487,6 +487,14 @@ def test_daqp_false_infeasibility_is_retried(exported):
     assert (rc, status) == (3, STATUS_ESOLVER)
     rc, status, out = _run(d, params)
     assert (rc, status) == (0, STATUS_OK) and out["attempts"][0] == 2
+    # the next call starts with the weight that solved this one: one try
+    line = " ".join(map(repr, params.tolist()))
+    run = subprocess.run(
+        ["./prog", "-s"], cwd=d, input=f"{line}\n{line}\n", capture_output=True, text=True
+    )
+    steps = [_parse("status " + b) for b in run.stdout.split("status ")[1:]]
+    assert [int(b["status"][0]) for b in steps] == [STATUS_OK] * 2
+    assert [int(b["attempts"][0]) for b in steps] == [2, 1]
     sol = ctrl.solve(*ini, ref, lambda_g=1e-3)
     np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
     # the fallback's proximal answer is 8.5e-7 off; the active-set polish makes it exact
