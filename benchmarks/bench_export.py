@@ -21,7 +21,7 @@ cases (``plants.zoo``, their ℓ1 settings), on the windows of the case's closed
 ``DeePC.make_step`` (proxqp), replayed in order.
 
 Run:  python benchmarks/bench_export.py [--out /tmp/bench_export] [--windows 8] [--budget 0.3]
-      [--cases daqp:l2:l1:b,osqp:l2:l2]
+      [--cases daqp:l2:l1:b,osqp:l2:l2,daqp:l1:l1:b:t]  (b: |u| <= 0.5, t: GENERAL_TERMS)
       python benchmarks/bench_export.py --compare [--steps 60] [--rounds 3] [--segment 20]
           [--zoo oscillating-masses,linear-3x3]
 """
@@ -51,6 +51,18 @@ CASES = [
 ]
 
 
+#: the terms of a case with the flag ``t`` (``daqp:l1:l1:b:t``)
+GENERAL_TERMS = {
+    "R_delta": 0.5,
+    "du_min": -0.2,
+    "du_max": 0.2,
+    "y_bounds": "soft",
+    "y_min": -2.0,
+    "y_max": 2.0,
+    "per_call_bounds": True,
+}
+
+
 def _prog(d: Path, params: np.ndarray, reps: int) -> dict:
     run = subprocess.run(
         ["./prog", "-t", str(reps), *map(repr, params.tolist())],
@@ -63,7 +75,9 @@ def _prog(d: Path, params: np.ndarray, reps: int) -> dict:
 
 def run_case(case: str, u, y, root: Path, windows: int, budget: float) -> dict:
     solver, reg_g, reg_y, *flag = case.split(":")
-    bounds = {"u_min": -0.5, "u_max": 0.5} if flag == ["b"] else {}
+    bounds = {"u_min": -0.5, "u_max": 0.5} if "b" in flag else {}
+    if "t" in flag:  # general terms: rate weight and limits, soft output bounds, per call
+        bounds |= GENERAL_TERMS
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y=reg_y, **bounds)
     d = root / case.replace(":", "_")
     t = time.perf_counter()
