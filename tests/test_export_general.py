@@ -277,6 +277,13 @@ def test_export_refusals_of_the_general_terms(paper_data, tmp_path):
     with pytest.raises(ValueError, match=r"qrqp.*lambda_u with reg_u='l1'"):
         slack.export_c(tmp_path / "x", solver="qrqp")
     assert not (tmp_path / "x").exists()
-    # the QP data of the full primal form export (no solver to refuse)
+    # the QP data of the full primal form export (no solver to refuse), parameters and terms
+    # stated in its README
     files = full.export_c(tmp_path / "data")
-    assert "deepc_qp_data.c" in files
+    readme = files["README.md"].read_text()
+    assert "deepc_qp_data.c" in files and "| `lambda_proj` |" in readme
+    for block in full.spec.param_slices():
+        assert f"| `{block}` |" in readme
+    assert f"#define DEEPC_QP_N_PARAMS {full.spec.n_params}" in (
+        files["deepc_qp_structure.h"].read_text()
+    )
