@@ -103,11 +103,12 @@ def _run(d, params) -> dict[str, np.ndarray]:
 
 
 def _per_call(ctrl: DeePC, k: int) -> dict:
-    """Time-varying input bounds for a controller with rows on every side (else none)."""
-    if not ctrl.spec.per_call_bounds:
-        return {}
+    """This call's bounds: time-varying upper input bounds (the controller has rows for
+    them), and output bounds where every side has rows."""
     hi = np.full((N, 2), U_BOUND)
     hi[: 3 + k % 4, 1] = 0.05 * (1 + k % 3)  # tight first steps on input 2
+    if not ctrl.spec.per_call_bounds:
+        return {"u_max": hi}
     return {"u_max": hi, "y_min": np.full((N, 2), -3.0)}
 
 
