@@ -745,6 +745,21 @@ def _param_table(ctrl: DeePC) -> str:
     )
 
 
+def _param_rule(spec) -> str:
+    """The README's sentence of what the C step's parameter check accepts."""
+    lam = "λ_g > 0" if spec.hard_window else "λ_g, λ_y > 0"
+    which = "every entry but the bound blocks" if spec.bound_params else "every entry"
+    rule = f"{which} finite and {lam}"
+    if spec.hard_window:
+        rule += " (λ_y is not read: a hard past window)"
+    if spec.bound_params:
+        rule += (
+            "; the bound blocks without NaN, each lower bound at most its upper one, finite or "
+            "±inf as the parameter table says for each side"
+        )
+    return rule
+
+
 def _bound_param_text(spec) -> dict[str, str]:
     """The README's meaning of the per-call bound blocks, with the rule the C step checks."""
     if not spec.bound_params:
@@ -830,6 +845,7 @@ def _solver_readme(
         par_rows=_param_table(ctrl),
         solve_text=solve_text,
         no_polish="" if solver == "daqp" else "no active-set polish, ",
+        param_rule=_param_rule(spec),
         generated_c=srcs[-1],
         tol=f"{DEFAULT_TOL:g}",
         status=status,
