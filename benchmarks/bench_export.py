@@ -18,7 +18,8 @@ each round from a cold start (``DeePC.reset``). Prints the median ms per step ov
 of all rounds, the steps each certified, the steps Python certified (daqp or proxqp) and the
 C step did not, and the largest plan difference. ``--zoo`` adds the same comparison on zoo
 cases (``plants.zoo``, their ℓ1 settings), on the windows of the case's closed loop driven by
-``DeePC.make_step`` (proxqp), replayed in order.
+``DeePC.make_step`` (proxqp), replayed in order, and on windows of a fresh open-loop run at
+random times (``plants.zoo.replay_windows``).
 
 Run:  python benchmarks/bench_export.py [--out /tmp/bench_export] [--windows 8] [--budget 0.3]
       [--cases daqp:l2:l1:b,osqp:l2:l2,daqp:l1:l1:b:t]  (b: |u| <= 0.5, t: GENERAL_TERMS)
@@ -251,15 +252,20 @@ def compare_zoo(name: str, root: Path, steps: int, rounds: int) -> None:
     case = zoo.build(name)
     kw = case.deepc_kwargs("l1")
     ctrls = {s: DeePC(**kw, solver=s) for s in ("daqp", "proxqp")}
-    windows = _closed_loop_windows(case, ctrls["proxqp"], steps)
+    sources = {
+        "closed-loop": _closed_loop_windows(case, ctrls["proxqp"], steps),
+        "replayed data": zoo.replay_windows(case, steps),
+    }
     d = root / f"compare_{name}"
     progs = _build_step(ctrls["daqp"], d, polish_variant=False)
-    res = _rounds(ctrls, d, progs, windows, rounds)
-    title = (
-        f"{case.name}, l1 (λ_g = {kw['lambda_g']:g}) / {case.reg_y}, T = {case.T}, "
-        f"T_ini = {case.T_ini}, N = {case.horizon}: {steps} closed-loop windows x {rounds} rounds"
-    )
-    _report(title, res, steps, rounds)
+    for label, windows in sources.items():
+        res = _rounds(ctrls, d, progs, windows, rounds)
+        title = (
+            f"{case.name}, l1 (λ_g = {kw['lambda_g']:g}) / {case.reg_y}, T = {case.T}, "
+            f"T_ini = {case.T_ini}, N = {case.horizon}: {len(windows)} {label} windows x "
+            f"{rounds} rounds"
+        )
+        _report(title, res, len(windows), rounds)
 
 
 def main() -> None:
