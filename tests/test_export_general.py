@@ -288,3 +288,29 @@ def test_export_refusals_of_the_general_terms(paper_data, tmp_path):
     assert f"#define DEEPC_QP_N_PARAMS {full.spec.n_params}" in (
         files["deepc_qp_structure.h"].read_text()
     )
+
+
+@pytest.mark.slow
+@needs_gcc
+@pytest.mark.parametrize(
+    ("case_id", "define"),
+    [("l1-all", "-DDEEPC_POLISH_REG=0"), ("l1-per_call", "-DDEEPC_PIN=0")],
+)
+def test_the_daqp_steps_remedies_are_needed(paper_data, tmp_path_factory, case_id, define):
+    """Without the regularized polish (its singular KKT system of a hard past window with
+    terminal steps) or the decoupled pinned multipliers (per-call bounds absent), the step
+    does not certify the false-infeasibility window that it certifies with them."""
+    case = next(c for c in CASES if c[0] == case_id)
+    ctrl, d, _ = _build(case, paper_data, tmp_path_factory)
+    _, params, out = _solve_pair(ctrl, d, WINDOWS[1])
+    assert int(out["status"][0]) == 0
+    makefile = (d / "Makefile").read_text()
+    srcs = makefile.split("$(CPPFLAGS) ")[1].split(" $(LDLIBS)")[0].split()
+    cmd = [GCC, "-std=c99", "-O1", define, "-Isolver/include", *srcs]
+    cmd += ["solver/lib/libdaqpstat.a", "-lm", "-o", "prog_without"]
+    proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = subprocess.run(
+        ["./prog_without", *map(repr, params.tolist())], cwd=d, capture_output=True, text=True
+    )
+    assert int(_parse(run.stdout)["status"][0]) != 0
