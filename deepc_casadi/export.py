@@ -870,6 +870,9 @@ def export_c(
     The data are frozen: the generated code holds the Hankel blocks (and everything computed
     from them) of the controller at the time of the call, as constants; a later
     :meth:`DeePC.update_data` does not change an export (export again for the new data).
+    The terms of the general problem export with them; the parameter vector is then
+    ``ctrl.qp_data(..., u_min=..., params=...)["params"]``, this call's bounds and the user
+    terms' parameters included (docs/export.md, "The general problem's terms").
 
     Parameters
     ----------
