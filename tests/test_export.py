@@ -357,8 +357,11 @@ def test_controller_status_checks(exported):
     assert np.any(out["residuals"] > 0)
     _, status, out_ok = _run(d, params)
     assert status == STATUS_OK
-    # the rejected plan; DAQP's step tried again (fallback proximal weight), so its last try's
-    assert out["attempts"][0] == 2
+    # the rejected plan; DAQP's step tried again (each fallback proximal weight), so its last
+    # try's
+    from deepc_casadi.export import DAQP_FALLBACK_EPS_PROX
+
+    assert out["attempts"][0] == 1 + len(DAQP_FALLBACK_EPS_PROX)
     np.testing.assert_allclose(out["u_plan"], out_ok["u_plan"], atol=1e-5)
 
 
@@ -462,13 +465,18 @@ def test_daqp_step_warm_starts_and_resets(exported):
 
 @pytest.mark.slow
 def test_daqp_false_infeasibility_is_retried(exported):
-    """On the paper system DAQP's proximal iterations (weight 1e-3) report the feasible
-    window λ_g = 1e-3, y_ref = [3, -2] infeasible: built without the fallback the step
-    returns ESOLVER there; with it, the second try solves it and the plan is DeePC.solve's
-    (to 1e-9 after the active-set polish, to 1e-6 only without it)."""
+    """On the paper system DAQP's proximal iterations with the weight 1e-3 (the export's until
+    2026-12-25; now a retry) report the feasible window λ_g = 1e-3, y_ref = [3, -2]
+    infeasible: built without the fallback the step returns ESOLVER there; with it, the
+    second try solves it and the plan is DeePC.solve's (to 1e-9 after the active-set polish,
+    to 1e-6 only without it)."""
     solver, ctrl, d, _, u, y = _daqp_only(exported)
     if ctrl.reg_g != "l1":
         pytest.skip("the ℓ1 dual's window")
+    d = d.parent / f"{d.name}_eps1e-3"
+    ctrl.export_c(d, solver="daqp", solver_options={"daqp": {"eps_prox": 1e-3}})
+    proc = subprocess.run(_build_cmd(d), cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     ini, ref = (u[233:235], y[233:235]), [3.0, -2.0]
     params = ctrl.qp_data(*ini, ref, lambda_g=1e-3)["params"]
     proc = subprocess.run(
@@ -479,6 +487,14 @@ def test_daqp_false_infeasibility_is_retried(exported):
     assert (rc, status) == (3, STATUS_ESOLVER)
     rc, status, out = _run(d, params)
     assert (rc, status) == (0, STATUS_OK) and out["attempts"][0] == 2
+    # the next call starts with the weight that solved this one: one try
+    line = " ".join(map(repr, params.tolist()))
+    run = subprocess.run(
+        ["./prog", "-s"], cwd=d, input=f"{line}\n{line}\n", capture_output=True, text=True
+    )
+    steps = [_parse("status " + b) for b in run.stdout.split("status ")[1:]]
+    assert [int(b["status"][0]) for b in steps] == [STATUS_OK] * 2
+    assert [int(b["attempts"][0]) for b in steps] == [2, 1]
     sol = ctrl.solve(*ini, ref, lambda_g=1e-3)
     np.testing.assert_allclose(out["u_plan"].reshape(12, 2), sol.u, atol=1e-6)
     # the fallback's proximal answer is 8.5e-7 off; the active-set polish makes it exact
@@ -940,4 +956,8 @@ def test_every_template_is_used_and_fully_rendered(paper_data, tmp_path, monkeyp
         for f in ctrl.export_c(tmp_path / str(k), solver=solver).values():
             if f.suffix in {".c", ".h", ".md", ""} and "solver" not in f.parts[-3:-1]:
                 assert "${" not in f.read_text(errors="replace"), f
+    # a general term: the README's table of the terms
+    ctrl = DeePC(u, y, T_ini=2, horizon=4, reg_g="l1", R_delta=1.0, codegen=False)
+    readme = ctrl.export_c(tmp_path / "general", solver="daqp")["README.md"].read_text()
+    assert "| `R_delta` |" in readme and "${" not in readme
     assert seen == templates
