@@ -51,7 +51,7 @@ import numpy as np
 from .codegen import generate_source
 from .compiler import code_size, opt_level
 from .fileio import atomic_copy, atomic_write_text
-from .problem import symbol_for
+from .problem import row_space_basis, symbol_for
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import DeePC
@@ -1117,10 +1117,10 @@ def _cost_function(ctrl: DeePC, cname: str) -> ca.Function:
     Raises
     ------
     ValueError
-        A ``reg_g`` or term the dual forms do not carry (``"projection"``, ``lambda_proj``).
+        A ``reg_g`` the dual forms do not carry (``"projection"``, ``"l2"``).
     """
     spec = ctrl.spec
-    if spec.reg_g != "l1" or spec.lambda_proj > 0:
+    if spec.reg_g != "l1":
         raise ValueError("internal error: the C certificate's cost is that of the l1 duals")
     m, pp, Ti, N = spec.m, spec.p, spec.T_ini, spec.N
     p = ca.SX.sym("p", spec.n_params)
@@ -1151,6 +1151,10 @@ def _cost_function(ctrl: DeePC, cname: str) -> ca.Function:
     if spec.y_bounds == "soft":
         over = ca.fmax(0, ca.fmax(yf - par("y_hi"), par("y_lo") - yf))
         J += spec.lambda_s * ca.sum1(over)
+    if spec.lambda_proj > 0:
+        B = ca.DM(row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol))
+        h = g - ca.mtimes(B, ca.mtimes(B.T, g))
+        J += spec.lambda_proj * ca.dot(h, h)
     if spec.extra is not None and spec.extra.has_cost:
         pe = par("extra") if "extra" in sl else ca.SX(0, 1)
         J += spec.extra.cost_fn(ca.vertcat(uf, yf, g), pe)

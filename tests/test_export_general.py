@@ -74,6 +74,7 @@ CASES = [
     ("l1-terminal", "daqp", "l1", {"terminal_steps": 2}, True),
     ("l1-per_call", "daqp", "l1", {"per_call_bounds": True}, True),
     ("l1-extra", "daqp", "l1", EXTRA, True),
+    ("l1-proj", "daqp", "l1", {"lambda_proj": 1.0}, True),
     ("l2-hard-osqp", "osqp", "l2", {"lambda_y": None, "terminal_steps": 2}, True),
     ("l2-per_call-qrqp", "qrqp", "l2", {"reg_y": "l2", "per_call_bounds": True}, True),
 ]
@@ -264,10 +265,13 @@ def test_certificate_cost_equals_the_python_cost(paper_data, terms):
 def test_export_refusals_of_the_general_terms(paper_data, tmp_path):
     """What a solver cannot do is refused before writing, naming the solver and the term."""
     _, u, y = paper_data
+    cost = DeePC(u, y, T_ini=T_INI, horizon=N, reg_g="l1", extra_cost=_near, **EXTRA,
+                 codegen=False)  # fmt: skip
+    with pytest.raises(ValueError, match=r"solver='daqp'.*extra_cost"):
+        cost.export_c(tmp_path / "x", solver="daqp")
+    with pytest.raises(ValueError, match=r"solver='osqp'.*reg_g='l1'"):
+        cost.export_c(tmp_path / "x", solver="osqp")
     full = DeePC(u, y, T_ini=T_INI, horizon=N, reg_g="l1", lambda_proj=1.0, codegen=False)
-    for solver in ("daqp", "osqp"):
-        with pytest.raises(ValueError, match=rf"solver='{solver}'.*lambda_proj"):
-            full.export_c(tmp_path / "x", solver=solver)
     with pytest.raises(ValueError, match=r"solver='qrqp'.*reg_g='l1'"):
         full.export_c(tmp_path / "x", solver="qrqp")
     kw = {"T_ini": T_INI, "horizon": N, "reg_g": "l2", "reg_y": "l2", "codegen": False}
@@ -278,8 +282,7 @@ def test_export_refusals_of_the_general_terms(paper_data, tmp_path):
     with pytest.raises(ValueError, match=r"qrqp.*lambda_u with reg_u='l1'"):
         slack.export_c(tmp_path / "x", solver="qrqp")
     assert not (tmp_path / "x").exists()
-    # the QP data of the full primal form export (no solver to refuse), parameters and terms
-    # stated in its README
+    # the QP data export (no solver to refuse), parameters and terms stated in its README
     files = full.export_c(tmp_path / "data")
     readme = files["README.md"].read_text()
     assert "deepc_qp_data.c" in files and "| `lambda_proj` |" in readme

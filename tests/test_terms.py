@@ -395,8 +395,13 @@ def test_export_c_refuses_what_its_solvers_cannot_do(data, tmp_path):
     u, y, _, _ = data
     ctrl = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l2", R_delta=1.0)
     assert "deepc_qp_data.c" in ctrl.export_c(tmp_path / "ok")
-    full = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l1", lambda_proj=1.0)
-    with pytest.raises(ValueError, match="solver='daqp'.*lambda_proj"):
+
+    def lone(uu, yy, g):  # a linear cost on g the dual cannot absorb: the full primal form
+        return 0.1 * ca.sum1(g)
+
+    full = DeePC(u, y, T_ini=T_INI, horizon=N, codegen=False, reg_g="l1", extra_cost=lone)
+    assert type(full.form).__name__ == "FullPrimal"
+    with pytest.raises(ValueError, match="solver='daqp'.*extra_cost"):
         full.export_c(tmp_path / "x", solver="daqp")
     assert not (tmp_path / "x").exists()
 

@@ -308,6 +308,29 @@ class L1DualTerms(L1Dual):
     )
     export_template = None
 
+    def check_export(self, solver: str) -> None:
+        """Refuse ``osqp`` (as :class:`L1Dual`) and a user cost: the dual carries its linear
+        part in shifted offsets, and the exported certificate lacks the constant that adds.
+
+        Parameters
+        ----------
+        solver : str
+            The conic plugin of the export.
+
+        Raises
+        ------
+        ValueError
+        """
+        super().check_export(solver)
+        if self.spec.extra is not None and self.spec.extra.has_cost:
+            raise ValueError(
+                f"export_c(solver={solver!r}) is refused for reg_g='l1' with an extra_cost: "
+                "the dual absorbs the cost's linear part into its offsets, and the exported "
+                "step's certificate does not carry the constant this adds (status 6 on the "
+                "paper system). Export it with reg_g='l2' or 'projection', or without the "
+                "extra_cost (extra_constraints export)."
+            )
+
     @classmethod
     def supports(cls, spec: ProblemSpec) -> bool:
         """``reg_g = "l1"`` with general terms, unless a user cost has a linear part this
