@@ -19,8 +19,12 @@ largest relative cost error ``(J - J_ref) / max(|J_ref|, 1e-9)`` of the certifie
 checked feasible to 1e-6 relative). For a case whose windows are all infeasible: each
 controller's status and its time relative to the median step of the feasible base case.
 
+OSQP's steps of one row (case, regularizer, source) are capped at ``--osqp-cap`` seconds in
+total (default 2 s; each call also gets it as its ``time_limit``): past it OSQP is not
+called on that row's remaining windows and its figures are printed as "— (> cap)".
+
 Run:  python benchmarks/bench_zoo.py [--quick] [--cases pulley,at-rest] [--windows 20]
-      [--steps 60] [--clean] [--solvers proxqp,daqp]
+      [--steps 60] [--clean] [--solvers proxqp,daqp] [--osqp-cap 2]
 """
 
 from __future__ import annotations
@@ -45,6 +49,8 @@ QUICK = {"windows": 5, "steps": 15}
 # per-case caps of the data windows (closed-loop steps: 3x) that keep one run's CPU time
 # bounded on the slow cases (docs/performance.md, "The zoo")
 CAPS = {"chain-scale": 2, "pulley-long": 3, "at-rest": 3, "tiny-windows": 4}
+# OSQP's ℓ1 steps take seconds each (docs/performance.md, "The zoo"): its total per row
+OSQP_CAP = 2.0
 
 
 class CvxpyDeePC:
@@ -147,14 +153,23 @@ def _sqrt(W: np.ndarray) -> np.ndarray:
 
 
 class Runner:
-    """All controllers and cvxpy solvers of one (case, regularizer), interleaved per window."""
+    """All controllers and cvxpy solvers of one (case, regularizer), interleaved per window.
 
-    def __init__(self, case: zoo.ZooCase, reg: str, solvers=None) -> None:
+    ``caps`` (seconds per solver name): a controller whose steps of one source of windows
+    have taken more than its cap in total is not called on the rest of them (its figures are
+    printed as "—"), and each of its calls gets the cap as its ``time_limit``.
+    """
+
+    def __init__(self, case: zoo.ZooCase, reg: str, solvers=None, caps=None) -> None:
         solvers = tuple(solvers or SOLVERS)
         kw = case.deepc_kwargs(reg)
         t0 = time.perf_counter()
         self.ctrls = {s: DeePC(**kw, solver=s) for s in solvers}
         self.build_s = time.perf_counter() - t0
+        self.caps = {n: c for n, c in (caps or {}).items() if n in self.ctrls}
+        for n, cap in self.caps.items():
+            self.ctrls[n].time_limit = cap
+        self.capped: set[str] = set()
         self.cvx = CvxpyDeePC(self.ctrls[solvers[0]])
         self.names = list(solvers) + list(CVXPY)
         self.rec = {n: {"t": [], "status": [], "J": []} for n in self.names}
@@ -167,6 +182,7 @@ class Runner:
             c.reset()
         self.rec = {n: {"t": [], "status": [], "J": []} for n in self.names}
         self.ref = []
+        self.capped = set()
 
     def window(self, u_ini, y_ini, r, drive: bool = False):
         """Every solver on one window (rotated order). With ``drive`` the first controller
@@ -180,6 +196,9 @@ class Runner:
         refs = []
         for n in order:
             rec = self.rec[n]
+            if n in self.capped or (n in self.caps and sum(rec["t"]) > self.caps[n]):
+                self.capped.add(n)  # its time on this source is spent: skipped
+                continue
             if n in self.ctrls:
                 ctrl = self.ctrls[n]
                 if drive and n == self.names[0]:
@@ -198,12 +217,19 @@ class Runner:
                 if J is not None:
                     refs.append(J)
         self.ref.append(min(refs) if refs else None)
+        for n in self.capped:  # aligned with the reference: a skipped window has no figure
+            self.rec[n]["t"].append(None)
+            self.rec[n]["status"].append(None)
+            self.rec[n]["J"].append(None)
         return u0
 
     def summary(self) -> dict:
         out = {}
         for n in self.names:
             rec = self.rec[n]
+            if n in self.capped:
+                out[n] = {"capped": True, "cap": self.caps[n], "statuses": collections.Counter()}
+                continue
             ok = [s in ("solved", cp.OPTIMAL) for s in rec["status"]]
             errs = [
                 (J - R) / max(abs(R), 1e-9)
@@ -244,10 +270,10 @@ def closed_loop(runner: Runner, case: zoo.ZooCase, steps: int, seed: int = 3):
     return us, ys
 
 
-def run_case(case: zoo.ZooCase, windows: int, steps: int, solvers=SOLVERS) -> list[dict]:
+def run_case(case: zoo.ZooCase, windows: int, steps: int, solvers=SOLVERS, caps=None) -> list[dict]:
     rows = []
     for reg in case.lambda_g:
-        runner = Runner(case, reg, solvers)
+        runner = Runner(case, reg, solvers, caps)
         w = min(windows, CAPS.get(case.name.removesuffix("-clean"), windows))
         s = min(steps, 3 * CAPS.get(case.name.removesuffix("-clean"), steps))
         sources = []
@@ -283,8 +309,16 @@ HEADER = (
 
 def _format_row(row: dict) -> str:
     r = row["res"]
-    cert = " / ".join(f"{100 * r[s]['cert']:.0f} %" if s in r else "—" for s in SOLVERS)
-    ms = " | ".join(f"{r[n]['ms']:.3g}" if n in r else "—" for n in (*SOLVERS, *CVXPY))
+
+    def shown(n, key, fmt):
+        if n not in r:
+            return "—"
+        if r[n].get("capped"):
+            return f"— (> {r[n]['cap']:g} s)"
+        return fmt(r[n][key])
+
+    cert = " / ".join(shown(s, "cert", lambda v: f"{100 * v:.0f} %") for s in SOLVERS)
+    ms = " | ".join(shown(n, "ms", lambda v: f"{v:.3g}") for n in (*SOLVERS, *CVXPY))
     base = r["proxqp"]["ms"]
     ratios = " | ".join(f"{r[n]['ms'] / base:.2g}x" for n in CVXPY)
     err = r["proxqp"]["err"]
@@ -329,6 +363,9 @@ def infeasible_report(case: zoo.ZooCase, rows: list[dict]) -> list[str]:
             if n not in row["res"]:
                 continue
             res = row["res"][n]
+            if res.get("capped"):
+                out.append(f"* {row['reg']} / {n}: not run past its cap of {res['cap']:g} s")
+                continue
             ref = base.get(row["reg"], {}).get(n, {}).get("ms", float("nan"))
             statuses = ", ".join(f"{v}x '{k}'" for k, v in res["statuses"].most_common(2))
             out.append(
@@ -350,6 +387,13 @@ def main(argv=None) -> None:
         default=",".join(SOLVERS),
         help="controllers' solvers (the first drives the closed loop; left out: '—')",
     )
+    ap.add_argument(
+        "--osqp-cap",
+        type=float,
+        default=OSQP_CAP,
+        help="seconds of OSQP steps per case, regularizer and source of windows (also each "
+        "call's time_limit); beyond it OSQP is skipped and printed as '—'",
+    )
     args = ap.parse_args(argv)
     windows, steps = args.windows, args.steps
     if args.quick:
@@ -369,7 +413,7 @@ def main(argv=None) -> None:
         for kw in variants:
             case = zoo.build(name, **kw)
             cases.append(case)
-            rows += run_case(case, windows, steps, solvers)
+            rows += run_case(case, windows, steps, solvers, {"osqp": args.osqp_cap})
     print("\nNot certified (status counts):")
     print("\n".join(_failures(rows)) or "none")
     for case in cases:

@@ -130,10 +130,13 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
         # working sets are re-initialised every step: without the equilibration (costlier
         # than the solve there), and up to SMALL_SET rows with a smaller initial penalty
         # μ_in (started near their solution, 6-15 instead of 13-18 iterations; larger sets
-        # need more with it, docs/performance.md); the full problem keeps the options as given
-        def factory(rows):
+        # need more with it, docs/performance.md); the full problem keeps the options as given.
+        # A dual with bound multipliers (``bounded``: their columns scaled over several
+        # octaves) keeps the equilibration: without it proxsuite ran to its iteration limit
+        # on working sets of rocket-like (docs/performance.md, "The zoo")
+        def factory(rows, bounded=False):
             mu_in = SMALL_SET_MU_IN if rows is not None and rows <= SMALL_SET else None
-            return cls({"preconditioner": False, "mu_in": mu_in, **options})
+            return cls({"preconditioner": bounded, "mu_in": mu_in, **options})
 
         return ScreenedBackend(factory, screen_rows, full=cls(options))
     if key in _NATIVE:

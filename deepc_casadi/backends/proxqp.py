@@ -13,11 +13,35 @@ from __future__ import annotations
 import numpy as np
 import proxsuite
 
-from ..concurrency import limit_openmp
+from ..concurrency import _openmp_runtimes, limit_openmp
 from .base import BIG, BackendResult, Option, QPBackend, dense
 
 # proxsuite's OpenMP pool does not survive fork: children get one OpenMP thread
 limit_openmp()
+# the OpenMP runtimes proxsuite loaded, whose thread count each solve sets (option "threads")
+_OMP = tuple(_openmp_runtimes())
+
+
+class _OmpThreads:
+    """``omp_set_num_threads(k)`` for the calling thread within the block, restored after
+    (the OpenMP setting is per calling thread: other threads and later code keep theirs)."""
+
+    def __init__(self, k: int | None) -> None:
+        self.k, self.old = k, None
+
+    def __enter__(self):
+        if self.k is not None and _OMP:
+            self.old = _OMP[0].omp_get_max_threads()
+            if self.old != self.k:
+                for lib in _OMP:
+                    lib.omp_set_num_threads(self.k)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.old is not None and self.old != self.k:
+            for lib in _OMP:
+                lib.omp_set_num_threads(self.old)
+
 
 __all__ = ["ProxQPBackend"]
 
@@ -29,7 +53,8 @@ class ProxQPBackend(QPBackend):
     ``dense_backend`` (a ``proxsuite.proxqp.dense.DenseBackend`` name, or ``"auto"``, the
     default: ``Automatic`` up to 128 rows, ``PrimalDualLDLT`` above), ``preconditioner``
     (Ruiz equilibration at setup), ``mu_in`` (initial inequality penalty, None: proxsuite's
-    default 0.1) and ``warm_start`` (start from the previous solution).
+    default 0.1), ``warm_start`` (start from the previous solution) and ``threads`` (OpenMP
+    threads of proxsuite's solve, default 1; None: the OpenMP runtime's setting).
     Bounds of magnitude ``>= 1e20`` (and ``±inf``) mean "no bound".
 
     Parameters
@@ -55,6 +80,9 @@ class ProxQPBackend(QPBackend):
         "preconditioner": True,
         # proxsuite's default (0.1); the screened ℓ1 working sets get 1e-3
         "mu_in": None,
+        # one OpenMP thread: with the runtime's default (one per core) the ℓ1 duals of the zoo
+        # took 3-4x the CPU time and wall time on a shared machine (docs/performance.md)
+        "threads": 1,
     }
 
     option_checks = {
@@ -68,6 +96,7 @@ class ProxQPBackend(QPBackend):
         ),
         "preconditioner": Option("bool"),
         "mu_in": Option("real", low=0.0, low_open=True, none=True),
+        "threads": Option("int", low=1, none=True),
     }
 
     def setup(self, P, q, A, b, C, l, u) -> None:
@@ -120,16 +149,17 @@ class ProxQPBackend(QPBackend):
         self._A = A if n_eq else None
         self._C = C if n_in else None
         self._n_eq, self._n_in = n_eq, n_in
-        self._qp.init(
-            P,
-            q,
-            self._A,
-            b if n_eq else None,
-            self._C,
-            np.clip(l, -BIG, BIG) if n_in else None,
-            np.clip(u, -BIG, BIG) if n_in else None,
-            compute_preconditioner=bool(self.options["preconditioner"]),
-        )
+        with _OmpThreads(self.options["threads"]):
+            self._qp.init(
+                P,
+                q,
+                self._A,
+                b if n_eq else None,
+                self._C,
+                np.clip(l, -BIG, BIG) if n_in else None,
+                np.clip(u, -BIG, BIG) if n_in else None,
+                compute_preconditioner=bool(self.options["preconditioner"]),
+            )
         self._warm = None
 
     def reset(self) -> None:
@@ -192,7 +222,8 @@ class ProxQPBackend(QPBackend):
         if self._n_in:
             kw["l"] = np.clip(l, -BIG, BIG)
             kw["u"] = np.clip(u, -BIG, BIG)
-        qp.update(**kw)
+        with _OmpThreads(self.options["threads"]):
+            qp.update(**kw)
         return self._run()
 
     def _solve_set_up(self, P, q, b, l, u) -> BackendResult:
@@ -201,12 +232,13 @@ class ProxQPBackend(QPBackend):
 
     def _run(self) -> BackendResult:
         qp = self._qp
-        if self.options["warm_start"] and self._warm is not None:
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
-            qp.solve(*self._warm)
-        else:
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            qp.solve()
+        with _OmpThreads(self.options["threads"]):
+            if self.options["warm_start"] and self._warm is not None:
+                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                qp.solve(*self._warm)
+            else:
+                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+                qp.solve()
         r = qp.results
         status = r.info.status
         out = proxsuite.proxqp.QPSolverOutput

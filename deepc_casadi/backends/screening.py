@@ -14,6 +14,15 @@ the dropped rows (they are inactive). So the backend solves with a working set o
    and solves again (warm-started), up to ``max_rounds`` times;
 3. solves the full problem when that does not settle it or the reduced solve fails.
 
+Variables bounded by a row ``0 <= c·x_j`` alone (the ℓ1 dual's bound multipliers μ, most
+of them 0: the bounds of the plan that are not reached) are screened too: a working set
+fixes them at 0 (their columns and rows left out) except those nonzero at, or near a wrong
+sign of their row multiplier at, the previous solution or the prediction. Fixing is a
+restriction, exact when every fixed variable's row multiplier — minus its reduced gradient
+``(Px + q + Aᵀy + Cᵀw)_j / c`` — has the sign of a lower bound; a variable whose multiplier
+has the wrong sign (a bound of the plan violated) is freed in the next round. Without a
+previous solution the first round keeps every row and fixes every such variable.
+
 The answer (``x`` and the multipliers scattered onto all rows) is then judged by the
 controller's checks exactly like an answer of the full problem.
 """
@@ -22,15 +31,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import BackendResult, QPBackend
+from .base import BIG, BackendResult, QPBackend, dense
 
 __all__ = ["ScreenedBackend"]
+
+_all, _any = np.logical_and.reduce, np.logical_or.reduce
 
 
 def _active(w: np.ndarray) -> np.ndarray:
     """Rows with a multiplier that is not round-off (proxsuite leaves ~1e-12 on inactive rows;
     the same relative threshold as the polish's active set)."""
     return np.abs(w) > 1e-9 * max(np.abs(w).max(initial=0.0), 1e-300)
+
+
+def _signed(w: np.ndarray, l: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Multipliers with the sign their rows allow (0 toward a missing side): proxsuite
+    accepts a warm start whose residuals are small as solved, whatever its signs."""
+    return np.clip(w, np.where(l > -BIG, -np.inf, 0.0), np.where(u < BIG, np.inf, 0.0))
 
 
 class ScreenedBackend(QPBackend):
@@ -57,9 +74,17 @@ class ScreenedBackend(QPBackend):
     max_rounds : int
         Reduced solves per step before the full problem is solved.
     tol : float
-        Absolute (scaled by ``1 + |bound|``) violation that sends a dropped row back in.
+        Absolute (scaled by ``1 + |bound|``) violation that sends a dropped row back in;
+        the same for a fixed variable's wrong-signed multiplier (scaled by ``1 + |q_j|``).
     full : QPBackend, optional
         Backend for the full problem (default ``factory(None)``).
+    screen_vars : bool
+        Also fix the variables bounded by a row ``0 <= c·x_j`` at 0 in the working sets; the
+        factory is then called ``factory(rows, bounded=True)``.
+    margin_vars : float
+        A fixable variable is kept free when its reduced gradient ``r`` at the previous
+        solution (or prediction) is at most ``margin_vars·(|q_j| + |q_j - r|)`` (its bound
+        of the plan within this fraction of being reached).
     """
 
     def __init__(
@@ -73,6 +98,8 @@ class ScreenedBackend(QPBackend):
         max_rounds: int = 6,
         tol: float = 1e-9,
         full: QPBackend | None = None,
+        screen_vars: bool = True,
+        margin_vars: float = 0.05,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -84,6 +111,9 @@ class ScreenedBackend(QPBackend):
         self.sizes = tuple(sorted(int(s) for s in sizes))
         self.max_rounds = int(max_rounds)
         self.tol = float(tol)
+        #: fix the variables bounded by a row ``0 <= c·x_j`` at 0 in the working sets
+        self.screen_vars = bool(screen_vars)
+        self.margin_vars = float(margin_vars)
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -169,9 +199,33 @@ class ScreenedBackend(QPBackend):
         # to keep in the cache (1.02x per step, interleaved A/B)
         self._Cs = self._Cd[r[0] : r[0] + r.size] if contiguous else self._Cd[r]
         self._n_in = n_in
+        self._Ad = np.zeros((0, self._Cd.shape[1])) if A is None else dense(A)
+        self._n_eq = self._Ad.shape[0]
+        self._Pfull = None
+        self._find_vars(l, u)
         self._full.setup(P, q, A, b, C, l, u)
         self._P_dirty = False
         self._prev = None
+
+    def _find_vars(self, l, u) -> None:
+        """The variables with a row ``0 <= c·x_j`` (c > 0) among the kept rows: the ones the
+        working sets may fix at 0 (the ℓ1 dual's bound multipliers μ)."""
+        n_in, n = self._Cd.shape
+        cand = np.zeros(n_in, dtype=bool)
+        if self.screen_vars:
+            cand[self._always] = True
+            cand &= np.count_nonzero(self._Cd, axis=1) == 1
+            cand &= (np.asarray(l) == 0.0) & ~(np.asarray(u) < BIG)
+        rows = np.flatnonzero(cand)
+        cols = np.argmax(np.abs(self._Cd[rows]), axis=1) if rows.size else rows
+        coef = self._Cd[rows, cols]
+        # one row per variable, a positive coefficient (a lower bound of x_j itself)
+        ok = coef > 0.0
+        rows, cols, coef = rows[ok], cols[ok], coef[ok]
+        cols, first = np.unique(cols, return_index=True)
+        self._vars, self._vrow, self._vcoef = cols, rows[first], coef[first]
+        self._free = np.setdiff1d(np.arange(n), self._vars)
+        self._always_free = np.setdiff1d(self._always, self._vrow)
 
     def reset(self) -> None:
         """Forget the previous solution (the next solve is a full one); reset the full backend."""
@@ -184,17 +238,59 @@ class ScreenedBackend(QPBackend):
         mid, half = 0.5 * (hi + lo), np.maximum(0.5 * (hi - lo), 1e-300)
         return np.abs(self._Cs @ x - mid) / half
 
-    def _pick(self, score: np.ndarray, must: np.ndarray, margin: float) -> np.ndarray | None:
-        """Working set: kept rows, ``must`` rows and the highest scores, padded to a size."""
-        n_need = self._always.size + must.size + int(np.count_nonzero(score >= margin))
-        size = next((s for s in self.sizes if n_need + 4 <= s < self._n_in), None)
+    def _pick(self, score, must: np.ndarray, margin: float, keep_v: np.ndarray):
+        """Working set: kept rows (but those of fixed variables), ``must`` rows and the highest
+        scores, padded to a size; every row when ``score`` is None or no size fits and some
+        variable is fixed; None when no size fits otherwise (the full problem)."""
+        always = np.concatenate([self._always_free, self._vrow[keep_v]])
+        n_all = always.size + self._rows.size
+        size = None
+        if score is not None:
+            n_need = always.size + must.size + int(np.count_nonzero(score >= margin))
+            size = next((s for s in self.sizes if n_need + 4 <= s < n_all), None)
         if size is None:
-            return None
+            if keep_v.all():
+                return None
+            return np.sort(np.concatenate([self._rows, always]))
         s = score.copy()
         s[must] = np.inf
-        k = size - self._always.size
+        k = size - always.size
         top = np.argpartition(-s, k - 1)[:k]
-        return np.concatenate([np.sort(self._rows[top]), self._always])
+        return np.concatenate([np.sort(self._rows[top]), np.sort(always)])
+
+    def _reduced_gradient(self, x, y, w, q) -> np.ndarray:
+        """``(Px + q + Aᵀy + Cᵀw)_j`` of the fixable variables without their own rows' terms:
+        a fixed variable's row multiplier is minus this over its coefficient."""
+        g = self._Pfull @ x + q + self._Cd.T @ w
+        if self._n_eq:
+            g += self._Ad.T @ y
+        return g[self._vars] - self._vcoef * w[self._vrow]
+
+    def _near_vars(self, x, y, w, q) -> np.ndarray:
+        """Fixable variables to keep free: nonzero at ``(x, y, w)``, or whose row multiplier
+        would have the wrong sign or lie within ``margin_vars`` of it (relative)."""
+        if not self._vars.size:
+            return np.zeros(0, dtype=bool)
+        xv = x[self._vars]
+        r = self._reduced_gradient(x, y, w, q)
+        qv = q[self._vars]
+        near = r <= self.margin_vars * (np.abs(qv) + np.abs(qv - r))
+        return near | _active(xv) | ~np.isfinite(r)
+
+    def _fixed_multipliers(self, x, y, w, q, keep_v) -> np.ndarray:
+        """Give each fixed variable's row the multiplier that makes the point stationary
+        (in ``w``); True where it has the wrong sign beyond ``tol``: that variable must be
+        free in the next working set."""
+        fixed = ~keep_v
+        if not fixed.any():
+            return np.zeros(keep_v.size, dtype=bool)
+        r = self._reduced_gradient(x, y, w, q)
+        bad = np.zeros(keep_v.size, dtype=bool)
+        bad[fixed] = r[fixed] < -self.tol * (1.0 + np.abs(q[self._vars[fixed]]))
+        # a wrong sign is left at 0: the point may seed a warm start
+        good = fixed & ~bad
+        w[self._vrow[good]] = -r[good] / self._vcoef[good]
+        return bad
 
     def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason):
         if self._prev is not None:
@@ -210,10 +306,12 @@ class ScreenedBackend(QPBackend):
         return BackendResult(x, y, w, False, f"time limit reached after {rounds} round(s)", iters)
 
     def solve(self, P, P_changed, q, b, l, u) -> BackendResult:
-        """Solve on working sets of rows, falling back to the full problem (module docstring).
+        """Solve on working sets of rows (and variables), falling back to the full problem
+        (module docstring).
 
-        The first solve after :meth:`setup` or :meth:`reset` is a full one. ``last_info`` records
-        the rounds and the working-set size (or why the full problem was solved).
+        The first solve after :meth:`setup` or :meth:`reset` keeps every row (a full solve
+        when no variable can be fixed). ``last_info`` records the rounds and the working-set
+        size (or why the full problem was solved).
 
         Parameters
         ----------
@@ -231,51 +329,92 @@ class ScreenedBackend(QPBackend):
             Solution and multipliers (upper side positive); ``ok=False`` when the solver fails.
         """
         self._P_dirty |= P_changed
+        if P_changed or self._Pfull is None:
+            self._Pfull = dense(P)
         # a prediction is for this step only, whichever branch solves it
         hint, self._hint = self._hint, None
-        if self._prev is None:
+        vr = self._vrow
+        fixable = bool(vr.size) and _all(l[vr] == 0.0) and not _any(u[vr] < BIG)
+        if self._prev is None and not fixable:
             res = self._solve_full(P, False, q, b, l, u, 0, "no previous solution")
             self._prev = (res.x, res.y, res.w) if res.ok else None
             return res
-        x0, y0, w0 = self._prev
-        if hint is not None and np.isfinite(hint[0]).all():
-            # the warm start stays the previous solution (feasible, right signs): starting
-            # from the prediction measured no faster
-            score, margin = self._closeness(hint[0], l, u), self.margin
+        if self._prev is None:
+            # no solution to pick rows around: every row, the bound variables fixed at 0
+            # (a cold start)
+            n_in, n = self._Cd.shape
+            x0, y0, w0 = np.zeros(n), np.zeros(self._n_eq), np.zeros(n_in)
+            score, margin, must = None, 0.0, np.zeros(0, dtype=int)
+            keep_v = np.zeros(vr.size, dtype=bool)
         else:
-            score, margin = self._closeness(x0, l, u), self.margin_previous
-        must = np.flatnonzero(_active(w0[self._rows]))
+            x0, y0, w0 = self._prev
+            if hint is not None and np.isfinite(hint[0]).all():
+                # the warm start stays the previous solution (feasible, right signs): starting
+                # from the prediction measured no faster
+                score, margin = self._closeness(hint[0], l, u), self.margin
+                keep_v = self._near_vars(*hint, q) | self._near_vars(x0, y0, w0, q)
+            else:
+                score, margin = self._closeness(x0, l, u), self.margin_previous
+                keep_v = self._near_vars(x0, y0, w0, q)
+            must = np.flatnonzero(_active(w0[self._rows]))
+            if not fixable:
+                keep_v = np.ones(vr.size, dtype=bool)
+        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v)
+
+    def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v) -> BackendResult:
+        """The working-set rounds from ``start`` (module docstring), then the full problem."""
+        x0, y0, w0 = start
         iters, solved_any = 0, False
+        cold = score is None  # the first round without a warm start
         for rounds in range(1, self.max_rounds + 1):
             if solved_any and self._late():
                 return self._out_of_time(x0, y0, w0, rounds - 1, iters)
-            W = self._pick(score, must, margin)
+            V = np.concatenate([self._free, self._vars[keep_v]])
+            W = self._pick(score, must, margin, keep_v)
             if W is None:
                 break
             be = self._by_size.get(W.size)
             if be is None:
-                be = self._by_size[W.size] = self._factory(W.size)
-            r = be.setup_and_solve(P, q, self._A, b, self._Cd[W], l[W], u[W], (x0, y0, w0[W]))
-            solved_any = True
+                # (a factory of one argument where no variable can be fixed)
+                made = self._factory(W.size, bounded=True) if self._vars.size else None
+                be = self._by_size[W.size] = made or self._factory(W.size)
+            Vs = np.sort(V)
+            fixed = Vs.size < x0.size
+            Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
+            Aw = self._Ad[:, Vs] if fixed else self._Ad
+            Cw = self._Cd[np.ix_(W, Vs)] if fixed else self._Cd[W]
+            warm = None if cold else (x0[Vs], y0, _signed(w0[W], l[W], u[W]))
+            r = be.setup_and_solve(Pw, q[Vs], Aw, b, Cw, l[W], u[W], warm)
+            solved_any, cold = True, False
             iters += r.iterations
             if not (r.ok and np.isfinite(r.x).all()):
                 break
-            Cx = self._Cd @ r.x
-            slack = self.tol * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
-            bad = (Cx > u + slack) | (Cx < l - slack)
+            x = np.zeros(x0.size)
+            x[Vs] = r.x
             w = np.zeros(self._Cd.shape[0])
             w[W] = r.w
-            if not bad.any():
-                self._prev = (r.x, r.y, w)
-                self.last_info = {"rounds": rounds, "rows": int(W.size)}
-                return BackendResult(r.x, r.y, w, True, r.status, iters)
-            # violated rows (and the active ones) must be in the next working set
+            Cx = self._Cd @ x
+            slack = self.tol * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
+            bad = (Cx > u + slack) | (Cx < l - slack)
+            bad_v = self._fixed_multipliers(x, r.y, w, q, keep_v)
+            if not (bad.any() or bad_v.any()):
+                self._prev = (x, r.y, w)
+                info = {"rounds": rounds, "rows": int(W.size)}
+                if self._vars.size:
+                    info["variables"] = int(Vs.size)
+                self.last_info = info
+                return BackendResult(x, r.y, w, True, r.status, iters)
+            # the next working set keeps this one's rows (re-picking from the new scores let
+            # the sets shrink and grow back, more rounds) and adds the violated rows; the
+            # fixed variables whose multiplier has the wrong sign become free
             in_rows = np.zeros(self._Cd.shape[0], dtype=bool)
-            in_rows[W[_active(r.w)]] = True
+            in_rows[W] = True
             in_rows |= bad
             must = np.flatnonzero(in_rows[self._rows])
-            score = self._closeness(r.x, l, u)
-            x0, y0, w0 = r.x, r.y, w
+            if score is not None:
+                score = self._closeness(x, l, u)
+            keep_v = keep_v | bad_v
+            x0, y0, w0 = x, r.y, w
         else:
             rounds = self.max_rounds
         self._prev = (x0, y0, w0)
