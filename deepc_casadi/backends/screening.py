@@ -275,7 +275,9 @@ class ScreenedBackend(QPBackend):
         r = self._reduced_gradient(x, y, w, q)
         qv = q[self._vars]
         near = r <= self.margin_vars * (np.abs(qv) + np.abs(qv - r))
-        return near | _active(xv) | ~np.isfinite(r)
+        # nonzero against the whole point's scale (all μ may be round-off, ~1e-12)
+        big = np.abs(xv) > 1e-9 * max(np.abs(x).max(initial=0.0), 1e-300)
+        return near | big | ~np.isfinite(r)
 
     def _fixed_multipliers(self, x, y, w, q, keep_v) -> np.ndarray:
         """Give each fixed variable's row the multiplier that makes the point stationary
@@ -364,10 +366,11 @@ class ScreenedBackend(QPBackend):
             must = np.flatnonzero(_active(w0[self._rows]))
             if not fixable:
                 keep_v = np.ones(vr.size, dtype=bool)
-        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v)
+        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
 
-    def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v) -> BackendResult:
-        """The working-set rounds from ``start`` (module docstring), then the full problem."""
+    def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v, grow) -> BackendResult:
+        """The working-set rounds from ``start`` (module docstring), then the full problem;
+        with ``grow`` each round keeps the rows of the previous one."""
         x0, y0, w0 = start
         iters, solved_any = 0, False
         cold = score is None  # the first round without a warm start
@@ -409,11 +412,12 @@ class ScreenedBackend(QPBackend):
                     info["variables"] = int(Vs.size)
                 self.last_info = info
                 return BackendResult(x, r.y, w, True, r.status, iters)
-            # the next working set keeps this one's rows (re-picking from the new scores let
-            # the sets shrink and grow back, more rounds) and adds the violated rows; the
-            # fixed variables whose multiplier has the wrong sign become free
+            # the next working set keeps this one's active rows, or all its rows on a dual
+            # with bounds (re-picked from the new scores, the sets shrank and grew back there:
+            # more rounds; on the unbounded pulley's dual they shrink back to 32 rows), and
+            # adds the violated rows; the fixed variables of wrong sign become free
             in_rows = np.zeros(self._Cd.shape[0], dtype=bool)
-            in_rows[W] = True
+            in_rows[W if grow else W[_active(r.w)]] = True
             in_rows |= bad
             must = np.flatnonzero(in_rows[self._rows])
             if score is not None:
