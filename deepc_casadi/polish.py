@@ -36,6 +36,55 @@ def _relative_excess(Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return (Cx - hi) / dh, (lo - Cx) / dl
 
 
+class _ReducedLU:
+    """LU solves of a KKT matrix ``K`` with the variables fixed by active unit rows
+    (``c·x_j = rhs``) eliminated: the LU is of the other rows and columns only, the fixed
+    variables and their rows' multipliers are recovered from their own equations (exact).
+
+    The ℓ1 dual's bound multipliers at 0 are most of its active rows: its KKT systems are
+    ~2-3x smaller this way (docs/performance.md, "The zoo").
+    """
+
+    def __init__(self, K, n, ev, er, ce, Kmax) -> None:
+        keep = np.ones(K.shape[0], dtype=bool)
+        keep[ev], keep[er] = False, False
+        self.R, self.ev, self.er, self.ce = np.flatnonzero(keep), ev, er, ce
+        R = self.R
+        # the blocks the solves use, cut once per factorization
+        self.K_Re, self.K_eR, self.K_ee = K[np.ix_(R, ev)], K[np.ix_(ev, R)], K[np.ix_(ev, ev)]
+        KR = K[np.ix_(R, R)]
+        # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
+        # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
+        # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
+        # residuals that refinement could not remove.
+        # LAPACK's getrf directly (scipy's lu_factor wrapper and its warning filter cost more
+        # than the factorization of these ~80 x 80 systems); a singular K is expected
+        # (degenerate active sets) and handled just below
+        lu, piv, _ = dgetrf(KR)
+        if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:
+            delta = 1e-11 * Kmax
+            sign = np.where(self.R < n, 1.0, -1.0)
+            Kreg = KR.copy()
+            Kreg[np.arange(self.R.size), np.arange(self.R.size)] += delta * sign
+            lu, piv, info = dgetrf(Kreg)
+            if info != 0:
+                raise sla.LinAlgError("singular regularized KKT matrix")
+        self.lu, self.piv = lu, piv
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """``K⁻¹ rhs`` (one right-hand side or several, as columns)."""
+        if not self.ev.size:
+            return dgetrs(self.lu, self.piv, rhs)[0]
+        R, ev, er = self.R, self.ev, self.er
+        ce = self.ce if rhs.ndim == 1 else self.ce[:, None]
+        x_e = rhs[er] / ce
+        z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re @ x_e)[0]
+        out = np.empty_like(rhs, dtype=float)
+        out[R], out[ev] = z, x_e
+        out[er] = (rhs[ev] - self.K_eR @ z - self.K_ee @ x_e) / ce
+        return out
+
+
 class ActiveSetPolisher:
     """Exact KKT solve on the active set of ``min ½xᵀPx + qᵀx, Ax = b, lo <= Cx <= hi``.
 
@@ -86,24 +135,29 @@ class ActiveSetPolisher:
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
         Kmax = max(_max(np.abs(K), axis=None, initial=0.0), 1.0)
-        # LAPACK's getrf directly (scipy's lu_factor wrapper and its warning filter cost more
-        # than the factorization of these ~80 x 80 systems); a singular K is expected
-        # (degenerate active sets) and handled just below
-        lu, piv, _ = dgetrf(K)
-        if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:
-            delta = 1e-11 * Kmax
-            Kreg = K.copy()
-            Kreg[np.arange(n), np.arange(n)] += delta
-            Kreg[np.arange(n, n + k), np.arange(n, n + k)] -= delta
-            lu, piv, info = dgetrf(Kreg)
-            if info != 0:
-                raise sla.LinAlgError("singular regularized KKT matrix")
-        lu = (lu, piv)
+        lu = _ReducedLU(K, n, *self._eliminated(up, dn, n), Kmax)
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return entry
+
+    def _eliminated(self, up: np.ndarray, dn: np.ndarray, n: int):
+        """Positions in the KKT matrix of the variables fixed by an active unit row and of
+        those rows, and the rows' coefficients (a variable with two active rows is kept)."""
+        if self.unit_rows is None:
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
+        rows, cols, coefs = self.unit_rows
+        act = np.flatnonzero(up ^ dn)  # a row on both sides (pinned) is kept
+        # the KKT's row of each active C row: equalities first, then up, then dn rows
+        pos = np.empty(up.size, dtype=int)
+        n_up = int(np.count_nonzero(up))
+        pos[up] = n + self.A.shape[0] + np.arange(n_up)
+        pos[dn] = n + self.A.shape[0] + n_up + np.arange(int(np.count_nonzero(dn)))
+        on = np.isin(rows, act)
+        r, c, k = rows[on], cols[on], coefs[on]
+        once = np.bincount(c, minlength=n)[c] == 1
+        return c[once], pos[r[once]], k[once]
 
     def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0, active=None, repair=True):
         """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``).
@@ -258,7 +312,7 @@ class ActiveSetPolisher:
             return self._fail("singular KKT system")
         rhs = np.concatenate([-q, b, hi[up], lo[dn]])
         # LAPACK's getrs directly: scipy's lu_solve wrapper costs more than the solve here
-        sol = dgetrs(lu[0], lu[1], rhs)[0]
+        sol = lu.solve(rhs)
         rscale = 1e-14 * (1.0 + _max(np.abs(rhs), axis=None, initial=0.0))
         # iterative refinement on the exact system, whose last residual verifies stationarity
         # and the active rows; it stops at round-off (a stalled residual gains nothing) and
@@ -268,7 +322,7 @@ class ActiveSetPolisher:
         for _ in range(5):
             if not rmax > rscale:  # also leaves the loop on NaN, caught just below
                 break
-            step = sol + dgetrs(lu[0], lu[1], res)[0]
+            step = sol + lu.solve(res)
             res_step = rhs - K @ step
             r_step = _max(np.abs(res_step), axis=None, initial=0.0)
             if not r_step < rmax:  # no progress (or NaN): keep the best iterate
@@ -379,9 +433,9 @@ class ActiveSetPolisher:
         """
         up, dn = self.active_sets(w, lo, hi)
         K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
-        sol = sla.lu_solve(lu, rhs, check_finite=False)
+        sol = lu.solve(rhs)
         for _ in range(3):
-            sol += sla.lu_solve(lu, rhs - K @ sol, check_finite=False)
+            sol += lu.solve(rhs - K @ sol)
         n, n_eq, n_up = P.shape[0], self.A.shape[0], int(up.sum())
         dw = np.zeros((self.C.shape[0],) + rhs.shape[1:])
         dw[up] = sol[n + n_eq : n + n_eq + n_up]
