@@ -299,3 +299,98 @@ def test_qpsolvers_multipliers_follow_the_library_convention():
     np.testing.assert_allclose(res.x, z_ref, atol=1e-6 * (1 + np.abs(z_ref).max()))
     np.testing.assert_allclose(res.w, w_ref, atol=1e-5 * (1 + np.abs(w_ref).max()))
     np.testing.assert_allclose(res.y, y_ref, atol=1e-5 * (1 + np.abs(y_ref).max()))
+
+
+def test_screening_fixes_nonnegative_variables_and_frees_the_wrong_ones():
+    """``min ½xᵀPx - cᵀx, x >= 0`` (unit rows; P = I + a coupling of rank one) plus 40
+    screenable rows ``|a_iᵀx| <= 100`` that never bind, for new targets c: every answer is
+    the optimum (cvxpy, Clarabel); a solve from a previous solution fixes coordinates at 0
+    (fewer variables than the QP has) and, where the coupling moves them, frees those whose
+    multiplier has the wrong sign in another round."""
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends.proxqp import ProxQPBackend
+    from deepc_casadi.backends.screening import ScreenedBackend
+
+    rng = np.random.default_rng(2)
+    n, n_rows = 12, 40
+    G = rng.normal(size=(n_rows, n))
+    C = np.vstack([G, np.eye(n)])
+    lo = np.concatenate([np.full(n_rows, -100.0), np.zeros(n)])
+    hi = np.concatenate([np.full(n_rows, 100.0), np.full(n, np.inf)])
+    v = np.ones(n) / np.sqrt(n)
+    Pd = np.eye(n) + 20.0 * np.outer(v, v)
+    P = sp.csc_matrix(Pd)
+    none = sp.csc_matrix((0, n))
+    seen = []
+
+    def factory(rows, bounded=False):
+        seen.append(bounded)
+        return ProxQPBackend({})
+
+    be = ScreenedBackend(factory, np.arange(n_rows), sizes=(16, 24, 32))
+    be.setup(P, np.zeros(n), none, np.zeros(0), sp.csc_matrix(C), lo, hi)
+    np.testing.assert_array_equal(be._vars, np.arange(n))
+    rounds, fixed = [], []
+    for k in range(8):
+        c = rng.normal(size=n) + (2.0 if k % 2 else -0.5)
+        res = be.solve(P, False, -c, np.zeros(0), lo, hi)
+        assert res.ok, res.status
+        x = cp.Variable(n)
+        cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, Pd) - c @ x), [x >= 0]).solve(
+            solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11
+        )
+        np.testing.assert_allclose(res.x, x.value, atol=1e-6)
+        # stationarity with the fixed variables' multipliers filled in (lower side: <= 0)
+        np.testing.assert_allclose(Pd @ res.x - c + C.T @ res.w, 0.0, atol=1e-7)
+        assert np.all(res.w[n_rows:] <= 1e-9)
+        if k:  # (the first solve: no previous solution, no free variable: a full one)
+            assert "full" not in be.last_info, be.last_info
+            rounds.append(be.last_info["rounds"])
+            fixed.append(n - be.last_info["variables"])
+    assert max(fixed) > 0 and max(rounds) >= 2, (fixed, rounds)
+    assert len(seen) > 1 and all(seen[1:])  # (seen[0]: the full problem's backend)
+
+
+def test_proxqp_runs_on_the_threads_asked_and_restores_the_setting():
+    """The ``threads`` option: refused when not a positive integer; a solve leaves the
+    calling thread's OpenMP setting as it was."""
+    import scipy.sparse as sp
+
+    from deepc_casadi.backends import proxqp as pqb
+
+    for bad in (0, -1, 1.5, "one"):
+        with pytest.raises((TypeError, ValueError), match="threads"):
+            pqb.ProxQPBackend({"threads": bad})
+    if not pqb._OMP:
+        pytest.skip("no OpenMP runtime loaded")
+    before = pqb._OMP[0].omp_get_max_threads()
+    seen = []
+    real = pqb._OmpThreads.__enter__
+
+    def spy(self):
+        out = real(self)
+        seen.append(pqb._OMP[0].omp_get_max_threads())
+        return out
+
+    be = pqb.ProxQPBackend({"threads": 1})
+    P = sp.identity(3, format="csc")
+    C = sp.csc_matrix(np.eye(3))
+    try:
+        pqb._OmpThreads.__enter__ = spy
+        be.setup(
+            P,
+            -np.ones(3),
+            sp.csc_matrix((0, 3)),
+            np.zeros(0),
+            C,
+            -np.ones(3) * 0.5,
+            np.ones(3) * 0.5,
+        )
+        res = be.solve(P, False, -np.ones(3), np.zeros(0), -np.ones(3) * 0.5, np.ones(3) * 0.5)
+    finally:
+        pqb._OmpThreads.__enter__ = real
+    assert res.ok
+    np.testing.assert_allclose(res.x, 0.5, atol=1e-8)
+    assert seen and set(seen) == {1}
+    assert pqb._OMP[0].omp_get_max_threads() == before

@@ -417,3 +417,33 @@ def test_a_failed_polish_states_each_reason_once():
     assert out is None
     assert "active-set steps" not in pol.last_reason, pol.last_reason
     assert pol.last_reason.count("rows with multiplier > slack") <= 1, pol.last_reason
+
+
+def test_eliminating_active_unit_rows_gives_the_full_kkt_solution():
+    """Variables fixed by an active unit row (``x_j >= 0``, as the ℓ1 dual's bound
+    multipliers) are eliminated from the KKT factorization: the point, the multipliers and
+    the sensitivities' KKT solve equal those of the polisher without unit rows (one LU of the
+    whole KKT matrix), on a QP with a singular Hessian and general rows."""
+    rng = np.random.default_rng(5)
+    n, n_gen = 10, 12
+    P = _hessian(rng, n, 4, True)
+    G = rng.normal(size=(n_gen, n))
+    C = np.vstack([G, np.eye(n)])  # general rows, then x_j >= 0 for every j
+    A = np.zeros((0, n))
+    rows = np.arange(n_gen, n_gen + n)
+    unit = (rows, np.arange(n), np.ones(n))
+    # an active set with most unit rows at their bound, one general row up, one down
+    up, dn = np.zeros(n_gen + n, bool), np.zeros(n_gen + n, bool)
+    up[0], dn[1] = True, True
+    dn[rows[:7]] = True
+    whole = ActiveSetPolisher(A, C)
+    reduced = ActiveSetPolisher(A, C, unit)
+    assert reduced._eliminated(up, dn, n)[0].size == 7
+    K, lu_whole = whole._factor((0, up.tobytes(), dn.tobytes()), P, up, dn)
+    K2, lu_red = reduced._factor((0, up.tobytes(), dn.tobytes()), P, up, dn)
+    np.testing.assert_array_equal(K, K2)
+    rhs = rng.normal(size=(K.shape[0], 3))
+    ref = sla.solve(K, rhs)
+    np.testing.assert_allclose(lu_red.solve(rhs), ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(lu_red.solve(rhs[:, 0]), ref[:, 0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(lu_whole.solve(rhs), ref, rtol=1e-9, atol=1e-9)

@@ -372,6 +372,8 @@ class ScreenedBackend(QPBackend):
         """The working-set rounds from ``start`` (module docstring), then the full problem;
         with ``grow`` each round keeps the rows of the previous one."""
         x0, y0, w0 = start
+        if not self._free.size and not keep_v.any():
+            keep_v = np.ones_like(keep_v)  # a QP of no variable is not one for the solver
         iters, solved_any = 0, False
         cold = score is None  # the first round without a warm start
         for rounds in range(1, self.max_rounds + 1):
