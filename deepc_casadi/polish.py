@@ -306,6 +306,9 @@ class ActiveSetPolisher:
         n = P.shape[0]
         self.last_point = None
         up, dn = active
+        # a reused active set may name a row whose side this call leaves unbounded (±inf)
+        if not (np.isfinite(hi[up]).all() and np.isfinite(lo[dn]).all()):
+            return self._fail("an active row has no bound in this call")
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
         except (ValueError, sla.LinAlgError):

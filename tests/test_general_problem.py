@@ -617,9 +617,12 @@ def test_per_call_bounds_any_shape_and_inf(call, ctor, reg_g, solver):
     np.testing.assert_allclose(u0, ref["u"][0], atol=PLAN_ATOL * (1 + np.abs(ref["u"]).max()))
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_a_per_call_inf_removes_a_binding_constructor_bound():
     """The tight constructor ``y_max`` binds; ``y_max=inf`` per call gives the unbounded
-    problem's lower cost, the next call without it the constructor's again."""
+    problem's lower cost, the next call without it the constructor's again (the reused
+    active set of the bounded call names rows this call leaves unbounded: no inf reaches
+    the polish's KKT solve)."""
     pb = Problem(10)
     kw = dict(Q=pb.Q, R=0.5, lambda_g=0.2, lambda_y=50.0, reg_g="l1", R_delta=0.3)
     ctrl = DeePC(pb.u, pb.y, T_ini=T_INI, horizon=N, y_max=0.05, **kw)
