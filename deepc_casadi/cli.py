@@ -357,6 +357,7 @@ def _experiment_options(args, default_out: str) -> RunOptions:
         data_sets=getattr(args, "data_sets", None),
         data_method=getattr(args, "data_method", None),
         solver=args.solver,
+        data=getattr(args, "data", "fixed"),
         progress=not args.quiet and sys.stderr.isatty(),
         command="deepc-casadi " + " ".join(args.argv),
     )
@@ -450,6 +451,14 @@ def _parser() -> argparse.ArgumentParser:
         choices=["mpc"],
         help="add the model-based reference row: MPC with the true model (same horizon, "
         "weights, bounds and past window)",
+    )
+    c.add_argument(
+        "--data",
+        choices=["fixed", "online", "both"],
+        default="fixed",
+        help="the controllers' data: fixed (default) for the whole run, online (replaced from "
+        "the closed loop every 10 steps, with a probe; docs/closed_loop.md §8) or both (every "
+        "tuner run both ways, compared in the summary)",
     )
     c.add_argument("--sarsa-samples", type=int, help="S-DeePC training: samples per λ_g value")
     c.add_argument("--hunt-epochs", type=int, help="DeePC-Hunt training epochs")

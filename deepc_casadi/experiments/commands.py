@@ -43,6 +43,10 @@ __all__ = [
     "sensitivity",
     "train_sarsa",
     "parse_tuners",
+    "DATA_MODES",
+    "ONLINE_EVERY",
+    "ONLINE_PROBE_SHARE",
+    "online_policy",
 ]
 
 #: The built-in tuners' names and their short titles (the registry holds the entries).
@@ -60,6 +64,15 @@ SIZES = {
     "default": dict(seeds=2, data_sets=1, steps=None),
     "full": dict(seeds=5, data_sets=5, steps=None),
 }
+
+#: ``compare(opts.data=...)``: the controller's data kept (``"fixed"``), replaced from the
+#: closed loop (``"online"``, :func:`online_policy`), or every tuner run both ways (``"both"``)
+DATA_MODES = ("fixed", "online", "both")
+#: online data: controlled steps between two updates of the controller's data
+ONLINE_EVERY = 10
+#: online data: the probing signal's standard deviation as a share of the standard deviation
+#: of the scenario's identification input (its ``data["variance"]``)
+ONLINE_PROBE_SHARE = 1.0 / 3.0
 
 
 @dataclass(frozen=True)
@@ -91,6 +104,10 @@ class RunOptions:
         :attr:`~deepc_casadi.experiments.Scenario.data_method` (None: the scenario's).
     solver : str
         QP solver of the controllers (daqp: the fastest certified one on these problems).
+    data : {"fixed", "online", "both"}
+        ``compare`` only: the controllers keep the data they were built on (default), or
+        replace them from the closed loop (:func:`online_policy`), or every tuner is run
+        both ways (its online runs named ``<tuner>@online``).
     progress : bool
         Show progress bars.
     command : str
@@ -107,6 +124,7 @@ class RunOptions:
     data_sets: int | None = None
     data_method: str | None = None
     solver: str = "daqp"
+    data: str = "fixed"
     progress: bool = False
     command: str = ""
 
@@ -124,6 +142,8 @@ class RunOptions:
         from ..validation import check_solver_name
 
         check_solver_name(self.solver, "--solver")
+        if self.data not in DATA_MODES:
+            raise ValueError(f"--data must be one of {', '.join(DATA_MODES)}, got {self.data!r}")
         from .scenarios import DATA_METHODS
 
         if self.data_method is not None and self.data_method not in DATA_METHODS:
@@ -311,6 +331,49 @@ def _entries(tuners) -> dict[str, TunerEntry]:
     return out
 
 
+def online_policy(sc: Scenario, seed: int):
+    """The data policy of the online runs of ``compare``: the documented defaults.
+
+    Every :data:`ONLINE_EVERY` controlled steps, once the run has as many samples as the
+    controller's data (the first update: after that many steps), the data are replaced by
+    the last ones of the closed loop (:class:`~deepc_casadi.online.OnlineData`), with a
+    Gaussian probing signal of :data:`ONLINE_PROBE_SHARE` times the identification input's
+    standard deviation added to every controlled input; no excitation margin beyond the
+    persistency check. A run shorter than the data length never updates (its
+    ``data_updates`` is 0 in ``runs.csv``).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario (its ``data["variance"]``).
+    seed : int
+        The run's noise seed; the probe draws from a stream derived from it.
+
+    Returns
+    -------
+    OnlineData
+    """
+    from ..online import OnlineData
+
+    probe = ONLINE_PROBE_SHARE * math.sqrt(float(sc.data.get("variance", 0.0)))
+    probe_seed = int(np.random.SeedSequence([int(seed), 2]).generate_state(1, np.uint64)[0] >> 1)
+    return OnlineData(every=ONLINE_EVERY, probe=probe or None, seed=probe_seed)
+
+
+def _policy(sc: Scenario, seed: int, mode: str):
+    """The run's data policy: :func:`online_policy` for an online run, else None."""
+    return online_policy(sc, seed) if mode == "online" else None
+
+
+def _run_keys(tuners: Sequence[str], mode: str) -> dict[str, tuple[str, str]]:
+    """Run key -> (tuner, data mode): the tuner's name, ``<tuner>@online`` for ``"both"``."""
+    if mode != "both":
+        return {tu: (tu, mode) for tu in tuners}
+    keys = {tu: (tu, "fixed") for tu in tuners}
+    keys.update({f"{tu}@online": (tu, "online") for tu in tuners})
+    return keys
+
+
 # ----------------------------------------------------------------------------- compare
 def compare(
     scenario: str | Scenario = "gaussian",
@@ -410,17 +473,19 @@ def compare(
             keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
             specs[tu, ds] = TunerSpec(tu, keep, e.build)
         labels[tu] = _label(e, sc, by_ds, data_seeds)
-    colors = {tu: e.color for tu, e in entries.items()}
+    keys = _run_keys(tuners, opts.data)
+    labels = {k: labels[tu] + ("" if k == tu else " + online data") for k, (tu, _) in keys.items()}
+    colors = {k: entries[tu].color for k, (tu, _) in keys.items()}
 
     tasks = [
-        RunTask(sc, tu, specs[tu, ds], seed, data_seed=ds, solver=opts.solver)
+        RunTask(sc, k, specs[tu, ds], seed, ds, opts.solver, online=_policy(sc, seed, mode))
         for ds in data_seeds
         for seed in range(opts.n_seeds)
-        for tu in tuners
+        for k, (tu, mode) in keys.items()
     ]
     with phases.phase("evaluation"):
         results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
-    ranked = tuners
+    tuners = ranked = tuple(keys)
     if reference:
         from .model_mpc import evaluate_reference
 
@@ -434,11 +499,12 @@ def compare(
         tuners = (*tuners, REFERENCE)
         labels[REFERENCE] = REFERENCE_LABEL
         colors[REFERENCE] = "tab:gray"
+        keys[REFERENCE] = (REFERENCE, "model")
 
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
         runs[res["tuner"]].append(res)
-    per, J_all, metrics_rows, step_rows, timing_rows = _run_rows(sc, tuners, runs, opts)
+    per, J_all, metrics_rows, step_rows, timing_rows = _run_rows(sc, keys, runs, opts)
     timing_rows += _training_rows(train_tasks, infos, sc)
     p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
     metric_names = [k for k in per[tuners[0]][0] if k != "data_seed"]
@@ -446,6 +512,8 @@ def compare(
     summary = _compare_summary(
         sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
     )
+    if opts.data == "both":
+        summary += "\n" + "\n".join(online_section(keys, labels, per)) + "\n"
     summary += "\n" + phase_section(phases, timing_rows, sc) + "\n"
     path = atomic_write(out / "summary.md", summary)
     if plots:
@@ -484,29 +552,31 @@ def _budgets(entries, sc, opts, budgets, sarsa_samples, hunt_epochs, reference) 
     return budget
 
 
-def _run_rows(sc, tuners, runs, opts) -> tuple:
-    """Per tuner, the runs' figures and window objectives; the rows of ``runs.csv``,
-    ``results.csv`` and the evaluation rows of ``timings.csv``."""
+def _run_rows(sc, keys: dict[str, tuple[str, str]], runs, opts) -> tuple:
+    """Per run key (:func:`_run_keys`: the tuner and its data mode), the runs' figures and
+    window objectives; the rows of ``runs.csv``, ``results.csv`` and the evaluation rows of
+    ``timings.csv``."""
     metrics_rows, step_rows, timing_rows = [], [], []
     J_all: dict[str, np.ndarray] = {}
-    per: dict[str, list[dict]] = {tu: [] for tu in tuners}
-    for tu in tuners:
+    per: dict[str, list[dict]] = {key: [] for key in keys}
+    for key, (tu, mode) in keys.items():
         Js = []
-        for res in runs[tu]:
+        for res in runs[key]:
             J = window_objective(res["y"], res["u"], res["r"], sc.window)
             Js.append(J)
             met = full_metrics(res, sc)
+            met["data_updates"], met["data_refused"] = res.get("data_updates", (0, 0))
             met["data_seed"] = res.get("data_seed", opts.data_seed)
-            per[tu].append(met)
+            per[key].append(met)
             ds = met["data_seed"]
             metrics_rows.append(
-                [sc.name, sc.data_method, tu, ds, res["seed"]]
+                [sc.name, sc.data_method, mode, tu, ds, res["seed"]]
                 + [met[k] for k in met if k != "data_seed"]
             )
             timing_rows.append(
                 [
                     "evaluation",
-                    tu,
+                    key,
                     ds,
                     res["seed"],
                     res["wall_time"],
@@ -519,6 +589,7 @@ def _run_rows(sc, tuners, runs, opts) -> tuple:
                 step_rows.append(
                     [
                         sc.name,
+                        mode,
                         tu,
                         ds,
                         res["seed"],
@@ -531,7 +602,7 @@ def _run_rows(sc, tuners, runs, opts) -> tuple:
                         res["status"][k],
                     ]
                 )
-        J_all[tu] = np.array(Js)
+        J_all[key] = np.array(Js)
     return per, J_all, metrics_rows, step_rows, timing_rows
 
 
@@ -560,7 +631,7 @@ def _write_tables(out, p, m, metric_names, step_rows, metrics_rows, timing_rows)
     """``results.csv``, ``runs.csv`` and ``timings.csv``."""
     write_csv(
         out / "results.csv",
-        ["scenario", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J"]
+        ["scenario", "data", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J"]
         + [f"y{i + 1}" for i in range(p)]
         + [f"u{i + 1}" for i in range(m)]
         + ["status"],
@@ -568,10 +639,60 @@ def _write_tables(out, p, m, metric_names, step_rows, metrics_rows, timing_rows)
     )
     write_csv(
         out / "runs.csv",
-        ["scenario", "data_method", "tuner", "data_seed", "seed", *metric_names],
+        ["scenario", "data_method", "data", "tuner", "data_seed", "seed", *metric_names],
         metrics_rows,
     )
     write_csv(out / "timings.csv", TIMING_COLUMNS, timing_rows)
+
+
+def online_section(keys: dict[str, tuple[str, str]], labels: Mapping, per: Mapping) -> list[str]:
+    """The summary's table of ``--data both``: per tuner, online minus fixed data, paired.
+
+    Parameters
+    ----------
+    keys : dict
+        Run key -> (tuner, data mode) (:func:`_run_keys`).
+    labels : dict
+        Row label per key.
+    per : dict of str to list of dict
+        Per key, the runs' figures in the same (data set, seed) order.
+
+    Returns
+    -------
+    list of str
+        Markdown: mean ± 95 % t-interval of the paired differences of stage cost, tail RMS
+        and J after the change, the runs where online data are lower, the blow-ups of each
+        mode and the median number of updates made and refused per run.
+    """
+    from .report import PAIRED_METRICS
+
+    lines = [
+        "## Online against fixed data",
+        "",
+        "Per tuner, the same (data set, seed) pairs with the controller's data replaced from "
+        "the closed loop (`online_policy`: every "
+        f"{ONLINE_EVERY} steps, probe {ONLINE_PROBE_SHARE:.2g} × the identification input's "
+        "standard deviation) minus kept: mean ± 95 % t-interval (online lower on k/n pairs).",
+        "",
+        "| tuner | " + " | ".join(t for _, t in PAIRED_METRICS[:3])
+        + " | blown up fixed / online | updates (refused) per run |",
+        "|---|" + "---|" * 5,
+    ]  # fmt: skip
+    for key, (tu, mode) in keys.items():
+        if mode != "online" or tu not in per:
+            continue
+        on, off = per[key], per[tu]
+        cells = []
+        for k, _ in PAIRED_METRICS[:3]:
+            d = np.array([a[k] for a in on], float) - np.array([b[k] for b in off], float)
+            cells.append(f"{_fmt(*mean_ci95(d), '+.3g')} ({int(np.sum(d < 0))}/{d.size})")
+        blow = f"{int(sum(r['blowup'] for r in off))} / {int(sum(r['blowup'] for r in on))}"
+        made = np.median([r["data_updates"] for r in on])
+        refused = np.median([r["data_refused"] for r in on])
+        lines.append(
+            f"| {labels[tu]} | " + " | ".join(cells) + f" | {blow} | {made:g} ({refused:g}) |"
+        )
+    return lines
 
 
 def _label(entry: TunerEntry, sc: Scenario, by_ds: dict, data_seeds) -> str:
@@ -623,6 +744,13 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
     return lines
 
 
+_DATA_TEXT = {
+    "fixed": "data `fixed`: kept for the whole run",
+    "online": "data `online`: replaced from the closed loop, `online_policy`",
+    "both": "data `both`: every tuner with fixed and with online data, `online_policy`",
+}
+
+
 def _compare_summary(
     sc, tuners, labels, per, timing_rows, trained, opts, t_start, entries, ranked
 ) -> str:
@@ -631,7 +759,8 @@ def _compare_summary(
         f"# Tuner comparison: scenario `{sc.name}`",
         "",
         f"{sc.title}. {sc.steps} steps of {sc.dt:g} s, data seeds "
-        f"{', '.join(map(str, opts.data_seeds))} (data method `{sc.data_method}`), "
+        f"{', '.join(map(str, opts.data_seeds))} (data method `{sc.data_method}`; "
+        f"{_DATA_TEXT[opts.data]}), "
         f"evaluation seeds 0..{n - 1} per data set (the same noise for every tuner), solver "
         f"{opts.solver}, size preset `{opts.size}`. Every figure below is over the "
         f"{len(opts.data_seeds) * n} (data set, seed) pairs.",

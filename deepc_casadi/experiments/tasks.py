@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..online import OnlineData
 from .scenarios import Scenario
 
 __all__ = ["RunTask", "TrainTask", "TunerSpec", "evaluate", "train", "tuner_seed"]
@@ -136,6 +137,9 @@ class RunTask:
     overrides : dict
         :class:`~deepc_casadi.DeePC` keywords replacing the scenario's; when not empty, a
         fresh controller is built for this run instead of the per-process one.
+    online : OnlineData or None
+        The closed loop's data policy (``simulate(data=...)``); not None: a fresh controller
+        for this run too (its data change during the run). None: the data are kept.
     """
 
     scenario: Scenario
@@ -145,6 +149,7 @@ class RunTask:
     data_seed: int = 1
     solver: str = "daqp"
     overrides: dict = field(default_factory=dict)
+    online: OnlineData | None = None
 
 
 def evaluate(task: RunTask) -> dict:
@@ -166,12 +171,14 @@ def evaluate(task: RunTask) -> dict:
         ``lambda_g`` and ``solve_time`` (s) of shape ``(steps,)`` (NaN while not
         controlling), ``status`` (list of str), ``outcome`` (per step the
         :class:`~deepc_casadi.checks.Outcome`, None while not controlling) and
-        ``control_start`` (int); and ``wall_time``, the seconds the closed loop took.
+        ``control_start`` (int); ``data_updates``, the data updates made and refused
+        (0, 0 without :attr:`RunTask.online`); and ``wall_time``, the seconds the closed
+        loop took.
     """
     from .. import simulate
 
     sc = task.scenario
-    if task.overrides:
+    if task.overrides or task.online is not None:
         ctrl = sc.make_controller(task.data_seed, solver=task.solver, **task.overrides)
     else:
         ctrl = controller_for(sc, task.data_seed, task.solver)
@@ -190,6 +197,7 @@ def evaluate(task: RunTask) -> dict:
             x0=sc.initial_state(),
             seed=task.seed,
             control_start=sc.control_start,
+            data=task.online,
         )
     wall = time.perf_counter() - t0
     return dict(
@@ -205,6 +213,10 @@ def evaluate(task: RunTask) -> dict:
         outcome=list(res.outcome),
         solve_time=res.solve_time,
         control_start=res.control_start,
+        data_updates=(
+            sum(e.updated for e in res.data_updates),
+            sum(not e.updated for e in res.data_updates),
+        ),
         wall_time=wall,
     )
 
