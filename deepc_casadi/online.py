@@ -3,9 +3,9 @@
 The form refreshes its numbers from the new Hankel blocks (:meth:`QPForm.refresh`): the ℓ1
 dual keeps its generated C (only its data rows of ``C`` and a rescaling change), the row-space
 form evaluates ``d0 + J p`` with NumPy, and any other form is built again symbolically and
-evaluated by CasADi's virtual machine. Backends are set up again on the new matrices (no
-compilation either). Everything new is built aside and swapped in at the end, so a failed
-update leaves the controller as it was.
+evaluated by CasADi's virtual machine. The backends update their solver objects in place (no
+compilation either), their warm starts mapped into the new variables. Everything new is
+built aside and swapped in at the end, so a failed update leaves the controller as it was.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .backends.guard import update_matrices
 from .codegen import CompiledFunction
 from .concurrency import serialized
 from .hankel import as_signal, check_persistency, hankel
@@ -174,9 +175,11 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
         ctrl.fallback_solver,
     )  # fmt: skip
     old = (ctrl._P, *_zero_data(ctrl, ctrl.form, ctrl.evaluator, ctrl._P.copy()))
+    x_map = form.warm_map(ctrl.form)
     try:
         for backend, _ in backends:
-            backend.setup(P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
+            qp = (P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
+            update_matrices(backend, qp, x_map)
     except Exception:
         P0, q0, b0, l0, h0 = old
         for backend, _ in backends:  # back on the old QP, then say why
@@ -205,10 +208,14 @@ class OnlineDataMixin:
         data. On any error the controller keeps its old data. Holds the controller's lock: an
         update asked during a :meth:`solve` in another thread waits for it to end.
 
-        The solvers are set up again on the new matrices, so their warm starts are dropped
-        (the reduced form's variables change meaning with the basis); the last active set is
-        kept as the next step's first guess when the number of rows is unchanged (its KKT
-        point is checked like any answer), and so is the fallback plan. A
+        The solver objects are kept and updated in place
+        (:meth:`~deepc_casadi.backends.QPBackend.update_matrices`: proxsuite's ``update``,
+        OSQP's ``update(Px, Ax)``, DAQP's rows with the Hessian's factor kept when it did not
+        change), with their warm starts mapped into the new QP's variables
+        (:meth:`~deepc_casadi.forms.QPForm.warm_map`: the reduced form's ``β`` projected on
+        the new basis, the ℓ1 dual's rescaled); the last active set is kept as the next
+        step's first guess when the number of rows is unchanged, and so is the fallback
+        plan (every answer from them is checked like any). A
         ``to_function()``/``export_c()`` made before keeps the old data (frozen in it).
 
         Parameters

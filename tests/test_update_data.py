@@ -296,3 +296,107 @@ def test_a_failing_solver_setup_restores_the_old_qp(data):
         ctrl.update_data(u2, y2)
     np.testing.assert_array_equal(ctrl.u_data, u1)
     _same_plans(ctrl, old, u1, y1)
+
+
+# ------------------------------------------------------------ solver objects kept in place
+def _leaf(backend):
+    """The solver under the guard and the screening wrappers."""
+    while True:
+        inner = getattr(backend, "inner", None) or getattr(backend, "_full", None)
+        if inner is None:
+            return backend
+        backend = inner
+
+
+@pytest.fixture
+def constructions(monkeypatch):
+    """Counts proxsuite and OSQP solver objects made and every backend ``setup``."""
+    import osqp
+    import proxsuite
+
+    from deepc_casadi.backends import daqp as daqp_mod
+    from deepc_casadi.backends import osqp as osqp_mod
+    from deepc_casadi.backends import proxqp as proxqp_mod
+    from deepc_casadi.backends import screening as screening_mod
+
+    calls: list[str] = []
+
+    def spy(owner, attr, name):
+        real = getattr(owner, attr)
+
+        def f(*a, **k):
+            calls.append(name)
+            return real(*a, **k)
+
+        monkeypatch.setattr(owner, attr, f)
+
+    spy(proxsuite.proxqp.dense, "QP", "proxsuite QP")
+    spy(osqp, "OSQP", "OSQP")
+    for mod, cls in (
+        (proxqp_mod, "ProxQPBackend"),
+        (daqp_mod, "DAQPBackend"),
+        (osqp_mod, "OSQPBackend"),
+        (screening_mod, "ScreenedBackend"),
+    ):
+        spy(getattr(mod, cls), "setup", f"{cls}.setup")
+    return calls
+
+
+SOLVER_CASES = [
+    (solver, *case)
+    for solver in ("proxqp", "daqp", "osqp")
+    for case in CASES
+    if not (solver == "osqp" and case[0] == "l1")  # OSQP: seconds per step on the ℓ1 dual
+]
+
+
+@pytest.mark.parametrize("solver,reg_g,reg_y,bound", SOLVER_CASES)
+def test_update_keeps_the_solver_objects_and_their_warm_start(
+    data, constructions, solver, reg_g, reg_y, bound
+):
+    (u1, y1), (u2, y2) = data
+    kw = dict(BASE, reg_g=reg_g, reg_y=reg_y, solver=solver)
+    kw.update(u_min=None if bound is None else -bound, u_max=bound)
+    ctrl, fresh = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
+    ctrl.reuse_active_set = False  # the steps through the backends: warm starts exist
+    for ui, yi in _windows(u1, y1):
+        assert ctrl.solve(ui, yi, [0.6, -0.4]).solved
+    leaves = [_leaf(b) for b, _ in ctrl._backends]
+    objects = [getattr(b, "_qp", None) or getattr(b, "_solver", None) for b in leaves]
+    warm = [getattr(b, "_warm", None) for b in leaves]
+    constructions.clear()
+    ctrl.update_data(u2, y2)
+    assert constructions == []  # no solver object made, no setup: updated in place
+    assert [_leaf(b) for b, _ in ctrl._backends] == leaves
+    assert [getattr(b, "_qp", None) or getattr(b, "_solver", None) for b in leaves] == objects
+    x_map = ctrl.form.warm_map(DeePC(u1, y1, **kw).form)
+    for b, w in zip(leaves, warm, strict=True):
+        if w is not None:  # proxqp: the warm start kept, its primal point mapped
+            np.testing.assert_allclose(b._warm[0], x_map @ w[0], atol=1e-12)
+            np.testing.assert_array_equal(b._warm[2], w[2])
+    _same_qp(ctrl, fresh, u2[-2:], y2[-2:])
+    _same_plans(ctrl, fresh, u2, y2)
+
+
+def test_warm_maps_by_hand(data):
+    """The reduced form's map keeps the part of g in the new row space (a projection by
+    least squares here); the ℓ1 dual's keeps ν = d·z across a change of scale."""
+    (u1, y1), (u2, y2) = data
+    kw = dict(BASE, reg_g="l2", reg_y="l2")
+    a, b = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
+    T = b.form.warm_map(a.form)
+    beta = np.random.default_rng(0).standard_normal(a.form.n)
+    g_old = a.form.extra["V"] @ beta[a.form.z_slices["beta"]]
+    g_new = b.form.extra["V"] @ (T @ beta)[b.form.z_slices["beta"]]
+    M = np.vstack([b.spec.Up, b.spec.Yp, b.spec.Uf, b.spec.Yf])
+    proj = M.T @ np.linalg.lstsq(M @ M.T, M @ g_old, rcond=None)[0]
+    np.testing.assert_allclose(g_new, proj, atol=1e-8 * np.abs(g_old).max())
+    s = a.form.z_slices["sigma"]
+    np.testing.assert_array_equal((T @ beta)[s], beta[s])
+    np.testing.assert_allclose(a.form.warm_map(a.form), np.eye(a.form.n), atol=1e-12)
+    kw = dict(BASE, reg_g="l1", reg_y="l2", u_max=0.5, Q=1e-6)
+    c, d = DeePC(u1, y1, **kw), DeePC(u2, 1e4 * y2, **kw)
+    assert not np.array_equal(c.form.extra["z_scale"], d.form.extra["z_scale"])
+    z = np.random.default_rng(1).standard_normal(c.form.n)
+    nu = c.form.extra["z_scale"] * z
+    np.testing.assert_allclose(d.form.extra["z_scale"] * (d.form.warm_map(c.form) @ z), nu)

@@ -318,6 +318,24 @@ class QPBackend(ABC):
             Solution and multipliers in the library's sign convention; ``ok=False`` on failure.
         """
 
+    def update_matrices(self, P, q, A, b, C, l, u, x_map: np.ndarray | None = None) -> None:
+        """New numbers for every matrix, the sizes unchanged (``DeePC.update_data``).
+
+        Backends with a persistent solver override it to update that object in place and
+        keep their warm start, its primal point mapped by ``x_map`` into the new QP's
+        variables (the rows keep their meaning, so do their multipliers). The default is
+        :meth:`setup` (a new solver set up, the warm start dropped).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : matrices and ndarrays
+            The new QP, as in :meth:`setup` (same shapes as before).
+        x_map : ndarray, shape (n, n), optional
+            ``z_new = x_map @ z_old`` for the warm start
+            (:meth:`~deepc_casadi.forms.QPForm.warm_map`); None: the warm start is dropped.
+        """
+        self.setup(P, q, A, b, C, l, u)
+
     def setup_and_solve(self, P, q, A, b, C, l, u, warm=None) -> BackendResult:
         """Set up for this problem and solve it once (the row screening's working sets).
 

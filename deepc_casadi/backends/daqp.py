@@ -150,6 +150,35 @@ class DAQPBackend(QPBackend):
         self._set_hessian(dense(P))
         self._lam = None
 
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """New matrices of the same sizes: the stacked rows replaced, the Hessian's factor
+        kept when ``P`` is unchanged (the ℓ1 dual's), the multipliers kept as the next warm
+        start when ``x_map`` is given (the rows keep their meaning; None: dropped).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : ndarray, optional
+            Given: the warm start is valid for the new QP.
+        """
+        K = np.vstack([dense(A), dense(C)])
+        if A.shape[0] != self._n_eq or K.shape != self._K.shape:
+            self.setup(P, q, A, b, C, l, u)
+            return
+        lam = self._lam if x_map is not None else None
+        self._K = np.ascontiguousarray(K)
+        H = dense(P)
+        if np.array_equal(H, self._H_given):
+            if self._factor is None:
+                self._K_solver = self._K
+            else:
+                T = _triangular(self._factor, self._K.T, lower=True, check_finite=False)
+                self._K_solver = np.ascontiguousarray(T.T)
+        else:
+            self._set_hessian(H)
+        self._lam = lam
+
     def _set_hessian(self, H: np.ndarray) -> None:
         # DAQP factorizes H and forms K R⁻¹ in every daqp.solve, with plain loops: 4 ms of a
         # 4.4 ms solve on the spring's 232 variables (1 iteration, warm-started). A positive
@@ -157,6 +186,7 @@ class DAQPBackend(QPBackend):
         # to v = Lᵀz, so DAQP sees ½vᵀv + (L⁻¹q)ᵀv, rows K L⁻ᵀ v: same rows, same multipliers.
         # It also answers where its own Cholesky breaks down on a definite but ill-conditioned
         # H (the spring at λ_g <= 5.6e-8: "non convex" at once)
+        self._H_given = H
         self._factor = _cholesky(H) if self._auto_prox else None
         if self._factor is None:
             self._H = np.ascontiguousarray(H)

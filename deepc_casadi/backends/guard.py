@@ -14,7 +14,7 @@ import numpy as np
 
 from .base import BackendResult, QPBackend
 
-__all__ = ["GuardedBackend"]
+__all__ = ["GuardedBackend", "update_matrices"]
 
 
 class GuardedBackend(QPBackend):
@@ -99,6 +99,19 @@ class GuardedBackend(QPBackend):
         """
         self._sizes = (P.shape[0], A.shape[0], C.shape[0])
         self.inner.setup(P, q, A, b, C, l, u)
+
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """Record the sizes and update the inner backend in place (:func:`update_matrices`).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : ndarray, optional
+            ``z_new = x_map @ z_old`` for the warm start (None: dropped).
+        """
+        self._sizes = (P.shape[0], A.shape[0], C.shape[0])
+        update_matrices(self.inner, (P, q, A, b, C, l, u), x_map)
 
     def _failed(self, reason: str) -> BackendResult:
         n, n_eq, n_in = self._sizes
@@ -190,3 +203,23 @@ def _forward(backend, hook: str, *args) -> None:
     method = getattr(backend, hook, None)
     if method is not None:
         method(*args)
+
+
+def update_matrices(backend, qp: tuple, x_map) -> None:
+    """``backend.update_matrices(*qp, x_map)``, or its ``setup(*qp)`` when it has none (a
+    user's wrapper of :meth:`DeePC.wrap_backends`).
+
+    Parameters
+    ----------
+    backend : QPBackend or wrapper
+        The backend.
+    qp : tuple
+        ``(P, q, A, b, C, l, u)``.
+    x_map : ndarray or None
+        The warm start's map (:meth:`QPBackend.update_matrices`).
+    """
+    method = getattr(backend, "update_matrices", None)
+    if method is None:
+        backend.setup(*qp)
+    else:
+        method(*qp, x_map)

@@ -126,7 +126,41 @@ class OSQPBackend(QPBackend):
         self._P_stale = False  # True after reset: the next solve sends P's values again
         self._start(Pt, q, K, np.concatenate([b, l]), np.concatenate([b, u]))
 
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """New matrices of the same sparsity: ``update(Px, Ax, ...)`` on the same OSQP
+        object, warm-started from the last answer with its primal point mapped by ``x_map``
+        (None: from zero). Another sparsity pattern: a :meth:`setup`.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : ndarray, optional
+            ``z_new = x_map @ z_old``.
+        """
+        Pt0, K0 = self._setup_data
+        n = P.shape[0]
+        tag = sp.csc_matrix((np.arange(1, P.nnz + 1, dtype=float), P.indices, P.indptr), P.shape)
+        Pu = sp.triu(tag, format="csc")
+        K = sp.vstack([A, C], format="csc")
+        same = A.shape[0] == self._n_eq and _same_pattern(Pu, Pt0) and _same_pattern(K, K0)
+        if not same:
+            self.setup(P, q, A, b, C, l, u)
+            return
+        self._triu = Pu.data.astype(int) - 1
+        Pt = sp.csc_matrix((P.data[self._triu], Pu.indices, Pu.indptr), shape=(n, n))
+        self._setup_data = (Pt, K)
+        self._solver.update(
+            Px=Pt.data, Ax=K.data, q=q, l=np.concatenate([b, l]), u=np.concatenate([b, u])
+        )
+        last = self._last
+        if x_map is not None and last is not None:
+            self._solver.warm_start(x=x_map @ last[0], y=last[1])
+        else:
+            self._solver.warm_start(x=np.zeros(n), y=np.zeros(K.shape[0]))
+
     def _start(self, Pt, q, K, lk, uk) -> None:
+        self._last = None
         self._solver = _osqp.OSQP()
         # verbose is one of the options (default False): passing it here too made a user's
         # {"verbose": True} a TypeError (keyword given twice)
@@ -194,6 +228,8 @@ class OSQPBackend(QPBackend):
         ok = res.info.status_val == _osqp.SolverStatus.OSQP_SOLVED
         y_all = np.array(res.y)
         x = np.array(res.x)
+        # OSQP's own next start (update_matrices maps it into new variables)
+        self._last = (x, y_all) if ok else None
         sv = res.info.status_val
         no_optimum = sv in _NO_OPTIMUM
         if sv in _UNBOUNDED and getattr(res, "dual_inf_cert", None) is not None:
@@ -207,3 +243,12 @@ class OSQPBackend(QPBackend):
             int(res.info.iter),
             no_optimum,
         )
+
+
+def _same_pattern(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
+    """Whether two CSC matrices have the same shape and nonzero pattern."""
+    return (
+        a.shape == b.shape
+        and np.array_equal(a.indptr, b.indptr)
+        and np.array_equal(a.indices, b.indices)
+    )

@@ -86,6 +86,48 @@ class ProxQPBackend(QPBackend):
         self._pinned = _pinned(l, u)
         self._init(q, b, l, u)
 
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """New matrices of the same sizes: ``update(H, A, C, ...)`` on the same proxsuite
+        object (the preconditioner recomputed when it is on), the warm start kept with its
+        primal point mapped by ``x_map`` (None: dropped). Other pinned rows than before: a
+        :meth:`setup`.
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : ndarray, optional
+            ``z_new = x_map @ z_old``.
+        """
+        pin = _pinned(l, u)
+        dims = getattr(self, "_dims", None)
+        if dims is None or not np.array_equal(pin, self._pinned) or dims[0] != P.shape[0]:
+            self.setup(P, q, A, b, C, l, u)
+            return
+        Pd, Ad, Cd = dense(P), dense(A), dense(C)
+        if Ad.shape != self._Ad.shape or Cd.shape != self._Cd.shape:
+            self.setup(P, q, A, b, C, l, u)
+            return
+        self._Pd, self._Ad, self._Cd = Pd, Ad, Cd
+        if pin.any():
+            Ad, Cd = np.vstack([Ad, Cd[pin]]), Cd[~pin]
+            b = np.concatenate([b, u[pin]])
+            l, u = l[~pin], u[~pin]
+        self._A = Ad if self._n_eq else None
+        self._C = Cd if self._n_in else None
+        self._qp.update(
+            H=Pd,
+            g=q,
+            A=self._A,
+            b=b if self._n_eq else None,
+            C=self._C,
+            l=np.clip(l, -BIG, BIG) if self._n_in else None,
+            u=np.clip(u, -BIG, BIG) if self._n_in else None,
+            update_preconditioner=bool(self.options["preconditioner"]),
+        )
+        warm = self._warm
+        self._warm = None if warm is None or x_map is None else (x_map @ warm[0], *warm[1:])
+
     def _init(self, q, b, l, u) -> None:
         P, pin = self._Pd, self._pinned
         A = np.vstack([self._Ad, self._Cd[pin]]) if pin.any() else self._Ad

@@ -156,6 +156,30 @@ class ScreenedBackend(QPBackend):
             (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
             ``(n_in,)``).
         """
+        self._set_rows(A, C)
+        self._full.setup(P, q, A, b, C, l, u)
+        self._P_dirty = False
+        self._prev = None
+
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """New matrices of the same sizes: the rows split again, the full-problem backend
+        updated in place, the previous solution kept (mapped by ``x_map``; None: dropped).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : ndarray, optional
+            ``z_new = x_map @ z_old``.
+        """
+        prev = self._prev
+        self._set_rows(A, C)
+        self._full.update_matrices(P, q, A, b, C, l, u, x_map)
+        self._P_dirty = False
+        self._prev = None if prev is None or x_map is None else (x_map @ prev[0], *prev[1:])
+
+    def _set_rows(self, A, C) -> None:
+        """The dense rows, the screened ones and the rows always kept."""
         self._Cd = np.ascontiguousarray(C.toarray() if hasattr(C, "toarray") else C)
         self._A = A
         n_in = self._Cd.shape[0]
@@ -169,9 +193,6 @@ class ScreenedBackend(QPBackend):
         # to keep in the cache (1.02x per step, interleaved A/B)
         self._Cs = self._Cd[r[0] : r[0] + r.size] if contiguous else self._Cd[r]
         self._n_in = n_in
-        self._full.setup(P, q, A, b, C, l, u)
-        self._P_dirty = False
-        self._prev = None
 
     def reset(self) -> None:
         """Forget the previous solution (the next solve is a full one); reset the full backend."""

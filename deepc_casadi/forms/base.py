@@ -150,6 +150,28 @@ class QPForm(ABC):
         """
         return type(self)(spec)
 
+    def warm_map(self, old: QPForm) -> np.ndarray | None:
+        """``T`` with ``z = T z_old``: a solution of ``old`` (the form before
+        :meth:`refresh`) in this form's variables, the backends' warm start after
+        ``DeePC.update_data``; None: no such map (the warm start is dropped).
+
+        The default keeps the variables as they are when the sizes agree (a first guess:
+        the rows keep their meaning, and every answer is checked as any); forms whose
+        variables change meaning with the data override it.
+
+        Parameters
+        ----------
+        old : QPForm
+            The form on the previous data.
+
+        Returns
+        -------
+        ndarray, shape (n, n) or None
+        """
+        if (old.n, old.n_eq, old.n_in) != (self.n, self.n_eq, self.n_in):
+            return None
+        return np.eye(self.n)
+
     @property
     def eval_fn(self) -> ca.Function:
         """``p -> [P.data[P_var]; q; b; l; u]`` as evaluated per step (a refreshed form's is

@@ -385,6 +385,23 @@ class L1Dual(QPForm):
 
     # -- new data (DeePC.update_data)
 
+    def warm_map(self, old: QPForm) -> np.ndarray | None:
+        """The same multipliers ``ν = d·z`` under the new scale: ``z = (d_old/d_new) z_old``
+        (None: other sizes).
+
+        Parameters
+        ----------
+        old : QPForm
+            The form on the previous data.
+
+        Returns
+        -------
+        ndarray or None
+        """
+        if super().warm_map(old) is None or "z_scale" not in old.extra:
+            return None
+        return np.diag(old.extra["z_scale"] / self.extra["z_scale"])
+
     def _nu_map(self, spec: ProblemSpec) -> np.ndarray:
         """``T`` with ``ν = T (d·z)``, ``ν = [ν1; ν2; ν3; ν4]`` the multipliers of the rows
         of ``M = [Up; Yp; Uf; Yf]`` (data-free: the weights' factors and the bounds)."""

@@ -330,6 +330,26 @@ class ReducedPrimal(QPForm):
         new._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
         return new
 
+    def warm_map(self, old: QPForm) -> np.ndarray | None:
+        """The old ``β`` through ``g = V_old β`` projected on the new basis,
+        ``β = V_newᵀ V_old β_old``; the slacks as they are (None: other sizes).
+
+        Parameters
+        ----------
+        old : QPForm
+            The form on the previous data.
+
+        Returns
+        -------
+        ndarray or None
+        """
+        T = super().warm_map(old)
+        if T is None or old.z_slices != self.z_slices or "V" not in old.extra:
+            return None
+        b_ = self.z_slices["beta"]
+        T[b_, b_] = self.extra["V"].T @ old.extra["V"]
+        return T
+
     @staticmethod
     def _rows(spec: ProblemSpec, zs: dict, n: int, UpV, YpV, UfV, YfV):
         """``A`` (``Up V β = u_ini``, ``Yp V β - σ = y_ini``), ``C`` (finite bounds, the ℓ1
