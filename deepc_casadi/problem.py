@@ -40,6 +40,7 @@ __all__ = [
     "qp_data",
     "psd_factor",
     "row_space_basis",
+    "row_space",
     "sym_params",
     "symbol_for",
 ]
@@ -297,7 +298,7 @@ class ProblemSpec:
 
 
 def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
-    """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD.
+    """Orthonormal basis (columns) of the row space of ``X`` (:func:`row_space`).
 
     Parameters
     ----------
@@ -323,15 +324,55 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
     ((3, 1), True)
     """
+    return row_space(X, rtol)[0]
+
+
+def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
+    """An orthonormal basis ``V`` of the row space of ``X`` and the product ``X V``.
+
+    From the QR factorization ``X̃ᵀ = Q R`` of ``X̃``, ``X`` with its rows scaled to unit
+    norm: the singular values of ``R`` (those of ``X̃``) give the rank by the rule of
+    :func:`row_space_basis`; at full rank ``V = Q`` and ``X̃ V = Rᵀ``, else
+    ``V = Q W`` with ``W`` the leading left singular vectors of ``R``. A thin SVD of the
+    wide ``X`` costs about twice the QR (docs/performance.md, "New data without
+    compiling"), and ``X V`` comes without a product.
+
+    Parameters
+    ----------
+    X : ndarray, shape (r, c)
+        The matrix.
+    rtol : float
+        The rank's relative cut (:func:`row_space_basis`).
+
+    Returns
+    -------
+    V : ndarray, shape (c, rank)
+        ``VᵀV = I``, spanning the row space.
+    XV : ndarray, shape (r, rank)
+        ``X @ V`` (zero rows where ``X`` has zero rows).
+    """
+    import scipy.linalg
+
+    X = np.asarray(X, float)
     # each row divided by its largest entry first: a norm of entries ~1e160 overflows
     big = np.abs(X).max(axis=1, initial=0.0)
-    X = X[big > 0] / big[big > 0, None]
-    X /= np.linalg.norm(X, axis=1)[:, None]
-    if X.shape[0] == 0:
-        return np.zeros((X.shape[1], 0))
-    _, s, Vt = np.linalg.svd(X, full_matrices=False)
+    keep = big > 0
+    Xs = X[keep] / big[keep, None]
+    norm = np.linalg.norm(Xs, axis=1)
+    Xs /= norm[:, None]
+    if Xs.shape[0] == 0:
+        return np.zeros((X.shape[1], 0)), np.zeros((X.shape[0], 0))
+    Q, R = scipy.linalg.qr(Xs.T, mode="economic", check_finite=False)
+    s = np.linalg.svd(R, compute_uv=False)
     r = int(np.sum(s > rtol * s[0]))
-    return Vt[:r].T
+    if r == R.shape[0]:
+        V, XsV = Q, R.T
+    else:
+        W = np.linalg.svd(R, full_matrices=False)[0][:, :r]
+        V, XsV = Q @ W, R.T @ W
+    XV = np.zeros((X.shape[0], r))
+    XV[keep] = XsV * (big[keep] * norm)[:, None]
+    return V, XV
 
 
 def psd_factor(W: np.ndarray) -> np.ndarray:

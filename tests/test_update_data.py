@@ -372,7 +372,7 @@ def test_update_keeps_the_solver_objects_and_their_warm_start(
     x_map = ctrl.form.warm_map(DeePC(u1, y1, **kw).form)
     for b, w in zip(leaves, warm, strict=True):
         if w is not None:  # proxqp: the warm start kept, its primal point mapped
-            np.testing.assert_allclose(b._warm[0], x_map @ w[0], atol=1e-12)
+            np.testing.assert_allclose(b._warm[0], x_map(w[0]), atol=1e-12)
             np.testing.assert_array_equal(b._warm[2], w[2])
     _same_qp(ctrl, fresh, u2[-2:], y2[-2:])
     _same_plans(ctrl, fresh, u2, y2)
@@ -387,16 +387,16 @@ def test_warm_maps_by_hand(data):
     T = b.form.warm_map(a.form)
     beta = np.random.default_rng(0).standard_normal(a.form.n)
     g_old = a.form.extra["V"] @ beta[a.form.z_slices["beta"]]
-    g_new = b.form.extra["V"] @ (T @ beta)[b.form.z_slices["beta"]]
+    g_new = b.form.extra["V"] @ T(beta)[b.form.z_slices["beta"]]
     M = np.vstack([b.spec.Up, b.spec.Yp, b.spec.Uf, b.spec.Yf])
     proj = M.T @ np.linalg.lstsq(M @ M.T, M @ g_old, rcond=None)[0]
     np.testing.assert_allclose(g_new, proj, atol=1e-8 * np.abs(g_old).max())
     s = a.form.z_slices["sigma"]
-    np.testing.assert_array_equal((T @ beta)[s], beta[s])
-    np.testing.assert_allclose(a.form.warm_map(a.form), np.eye(a.form.n), atol=1e-12)
+    np.testing.assert_array_equal(T(beta)[s], beta[s])
+    np.testing.assert_allclose(a.form.warm_map(a.form)(beta), beta, atol=1e-12)
     kw = dict(BASE, reg_g="l1", reg_y="l2", u_max=0.5, Q=1e-6)
     c, d = DeePC(u1, y1, **kw), DeePC(u2, 1e4 * y2, **kw)
     assert not np.array_equal(c.form.extra["z_scale"], d.form.extra["z_scale"])
     z = np.random.default_rng(1).standard_normal(c.form.n)
     nu = c.form.extra["z_scale"] * z
-    np.testing.assert_allclose(d.form.extra["z_scale"] * (d.form.warm_map(c.form) @ z), nu)
+    np.testing.assert_allclose(d.form.extra["z_scale"] * d.form.warm_map(c.form)(z), nu)

@@ -318,7 +318,7 @@ class QPBackend(ABC):
             Solution and multipliers in the library's sign convention; ``ok=False`` on failure.
         """
 
-    def update_matrices(self, P, q, A, b, C, l, u, x_map: np.ndarray | None = None) -> None:
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
         """New numbers for every matrix, the sizes unchanged (``DeePC.update_data``).
 
         Backends with a persistent solver override it to update that object in place and
@@ -330,8 +330,8 @@ class QPBackend(ABC):
         ----------
         P, q, A, b, C, l, u : matrices and ndarrays
             The new QP, as in :meth:`setup` (same shapes as before).
-        x_map : ndarray, shape (n, n), optional
-            ``z_new = x_map @ z_old`` for the warm start
+        x_map : callable, optional
+            ``z_old -> z_new`` for the warm start
             (:meth:`~deepc_casadi.forms.QPForm.warm_map`); None: the warm start is dropped.
         """
         self.setup(P, q, A, b, C, l, u)

@@ -159,7 +159,7 @@ class DAQPBackend(QPBackend):
         ----------
         P, q, A, b, C, l, u : sparse matrices and ndarrays
             The new QP, as in :meth:`setup`.
-        x_map : ndarray, optional
+        x_map : callable, optional
             Given: the warm start is valid for the new QP.
         """
         K = np.vstack([dense(A), dense(C)])

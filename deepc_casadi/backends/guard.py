@@ -107,8 +107,8 @@ class GuardedBackend(QPBackend):
         ----------
         P, q, A, b, C, l, u : sparse matrices and ndarrays
             The new QP, as in :meth:`setup`.
-        x_map : ndarray, optional
-            ``z_new = x_map @ z_old`` for the warm start (None: dropped).
+        x_map : callable, optional
+            ``z_old -> z_new`` for the warm start (None: dropped).
         """
         self._sizes = (P.shape[0], A.shape[0], C.shape[0])
         update_matrices(self.inner, (P, q, A, b, C, l, u), x_map)
@@ -215,7 +215,7 @@ def update_matrices(backend, qp: tuple, x_map) -> None:
         The backend.
     qp : tuple
         ``(P, q, A, b, C, l, u)``.
-    x_map : ndarray or None
+    x_map : callable or None
         The warm start's map (:meth:`QPBackend.update_matrices`).
     """
     method = getattr(backend, "update_matrices", None)

@@ -135,8 +135,8 @@ class OSQPBackend(QPBackend):
         ----------
         P, q, A, b, C, l, u : sparse matrices and ndarrays
             The new QP, as in :meth:`setup`.
-        x_map : ndarray, optional
-            ``z_new = x_map @ z_old``.
+        x_map : callable, optional
+            ``z_old -> z_new``.
         """
         Pt0, K0 = self._setup_data
         n = P.shape[0]
@@ -155,7 +155,7 @@ class OSQPBackend(QPBackend):
         )
         last = self._last
         if x_map is not None and last is not None:
-            self._solver.warm_start(x=x_map @ last[0], y=last[1])
+            self._solver.warm_start(x=x_map(last[0]), y=last[1])
         else:
             self._solver.warm_start(x=np.zeros(n), y=np.zeros(K.shape[0]))
 

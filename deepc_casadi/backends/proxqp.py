@@ -96,8 +96,8 @@ class ProxQPBackend(QPBackend):
         ----------
         P, q, A, b, C, l, u : sparse matrices and ndarrays
             The new QP, as in :meth:`setup`.
-        x_map : ndarray, optional
-            ``z_new = x_map @ z_old``.
+        x_map : callable, optional
+            ``z_old -> z_new``.
         """
         pin = _pinned(l, u)
         dims = getattr(self, "_dims", None)
@@ -126,7 +126,7 @@ class ProxQPBackend(QPBackend):
             update_preconditioner=bool(self.options["preconditioner"]),
         )
         warm = self._warm
-        self._warm = None if warm is None or x_map is None else (x_map @ warm[0], *warm[1:])
+        self._warm = None if warm is None or x_map is None else (x_map(warm[0]), *warm[1:])
 
     def _init(self, q, b, l, u) -> None:
         P, pin = self._Pd, self._pinned

@@ -169,14 +169,14 @@ class ScreenedBackend(QPBackend):
         ----------
         P, q, A, b, C, l, u : sparse matrices and ndarrays
             The new QP, as in :meth:`setup`.
-        x_map : ndarray, optional
-            ``z_new = x_map @ z_old``.
+        x_map : callable, optional
+            ``z_old -> z_new``.
         """
         prev = self._prev
         self._set_rows(A, C)
         self._full.update_matrices(P, q, A, b, C, l, u, x_map)
         self._P_dirty = False
-        self._prev = None if prev is None or x_map is None else (x_map @ prev[0], *prev[1:])
+        self._prev = None if prev is None or x_map is None else (x_map(prev[0]), *prev[1:])
 
     def _set_rows(self, A, C) -> None:
         """The dense rows, the screened ones and the rows always kept."""

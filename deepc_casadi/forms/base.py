@@ -150,10 +150,10 @@ class QPForm(ABC):
         """
         return type(self)(spec)
 
-    def warm_map(self, old: QPForm) -> np.ndarray | None:
-        """``T`` with ``z = T z_old``: a solution of ``old`` (the form before
-        :meth:`refresh`) in this form's variables, the backends' warm start after
-        ``DeePC.update_data``; None: no such map (the warm start is dropped).
+    def warm_map(self, old: QPForm):
+        """``z_old -> z``: a solution of ``old`` (the form before :meth:`refresh`) in this
+        form's variables, for the backends' warm start after ``DeePC.update_data``; None: no
+        such map (the warm start is dropped).
 
         The default keeps the variables as they are when the sizes agree (a first guess:
         the rows keep their meaning, and every answer is checked as any); forms whose
@@ -166,11 +166,12 @@ class QPForm(ABC):
 
         Returns
         -------
-        ndarray, shape (n, n) or None
+        callable or None
+            ``f(z_old) -> z`` (ndarray ``(n,)`` to ndarray ``(n,)``).
         """
         if (old.n, old.n_eq, old.n_in) != (self.n, self.n_eq, self.n_in):
             return None
-        return np.eye(self.n)
+        return np.copy
 
     @property
     def eval_fn(self) -> ca.Function:

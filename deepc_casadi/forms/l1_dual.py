@@ -385,7 +385,7 @@ class L1Dual(QPForm):
 
     # -- new data (DeePC.update_data)
 
-    def warm_map(self, old: QPForm) -> np.ndarray | None:
+    def warm_map(self, old: QPForm):
         """The same multipliers ``ν = d·z`` under the new scale: ``z = (d_old/d_new) z_old``
         (None: other sizes).
 
@@ -396,11 +396,12 @@ class L1Dual(QPForm):
 
         Returns
         -------
-        ndarray or None
+        callable or None
         """
         if super().warm_map(old) is None or "z_scale" not in old.extra:
             return None
-        return np.diag(old.extra["z_scale"] / self.extra["z_scale"])
+        ratio = old.extra["z_scale"] / self.extra["z_scale"]
+        return lambda z: ratio * np.asarray(z, float)
 
     def _nu_map(self, spec: ProblemSpec) -> np.ndarray:
         """``T`` with ``ν = T (d·z)``, ``ν = [ν1; ν2; ν3; ν4]`` the multipliers of the rows

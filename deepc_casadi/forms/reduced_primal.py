@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..general import recover_primal, write_primal
-from ..problem import ProblemSpec, QPData, qp_data, row_space_basis, sym_params
+from ..problem import ProblemSpec, QPData, qp_data, row_space, row_space_basis, sym_params
 from .base import QPForm
 
 __all__ = ["ReducedPrimal"]
@@ -67,20 +67,13 @@ class ReducedPrimal(QPForm):
         -------
         QPData
         """
-        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = row_space_basis(M, spec.rank_rtol)
+        M, V, MV, W = _reduction(spec)
+        self._mv = MV
         r = V.shape[1]
         if not spec.is_basic():
-            return self._build_general(spec, M, V)
+            return self._build_general(spec, M, V, MV, W)
         Ti, N, pp = spec.T_ini, spec.N, spec.p
-        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
-        if spec.reg_g == "l2":
-            W = None
-        else:
-            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            G = V.T @ Vphi
-            W = np.eye(r) - G @ G.T
-            W = 0.5 * (W + W.T)
+        UpV, YpV, UfV, YfV = _blocks(spec, MV)
         Qb = np.kron(np.eye(N), spec.Q)
         Rb = np.kron(np.eye(N), spec.R)
 
@@ -136,27 +129,21 @@ class ReducedPrimal(QPForm):
         self.extra = {"V": V, "rank": r}
         return qp_data(spec, z, p, f, eq, ineq, lo_v, hi_v)
 
-    def _build_general(self, spec: ProblemSpec, M: np.ndarray, V: np.ndarray) -> QPData:
+    def _build_general(self, spec: ProblemSpec, M, V, MV, W) -> QPData:
         """The general problem's terms (:func:`deepc_casadi.general.write_primal`), ``g = Vβ``."""
         p, par = sym_params(spec)
         beta = ca.MX.sym("beta", V.shape[1])
-        if spec.reg_g == "l2":
-            reg = ca.dot(beta, beta)
-        else:
-            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            Gm = V.T @ Vphi
-            W = np.eye(V.shape[1]) - Gm @ Gm.T
-            reg = ca.bilin(ca.DM(0.5 * (W + W.T)), beta, beta)
+        reg = ca.dot(beta, beta) if W is None else ca.bilin(ca.DM(W), beta, beta)
         data, zs = write_primal(spec, p, par, beta, V, par["lambda_g"] * reg, False)
         zs["beta"] = zs["core"]
         self.z_slices = zs
-        self.extra = {"V": V, "rank": V.shape[1], "G": V, "MG": M @ V}
+        self.extra = {"V": V, "rank": V.shape[1], "G": V, "MG": MV}
         return data
 
     def __init__(self, spec: ProblemSpec) -> None:
         super().__init__(spec)
         # M g = (M V) β: an (m+p)L x r product instead of (m+p)L x Nc
-        self._MV = self.M @ self.extra["V"]
+        self._MV = self.__dict__.pop("_mv")
         zs = self.z_slices
         self._beta = zs["beta"]
         self._sigma = zs.get("sigma")
@@ -271,8 +258,7 @@ class ReducedPrimal(QPForm):
         """
         if not spec.is_basic():
             return super().refresh(spec)
-        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = row_space_basis(M, spec.rank_rtol)
+        _, V, MV, W = _reduction(spec)
         r, Ti, N, m, pp = V.shape[1], spec.T_ini, spec.N, spec.m, spec.p
         ns = pp * Ti
         if spec.reg_y == "l1":
@@ -284,13 +270,9 @@ class ReducedPrimal(QPForm):
         else:
             zs = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
         n, b_ = max(z.stop for z in zs.values()), zs["beta"]
-        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
+        UpV, YpV, UfV, YfV = _blocks(spec, MV)
         Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-        W = np.eye(r)
-        if spec.reg_g == "projection":
-            G = V.T @ row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            W = W - G @ G.T
-            W = 0.5 * (W + W.T)
+        W = np.eye(r) if W is None else W
         # P = P0 + λ_g Pg + λ_y Py (the Hessian of the cost, no factor ½)
         P0, Pg, Py = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
         P0[b_, b_] = 2.0 * (YfV.T @ Qb @ YfV + UfV.T @ Rb @ UfV)
@@ -325,12 +307,12 @@ class ReducedPrimal(QPForm):
         new = self._with_numbers(spec, P, A, C, None, V=V, rank=r)
         new.n, new.z_slices, new.P_var, new.out_slices = n, zs, var, so
         new.affine_data = (d0, J)
-        new._MV = new.M @ V
+        new._MV = MV
         new._beta, new._sigma = zs["beta"], zs.get("sigma")
         new._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
         return new
 
-    def warm_map(self, old: QPForm) -> np.ndarray | None:
+    def warm_map(self, old: QPForm):
         """The old ``β`` through ``g = V_old β`` projected on the new basis,
         ``β = V_newᵀ V_old β_old``; the slacks as they are (None: other sizes).
 
@@ -341,14 +323,20 @@ class ReducedPrimal(QPForm):
 
         Returns
         -------
-        ndarray or None
+        callable or None
         """
-        T = super().warm_map(old)
-        if T is None or old.z_slices != self.z_slices or "V" not in old.extra:
+        if super().warm_map(old) is None or old.z_slices != self.z_slices:
             return None
-        b_ = self.z_slices["beta"]
-        T[b_, b_] = self.extra["V"].T @ old.extra["V"]
-        return T
+        b_, V, V_old = self.z_slices["beta"], self.extra["V"], old.extra.get("V")
+        if V_old is None:
+            return None
+
+        def move(z: np.ndarray) -> np.ndarray:
+            z = np.array(z, float)
+            z[b_] = V.T @ (V_old @ z[b_])
+            return z
+
+        return move
 
     @staticmethod
     def _rows(spec: ProblemSpec, zs: dict, n: int, UpV, YpV, UfV, YfV):
@@ -379,6 +367,33 @@ class ReducedPrimal(QPForm):
         mask_a[:, b_] = True  # the data blocks are dense in the built form too
         mask_c[: C.shape[0] - (2 * ns if spec.reg_y == "l1" else 0), b_] = True
         return _csc(A, mask_a)[0], _csc(C, mask_c)[0], np.concatenate(lo), np.concatenate(hi)
+
+
+def _reduction(spec: ProblemSpec):
+    """``M = [Up; Yp; Uf; Yf]``, the basis ``V`` of its row space, ``M V`` and the
+    projection regularizer's weight ``W`` on ``β`` (None for ``"l2"``: the identity).
+
+    ``W = I - Vφ Vφᵀ`` with ``Vφ`` a basis of the row space of ``B = [Up; Yp; Uf] V``, the
+    first rows of ``M V``: the rows of ``[Up; Yp; Uf]`` lie in the row space of ``M``, so
+    ``B`` has their singular values and ``V Vφ`` spans their row space (the regularizer's
+    projector in ``β``), without a second factorization of an ``· x Nc`` matrix.
+    """
+    M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+    V, MV = row_space(M, spec.rank_rtol)
+    if spec.reg_g != "projection":
+        return M, V, MV, None
+    k = spec.Up.shape[0] + spec.Yp.shape[0] + spec.Uf.shape[0]
+    Vphi = row_space_basis(MV[:k], spec.rank_rtol)
+    W = np.eye(V.shape[1]) - Vphi @ Vphi.T
+    return M, V, MV, 0.5 * (W + W.T)
+
+
+def _blocks(spec: ProblemSpec, MV: np.ndarray):
+    """``Up V, Yp V, Uf V, Yf V``: the row blocks of ``M V``."""
+    k1 = spec.Up.shape[0]
+    k2 = k1 + spec.Yp.shape[0]
+    k3 = k2 + spec.Uf.shape[0]
+    return MV[:k1], MV[k1:k2], MV[k2:k3], MV[k3:]
 
 
 def _csc(dense: np.ndarray, mask: np.ndarray):
