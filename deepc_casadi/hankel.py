@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hankel", "check_persistency", "as_signal", "as_trajectory"]
+__all__ = ["hankel", "check_persistency", "as_signal", "as_trajectory", "clearly_full_rank"]
 
 
 def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
@@ -213,6 +213,8 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
             f"needed m·{sym} = {m * L}; use at least T = (m+1)·{sym} - 1 = {need_T} samples"
         )
     H = hankel(u, L)
+    if clearly_full_rank(H, max(H.shape) * np.finfo(float).eps):
+        return m * L
     s = np.linalg.svd(H, compute_uv=False)
     tol = max(H.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
     rank = int(np.sum(s > tol))
@@ -223,3 +225,48 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
             f"T = (m+1)·{sym} - 1 = {need_T} samples (got T = {T})"
         )
     return rank
+
+
+def clearly_full_rank(X: np.ndarray, rtol: float, R: np.ndarray | None = None) -> bool:
+    """Whether the wide ``X`` has full row rank by a wide margin: every singular value above
+    ``rtol·s_max`` for sure.
+
+    From the triangular factor ``R`` of ``Xᵀ = Q R`` (computed unless given) and LAPACK's
+    estimate of its 1-norm condition number (``trcon``, ``O(k²)``), whose reciprocal must
+    exceed ``1e3·k·rtol`` (``cond₂ <= k·cond₁``, and a factor 1e3 for the estimate): a
+    cheap test before an SVD, which is needed only when it fails.
+
+    Parameters
+    ----------
+    X : ndarray, shape (k, c)
+        The matrix.
+    rtol : float
+        The rank's relative cut on the singular values.
+    R : ndarray, shape (k, k), optional
+        The factor, when already known.
+
+    Returns
+    -------
+    bool
+        False also for ``k > c`` or ``k = 0``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> clearly_full_rank(np.random.default_rng(0).normal(size=(3, 9)), 1e-10)
+    True
+    >>> clearly_full_rank(np.ones((3, 9)), 1e-10)
+    False
+    """
+    import scipy.linalg
+    from scipy.linalg.lapack import dtrcon
+
+    k, c = X.shape
+    if k == 0 or k > c:
+        return False
+    if R is None:
+        R = scipy.linalg.qr(np.asarray(X, float).T, mode="r", check_finite=False)[0][:k]
+    if not np.all(np.isfinite(R)) or np.any(np.diag(R) == 0.0):
+        return False
+    rcond, info = dtrcon(np.asfortranarray(R), norm="1", uplo="U", diag="N")
+    return info == 0 and rcond > 1e3 * k * rtol

@@ -353,6 +353,8 @@ def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
     """
     import scipy.linalg
 
+    from .hankel import clearly_full_rank
+
     X = np.asarray(X, float)
     # each row divided by its largest entry first: a norm of entries ~1e160 overflows
     big = np.abs(X).max(axis=1, initial=0.0)
@@ -363,8 +365,11 @@ def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
     if Xs.shape[0] == 0:
         return np.zeros((X.shape[1], 0)), np.zeros((X.shape[0], 0))
     Q, R = scipy.linalg.qr(Xs.T, mode="economic", check_finite=False)
-    s = np.linalg.svd(R, compute_uv=False)
-    r = int(np.sum(s > rtol * s[0]))
+    if clearly_full_rank(Xs, rtol, R):  # the SVD of R only where the rank is in doubt
+        r = R.shape[0]
+    else:
+        s = np.linalg.svd(R, compute_uv=False)
+        r = int(np.sum(s > rtol * s[0]))
     if r == R.shape[0]:
         V, XsV = Q, R.T
     else:
