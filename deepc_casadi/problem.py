@@ -41,6 +41,7 @@ __all__ = [
     "psd_factor",
     "row_space_basis",
     "row_space",
+    "RowSpace",
     "sym_params",
     "symbol_for",
 ]
@@ -324,18 +325,80 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
     ((3, 1), True)
     """
-    return row_space(X, rtol)[0]
+    return row_space(X, rtol).V
 
 
-def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
-    """An orthonormal basis ``V`` of the row space of ``X`` and the product ``X V``.
+class RowSpace:
+    """The row space of a matrix ``X`` (:func:`row_space`): its rank, ``X V`` and the
+    orthonormal basis ``V``, formed on first use where it is ``X̃ᵀ R⁻¹`` (``X̃ᵀ = Q R``,
+    ``X̃`` the row-scaled ``X``): products with ``V`` need no ``V``.
+
+    Attributes
+    ----------
+    rank : int
+        The number of columns of ``V``.
+    XV : ndarray, shape (r, rank)
+        ``X @ V``.
+    """
+
+    def __init__(self, XV: np.ndarray, V: np.ndarray | None, Xs=None, R=None) -> None:
+        self.XV, self.rank = XV, XV.shape[1]
+        self._V, self._Xs, self._R = V, Xs, R
+
+    @property
+    def V(self) -> np.ndarray:
+        """The basis, ``(c, rank)`` with ``VᵀV = I`` (formed once)."""
+        if self._V is None:
+            from scipy.linalg import solve_triangular
+
+            self._V = solve_triangular(self._R, self._Xs, trans="T", check_finite=False).T
+        return self._V
+
+    def combine(self, beta: np.ndarray) -> np.ndarray:
+        """``V @ beta``.
+
+        Parameters
+        ----------
+        beta : ndarray, shape (rank,) or (rank, k)
+
+        Returns
+        -------
+        ndarray, shape (c,) or (c, k)
+        """
+        if self._V is not None:
+            return self._V @ beta
+        from scipy.linalg import solve_triangular
+
+        return self._Xs.T @ solve_triangular(self._R, beta, check_finite=False)
+
+    def coordinates(self, g: np.ndarray) -> np.ndarray:
+        """``Vᵀ @ g``.
+
+        Parameters
+        ----------
+        g : ndarray, shape (c,)
+
+        Returns
+        -------
+        ndarray, shape (rank,)
+        """
+        if self._V is not None:
+            return self._V.T @ g
+        from scipy.linalg import solve_triangular
+
+        return solve_triangular(self._R, self._Xs @ g, trans="T", check_finite=False)
+
+
+def row_space(X: np.ndarray, rtol: float) -> RowSpace:
+    """The row space of ``X``: an orthonormal basis ``V`` and the product ``X V``.
 
     From the QR factorization ``X̃ᵀ = Q R`` of ``X̃``, ``X`` with its rows scaled to unit
-    norm: the singular values of ``R`` (those of ``X̃``) give the rank by the rule of
-    :func:`row_space_basis`; at full rank ``V = Q`` and ``X̃ V = Rᵀ``, else
-    ``V = Q W`` with ``W`` the leading left singular vectors of ``R``. A thin SVD of the
-    wide ``X`` costs about twice the QR (docs/performance.md, "New data without
-    compiling"), and ``X V`` comes without a product.
+    norm: where ``R`` is clearly of full rank (:func:`~deepc_casadi.hankel.clearly_full_rank`)
+    ``V = Q = X̃ᵀ R⁻¹`` (not formed: :class:`RowSpace`) and ``X̃ V = Rᵀ``; else the
+    singular values of ``R`` (those of ``X̃``) give the rank by the rule of
+    :func:`row_space_basis` and ``V = Q W``, ``W`` the leading left singular vectors of
+    ``R``. The triangular factor alone costs a fraction of a thin SVD of the wide ``X``
+    (docs/performance.md, "New data without compiling"), and ``X V`` needs no product.
 
     Parameters
     ----------
@@ -346,10 +409,7 @@ def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
 
     Returns
     -------
-    V : ndarray, shape (c, rank)
-        ``VᵀV = I``, spanning the row space.
-    XV : ndarray, shape (r, rank)
-        ``X @ V`` (zero rows where ``X`` has zero rows).
+    RowSpace
     """
     import scipy.linalg
 
@@ -363,21 +423,20 @@ def row_space(X: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray]:
     norm = np.linalg.norm(Xs, axis=1)
     Xs /= norm[:, None]
     if Xs.shape[0] == 0:
-        return np.zeros((X.shape[1], 0)), np.zeros((X.shape[0], 0))
-    Q, R = scipy.linalg.qr(Xs.T, mode="economic", check_finite=False)
+        return RowSpace(np.zeros((X.shape[0], 0)), np.zeros((X.shape[1], 0)))
+    k = Xs.shape[0]
+    R = scipy.linalg.qr(Xs.T, mode="r", check_finite=False)[0][: min(Xs.shape)]
+    V = None
     if clearly_full_rank(Xs, rtol, R):  # the SVD of R only where the rank is in doubt
-        r = R.shape[0]
+        XsV = R.T
     else:
-        s = np.linalg.svd(R, compute_uv=False)
+        Q, R = scipy.linalg.qr(Xs.T, mode="economic", check_finite=False)
+        U, s, _ = np.linalg.svd(R, full_matrices=False)
         r = int(np.sum(s > rtol * s[0]))
-    if r == R.shape[0]:
-        V, XsV = Q, R.T
-    else:
-        W = np.linalg.svd(R, full_matrices=False)[0][:, :r]
-        V, XsV = Q @ W, R.T @ W
-    XV = np.zeros((X.shape[0], r))
+        V, XsV = Q @ U[:, :r], R.T @ U[:, :r]
+    XV = np.zeros((X.shape[0], XsV.shape[1]))
     XV[keep] = XsV * (big[keep] * norm)[:, None]
-    return V, XV
+    return RowSpace(XV, V, Xs if V is None else None, R if V is None and k else None)
 
 
 def psd_factor(W: np.ndarray) -> np.ndarray:

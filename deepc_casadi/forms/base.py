@@ -209,14 +209,17 @@ class QPForm(ABC):
             out = ca.DM(s) * base(p)
         return ca.Function("deepc_qp_data", [p], [out], ["p"], ["data"])
 
-    def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, **extra) -> QPForm:
+    def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, M=None, **extra) -> QPForm:
         """A shallow copy of this form with new constant matrices and data map (None: made
-        on first use from :attr:`affine_data` or :attr:`scaled_data`)."""
+        on first use from :attr:`affine_data` or :attr:`scaled_data`); ``M`` the stacked
+        ``[Up; Yp; Uf; Yf]`` when already at hand."""
         new = copy.copy(self)
         new.spec, new.P, new.A, new.C = spec, P, A, C
         new.eval_fn, new.data_fn = eval_fn, None
         new.extra = {**self.extra, **extra}
-        new.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+        if M is None:
+            M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        new.M = np.ascontiguousarray(M)
         return new
 
     @property

@@ -67,11 +67,11 @@ class ReducedPrimal(QPForm):
         -------
         QPData
         """
-        M, V, MV, W = _reduction(spec)
-        self._mv = MV
-        r = V.shape[1]
+        M, space, MV, W = _reduction(spec)
+        self._space = space
+        r = space.rank
         if not spec.is_basic():
-            return self._build_general(spec, M, V, MV, W)
+            return self._build_general(spec, M, space.V, MV, W)
         Ti, N, pp = spec.T_ini, spec.N, spec.p
         UpV, YpV, UfV, YfV = _blocks(spec, MV)
         Qb = np.kron(np.eye(N), spec.Q)
@@ -126,7 +126,7 @@ class ReducedPrimal(QPForm):
         lo_v = ca.DM(np.concatenate(lo)) if lo else ca.DM(0, 1)
         hi_v = ca.DM(np.concatenate(hi)) if hi else ca.DM(0, 1)
         self.z_slices = z_slices
-        self.extra = {"V": V, "rank": r}
+        self.extra = _Extra(rank=r, row_space=space)
         return qp_data(spec, z, p, f, eq, ineq, lo_v, hi_v)
 
     def _build_general(self, spec: ProblemSpec, M, V, MV, W) -> QPData:
@@ -137,13 +137,13 @@ class ReducedPrimal(QPForm):
         data, zs = write_primal(spec, p, par, beta, V, par["lambda_g"] * reg, False)
         zs["beta"] = zs["core"]
         self.z_slices = zs
-        self.extra = {"V": V, "rank": V.shape[1], "G": V, "MG": MV}
+        self.extra = _Extra(V=V, rank=V.shape[1], G=V, MG=MV, row_space=self._space)
         return data
 
     def __init__(self, spec: ProblemSpec) -> None:
         super().__init__(spec)
         # M g = (M V) β: an (m+p)L x r product instead of (m+p)L x Nc
-        self._MV = self.__dict__.pop("_mv")
+        self._MV = self._space.XV
         zs = self.z_slices
         self._beta = zs["beta"]
         self._sigma = zs.get("sigma")
@@ -168,7 +168,7 @@ class ReducedPrimal(QPForm):
         if "core" in self.z_slices:
             return recover_primal(self, x, params, sl)
         beta = x[self._beta]
-        g = self.extra["V"] @ beta
+        g = self._space.combine(beta)
         Mg = self._MV @ beta
         if self._sigma is not None:
             sigma = x[self._sigma]
@@ -188,7 +188,7 @@ class ReducedPrimal(QPForm):
         -------
         ndarray
         """
-        return self.extra["V"] @ dx[self._beta]
+        return self._space.combine(dx[self._beta])
 
     def plan_matrix(self):
         """``u_plan = [Uf V, 0] z``.
@@ -201,7 +201,8 @@ class ReducedPrimal(QPForm):
             ``"z"``.
         """
         M = np.zeros((self.spec.Uf.shape[0], self.n))
-        M[:, self._beta] = self.spec.Uf @ self.extra["V"]
+        k = self.spec.Up.shape[0] + self.spec.Yp.shape[0]
+        M[:, self._beta] = self._MV[k : k + self.spec.Uf.shape[0]]
         return M, "z"
 
     def g_symbolic(self, x, lam_rows):
@@ -258,8 +259,8 @@ class ReducedPrimal(QPForm):
         """
         if not spec.is_basic():
             return super().refresh(spec)
-        _, V, MV, W = _reduction(spec)
-        r, Ti, N, m, pp = V.shape[1], spec.T_ini, spec.N, spec.m, spec.p
+        M, space, MV, W = _reduction(spec)
+        r, Ti, N, m, pp = space.rank, spec.T_ini, spec.N, spec.m, spec.p
         ns = pp * Ti
         if spec.reg_y == "l1":
             zs = {
@@ -304,10 +305,11 @@ class ReducedPrimal(QPForm):
         J[kb : kb + m * Ti, sl["u_ini"]] = np.eye(m * Ti)
         J[kb + m * Ti : kb + m * Ti + ns, sl["y_ini"]] = np.eye(ns)
         d0[so["l"]], d0[so["u"]] = lo, hi
-        new = self._with_numbers(spec, P, A, C, None, V=V, rank=r)
+        new = self._with_numbers(spec, P, A, C, None, M=M)
+        new.extra = _Extra(rank=r, row_space=space)
         new.n, new.z_slices, new.P_var, new.out_slices = n, zs, var, so
         new.affine_data = (d0, J)
-        new._MV = MV
+        new._space, new._MV = space, MV
         new._beta, new._sigma = zs["beta"], zs.get("sigma")
         new._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
         return new
@@ -327,13 +329,13 @@ class ReducedPrimal(QPForm):
         """
         if super().warm_map(old) is None or old.z_slices != self.z_slices:
             return None
-        b_, V, V_old = self.z_slices["beta"], self.extra["V"], old.extra.get("V")
-        if V_old is None:
+        b_, new, before = self.z_slices["beta"], self._space, getattr(old, "_space", None)
+        if before is None:
             return None
 
         def move(z: np.ndarray) -> np.ndarray:
             z = np.array(z, float)
-            z[b_] = V.T @ (V_old @ z[b_])
+            z[b_] = new.coordinates(before.combine(z[b_]))
             return z
 
         return move
@@ -379,13 +381,25 @@ def _reduction(spec: ProblemSpec):
     projector in ``β``), without a second factorization of an ``· x Nc`` matrix.
     """
     M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-    V, MV = row_space(M, spec.rank_rtol)
+    space = row_space(M, spec.rank_rtol)
+    MV = space.XV
     if spec.reg_g != "projection":
-        return M, V, MV, None
+        return M, space, MV, None
     k = spec.Up.shape[0] + spec.Yp.shape[0] + spec.Uf.shape[0]
     Vphi = row_space_basis(MV[:k], spec.rank_rtol)
-    W = np.eye(V.shape[1]) - Vphi @ Vphi.T
-    return M, V, MV, 0.5 * (W + W.T)
+    W = np.eye(space.rank) - Vphi @ Vphi.T
+    return M, space, MV, 0.5 * (W + W.T)
+
+
+class _Extra(dict):
+    """The form's :attr:`~QPForm.extra`; its ``"V"`` formed from the row space
+    (:class:`~deepc_casadi.problem.RowSpace`) on first use."""
+
+    def __missing__(self, key):
+        if key == "V" and "row_space" in self:
+            V = self["V"] = self["row_space"].V
+            return V
+        raise KeyError(key)
 
 
 def _blocks(spec: ProblemSpec, MV: np.ndarray):
