@@ -248,16 +248,16 @@ def to_function(
     solver_options: dict | None = None,
     name: str = "deepc",
     inputs: str | None = None,
+    data: str = "frozen",
 ) -> ca.Function:
     """The controller ``ctrl`` as a ``casadi.Function`` solving its QP with ``casadi.conic``.
 
     Parameters
     ----------
     ctrl : DeePC
-        A built controller; its data, weights, bounds, ``reg_g``, ``reg_y`` and ``lambda_y``
-        are frozen into the function. ``u_ref`` is fixed to 0. The data are constants of the
-        Function: after :meth:`DeePC.update_data` it still solves on the data it was made
-        with (make it again for the new ones); data as inputs are not offered.
+        A built controller; its weights, bounds, ``reg_g``, ``reg_y`` and ``lambda_y`` are
+        frozen into the function, and its data unless ``data="inputs"``. ``u_ref`` is fixed
+        to 0.
     solver : str, optional
         A CasADi ``conic`` plugin: ``"daqp"``, ``"osqp"``, ``"qrqp"``, ``"qpoases"`` (all
         differentiable), or ``"proxqp"``, ``"piqp"``, ``"ipqp"`` (only with
@@ -282,6 +282,15 @@ def to_function(
         are parameters (entries on sides without rows are not read) and ``params``
         ``(n, 1)`` (the user terms' parameters flattened row-major in declaration order).
         None (default): ``"all"`` on a problem with general terms, else ``"basic"``.
+    data : {"frozen", "inputs"}
+        ``"frozen"`` (default): the data are constants of the Function; after
+        :meth:`DeePC.update_data` it still solves on the data it was made with (make it
+        again for the new ones). ``"inputs"``: two more inputs, ``u_data (T, m)`` and
+        ``y_data (T, p)`` (the controller's data length), the Hankel blocks built from them
+        inside and the QP written in ``g`` (:mod:`deepc_casadi.data_function`); offered for
+        ``reg_g = "l2"`` on the basic problem with raw data, refused otherwise (ValueError
+        naming ``data``). Its inputs are checked for shape by CasADi, not for persistency
+        of excitation.
 
     Returns
     -------
@@ -307,16 +316,11 @@ def to_function(
         a solver refused for the form (``"daqp"`` on the ℓ1 dual, ``"qrqp"`` with an ℓ1
         term).
     """
-    if inputs is None:
-        inputs = "basic" if ctrl.spec.is_basic() else "all"
-    if inputs in ("data", "u_data", "y_data"):
-        raise ValueError(
-            f"to_function(inputs={inputs!r}): the data are frozen in the Function as constants "
-            "(the forms' numbers are computed from them in NumPy, outside CasADi); after "
-            "update_data() call to_function() again for the new data"
+    inputs = _check_inputs(ctrl, inputs, data)
+    if data == "inputs":
+        return _with_data_inputs(
+            ctrl, solver, reference, differentiable, solver_options, name, inputs
         )
-    if inputs not in ("basic", "all"):
-        raise ValueError(f"inputs must be 'basic' or 'all', got {inputs!r}")
     if solver is None:
         solver = default_solver(ctrl, differentiable)
     _refuse(ctrl, solver, reference, differentiable)
@@ -329,16 +333,71 @@ def to_function(
     g = form.g_symbolic(sol["x"], sol["lam_a"][n_eq:])
     u_plan = ca.reshape(ca.mtimes(ca.DM(spec.Uf), g), m, N).T
     y_plan = ca.reshape(ca.mtimes(ca.DM(spec.Yf), g), p, N).T
-    fopts: dict = {}
-    if not differentiable:
-        fopts = {
-            "enable_forward": False,
-            "enable_reverse": False,
-            "enable_jacobian": False,
-            "enable_fd": False,
-        }
     names, syms = [nm for nm, _ in ins], [v for _, v in ins]
-    return ca.Function(name, syms, [u_plan, y_plan], names, ["u_plan", "y_plan"], fopts)
+    return ca.Function(
+        name, syms, [u_plan, y_plan], names, ["u_plan", "y_plan"], _fopts(differentiable)
+    )
+
+
+def _check_inputs(ctrl: DeePC, inputs: str | None, data: str) -> str:
+    """``inputs`` checked (None: its default for the problem) and ``data`` checked."""
+    if inputs is None:
+        inputs = "basic" if ctrl.spec.is_basic() else "all"
+    if inputs in ("data", "u_data", "y_data"):
+        raise ValueError(
+            f"to_function(inputs={inputs!r}): the data are not among the window inputs; "
+            "pass data='inputs' for a Function that takes u_data and y_data (reg_g='l2'), "
+            "or make the Function again after update_data() (data frozen)"
+        )
+    if inputs not in ("basic", "all"):
+        raise ValueError(f"inputs must be 'basic' or 'all', got {inputs!r}")
+    if data not in ("frozen", "inputs"):
+        raise ValueError(f"data must be 'frozen' or 'inputs', got {data!r}")
+    return inputs
+
+
+def _fopts(differentiable: bool) -> dict:
+    """The Function's options: every derivative disabled unless ``differentiable``."""
+    if differentiable:
+        return {}
+    return {k: False for k in ("enable_forward", "enable_reverse", "enable_jacobian", "enable_fd")}
+
+
+def _with_data_inputs(ctrl, solver, reference, differentiable, solver_options, name, inputs):
+    """``to_function(data="inputs")``: :func:`deepc_casadi.data_function.data_function`."""
+    from .data_function import check_data_inputs, data_function
+
+    check_data_inputs(ctrl)
+    if solver is None:
+        solver = next(
+            (s for s in DEFAULT_ORDER if ca.has_conic(s) and (
+                not differentiable or s not in NON_DIFFERENTIABLE_SOLVERS)
+            ),
+            None,
+        )  # fmt: skip
+        if solver is None:
+            raise ValueError(f"to_function(data='inputs'): none of {DEFAULT_ORDER} is installed")
+    if reference not in _REFERENCE:
+        raise ValueError(f"reference must be one of {_REFERENCE}, got {reference!r}")
+    _check_conic_plugin(solver)
+    if differentiable and solver in NON_DIFFERENTIABLE_SOLVERS:
+        raise ValueError(
+            f"to_function(solver={solver!r}, data='inputs') would not be differentiable (see "
+            f"to_function); use one of {', '.join(DIFFERENTIABLE_SOLVERS)} or "
+            "differentiable=False"
+        )
+    if solver == "qrqp" and ctrl.spec.reg_y == "l1":
+        raise ValueError("to_function(solver='qrqp') is refused with reg_y='l1' (see to_function)")
+    ins, par = _inputs(ctrl, reference, inputs)
+    sl = ctrl.spec.param_slices()
+    blocks = {k: par[sl[k]] for k in ("u_ini", "y_ini", "y_ref", "u_ref", "lambda_g", "lambda_y")}
+    opts = _merge(_default_options(solver, ctrl.spec.reg_y == "l1"), solver_options)
+    fn = data_function(ctrl, ins, blocks, solver, opts, name)
+    if differentiable:
+        return fn
+    return ca.Function(
+        name, fn.mx_in(), fn.call(fn.mx_in()), fn.name_in(), fn.name_out(), _fopts(False)
+    )
 
 
 def conic_qp(

@@ -370,15 +370,15 @@ terminal_steps, extra_cost, extra_constraints, params, per_call_bounds
 
     def to_function(self, solver: str | None = None, **options):
         """This controller as a ``casadi.Function`` on CasADi's ``conic``: ``(u_ini, y_ini,
-        y_ref, lambda_g[, u_ref, lambda_y, bounds, params]) -> (u_plan, y_plan)``
-        (:func:`deepc_casadi.casadi_function.to_function`); the current data frozen in.
+        y_ref, lambda_g[, u_ref, lambda_y, bounds, params][, u_data, y_data]) -> (u_plan,
+        y_plan)`` (:func:`~deepc_casadi.casadi_function.to_function`); data frozen or inputs.
 
         Parameters
         ----------
         solver : str, optional
             A CasADi ``conic`` plugin; None: the first that supports the form.
         **options
-            ``reference``, ``differentiable``, ``solver_options``, ``name``, ``inputs``.
+            ``reference``, ``differentiable``, ``solver_options``, ``name``, ``inputs``, ``data``.
 
         Returns
         -------

@@ -48,6 +48,7 @@ LAYERS = {
     "controller": 4,
     "online": 4,  # new data for a running controller (update_data)
     "casadi_function": 4,
+    "data_function": 4,  # to_function(data="inputs"): the data as Function inputs
     "export": 4,
     "simulate": 4,
     "tuning": 4,
