@@ -213,7 +213,7 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
             f"needed m·{sym} = {m * L}; use at least T = (m+1)·{sym} - 1 = {need_T} samples"
         )
     H = hankel(u, L)
-    if clearly_full_rank(H, max(H.shape) * np.finfo(float).eps):
+    if _gram_full_rank(H):
         return m * L
     s = np.linalg.svd(H, compute_uv=False)
     tol = max(H.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
@@ -270,3 +270,23 @@ def clearly_full_rank(X: np.ndarray, rtol: float, R: np.ndarray | None = None) -
         return False
     rcond, info = dtrcon(np.asfortranarray(R), norm="1", uplo="U", diag="N")
     return info == 0 and rcond > 1e3 * k * rtol
+
+
+def _gram_full_rank(H: np.ndarray) -> bool:
+    """Whether ``H`` (wide) has full row rank by a margin no rounding can cross: the
+    Cholesky factor of ``H Hᵀ`` exists and LAPACK's estimate of its reciprocal condition
+    (``pocon``) exceeds 1e-10, i.e. ``cond(H) <~ 1e5`` while the rank's cut is at
+    ``~1e13``. A Gram product and a small factorization instead of an SVD of ``H``;
+    False sends the caller to the SVD."""
+    from scipy.linalg.lapack import dpocon
+
+    k, c = H.shape
+    if k == 0 or k > c:
+        return False
+    G = H @ H.T
+    try:
+        U = np.linalg.cholesky(G).T
+    except np.linalg.LinAlgError:
+        return False
+    rcond, info = dpocon(np.asfortranarray(U), np.abs(G).sum(axis=0).max())
+    return info == 0 and rcond > 1e-10
