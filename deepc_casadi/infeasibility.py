@@ -97,7 +97,7 @@ class FarkasCertifier:
         self.h = h / self.G_scale
         self.has_bounds = self.G.shape[0] > 0
         # the ‖g‖₁ of a combination of columns that reproduces the data's scale
-        col = np.abs(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])).max(axis=0)
+        col = np.max([np.abs(B).max(axis=0) for B in (spec.Up, spec.Yp, spec.Uf, spec.Yf)], axis=0)
         self.g_unit = 1.0 / max(float(col.max(initial=0.0)), 1e-300)
         self._B = self._GK = None  # the phase 1's matrices, made on first use
 

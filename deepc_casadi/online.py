@@ -174,14 +174,14 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
         form, ctrl.settings, ctrl._params, ctrl._sl, P, backends, lo, hi, u_ro, y_ro,
         ctrl.fallback_solver,
     )  # fmt: skip
-    old = (ctrl._P, *_zero_data(ctrl, ctrl.form, ctrl.evaluator, ctrl._P.copy()))
     x_map = form.warm_map(ctrl.form)
     try:
         for backend, _ in backends:
             qp = (P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
             update_matrices(backend, qp, x_map)
     except Exception:
-        P0, q0, b0, l0, h0 = old
+        P0 = ctrl._P
+        q0, b0, l0, h0 = _zero_data(ctrl, ctrl.form, ctrl.evaluator, P0.copy())
         for backend, _ in backends:  # back on the old QP, then say why
             backend.setup(P0, q0, ctrl.form.A, b0, ctrl.form.C, l0, h0)
         raise
