@@ -308,6 +308,13 @@ def _leaf(backend):
         backend = inner
 
 
+def _screened(backend):
+    """The row screening in the wrappers of ``backend``, or None."""
+    while backend is not None and not hasattr(backend, "_full"):
+        backend = getattr(backend, "inner", None)
+    return backend
+
+
 @pytest.fixture
 def constructions(monkeypatch):
     """Counts proxsuite and OSQP solver objects made and every backend ``setup``."""
@@ -363,17 +370,22 @@ def test_update_keeps_the_solver_objects_and_their_warm_start(
         assert ctrl.solve(ui, yi, [0.6, -0.4]).solved
     leaves = [_leaf(b) for b, _ in ctrl._backends]
     objects = [getattr(b, "_qp", None) or getattr(b, "_solver", None) for b in leaves]
-    warm = [getattr(b, "_warm", None) for b in leaves]
+    # the screening's full backend is updated before its next solve: its previous solution
+    # is the warm start that moves now
+    screened = [_screened(b) for b, _ in ctrl._backends]
+    pairs = zip(leaves, screened, strict=True)
+    warm = [getattr(b, "_warm", None) if s is None else s._prev for b, s in pairs]
     constructions.clear()
     ctrl.update_data(u2, y2)
     assert constructions == []  # no solver object made, no setup: updated in place
     assert [_leaf(b) for b, _ in ctrl._backends] == leaves
     assert [getattr(b, "_qp", None) or getattr(b, "_solver", None) for b in leaves] == objects
     x_map = ctrl.form.warm_map(DeePC(u1, y1, **kw).form)
-    for b, w in zip(leaves, warm, strict=True):
-        if w is not None:  # proxqp: the warm start kept, its primal point mapped
-            np.testing.assert_allclose(b._warm[0], x_map(w[0]), atol=1e-12)
-            np.testing.assert_array_equal(b._warm[2], w[2])
+    for b, s, w in zip(leaves, screened, warm, strict=True):
+        if w is not None:  # proxqp, the screening: the warm start kept, its primal point mapped
+            now = b._warm if s is None else s._prev
+            np.testing.assert_allclose(now[0], x_map(w[0]), atol=1e-12)
+            np.testing.assert_array_equal(now[2], w[2])
     _same_qp(ctrl, fresh, u2[-2:], y2[-2:])
     _same_plans(ctrl, fresh, u2, y2)
 
@@ -400,3 +412,21 @@ def test_warm_maps_by_hand(data):
     z = np.random.default_rng(1).standard_normal(c.form.n)
     nu = c.form.extra["z_scale"] * z
     np.testing.assert_allclose(d.form.extra["z_scale"] * d.form.warm_map(c.form)(z), nu)
+
+
+def test_the_screenings_full_problem_gets_the_new_matrices(data):
+    """The row screening updates its full-problem backend before its next full solve: a
+    reset after the update (the next solve is a full one) gives the fresh plans."""
+    (u1, y1), (u2, y2) = data
+    kw = dict(BASE, reg_g="l1", reg_y="l2", u_max=0.5, u_min=-0.5)
+    ctrl, fresh = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
+    screened = [s for s in (_screened(b) for b, _ in ctrl._backends) if s is not None]
+    assert screened  # the ℓ1 dual's default backend screens its rows
+    ctrl.solve(u1[-2:], y1[-2:], [0.2, 0.1])
+    ctrl.update_data(u2, y2)
+    assert screened[0]._full_update is not None
+    ctrl.reset()
+    ctrl.reuse_active_set = False
+    fresh.reuse_active_set = False
+    _same_plans(ctrl, fresh, u2, y2)
+    assert screened[0]._full_update is None  # applied by the full solve

@@ -89,6 +89,7 @@ class ScreenedBackend(QPBackend):
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
         self._hint = None
+        self._full_update = None  # update_matrices' arguments, applied before a full solve
         self.last_info: dict = {}
 
     uses_prediction = True
@@ -158,12 +159,14 @@ class ScreenedBackend(QPBackend):
         """
         self._set_rows(A, C)
         self._full.setup(P, q, A, b, C, l, u)
+        self._full_update = None
         self._P_dirty = False
         self._prev = None
 
     def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
-        """New matrices of the same sizes: the rows split again, the full-problem backend
-        updated in place, the previous solution kept (mapped by ``x_map``; None: dropped).
+        """New matrices of the same sizes: the rows split again, the previous solution kept
+        (mapped by ``x_map``; None: dropped), and the full-problem backend updated in place
+        before its next solve (most steps solve working sets only).
 
         Parameters
         ----------
@@ -174,7 +177,7 @@ class ScreenedBackend(QPBackend):
         """
         prev = self._prev
         self._set_rows(A, C)
-        self._full.update_matrices(P, q, A, b, C, l, u, x_map)
+        self._full_update = (q, A, b, C, l, u, x_map)
         self._P_dirty = False
         self._prev = None if prev is None or x_map is None else (x_map(prev[0]), *prev[1:])
 
@@ -218,6 +221,9 @@ class ScreenedBackend(QPBackend):
         return np.concatenate([np.sort(self._rows[top]), self._always])
 
     def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason):
+        if self._full_update is not None:  # the matrices of the last update_matrices
+            self._full.update_matrices(P, *self._full_update)
+            self._full_update, P_changed = None, True
         if self._prev is not None:
             self._full.warm_start(*self._prev)
         res = self._full.solve(P, P_changed or self._P_dirty, q, b, l, u)
