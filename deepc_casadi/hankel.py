@@ -8,7 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hankel", "check_persistency", "as_signal", "as_trajectory", "clearly_full_rank"]
+__all__ = [
+    "hankel",
+    "check_persistency",
+    "as_signal",
+    "as_trajectory",
+    "clearly_full_rank",
+    "gram_full_rank",
+]
 
 
 def as_signal(w: object, name: str, channels: int | None = None) -> np.ndarray:
@@ -213,7 +220,7 @@ def check_persistency(u_data: np.ndarray, depth: int, order: int | None = None) 
             f"needed m·{sym} = {m * L}; use at least T = (m+1)·{sym} - 1 = {need_T} samples"
         )
     H = hankel(u, L)
-    if _gram_full_rank(H):
+    if gram_full_rank(H):
         return m * L
     s = np.linalg.svd(H, compute_uv=False)
     tol = max(H.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
@@ -272,12 +279,32 @@ def clearly_full_rank(X: np.ndarray, rtol: float, R: np.ndarray | None = None) -
     return info == 0 and rcond > 1e3 * k * rtol
 
 
-def _gram_full_rank(H: np.ndarray) -> bool:
-    """Whether ``H`` (wide) has full row rank by a margin no rounding can cross: the
-    Cholesky factor of ``H Hᵀ`` exists and LAPACK's estimate of its reciprocal condition
-    (``pocon``) exceeds 1e-10, i.e. ``cond(H) <~ 1e5`` while the rank's cut is at
-    ``~1e13``. A Gram product and a small factorization instead of an SVD of ``H``;
-    False sends the caller to the SVD."""
+def gram_full_rank(H: np.ndarray) -> bool:
+    """Whether ``H`` (wide) has full row rank by a margin no rounding can cross.
+
+    The Cholesky factor of ``H Hᵀ`` exists and LAPACK's estimate of its reciprocal
+    condition (``pocon``) exceeds 1e-10, i.e. ``cond(H) <~ 1e5``, far from the
+    persistency check's cut (``~1e13``): a Gram product and a small factorization instead
+    of an SVD of ``H``. False says nothing (the caller then runs the SVD).
+
+    Parameters
+    ----------
+    H : ndarray, shape (k, c)
+        The matrix.
+
+    Returns
+    -------
+    bool
+        False also for ``k > c`` or ``k = 0``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> gram_full_rank(np.random.default_rng(0).normal(size=(3, 9)))
+    True
+    >>> gram_full_rank(np.ones((3, 9)))
+    False
+    """
     from scipy.linalg.lapack import dpocon
 
     k, c = H.shape

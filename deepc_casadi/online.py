@@ -18,7 +18,7 @@ import numpy as np
 from .backends.guard import update_matrices
 from .codegen import CompiledFunction
 from .concurrency import serialized
-from .hankel import as_signal, check_persistency, hankel
+from .hankel import gram_full_rank, as_signal, check_persistency, hankel
 from .lowrank import _deepc_low_rank
 from .step import Stepper
 
@@ -152,11 +152,18 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
             )
     args = ctrl._init_args
     L = ctrl.T_ini + ctrl.horizon
-    rank = check_persistency(u, L, args["order"])
-    low = _deepc_low_rank(u, y, L, args["hankel_rank"], args["order"])
-    du, dy = (u, y) if low is None else (low.u, low.y)
     m, p, Ti = ctrl.m, ctrl.p, ctrl.T_ini
-    Hu, Hy = hankel(du, L), hankel(dy, L)
+    Hu = hankel(u, L)
+    # the persistency check's own test on the Hankel matrix at hand (same size: its length
+    # check passed at construction); its SVD only where that test is not conclusive
+    if args["order"] is None and gram_full_rank(Hu):
+        rank = m * L
+    else:
+        rank = check_persistency(u, L, args["order"])
+    low = _deepc_low_rank(u, y, L, args["hankel_rank"], args["order"])
+    if low is not None:
+        Hu = hankel(low.u, L)
+    Hy = hankel(y if low is None else low.y, L)
     spec = dataclasses.replace(
         ctrl.spec, Up=Hu[: m * Ti], Yp=Hy[: p * Ti], Uf=Hu[m * Ti :], Yf=Hy[p * Ti :]
     )

@@ -1,6 +1,6 @@
 """The rank shortcuts of update_data's numerics against NumPy's SVD: the QR row space
 (problem.row_space), the condition-estimate test (hankel.clearly_full_rank) and the Gram
-test of the persistency check (hankel._gram_full_rank), on matrices with prescribed
+test of the persistency check (hankel.gram_full_rank), on matrices with prescribed
 singular values."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deepc_casadi.hankel import _gram_full_rank, check_persistency, clearly_full_rank, hankel
+from deepc_casadi.hankel import gram_full_rank, check_persistency, clearly_full_rank, hankel
 from deepc_casadi.problem import row_space
 
 
@@ -29,7 +29,7 @@ def test_clearly_full_rank_only_where_the_svd_says_full(cond):
             assert s[-1] > rtol * s[0]
     assert clearly_full_rank(X, 1e-10) == (cond <= 1e4)  # the margin: 1e3·k·rtol
     # the Gram test: only far from the cut (cond <~ 1e5)
-    gram = _gram_full_rank(X)
+    gram = gram_full_rank(X)
     assert gram == (cond <= 1e4)
 
 

@@ -425,6 +425,32 @@ class L1Dual(QPForm):
             T[base + idx, np.arange(zs[nm].start, zs[nm].stop)] = sign
         return T
 
+    def _pattern(self, spec: ProblemSpec) -> dict:
+        """What :meth:`refresh` needs that the data do not change (the bounds' selections,
+        the multipliers' map, the nonzeros' rows and columns), made once per structure and
+        shared by the refreshed copies (their matrices keep this form's patterns)."""
+        c = self.__dict__.get("_refresh_pattern")
+        if c is not None:
+            return c
+        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
+        pairs = (("mu_u_hi", u_hi), ("mu_u_lo", u_lo), ("mu_y_hi", y_hi), ("mu_y_lo", y_lo))
+        C0, P0 = self.C, self.P
+        rows, cols = C0.indices, np.repeat(np.arange(self.n), np.diff(C0.indptr))
+        top = rows < spec.Nc
+        c = {
+            "sel": {nm: np.flatnonzero(np.isfinite(b)) for nm, b in pairs},
+            "nu_map": self._nu_map(spec),
+            "C_cols": cols,
+            "top": top,
+            "top_rows": rows[top],
+            "top_cols": cols[top],
+            "dense_top": bool(np.count_nonzero(top) == spec.Nc * self.n),
+            "P_rows": P0.indices,
+            "P_cols": np.repeat(np.arange(self.n), np.diff(P0.indptr)),
+        }
+        self.__dict__["_refresh_pattern"] = c
+        return c
+
     def refresh(self, spec: ProblemSpec) -> QPForm:
         """This form on new data (:meth:`QPForm.refresh`): only the ``|Mᵀν| <= λ_g`` rows of
         ``C`` hold the data; a change of the power-of-2 scale ``d`` rescales ``P``, ``q`` and
@@ -442,26 +468,20 @@ class L1Dual(QPForm):
         """
         from .base import fill_pattern
 
-        zs = self.z_slices
-        u_lo, u_hi, y_lo, y_hi = spec.stacked_bounds()
-        pairs = (("mu_u_hi", u_hi), ("mu_u_lo", u_lo), ("mu_y_hi", y_hi), ("mu_y_lo", y_lo))
-        sel = {nm: np.flatnonzero(np.isfinite(b)) for nm, b in pairs}
-        d = _dual_scaling(spec, zs, sel)
+        c = self._pattern(spec)
+        d = _dual_scaling(spec, self.z_slices, c["sel"])
         ratio = d / self.extra["z_scale"]
         M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
         C0 = self.C
-        rows, cols = C0.indices, np.repeat(np.arange(self.n), np.diff(C0.indptr))
-        top = rows < spec.Nc
-        Ct = (M.T @ self._nu_map(spec)) * d
-        if np.count_nonzero(top) != Ct.size:  # a sparse data block: its pattern must hold
+        Ct = (M.T @ c["nu_map"]) * d
+        if not c["dense_top"]:  # a sparse data block: its pattern must hold
             if fill_pattern(C0[: spec.Nc], Ct) is None:
                 return super().refresh(spec)
-        data = C0.data * ratio[cols]  # the other rows: ν_yp and μ, scaled
-        data[top] = Ct[rows[top], cols[top]]
+        data = C0.data * ratio[c["C_cols"]]  # the other rows: ν_yp and μ, scaled
+        data[c["top"]] = Ct[c["top_rows"], c["top_cols"]]
         C = sp.csc_matrix((data, C0.indices.copy(), C0.indptr.copy()), shape=C0.shape)
         # f_new(z) = f_old(ratio·z): P -> R P R, q -> R q
-        Pc = self.P
-        rows, cols = Pc.indices, np.repeat(np.arange(self.n), np.diff(Pc.indptr))
+        Pc, rows, cols = self.P, c["P_rows"], c["P_cols"]
         P = Pc.copy()
         P.data = Pc.data * ratio[rows] * ratio[cols]
         s = np.ones(max(k.stop for k in self.out_slices.values()))
@@ -471,6 +491,7 @@ class L1Dual(QPForm):
         base, s0 = self.scaled_data or (self.eval_fn, np.ones_like(s))
         s = s0 * s
         rescaled = bool(np.any(s != 1.0))
-        new = self._with_numbers(spec, P, self.A, C, None if rescaled else base, z_scale=d)
+        fn = None if rescaled else base
+        new = self._with_numbers(spec, P, self.A, C, fn, M=M, z_scale=d)
         new.scaled_data = (base, s) if rescaled else None
         return new
