@@ -18,7 +18,7 @@ import numpy as np
 from .backends.guard import update_matrices
 from .codegen import CompiledFunction
 from .concurrency import serialized
-from .hankel import gram_full_rank, as_signal, check_persistency, hankel
+from .hankel import as_signal, check_persistency, gram_full_rank, hankel
 from .lowrank import _deepc_low_rank
 from .step import Stepper
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deepc_casadi.hankel import gram_full_rank, check_persistency, clearly_full_rank, hankel
+from deepc_casadi.hankel import check_persistency, clearly_full_rank, gram_full_rank, hankel
 from deepc_casadi.problem import row_space
 
 
