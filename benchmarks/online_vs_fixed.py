@@ -82,14 +82,16 @@ def plot(path: str, args, first: dict, rms: dict) -> None:
         for t in first["online"]["update_steps"]:
             ax.axvline(t, color="tab:blue", lw=0.3, alpha=0.3)
         # linear near the regulated level, logarithmic where a run diverges
-        ax.set_yscale("symlog", linthresh=max(np.abs(args.x0).max(), 1e-2))
+        lin = max(np.abs(args.x0).max(), 1e-2)
+        if max(np.abs(first[lab]["y"][:, k]).max() for lab in ("fixed", "online")) > 20 * lin:
+            ax.set_yscale("symlog", linthresh=lin)
         ax.set_ylabel(f"y{k + 1} (noise-free)")
     axes[0].legend(loc="upper left", fontsize=8, ncols=4)
     what = "A → unstable A" if args.change_kind == "A" else f"B × {args.gain:g}"
     axes[0].set_title(
-        f"paper_lti, {what} at step {args.change}; seed {args.plot_seed} (thin blue lines: "
-        "online updates, "
-        f"every {args.every} steps from step {args.T - 1})"
+        f"paper_lti, {what} at step {args.change}, seed {args.plot_seed} (thin blue lines: "
+        f"updates, every {args.every} steps)",
+        fontsize=10,
     )
     axes[1].set_xlabel("step")
     seeds = np.arange(len(rms["fixed"]))

@@ -411,7 +411,7 @@ def row_space(X: np.ndarray, rtol: float) -> RowSpace:
     -------
     RowSpace
     """
-    import scipy.linalg
+    from scipy.linalg.lapack import dgeqrf, dorgqr
 
     from .hankel import clearly_full_rank
 
@@ -425,12 +425,20 @@ def row_space(X: np.ndarray, rtol: float) -> RowSpace:
     if Xs.shape[0] == 0:
         return RowSpace(np.zeros((X.shape[0], 0)), np.zeros((X.shape[1], 0)))
     k = Xs.shape[0]
-    R = scipy.linalg.qr(Xs.T, mode="r", check_finite=False)[0][: min(Xs.shape)]
+    # Householder QR of X̃ᵀ; its Q is formed only where the rank is in doubt
+    A = np.asfortranarray(Xs.T)
+    lwork = int(dgeqrf(A, lwork=-1)[2][0])  # the blocked algorithm's workspace
+    qr, tau, _, info = dgeqrf(A, lwork=max(lwork, 1), overwrite_a=True)
+    if info != 0:  # pragma: no cover - LAPACK's argument errors
+        raise np.linalg.LinAlgError(f"dgeqrf failed (info {info})")
+    kk = min(Xs.shape)
+    R = np.triu(qr[:kk])
     V = None
-    if clearly_full_rank(Xs, rtol, R):  # the SVD of R only where the rank is in doubt
+    if clearly_full_rank(Xs, rtol, R):
         XsV = R.T
     else:
-        Q, R = scipy.linalg.qr(Xs.T, mode="economic", check_finite=False)
+        Qa = np.asfortranarray(qr[:, :kk])
+        Q = dorgqr(Qa, tau, lwork=max(int(dorgqr(Qa, tau, lwork=-1)[1][0]), 1))[0]
         U, s, _ = np.linalg.svd(R, full_matrices=False)
         r = int(np.sum(s > rtol * s[0]))
         V, XsV = Q @ U[:, :r], R.T @ U[:, :r]
