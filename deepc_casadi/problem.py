@@ -426,7 +426,7 @@ def row_space(X: np.ndarray, rtol: float) -> RowSpace:
         return RowSpace(np.zeros((X.shape[0], 0)), np.zeros((X.shape[1], 0)))
     k = Xs.shape[0]
     # Householder QR of X̃ᵀ; its Q is formed only where the rank is in doubt
-    A = np.asfortranarray(Xs.T)
+    A = np.array(Xs.T, order="F")  # a copy: geqrf overwrites it, Xs is kept
     lwork = int(dgeqrf(A, lwork=-1)[2][0])  # the blocked algorithm's workspace
     qr, tau, _, info = dgeqrf(A, lwork=max(lwork, 1), overwrite_a=True)
     if info != 0:  # pragma: no cover - LAPACK's argument errors
