@@ -333,6 +333,17 @@ class RowSpace:
     orthonormal basis ``V``, formed on first use where it is ``X̃ᵀ R⁻¹`` (``X̃ᵀ = Q R``,
     ``X̃`` the row-scaled ``X``): products with ``V`` need no ``V``.
 
+    Parameters
+    ----------
+    XV : ndarray, shape (r, rank)
+        ``X @ V``.
+    V : ndarray or None
+        The basis when formed, else None (then ``Xs`` and ``R`` define it).
+    Xs : ndarray, shape (k, c), optional
+        The row-scaled ``X`` (its nonzero rows).
+    R : ndarray, shape (k, k), optional
+        The triangular factor of ``Xsᵀ = Q R``.
+
     Attributes
     ----------
     rank : int
