@@ -5,6 +5,9 @@ its derivative with respect to the data against finite differences."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -125,3 +128,21 @@ def test_bad_data_argument(data):
         ctrl.to_function(inputs="data")
     with pytest.raises(ValueError, match="differentiable"):
         ctrl.to_function(data="inputs", solver="proxqp")
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_generated_c_with_the_data_as_inputs(data, tmp_path, monkeypatch):
+    """The embedded adaptive case: CasADi's C of the qrqp Function (no solver library),
+    compiled and called on new data, plans of DeePC.solve on them."""
+    (u1, y1), (u2, y2) = data
+    ctrl = DeePC(u1, y1, **_kw("l2", 0.5))
+    fn = ctrl.to_function(data="inputs", solver="qrqp", name="deepc_data")
+    monkeypatch.chdir(tmp_path)  # CasADi writes into the working directory
+    fn.generate("deepc_data.c", {"with_header": True})
+    cmd = ["gcc", "-O1", "-fPIC", "-shared", "deepc_data.c", "-o", "deepc_data.so", "-lm"]
+    subprocess.run(cmd, check=True)
+    ext = ca.external("deepc_data", str(tmp_path / "deepc_data.so"))
+    other = DeePC(u2, y2, **_kw("l2", 0.5))
+    for t in (40, 90):
+        ui, yi, ref = u2[t - 2 : t], y2[t - 2 : t], [20.0, -10.0]
+        _close(ext(ui, yi, ref, 0.3, u2, y2), other.solve(ui, yi, ref, lambda_g=0.3))
