@@ -15,6 +15,10 @@ part of ``g`` only adds to the regularizer). Supported: ``reg_g = "l2"`` on the 
 problem (no general terms), raw data (no ``hankel_rank``); the rest is refused with the
 reason. The persistency of excitation of the data inputs is not checked inside the
 Function (:meth:`DeePC.update_data` checks it).
+
+With ``solver="qrqp"`` CasADi generates the whole Function as C without a solver library
+(``fn.generate("deepc_data.c")``): a controller whose data an embedded target replaces
+itself (tests/test_to_function_data.py compiles and calls it).
 """
 
 from __future__ import annotations
