@@ -407,8 +407,8 @@ def row_space(X: np.ndarray, rtol: float) -> RowSpace:
     norm: where ``R`` is clearly of full rank (:func:`~deepc_casadi.hankel.clearly_full_rank`)
     ``V = Q = X̃ᵀ R⁻¹`` (not formed: :class:`RowSpace`) and ``X̃ V = Rᵀ``; else the
     singular values of ``R`` (those of ``X̃``) give the rank by the rule of
-    :func:`row_space_basis`, and ``V = Q`` (formed) at full rank, ``V = Q W`` below it,
-    ``W`` the leading left singular vectors of ``R``. The triangular factor alone costs a
+    :func:`row_space_basis` and ``V = Q W``, ``W`` the leading left singular vectors of
+    ``R``. The triangular factor alone costs a
     fraction of a thin SVD of the wide ``X`` (docs/performance.md, "New data without
     compiling"), and ``X V`` needs no product.
 
@@ -451,13 +451,11 @@ def row_space(X: np.ndarray, rtol: float) -> RowSpace:
     else:
         Qa = np.asfortranarray(qr[:, :kk])
         Q = dorgqr(Qa, tau, lwork=max(int(dorgqr(Qa, tau, lwork=-1)[1][0]), 1))[0]
-        s = np.linalg.svd(R, compute_uv=False)
+        # ill-conditioned or deficient: the singular vectors' basis, whose β separates the
+        # scales (a QP on Q itself failed its optimality gap on low-rank data)
+        U, s, _ = np.linalg.svd(R, full_matrices=False)
         r = int(np.sum(s > rtol * s[0]))
-        if r == kk:  # full rank, only not by the estimate's margin: Q itself
-            V, XsV = Q, R.T
-        else:
-            U = np.linalg.svd(R, full_matrices=False)[0][:, :r]
-            V, XsV = Q @ U, R.T @ U
+        V, XsV = Q @ U[:, :r], R.T @ U[:, :r]
     XV = np.zeros((X.shape[0], XsV.shape[1]))
     XV[keep] = XsV * (big[keep] * norm)[:, None]
     return RowSpace(XV, V, Xs if V is None else None, R if V is None and k else None)
