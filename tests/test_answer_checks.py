@@ -184,13 +184,15 @@ def test_answer_ten_tolerances_from_stationary_is_not_solved():
     ctrl = _controller(reg_g="l2", reg_y="l2")
     r = np.array([1.0])
     P, q, A, b, C, lo, hi = _qp(ctrl, r)
-    k = int(np.argmax(np.abs(q)))
-    q2 = q.copy()
-    q2[k] += 10 * 1e-6 * (1 + np.abs(q).max())
-    answer = _kkt(P, q2, A, b, C, [], np.zeros(0))
-    sol = _answer_of(ctrl, answer, r)
     ref = reference_deepc(U, Y, TI, N, *WIN, r, reg_g="l2", reg_y="l2", **KW)
-    assert np.abs(sol.u - ref["u"]).max() > 1e-6  # a different plan
+    best = (-1.0, None)
+    for k in range(q.size):  # the entry whose move shifts the plan most (the basis decides)
+        q2 = q.copy()
+        q2[k] += 10 * 1e-6 * (1 + np.abs(q).max())
+        sol = _answer_of(ctrl, _kkt(P, q2, A, b, C, [], np.zeros(0)), r)
+        best = max(best, (float(np.abs(sol.u - ref["u"]).max()), sol), key=lambda t: t[0])
+    off, sol = best
+    assert off > 1e-6  # a different plan
     assert not sol.solved
     assert sol.status.startswith("inaccurate: KKT stationarity"), sol.status
 

@@ -32,9 +32,14 @@ def test_loaded_function_is_compiled_and_matches_vm(paper_data, tmp_path, monkey
     _, u, y = paper_data
     ctrl = DeePC(u, y, T_ini=2, horizon=12, reg_g=reg_g, reg_y="l2")
     ev = ctrl.evaluator
-    assert (ctrl.form.eval_fn is ctrl.form.data_fn) == (reg_g == "l2")
+    from deepc_casadi.problem import AFFINE_MIN_INSTRUCTIONS
+
+    # the affine map d0 + J p where the straight-line code is long (the QR basis's
+    # triangular blocks keep both forms of the paper system below the limit)
+    small = ctrl.form.data_fn.n_instructions() <= AFFINE_MIN_INSTRUCTIONS
+    assert (ctrl.form.eval_fn is ctrl.form.data_fn) == small
     (cmd,) = commands
-    if reg_g == "projection":  # 0.3 MB of C, nearly all one constant table: -O2
+    if not small:  # 0.3 MB of C, nearly all one constant table: -O2
         assert "-O2" in cmd
     assert ctrl.codegen_compiled
     assert ev.function.class_name() == "External"  # a shared library, not CasADi's VM

@@ -118,7 +118,7 @@ def test_compare_writes_consistent_files(compare_run):
     rows = read(out / "results.csv")
     cols = list(rows[0])
     assert cols == [
-        "scenario", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J",
+        "scenario", "data", "tuner", "data_seed", "seed", "step", "time", "lambda_g", "J",
         "y1", "y2", "u1", "u2", "status",
     ]  # fmt: skip
     assert len(rows) == 4 * 2 * 700

@@ -745,7 +745,7 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
 
 
 _DATA_TEXT = {
-    "fixed": "data `fixed`: kept for the whole run",
+    "fixed": "data `fixed`: the controllers' own, never replaced",
     "online": "data `online`: replaced from the closed loop, `online_policy`",
     "both": "data `both`: every tuner with fixed and with online data, `online_policy`",
 }
