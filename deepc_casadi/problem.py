@@ -354,15 +354,22 @@ class RowSpace:
 
     def __init__(self, XV: np.ndarray, V: np.ndarray | None, Xs=None, R=None) -> None:
         self.XV, self.rank = XV, XV.shape[1]
-        self._V, self._Xs, self._R = V, Xs, R
+        self._V, self._Xs = V, Xs
+        self._Rinv = None
+        if V is None and R is not None:
+            from scipy.linalg.lapack import dtrtri
+
+            # R⁻¹ once (r³/3): a product per step instead of a triangular solve's overhead
+            Rinv, info = dtrtri(np.asfortranarray(R), lower=0)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"dtrtri failed (info {info}): R is singular")
+            self._Rinv = np.ascontiguousarray(Rinv)
 
     @property
     def V(self) -> np.ndarray:
         """The basis, ``(c, rank)`` with ``VᵀV = I`` (formed once)."""
         if self._V is None:
-            from scipy.linalg import solve_triangular
-
-            self._V = solve_triangular(self._R, self._Xs, trans="T", check_finite=False).T
+            self._V = self._Xs.T @ self._Rinv
         return self._V
 
     def combine(self, beta: np.ndarray) -> np.ndarray:
@@ -378,9 +385,7 @@ class RowSpace:
         """
         if self._V is not None:
             return self._V @ beta
-        from scipy.linalg import solve_triangular
-
-        return self._Xs.T @ solve_triangular(self._R, beta, check_finite=False)
+        return self._Xs.T @ (self._Rinv @ beta)
 
     def coordinates(self, g: np.ndarray) -> np.ndarray:
         """``Vᵀ @ g``.
@@ -395,9 +400,7 @@ class RowSpace:
         """
         if self._V is not None:
             return self._V.T @ g
-        from scipy.linalg import solve_triangular
-
-        return solve_triangular(self._R, self._Xs @ g, trans="T", check_finite=False)
+        return self._Rinv.T @ (self._Xs @ g)
 
 
 def row_space(X: np.ndarray, rtol: float) -> RowSpace:
