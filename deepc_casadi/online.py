@@ -3,9 +3,9 @@
 The form refreshes its numbers from the new Hankel blocks (:meth:`QPForm.refresh`): the ℓ1
 dual keeps its generated C (only its data rows of ``C`` and a rescaling change), the row-space
 form evaluates ``d0 + J p`` with NumPy, and any other form is built again symbolically and
-evaluated by CasADi's virtual machine. Backends are set up again on the new matrices (no
-compilation either). Everything new is built aside and swapped in at the end, so a failed
-update leaves the controller as it was.
+evaluated by CasADi's virtual machine. The backends update their solver objects in place (no
+compilation either), their warm starts mapped into the new variables. Everything new is
+built aside and swapped in at the end, so a failed update leaves the controller as it was.
 """
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .backends.guard import update_matrices
 from .codegen import CompiledFunction
 from .concurrency import serialized
-from .hankel import as_signal, check_persistency, hankel
+from .hankel import as_signal, check_persistency, gram_full_rank, hankel
 from .lowrank import _deepc_low_rank
 from .step import Stepper
 
@@ -151,11 +152,18 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
             )
     args = ctrl._init_args
     L = ctrl.T_ini + ctrl.horizon
-    rank = check_persistency(u, L, args["order"])
-    low = _deepc_low_rank(u, y, L, args["hankel_rank"], args["order"])
-    du, dy = (u, y) if low is None else (low.u, low.y)
     m, p, Ti = ctrl.m, ctrl.p, ctrl.T_ini
-    Hu, Hy = hankel(du, L), hankel(dy, L)
+    Hu = hankel(u, L)
+    # the persistency check's own test on the Hankel matrix at hand (same size: its length
+    # check passed at construction); its SVD only where that test is not conclusive
+    if args["order"] is None and gram_full_rank(Hu):
+        rank = m * L
+    else:
+        rank = check_persistency(u, L, args["order"])
+    low = _deepc_low_rank(u, y, L, args["hankel_rank"], args["order"])
+    if low is not None:
+        Hu = hankel(low.u, L)
+    Hy = hankel(y if low is None else low.y, L)
     spec = dataclasses.replace(
         ctrl.spec, Up=Hu[: m * Ti], Yp=Hy[: p * Ti], Uf=Hu[m * Ti :], Yf=Hy[p * Ti :]
     )
@@ -173,12 +181,14 @@ def update_data(ctrl, u_data, y_data) -> DataUpdate:
         form, ctrl.settings, ctrl._params, ctrl._sl, P, backends, lo, hi, u_ro, y_ro,
         ctrl.fallback_solver,
     )  # fmt: skip
-    old = (ctrl._P, *_zero_data(ctrl, ctrl.form, ctrl.evaluator, ctrl._P.copy()))
+    x_map = form.warm_map(ctrl.form)
     try:
         for backend, _ in backends:
-            backend.setup(P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
+            qp = (P, q.copy(), form.A, b.copy(), form.C, lo.copy(), hi.copy())
+            update_matrices(backend, qp, x_map)
     except Exception:
-        P0, q0, b0, l0, h0 = old
+        P0 = ctrl._P
+        q0, b0, l0, h0 = _zero_data(ctrl, ctrl.form, ctrl.evaluator, P0.copy())
         for backend, _ in backends:  # back on the old QP, then say why
             backend.setup(P0, q0, ctrl.form.A, b0, ctrl.form.C, l0, h0)
         raise
@@ -205,10 +215,14 @@ class OnlineDataMixin:
         data. On any error the controller keeps its old data. Holds the controller's lock: an
         update asked during a :meth:`solve` in another thread waits for it to end.
 
-        The solvers are set up again on the new matrices, so their warm starts are dropped
-        (the reduced form's variables change meaning with the basis); the last active set is
-        kept as the next step's first guess when the number of rows is unchanged (its KKT
-        point is checked like any answer), and so is the fallback plan. A
+        The solver objects are kept and updated in place
+        (:meth:`~deepc_casadi.backends.QPBackend.update_matrices`: proxsuite's ``update``,
+        OSQP's ``update(Px, Ax)``, DAQP's rows with the Hessian's factor kept when it did not
+        change), with their warm starts mapped into the new QP's variables
+        (:meth:`~deepc_casadi.forms.QPForm.warm_map`: the reduced form's ``β`` projected on
+        the new basis, the ℓ1 dual's rescaled); the last active set is kept as the next
+        step's first guess when the number of rows is unchanged, and so is the fallback
+        plan (every answer from them is checked like any). A
         ``to_function()``/``export_c()`` made before keeps the old data (frozen in it).
 
         Parameters

@@ -40,6 +40,8 @@ __all__ = [
     "qp_data",
     "psd_factor",
     "row_space_basis",
+    "row_space",
+    "RowSpace",
     "sym_params",
     "symbol_for",
 ]
@@ -297,7 +299,7 @@ class ProblemSpec:
 
 
 def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
-    """Orthonormal basis (columns) of the row space of ``X`` from a thin SVD.
+    """Orthonormal basis (columns) of the row space of ``X`` (:func:`row_space`).
 
     Parameters
     ----------
@@ -323,15 +325,143 @@ def row_space_basis(X: np.ndarray, rtol: float) -> np.ndarray:
     >>> V.shape, bool(np.allclose(np.abs(V.ravel()), [2**-0.5, 2**-0.5, 0.0]))
     ((3, 1), True)
     """
+    return row_space(X, rtol).V
+
+
+class RowSpace:
+    """The row space of a matrix ``X`` (:func:`row_space`): its rank, ``X V`` and the
+    orthonormal basis ``V``, formed on first use where it is ``X̃ᵀ R⁻¹`` (``X̃ᵀ = Q R``,
+    ``X̃`` the row-scaled ``X``): products with ``V`` need no ``V``.
+
+    Parameters
+    ----------
+    XV : ndarray, shape (r, rank)
+        ``X @ V``.
+    V : ndarray or None
+        The basis when formed, else None (then ``Xs`` and ``R`` define it).
+    Xs : ndarray, shape (k, c), optional
+        The row-scaled ``X`` (its nonzero rows).
+    R : ndarray, shape (k, k), optional
+        The triangular factor of ``Xsᵀ = Q R``.
+
+    Attributes
+    ----------
+    rank : int
+        The number of columns of ``V``.
+    XV : ndarray, shape (r, rank)
+        ``X @ V``.
+    """
+
+    def __init__(self, XV: np.ndarray, V: np.ndarray | None, Xs=None, R=None) -> None:
+        self.XV, self.rank = XV, XV.shape[1]
+        self._V, self._Xs = V, Xs
+        self._Rinv = None
+        if V is None and R is not None:
+            from scipy.linalg.lapack import dtrtri
+
+            # R⁻¹ once (r³/3): a product per step instead of a triangular solve's overhead
+            Rinv, info = dtrtri(np.asfortranarray(R), lower=0)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"dtrtri failed (info {info}): R is singular")
+            self._Rinv = np.ascontiguousarray(Rinv)
+
+    @property
+    def V(self) -> np.ndarray:
+        """The basis, ``(c, rank)`` with ``VᵀV = I`` (formed once)."""
+        if self._V is None:
+            self._V = self._Xs.T @ self._Rinv
+        return self._V
+
+    def combine(self, beta: np.ndarray) -> np.ndarray:
+        """``V @ beta``.
+
+        Parameters
+        ----------
+        beta : ndarray, shape (rank,) or (rank, k)
+
+        Returns
+        -------
+        ndarray, shape (c,) or (c, k)
+        """
+        if self._V is not None:
+            return self._V @ beta
+        return self._Xs.T @ (self._Rinv @ beta)
+
+    def coordinates(self, g: np.ndarray) -> np.ndarray:
+        """``Vᵀ @ g``.
+
+        Parameters
+        ----------
+        g : ndarray, shape (c,)
+
+        Returns
+        -------
+        ndarray, shape (rank,)
+        """
+        if self._V is not None:
+            return self._V.T @ g
+        return self._Rinv.T @ (self._Xs @ g)
+
+
+def row_space(X: np.ndarray, rtol: float) -> RowSpace:
+    """The row space of ``X``: an orthonormal basis ``V`` and the product ``X V``.
+
+    From the QR factorization ``X̃ᵀ = Q R`` of ``X̃``, ``X`` with its rows scaled to unit
+    norm: where ``R`` is clearly of full rank (:func:`~deepc_casadi.hankel.clearly_full_rank`)
+    ``V = Q = X̃ᵀ R⁻¹`` (not formed: :class:`RowSpace`) and ``X̃ V = Rᵀ``; else the
+    singular values of ``R`` (those of ``X̃``) give the rank by the rule of
+    :func:`row_space_basis` and ``V = Q W``, ``W`` the leading left singular vectors of
+    ``R``. The triangular factor alone costs a
+    fraction of a thin SVD of the wide ``X`` (docs/performance.md, "New data without
+    compiling"), and ``X V`` needs no product.
+
+    Parameters
+    ----------
+    X : ndarray, shape (r, c)
+        The matrix.
+    rtol : float
+        The rank's relative cut (:func:`row_space_basis`).
+
+    Returns
+    -------
+    RowSpace
+    """
+    from scipy.linalg.lapack import dgeqrf, dorgqr
+
+    from .hankel import clearly_full_rank
+
+    X = np.asarray(X, float)
     # each row divided by its largest entry first: a norm of entries ~1e160 overflows
     big = np.abs(X).max(axis=1, initial=0.0)
-    X = X[big > 0] / big[big > 0, None]
-    X /= np.linalg.norm(X, axis=1)[:, None]
-    if X.shape[0] == 0:
-        return np.zeros((X.shape[1], 0))
-    _, s, Vt = np.linalg.svd(X, full_matrices=False)
-    r = int(np.sum(s > rtol * s[0]))
-    return Vt[:r].T
+    keep = big > 0
+    Xs = X[keep] / big[keep, None]
+    norm = np.linalg.norm(Xs, axis=1)
+    Xs /= norm[:, None]
+    if Xs.shape[0] == 0:
+        return RowSpace(np.zeros((X.shape[0], 0)), np.zeros((X.shape[1], 0)))
+    k = Xs.shape[0]
+    # Householder QR of X̃ᵀ; its Q is formed only where the rank is in doubt
+    A = np.array(Xs.T, order="F")  # a copy: geqrf overwrites it, Xs is kept
+    lwork = int(dgeqrf(A, lwork=-1)[2][0])  # the blocked algorithm's workspace
+    qr, tau, _, info = dgeqrf(A, lwork=max(lwork, 1), overwrite_a=True)
+    if info != 0:  # pragma: no cover - LAPACK's argument errors
+        raise np.linalg.LinAlgError(f"dgeqrf failed (info {info})")
+    kk = min(Xs.shape)
+    R = np.triu(qr[:kk])
+    V = None
+    if clearly_full_rank(Xs, rtol, R):
+        XsV = R.T
+    else:
+        Qa = np.asfortranarray(qr[:, :kk])
+        Q = dorgqr(Qa, tau, lwork=max(int(dorgqr(Qa, tau, lwork=-1)[1][0]), 1))[0]
+        # ill-conditioned or deficient: the singular vectors' basis, whose β separates the
+        # scales (a QP on Q itself failed its optimality gap on low-rank data)
+        U, s, _ = np.linalg.svd(R, full_matrices=False)
+        r = int(np.sum(s > rtol * s[0]))
+        V, XsV = Q @ U[:, :r], R.T @ U[:, :r]
+    XV = np.zeros((X.shape[0], XsV.shape[1]))
+    XV[keep] = XsV * (big[keep] * norm)[:, None]
+    return RowSpace(XV, V, Xs if V is None else None, R if V is None and k else None)
 
 
 def psd_factor(W: np.ndarray) -> np.ndarray:

@@ -119,6 +119,7 @@ class ScreenedBackend(QPBackend):
         self._by_size: dict[int, QPBackend] = {}
         self._prev = None
         self._hint = None
+        self._full_update = None  # update_matrices' arguments, applied before a full solve
         self.last_info: dict = {}
 
     uses_prediction = True
@@ -186,6 +187,34 @@ class ScreenedBackend(QPBackend):
             (shapes ``(n, n)``, ``(n,)``, ``(n_eq, n)``, ``(n_eq,)``, ``(n_in, n)``,
             ``(n_in,)``).
         """
+        self._set_rows(A, C)
+        self._find_vars(l, u)
+        self._full.setup(P, q, A, b, C, l, u)
+        self._full_update = None
+        self._P_dirty = False
+        self._prev = None
+
+    def update_matrices(self, P, q, A, b, C, l, u, x_map=None) -> None:
+        """New matrices of the same sizes: the rows split again, the previous solution kept
+        (mapped by ``x_map``; None: dropped), and the full-problem backend updated in place
+        before its next solve (most steps solve working sets only).
+
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : sparse matrices and ndarrays
+            The new QP, as in :meth:`setup`.
+        x_map : callable, optional
+            ``z_old -> z_new``.
+        """
+        prev = self._prev
+        self._set_rows(A, C)
+        self._find_vars(l, u)
+        self._full_update = (q, A, b, C, l, u, x_map)
+        self._P_dirty = False
+        self._prev = None if prev is None or x_map is None else (x_map(prev[0]), *prev[1:])
+
+    def _set_rows(self, A, C) -> None:
+        """The dense rows, the screened ones and the rows always kept."""
         self._Cd = np.ascontiguousarray(C.toarray() if hasattr(C, "toarray") else C)
         self._A = A
         n_in = self._Cd.shape[0]
@@ -202,10 +231,6 @@ class ScreenedBackend(QPBackend):
         self._Ad = np.zeros((0, self._Cd.shape[1])) if A is None else dense(A)
         self._n_eq = self._Ad.shape[0]
         self._Pfull = None
-        self._find_vars(l, u)
-        self._full.setup(P, q, A, b, C, l, u)
-        self._P_dirty = False
-        self._prev = None
 
     def _find_vars(self, l, u) -> None:
         """The variables with a row ``0 <= c·x_j`` (c > 0) among the kept rows: the ones the
@@ -295,6 +320,9 @@ class ScreenedBackend(QPBackend):
         return bad
 
     def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason):
+        if self._full_update is not None:  # the matrices of the last update_matrices
+            self._full.update_matrices(P, *self._full_update)
+            self._full_update, P_changed = None, True
         if self._prev is not None:
             self._full.warm_start(*self._prev)
         res = self._full.solve(P, P_changed or self._P_dirty, q, b, l, u)

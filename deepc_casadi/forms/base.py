@@ -150,6 +150,29 @@ class QPForm(ABC):
         """
         return type(self)(spec)
 
+    def warm_map(self, old: QPForm):
+        """``z_old -> z``: a solution of ``old`` (the form before :meth:`refresh`) in this
+        form's variables, for the backends' warm start after ``DeePC.update_data``; None: no
+        such map (the warm start is dropped).
+
+        The default keeps the variables as they are when the sizes agree (a first guess:
+        the rows keep their meaning, and every answer is checked as any); forms whose
+        variables change meaning with the data override it.
+
+        Parameters
+        ----------
+        old : QPForm
+            The form on the previous data.
+
+        Returns
+        -------
+        callable or None
+            ``f(z_old) -> z`` (ndarray ``(n,)`` to ndarray ``(n,)``).
+        """
+        if (old.n, old.n_eq, old.n_in) != (self.n, self.n_eq, self.n_in):
+            return None
+        return np.copy
+
     @property
     def eval_fn(self) -> ca.Function:
         """``p -> [P.data[P_var]; q; b; l; u]`` as evaluated per step (a refreshed form's is
@@ -186,14 +209,17 @@ class QPForm(ABC):
             out = ca.DM(s) * base(p)
         return ca.Function("deepc_qp_data", [p], [out], ["p"], ["data"])
 
-    def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, **extra) -> QPForm:
+    def _with_numbers(self, spec: ProblemSpec, P, A, C, eval_fn, M=None, **extra) -> QPForm:
         """A shallow copy of this form with new constant matrices and data map (None: made
-        on first use from :attr:`affine_data` or :attr:`scaled_data`)."""
+        on first use from :attr:`affine_data` or :attr:`scaled_data`); ``M`` the stacked
+        ``[Up; Yp; Uf; Yf]`` when already at hand."""
         new = copy.copy(self)
         new.spec, new.P, new.A, new.C = spec, P, A, C
         new.eval_fn, new.data_fn = eval_fn, None
         new.extra = {**self.extra, **extra}
-        new.M = np.ascontiguousarray(np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf]))
+        if M is None:
+            M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+        new.M = np.ascontiguousarray(M)
         return new
 
     @property

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..general import recover_primal, write_primal
-from ..problem import ProblemSpec, QPData, qp_data, row_space_basis, sym_params
+from ..problem import ProblemSpec, QPData, qp_data, row_space, row_space_basis, sym_params
 from .base import QPForm
 
 __all__ = ["ReducedPrimal"]
@@ -67,20 +67,13 @@ class ReducedPrimal(QPForm):
         -------
         QPData
         """
-        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = row_space_basis(M, spec.rank_rtol)
-        r = V.shape[1]
+        M, space, MV, W = _reduction(spec)
+        self._space = space
+        r = space.rank
         if not spec.is_basic():
-            return self._build_general(spec, M, V)
+            return self._build_general(spec, M, space.V, MV, W)
         Ti, N, pp = spec.T_ini, spec.N, spec.p
-        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
-        if spec.reg_g == "l2":
-            W = None
-        else:
-            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            G = V.T @ Vphi
-            W = np.eye(r) - G @ G.T
-            W = 0.5 * (W + W.T)
+        UpV, YpV, UfV, YfV = _blocks(spec, MV)
         Qb = np.kron(np.eye(N), spec.Q)
         Rb = np.kron(np.eye(N), spec.R)
 
@@ -133,30 +126,24 @@ class ReducedPrimal(QPForm):
         lo_v = ca.DM(np.concatenate(lo)) if lo else ca.DM(0, 1)
         hi_v = ca.DM(np.concatenate(hi)) if hi else ca.DM(0, 1)
         self.z_slices = z_slices
-        self.extra = {"V": V, "rank": r}
+        self.extra = _Extra(rank=r, row_space=space)
         return qp_data(spec, z, p, f, eq, ineq, lo_v, hi_v)
 
-    def _build_general(self, spec: ProblemSpec, M: np.ndarray, V: np.ndarray) -> QPData:
+    def _build_general(self, spec: ProblemSpec, M, V, MV, W) -> QPData:
         """The general problem's terms (:func:`deepc_casadi.general.write_primal`), ``g = Vβ``."""
         p, par = sym_params(spec)
         beta = ca.MX.sym("beta", V.shape[1])
-        if spec.reg_g == "l2":
-            reg = ca.dot(beta, beta)
-        else:
-            Vphi = row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            Gm = V.T @ Vphi
-            W = np.eye(V.shape[1]) - Gm @ Gm.T
-            reg = ca.bilin(ca.DM(0.5 * (W + W.T)), beta, beta)
+        reg = ca.dot(beta, beta) if W is None else ca.bilin(ca.DM(W), beta, beta)
         data, zs = write_primal(spec, p, par, beta, V, par["lambda_g"] * reg, False)
         zs["beta"] = zs["core"]
         self.z_slices = zs
-        self.extra = {"V": V, "rank": V.shape[1], "G": V, "MG": M @ V}
+        self.extra = _Extra(V=V, rank=V.shape[1], G=V, MG=MV, row_space=self._space)
         return data
 
     def __init__(self, spec: ProblemSpec) -> None:
         super().__init__(spec)
         # M g = (M V) β: an (m+p)L x r product instead of (m+p)L x Nc
-        self._MV = self.M @ self.extra["V"]
+        self._MV = self._space.XV
         zs = self.z_slices
         self._beta = zs["beta"]
         self._sigma = zs.get("sigma")
@@ -181,7 +168,7 @@ class ReducedPrimal(QPForm):
         if "core" in self.z_slices:
             return recover_primal(self, x, params, sl)
         beta = x[self._beta]
-        g = self.extra["V"] @ beta
+        g = self._space.combine(beta)
         Mg = self._MV @ beta
         if self._sigma is not None:
             sigma = x[self._sigma]
@@ -201,7 +188,7 @@ class ReducedPrimal(QPForm):
         -------
         ndarray
         """
-        return self.extra["V"] @ dx[self._beta]
+        return self._space.combine(dx[self._beta])
 
     def plan_matrix(self):
         """``u_plan = [Uf V, 0] z``.
@@ -214,7 +201,8 @@ class ReducedPrimal(QPForm):
             ``"z"``.
         """
         M = np.zeros((self.spec.Uf.shape[0], self.n))
-        M[:, self._beta] = self.spec.Uf @ self.extra["V"]
+        k = self.spec.Up.shape[0] + self.spec.Yp.shape[0]
+        M[:, self._beta] = self._MV[k : k + self.spec.Uf.shape[0]]
         return M, "z"
 
     def g_symbolic(self, x, lam_rows):
@@ -271,9 +259,8 @@ class ReducedPrimal(QPForm):
         """
         if not spec.is_basic():
             return super().refresh(spec)
-        M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
-        V = row_space_basis(M, spec.rank_rtol)
-        r, Ti, N, m, pp = V.shape[1], spec.T_ini, spec.N, spec.m, spec.p
+        M, space, MV, W = _reduction(spec)
+        r, Ti, N, m, pp = space.rank, spec.T_ini, spec.N, spec.m, spec.p
         ns = pp * Ti
         if spec.reg_y == "l1":
             zs = {
@@ -284,13 +271,9 @@ class ReducedPrimal(QPForm):
         else:
             zs = {"beta": slice(0, r), "sigma": slice(r, r + ns)}
         n, b_ = max(z.stop for z in zs.values()), zs["beta"]
-        UpV, YpV, UfV, YfV = spec.Up @ V, spec.Yp @ V, spec.Uf @ V, spec.Yf @ V
+        UpV, YpV, UfV, YfV = _blocks(spec, MV)
         Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-        W = np.eye(r)
-        if spec.reg_g == "projection":
-            G = V.T @ row_space_basis(np.vstack([spec.Up, spec.Yp, spec.Uf]), spec.rank_rtol)
-            W = W - G @ G.T
-            W = 0.5 * (W + W.T)
+        W = np.eye(r) if W is None else W
         # P = P0 + λ_g Pg + λ_y Py (the Hessian of the cost, no factor ½)
         P0, Pg, Py = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
         P0[b_, b_] = 2.0 * (YfV.T @ Qb @ YfV + UfV.T @ Rb @ UfV)
@@ -322,13 +305,40 @@ class ReducedPrimal(QPForm):
         J[kb : kb + m * Ti, sl["u_ini"]] = np.eye(m * Ti)
         J[kb + m * Ti : kb + m * Ti + ns, sl["y_ini"]] = np.eye(ns)
         d0[so["l"]], d0[so["u"]] = lo, hi
-        new = self._with_numbers(spec, P, A, C, None, V=V, rank=r)
+        new = self._with_numbers(spec, P, A, C, None, M=M)
+        new.extra = _Extra(rank=r, row_space=space)
         new.n, new.z_slices, new.P_var, new.out_slices = n, zs, var, so
         new.affine_data = (d0, J)
-        new._MV = new.M @ V
+        new._space, new._MV = space, MV
         new._beta, new._sigma = zs["beta"], zs.get("sigma")
         new._s_pm = (zs["s_plus"], zs["s_minus"]) if "s_plus" in zs else None
         return new
+
+    def warm_map(self, old: QPForm):
+        """The old ``β`` through ``g = V_old β`` projected on the new basis,
+        ``β = V_newᵀ V_old β_old``; the slacks as they are (None: other sizes).
+
+        Parameters
+        ----------
+        old : QPForm
+            The form on the previous data.
+
+        Returns
+        -------
+        callable or None
+        """
+        if super().warm_map(old) is None or old.z_slices != self.z_slices:
+            return None
+        b_, new, before = self.z_slices["beta"], self._space, getattr(old, "_space", None)
+        if before is None:
+            return None
+
+        def move(z: np.ndarray) -> np.ndarray:
+            z = np.array(z, float)
+            z[b_] = new.coordinates(before.combine(z[b_]))
+            return z
+
+        return move
 
     @staticmethod
     def _rows(spec: ProblemSpec, zs: dict, n: int, UpV, YpV, UfV, YfV):
@@ -359,6 +369,45 @@ class ReducedPrimal(QPForm):
         mask_a[:, b_] = True  # the data blocks are dense in the built form too
         mask_c[: C.shape[0] - (2 * ns if spec.reg_y == "l1" else 0), b_] = True
         return _csc(A, mask_a)[0], _csc(C, mask_c)[0], np.concatenate(lo), np.concatenate(hi)
+
+
+def _reduction(spec: ProblemSpec):
+    """``M = [Up; Yp; Uf; Yf]``, the basis ``V`` of its row space, ``M V`` and the
+    projection regularizer's weight ``W`` on ``β`` (None for ``"l2"``: the identity).
+
+    ``W = I - Vφ Vφᵀ`` with ``Vφ`` a basis of the row space of ``B = [Up; Yp; Uf] V``, the
+    first rows of ``M V``: the rows of ``[Up; Yp; Uf]`` lie in the row space of ``M``, so
+    ``B`` has their singular values and ``V Vφ`` spans their row space (the regularizer's
+    projector in ``β``), without a second factorization of an ``· x Nc`` matrix.
+    """
+    M = np.vstack([spec.Up, spec.Yp, spec.Uf, spec.Yf])
+    space = row_space(M, spec.rank_rtol)
+    MV = space.XV
+    if spec.reg_g != "projection":
+        return M, space, MV, None
+    k = spec.Up.shape[0] + spec.Yp.shape[0] + spec.Uf.shape[0]
+    Vphi = row_space_basis(MV[:k], spec.rank_rtol)
+    W = np.eye(space.rank) - Vphi @ Vphi.T
+    return M, space, MV, 0.5 * (W + W.T)
+
+
+class _Extra(dict):
+    """The form's :attr:`~QPForm.extra`; its ``"V"`` formed from the row space
+    (:class:`~deepc_casadi.problem.RowSpace`) on first use."""
+
+    def __missing__(self, key):
+        if key == "V" and "row_space" in self:
+            V = self["V"] = self["row_space"].V
+            return V
+        raise KeyError(key)
+
+
+def _blocks(spec: ProblemSpec, MV: np.ndarray):
+    """``Up V, Yp V, Uf V, Yf V``: the row blocks of ``M V``."""
+    k1 = spec.Up.shape[0]
+    k2 = k1 + spec.Yp.shape[0]
+    k3 = k2 + spec.Uf.shape[0]
+    return MV[:k1], MV[k1:k2], MV[k2:k3], MV[k3:]
 
 
 def _csc(dense: np.ndarray, mask: np.ndarray):
