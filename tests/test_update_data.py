@@ -416,9 +416,10 @@ def test_warm_maps_by_hand(data):
 
 def test_the_screenings_full_problem_gets_the_new_matrices(data):
     """The row screening updates its full-problem backend before its next full solve: a
-    reset after the update (the next solve is a full one) gives the fresh plans."""
+    reset after the update (the next solve is a full one: no input bounds, so no bound
+    multipliers the working sets could fix) gives the fresh plans."""
     (u1, y1), (u2, y2) = data
-    kw = dict(BASE, reg_g="l1", reg_y="l2", u_max=0.5, u_min=-0.5)
+    kw = dict(BASE, reg_g="l1", reg_y="l2")
     ctrl, fresh = DeePC(u1, y1, **kw), DeePC(u2, y2, **kw)
     screened = [s for s in (_screened(b) for b, _ in ctrl._backends) if s is not None]
     assert screened  # the ℓ1 dual's default backend screens its rows
