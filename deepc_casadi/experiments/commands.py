@@ -13,7 +13,9 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from .report import (
     phase_section,
     training_steps,
 )
-from .runner import run_tasks
+from .runner import run_tasks, worker_pool
 from .scenarios import Scenario, get_scenario
 from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
 
@@ -54,12 +56,18 @@ REFERENCE_LABEL = "MPC, true model (reference)"
 
 #: Size presets: evaluation seeds per data set, data sets, and the cap on run length
 #: (None: the scenario's own length; the spring scenarios' runs are capped by the
-#: ``"spring"`` value). Training budgets per preset are in each tuner's registry entry.
+#: ``"spring"`` value); ``best_fixed_values`` caps the best-fixed sweep's log grid (the
+#: same end points, every other value of the 9-value grid). Training budgets per preset
+#: are in each tuner's registry entry.
 SIZES = {
-    "quick": dict(seeds=1, data_sets=1, steps={"lti": 800, "spring": 60}),
+    "quick": dict(seeds=1, data_sets=1, steps={"lti": 800, "spring": 60}, best_fixed_values=5),
     "default": dict(seeds=2, data_sets=1, steps=None),
     "full": dict(seeds=5, data_sets=5, steps=None),
 }
+
+
+#: The pool :meth:`RunOptions.run` uses inside :meth:`RunOptions.shared_pool`.
+_POOL: ContextVar = ContextVar("deepc_experiments_pool", default=None)
 
 
 @dataclass(frozen=True)
@@ -155,7 +163,8 @@ class RunOptions:
         -------
         Scenario
             The scenario, its ``steps`` replaced by :attr:`steps` when given, else capped by
-            the size preset's run length (``"quick"``), else unchanged.
+            the size preset's run length (``"quick"``), else unchanged; with ``"quick"``
+            its best-fixed grid cut to 5 values.
 
         Raises
         ------
@@ -170,6 +179,9 @@ class RunOptions:
         steps = self.steps
         if steps is None and cap is not None:
             steps = min(sc.steps, cap["spring" if sc.is_spring else "lti"])
+        n_best = SIZES[self.size].get("best_fixed_values")
+        if n_best is not None and int(sc.best_fixed_grid[2]) > n_best:
+            sc = replace(sc, best_fixed_grid=(*sc.best_fixed_grid[:2], n_best))
         if steps is not None:
             window = sc.window
             if steps < window + max(sc.control_start, sc.controller["T_ini"]):
@@ -181,7 +193,27 @@ class RunOptions:
             sc = sc.with_steps(steps)
         return sc
 
-    def run(self, fn, tasks, desc: str) -> list:
+    @contextmanager
+    def shared_pool(self) -> Iterator[None]:
+        """Within the block, :meth:`run` sends its tasks to one pool of :attr:`workers`
+        processes (with ``workers > 1`` and no Dask), so that the processes keep their
+        imports and controllers from one call to the next.
+
+        Yields
+        ------
+        None
+        """
+        if self.workers == 1 or self.dask is not None or _POOL.get() is not None:
+            yield
+            return
+        with worker_pool(self.workers) as pool:
+            token = _POOL.set(pool)
+            try:
+                yield
+            finally:
+                _POOL.reset(token)
+
+    def run(self, fn, tasks, desc: str, cost=None) -> list:
         """Run tasks with this run's parallelism.
 
         Parameters
@@ -192,6 +224,10 @@ class RunOptions:
             Its arguments, one per call.
         desc : str
             Label of the progress bar.
+        cost : callable, optional
+            ``cost(task) -> float``: the tasks are started in decreasing cost (the longest
+            first, so that no worker waits alone for a long task at the end); the results
+            are returned in the order of ``tasks`` all the same.
 
         Returns
         -------
@@ -199,9 +235,23 @@ class RunOptions:
             ``[fn(t) for t in tasks]`` in order, computed by :func:`run_tasks` with
             :attr:`workers`, :attr:`dask` and :attr:`progress`.
         """
-        return run_tasks(
-            fn, tasks, workers=self.workers, dask=self.dask, progress=self.progress, desc=desc
+        tasks = list(tasks)
+        order = list(range(len(tasks)))
+        if cost is not None:
+            order.sort(key=lambda i: -cost(tasks[i]))  # stable: ties keep their order
+        done = run_tasks(
+            fn,
+            [tasks[i] for i in order],
+            workers=self.workers,
+            dask=self.dask,
+            progress=self.progress,
+            desc=desc,
+            pool=_POOL.get(),
         )
+        out: list = [None] * len(tasks)
+        for i, res in zip(order, done, strict=True):
+            out[i] = res
+        return out
 
 
 def parse_tuners(text: str) -> tuple[str, ...]:
@@ -291,7 +341,7 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
                 continue
         todo.append((i, task, meta, key))
     if todo:
-        done = opts.run(train, [t for _, t, _, _ in todo], desc="training")
+        done = opts.run(train, [t for _, t, _, _ in todo], desc="training", cost=_train_cost)
         for (i, _task, meta, key), info in zip(todo, done, strict=True):
             info = dict(info, key=key, loaded=False, data_seed=_task.data_seed)
             write_json(meta, info)
@@ -390,54 +440,33 @@ def compare(
     out = check_out_dir(opts.out)
     data_seeds = opts.data_seeds
     phases = PhaseClock()
-
-    train_tasks = [
-        TrainTask(sc, name, n, trainer=entries[name].train, data_seed=ds, solver=opts.solver)
-        for ds in data_seeds
-        for name, n in budget.items()
-    ]
-    with phases.phase("training"):
-        infos = _train_all(train_tasks, out / "tuners", opts)
-    trained: dict[str, dict[int, dict]] = {}
-    for t, info in zip(train_tasks, infos, strict=True):
-        trained.setdefault(t.name, {})[t.data_seed] = info
-
-    specs, labels = {}, {}
-    for tu, e in entries.items():
-        by_ds = trained.get(tu, {})
-        for ds in data_seeds:
-            info = by_ds.get(ds, {})
-            keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
-            specs[tu, ds] = TunerSpec(tu, keep, e.build)
-        labels[tu] = _label(e, sc, by_ds, data_seeds)
-    colors = {tu: e.color for tu, e in entries.items()}
-
-    tasks = [
-        RunTask(sc, tu, specs[tu, ds], seed, data_seed=ds, solver=opts.solver)
-        for ds in data_seeds
-        for seed in range(opts.n_seeds)
-        for tu in tuners
-    ]
-    with phases.phase("evaluation"):
-        results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
-    ranked = tuners
-    if reference:
-        from .model_mpc import evaluate_reference
-
-        ref_tasks = [
-            RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, ds, opts.solver)
-            for ds in data_seeds
-            for seed in range(opts.n_seeds)
-        ]
-        with phases.phase("reference"):
-            results += opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model MPC")
-        tuners = (*tuners, REFERENCE)
-        labels[REFERENCE] = REFERENCE_LABEL
-        colors[REFERENCE] = "tab:gray"
+    with opts.shared_pool():
+        train_tasks, infos, trained = _train_compare(sc, entries, budget, out, opts, phases)
+        specs, labels = {}, {}
+        for tu, e in entries.items():
+            by_ds = trained.get(tu, {})
+            for ds in data_seeds:
+                info = by_ds.get(ds, {})
+                keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
+                specs[tu, ds] = TunerSpec(tu, keep, e.build)
+            labels[tu] = _label(e, sc, by_ds, data_seeds)
+        colors = {tu: e.color for tu, e in entries.items()}
+        tasks, shared = _eval_tasks(sc, entries, specs, data_seeds, opts)
+        with phases.phase("evaluation"):
+            results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops", cost=_run_cost)
+        results = _with_shared(results, shared)
+        ranked = tuners
+        if reference:
+            results += _reference_runs(sc, opts, phases)
+            tuners = (*tuners, REFERENCE)
+            labels[REFERENCE] = REFERENCE_LABEL
+            colors[REFERENCE] = "tab:gray"
 
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
         runs[res["tuner"]].append(res)
+    for rs in runs.values():  # shared runs come last: back to (data set, seed) order
+        rs.sort(key=lambda r: (r.get("data_seed", opts.data_seed), r["seed"]))
     per, J_all, metrics_rows, step_rows, timing_rows = _run_rows(sc, tuners, runs, opts)
     timing_rows += _training_rows(train_tasks, infos, sc)
     p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
@@ -453,6 +482,80 @@ def compare(
 
         plot_compare(out, sc, labels, runs, J_all, colors=colors)
     return path
+
+
+def _train_compare(sc, entries, budget, out, opts, phases) -> tuple[list, list, dict]:
+    """Train (or load) every training tuner on every data set: tasks, infos, by name and
+    data set."""
+    train_tasks = [
+        TrainTask(sc, name, n, trainer=entries[name].train, data_seed=ds, solver=opts.solver)
+        for ds in opts.data_seeds
+        for name, n in budget.items()
+    ]
+    with phases.phase("training"):
+        infos = _train_all(train_tasks, out / "tuners", opts)
+    trained: dict[str, dict[int, dict]] = {}
+    for t, info in zip(train_tasks, infos, strict=True):
+        trained.setdefault(t.name, {})[t.data_seed] = info
+    return train_tasks, infos, trained
+
+
+def _reference_runs(sc, opts, phases) -> list[dict]:
+    """The model-based MPC row's runs."""
+    from .model_mpc import evaluate_reference
+
+    ref_tasks = [
+        RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, ds, opts.solver)
+        for ds in opts.data_seeds
+        for seed in range(opts.n_seeds)
+    ]
+    with phases.phase("reference"):
+        return opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model MPC")
+
+
+def _eval_tasks(sc, entries, specs, data_seeds, opts) -> tuple[list, list]:
+    """The evaluation runs; a tuner whose constant λ_g equals an earlier tuner's on the same
+    data set shares that tuner's runs (``shared``: (tuner, index of the run it copies))."""
+    tasks: list[RunTask] = []
+    shared: list[tuple[str, int]] = []
+    first: dict[tuple, int] = {}
+    for ds in data_seeds:
+        for seed in range(opts.n_seeds):
+            for tu, e in entries.items():
+                lam = None if e.constant is None else e.constant(sc, specs[tu, ds].info)
+                key = (ds, seed, lam)
+                if lam is not None and key in first:
+                    shared.append((tu, first[key]))
+                    continue
+                if lam is not None:
+                    first[key] = len(tasks)
+                tasks.append(RunTask(sc, tu, specs[tu, ds], seed, data_seed=ds, solver=opts.solver))
+    return tasks, shared
+
+
+def _with_shared(results: list[dict], shared: list[tuple[str, int]]) -> list[dict]:
+    """The results with a copy (relabelled, ``shared_with`` set) for every shared run."""
+    out = list(results)
+    for tu, i in shared:
+        out.append(dict(results[i], tuner=tu, shared_with=results[i]["tuner"]))
+    return out
+
+
+def _run_cost(task: RunTask) -> float:
+    # longest first keeps both workers busy to the end: grid-solving tuners, then learning ones
+    return {"crossing": 3.0, "sarsa": 2.0}.get(task.spec.name, 1.0)
+
+
+def _train_cost(task: TrainTask) -> float:
+    sc = task.scenario
+    if task.name == "sarsa":
+        return float(task.budget) * float(sc.actions[2])
+    if task.name == "best_fixed":
+        return float(task.budget) * float(sc.best_fixed_grid[2]) * sc.steps
+    if task.name == "hunt":
+        # two starts, each step a QP and its sensitivities (about 5 plain steps)
+        return 10.0 * task.budget * sc.hunt_steps
+    return 0.0
 
 
 def _budgets(entries, sc, opts, budgets, sarsa_samples, hunt_epochs, reference) -> dict:
@@ -503,18 +606,23 @@ def _run_rows(sc, tuners, runs, opts) -> tuple:
                 [sc.name, sc.data_method, tu, ds, res["seed"]]
                 + [met[k] for k in met if k != "data_seed"]
             )
-            timing_rows.append(
-                [
-                    "evaluation",
-                    tu,
-                    ds,
-                    res["seed"],
-                    res["wall_time"],
-                    int(np.isfinite(res["lambda_g"]).sum()),
-                    1e3 * res["wall_time"] / max(int(np.isfinite(res["lambda_g"]).sum()), 1),
-                    float(np.nanmedian(res["solve_time"]) * 1e3),
-                ]
-            )
+            n_steps = int(np.isfinite(res["lambda_g"]).sum())
+            if "shared_with" in res:  # the same closed loop as another tuner's: not run again
+                timing_rows.append([f"shared:{res['shared_with']}", tu, ds, res["seed"], 0.0, 0])
+                timing_rows[-1] += [math.nan, math.nan]
+            else:
+                timing_rows.append(
+                    [
+                        "evaluation",
+                        tu,
+                        ds,
+                        res["seed"],
+                        res["wall_time"],
+                        n_steps,
+                        1e3 * res["wall_time"] / max(n_steps, 1),
+                        float(np.nanmedian(res["solve_time"]) * 1e3),
+                    ]
+                )
             for k in range(J.size):
                 step_rows.append(
                     [
@@ -600,6 +708,18 @@ SUMMARY_COLUMNS = [
 ]
 
 
+def _median_solve(timing_rows, tu: str) -> float:
+    """Median solve ms of a tuner's runs (of the runs it shares when it ran none itself)."""
+    evals = {(t[1], t[2], t[3]): t[7] for t in timing_rows if t[0] == "evaluation"}
+    rows = []
+    for t in timing_rows:
+        phase = str(t[0])
+        if t[1] == tu and (phase == "evaluation" or phase.startswith("shared:")):
+            src = tu if phase == "evaluation" else phase.split(":", 1)[1]
+            rows.append(evals[src, t[2], t[3]])
+    return float(np.median(rows)) if rows else math.nan
+
+
 def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> list[str]:
     """Markdown rows: per tuner the mean ± 95 % interval over seeds of each figure."""
     head = "| tuner | " + " | ".join(h for _, h in SUMMARY_COLUMNS)
@@ -615,7 +735,7 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
                 # the mean is over the seeds that settled: say how many did
                 cell += f" ({n_ok}/{vals.size} settled)"
             cells.append(cell)
-        solve = np.median([t[7] for t in timing_rows if t[0] == "evaluation" and t[1] == tu])
+        solve = _median_solve(timing_rows, tu)
         solved = 100 * np.mean([r["solved_share"] for r in per[tu]])
         lines.append(
             f"| {labels[tu]} | " + " | ".join(cells) + f" | {solve:.2f} | {solved:.1f} % |"

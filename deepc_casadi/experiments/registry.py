@@ -148,6 +148,10 @@ class TunerEntry:
     title : str
         Short name in the summary's text (default: :attr:`label` if it is a string, else
         :attr:`name`).
+    constant : callable or None
+        ``constant(scenario, info) -> float or None``: the λ_g the built tuner proposes at
+        every step, when it is a constant known without building it (None: not known).
+        ``compare`` runs tuners with the same constant on the same data set and seed once.
     """
 
     name: str
@@ -159,6 +163,7 @@ class TunerEntry:
     budget_name: str = "budget"
     describe: Callable[[Mapping[str, Any]], str] | None = None
     title: str = ""
+    constant: Callable[[Scenario, Mapping[str, Any]], float | None] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip() or "," in self.name:
@@ -275,6 +280,24 @@ def _build_crossing(ctx: TunerContext):
     return CrossingTuner(ctx.controller, noise_var=float(sc.noise[1]), grid=grid, every=every)
 
 
+def _constant_fixed(sc: Scenario, info: Mapping[str, Any]) -> float:
+    return float(info.get("lambda_g", sc.baseline_lambda))
+
+
+def _constant_fitted(sc: Scenario, info: Mapping[str, Any]) -> float | None:
+    return float(info["lambda_g"]) if "lambda_g" in info else None
+
+
+def _constant_normalized(sc: Scenario, info: Mapping[str, Any]) -> float | None:
+    # the λ DataNormalizedTuner proposes, computed as it does: λ·Nc/Nc_ref (Hankel columns)
+    T = sc.data.get("T")
+    if T is None:
+        return None
+    L = int(sc.controller["T_ini"]) + int(sc.controller["horizon"])
+    nc, nc_ref = int(T) - L + 1, _normalize_T(sc, info) - L + 1
+    return float(_constant_fixed(sc, info)) * nc / nc_ref
+
+
 def _normalize_T(sc: Scenario, info: Mapping[str, Any]) -> int:
     # default: the baseline λ_g was tuned on the scenario's own data length
     return int(info.get("normalize_T", sc.data.get("T", 0)))
@@ -336,6 +359,7 @@ BUILTIN: dict[str, TunerEntry] = {
             _build_fixed,
             color="k",
             title="fixed λ_g",
+            constant=_constant_fixed,
         ),
         TunerEntry(
             "sarsa",
@@ -356,6 +380,7 @@ BUILTIN: dict[str, TunerEntry] = {
             train=train_hanke,
             describe=_describe_hanke,
             title="Hanke-Raus",
+            constant=_constant_fitted,
         ),
         TunerEntry(
             "hunt",
@@ -367,6 +392,7 @@ BUILTIN: dict[str, TunerEntry] = {
             budget_name="epochs",
             describe=_describe_hunt,
             title="DeePC-Hunt",
+            constant=_constant_fitted,
         ),
         TunerEntry(
             "best_fixed",
@@ -378,6 +404,7 @@ BUILTIN: dict[str, TunerEntry] = {
             budget_name="training seeds",
             describe=_describe_best,
             title="best fixed λ_g",
+            constant=_constant_fitted,
         ),
         TunerEntry(
             "normalized",
@@ -385,6 +412,7 @@ BUILTIN: dict[str, TunerEntry] = {
             _build_normalized,
             color="tab:purple",
             title="data-normalized λ_g",
+            constant=_constant_normalized,
         ),
         TunerEntry(
             "crossing",

@@ -14,7 +14,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any
 
-__all__ = ["run_tasks", "show_progress"]
+__all__ = ["run_tasks", "show_progress", "worker_pool"]
 
 
 def show_progress(quiet: bool) -> bool:
@@ -47,6 +47,7 @@ def run_tasks(
     dask: str | None = None,
     progress: bool = False,
     desc: str = "",
+    pool: ProcessPoolExecutor | None = None,
 ) -> list:
     """``[fn(t) for t in tasks]``, in order, serially or in parallel.
 
@@ -65,6 +66,10 @@ def run_tasks(
         Show a tqdm bar on stderr.
     desc : str
         Label of the bar.
+    pool : ProcessPoolExecutor, optional
+        With ``workers > 1``: run in this pool (see :func:`worker_pool`) instead of a new
+        one, so that its processes keep what they built (imports, controllers) from
+        earlier calls.
 
     Returns
     -------
@@ -89,22 +94,51 @@ def run_tasks(
                 out.append(fn(t))
                 bar.update()
         return out
+    if pool is not None:
+        return _run_pool(pool, fn, tasks, progress, desc)
+    with worker_pool(min(workers, len(tasks))) as own:
+        return _run_pool(own, fn, tasks, progress, desc)
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes for :func:`run_tasks` (use it as a context).
+
+    Parameters
+    ----------
+    workers : int
+        Processes (at least 1).
+
+    Returns
+    -------
+    ProcessPoolExecutor
+        With the ``spawn`` start method; its workers run BLAS single-threaded.
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` is below 1.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     # the solver problems are small: BLAS threads in every worker only compete for the cores
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    out: list = [None] * len(tasks)
     # spawn, not fork: CasADi's loaded compiled code and solver threads do not survive a fork
     # reliably
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-        try:
-            with _bar(len(tasks), desc, progress) as bar:
-                for fut in as_completed(futures):
-                    out[futures[fut]] = fut.result()
-                    bar.update()
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+
+
+def _run_pool(pool: ProcessPoolExecutor, fn, tasks: list, progress: bool, desc: str) -> list:
+    out: list = [None] * len(tasks)
+    futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+    try:
+        with _bar(len(tasks), desc, progress) as bar:
+            for fut in as_completed(futures):
+                out[futures[fut]] = fut.result()
+                bar.update()
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
     return out
 
 
