@@ -458,7 +458,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--lambdas", help="comma list of λ_g values (default 1e-3..10, log grid)")
     _add_run_options(s)
     n = sub.add_parser("sensitivity", help="S-DeePC sensitivity to one hyperparameter (§4.1)")
-    n.add_argument("--param", required=True, help="window, epsilon, alpha or gamma")
+    n.add_argument(
+        "--param",
+        required=True,
+        help="window, epsilon, alpha, gamma (the paper's §4.1), a, b (reward weights), q_init, "
+        "min_visits, bins, or train_change (1: training sees the noise change, 0: fixed)",
+    )
     n.add_argument("--values", help="comma list of values (default: a grid around the paper's)")
     n.add_argument("--sarsa-samples", type=int, help="training samples per λ_g value")
     _add_run_options(n)

@@ -699,15 +699,26 @@ class SarsaTuner:
         percentile = float(percentile)
         if not 0 < percentile <= 100:
             raise ValueError(f"percentile must lie in (0, 100], got {percentile!r}")
+        if mode == "grid":
+            runs = self.collect_grid(
+                plant,
+                controller,
+                samples_per_action=run_steps,
+                episodes=episodes,
+                reference=reference,
+                noise=noise,
+                x0=x0,
+                seed=seed,
+                control_start=control_start,
+                progress=progress,
+            )
+            return self.learn_grid(runs, percentile)
 
-        # behaviour per run: None = the live ε-greedy tuner, -1 = uniform random, j = hold j
-        if mode == "episodes":
-            plan = [None] * episodes
-        else:
-            plan = list(range(self.actions.size)) * episodes
+        # behaviour per run: None = the live ε-greedy tuner, -1 = uniform random
+        plan: list[int | None] = [None] * episodes
         learn_ranges = self.ranges is None
-        n_first = (1 if mode == "episodes" else self.actions.size) if learn_ranges else 0
-        if mode == "episodes" and learn_ranges:
+        n_first = 1 if learn_ranges else 0
+        if learn_ranges:
             plan[0] = -1
 
         root = np.random.SeedSequence(seed)
@@ -777,6 +788,140 @@ class SarsaTuner:
             "mean_reward": np.asarray(mean_reward),
             "decisions": decisions,
             "visited_states": float(states_seen / (self.bins[0] * self.bins[1])),
+        }
+        return self.training_log
+
+    def collect_grid(
+        self,
+        plant,
+        controller: DeePC,
+        *,
+        samples_per_action: int | None = None,
+        episodes: int | None = None,
+        reference: Any = 0.0,
+        noise: Any = None,
+        x0: ArrayLike | Callable[[np.random.Generator], ArrayLike] | None = None,
+        seed: int | None = None,
+        control_start: int = 0,
+        progress: bool = False,
+    ) -> list[np.ndarray]:
+        """The simulations of a grid-mode :meth:`train`, without touching the table.
+
+        One closed-loop run per action (``episodes`` sweeps), λ_g held at the action, with
+        the noise and initial state streams :meth:`train` draws from ``seed``. What the runs
+        record depends on the plant, controller, noise, :attr:`window`, :attr:`decide_every`
+        and :attr:`actions` only, not on the reward, the learning rates, the bins or the
+        initial Q value: :meth:`learn_grid` turns them into the table of any such choice,
+        the same as :meth:`train` with ``mode="grid"``.
+
+        Parameters
+        ----------
+        plant, controller, reference, noise, x0, seed, control_start
+            As in :meth:`train`.
+        samples_per_action : int, optional
+            Samples per run (default 1000).
+        episodes : int, optional
+            Sweeps over the grid (default 1).
+        progress : bool
+            Show a tqdm progress bar over the runs.
+
+        Returns
+        -------
+        list of ndarray
+            Per run, shape (decisions, 3): ``‖u‖₂``, ``M`` and the action index of every
+            decision, in the order :meth:`train` makes them.
+        """
+        from deepc_casadi import simulate
+
+        episodes = check_integer(1 if episodes is None else episodes, "episodes", 1)
+        run_steps = check_integer(
+            1000 if samples_per_action is None else samples_per_action, "samples_per_action", 1
+        )
+        plan = list(range(self.actions.size)) * episodes
+        root = np.random.SeedSequence(seed)
+        runs = []
+        saved = (self.explore, self.learn)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(plan), desc="SARSA training (grid)", unit="run")
+        try:
+            self.explore, self.learn = True, True
+            for behaviour, child in zip(plan, root.spawn(len(plan)), strict=True):
+                s_tuner, s_noise, s_x0 = child.spawn(3)
+                start = x0(np.random.default_rng(s_x0)) if callable(x0) else x0
+                self._run_seed = s_tuner
+                self._collect, self._behaviour = [], behaviour
+                simulate(
+                    plant,
+                    controller,
+                    self,
+                    steps=run_steps,
+                    reference=reference,
+                    noise=noise,
+                    x0=start,
+                    seed=np.random.default_rng(s_noise),
+                    control_start=control_start,
+                )
+                runs.append(np.asarray(self._collect, dtype=float).reshape(-1, 3))
+                self._collect, self._behaviour = None, None
+                if bar is not None:
+                    bar.update()
+        finally:
+            if bar is not None:
+                bar.close()
+            self.explore, self.learn = saved
+            self._run_seed, self._collect, self._behaviour = None, None, None
+            self.reset()
+        return runs
+
+    def learn_grid(self, runs: list, percentile: float = 99.0) -> dict:
+        """The table from the runs of :meth:`collect_grid` (the learning half of ``train``).
+
+        Bin ranges that are not known yet are learned from the first sweep (the first
+        ``len(actions)`` runs), as :meth:`train` does; then every run is replayed through
+        the update in its order.
+
+        Parameters
+        ----------
+        runs : list of array_like, shape (decisions, 3)
+            :meth:`collect_grid`'s records.
+        percentile : float
+            Percentile in (0, 100] that sets the bin ranges (default 99).
+
+        Returns
+        -------
+        dict
+            The :meth:`train` log (``mode="grid"``); also :attr:`training_log`.
+        """
+        percentile = float(percentile)
+        if not 0 < percentile <= 100:
+            raise ValueError(f"percentile must lie in (0, 100], got {percentile!r}")
+        records = [[(float(nu), float(m), int(a)) for nu, m, a in np.asarray(r)] for r in runs]
+        learn_ranges = self.ranges is None
+        range_features = None
+        if learn_ranges:
+            range_features = self._learn_ranges(records[: self.actions.size], percentile)
+        saved = self.learn
+        try:
+            for rec in records:
+                self._replay(rec)
+        finally:
+            self.learn = saved
+            self.reset()
+        rewards = [[self.reward(nu, m) for nu, m, _ in rec] for rec in records]
+        self.training_log = {
+            "mode": "grid",
+            "runs": len(records),
+            "ranges": self.ranges,
+            "ranges_learned": learn_ranges,
+            "range_features": range_features,
+            "mean_reward": np.asarray([np.mean(r) if r else np.nan for r in rewards], float),
+            "decisions": sum(len(r) for r in rewards),
+            "visited_states": float(
+                np.count_nonzero(self.visits.sum(axis=2)) / (self.bins[0] * self.bins[1])
+            ),
         }
         return self.training_log
 

@@ -307,8 +307,14 @@ class Scenario:
         kind, variance = self.data_noise
         return collect_data(plant, noise=_noise(kind, variance), seed=seed, **self.data)
 
-    def make_noise(self):
+    def make_noise(self, change: bool = True):
         """The evaluation noise model.
+
+        Parameters
+        ----------
+        change : bool, optional
+            False: the first variance throughout, without the change (training under fixed
+            conditions); default True.
 
         Returns
         -------
@@ -327,7 +333,7 @@ class Scenario:
 
         kind, variance, t_change = self.noise
         first = _noise(kind, variance)
-        if t_change is None:
+        if t_change is None or not change:
             return first
         changed = _noise(kind, self.noise_factor * variance)
         return ScheduledNoise([(0.0, first), (float(t_change), changed)])

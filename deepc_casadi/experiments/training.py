@@ -67,7 +67,9 @@ def train_sarsa(ctx) -> dict:
     ----------
     ctx : TrainContext
         ``budget`` = samples per λ_g value; ``options`` = :class:`~tuners.SarsaTuner`
-        keywords over the scenario's window and λ_g grid.
+        keywords over the scenario's window and λ_g grid, and ``train_change`` (default 1:
+        the training runs carry the scenario's noise change; 0: its first variance
+        throughout, the paper's fixed training conditions).
 
     Returns
     -------
@@ -78,14 +80,16 @@ def train_sarsa(ctx) -> dict:
     from tuners import SarsaTuner
 
     sc = ctx.scenario
-    kw = dict(dict(window=sc.window, actions=sc.action_grid), **ctx.options)
+    options = dict(ctx.options)
+    change = bool(options.pop("train_change", 1))
+    kw = dict(dict(window=sc.window, actions=sc.action_grid), **options)
     tuner = SarsaTuner(**kw, seed=ctx.seed)
     log = tuner.train(
         _nominal(ctx.plant),
         ctx.controller,
         mode="grid",
         samples_per_action=ctx.budget,
-        noise=sc.make_noise(),
+        noise=sc.make_noise(change=change),
         x0=sc.nominal_state(),
         control_start=sc.control_start,
         seed=ctx.seed,
