@@ -269,3 +269,91 @@ def test_scenario_file_reads_data_method_and_blowup(tmp_path):
     path.write_text(text.replace('"low-rank"', '"svd"'))
     with pytest.raises(ScenarioFileError, match="data_method"):
         load_scenario(path)
+
+
+# ----------------------------------------------------------------------------- speed paths
+def test_constant_hooks_equal_the_built_tuners_proposals():
+    # compare shares runs between tuners whose `constant` is equal: it must be what the
+    # tuner proposes (the normalization's arithmetic against a real controller's Nc)
+    for name, info in [
+        ("fixed", {}),
+        ("fixed", {"lambda_g": 0.2}),
+        ("normalized", {}),
+        ("normalized", {"normalize_T": 300}),
+        ("hanke", {"lambda_g": 0.144}),
+        ("hunt", {"lambda_g": 0.0271}),
+        ("best_fixed", {"lambda_g": 0.1}),
+    ]:
+        ctx = _ctx(info=info)
+        e = BUILTIN[name]
+        assert e.constant(ctx.scenario, info) == e.build(ctx).propose(3, None), (name, info)
+    assert BUILTIN["sarsa"].constant is None and BUILTIN["crossing"].constant is None
+    assert BUILTIN["hanke"].constant(get_scenario("gaussian"), {}) is None  # not trained yet
+
+
+def test_shared_runs_equal_the_runs_made_alone(tmp_path):
+    base = ["compare", "--scenario", "plant_change", "--quiet", "--steps", "100", "--seeds", "2"]
+    assert main([*base, "--tuners", "fixed,normalized", "--out", str(tmp_path / "both")]) == 0
+    assert main([*base, "--tuners", "normalized", "--out", str(tmp_path / "alone")]) == 0
+    both, alone = read(tmp_path / "both" / "runs.csv"), read(tmp_path / "alone" / "runs.csv")
+
+    def rows(rs, tuner):
+        return [{k: v for k, v in r.items() if k != "tuner"} for r in rs if r["tuner"] == tuner]
+
+    assert rows(both, "normalized") == rows(alone, "normalized") == rows(both, "fixed")
+    steps_both = [r for r in read(tmp_path / "both" / "results.csv") if r["tuner"] == "normalized"]
+    steps_alone = read(tmp_path / "alone" / "results.csv")
+    assert steps_both == steps_alone
+    phases = [(r["phase"], r["tuner"]) for r in read(tmp_path / "both" / "timings.csv")]
+    assert phases.count(("shared:fixed", "normalized")) == 2
+    assert phases.count(("evaluation", "normalized")) == 0
+    assert phases.count(("evaluation", "fixed")) == 2
+
+
+_ORDER: list = []
+
+
+def _record(x):
+    _ORDER.append(x)
+    return 10 * x
+
+
+def test_run_with_a_cost_starts_the_longest_first_and_keeps_the_order():
+    _ORDER.clear()
+    opts = RunOptions(workers=1)
+    assert opts.run(_record, [1, 5, 2, 4], "t", cost=lambda x: x) == [10, 50, 20, 40]
+    assert _ORDER == [5, 4, 2, 1]
+
+
+def test_train_change_0_trains_under_the_first_noise_and_grid_runs_are_reused(
+    monkeypatch, tmp_path
+):
+    from deepc_casadi.experiments.registry import TrainContext
+    from deepc_casadi.experiments.training import train_sarsa
+    from plants import GaussianNoise, ScheduledNoise
+    from tuners import SarsaTuner
+
+    sc = get_scenario("gaussian")
+    assert isinstance(sc.make_noise(), ScheduledNoise)
+    fixed = sc.make_noise(change=False)
+    assert isinstance(fixed, GaussianNoise) and fixed.variance == 1e-6
+    seen = []
+
+    def fake_collect(self, plant, ctrl, **kw):
+        seen.append(kw["noise"])
+        return [np.array([[0.1, 0.01, j]] * 3, float) for j in range(self.actions.size)]
+
+    monkeypatch.setattr(SarsaTuner, "collect_grid", fake_collect)
+    ctrl = _ctx().controller
+    for i, (opts, kind) in enumerate(
+        [({"train_change": 1}, ScheduledNoise), ({"train_change": 0}, GaussianNoise)]
+    ):
+        path = str(tmp_path / f"t{i}")
+        info = train_sarsa(TrainContext(sc, ctrl, sc.make_plant(), 50, 1, path, opts))
+        assert isinstance(seen[-1], kind) and not info["grid_runs_reused"]
+    assert len(seen) == 2
+    # another reward on the same simulations: read from the folder, not simulated again
+    path = str(tmp_path / "t2")
+    info = train_sarsa(TrainContext(sc, ctrl, sc.make_plant(), 50, 1, path, {"b": 40.0}))
+    assert info["grid_runs_reused"] and len(seen) == 2
+    assert SarsaTuner.load(info["path"]).b == 40.0

@@ -138,3 +138,49 @@ def test_closed_loop_on_the_changing_plant_uses_the_nominal_data():
     B = lambda k: (0.01 if k < 20 else 0.005) * np.eye(2)  # noqa: E731
     xh, _ = _by_hand(lambda k: (A0, B(k), np.eye(2), np.zeros((2, 2))), [0.05, 0.0], res.u)
     np.testing.assert_allclose(res.x[:, :2], xh, atol=1e-12)
+
+
+def test_the_plant_change_scenario_is_its_title_by_hand():
+    """``--scenario plant_change``: A₂₂ 1.5 → 1.51 and B halved at t = 6 s (step 600);
+    its data come from the plant before the change."""
+    from deepc_casadi.experiments import get_scenario
+
+    sc = get_scenario("plant_change")
+    p = sc.make_plant()
+    A0 = np.array([[0.49, 4.0], [-0.066, 1.5]])
+    A1 = np.array([[0.49, 4.0], [-0.066, 1.51]])
+    assert sc.change_step == 600 and sc.noise_change_step is None
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(605, 2))
+    x, y = p.simulate_open_loop(u, x0=p.state([0.01, -0.02]))
+
+    def mats(k):
+        A, B = (A0, 0.01 * np.eye(2)) if k < 600 else (A1, 0.005 * np.eye(2))
+        return A, B, np.eye(2), np.zeros((2, 2))
+
+    xh, yh = _by_hand(mats, [0.01, -0.02], u)
+    np.testing.assert_allclose(x[:, :2], xh, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(y, yh, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(sc.make_nominal_plant().matrices[0], A0)
+    u_d, y_d = sc.make_data(0)
+    _, y_nom = paper_lti().simulate_open_loop(u_d, x0=np.zeros(2))
+    assert np.std(y_d - y_nom) < 3e-3  # the nominal plant plus N(0, 1e-6) noise
+
+
+def test_the_spring_change_scenario_halves_every_spring_at_step_50():
+    from deepc_casadi.experiments import get_scenario
+
+    sc = get_scenario("spring_change")
+    p = sc.make_plant()
+    assert p.change_step == 50 == sc.change_step
+    c = np.array([2.697, 2.66, 3.05, 2.86]) * 1e-3 * 0.5
+    th = 2.25e-4
+    Ac, Bc, C = _triple_mass_spring_ct(0.01)
+    Ac = Ac.copy()
+    Ac[3, [0, 1, 6]] = [-(c[0] + c[1]) / th, c[1] / th, c[0] / th]
+    Ac[4, [0, 1, 2]] = [c[1] / th, -(c[1] + c[2]) / th, c[2] / th]
+    Ac[5, [1, 2, 7]] = [c[2] / th, -(c[2] + c[3]) / th, c[3] / th]
+    Ad, Bd, *_ = scipy.signal.cont2discrete((Ac, Bc, C, np.zeros((3, 2))), 0.1, method="zoh")
+    np.testing.assert_allclose(p.after[0], Ad, atol=1e-12)
+    np.testing.assert_allclose(p.after[1], Bd, atol=1e-12)
+    np.testing.assert_allclose(p.nominal.matrices[0], triple_mass_spring().matrices[0])

@@ -347,3 +347,46 @@ def test_grid_training_holds_each_action(loop):
     assert tuner.ranges == (np.percentile(f[:, 0], 99), np.percentile(f[:, 1], 99))
     with pytest.raises(ValueError, match="samples_per_action is for mode='grid'"):
         tuner.train(plant, ctrl, samples_per_action=3, progress=False)
+
+
+def test_grid_runs_do_not_depend_on_the_learning_choices_and_learn_by_hand(loop):
+    """collect_grid's runs are the same for any reward, bins, Q0 or learning rate; learn_grid
+    is the SARSA update over them (checked by a loop written here) and train(mode="grid")
+    is the two."""
+    plant, ctrl, kw = loop
+    acts = [0.006, 0.03, 0.3]
+    args = dict(samples_per_action=25, seed=2, **kw)
+    plain = SarsaTuner(window=10, actions=acts, bins=5, seed=0)
+    other = SarsaTuner(window=10, actions=acts, bins=3, seed=9, a=0.5, b=40.0, q_init=-1.0)
+    runs = plain.collect_grid(plant, ctrl, **args)
+    again = other.collect_grid(plant, ctrl, **args)
+    assert [r.shape for r in runs] == [(23, 3)] * 3
+    for r1, r2 in zip(runs, again, strict=True):
+        np.testing.assert_array_equal(r1, r2)
+    assert not plain.visits.any()  # collecting leaves the table alone
+
+    trained = SarsaTuner(window=10, actions=acts, bins=3, seed=9, a=0.5, b=40.0, q_init=-1.0)
+    trained.train(plant, ctrl, mode="grid", progress=False, **args)
+    log = other.learn_grid(runs)
+    np.testing.assert_array_equal(other.q, trained.q)
+    np.testing.assert_array_equal(other.visits, trained.visits)
+    assert log["decisions"] == 69 and other.ranges == trained.ranges
+
+    # by hand: 99th-percentile ranges of the first sweep, 3 bins, reward -|0.5 ‖u‖ - 40 M|
+    feats = np.concatenate(runs)[:, :2]
+    hi = np.percentile(feats, 99, axis=0)
+    assert other.ranges == pytest.approx(tuple(hi))
+    q = np.full((3, 3, 3), -1.0)
+
+    def state(nu, m):
+        return tuple(min(int(v / h * 3), 2) for v, h in ((nu, hi[0]), (m, hi[1])))
+
+    for run in runs:
+        prev = None
+        for nu, m, a in run:
+            s, a = state(nu, m), int(a)
+            if prev is not None:
+                r = -abs(0.5 * nu - 40.0 * m)
+                q[prev] += 0.53 * (r + 0.86 * q[(*s, a)] - q[prev])
+            prev = (*s, a)
+    np.testing.assert_allclose(other.q, q, rtol=1e-12, atol=1e-15)

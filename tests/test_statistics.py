@@ -139,3 +139,33 @@ def test_paired_markdown_has_one_row_per_test():
     assert len(lines) == 4 and lines[0].startswith("| stage cost: a − b")
     assert lines[2].startswith("| a − ref | 8 (0) | 4.5 |") and lines[2].endswith("| yes |")
     assert lines[3] == "| b − ref | 8 (0) | 0 | 0 | 1 | 1 | no |"  # all ties: p = 1
+
+
+def test_wilcoxon_equals_scipy_exact_on_fixed_inputs():
+    # distinct |differences| (no ties, no zeros): scipy's exact method is the reference
+    a = np.array([2.1, 0.4, 3.3, -1.7, 5.2, 0.9, -0.3, 4.4, 1.25, 2.6])
+    b = np.array([1.0, 0.5, 1.0, 0.1, 1.0, 0.2, 0.3, 1.1, 0.2, 0.4])
+    for alt in ("two-sided", "less", "greater"):
+        ours = paired_wilcoxon(a, b, alternative=alt)
+        ref = stats.wilcoxon(a, b, alternative=alt, method="exact")
+        assert ours.p_value == pytest.approx(ref.pvalue, rel=1e-12)
+    # scipy's two-sided statistic is min(W+, W-)
+    assert paired_wilcoxon(a, b).statistic == stats.wilcoxon(a, b, method="exact").statistic
+
+
+def test_rate_interval_equals_scipy_binomtest_exact_interval():
+    for k, n in [(0, 25), (3, 25), (14, 25), (24, 25), (25, 25), (1, 7)]:
+        ours = rate_interval(k, n, confidence=0.9)
+        ref = stats.binomtest(k, n).proportion_ci(confidence_level=0.9, method="exact")
+        assert (ours.low, ours.high) == pytest.approx((ref.low, ref.high), abs=1e-10)
+
+
+def test_median_interval_agrees_with_scipy_bootstrap_percentile():
+    x = np.array([0.3, 1.2, 0.7, 5.0, 2.2, 0.9, 1.1, 3.3, 0.4, 1.8, 2.9, 0.6])
+    ours = median_interval(x, seed=1)
+    ref = stats.bootstrap(
+        (x,), np.median, n_resamples=20000, method="percentile", random_state=5
+    ).confidence_interval
+    # two bootstraps differ by their resampling noise only
+    assert ours.low == pytest.approx(ref.low, abs=0.15)
+    assert ours.high == pytest.approx(ref.high, abs=0.3)

@@ -15,9 +15,12 @@ conditions, and the change is what the deployed tuner has to meet.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from collections.abc import Mapping
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -84,17 +87,8 @@ def train_sarsa(ctx) -> dict:
     change = bool(options.pop("train_change", 1))
     kw = dict(dict(window=sc.window, actions=sc.action_grid), **options)
     tuner = SarsaTuner(**kw, seed=ctx.seed)
-    log = tuner.train(
-        _nominal(ctx.plant),
-        ctx.controller,
-        mode="grid",
-        samples_per_action=ctx.budget,
-        noise=sc.make_noise(change=change),
-        x0=sc.nominal_state(),
-        control_start=sc.control_start,
-        seed=ctx.seed,
-        progress=False,
-    )
+    runs, reused = _grid_runs(ctx, tuner, change)
+    log = tuner.learn_grid(runs)
     path = ctx.path if ctx.path.endswith(".npz") else ctx.path + ".npz"
     tuner.save(path)
     return dict(
@@ -103,7 +97,52 @@ def train_sarsa(ctx) -> dict:
         decisions=int(log["decisions"]),
         visited_states=float(log["visited_states"]),
         ranges=[float(v) for v in log["ranges"]],
+        grid_runs_reused=reused,
     )
+
+
+def _grid_runs(ctx, tuner, change: bool) -> tuple[list, bool]:
+    """The grid-mode simulations of this training, and whether they came from the folder.
+
+    They do not depend on the reward weights, learning rates, bins or initial Q value
+    (:meth:`tuners.SarsaTuner.collect_grid`), so they are kept beside the tables under a key
+    of everything they do depend on, and a study of those choices simulates once per data
+    set.
+    """
+    sc = ctx.scenario
+    noise = sc.make_noise(change=change)
+    folder = Path(ctx.path).parent if ctx.path else None
+    ctrl = ctx.controller
+    blob = hashlib.sha256()
+    blob.update(replace(sc, steps=0, budgets={}, best_fixed_grid=(0, 0, 0)).key().encode())
+    for a in (ctrl.u_data, ctrl.y_data, tuner.actions):
+        blob.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    extra = (ctrl.solver, ctx.budget, ctx.seed, tuner.window, tuner.decide_every, change)
+    blob.update(repr(extra).encode())
+    file = None if folder is None else folder / f"grid_{sc.name}_{blob.hexdigest()[:12]}.npz"
+    if file is not None and file.exists():
+        try:
+            with np.load(file) as z:
+                return [z[f"run_{i}"] for i in range(int(z["count"]))], True
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: simulate again and overwrite
+    runs = tuner.collect_grid(
+        _nominal(ctx.plant),
+        ctrl,
+        samples_per_action=ctx.budget,
+        noise=noise,
+        x0=sc.nominal_state(),
+        control_start=sc.control_start,
+        seed=ctx.seed,
+    )
+    if file is not None:
+        from deepc_casadi.fileio import atomic_open
+
+        with atomic_open(str(file), "wb") as f:
+            np.savez_compressed(
+                f, count=np.array(len(runs)), **{f"run_{i}": r for i, r in enumerate(runs)}
+            )
+    return runs, False
 
 
 def hunt_surrogate(plant, seed: int = 7):
