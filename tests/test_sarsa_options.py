@@ -97,3 +97,20 @@ def test_options_survive_save_and_load(tmp_path):
     back = SarsaTuner.load(t.save(tmp_path / "q.npz"))
     assert (back.q_init, back.min_visits, back.decide_every) == (-1.0, 2, 8)
     np.testing.assert_array_equal(back.q, t.q)
+
+
+def test_coarser_bins_share_one_state_and_its_learning():
+    # 10 bins per feature: two windows of one tenth of the range are one state, so what is
+    # learned in one is the choice in the other; with 101 bins they are two states
+    fine = SarsaTuner(actions=[0.1, 0.2, 0.3], bins=101, ranges=(1.0, 1.0), explore=False)
+    coarse = SarsaTuner(actions=[0.1, 0.2, 0.3], bins=10, ranges=(1.0, 1.0), explore=False)
+    a, b = (0.02, 0.02), (0.08, 0.09)
+    assert fine.state(*a) != fine.state(*b) and coarse.state(*a) == coarse.state(*b) == (0, 0)
+    assert coarse.bins == (10, 10) and coarse.q.shape == (10, 10, 3)
+    for t in (fine, coarse):
+        t.q[t.state(*a)] = [-1.0, 0.0, -1.0]  # learned at a: action 1
+    assert coarse.greedy_action(coarse.state(*b)) == 1
+    fine.q[fine.state(*b)] = [0.0, -1.0, -1.0]  # b's own (untouched) row decides
+    assert fine.greedy_action(fine.state(*b)) == 0
+    with pytest.raises(ValueError, match="bins"):
+        SarsaTuner(bins=(10, 10, 10))
