@@ -608,7 +608,7 @@ def _run_rows(sc, tuners, runs, opts) -> tuple:
             n_steps = int(np.isfinite(res["lambda_g"]).sum())
             if "shared_with" in res:  # the same closed loop as another tuner's: not run again
                 timing_rows.append([f"shared:{res['shared_with']}", tu, ds, res["seed"], 0.0, 0])
-                timing_rows[-1] += [math.nan, math.nan]
+                timing_rows[-1] += [math.nan, math.nan, 0.0]
             else:
                 timing_rows.append(
                     [
@@ -620,6 +620,7 @@ def _run_rows(sc, tuners, runs, opts) -> tuple:
                         n_steps,
                         1e3 * res["wall_time"] / max(n_steps, 1),
                         float(np.nanmedian(res["solve_time"]) * 1e3),
+                        float(res.get("cpu_time", math.nan)),
                     ]
                 )
             for k in range(J.size):
@@ -658,6 +659,7 @@ def _training_rows(train_tasks, infos, sc) -> list:
                 steps_trained,
                 1e3 * tt / steps_trained if steps_trained else math.nan,
                 math.nan,
+                float(info.get("train_cpu", math.nan)),
             ]
         )
     return timing_rows

@@ -275,7 +275,7 @@ def evaluate_reference(task) -> dict:
     ctrl = controller_for(sc, task.data_seed, task.solver)
     plant = sc.make_plant()
     mpc = ModelMPC(plant.matrices, ctrl.spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = simulate(
@@ -302,4 +302,5 @@ def evaluate_reference(task) -> dict:
         solve_time=res.solve_time,
         control_start=res.control_start,
         wall_time=time.perf_counter() - t0,
+        cpu_time=time.process_time() - c0,
     )

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -49,6 +50,7 @@ TIMING_COLUMNS = [
     "steps",
     "ms_per_step",
     "median_solve_ms",
+    "cpu_s",
 ]
 
 #: Figures the summary tests pairwise (key, title, what lower means).
@@ -250,6 +252,13 @@ class PhaseClock:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
 
+def _load() -> str:
+    try:
+        return " ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:  # not on every platform
+        return "unknown"
+
+
 def phase_section(clock: PhaseClock, timing_rows: Sequence[Sequence], sc) -> str:
     """The summary's time per phase and per step (the figures of ``timings.csv``).
 
@@ -265,8 +274,9 @@ def phase_section(clock: PhaseClock, timing_rows: Sequence[Sequence], sc) -> str
     Returns
     -------
     str
-        A Markdown section: per phase and tuner the tasks, the summed task seconds, the
-        median ms per closed-loop step; then the elapsed seconds of each phase.
+        A Markdown section: per phase and tuner the tasks, the summed task wall and CPU
+        seconds, the median ms per closed-loop step; then the elapsed seconds of each
+        phase, the CPU seconds of this run's tasks and the load average.
     """
     groups: dict[tuple[str, str], list] = {}
     for row in timing_rows:
@@ -275,18 +285,29 @@ def phase_section(clock: PhaseClock, timing_rows: Sequence[Sequence], sc) -> str
     lines = [
         "## Time per phase",
         "",
-        "| phase | tuner | tasks | task seconds (sum) | ms per step (median) |",
-        "|---|---|---|---|---|",
+        "| phase | tuner | tasks | task seconds (sum) | CPU seconds (sum) | ms per step (median) |",
+        "|---|---|---|---|---|---|",
     ]
+    cpu_all = 0.0
     for (phase, tu), rows in groups.items():
-        secs = float(np.nansum([float(r[4]) for r in rows]))
-        per_step = [float(r[6]) for r in rows if math.isfinite(float(r[6]))]
         loaded = sum("(loaded)" in str(r[0]) for r in rows)
+        secs = float(np.nansum([float(r[4]) for r in rows]))
+        cpu = float(np.nansum([float(r[8]) for r in rows if len(r) > 8]))
+        # a loaded training ran in an earlier command: not this run's work
+        fresh = [float(r[8]) for r in rows if len(r) > 8 and "(loaded)" not in str(r[0])]
+        cpu_all += float(np.nansum(fresh))
+        per_step = [float(r[6]) for r in rows if math.isfinite(float(r[6]))]
         note = f" ({loaded} loaded)" if loaded else ""
         lines.append(
-            f"| {phase} | {tu} | {len(rows)}{note} | {secs:.1f} | "
+            f"| {phase} | {tu} | {len(rows)}{note} | {secs:.1f} | {cpu:.1f} | "
             f"{_fmt(float(np.median(per_step)) if per_step else math.nan)} |"
         )
     elapsed = ", ".join(f"{k} {v:.1f} s" for k, v in clock.seconds.items())
-    lines += ["", f"Elapsed per phase (with the run's parallelism): {elapsed}.", ""]
+    lines += [
+        "",
+        f"Elapsed per phase (with the run's parallelism): {elapsed}. CPU seconds of the "
+        f"tasks (user + system, in the processes that ran them): {cpu_all:.0f}; the load "
+        f"average at the end: {_load()}.",
+        "",
+    ]
     return "\n".join(lines)

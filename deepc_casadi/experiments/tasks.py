@@ -166,7 +166,8 @@ def evaluate(task: RunTask) -> dict:
         ``lambda_g`` and ``solve_time`` (s) of shape ``(steps,)`` (NaN while not
         controlling), ``status`` (list of str), ``outcome`` (per step the
         :class:`~deepc_casadi.checks.Outcome`, None while not controlling) and
-        ``control_start`` (int); and ``wall_time``, the seconds the closed loop took.
+        ``control_start`` (int); and ``wall_time`` and ``cpu_time``, the wall and CPU
+        (user + system of this process) seconds the closed loop took.
     """
     from .. import simulate
 
@@ -176,7 +177,7 @@ def evaluate(task: RunTask) -> dict:
     else:
         ctrl = controller_for(sc, task.data_seed, task.solver)
     tuner = task.spec.build(sc, ctrl, tuner_seed(task.seed))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         # the run records every step's status; per-step solver warnings would flood the screen
         warnings.simplefilter("ignore")
@@ -191,7 +192,7 @@ def evaluate(task: RunTask) -> dict:
             seed=task.seed,
             control_start=sc.control_start,
         )
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return dict(
         tuner=task.tuner,
         seed=task.seed,
@@ -206,6 +207,7 @@ def evaluate(task: RunTask) -> dict:
         solve_time=res.solve_time,
         control_start=res.control_start,
         wall_time=wall,
+        cpu_time=cpu,
     )
 
 
@@ -269,7 +271,8 @@ def train(task: TrainTask) -> dict:
         What the trainer returned (Hanke-Raus and DeePC-Hunt: ``lambda_g``; DeePC-Hunt also
         ``epochs``, ``costs``, ``attempts``, ``failed_steps``, ``training_steps``; SARSA:
         ``path``, ``runs``, ``decisions``, ``visited_states``, ``ranges``), and always
-        ``kind`` (the name), ``budget`` and ``train_time`` (s).
+        ``kind`` (the name), ``budget``, ``train_time`` and ``train_cpu`` (wall and CPU
+        seconds).
 
     Raises
     ------
@@ -292,8 +295,9 @@ def train(task: TrainTask) -> dict:
     ctx = TrainContext(
         sc, ctrl, sc.make_plant(), task.budget, task.seed, task.path, dict(task.options)
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         info = dict(trainer(ctx))
-    return dict(info, kind=task.name, budget=task.budget, train_time=time.perf_counter() - t0)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return dict(info, kind=task.name, budget=task.budget, train_time=wall, train_cpu=cpu)
