@@ -357,3 +357,30 @@ def test_train_change_0_trains_under_the_first_noise_and_grid_runs_are_reused(
     info = train_sarsa(TrainContext(sc, ctrl, sc.make_plant(), 50, 1, path, {"b": 40.0}))
     assert info["grid_runs_reused"] and len(seen) == 2
     assert SarsaTuner.load(info["path"]).b == 40.0
+
+
+def test_sensitivity_over_data_sets_simulates_the_grid_once_per_data_set(tmp_path):
+    import json
+
+    from deepc_casadi.experiments import sensitivity
+
+    opts = RunOptions(out=str(tmp_path), size="quick", steps=120, seeds=1, data_sets=2)
+    path = sensitivity("b", values=[1.0, 40.0], opts=opts, sarsa_samples=41, plots=False)
+    rows = read(tmp_path / "sensitivity.csv")
+    assert [(r["value"], r["data_seed"]) for r in rows] == [
+        ("1.0", "1"),
+        ("1.0", "2"),
+        ("40.0", "1"),
+        ("40.0", "2"),
+    ]
+    assert {"stage_cost", "tail_rms", "blowup", "lambda_median"} <= set(rows[0])
+    # four tables, two data sets: the grid simulations ran twice, the second value reused them
+    assert len(list((tmp_path / "tuners").glob("grid_*.npz"))) == 2
+    metas = [json.loads(f.read_text()) for f in (tmp_path / "tuners").glob("sarsa_*.json")]
+    assert sorted(m["grid_runs_reused"] for m in metas) == [False, False, True, True]
+    text = path.read_text()
+    assert "| 1 (paper) |" in text and "Paired Wilcoxon" in text
+    with pytest.raises(ValueError, match="integers"):
+        sensitivity("bins", values=[10.5], opts=opts)
+    with pytest.raises(ValueError, match="0 or 1"):
+        sensitivity("train_change", values=[2], opts=opts)
