@@ -16,7 +16,8 @@ import pytest
 
 from deepc_casadi import cli
 from deepc_casadi.experiments import get_scenario, load_scenario
-from deepc_casadi.experiments.commands import SENSITIVITY_VALUES, parse_tuners
+from deepc_casadi.experiments.commands import parse_tuners
+from deepc_casadi.experiments.studies import SENSITIVITY_VALUES
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

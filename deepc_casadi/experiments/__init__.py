@@ -10,7 +10,7 @@ from .registry import TrainContext, TunerContext, TunerEntry, available_tuners, 
 from .runner import run_tasks
 from .scenario_file import ScenarioFileError, load_scenario
 from .scenarios import SCENARIOS, Scenario, get_scenario
-from .sensitivity import sensitivity
+from .studies import sensitivity
 
 __all__ = [
     "SCENARIOS",

@@ -1039,3 +1039,12 @@ def train_sarsa(
     info["scenario"] = asdict(sc)
     write_json(path.with_suffix(".json"), info)
     return path
+
+
+def __getattr__(name: str):
+    # the sensitivity study moved to its own module; the old names still resolve here
+    if name in ("sensitivity", "SENSITIVITY_VALUES"):
+        import importlib
+
+        return getattr(importlib.import_module(f"{__package__}.studies"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
