@@ -386,7 +386,10 @@ def compare(
     The tuners that train offline are trained first, in ``opts.out/tuners`` (an earlier
     training with the same settings is loaded instead); the fixed baseline uses the preset's
     λ_g. Every tuner is trained and run on every data set of ``opts.data_seeds``, with the
-    same noise seeds ``0 .. opts.n_seeds - 1`` on each.
+    same noise seeds ``0 .. opts.n_seeds - 1`` on each. Tuners whose λ_g is the same constant
+    on a data set (:attr:`~deepc_casadi.experiments.registry.TunerEntry.constant`, e.g. the
+    data-normalized row and the baseline at the scenario's own data length) share one run
+    per seed (``shared:<tuner>`` in ``timings.csv``).
 
     Parameters
     ----------
