@@ -13,7 +13,9 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from .report import (
     phase_section,
     training_steps,
 )
-from .runner import run_tasks
+from .runner import run_tasks, worker_pool
 from .scenarios import Scenario, get_scenario
 from .tasks import RunTask, TrainTask, TunerSpec, evaluate, train
 
@@ -40,7 +42,6 @@ __all__ = [
     "RunOptions",
     "compare",
     "sweep",
-    "sensitivity",
     "train_sarsa",
     "parse_tuners",
     "DATA_MODES",
@@ -58,9 +59,11 @@ REFERENCE_LABEL = "MPC, true model (reference)"
 
 #: Size presets: evaluation seeds per data set, data sets, and the cap on run length
 #: (None: the scenario's own length; the spring scenarios' runs are capped by the
-#: ``"spring"`` value). Training budgets per preset are in each tuner's registry entry.
+#: ``"spring"`` value); ``best_fixed_values`` caps the best-fixed sweep's log grid (the
+#: same end points, every other value of the 9-value grid). Training budgets per preset
+#: are in each tuner's registry entry.
 SIZES = {
-    "quick": dict(seeds=1, data_sets=1, steps={"lti": 800, "spring": 60}),
+    "quick": dict(seeds=1, data_sets=1, steps={"lti": 800, "spring": 60}, best_fixed_values=5),
     "default": dict(seeds=2, data_sets=1, steps=None),
     "full": dict(seeds=5, data_sets=5, steps=None),
 }
@@ -73,6 +76,10 @@ ONLINE_EVERY = 10
 #: online data: the probing signal's standard deviation as a share of the standard deviation
 #: of the scenario's identification input (its ``data["variance"]``)
 ONLINE_PROBE_SHARE = 1.0 / 3.0
+
+
+#: The pool :meth:`RunOptions.run` uses inside :meth:`RunOptions.shared_pool`.
+_POOL: ContextVar = ContextVar("deepc_experiments_pool", default=None)
 
 
 @dataclass(frozen=True)
@@ -175,7 +182,8 @@ class RunOptions:
         -------
         Scenario
             The scenario, its ``steps`` replaced by :attr:`steps` when given, else capped by
-            the size preset's run length (``"quick"``), else unchanged.
+            the size preset's run length (``"quick"``), else unchanged; with ``"quick"``
+            its best-fixed grid cut to 5 values.
 
         Raises
         ------
@@ -190,6 +198,9 @@ class RunOptions:
         steps = self.steps
         if steps is None and cap is not None:
             steps = min(sc.steps, cap["spring" if sc.is_spring else "lti"])
+        n_best = SIZES[self.size].get("best_fixed_values")
+        if n_best is not None and int(sc.best_fixed_grid[2]) > n_best:
+            sc = replace(sc, best_fixed_grid=(*sc.best_fixed_grid[:2], n_best))
         if steps is not None:
             window = sc.window
             if steps < window + max(sc.control_start, sc.controller["T_ini"]):
@@ -201,7 +212,27 @@ class RunOptions:
             sc = sc.with_steps(steps)
         return sc
 
-    def run(self, fn, tasks, desc: str) -> list:
+    @contextmanager
+    def shared_pool(self) -> Iterator[None]:
+        """Within the block, :meth:`run` sends its tasks to one pool of :attr:`workers`
+        processes (with ``workers > 1`` and no Dask), so that the processes keep their
+        imports and controllers from one call to the next.
+
+        Yields
+        ------
+        None
+        """
+        if self.workers == 1 or self.dask is not None or _POOL.get() is not None:
+            yield
+            return
+        with worker_pool(self.workers) as pool:
+            token = _POOL.set(pool)
+            try:
+                yield
+            finally:
+                _POOL.reset(token)
+
+    def run(self, fn, tasks, desc: str, cost=None) -> list:
         """Run tasks with this run's parallelism.
 
         Parameters
@@ -212,6 +243,10 @@ class RunOptions:
             Its arguments, one per call.
         desc : str
             Label of the progress bar.
+        cost : callable, optional
+            ``cost(task) -> float``: the tasks are started in decreasing cost (the longest
+            first, so that no worker waits alone for a long task at the end); the results
+            are returned in the order of ``tasks`` all the same.
 
         Returns
         -------
@@ -219,9 +254,23 @@ class RunOptions:
             ``[fn(t) for t in tasks]`` in order, computed by :func:`run_tasks` with
             :attr:`workers`, :attr:`dask` and :attr:`progress`.
         """
-        return run_tasks(
-            fn, tasks, workers=self.workers, dask=self.dask, progress=self.progress, desc=desc
+        tasks = list(tasks)
+        order = list(range(len(tasks)))
+        if cost is not None:
+            order.sort(key=lambda i: -cost(tasks[i]))  # stable: ties keep their order
+        done = run_tasks(
+            fn,
+            [tasks[i] for i in order],
+            workers=self.workers,
+            dask=self.dask,
+            progress=self.progress,
+            desc=desc,
+            pool=_POOL.get(),
         )
+        out: list = [None] * len(tasks)
+        for i, res in zip(order, done, strict=True):
+            out[i] = res
+        return out
 
 
 def parse_tuners(text: str) -> tuple[str, ...]:
@@ -311,7 +360,7 @@ def _train_all(tasks: list[TrainTask], folder: Path, opts: RunOptions) -> list[d
                 continue
         todo.append((i, task, meta, key))
     if todo:
-        done = opts.run(train, [t for _, t, _, _ in todo], desc="training")
+        done = opts.run(train, [t for _, t, _, _ in todo], desc="training", cost=_train_cost)
         for (i, _task, meta, key), info in zip(todo, done, strict=True):
             info = dict(info, key=key, loaded=False, data_seed=_task.data_seed)
             write_json(meta, info)
@@ -400,7 +449,10 @@ def compare(
     The tuners that train offline are trained first, in ``opts.out/tuners`` (an earlier
     training with the same settings is loaded instead); the fixed baseline uses the preset's
     λ_g. Every tuner is trained and run on every data set of ``opts.data_seeds``, with the
-    same noise seeds ``0 .. opts.n_seeds - 1`` on each.
+    same noise seeds ``0 .. opts.n_seeds - 1`` on each. Tuners whose λ_g is the same constant
+    on a data set (:attr:`~deepc_casadi.experiments.registry.TunerEntry.constant`, e.g. the
+    data-normalized row and the baseline at the scenario's own data length) share one run
+    per seed (``shared:<tuner>`` in ``timings.csv``).
 
     Parameters
     ----------
@@ -453,57 +505,38 @@ def compare(
     out = check_out_dir(opts.out)
     data_seeds = opts.data_seeds
     phases = PhaseClock()
-
-    train_tasks = [
-        TrainTask(sc, name, n, trainer=entries[name].train, data_seed=ds, solver=opts.solver)
-        for ds in data_seeds
-        for name, n in budget.items()
-    ]
-    with phases.phase("training"):
-        infos = _train_all(train_tasks, out / "tuners", opts)
-    trained: dict[str, dict[int, dict]] = {}
-    for t, info in zip(train_tasks, infos, strict=True):
-        trained.setdefault(t.name, {})[t.data_seed] = info
-
-    specs, labels = {}, {}
-    for tu, e in entries.items():
-        by_ds = trained.get(tu, {})
-        for ds in data_seeds:
-            info = by_ds.get(ds, {})
-            keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
-            specs[tu, ds] = TunerSpec(tu, keep, e.build)
-        labels[tu] = _label(e, sc, by_ds, data_seeds)
-    keys = _run_keys(tuners, opts.data)
-    labels = {k: labels[tu] + ("" if k == tu else " + online data") for k, (tu, _) in keys.items()}
-    colors = {k: entries[tu].color for k, (tu, _) in keys.items()}
-
-    tasks = [
-        RunTask(sc, k, specs[tu, ds], seed, ds, opts.solver, online=_policy(sc, seed, mode))
-        for ds in data_seeds
-        for seed in range(opts.n_seeds)
-        for k, (tu, mode) in keys.items()
-    ]
-    with phases.phase("evaluation"):
-        results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops")
-    tuners = ranked = tuple(keys)
-    if reference:
-        from .model_mpc import evaluate_reference
-
-        ref_tasks = [
-            RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, ds, opts.solver)
-            for ds in data_seeds
-            for seed in range(opts.n_seeds)
-        ]
-        with phases.phase("reference"):
-            results += opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model MPC")
-        tuners = (*tuners, REFERENCE)
-        labels[REFERENCE] = REFERENCE_LABEL
-        colors[REFERENCE] = "tab:gray"
-        keys[REFERENCE] = (REFERENCE, "model")
+    with opts.shared_pool():
+        train_tasks, infos, trained = _train_compare(sc, entries, budget, out, opts, phases)
+        specs, labels = {}, {}
+        for tu, e in entries.items():
+            by_ds = trained.get(tu, {})
+            for ds in data_seeds:
+                info = by_ds.get(ds, {})
+                keep = {k: v for k, v in info.items() if k in ("lambda_g", "path")}
+                specs[tu, ds] = TunerSpec(tu, keep, e.build)
+            labels[tu] = _label(e, sc, by_ds, data_seeds)
+        keys = _run_keys(tuners, opts.data)
+        labels = {
+            k: labels[tu] + ("" if k == tu else " + online data") for k, (tu, _) in keys.items()
+        }
+        colors = {k: entries[tu].color for k, (tu, _) in keys.items()}
+        tasks, shared = _eval_tasks(sc, entries, specs, data_seeds, opts, keys)
+        with phases.phase("evaluation"):
+            results = opts.run(evaluate, tasks, desc=f"{sc.name}: closed loops", cost=_run_cost)
+        results = _with_shared(results, shared)
+        tuners = ranked = tuple(keys)
+        if reference:
+            results += _reference_runs(sc, opts, phases)
+            tuners = (*tuners, REFERENCE)
+            labels[REFERENCE] = REFERENCE_LABEL
+            colors[REFERENCE] = "tab:gray"
+            keys[REFERENCE] = (REFERENCE, "model")
 
     runs: dict[str, list] = {tu: [] for tu in tuners}
     for res in results:
         runs[res["tuner"]].append(res)
+    for rs in runs.values():  # shared runs come last: back to (data set, seed) order
+        rs.sort(key=lambda r: (r.get("data_seed", opts.data_seed), r["seed"]))
     per, J_all, metrics_rows, step_rows, timing_rows = _run_rows(sc, keys, runs, opts)
     timing_rows += _training_rows(train_tasks, infos, sc)
     p, m = results[0]["y"].shape[1], results[0]["u"].shape[1]
@@ -521,6 +554,83 @@ def compare(
 
         plot_compare(out, sc, labels, runs, J_all, colors=colors)
     return path
+
+
+def _train_compare(sc, entries, budget, out, opts, phases) -> tuple[list, list, dict]:
+    """Train (or load) every training tuner on every data set: tasks, infos, by name and
+    data set."""
+    train_tasks = [
+        TrainTask(sc, name, n, trainer=entries[name].train, data_seed=ds, solver=opts.solver)
+        for ds in opts.data_seeds
+        for name, n in budget.items()
+    ]
+    with phases.phase("training"):
+        infos = _train_all(train_tasks, out / "tuners", opts)
+    trained: dict[str, dict[int, dict]] = {}
+    for t, info in zip(train_tasks, infos, strict=True):
+        trained.setdefault(t.name, {})[t.data_seed] = info
+    return train_tasks, infos, trained
+
+
+def _reference_runs(sc, opts, phases) -> list[dict]:
+    """The model-based MPC row's runs."""
+    from .model_mpc import evaluate_reference
+
+    ref_tasks = [
+        RunTask(sc, REFERENCE, TunerSpec("fixed"), seed, ds, opts.solver)
+        for ds in opts.data_seeds
+        for seed in range(opts.n_seeds)
+    ]
+    with phases.phase("reference"):
+        return opts.run(evaluate_reference, ref_tasks, desc=f"{sc.name}: model MPC")
+
+
+def _eval_tasks(sc, entries, specs, data_seeds, opts, keys) -> tuple[list, list]:
+    """The evaluation runs per run key (:func:`_run_keys`); a tuner whose constant λ_g equals
+    an earlier tuner's on the same data set and data mode shares that tuner's runs
+    (``shared``: (run key, index of the run it copies))."""
+    tasks: list[RunTask] = []
+    shared: list[tuple[str, int]] = []
+    first: dict[tuple, int] = {}
+    for ds in data_seeds:
+        for seed in range(opts.n_seeds):
+            for key, (tu, mode) in keys.items():
+                e = entries[tu]
+                lam = None if e.constant is None else e.constant(sc, specs[tu, ds].info)
+                same = (ds, seed, lam, mode)
+                if lam is not None and same in first:
+                    shared.append((key, first[same]))
+                    continue
+                if lam is not None:
+                    first[same] = len(tasks)
+                online = _policy(sc, seed, mode)
+                tasks.append(RunTask(sc, key, specs[tu, ds], seed, ds, opts.solver, online=online))
+    return tasks, shared
+
+
+def _with_shared(results: list[dict], shared: list[tuple[str, int]]) -> list[dict]:
+    """The results with a copy (relabelled, ``shared_with`` set) for every shared run."""
+    out = list(results)
+    for tu, i in shared:
+        out.append(dict(results[i], tuner=tu, shared_with=results[i]["tuner"]))
+    return out
+
+
+def _run_cost(task: RunTask) -> float:
+    # longest first keeps both workers busy to the end: grid-solving tuners, then learning ones
+    return {"crossing": 3.0, "sarsa": 2.0}.get(task.spec.name, 1.0)
+
+
+def _train_cost(task: TrainTask) -> float:
+    sc = task.scenario
+    if task.name == "sarsa":
+        return float(task.budget) * float(sc.actions[2])
+    if task.name == "best_fixed":
+        return float(task.budget) * float(sc.best_fixed_grid[2]) * sc.steps
+    if task.name == "hunt":
+        # two starts, each step a QP and its sensitivities (about 5 plain steps)
+        return 10.0 * task.budget * sc.hunt_steps
+    return 0.0
 
 
 def _budgets(entries, sc, opts, budgets, sarsa_samples, hunt_epochs, reference) -> dict:
@@ -573,18 +683,24 @@ def _run_rows(sc, keys: dict[str, tuple[str, str]], runs, opts) -> tuple:
                 [sc.name, sc.data_method, mode, tu, ds, res["seed"]]
                 + [met[k] for k in met if k != "data_seed"]
             )
-            timing_rows.append(
-                [
-                    "evaluation",
-                    key,
-                    ds,
-                    res["seed"],
-                    res["wall_time"],
-                    int(np.isfinite(res["lambda_g"]).sum()),
-                    1e3 * res["wall_time"] / max(int(np.isfinite(res["lambda_g"]).sum()), 1),
-                    float(np.nanmedian(res["solve_time"]) * 1e3),
-                ]
-            )
+            n_steps = int(np.isfinite(res["lambda_g"]).sum())
+            if "shared_with" in res:  # the same closed loop as another tuner's: not run again
+                timing_rows.append([f"shared:{res['shared_with']}", key, ds, res["seed"], 0.0, 0])
+                timing_rows[-1] += [math.nan, math.nan, 0.0]
+            else:
+                timing_rows.append(
+                    [
+                        "evaluation",
+                        key,
+                        ds,
+                        res["seed"],
+                        res["wall_time"],
+                        n_steps,
+                        1e3 * res["wall_time"] / max(n_steps, 1),
+                        float(np.nanmedian(res["solve_time"]) * 1e3),
+                        float(res.get("cpu_time", math.nan)),
+                    ]
+                )
             for k in range(J.size):
                 step_rows.append(
                     [
@@ -622,6 +738,7 @@ def _training_rows(train_tasks, infos, sc) -> list:
                 steps_trained,
                 1e3 * tt / steps_trained if steps_trained else math.nan,
                 math.nan,
+                float(info.get("train_cpu", math.nan)),
             ]
         )
     return timing_rows
@@ -721,6 +838,18 @@ SUMMARY_COLUMNS = [
 ]
 
 
+def _median_solve(timing_rows, tu: str) -> float:
+    """Median solve ms of a tuner's runs (of the runs it shares when it ran none itself)."""
+    evals = {(t[1], t[2], t[3]): t[7] for t in timing_rows if t[0] == "evaluation"}
+    rows = []
+    for t in timing_rows:
+        phase = str(t[0])
+        if t[1] == tu and (phase == "evaluation" or phase.startswith("shared:")):
+            src = tu if phase == "evaluation" else phase.split(":", 1)[1]
+            rows.append(evals[src, t[2], t[3]])
+    return float(np.median(rows)) if rows else math.nan
+
+
 def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> list[str]:
     """Markdown rows: per tuner the mean ± 95 % interval over seeds of each figure."""
     head = "| tuner | " + " | ".join(h for _, h in SUMMARY_COLUMNS)
@@ -736,7 +865,7 @@ def summary_table(tuners, labels, per: dict[str, list[dict]], timing_rows) -> li
                 # the mean is over the seeds that settled: say how many did
                 cell += f" ({n_ok}/{vals.size} settled)"
             cells.append(cell)
-        solve = np.median([t[7] for t in timing_rows if t[0] == "evaluation" and t[1] == tu])
+        solve = _median_solve(timing_rows, tu)
         solved = 100 * np.mean([r["solved_share"] for r in per[tu]])
         lines.append(
             f"| {labels[tu]} | " + " | ".join(cells) + f" | {solve:.2f} | {solved:.1f} % |"
@@ -979,146 +1108,6 @@ def sweep(
     return atomic_write(out / "summary.md", "\n".join(lines))
 
 
-# ----------------------------------------------------------------------------- sensitivity
-SENSITIVITY_VALUES = {
-    "window": [10, 20, 40, 60, 80, 100],
-    "epsilon": [0.0, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0],
-    "alpha": [0.1, 0.3, 0.53, 0.7, 0.9],
-    "gamma": [0.5, 0.7, 0.86, 0.95],
-}
-
-
-def sensitivity(
-    param: str,
-    scenario: str | Scenario = "gaussian",
-    values: list[float] | None = None,
-    opts: RunOptions | None = None,
-    *,
-    sarsa_samples: int | None = None,
-    plots: bool = True,
-) -> Path:
-    """The paper's §4.1 studies: S-DeePC trained and deployed with one hyperparameter varied.
-
-    For each value of ``param`` (window ``n``, ``epsilon``, ``alpha`` or ``gamma``; the others
-    at the paper's 40, 0.35, 0.53, 0.86) a table is trained in grid mode and deployed on every
-    seed; the score is the mean window J over the run, always on the scenario's own
-    ``window``-sample windows (for ``param="window"`` only the tuner's window varies).
-    Files: ``sensitivity.csv``, ``summary.md``, ``sensitivity.png``.
-
-    Parameters
-    ----------
-    param : {"window", "epsilon", "alpha", "gamma"}
-        The varied :class:`~tuners.SarsaTuner` hyperparameter.
-    scenario : str or Scenario, optional
-        A key of :data:`~deepc_casadi.experiments.SCENARIOS` (default ``"gaussian"``) or a
-        scenario (:func:`~deepc_casadi.experiments.load_scenario`).
-    values : list of float, optional
-        Values of ``param`` (default: the grid in ``SENSITIVITY_VALUES``). Window values
-        are converted to ``int`` and must lie in ``[1, steps − control_start)``.
-    opts : RunOptions, optional
-        Output folder, size preset, seeds, run length, parallelism and solver (default
-        ``RunOptions()``).
-    sarsa_samples : int, optional
-        Training samples per λ_g value (default: the scenario's value for the size preset,
-        else the S-DeePC registry entry's); raised to 5 more than the longest window if it
-        is shorter.
-    plots : bool, optional
-        Write ``sensitivity.png`` (default True).
-
-    Returns
-    -------
-    Path
-        ``summary.md``.
-
-    Raises
-    ------
-    ValueError
-        For an unknown ``param`` or scenario, a run too short for a window, window values
-        out of range, or an output folder that cannot be created or written.
-    """
-    if param not in SENSITIVITY_VALUES:
-        raise ValueError(f"--param must be one of {', '.join(SENSITIVITY_VALUES)}, got {param!r}")
-    opts = opts or RunOptions()
-    t_start = time.perf_counter()
-    sc = opts.scenario(scenario)
-    values = list(SENSITIVITY_VALUES[param] if values is None else values)
-    if param == "window":
-        values = [int(v) for v in values]
-        if min(values) < 1 or max(values) >= sc.steps - sc.control_start:
-            raise ValueError(f"window values must lie in [1, {sc.steps - sc.control_start})")
-    if sarsa_samples is not None and sarsa_samples < 1:
-        raise ValueError(f"--sarsa-samples must be at least 1, got {sarsa_samples}")
-    samples = sarsa_samples or BUILTIN["sarsa"].budget_for(sc, opts.size)
-    need = max(values) if param == "window" else sc.window
-    samples = max(samples, need + 5)
-    out = check_out_dir(opts.out)
-    trains = [
-        TrainTask(
-            sc,
-            "sarsa",
-            samples,
-            data_seed=opts.data_seed,
-            solver=opts.solver,
-            options={param: v},
-        )
-        for v in values
-    ]
-    infos = _train_all(trains, out / "tuners", opts)
-    tasks = [
-        RunTask(
-            sc,
-            repr(v),
-            TunerSpec("sarsa", {"path": info["path"]}),
-            seed,
-            opts.data_seed,
-            opts.solver,
-        )
-        for v, info in zip(values, infos, strict=True)
-        for seed in range(opts.n_seeds)
-    ]
-    results = opts.run(evaluate, tasks, desc=f"{param} sensitivity")
-    J = np.zeros((len(values), opts.n_seeds))
-    rows = []
-    for k, v in enumerate(values):
-        for s in range(opts.n_seeds):
-            res = results[k * opts.n_seeds + s]
-            # one yardstick for every value: the scenario's window (a J over n samples grows
-            # like sqrt(n) by itself, which would decide a window study on its own)
-            w = sc.window
-            Jr = window_objective(res["y"], res["u"], res["r"], w)
-            J[k, s] = np.nanmean(Jr[res["control_start"] + w - 1 :])
-            rows.append([param, v, s, J[k, s]])
-    write_csv(out / "sensitivity.csv", ["param", "value", "seed", "J"], rows)
-    best = int(np.argmin(J.mean(axis=1)))
-    paper = {"window": 40, "epsilon": 0.35, "alpha": 0.53, "gamma": 0.86}[param]
-    lines = [
-        f"# S-DeePC sensitivity to `{param}`: scenario `{sc.name}`",
-        "",
-        f"{sc.title}. Grid-mode training with {samples} samples per λ_g value, deployed with "
-        f"learning on; {sc.steps} steps, seeds 0..{opts.n_seeds - 1}. Score: mean window J over "
-        "the run after control starts.",
-        "",
-    ]
-    if opts.command:
-        lines += [f"Command: `{opts.command}`", ""]
-    lines += [f"| {param} | mean J | ± 95 % |", "|---|---|---|"]
-    for k, v in enumerate(values):
-        mu, h = mean_ci95(J[k])
-        lines.append(f"| {v:g} | {mu:.4g} | {'—' if math.isnan(h) else f'{h:.2g}'} |")
-    lines += [
-        "",
-        f"Lowest mean J at {param} = {values[best]:g} (the paper chose {paper:g}).",
-        "",
-        f"Wall time {time.perf_counter() - t_start:.0f} s.",
-        "",
-    ]
-    if plots:
-        from .plots import plot_sensitivity
-
-        plot_sensitivity(out, param, np.asarray(values, float), J)
-    return atomic_write(out / "summary.md", "\n".join(lines))
-
-
 # ----------------------------------------------------------------------------- train
 def train_sarsa(
     scenario: str | Scenario = "gaussian",
@@ -1187,3 +1176,12 @@ def train_sarsa(
     info["scenario"] = asdict(sc)
     write_json(path.with_suffix(".json"), info)
     return path
+
+
+def __getattr__(name: str):
+    # the sensitivity study moved to its own module; the old names still resolve here
+    if name in ("sensitivity", "SENSITIVITY_VALUES"):
+        import importlib
+
+        return getattr(importlib.import_module(f"{__package__}.studies"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
