@@ -57,8 +57,8 @@ class _ReducedLU:
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
-        # LAPACK's getrf directly (scipy's lu_factor wrapper and its warning filter cost more
-        # than the factorization of these ~80 x 80 systems); a singular K is expected
+        # LAPACK's getrf directly (scipy's wrapper costs more than these small factorizations);
+        # a singular K is expected
         # (degenerate active sets) and handled just below
         lu, piv, _ = dgetrf(KR)
         if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:

@@ -82,9 +82,8 @@ def check_solver_options(name: str, options: dict | None) -> dict:
 
 #: working sets of the ℓ1 screening up to this many rows start proxqp with μ_in = SMALL_SET_MU_IN
 SMALL_SET, SMALL_SET_MU_IN = 80, 1e-3
-#: outer iterations of a working set's proxqp solve (the full problem keeps max_iter): the
-#: zoo's sets take 5-20, a set of an infeasible window ran to 1000 (1300-2100 inner
-#: iterations, 100-200 ms) before the full problem found the certificate
+#: outer iterations of a working set's proxqp solve (the full problem keeps max_iter): an
+#: infeasible window's set would otherwise run long before the full problem's certificate
 SET_MAX_ITER = 120
 #: solvers that get the row screening on the ℓ1 dual: proxqp's cost grows with the rows
 #: (2.2 against 3.9 ms per paper step); DAQP's does not (0.47 against 0.36 ms: slower), and

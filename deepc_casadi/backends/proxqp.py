@@ -80,8 +80,7 @@ class ProxQPBackend(QPBackend):
         "preconditioner": True,
         # proxsuite's default (0.1); the screened ℓ1 working sets get 1e-3
         "mu_in": None,
-        # one OpenMP thread: with the runtime's default (one per core) the ℓ1 duals of the zoo
-        # took 3-4x the CPU time and wall time on a shared machine (docs/performance.md)
+        # one OpenMP thread: the runtime's default (one per core) is slower on these small QPs
         "threads": 1,
     }
 

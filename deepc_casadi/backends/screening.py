@@ -379,10 +379,9 @@ class ScreenedBackend(QPBackend):
         else:
             x0, y0, w0 = self._prev
             if hint is not None and np.isfinite(hint[0]).all():
-                # the warm start stays the previous solution (feasible, right signs): starting
-                # from the prediction measured no faster. With fixable variables (a dual with
-                # bounds) also the rows near at the previous solution (each by its margin): on
-                # the zoo's duals with bounds 30 % fewer iterations than the prediction's alone
+                # the warm start stays the previous solution (feasible, right signs); with
+                # fixable variables (a dual with bounds) the rows near the previous solution
+                # join the predicted ones, since the set moves less than the prediction says
                 score, margin = self._closeness(hint[0], l, u), self.margin
                 if fixable:
                     prev = self._closeness(x0, l, u) * (self.margin / self.margin_previous)
