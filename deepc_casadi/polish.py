@@ -10,6 +10,7 @@ the checks as it is.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 
 import numpy as np
@@ -306,14 +307,15 @@ class ActiveSetPolisher:
         n = P.shape[0]
         self.last_point = None
         up, dn = active
-        # a reused active set may name a row whose side this call leaves unbounded (±inf)
-        if not (np.isfinite(hi[up]).all() and np.isfinite(lo[dn]).all()):
+        rhs = np.concatenate([-q, b, hi[up], lo[dn]])
+        # a reused active set may name a row whose side this call leaves unbounded (±inf);
+        # one sum is the cheapest test on this per-step path
+        if not math.isfinite(rhs.sum()):
             return self._fail("an active row has no bound in this call")
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
         except (ValueError, sla.LinAlgError):
             return self._fail("singular KKT system")
-        rhs = np.concatenate([-q, b, hi[up], lo[dn]])
         # LAPACK's getrs directly: scipy's lu_solve wrapper costs more than the solve here
         sol = lu.solve(rhs)
         rscale = 1e-14 * (1.0 + _max(np.abs(rhs), axis=None, initial=0.0))
