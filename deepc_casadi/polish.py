@@ -21,11 +21,12 @@ __all__ = ["ActiveSetPolisher"]
 
 # the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
 # np.all add a Python frame per call on the step's path
-_max, _min, _all, _any = (
+_max, _min, _all, _any, _sum = (
     np.maximum.reduce,
     np.minimum.reduce,
     np.logical_and.reduce,
     np.logical_or.reduce,
+    np.add.reduce,
 )
 
 
@@ -47,26 +48,36 @@ class _ReducedLU:
     """
 
     def __init__(self, K, n, ev, er, ce, Kmax) -> None:
-        keep = np.ones(K.shape[0], dtype=bool)
-        keep[ev], keep[er] = False, False
-        self.R, self.ev, self.er, self.ce = np.flatnonzero(keep), ev, er, ce
-        R = self.R
-        # the blocks the solves use, cut once per factorization
-        self.K_Re, self.K_eR, self.K_ee = K[np.ix_(R, ev)], K[np.ix_(ev, R)], K[np.ix_(ev, ev)]
-        KR = K[np.ix_(R, R)]
+        self.ev, self.er, self.ce = ev, er, ce
+        if ev.size:
+            keep = np.ones(K.shape[0], dtype=bool)
+            keep[ev], keep[er] = False, False
+            self.R = R = np.flatnonzero(keep)
+            # the blocks the solves use, cut once per factorization (row then column
+            # gathers: np.ix_'s 2-d fancy index costs 3x more on these sizes)
+            K_R = K[R]
+            KR, self.K_Re = K_R[:, R], K_R[:, ev]
+            K_e = K[ev]
+            self.K_eR, self.K_ee = K_e[:, R], K_e[:, ev]
+            # a zero block (the ℓ1 slacks' Hessian) adds exact zeros: its product is skipped
+            if not _any(self.K_ee, axis=None):
+                self.K_ee = None
+        else:
+            # nothing eliminated: the LU of K itself (no copy of it first)
+            self.R, KR = None, K
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
         # LAPACK's getrf directly (scipy's wrapper costs more than these small factorizations);
-        # a singular K is expected
-        # (degenerate active sets) and handled just below
+        # a singular K is expected (degenerate active sets) and handled just below
         lu, piv, _ = dgetrf(KR)
         if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:
             delta = 1e-11 * Kmax
-            sign = np.where(self.R < n, 1.0, -1.0)
+            m = KR.shape[0]
+            sign = np.where((self.R if ev.size else np.arange(m)) < n, 1.0, -1.0)
             Kreg = KR.copy()
-            Kreg[np.arange(self.R.size), np.arange(self.R.size)] += delta * sign
+            Kreg[np.arange(m), np.arange(m)] += delta * sign
             lu, piv, info = dgetrf(Kreg)
             if info != 0:
                 raise sla.LinAlgError("singular regularized KKT matrix")
@@ -80,9 +91,12 @@ class _ReducedLU:
         ce = self.ce if rhs.ndim == 1 else self.ce[:, None]
         x_e = rhs[er] / ce
         z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re @ x_e)[0]
-        out = np.empty_like(rhs, dtype=float)
+        out = np.empty(rhs.shape)
         out[R], out[ev] = z, x_e
-        out[er] = (rhs[ev] - self.K_eR @ z - self.K_ee @ x_e) / ce
+        w_e = rhs[ev] - self.K_eR @ z
+        if self.K_ee is not None:
+            w_e -= self.K_ee @ x_e
+        out[er] = w_e / ce
         return out
 
 
@@ -136,7 +150,13 @@ class ActiveSetPolisher:
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
         Kmax = max(_max(np.abs(K), axis=None, initial=0.0), 1.0)
-        lu = _ReducedLU(K, n, *self._eliminated(up, dn, n), Kmax)
+        ev, er, ce = self._eliminated(up, dn, n)
+        lu = _ReducedLU(K, n, ev, er, ce, Kmax)
+        # every active unit row's variable eliminated: an unrefined solve has set them all
+        # exactly on their bounds already
+        lu.sets_unit_rows = self.unit_rows is not None and ev.size == int(
+            np.count_nonzero((up | dn)[self.unit_rows[0]])
+        )
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
@@ -149,13 +169,14 @@ class ActiveSetPolisher:
         if self.unit_rows is None:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
         rows, cols, coefs = self.unit_rows
-        act = np.flatnonzero(up ^ dn)  # a row on both sides (pinned) is kept
+        on = (up ^ dn)[rows]  # a row on both sides (pinned) is kept
+        if not _any(on, axis=None):
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
         # the KKT's row of each active C row: equalities first, then up, then dn rows
         pos = np.empty(up.size, dtype=int)
         n_up = int(np.count_nonzero(up))
         pos[up] = n + self.A.shape[0] + np.arange(n_up)
         pos[dn] = n + self.A.shape[0] + n_up + np.arange(int(np.count_nonzero(dn)))
-        on = np.isin(rows, act)
         r, c, k = rows[on], cols[on], coefs[on]
         once = np.bincount(c, minlength=n)[c] == 1
         return c[once], pos[r[once]], k[once]
@@ -310,7 +331,7 @@ class ActiveSetPolisher:
         rhs = np.concatenate([-q, b, hi[up], lo[dn]])
         # a reused active set may name a row whose side this call leaves unbounded (±inf);
         # one sum is the cheapest test on this per-step path
-        if not math.isfinite(rhs.sum()):
+        if not math.isfinite(_sum(rhs, axis=None)):
             return self._fail("an active row has no bound in this call")
         try:
             K, lu = self._factor((P_version, up.tobytes(), dn.tobytes()), P, up, dn)
@@ -323,6 +344,7 @@ class ActiveSetPolisher:
         # and the active rows; it stops at round-off (a stalled residual gains nothing) and
         # otherwise goes on while the residual falls, keeping the best iterate
         res = rhs - K @ sol
+        refined = False
         rmax = _max(np.abs(res), axis=None, initial=0.0)
         for _ in range(5):
             if not rmax > rscale:  # also leaves the loop on NaN, caught just below
@@ -333,13 +355,13 @@ class ActiveSetPolisher:
             if not r_step < rmax:  # no progress (or NaN): keep the best iterate
                 break
             stalled = r_step > 0.5 * rmax and r_step < 1e3 * rscale
-            sol, res, rmax = step, res_step, r_step
+            sol, res, rmax, refined = step, res_step, r_step, True
             if stalled:
                 break
         if not _all(np.isfinite(sol), axis=None):
             return self._fail("non-finite KKT solution")
         xp, lam = sol[:n], sol[n:]
-        if self.unit_rows is not None:
+        if self.unit_rows is not None and (refined or not lu.sets_unit_rows):
             rows, cols, coefs = self.unit_rows
             at_hi, at_lo = up[rows], dn[rows]
             xp[cols[at_hi]] = hi[rows[at_hi]] / coefs[at_hi]
