@@ -49,6 +49,8 @@ class _ReducedLU:
 
     def __init__(self, K, n, ev, er, ce, Kmax) -> None:
         self.ev, self.er, self.ce = ev, er, ce
+        # unit coefficients (x_j >= 0): a division by 1 changes no bit and is skipped
+        self.scaled = not _all(ce == 1.0, axis=None)
         if ev.size:
             keep = np.ones(K.shape[0], dtype=bool)
             keep[ev], keep[er] = False, False
@@ -89,14 +91,14 @@ class _ReducedLU:
             return dgetrs(self.lu, self.piv, rhs)[0]
         R, ev, er = self.R, self.ev, self.er
         ce = self.ce if rhs.ndim == 1 else self.ce[:, None]
-        x_e = rhs[er] / ce
+        x_e = rhs[er] / ce if self.scaled else rhs[er]
         z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re @ x_e)[0]
         out = np.empty(rhs.shape)
         out[R], out[ev] = z, x_e
         w_e = rhs[ev] - self.K_eR @ z
         if self.K_ee is not None:
             w_e -= self.K_ee @ x_e
-        out[er] = w_e / ce
+        out[er] = w_e / ce if self.scaled else w_e
         return out
 
 
