@@ -90,14 +90,15 @@ class _ReducedLU:
         if not self.ev.size:
             return dgetrs(self.lu, self.piv, rhs)[0]
         R, ev, er = self.R, self.ev, self.er
+        # ndarray.dot: the same BLAS product as @ (same bits) at half its call overhead
         ce = self.ce if rhs.ndim == 1 else self.ce[:, None]
         x_e = rhs[er] / ce if self.scaled else rhs[er]
-        z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re @ x_e)[0]
+        z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re.dot(x_e))[0]
         out = np.empty(rhs.shape)
         out[R], out[ev] = z, x_e
-        w_e = rhs[ev] - self.K_eR @ z
+        w_e = rhs[ev] - self.K_eR.dot(z)
         if self.K_ee is not None:
-            w_e -= self.K_ee @ x_e
+            w_e -= self.K_ee.dot(x_e)
         out[er] = w_e / ce if self.scaled else w_e
         return out
 
@@ -345,14 +346,14 @@ class ActiveSetPolisher:
         # iterative refinement on the exact system, whose last residual verifies stationarity
         # and the active rows; it stops at round-off (a stalled residual gains nothing) and
         # otherwise goes on while the residual falls, keeping the best iterate
-        res = rhs - K @ sol
+        res = rhs - K.dot(sol)
         refined = False
         rmax = _max(np.abs(res), axis=None, initial=0.0)
         for _ in range(5):
             if not rmax > rscale:  # also leaves the loop on NaN, caught just below
                 break
             step = sol + lu.solve(res)
-            res_step = rhs - K @ step
+            res_step = rhs - K.dot(step)
             r_step = _max(np.abs(res_step), axis=None, initial=0.0)
             if not r_step < rmax:  # no progress (or NaN): keep the best iterate
                 break

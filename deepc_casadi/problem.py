@@ -385,7 +385,8 @@ class RowSpace:
         """
         if self._V is not None:
             return self._V @ beta
-        return self._Xs.T @ (self._Rinv @ beta)
+        # ndarray.dot: the same BLAS products as @ (same bits) at less call overhead per step
+        return self._Xs.T.dot(self._Rinv.dot(beta))
 
     def coordinates(self, g: np.ndarray) -> np.ndarray:
         """``Vᵀ @ g``.
