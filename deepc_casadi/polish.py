@@ -38,6 +38,10 @@ def _relative_excess(Cx: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return (Cx - hi) / dh, (lo - Cx) / dl
 
 
+# no eliminated variable: positions, rows, coefficients (empty, shared: never written)
+_NOTHING = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
+
+
 class _ReducedLU:
     """LU solves of a KKT matrix ``K`` with the variables fixed by active unit rows
     (``c·x_j = rhs``) eliminated: the LU is of the other rows and columns only, the fixed
@@ -49,9 +53,9 @@ class _ReducedLU:
 
     def __init__(self, K, n, ev, er, ce, Kmax) -> None:
         self.ev, self.er, self.ce = ev, er, ce
-        # unit coefficients (x_j >= 0): a division by 1 changes no bit and is skipped
-        self.scaled = not _all(ce == 1.0, axis=None)
         if ev.size:
+            # unit coefficients (x_j >= 0): a division by 1 changes no bit and is skipped
+            self.scaled = not _all(ce == 1.0, axis=None)
             keep = np.ones(K.shape[0], dtype=bool)
             keep[ev], keep[er] = False, False
             self.R = R = np.flatnonzero(keep)
@@ -153,13 +157,11 @@ class ActiveSetPolisher:
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
         # residuals that refinement could not remove.
         Kmax = max(_max(np.abs(K), axis=None, initial=0.0), 1.0)
-        ev, er, ce = self._eliminated(up, dn, n)
+        ev, er, ce, n_act = self._eliminated(up, dn, n)
         lu = _ReducedLU(K, n, ev, er, ce, Kmax)
         # every active unit row's variable eliminated: an unrefined solve has set them all
         # exactly on their bounds already
-        lu.sets_unit_rows = self.unit_rows is not None and ev.size == int(
-            np.count_nonzero((up | dn)[self.unit_rows[0]])
-        )
+        lu.sets_unit_rows = ev.size == n_act
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
@@ -168,13 +170,16 @@ class ActiveSetPolisher:
 
     def _eliminated(self, up: np.ndarray, dn: np.ndarray, n: int):
         """Positions in the KKT matrix of the variables fixed by an active unit row and of
-        those rows, and the rows' coefficients (a variable with two active rows is kept)."""
+        those rows, the rows' coefficients (a variable with two active rows is kept), and the
+        number of active unit rows."""
         if self.unit_rows is None:
-            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
+            return (*_NOTHING, 0)
         rows, cols, coefs = self.unit_rows
-        on = (up ^ dn)[rows]  # a row on both sides (pinned) is kept
-        if not _any(on, axis=None):
-            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
+        up_r, dn_r = up[rows], dn[rows]
+        n_act = int(np.count_nonzero(up_r | dn_r))
+        if not n_act:
+            return (*_NOTHING, 0)
+        on = up_r ^ dn_r  # a row on both sides (pinned) is kept
         # the KKT's row of each active C row: equalities first, then up, then dn rows
         pos = np.empty(up.size, dtype=int)
         n_up = int(np.count_nonzero(up))
@@ -182,7 +187,7 @@ class ActiveSetPolisher:
         pos[dn] = n + self.A.shape[0] + n_up + np.arange(int(np.count_nonzero(dn)))
         r, c, k = rows[on], cols[on], coefs[on]
         once = np.bincount(c, minlength=n)[c] == 1
-        return c[once], pos[r[once]], k[once]
+        return c[once], pos[r[once]], k[once], n_act
 
     def __call__(self, P, q, b, lo, hi, x, w, P_version: int = 0, active=None, repair=True):
         """Polished ``(x, y, w)``, or None when it does not verify (reason in ``last_reason``).
