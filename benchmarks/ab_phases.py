@@ -4,8 +4,10 @@ each window in turn (the order rotated window by window) and the medians of the 
 each phase of ``sol.info["times"]`` are printed per tree, with the ratio to the first tree.
 Answers are compared (cost repr, u, y, g bytes) against the first tree.
 
-Run:  python benchmarks/ab_phases.py TREE [TREE ...] [--windows 200] [--configs l2:daqp,l1:proxqp]
-      [--cpu]   (process CPU time instead of wall time for the step column)
+Run:  python benchmarks/ab_phases.py TREE [TREE ...] [--windows 200]
+      [--configs l2:daqp:reuse,l1:proxqp:every] [--zoo two-tank]
+(configs reg:solver:reuse|every; --zoo: that zoo case's controller and replayed data windows;
+"cpu-sum" is the process CPU time of the tree's solves)
 """
 
 # ruff: noqa: E402, E501 - the trees are loaded before plants imports the package; report lines
@@ -21,6 +23,7 @@ cli = argparse.ArgumentParser()
 cli.add_argument("trees", nargs="+")
 cli.add_argument("--windows", type=int, default=200)
 cli.add_argument("--configs", default="l2:daqp:reuse,l2:proxqp:reuse,l1:proxqp:reuse,l1:daqp:reuse")
+cli.add_argument("--zoo", default="", help="a plants.zoo case's replayed windows instead")
 ARGS = cli.parse_args()
 
 
@@ -38,7 +41,7 @@ def load(name, path):
 
 MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]
 importlib.import_module("dc_tree0.presets")
-from plants import GaussianNoise, collect_data, paper_lti
+from plants import GaussianNoise, collect_data, paper_lti, zoo
 
 A = MODS[0]
 W = ARGS.windows
@@ -50,12 +53,19 @@ res = A.simulate(
 )
 uw, yw = res.u, res.y
 r = np.zeros(2)
+WINDOWS = [(uw[k : k + 2], yw[k : k + 2], r) for k in range(W)]
+CASE = zoo.build(ARGS.zoo) if ARGS.zoo else None
+if CASE is not None:
+    WINDOWS = zoo.replay_windows(CASE, W)
 PH = ("data", "kkt_reuse", "solver", "polish", "checks")
 for cfg in ARGS.configs.split(","):
     reg, solver, mode = cfg.split(":")
     ctrls = []
     for M in MODS:
-        ct = M.DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1", solver=solver)
+        if CASE is None:
+            ct = M.DeePC(u, y, T_ini=2, horizon=12, reg_g=reg, reg_y="l1", solver=solver)
+        else:
+            ct = M.DeePC(**CASE.deepc_kwargs(reg), solver=solver)
         ct.reuse_active_set = mode == "reuse"
         ctrls.append(ct)
     nt = len(ctrls)
@@ -63,9 +73,9 @@ for cfg in ARGS.configs.split(","):
     cpu = [[] for _ in ctrls]
     phases = [[] for _ in ctrls]
     diffs = 0
-    nw = min(W if reg != "l1" else W // 2, uw.shape[0] - 2)
+    nw = min(W if reg != "l1" or CASE is not None else W // 2, len(WINDOWS))
     for k in range(nw):
-        args = (uw[k : k + 2], yw[k : k + 2], r)
+        args = WINDOWS[k]
         sols = [None] * nt
         for j in range(nt):
             i = (j + k) % nt
@@ -94,6 +104,8 @@ for cfg in ARGS.configs.split(","):
                         sols[0].status,
                         s.u.tobytes() == sols[0].u.tobytes(),
                         s.g.tobytes() == sols[0].g.tobytes(),
+                        s.info.get("solver"),
+                        sols[0].info.get("solver"),
                     )
     m0 = np.median(steps[0])
     print(f"== {cfg} n={nw} differing answers vs tree 0: {diffs}")
