@@ -1,8 +1,9 @@
 """Per-phase step times of several source trees of deepc_casadi in one process, on the paper
-system's windows (ab_trees.py's data): for each configuration, the trees' controllers solve
-each window in turn (the order rotated window by window) and the medians of the step and of
-each phase of ``sol.info["times"]`` are printed per tree, with the ratio to the first tree.
-Answers are compared (cost repr, u, y, g bytes) against the first tree.
+system's closed-loop windows (ab_trees.py's "closed-loop" scenario): for each configuration,
+the trees' controllers solve each window in turn (the order rotated window by window) and the
+medians of the step and of each phase of ``sol.info["times"]`` are printed per tree, with the
+ratio to the first tree. Answers (status, cost repr, u and g bytes) are compared against the
+first tree's: "differing" counts the windows of every other tree that differ.
 
 Run:  python benchmarks/ab_phases.py TREE [TREE ...] [--windows 200]
       [--configs l2:daqp:reuse,l1:proxqp:every] [--zoo two-tank]
