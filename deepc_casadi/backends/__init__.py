@@ -85,6 +85,9 @@ SMALL_SET, SMALL_SET_MU_IN = 80, 1e-3
 #: outer iterations of a working set's proxqp solve (the full problem keeps max_iter): an
 #: infeasible window's set would otherwise run long before the full problem's certificate
 SET_MAX_ITER = 120
+#: the ℓ1 screening's working sets are scaled by the whole dual's Ruiz equilibration
+#: (computed once per data) instead of proxqp's own per set (docs/performance.md)
+SCALE_SETS = True
 #: solvers that get the row screening on the ℓ1 dual: proxqp's cost grows with the rows
 #: (2.2 against 3.9 ms per paper step); DAQP's does not (0.47 against 0.36 ms: slower), and
 #: OSQP's setup per working set would cost more than it saves
@@ -128,7 +131,7 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
     if not isinstance(screening, bool):
         raise TypeError(f"solver_options['screening'] must be True or False, got {screening!r}")
     if key in _SCREENED and screening and screen_rows is not None and len(screen_rows):
-        cls = _NATIVE[key]
+        cls, scale = _NATIVE[key], SCALE_SETS
 
         # working sets are re-initialised every step: without the equilibration (costlier
         # than the solve there), and up to SMALL_SET rows with a smaller initial penalty
@@ -141,10 +144,12 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
             mu_in = SMALL_SET_MU_IN if rows is not None and rows <= SMALL_SET else None
             if rows is None:
                 return cls({"preconditioner": bounded, "mu_in": mu_in, **options})
-            opts = {"preconditioner": bounded, "mu_in": mu_in, "max_iter": SET_MAX_ITER}
+            # sets the screening scales get no equilibration of their own
+            pre = bounded and not scale
+            opts = {"preconditioner": pre, "mu_in": mu_in, "max_iter": SET_MAX_ITER}
             return cls({**opts, **options})
 
-        return ScreenedBackend(factory, screen_rows, full=cls(options))
+        return ScreenedBackend(factory, screen_rows, full=cls(options), scale=scale)
     if key in _NATIVE:
         return _NATIVE[key](options)
     if key in qpsolvers.available_solvers:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import BIG, BackendResult, QPBackend, dense
+from .scaling import Equilibration
 
 __all__ = ["ScreenedBackend"]
 
@@ -85,6 +86,10 @@ class ScreenedBackend(QPBackend):
         A fixable variable is kept free when its reduced gradient ``r`` at the previous
         solution (or prediction) is at most ``margin_vars·(|q_j| + |q_j - r|)`` (its bound
         of the plan within this fraction of being reached).
+    scale : bool
+        Solve the working sets scaled by the whole QP's Ruiz equilibration (computed when
+        its matrices change, :class:`~.scaling.Equilibration`) and a cost scale per set;
+        the factory's backends should then not equilibrate themselves.
     """
 
     def __init__(
@@ -100,6 +105,7 @@ class ScreenedBackend(QPBackend):
         full: QPBackend | None = None,
         screen_vars: bool = True,
         margin_vars: float = 0.05,
+        scale: bool = False,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -114,6 +120,9 @@ class ScreenedBackend(QPBackend):
         #: fix the variables bounded by a row ``0 <= c·x_j`` at 0 in the working sets
         self.screen_vars = bool(screen_vars)
         self.margin_vars = float(margin_vars)
+        #: scale the working sets by the whole QP's equilibration
+        self.scale = bool(scale)
+        self._eq: Equilibration | None = None
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -231,6 +240,7 @@ class ScreenedBackend(QPBackend):
         self._Ad = np.zeros((0, self._Cd.shape[1])) if A is None else dense(A)
         self._n_eq = self._Ad.shape[0]
         self._Pfull = None
+        self._eq = None
 
     def _find_vars(self, l, u) -> None:
         """The variables with a row ``0 <= c·x_j`` (c > 0) among the kept rows: the ones the
@@ -361,6 +371,9 @@ class ScreenedBackend(QPBackend):
         self._P_dirty |= P_changed
         if P_changed or self._Pfull is None:
             self._Pfull = dense(P)
+            self._eq = None
+        if self.scale and self._eq is None:
+            self._eq = Equilibration.of(self._Pfull, self._Ad, self._Cd)
         # a prediction is for this step only, whichever branch solves it
         hint, self._hint = self._hint, None
         vr = self._vrow
@@ -395,6 +408,16 @@ class ScreenedBackend(QPBackend):
                 keep_v = np.ones(vr.size, dtype=bool)
         return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
 
+    def _solve_set(self, be, Vs, W, qp, warm) -> BackendResult:
+        """One working set's solve (scaled when :attr:`scale`), its answer in the original
+        variables."""
+        eq = self._eq if self.scale else None
+        if eq is None:
+            return be.setup_and_solve(*qp, warm)
+        c = eq.cost_scale(qp[1], Vs)
+        *sqp, warm = eq.scale(Vs, W, c, *qp, warm)
+        return eq.unscale(Vs, W, c, be.setup_and_solve(*sqp, warm))
+
     def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v, grow) -> BackendResult:
         """The working-set rounds from ``start`` (module docstring), then the full problem;
         with ``grow`` each round keeps the rows of the previous one."""
@@ -421,7 +444,7 @@ class ScreenedBackend(QPBackend):
             Aw = self._Ad[:, Vs] if fixed else self._Ad
             Cw = self._Cd[np.ix_(W, Vs)] if fixed else self._Cd[W]
             warm = None if cold else (x0[Vs], y0, _signed(w0[W], l[W], u[W]))
-            r = be.setup_and_solve(Pw, q[Vs], Aw, b, Cw, l[W], u[W], warm)
+            r = self._solve_set(be, Vs, W, (Pw, q[Vs], Aw, b, Cw, l[W], u[W]), warm)
             solved_any, cold = True, False
             iters += r.iterations
             if not (r.ok and np.isfinite(r.x).all()):
@@ -433,6 +456,9 @@ class ScreenedBackend(QPBackend):
             Cx = self._Cd @ x
             slack = self.tol * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
             bad = (Cx > u + slack) | (Cx < l - slack)
+            # a set's own rows hold to the solver's tolerance (of the scaled set, when scaled):
+            # only rows left out can join, and the polish makes the set's rows exact
+            bad[W] = False
             bad_v = self._fixed_multipliers(x, r.y, w, q, keep_v)
             if not (bad.any() or bad_v.any()):
                 self._prev = (x, r.y, w)
