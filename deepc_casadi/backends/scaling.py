@@ -19,7 +19,7 @@ import numpy as np
 
 from .base import BackendResult
 
-__all__ = ["Equilibration"]
+__all__ = ["Equilibration", "SetScaling"]
 
 #: Ruiz passes (each one halves the log-spread of the KKT matrix's row and column norms)
 RUIZ_PASSES = 15
@@ -91,35 +91,56 @@ class Equilibration:
             D, e, E = D * d, e * de, E * dE
         return cls(D, e, E, float(np.abs(Ps).max(initial=0.0)))
 
-    def cost_scale(self, q: np.ndarray, cols: np.ndarray) -> float:
-        """``1 / max(|D P D|, |D q|)`` of a working set (columns ``cols``), clamped.
+    def for_set(self, cols, rows, q) -> SetScaling:
+        """The scaling of the working set on variables ``cols`` and rows ``rows``: this
+        equilibration restricted to it and a cost scale ``1 / max(|D P D|, |D q|)`` (the
+        whole Hessian's largest entry, the set's cost; clamped). Further Ruiz passes on the
+        set itself cost more than they saved (docs/performance.md).
 
         Parameters
         ----------
+        cols, rows : ndarray of int
+            The set's variables and inequality rows (indices into the whole QP's).
         q : ndarray
-            The working set's linear cost.
-        cols : ndarray of int
-            Its variables (indices into the whole QP's).
+            The set's linear cost (unscaled).
 
         Returns
         -------
-        float
+        SetScaling
         """
-        top = max(self.p_max, float(np.abs(self.D[cols] * q).max(initial=0.0)))
-        if not np.isfinite(top) or top <= 0.0:
-            return 1.0
-        return float(np.clip(1.0 / top, 1.0 / COST_CLAMP, COST_CLAMP))
+        D, e, E = self.D[cols], self.e, self.E[rows]
+        top = max(self.p_max, float(np.abs(D * q).max(initial=0.0)))
+        c = 1.0 if not (np.isfinite(top) and top > 0.0) else 1.0 / top
+        return SetScaling(D, e, E, float(np.clip(c, 1.0 / COST_CLAMP, COST_CLAMP)))
 
-    def scale(self, cols, rows, c, P, q, A, b, C, l, u, warm):
-        """The working set ``(P, q, A, b, C, l, u)`` on variables ``cols`` and rows ``rows``
-        scaled, and its warm start ``(x, y, w)`` (or None) mapped.
+
+@dataclass
+class SetScaling:
+    """The scaling of one working set: ``x = D x̃``, rows ``E C``, equalities ``e A``, cost
+    ``c``.
+
+    Attributes
+    ----------
+    D, e, E : ndarray
+        Variable, equality-row and inequality-row scalings.
+    c : float
+        Cost scale.
+    """
+
+    D: np.ndarray
+    e: np.ndarray
+    E: np.ndarray
+    c: float
+
+    def scale(self, P, q, A, b, C, l, u, warm):
+        """The set's QP scaled, and its warm start ``(x, y, w)`` (or None) mapped.
 
         Returns
         -------
         tuple
-            ``(P, q, A, b, C, l, u, warm)`` of the scaled working set.
+            ``(P, q, A, b, C, l, u, warm)`` of the scaled set.
         """
-        D, E, e = self.D[cols], self.E[rows], self.e
+        D, E, e, c = self.D, self.E, self.e, self.c
         Ps = (c * D)[:, None] * P * D[None, :]
         As = e[:, None] * A * D[None, :]
         Cs = E[:, None] * C * D[None, :]
@@ -128,24 +149,20 @@ class Equilibration:
             warm = (x / D, c * y / e, c * w / E)
         return Ps, c * D * q, As, e * b, Cs, E * l, E * u, warm
 
-    def unscale(self, cols, rows, c, res: BackendResult) -> BackendResult:
-        """A scaled working set's answer ``res`` in the original variables (in place).
+    def unscale(self, res: BackendResult) -> BackendResult:
+        """The scaled set's answer ``res`` in the original variables (in place).
 
         Parameters
         ----------
-        cols, rows : ndarray of int
-            The working set's variables and rows.
-        c : float
-            Its cost scale.
         res : BackendResult
-            The solver's answer on the scaled working set.
+            The solver's answer on the scaled set.
 
         Returns
         -------
         BackendResult
             ``res``, its ``x``, ``y`` and ``w`` mapped back.
         """
-        res.x = self.D[cols] * res.x
-        res.y = self.e * res.y / c
-        res.w = self.E[rows] * res.w / c
+        res.x = self.D * res.x
+        res.y = self.e * res.y / self.c
+        res.w = self.E * res.w / self.c
         return res

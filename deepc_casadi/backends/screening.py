@@ -414,9 +414,9 @@ class ScreenedBackend(QPBackend):
         eq = self._eq if self.scale else None
         if eq is None:
             return be.setup_and_solve(*qp, warm)
-        c = eq.cost_scale(qp[1], Vs)
-        *sqp, warm = eq.scale(Vs, W, c, *qp, warm)
-        return eq.unscale(Vs, W, c, be.setup_and_solve(*sqp, warm))
+        sc = eq.for_set(Vs, W, qp[1])
+        *sqp, warm = sc.scale(*qp, warm)
+        return sc.unscale(be.setup_and_solve(*sqp, warm))
 
     def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v, grow) -> BackendResult:
         """The working-set rounds from ``start`` (module docstring), then the full problem;
