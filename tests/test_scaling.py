@@ -10,8 +10,11 @@ from deepc_casadi.backends.scaling import Equilibration
 from deepc_casadi.backends.screening import ScreenedBackend
 
 
-def _badly_scaled_qp(seed: int, n: int = 10, n_eq: int = 2, n_in: int = 30):
-    """A feasible convex QP whose columns and rows span four decades of scale."""
+def _badly_scaled_qp(
+    seed: int, n: int = 10, n_eq: int = 2, n_in: int = 30, nonneg: int = 0, width: float = 0.1
+):
+    """A feasible convex QP whose columns and rows span four decades of scale; with
+    ``nonneg``, rows ``x_j >= 0`` of the first ``nonneg`` variables follow the others."""
     rng = np.random.default_rng(seed)
     S = np.diag(10.0 ** rng.uniform(-2, 2, n))
     F = rng.normal(size=(n, n))
@@ -21,10 +24,14 @@ def _badly_scaled_qp(seed: int, n: int = 10, n_eq: int = 2, n_in: int = 30):
     A = rng.normal(size=(n_eq, n)) @ S
     C = np.diag(10.0 ** rng.uniform(-3, 3, n_in)) @ rng.normal(size=(n_in, n)) @ S
     x0 = np.linalg.solve(S, rng.normal(size=n))  # a feasible point
+    x0[:nonneg] = np.abs(x0[:nonneg])
     b = A @ x0
-    slack = np.abs(C @ x0) * 0.1 + 1e-3
+    slack = np.abs(C @ x0) * width + 1e-3
     lo, hi = C @ x0 - slack, C @ x0 + slack
     lo[::3] = -np.inf  # one-sided rows too
+    C = np.vstack([C, np.eye(n)[:nonneg]])
+    lo = np.concatenate([lo, np.zeros(nonneg)])
+    hi = np.concatenate([hi, np.full(nonneg, np.inf)])
     return P, q, A, b, C, lo, hi
 
 
@@ -96,13 +103,15 @@ def test_scaled_working_set_answers_the_unscaled_one(seed):
 
 
 def test_screening_with_scaled_sets_gives_the_optimum():
-    """The screening with ``scale=True`` on a QP of rows and columns over four decades, for
-    new linear costs: every answer is the optimum of the whole QP (Clarabel), as without
-    scaling."""
-    P, q, A, b, C, lo, hi = _badly_scaled_qp(4, n_in=60)
-    screen = np.arange(C.shape[0])
+    """The screening with ``scale=True`` on a QP of rows and columns over four decades with
+    variables ``x_j >= 0`` to fix, for new linear costs: every answer is the optimum of the
+    whole QP (Clarabel), as without scaling, and working sets answer some steps."""
+    n_in = 60
+    P, q, A, b, C, lo, hi = _badly_scaled_qp(4, n_in=n_in, nonneg=4, width=3.0)
+    screen = np.arange(n_in)
     lo2, hi2 = lo.copy(), hi.copy()
-    lo2[~np.isfinite(lo2)] = hi2[~np.isfinite(lo2)] - 1e3 * (1 + np.abs(hi2[~np.isfinite(lo2)]))
+    one = ~np.isfinite(lo2[:n_in])  # the screened rows are two-sided
+    lo2[:n_in][one] = hi2[:n_in][one] - 1e3 * (1 + np.abs(hi2[:n_in][one]))
 
     def factory(scaled):
         # the full problem's backend (rows None) equilibrates itself, as in make_backend
@@ -125,6 +134,10 @@ def test_screening_with_scaled_sets_gives_the_optimum():
             res = be.solve(Ps, False, qk, b, lo2, hi2)
             assert res.ok, (s, k, res.status)
             np.testing.assert_allclose(res.x, x_ref, atol=1e-5 * (1 + np.abs(x_ref).max()))
+            grad = P @ res.x + qk
+            resid = grad + A.T @ res.y + C.T @ res.w  # the multipliers of the whole QP
+            assert np.abs(resid).max() <= 1e-6 * (1 + np.abs(grad).max()), (s, k)
             if k and s:
                 sets.append("full" not in be.last_info)
     assert any(sets), "no step of the scaled screening was answered by a working set"
+    assert backends[True]._eq is not None and backends[False]._eq is None

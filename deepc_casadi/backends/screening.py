@@ -87,9 +87,10 @@ class ScreenedBackend(QPBackend):
         solution (or prediction) is at most ``margin_vars·(|q_j| + |q_j - r|)`` (its bound
         of the plan within this fraction of being reached).
     scale : bool
-        Solve the working sets scaled by the whole QP's Ruiz equilibration (computed when
-        its matrices change, :class:`~.scaling.Equilibration`) and a cost scale per set;
-        the factory's backends should then not equilibrate themselves.
+        On a QP with variables to fix (``screen_vars``), solve the working sets scaled by
+        the whole QP's Ruiz equilibration (computed when its matrices change,
+        :class:`~.scaling.Equilibration`) and a cost scale per set; the factory's backends
+        of such sets (``bounded=True``) should then not equilibrate themselves.
     """
 
     def __init__(
@@ -372,7 +373,7 @@ class ScreenedBackend(QPBackend):
         if P_changed or self._Pfull is None:
             self._Pfull = dense(P)
             self._eq = None
-        if self.scale and self._eq is None:
+        if self.scale and self._vars.size and self._eq is None:
             self._eq = Equilibration.of(self._Pfull, self._Ad, self._Cd)
         # a prediction is for this step only, whichever branch solves it
         hint, self._hint = self._hint, None
@@ -411,7 +412,10 @@ class ScreenedBackend(QPBackend):
     def _solve_set(self, be, Vs, W, qp, warm) -> BackendResult:
         """One working set's solve (scaled when :attr:`scale`), its answer in the original
         variables."""
-        eq = self._eq if self.scale else None
+        # only a dual with bounds (variables to fix): its sets were equilibrated one by one
+        # by proxqp; the sets of one without were not, and scaling them gained nothing on the
+        # paper system (docs/performance.md)
+        eq = self._eq if self.scale and self._vars.size else None
         if eq is None:
             return be.setup_and_solve(*qp, warm)
         sc = eq.for_set(Vs, W, qp[1])
