@@ -203,6 +203,25 @@ class ProxQPBackend(QPBackend):
             )
         self._warm = None
 
+    def set_tolerance(self, eps_abs: float) -> float:
+        """Use ``eps_abs`` from the next solve on (the working sets' crossover).
+
+        Parameters
+        ----------
+        eps_abs : float
+            Absolute tolerance, > 0.
+
+        Returns
+        -------
+        float
+            The tolerance it replaces.
+        """
+        old = float(self.options["eps_abs"])
+        self.options["eps_abs"] = float(eps_abs)
+        if getattr(self, "_qp", None) is not None:
+            self._qp.settings.eps_abs = float(eps_abs)
+        return old
+
     def reset(self) -> None:
         """Forget the warm start: the next solve starts without an initial guess."""
         self._warm = None

@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import BIG, BackendResult, QPBackend, dense
+from .crossover import Crossover
 from .scaling import Equilibration
 
 __all__ = ["ScreenedBackend"]
@@ -91,6 +92,9 @@ class ScreenedBackend(QPBackend):
         the whole QP's Ruiz equilibration (computed when its matrices change,
         :class:`~.scaling.Equilibration`) and a cost scale per set; the factory's backends
         of such sets (``bounded=True``) should then not equilibrate themselves.
+    crossover : Crossover, optional
+        Solve each working set loosely first and settle it by active-set steps
+        (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
     """
 
     def __init__(
@@ -107,6 +111,7 @@ class ScreenedBackend(QPBackend):
         screen_vars: bool = True,
         margin_vars: float = 0.05,
         scale: bool = False,
+        crossover: Crossover | None = None,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -124,6 +129,8 @@ class ScreenedBackend(QPBackend):
         #: scale the working sets by the whole QP's equilibration
         self.scale = bool(scale)
         self._eq: Equilibration | None = None
+        #: the working sets' crossover (None: each set solved to the full tolerance)
+        self.crossover = crossover
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -417,10 +424,19 @@ class ScreenedBackend(QPBackend):
         # paper system (docs/performance.md)
         eq = self._eq if self.scale and self._vars.size else None
         if eq is None:
-            return be.setup_and_solve(*qp, warm)
+            return self._solve_qp(be, qp, warm)
         sc = eq.for_set(Vs, W, qp[1])
         *sqp, warm = sc.scale(*qp, warm)
-        return sc.unscale(be.setup_and_solve(*sqp, warm))
+        return sc.unscale(self._solve_qp(be, sqp, warm))
+
+    def _solve_qp(self, be, qp, warm) -> BackendResult:
+        """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
+        xo = self.crossover
+        if xo is not None and xo.wanted():
+            res = xo.solve(be, qp, warm)
+            if res is not None:
+                return res
+        return be.setup_and_solve(*qp, warm)
 
     def _rounds(self, P, q, b, l, u, start, score, margin, must, keep_v, grow) -> BackendResult:
         """The working-set rounds from ``start`` (module docstring), then the full problem;
