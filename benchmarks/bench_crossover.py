@@ -15,7 +15,12 @@ Printed per case and early stop: iterations and ms of the loose solves against t
 ones, how many sets the corrections settle, and the total ms with the tight solve added on
 the sets they do not settle (the crossover's cost with its fallback).
 
+With ``--ab N``: instead, N replayed windows per case through controllers with the crossover
+off and on (:class:`deepc_casadi.backends.crossover.Crossover` at eps 1e-3 and 1e-4), in an
+order rotated every window: median and mean ms per step, certified steps.
+
 Run:  python benchmarks/bench_crossover.py [--cases unstable-2x2,pulley] [--windows 8]
+      python benchmarks/bench_crossover.py --ab 24
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import numpy as np
 
 from deepc_casadi import DeePC
 from deepc_casadi.backends import proxqp as pq
+from deepc_casadi.backends.crossover import Crossover
 from deepc_casadi.polish import ActiveSetPolisher, _relative_excess
 from plants import zoo
 
@@ -97,15 +103,46 @@ def corrections(pol, qp, lo, hi, active, steps: int, one: bool):
     return None
 
 
+def ab(cases, windows: int) -> None:
+    """Controllers with the crossover off / on, interleaved on the same windows."""
+    variants = {"off": None, "eps 1e-3": 1e-3, "eps 1e-4": 1e-4}
+    print("| case | " + " | ".join(f"{v}: median / mean ms, certified" for v in variants) + " |")
+    print("|---|" + "---|" * len(variants))
+    for name in cases:
+        case = zoo.build(name)
+        ctrls = {}
+        for v, eps in variants.items():
+            ctrl = DeePC(**case.deepc_kwargs("l1"), solver="proxqp")
+            inner = ctrl._backends[0][0]
+            getattr(inner, "inner", inner).crossover = None if eps is None else Crossover(eps)
+            ctrls[v] = ctrl
+        t = {v: [] for v in ctrls}
+        ok = dict.fromkeys(ctrls, 0)
+        for i, window in enumerate(zoo.replay_windows(case, windows)):
+            order = list(ctrls)[i % len(ctrls) :] + list(ctrls)[: i % len(ctrls)]
+            for v in order:
+                sol = ctrls[v].solve(*window)
+                t[v].append(1e3 * sol.solve_time)
+                ok[v] += sol.status == "solved"
+        cells = [f"{np.median(t[v]):.2f} / {np.mean(t[v]):.2f}, {ok[v]}/{windows}" for v in ctrls]
+        print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="unstable-2x2,pulley,oscillating-masses,linear-3x3")
     ap.add_argument("--windows", type=int, default=8)
     ap.add_argument("--steps", type=int, default=8, help="active-set corrections at most")
+    ap.add_argument("--ab", type=int, default=0, metavar="WINDOWS", help="controller A/B")
     args = ap.parse_args(argv)
-    print(f"bench_crossover: {time.strftime('%Y-%m-%d %H:%M')} windows={args.windows}")
-    print("| case | sets | early stop | iterations loose / tight | ms loose / tight | "
-          "settled pdas / pdas-1 | ms with fallback pdas / pdas-1 (tight alone) |")
+    print(f"bench_crossover: {time.strftime('%Y-%m-%d %H:%M')} windows={args.ab or args.windows}")
+    if args.ab:
+        ab(args.cases.split(","), args.ab)
+        return
+    print(
+        "| case | sets | early stop | iterations loose / tight | ms loose / tight | "
+        "settled pdas / pdas-1 | ms with fallback pdas / pdas-1 (tight alone) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for name in args.cases.split(","):
         sets = record_sets(name, args.windows)
