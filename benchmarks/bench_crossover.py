@@ -17,10 +17,13 @@ the sets they do not settle (the crossover's cost with its fallback).
 
 With ``--ab N``: instead, N replayed windows per case through controllers with the crossover
 off and on (:class:`deepc_casadi.backends.crossover.Crossover` at eps 1e-3 and 1e-4), in an
-order rotated every window: median and mean ms per step, certified steps.
+order rotated every window: median and mean ms per step, certified steps. With
+``--ab-scaling N``: the same with the working sets scaled (the default,
+``deepc_casadi.backends.SCALE_SETS``) and not.
 
 Run:  python benchmarks/bench_crossover.py [--cases unstable-2x2,pulley] [--windows 8]
       python benchmarks/bench_crossover.py --ab 24
+      python benchmarks/bench_crossover.py --ab-scaling 24
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import time
 
 import numpy as np
 
-from deepc_casadi import DeePC
+from deepc_casadi import DeePC, backends
 from deepc_casadi.backends import proxqp as pq
 from deepc_casadi.backends.crossover import Crossover
 from deepc_casadi.polish import ActiveSetPolisher, _relative_excess
@@ -103,19 +106,35 @@ def corrections(pol, qp, lo, hi, active, steps: int, one: bool):
     return None
 
 
-def ab(cases, windows: int) -> None:
-    """Controllers with the crossover off / on, interleaved on the same windows."""
-    variants = {"off": None, "eps 1e-3": 1e-3, "eps 1e-4": 1e-4}
-    print("| case | " + " | ".join(f"{v}: median / mean ms, certified" for v in variants) + " |")
-    print("|---|" + "---|" * len(variants))
+def _crossover_controllers(case) -> dict:
+    """The case's ℓ1 controller with the crossover off and at eps 1e-3 and 1e-4."""
+    ctrls = {}
+    for v, eps in {"off": None, "eps 1e-3": 1e-3, "eps 1e-4": 1e-4}.items():
+        ctrl = DeePC(**case.deepc_kwargs("l1"), solver="proxqp")
+        inner = ctrl._backends[0][0]
+        getattr(inner, "inner", inner).crossover = None if eps is None else Crossover(eps)
+        ctrls[v] = ctrl
+    return ctrls
+
+
+def _scaling_controllers(case) -> dict:
+    """The case's ℓ1 controller with the working sets scaled (the default) and not."""
+    ctrls = {}
+    for v, flag in {"sets unscaled": False, "sets scaled": True}.items():
+        backends.SCALE_SETS = flag  # read when the controller builds its backend
+        ctrls[v] = DeePC(**case.deepc_kwargs("l1"), solver="proxqp")
+    backends.SCALE_SETS = True
+    return ctrls
+
+
+def ab(cases, windows: int, build=_crossover_controllers) -> None:
+    """Controllers of ``build(case)`` interleaved on the same windows."""
+    labels = list(build(zoo.build(cases[0])))
+    print("| case | " + " | ".join(f"{v}: median / mean ms, certified" for v in labels) + " |")
+    print("|---|" + "---|" * len(labels))
     for name in cases:
         case = zoo.build(name)
-        ctrls = {}
-        for v, eps in variants.items():
-            ctrl = DeePC(**case.deepc_kwargs("l1"), solver="proxqp")
-            inner = ctrl._backends[0][0]
-            getattr(inner, "inner", inner).crossover = None if eps is None else Crossover(eps)
-            ctrls[v] = ctrl
+        ctrls = build(case)
         t = {v: [] for v in ctrls}
         ok = dict.fromkeys(ctrls, 0)
         for i, window in enumerate(zoo.replay_windows(case, windows)):
@@ -134,10 +153,15 @@ def main(argv=None) -> None:
     ap.add_argument("--windows", type=int, default=8)
     ap.add_argument("--steps", type=int, default=8, help="active-set corrections at most")
     ap.add_argument("--ab", type=int, default=0, metavar="WINDOWS", help="controller A/B")
+    ap.add_argument(
+        "--ab-scaling", type=int, default=0, metavar="WINDOWS", help="A/B of the sets' scaling"
+    )
     args = ap.parse_args(argv)
-    print(f"bench_crossover: {time.strftime('%Y-%m-%d %H:%M')} windows={args.ab or args.windows}")
-    if args.ab:
-        ab(args.cases.split(","), args.ab)
+    n = args.ab or args.ab_scaling or args.windows
+    print(f"bench_crossover: {time.strftime('%Y-%m-%d %H:%M')} windows={n}")
+    if args.ab or args.ab_scaling:
+        build = _crossover_controllers if args.ab else _scaling_controllers
+        ab(args.cases.split(","), n, build)
         return
     print(
         "| case | sets | early stop | iterations loose / tight | ms loose / tight | "
