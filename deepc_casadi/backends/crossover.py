@@ -41,18 +41,28 @@ class Crossover:
         ``retry_every``-th set.
     retry_every : int
         See ``max_misses``.
+    misses : int
+        State: sets in a row the crossover did not settle.
+    seen : int
+        State: sets seen (:meth:`wanted` calls).
     """
 
     eps_abs: float = 1e-2
     steps: int = 8
     max_misses: int = 2
     retry_every: int = 10
-    #: sets in a row the crossover did not settle, and sets seen
     misses: int = field(default=0, repr=False)
     seen: int = field(default=0, repr=False)
 
     def wanted(self) -> bool:
-        """Whether to try the crossover on the next set (counts the set)."""
+        """Whether to try the crossover on the next set (counts the set).
+
+        Returns
+        -------
+        bool
+            True while fewer than ``max_misses`` sets in a row were missed, and on every
+            ``retry_every``-th set.
+        """
         self.seen += 1
         return self.misses < self.max_misses or self.seen % self.retry_every == 0
 

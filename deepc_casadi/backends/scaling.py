@@ -135,6 +135,13 @@ class SetScaling:
     def scale(self, P, q, A, b, C, l, u, warm):
         """The set's QP scaled, and its warm start ``(x, y, w)`` (or None) mapped.
 
+        Parameters
+        ----------
+        P, q, A, b, C, l, u : ndarray
+            The set's dense QP ``min ½xᵀPx + qᵀx, Ax = b, l <= Cx <= u``.
+        warm : tuple of ndarray or None
+            Its warm start ``(x, y, w)``.
+
         Returns
         -------
         tuple
