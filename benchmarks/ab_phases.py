@@ -14,11 +14,10 @@ Run:  python benchmarks/ab_phases.py TREE [TREE ...] [--windows 200]
 # ruff: noqa: E402, E501 - the trees are loaded before plants imports the package; report lines
 import argparse
 import importlib
-import importlib.util
-import sys
 import time
 
 import numpy as np
+from source_trees import load_tree
 
 cli = argparse.ArgumentParser()
 cli.add_argument("trees", nargs="+")
@@ -28,16 +27,7 @@ cli.add_argument("--zoo", default="", help="a plants.zoo case's replayed windows
 ARGS = cli.parse_args()
 
 
-def load(name, path):
-    spec = importlib.util.spec_from_file_location(
-        name,
-        path + "/deepc_casadi/__init__.py",
-        submodule_search_locations=[path + "/deepc_casadi"],
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+load = load_tree
 
 
 MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]

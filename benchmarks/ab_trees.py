@@ -10,10 +10,9 @@ Run:  python benchmarks/ab_trees.py TREE_B [WINDOWS] [--a TREE_A] [--regs l2,pro
 
 # ruff: noqa: E402, E501 - the trees are loaded before plants imports the package; report lines
 import argparse
-import importlib.util
-import sys
 
 import numpy as np
+from source_trees import load_tree
 
 cli = argparse.ArgumentParser()
 cli.add_argument("tree_b", nargs="?", default="/work/wt/arch")
@@ -24,16 +23,7 @@ cli.add_argument("--solvers", default="proxqp,daqp,osqp")
 ARGS = cli.parse_args()
 
 
-def load(name, path):
-    spec = importlib.util.spec_from_file_location(
-        name,
-        path + "/deepc_casadi/__init__.py",
-        submodule_search_locations=[path + "/deepc_casadi"],
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+load = load_tree
 
 
 A = load("dc_main", ARGS.a)

@@ -35,8 +35,8 @@ import numpy as np
 
 from deepc_casadi import DeePC, backends
 from deepc_casadi.backends import proxqp as pq
-from deepc_casadi.backends.crossover import Crossover
-from deepc_casadi.polish import ActiveSetPolisher, _relative_excess
+from deepc_casadi.backends.crossover import Crossover, correct
+from deepc_casadi.polish import ActiveSetPolisher
 from plants import zoo
 
 #: the early stops tried (proxqp option overrides)
@@ -87,22 +87,8 @@ def corrections(pol, qp, lo, hi, active, steps: int, one: bool):
         out = pol._solve(P, q, b, lo, hi, 0, (up, dn))
         if out is not None or pol.last_point is None or k == steps:
             return out
-        x, _, w = pol.last_point
-        over, under = _relative_excess(C @ x, lo, hi)
-        wmax = max(np.abs(w).max(initial=0.0), 1e-300)
-        wrong = np.where(up, -w, 0.0) + np.where(dn, w, 0.0)
-        out_rows = np.flatnonzero(wrong > 1e-9 * wmax)
-        free = ~up & ~dn
-        viol = np.where(free, np.maximum(over, under), -np.inf)
-        in_rows = np.flatnonzero(viol > pol.tol)
-        if one:
-            out_rows = out_rows[np.argsort(-wrong[out_rows])][:1]
-            in_rows = in_rows[np.argsort(-viol[in_rows])][:1]
-        if not (out_rows.size or in_rows.size):
+        if not correct(pol, C, lo, hi, up, dn, one=one):
             return None
-        up[out_rows], dn[out_rows] = False, False
-        up[in_rows[over[in_rows] >= under[in_rows]]] = True
-        dn[in_rows[over[in_rows] < under[in_rows]]] = True
     return None
 
 

@@ -125,17 +125,44 @@ def settle(qp, x, w, steps: int):
         out = pol._solve(P, q, b, lo, hi, 0, (up, dn))
         if out is not None or pol.last_point is None or k == steps:
             return out
-        xk, _, wk = pol.last_point
-        over, under = _relative_excess(C @ xk, lo, hi)
-        wmax = max(np.abs(wk).max(initial=0.0), 1e-300)
-        wrong = np.where(up, -wk, 0.0) + np.where(dn, wk, 0.0)
-        viol = np.where(up | dn, -np.inf, np.maximum(over, under))
-        leave = int(np.argmax(wrong))
-        join = int(np.argmax(viol))
-        if not (wrong[leave] > 1e-9 * wmax or viol[join] > pol.tol):
+        if not correct(pol, C, lo, hi, up, dn, one=True):
             return None  # a KKT point that failed on its residuals: no step to take
-        if wrong[leave] > 1e-9 * wmax:
-            up[leave] = dn[leave] = False
-        if viol[join] > pol.tol:
-            up[join], dn[join] = over[join] >= under[join], over[join] < under[join]
     return None
+
+
+def correct(pol, C, lo, hi, up, dn, one: bool = True) -> bool:
+    """One active-set correction of ``(up, dn)`` in place from the polisher's last KKT point:
+    rows with wrong-signed multipliers leave, violated rows join (the worst one of each
+    with ``one``, else all); False when there is nothing to move.
+
+    Parameters
+    ----------
+    pol : ActiveSetPolisher
+        Its ``last_point`` is the KKT point of ``(up, dn)``.
+    C, lo, hi : ndarray
+        Rows and their bounds (``±inf``: none).
+    up, dn : ndarray of bool
+        The active set (upper, lower side), changed in place.
+    one : bool
+        One row out and one in per correction instead of every one.
+
+    Returns
+    -------
+    bool
+    """
+    xk, _, wk = pol.last_point
+    over, under = _relative_excess(C @ xk, lo, hi)
+    wmax = max(np.abs(wk).max(initial=0.0), 1e-300)
+    wrong = np.where(up, -wk, 0.0) + np.where(dn, wk, 0.0)
+    viol = np.where(up | dn, -np.inf, np.maximum(over, under))
+    out_rows = np.flatnonzero(wrong > 1e-9 * wmax)
+    in_rows = np.flatnonzero(viol > pol.tol)
+    if one:
+        out_rows = out_rows[np.argsort(-wrong[out_rows])][:1]
+        in_rows = in_rows[np.argsort(-viol[in_rows])][:1]
+    if not (out_rows.size or in_rows.size):
+        return False
+    up[out_rows], dn[out_rows] = False, False
+    up[in_rows[over[in_rows] >= under[in_rows]]] = True
+    dn[in_rows[over[in_rows] < under[in_rows]]] = True
+    return True
