@@ -222,6 +222,22 @@ class ProxQPBackend(QPBackend):
             self._qp.settings.eps_abs = float(eps_abs)
         return old
 
+    def detect_primal_infeasibility(self, on: bool) -> None:
+        """Switch proxsuite's primal infeasibility test on (its default) or off from the next
+        solve on.
+
+        The row screening's working sets of the ℓ1 dual are feasible whenever their warm
+        start is, yet proxsuite called such sets infeasible after 10-25 iterations
+        (docs/performance.md, "The tail"); off, a set runs to its solution or its iteration
+        limit.
+
+        Parameters
+        ----------
+        on : bool
+            True: proxsuite's test with its default tolerance; False: never fires.
+        """
+        self._detect_primal_inf = bool(on)
+
     def reset(self) -> None:
         """Forget the warm start: the next solve starts without an initial guess."""
         self._warm = None
@@ -292,6 +308,10 @@ class ProxQPBackend(QPBackend):
 
     def _run(self) -> BackendResult:
         qp = self._qp
+        # a tolerance no ray's residual reaches: the test never fires
+        qp.settings.eps_primal_inf = (
+            _EPS_INF if getattr(self, "_detect_primal_inf", True) else 1e-300
+        )
         with _OmpThreads(self.options["threads"]):
             if self.options["warm_start"] and self._warm is not None:
                 qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
@@ -321,6 +341,10 @@ class ProxQPBackend(QPBackend):
         full = np.empty(pin.size)
         full[pin], full[~pin] = y[n_eq:], w
         return x, y[:n_eq], full
+
+
+#: proxsuite's default tolerance of its infeasibility tests
+_EPS_INF = 1e-4
 
 
 def _pinned(l, u) -> np.ndarray:

@@ -429,8 +429,23 @@ class ScreenedBackend(QPBackend):
         *sqp, warm = sc.scale(*qp, warm)
         return sc.unscale(self._solve_qp(be, sqp, warm))
 
+    def _feasible_start(self, qp, warm) -> bool:
+        """Whether a working set's warm start (0 without one) satisfies its rows and
+        equalities to ``1e-6·(1 + |bound|)``: the set is then feasible (to that accuracy),
+        and a solver's claim of primal infeasibility on it false."""
+        _, _, A, b, C, l, u = qp
+        x = np.zeros(C.shape[1]) if warm is None else warm[0]
+        Cx = C @ x
+        tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
+        if _any(Cx > u + tol) or _any(Cx < l - tol):
+            return False
+        return not b.size or bool(_all(np.abs(A @ x - b) <= 1e-6 * (1.0 + np.abs(b))))
+
     def _solve_qp(self, be, qp, warm) -> BackendResult:
         """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
+        switch = getattr(be, "detect_primal_infeasibility", None)
+        if switch is not None:
+            switch(not self._feasible_start(qp, warm))
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
