@@ -74,7 +74,7 @@ def _reference(case: zoo.ZooCase, reg: str, window) -> dict:
     )
 
 
-def _certificate(case: zoo.ZooCase, reg: str, window, sol) -> dict:
+def _certificate(case: zoo.ZooCase, reg: str, window, sol, tol: float = 1e-9) -> dict:
     """The independent KKT certificate of the controller's ``(g, σ)`` (reference.py's data of
     the problem, its own multiplier search) -- for windows whose cvxpy reference cannot
     certify its own answer (tiny windows)."""
@@ -94,7 +94,7 @@ def _certificate(case: zoo.ZooCase, reg: str, window, sol) -> dict:
         case.lambda_g[reg], case.lambda_y, reg, case.reg_y, *bound, N,
     )  # fmt: skip
     x = np.concatenate([sol.g, sol.sigma_y.reshape(-1)])
-    return kkt_certificate(M, b, l1_w, E, e, G, h, x)
+    return kkt_certificate(M, b, l1_w, E, e, G, h, x, tol=tol)
 
 
 # ------------------------------------------------------------------ the builders
