@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import clock
 from .base import BIG, BackendResult, QPBackend, dense
 from .crossover import Crossover
+from .penalty import PenaltyChoice
 from .scaling import Equilibration
 
 __all__ = ["ScreenedBackend"]
@@ -112,6 +114,7 @@ class ScreenedBackend(QPBackend):
         margin_vars: float = 0.05,
         scale: bool = False,
         crossover: Crossover | None = None,
+        penalty: PenaltyChoice | None = None,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -131,6 +134,9 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
+        #: the μ_in of the sets of a dual with bounds chosen by iterations (None: as set up)
+        self.penalty = penalty
+        self._mu = None  # this step's pick, as a 1-tuple (None: no choice this step)
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -414,7 +420,16 @@ class ScreenedBackend(QPBackend):
             must = np.flatnonzero(_active(w0[self._rows]))
             if not fixable:
                 keep_v = np.ones(vr.size, dtype=bool)
-        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
+        choice = self.penalty if fixable else None
+        self._mu = None if choice is None else (choice.pick(),)
+        t0 = clock.now()
+        try:
+            res = self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
+        finally:
+            self._mu = None
+        if choice is not None:
+            choice.record(clock.now() - t0)
+        return res
 
     def _solve_set(self, be, Vs, W, qp, warm) -> BackendResult:
         """One working set's solve (scaled when :attr:`scale`), its answer in the original
@@ -446,6 +461,11 @@ class ScreenedBackend(QPBackend):
         switch = getattr(be, "detect_primal_infeasibility", None)
         if switch is not None:
             switch(not self._feasible_start(qp, warm))
+        if self._mu is not None and hasattr(be, "set_mu_in"):
+            if not hasattr(be, "_configured_mu_in"):
+                be._configured_mu_in = be.options["mu_in"]
+            mu = self._mu[0]
+            be.set_mu_in(be._configured_mu_in if mu is None else mu)
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
