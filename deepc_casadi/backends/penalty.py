@@ -53,12 +53,24 @@ class PenaltyChoice:
 
     def best(self) -> int:
         """Index of the value with the least median time (untried ones first): the median,
-        since one step in a few takes several times the others'."""
+        since one step in a few takes several times the others'.
+
+        Returns
+        -------
+        int
+            Position in :attr:`values`.
+        """
         meds = [float(np.median(h)) if h else -1.0 for h in self._hist]
         return min(range(len(meds)), key=meds.__getitem__)
 
     def pick(self):
-        """The value for the next step (and remember which, for :meth:`record`)."""
+        """The value for the next step (and remember which, for :meth:`record`).
+
+        Returns
+        -------
+        float or None
+            One of :attr:`values`.
+        """
         k, n = len(self.values), self._n
         self._n += 1
         if n < self.trials * k:
@@ -72,5 +84,11 @@ class PenaltyChoice:
         return self.values[i]
 
     def record(self, seconds: float) -> None:
-        """The time the step solved with the last picked value took."""
+        """The time the step solved with the last picked value took.
+
+        Parameters
+        ----------
+        seconds : float
+            That step's time (its working sets, the full problem if solved).
+        """
         self._hist[self._last].append(float(seconds))

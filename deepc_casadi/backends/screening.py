@@ -97,6 +97,9 @@ class ScreenedBackend(QPBackend):
     crossover : Crossover, optional
         Solve each working set loosely first and settle it by active-set steps
         (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
+    penalty : PenaltyChoice, optional
+        Choose each step's μ_in of the sets of a dual with bounds by the steps' time
+        (:mod:`.penalty`; backends with ``set_mu_in``); None: the factory's μ_in.
     """
 
     def __init__(
