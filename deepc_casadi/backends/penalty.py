@@ -1,9 +1,8 @@
 """The working sets' initial inequality penalty μ_in, chosen per controller by time.
 
-Which μ_in makes proxqp's working sets of an ℓ1 dual with bounds fastest depends on the case
-(docs/performance.md: 1e-4 takes unstable-2x2 ~35 % faster and the oscillating masses ~40 %
-slower than the configured one), and not through the iteration counts (the same 4131 and
-4179 iterations on unstable-2x2's 24 windows, at 0.072 and 0.094 ms each).
+Which μ_in makes proxqp's working sets of an ℓ1 dual with bounds fastest depends on the case,
+and not only through the iteration counts (proxsuite's μ updates refactorize its KKT matrix;
+docs/performance.md, "the tail of unstable-2x2").
 :class:`PenaltyChoice` tries each value on alternate steps, then keeps the one whose steps'
 sets took the least time (median over its last steps: robust to a step slowed by the
 machine), trying the others again now and then. A choice changes no answer: every set is

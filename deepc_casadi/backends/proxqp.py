@@ -240,8 +240,8 @@ class ProxQPBackend(QPBackend):
 
         The row screening's working sets of the ℓ1 dual are feasible whenever their warm
         start is, yet proxsuite called such sets infeasible after 10-25 iterations
-        (docs/performance.md, "The tail"); off, a set runs to its solution or its iteration
-        limit.
+        (docs/performance.md, "the tail of unstable-2x2"); off, a set runs to its solution
+        or its iteration limit.
 
         Parameters
         ----------

@@ -137,9 +137,10 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
-        #: the μ_in of the sets of a dual with bounds chosen by iterations (None: as set up)
+        #: the μ_in of the sets of a dual with bounds chosen by time (None: as made)
         self.penalty = penalty
         self._mu = None  # this step's pick, as a 1-tuple (None: no choice this step)
+        self._mu_made: dict = {}  # set size -> the μ_in its backend was made with
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -465,10 +466,9 @@ class ScreenedBackend(QPBackend):
         if switch is not None:
             switch(not self._feasible_start(qp, warm))
         if self._mu is not None and hasattr(be, "set_mu_in"):
-            if not hasattr(be, "_configured_mu_in"):
-                be._configured_mu_in = be.options["mu_in"]
+            # None picks the μ_in the factory gave this set size's backend
             mu = self._mu[0]
-            be.set_mu_in(be._configured_mu_in if mu is None else mu)
+            be.set_mu_in(self._mu_made[qp[4].shape[0]] if mu is None else mu)
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
@@ -496,6 +496,7 @@ class ScreenedBackend(QPBackend):
                 # (a factory of one argument where no variable can be fixed)
                 made = self._factory(W.size, bounded=True) if self._vars.size else None
                 be = self._by_size[W.size] = made or self._factory(W.size)
+                self._mu_made[W.size] = getattr(be, "options", {}).get("mu_in")
             Vs = np.sort(V)
             fixed = Vs.size < x0.size
             Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
