@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import clock
 from .base import BIG, BackendResult, QPBackend, dense
 from .crossover import Crossover
+from .penalty import PenaltyChoice
 from .scaling import Equilibration
 
 __all__ = ["ScreenedBackend"]
@@ -95,6 +97,9 @@ class ScreenedBackend(QPBackend):
     crossover : Crossover, optional
         Solve each working set loosely first and settle it by active-set steps
         (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
+    penalty : PenaltyChoice, optional
+        Choose each step's μ_in of the sets of a dual with bounds by the steps' time
+        (:mod:`.penalty`; backends with ``set_mu_in``); None: the factory's μ_in.
     """
 
     def __init__(
@@ -112,6 +117,7 @@ class ScreenedBackend(QPBackend):
         margin_vars: float = 0.05,
         scale: bool = False,
         crossover: Crossover | None = None,
+        penalty: PenaltyChoice | None = None,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -131,6 +137,10 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
+        #: the μ_in of the sets of a dual with bounds chosen by time (None: as made)
+        self.penalty = penalty
+        self._mu = None  # this step's pick, as a 1-tuple (None: no choice this step)
+        self._mu_made: dict = {}  # set size -> the μ_in its backend was made with
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -414,7 +424,16 @@ class ScreenedBackend(QPBackend):
             must = np.flatnonzero(_active(w0[self._rows]))
             if not fixable:
                 keep_v = np.ones(vr.size, dtype=bool)
-        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
+        choice = self.penalty if fixable else None
+        self._mu = None if choice is None else (choice.pick(),)
+        t0 = clock.now()
+        try:
+            res = self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
+        finally:
+            self._mu = None
+        if choice is not None:
+            choice.record(clock.now() - t0)
+        return res
 
     def _solve_set(self, be, Vs, W, qp, warm) -> BackendResult:
         """One working set's solve (scaled when :attr:`scale`), its answer in the original
@@ -429,8 +448,27 @@ class ScreenedBackend(QPBackend):
         *sqp, warm = sc.scale(*qp, warm)
         return sc.unscale(self._solve_qp(be, sqp, warm))
 
+    def _feasible_start(self, qp, warm) -> bool:
+        """Whether a working set's warm start (0 without one) satisfies its rows and
+        equalities to ``1e-6·(1 + |bound|)``: the set is then feasible (to that accuracy),
+        and a solver's claim of primal infeasibility on it false."""
+        _, _, A, b, C, l, u = qp
+        x = np.zeros(C.shape[1]) if warm is None else warm[0]
+        Cx = C @ x
+        tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
+        if _any(Cx > u + tol) or _any(Cx < l - tol):
+            return False
+        return not b.size or bool(_all(np.abs(A @ x - b) <= 1e-6 * (1.0 + np.abs(b))))
+
     def _solve_qp(self, be, qp, warm) -> BackendResult:
         """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
+        switch = getattr(be, "detect_primal_infeasibility", None)
+        if switch is not None:
+            switch(not self._feasible_start(qp, warm))
+        if self._mu is not None and hasattr(be, "set_mu_in"):
+            # None picks the μ_in the factory gave this set size's backend
+            mu = self._mu[0]
+            be.set_mu_in(self._mu_made[qp[4].shape[0]] if mu is None else mu)
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
@@ -458,6 +496,7 @@ class ScreenedBackend(QPBackend):
                 # (a factory of one argument where no variable can be fixed)
                 made = self._factory(W.size, bounded=True) if self._vars.size else None
                 be = self._by_size[W.size] = made or self._factory(W.size)
+                self._mu_made[W.size] = getattr(be, "options", {}).get("mu_in")
             Vs = np.sort(V)
             fixed = Vs.size < x0.size
             Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
