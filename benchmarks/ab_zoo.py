@@ -10,11 +10,9 @@ Run:  python benchmarks/ab_zoo.py TREE [TREE ...] [--cases unstable-2x2,pulley] 
 
 # ruff: noqa: E402 - the trees are loaded before plants imports the package
 import argparse
-import importlib
-import importlib.util
-import sys
 
 import numpy as np
+from source_trees import load_tree
 
 cli = argparse.ArgumentParser()
 cli.add_argument("trees", nargs="+")
@@ -25,17 +23,7 @@ cli.add_argument("--reg", default="l1")
 ARGS = cli.parse_args()
 
 
-def load(name: str, path: str):
-    """The package ``deepc_casadi`` of tree ``path`` imported as ``name``."""
-    spec = importlib.util.spec_from_file_location(
-        name,
-        path + "/deepc_casadi/__init__.py",
-        submodule_search_locations=[path + "/deepc_casadi"],
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+load = load_tree
 
 
 MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]
