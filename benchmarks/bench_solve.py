@@ -180,31 +180,27 @@ def print_rows(rows) -> None:
     print()
 
 
-#: issue 2's targets: minimum speed-up against cvxpy per regularizer, maximum overhead share
-TARGETS = {"l1": 30.0, "l2": 100.0}
-MAX_OVERHEAD = 0.20
+#: the standing targets (issue 22 and the decisions of round 29): minimum speed-up against
+#: cvxpy + Clarabel per regularizer and solver; the overhead share is printed, no longer a
+#: target (retired for steps answered by a verified active-set re-solve)
+TARGETS = {"l1": {"proxqp": 20.0, "daqp": 40.0}, "l2": {"proxqp": 100.0, "daqp": 100.0}}
 
 
 def print_targets(rows) -> None:
-    """One line per regularizer: the default configurations against issue 2's targets."""
-    for reg, target in TARGETS.items():
+    """One line per regularizer: the default configurations against the standing targets."""
+    for reg, targets in TARGETS.items():
         cells = []
         for r, name, _, res, _ in rows:
-            if r != reg or res is None or name not in ("proxqp", "daqp"):
+            if r != reg or res is None or name not in targets:
                 continue
-            speed = "met" if res["ratio"] >= target else "NOT met"
-            over = "met" if res["overhead"] < MAX_OVERHEAD else "NOT met"
-            over_p = "met" if res["overhead_polished"] < MAX_OVERHEAD else "NOT met"
+            speed = "met" if res["ratio"] >= targets[name] else "NOT met"
             label = f"{name} (default)" if name == "proxqp" else name
             cells.append(
-                f"{label} {res['ratio']:.1f}x ({speed}), overhead {res['overhead']:.0%} ({over}; "
-                f"{res['overhead_polished']:.0%} ({over_p}) with the polish counted in the QP)"
+                f"{label} {res['ratio']:.1f}x (>= {targets[name]:g}x: {speed}), overhead "
+                f"{res['overhead']:.0%} ({res['overhead_polished']:.0%} with the polish in the QP)"
             )
         if cells:
-            print(
-                f"targets {reg} (>= {target:g}x cvxpy, overhead < {MAX_OVERHEAD:.0%}): "
-                + "; ".join(cells)
-            )
+            print(f"targets {reg} (against cvxpy + Clarabel): " + "; ".join(cells))
     print()
 
 
