@@ -17,7 +17,6 @@ from .base import BackendResult, QPBackend, _shown
 from .daqp import DAQPBackend
 from .generic import QpsolversBackend
 from .osqp import OSQPBackend
-from .penalty import PenaltyChoice
 from .proxqp import ProxQPBackend
 from .screening import ScreenedBackend
 
@@ -89,9 +88,6 @@ SET_MAX_ITER = 120
 #: the ℓ1 screening's working sets are scaled by the whole dual's Ruiz equilibration
 #: (computed once per data) instead of proxqp's own per set (docs/performance.md)
 SCALE_SETS = True
-#: the sets of a dual with bounds get their μ_in chosen per controller by time
-#: (:mod:`.penalty`); off: it pays on unstable-2x2 only (docs/performance.md)
-CHOOSE_MU_IN = False
 #: solvers that get the row screening on the ℓ1 dual: proxqp's cost grows with the rows
 #: (2.2 against 3.9 ms per paper step); DAQP's does not (0.47 against 0.36 ms: slower), and
 #: OSQP's setup per working set would cost more than it saves
@@ -153,10 +149,7 @@ def make_backend(name: str, options: dict | None = None, screen_rows=None) -> QP
             opts = {"preconditioner": pre, "mu_in": mu_in, "max_iter": SET_MAX_ITER}
             return cls({**opts, **options})
 
-        penalty = PenaltyChoice() if CHOOSE_MU_IN and "mu_in" not in options else None
-        return ScreenedBackend(
-            factory, screen_rows, full=cls(options), scale=scale, penalty=penalty
-        )
+        return ScreenedBackend(factory, screen_rows, full=cls(options), scale=scale)
     if key in _NATIVE:
         return _NATIVE[key](options)
     if key in qpsolvers.available_solvers:

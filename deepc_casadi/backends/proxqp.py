@@ -222,18 +222,6 @@ class ProxQPBackend(QPBackend):
             self._qp.settings.eps_abs = float(eps_abs)
         return old
 
-    def set_mu_in(self, mu_in: float | None) -> None:
-        """Initial inequality penalty μ_in of the next set-ups (None: proxsuite's default).
-
-        Parameters
-        ----------
-        mu_in : float or None
-            > 0, or None.
-        """
-        self.options["mu_in"] = mu_in
-        if getattr(self, "_qp", None) is not None:
-            self._qp.settings.default_mu_in = _MU_IN if mu_in is None else float(mu_in)
-
     def detect_primal_infeasibility(self, on: bool) -> None:
         """Switch proxsuite's primal infeasibility test on (its default) or off from the next
         solve on.
@@ -357,8 +345,6 @@ class ProxQPBackend(QPBackend):
 
 #: proxsuite's default tolerance of its infeasibility tests
 _EPS_INF = 1e-4
-#: proxsuite's default initial inequality penalty
-_MU_IN = 0.1
 
 
 def _pinned(l, u) -> np.ndarray:

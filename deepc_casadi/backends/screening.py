@@ -31,10 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import clock
 from .base import BIG, BackendResult, QPBackend, dense
 from .crossover import Crossover
-from .penalty import PenaltyChoice
 from .scaling import Equilibration
 
 __all__ = ["ScreenedBackend"]
@@ -97,9 +95,6 @@ class ScreenedBackend(QPBackend):
     crossover : Crossover, optional
         Solve each working set loosely first and settle it by active-set steps
         (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
-    penalty : PenaltyChoice, optional
-        Choose each step's μ_in of the sets of a dual with bounds by the steps' time
-        (:mod:`.penalty`; backends with ``set_mu_in``); None: the factory's μ_in.
     """
 
     def __init__(
@@ -117,7 +112,6 @@ class ScreenedBackend(QPBackend):
         margin_vars: float = 0.05,
         scale: bool = False,
         crossover: Crossover | None = None,
-        penalty: PenaltyChoice | None = None,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -137,10 +131,6 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
-        #: the μ_in of the sets of a dual with bounds chosen by time (None: as made)
-        self.penalty = penalty
-        self._mu = None  # this step's pick, as a 1-tuple (None: no choice this step)
-        self._mu_made: dict = {}  # set size -> the μ_in its backend was made with
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -424,16 +414,7 @@ class ScreenedBackend(QPBackend):
             must = np.flatnonzero(_active(w0[self._rows]))
             if not fixable:
                 keep_v = np.ones(vr.size, dtype=bool)
-        choice = self.penalty if fixable else None
-        self._mu = None if choice is None else (choice.pick(),)
-        t0 = clock.now()
-        try:
-            res = self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
-        finally:
-            self._mu = None
-        if choice is not None:
-            choice.record(clock.now() - t0)
-        return res
+        return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
 
     def _solve_set(self, be, Vs, W, qp, warm) -> BackendResult:
         """One working set's solve (scaled when :attr:`scale`), its answer in the original
@@ -465,10 +446,6 @@ class ScreenedBackend(QPBackend):
         switch = getattr(be, "detect_primal_infeasibility", None)
         if switch is not None:
             switch(not self._feasible_start(qp, warm))
-        if self._mu is not None and hasattr(be, "set_mu_in"):
-            # None picks the μ_in the factory gave this set size's backend
-            mu = self._mu[0]
-            be.set_mu_in(self._mu_made[qp[4].shape[0]] if mu is None else mu)
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
@@ -496,7 +473,6 @@ class ScreenedBackend(QPBackend):
                 # (a factory of one argument where no variable can be fixed)
                 made = self._factory(W.size, bounded=True) if self._vars.size else None
                 be = self._by_size[W.size] = made or self._factory(W.size)
-                self._mu_made[W.size] = getattr(be, "options", {}).get("mu_in")
             Vs = np.sort(V)
             fixed = Vs.size < x0.size
             Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
