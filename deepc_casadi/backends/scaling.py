@@ -78,7 +78,7 @@ class Equilibration:
         D, e, E = np.ones(n), np.ones(A.shape[0]), np.ones(C.shape[0])
         Ps, As, Cs = P.copy(), A.copy(), C.copy()
         for _ in range(RUIZ_PASSES):
-            col = np.maximum(np.abs(Ps).max(axis=0, initial=0.0), 0.0)
+            col = np.abs(Ps).max(axis=0, initial=0.0)
             if As.size:
                 col = np.maximum(col, np.abs(As).max(axis=0))
             if Cs.size:
