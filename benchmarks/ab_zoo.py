@@ -1,11 +1,13 @@
 """Two or more source trees of deepc_casadi on zoo cases' replayed ℓ1 windows, interleaved.
 
 For each case, every tree's default controller (solver ``--solver``, ℓ1) solves each replayed
-window in turn, the order rotated window by window. Printed per case and tree: median, mean
+window in turn, the order rotated window by window; with ``--closed-loop``, the windows of the
+case's closed loop driven by the first tree's controller instead (every tree solves each). Printed per case and tree: median, mean
 and largest ms per step (``Solution.solve_time``), certified steps, and the largest relative
 cost difference against the first tree on the windows both certify.
 
 Run:  python benchmarks/ab_zoo.py TREE [TREE ...] [--cases unstable-2x2,pulley] [--windows 24]
+      [--closed-loop]
 """
 
 # ruff: noqa: E402 - the trees are loaded before plants imports the package
@@ -20,6 +22,7 @@ cli.add_argument("--cases", default="unstable-2x2,pulley,linear-3x3,oscillating-
 cli.add_argument("--windows", type=int, default=24)
 cli.add_argument("--solver", default="proxqp")
 cli.add_argument("--reg", default="l1")
+cli.add_argument("--closed-loop", action="store_true", help="closed-loop windows (--windows steps)")
 ARGS = cli.parse_args()
 
 
@@ -29,15 +32,36 @@ load = load_tree
 MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]
 from plants import zoo
 
+
+
+def closed_loop_windows(case, steps: int, solve, seed: int = 3):
+    """The case's closed loop (noise seeded as bench_zoo's), each window given to ``solve``,
+    which returns the input applied."""
+    A, B, C, _ = case.plant.matrices
+    rng = np.random.default_rng(seed)
+    Ti = case.T_ini
+    x = np.asarray(case.x0, dtype=float).copy()
+    us, ys = np.zeros((steps + Ti, case.m)), np.zeros((steps + Ti, case.p))
+    for t in range(steps + Ti):
+        ys[t] = C @ x
+        if case.noise is not None:
+            ys[t] += case.noise.sample(1, case.p, case.plant.dt, rng)[0]
+        if t >= Ti:
+            us[t] = solve(t - Ti, (us[t - Ti : t], ys[t - Ti : t], case.reference_at(t - Ti)))
+        x = A @ x + B @ us[t]
+
+
 for name in ARGS.cases.split(","):
     case = zoo.build(name)
-    windows = zoo.replay_windows(case, ARGS.windows)
+    n_w = ARGS.windows
     ctrls = [M.DeePC(**case.deepc_kwargs(ARGS.reg), solver=ARGS.solver) for M in MODS]
     nt = len(ctrls)
     times = [[] for _ in ctrls]
     certified = [0] * nt
-    costs = np.full((nt, len(windows)), np.nan)
-    for k, w in enumerate(windows):
+    costs = np.full((nt, n_w), np.nan)
+
+    def solve_all(k, w):
+        u0 = None
         for j in range(nt):
             i = (j + k) % nt
             s = ctrls[i].solve(*w)
@@ -45,13 +69,24 @@ for name in ARGS.cases.split(","):
             if s.ok:
                 certified[i] += 1
                 costs[i, k] = s.cost
-    print(f"== {name} ({ARGS.reg}, {ARGS.solver}, {len(windows)} windows)")
+            if i == 0:
+                u0 = s.u[0] if s.ok else np.zeros(case.m)
+        return u0
+
+    if ARGS.closed_loop:
+        closed_loop_windows(case, n_w, solve_all)
+    else:
+        for k, w in enumerate(zoo.replay_windows(case, n_w)):
+            solve_all(k, w)
+    n_w = len(times[0])
+    source = "closed-loop steps" if ARGS.closed_loop else "windows"
+    print(f"== {name} ({ARGS.reg}, {ARGS.solver}, {n_w} {source})")
     for i, t in enumerate(ARGS.trees):
         both = np.isfinite(costs[0]) & np.isfinite(costs[i])
         dc = np.abs(costs[i, both] - costs[0, both]) / np.maximum(np.abs(costs[0, both]), 1e-9)
         print(
             f"  {t[-24:]:>24s}  median {np.median(times[i]):7.2f}  mean {np.mean(times[i]):7.2f}"
-            f"  max {np.max(times[i]):7.1f} ms  certified {certified[i]}/{len(windows)}"
+            f"  max {np.max(times[i]):7.1f} ms  certified {certified[i]}/{n_w}"
             f"  cost diff {dc.max(initial=0.0):.1e}",
             flush=True,
         )

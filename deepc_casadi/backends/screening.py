@@ -23,6 +23,11 @@ restriction, exact when every fixed variable's row multiplier — minus its redu
 has the wrong sign (a bound of the plan violated) is freed in the next round. Without a
 previous solution the first round keeps every row and fixes every such variable.
 
+The first round's warm start is the previous solution; its row multipliers are dropped
+(started at 0) when the active set moved much at the last step (:attr:`restart`): another
+active set's multipliers cost the solver iterations to undo, while those of a slowly moving
+set (a closed loop on low-noise data) save them.
+
 The answer (``x`` and the multipliers scattered onto all rows) is then judged by the
 controller's checks exactly like an answer of the full problem.
 """
@@ -95,6 +100,10 @@ class ScreenedBackend(QPBackend):
     crossover : Crossover, optional
         Solve each working set loosely first and settle it by active-set steps
         (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
+    restart : float
+        When the active rows of the previous step's solution and of the one before differ in
+        more than this fraction of the former's count, the step's first solve starts its row
+        multipliers at 0 instead of the previous ones (``inf``: never).
     """
 
     def __init__(
@@ -112,6 +121,7 @@ class ScreenedBackend(QPBackend):
         margin_vars: float = 0.05,
         scale: bool = False,
         crossover: Crossover | None = None,
+        restart: float = 0.25,
     ) -> None:
         super().__init__(None)
         self._factory = factory
@@ -131,6 +141,11 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
+        #: fraction of moved active rows above which a step's first solve drops the
+        #: previous row multipliers from its warm start
+        self.restart = float(restart)
+        self._last_active = None  # active rows of the solution the last step started from
+        self._moving = False
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -274,6 +289,7 @@ class ScreenedBackend(QPBackend):
         """Forget the previous solution (the next solve is a full one); reset the full backend."""
         self._prev = None
         self._hint = None
+        self._last_active = None
         self._full.reset()
 
     def _closeness(self, x, l, u) -> np.ndarray:
@@ -337,12 +353,32 @@ class ScreenedBackend(QPBackend):
         w[self._vrow[good]] = -r[good] / self._vcoef[good]
         return bad
 
-    def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason):
+    def _active_set_moved(self) -> bool:
+        """Whether the active rows of the solution this step starts from differ from those of
+        the last step's start in more than :attr:`restart` of their count (False without
+        both)."""
+        now = None if self._prev is None else _active(self._prev[2])
+        last, self._last_active = self._last_active, now
+        if now is None or last is None or last.size != now.size:
+            return False
+        moved = np.count_nonzero(now ^ last)
+        return moved > self.restart * max(np.count_nonzero(now), 1)
+
+    def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason, first=True):
         if self._full_update is not None:  # the matrices of the last update_matrices
             self._full.update_matrices(P, *self._full_update)
             self._full_update, P_changed = None, True
+        warm = None
         if self._prev is not None:
-            self._full.warm_start(*self._prev)
+            x, y, w = self._prev
+            # the step's first solve (no working set solved before it) starts as a first set would
+            restart = self._moving and first
+            warm = (x, y, np.zeros_like(w) if restart else w)
+            self._full.warm_start(*warm)
+        switch = getattr(self._full, "detect_primal_infeasibility", None)
+        if switch is not None:
+            # proxsuite called a feasible full problem infeasible from a cold start too
+            switch(not self._feasible_start((P, q, self._Ad, b, self._Cd, l, u), warm))
         res = self._full.solve(P, P_changed or self._P_dirty, q, b, l, u)
         self._P_dirty = False
         self.last_info = {"rounds": rounds, "rows": self._Cd.shape[0], "full": reason}
@@ -384,6 +420,7 @@ class ScreenedBackend(QPBackend):
             self._eq = Equilibration.of(self._Pfull, self._Ad, self._Cd)
         # a prediction is for this step only, whichever branch solves it
         hint, self._hint = self._hint, None
+        self._moving = self._active_set_moved()
         vr = self._vrow
         fixable = bool(vr.size) and _all(l[vr] == 0.0) and not _any(u[vr] < BIG)
         if self._prev is None and not fixable:
@@ -430,16 +467,22 @@ class ScreenedBackend(QPBackend):
         return sc.unscale(self._solve_qp(be, sqp, warm))
 
     def _feasible_start(self, qp, warm) -> bool:
-        """Whether a working set's warm start (0 without one) satisfies its rows and
-        equalities to ``1e-6·(1 + |bound|)``: the set is then feasible (to that accuracy),
-        and a solver's claim of primal infeasibility on it false."""
+        """Whether a QP's warm start (when given) or the origin satisfies its rows and
+        equalities to ``1e-6·(1 + |bound|)``: the QP is then feasible (to that accuracy), and
+        a solver's claim of primal infeasibility on it false (the ℓ1 dual's origin is always
+        feasible)."""
         _, _, A, b, C, l, u = qp
-        x = np.zeros(C.shape[1]) if warm is None else warm[0]
-        Cx = C @ x
         tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(u), u, l)))
+        tol_b = 1e-6 * (1.0 + np.abs(b))
+        if _all(l <= tol) and _all(u >= -tol) and _all(np.abs(b) <= tol_b):
+            return True
+        if warm is None:
+            return False
+        x = warm[0]
+        Cx = C @ x
         if _any(Cx > u + tol) or _any(Cx < l - tol):
             return False
-        return not b.size or bool(_all(np.abs(A @ x - b) <= 1e-6 * (1.0 + np.abs(b))))
+        return not b.size or bool(_all(np.abs(A @ x - b) <= tol_b))
 
     def _solve_qp(self, be, qp, warm) -> BackendResult:
         """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
@@ -478,7 +521,11 @@ class ScreenedBackend(QPBackend):
             Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
             Aw = self._Ad[:, Vs] if fixed else self._Ad
             Cw = self._Cd[np.ix_(W, Vs)] if fixed else self._Cd[W]
-            warm = None if cold else (x0[Vs], y0, _signed(w0[W], l[W], u[W]))
+            warm = None
+            if not cold:
+                restart = rounds == 1 and self._moving
+                w_warm = np.zeros(W.size) if restart else _signed(w0[W], l[W], u[W])
+                warm = (x0[Vs], y0, w_warm)
             r = self._solve_set(be, Vs, W, (Pw, q[Vs], Aw, b, Cw, l[W], u[W]), warm)
             solved_any, cold = True, False
             iters += r.iterations
@@ -519,7 +566,8 @@ class ScreenedBackend(QPBackend):
         self._prev = (x0, y0, w0)
         if solved_any and self._late():
             return self._out_of_time(x0, y0, w0, rounds, iters)
-        res = self._solve_full(P, False, q, b, l, u, rounds, "working set did not settle")
+        reason = "working set did not settle"
+        res = self._solve_full(P, False, q, b, l, u, rounds, reason, first=not solved_any)
         res.iterations += iters
         self._prev = (res.x, res.y, res.w) if res.ok else None
         return res
