@@ -2,9 +2,10 @@
 
 For each case, every tree's default controller (solver ``--solver``, ℓ1) solves each replayed
 window in turn, the order rotated window by window; with ``--closed-loop``, the windows of the
-case's closed loop driven by the first tree's controller instead (every tree solves each). Printed per case and tree: median, mean
-and largest ms per step (``Solution.solve_time``), certified steps, and the largest relative
-cost difference against the first tree on the windows both certify.
+case's closed loop driven by the first tree's controller instead (every tree solves each).
+Printed per case and tree: median, mean and largest ms per step (``Solution.solve_time``),
+certified steps, and the largest relative cost difference against the first tree on the
+windows both certify.
 
 Run:  python benchmarks/ab_zoo.py TREE [TREE ...] [--cases unstable-2x2,pulley] [--windows 24]
       [--closed-loop]
@@ -33,7 +34,6 @@ MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]
 from plants import zoo
 
 
-
 def closed_loop_windows(case, steps: int, solve, seed: int = 3):
     """The case's closed loop (noise seeded as bench_zoo's), each window given to ``solve``,
     which returns the input applied."""
@@ -51,7 +51,8 @@ def closed_loop_windows(case, steps: int, solve, seed: int = 3):
         x = A @ x + B @ us[t]
 
 
-for name in ARGS.cases.split(","):
+def compare(name: str) -> None:
+    """One case: every tree's controller on the same windows, the report lines."""
     case = zoo.build(name)
     n_w = ARGS.windows
     ctrls = [M.DeePC(**case.deepc_kwargs(ARGS.reg), solver=ARGS.solver) for M in MODS]
@@ -90,3 +91,7 @@ for name in ARGS.cases.split(","):
             f"  cost diff {dc.max(initial=0.0):.1e}",
             flush=True,
         )
+
+
+for case_name in ARGS.cases.split(","):
+    compare(case_name)

@@ -1,4 +1,4 @@
-"""A step's first working set drops the previous row multipliers when the active set moved.
+"""A step's first working set drops the previous row multipliers when the active set moves.
 
 On the zoo's replayed ℓ1 windows (an active set that moves by half its rows from one step to
 the next) proxqp took up to 4x the iterations when warm-started from the previous step's row
@@ -46,7 +46,7 @@ def _optimum(G, q):
     return x.value
 
 
-def _run(restart: float, qs):
+def _run(restart: float, qs, hints=None):
     P, A, C, lo, hi, G, _ = _problem()
     sets: list = []
     be = ScreenedBackend(
@@ -57,8 +57,10 @@ def _run(restart: float, qs):
     )
     be.setup(P, np.zeros(N), A, np.zeros(0), C, lo, hi)
     firsts, actives = [], []
-    for q in qs:
+    for k, q in enumerate(qs):
         sets.clear()
+        if hints is not None and k and hints[k] is not None:
+            be.predict(*hints[k](be._prev))
         res = be.solve(P, False, q, np.zeros(0), lo, hi)
         assert res.ok, res.status
         np.testing.assert_allclose(res.x, _optimum(G, q), atol=1e-6)
@@ -74,7 +76,8 @@ def test_the_first_set_starts_without_multipliers_exactly_when_the_active_set_mo
     d1, d2, d3 = (rng.normal(size=N) for _ in range(3))
     qs = [-8 * d1, -8 * d1, -8 * d1, -8 * d2, -8 * d3, -8 * d3]
     firsts, act = _run(0.25, qs)
-    moved = [np.count_nonzero(a ^ b) / max(np.count_nonzero(a), 1) for a, b in zip(act[1:], act)]
+    pairs = zip(act[1:], act[:-1], strict=True)
+    moved = [np.count_nonzero(a ^ b) / max(np.count_nonzero(a), 1) for a, b in pairs]
     # the premise: the cost's direction moves the active set, its repetition does not
     assert moved[0] == moved[1] == 0.0 and moved[2] > 0.25 and moved[3] > 0.25, moved
     for k in range(1, len(qs)):
@@ -94,3 +97,22 @@ def test_restart_inf_keeps_the_previous_multipliers_at_every_step():
     qs = [-8 * rng.normal(size=N) for _ in range(6)]
     firsts, _ = _run(np.inf, qs)
     assert all(w is not None and np.any(np.abs(w[2]) > 1e-6) for w in firsts[1:])
+
+
+def test_the_prediction_decides_when_there_is_one():
+    """Same costs as above. A prediction that keeps the previous point (nothing violated, no
+    multiplier flipped) keeps the multipliers where the last step moved; one that flips every
+    active multiplier drops them where it did not."""
+    _, _, _, _, _, _, rng = _problem()
+    d1, d2, d3 = (rng.normal(size=N) for _ in range(3))
+    qs = [-8 * d1, -8 * d1, -8 * d1, -8 * d2, -8 * d3, -8 * d3]
+
+    def keep(prev):
+        return prev
+
+    def flip(prev):
+        return prev[0], prev[1], -prev[2]
+
+    firsts, _ = _run(0.25, qs, [None, keep, flip, keep, keep, flip])
+    for k, flipped in ((1, False), (2, True), (3, False), (4, False), (5, True)):
+        assert (not np.any(firsts[k][2])) == flipped, k

@@ -24,9 +24,10 @@ has the wrong sign (a bound of the plan violated) is freed in the next round. Wi
 previous solution the first round keeps every row and fixes every such variable.
 
 The first round's warm start is the previous solution; its row multipliers are dropped
-(started at 0) when the active set moved much at the last step (:attr:`restart`): another
-active set's multipliers cost the solver iterations to undo, while those of a slowly moving
-set (a closed loop on low-noise data) save them.
+(started at 0) when the active set moves much (:attr:`restart`; judged by the prediction:
+the rows it violates and the active rows whose multiplier it flips, else by the change at
+the last step): another active set's multipliers cost the solver iterations to undo, while
+those of a slowly moving set (a closed loop on low-noise data) save them.
 
 The answer (``x`` and the multipliers scattered onto all rows) is then judged by the
 controller's checks exactly like an answer of the full problem.
@@ -101,9 +102,11 @@ class ScreenedBackend(QPBackend):
         Solve each working set loosely first and settle it by active-set steps
         (:mod:`.crossover`); the factory's backends must have ``set_tolerance``.
     restart : float
-        When the active rows of the previous step's solution and of the one before differ in
-        more than this fraction of the former's count, the step's first solve starts its row
-        multipliers at 0 instead of the previous ones (``inf``: never).
+        When the prediction's move of the active set (the screenable rows it violates and
+        the active ones whose multiplier it flips; without a prediction, the rows that changed
+        between the last two solutions) exceeds this fraction of the active rows, the step's
+        first solve starts its row multipliers at 0 instead of the previous ones (``inf``:
+        never).
     """
 
     def __init__(
@@ -141,7 +144,7 @@ class ScreenedBackend(QPBackend):
         self._eq: Equilibration | None = None
         #: the working sets' crossover (None: each set solved to the full tolerance)
         self.crossover = crossover
-        #: fraction of moved active rows above which a step's first solve drops the
+        #: fraction of moving active rows above which a step's first solve drops the
         #: previous row multipliers from its warm start
         self.restart = float(restart)
         self._last_active = None  # active rows of the solution the last step started from
@@ -364,6 +367,16 @@ class ScreenedBackend(QPBackend):
         moved = np.count_nonzero(now ^ last)
         return moved > self.restart * max(np.count_nonzero(now), 1)
 
+    def _predicted_move(self, pred_score, w_pred, w_prev) -> bool:
+        """Whether the screenable rows the prediction violates (``pred_score`` > 1, not active
+        now) and the active ones whose predicted multiplier changes sign outnumber
+        :attr:`restart` of the active ones."""
+        r = self._rows
+        act = _active(w_prev[r])
+        joins = np.count_nonzero((pred_score > 1.0 + 1e-9) & ~act)
+        leaves = np.count_nonzero(act & (w_pred[r] * w_prev[r] <= 0.0))
+        return joins + leaves > self.restart * max(np.count_nonzero(act), 1)
+
     def _solve_full(self, P, P_changed, q, b, l, u, rounds, reason, first=True):
         if self._full_update is not None:  # the matrices of the last update_matrices
             self._full.update_matrices(P, *self._full_update)
@@ -441,6 +454,7 @@ class ScreenedBackend(QPBackend):
                 # fixable variables (a dual with bounds) the rows near the previous solution
                 # join the predicted ones, since the set moves less than the prediction says
                 score, margin = self._closeness(hint[0], l, u), self.margin
+                self._moving = self._predicted_move(score, hint[2], w0)
                 if fixable:
                     prev = self._closeness(x0, l, u) * (self.margin / self.margin_previous)
                     score = np.maximum(score, prev)
