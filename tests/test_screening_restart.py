@@ -93,6 +93,9 @@ def test_the_first_set_starts_without_multipliers_exactly_when_the_active_set_mo
 
 
 def test_restart_inf_keeps_the_previous_multipliers_at_every_step():
+    """(Its sixth step solves the full problem, which proxsuite 0.8.0 calls primal infeasible
+    with its infeasibility test on, cold or warm without multipliers, although the origin is
+    feasible: the screening switches the test off there, and the step is the optimum.)"""
     _, _, _, _, _, _, rng = _problem()
     qs = [-8 * rng.normal(size=N) for _ in range(6)]
     firsts, _ = _run(np.inf, qs)
