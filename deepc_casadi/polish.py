@@ -71,6 +71,10 @@ class _ReducedLU:
         else:
             # nothing eliminated: the LU of K itself (no copy of it first)
             self.R, KR = None, K
+        if not KR.shape[0]:
+            # every variable fixed by its own row, no other row: nothing left to factor
+            self.lu = self.piv = None
+            return
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
@@ -97,7 +101,7 @@ class _ReducedLU:
         # ndarray.dot: the same BLAS product as @ (same bits) at half its call overhead
         ce = self.ce if rhs.ndim == 1 else self.ce[:, None]
         x_e = rhs[er] / ce if self.scaled else rhs[er]
-        z = dgetrs(self.lu, self.piv, rhs[R] - self.K_Re.dot(x_e))[0]
+        z = rhs[R] if self.lu is None else dgetrs(self.lu, self.piv, rhs[R] - self.K_Re.dot(x_e))[0]
         out = np.empty(rhs.shape)
         out[R], out[ev] = z, x_e
         w_e = rhs[ev] - self.K_eR.dot(z)
@@ -217,7 +221,9 @@ class ActiveSetPolisher:
                 out = self._repair(P, q, b, lo, hi, P_version, alt, go=go)
         return out
 
-    def from_guess(self, P, q, b, lo, hi, P_version: int, active, steps: int = 3):
+    def from_guess(
+        self, P, q, b, lo, hi, P_version: int, active, steps: int = 3, max_move: float = np.inf
+    ):
         """Polished ``(x, y, w)`` from a guessed active set ``(up, dn)``, with up to ``steps``
         active-set steps (:meth:`_repair`) when the guess itself does not verify; None
         otherwise (reason in ``last_reason``).
@@ -234,19 +240,27 @@ class ActiveSetPolisher:
             ``(up, dn)`` boolean row masks.
         steps : int
             Active-set steps at most.
+        max_move : float
+            No step that would move more rows in or out than this fraction of the guess's
+            rows (at least one row): such a set is far from the optimum's.
 
         Returns
         -------
         tuple of ndarray or None
         """
         out = self._solve(P, q, b, lo, hi, P_version, active)
-        if out is None:
-            out = self._repair(P, q, b, lo, hi, P_version, active, steps=steps)
+        if out is None and steps:
+            n_rows = np.count_nonzero(active[0]) + np.count_nonzero(active[1])
+            limit = max(max_move * n_rows, 1.0)
+            out = self._repair(P, q, b, lo, hi, P_version, active, steps=steps, max_moved=limit)
         return out
 
-    def _repair(self, P, q, b, lo, hi, P_version, active, steps: int = 3, go=None):
+    def _repair(
+        self, P, q, b, lo, hi, P_version, active, steps: int = 3, go=None, max_moved=np.inf
+    ):
         """Up to ``steps`` primal-dual active-set steps from the last KKT point: rows whose
-        multiplier has the wrong sign leave the set, violated rows join it.
+        multiplier has the wrong sign leave the set, violated rows join it (none when more
+        than ``max_moved`` rows would).
 
         An answer stopped a little short of its optimum (a DAQP proximal-point answer with a
         stationarity residual of 3e-7, certified by the gap) can carry a row or two too many
@@ -266,9 +280,8 @@ class ActiveSetPolisher:
             over, under = (e > self.tol for e in _relative_excess(self.C @ xp, lo, hi))
             new_up = (up & (wp >= 0.0)) | (over & ~dn)
             new_dn = (dn & (wp <= 0.0)) | (under & ~up)
-            if (np.array_equal(new_up, up) and np.array_equal(new_dn, dn)) or self.degenerate(
-                (new_up, new_dn), P.shape[0]
-            ):
+            moved = np.count_nonzero(new_up ^ up) + np.count_nonzero(new_dn ^ dn)
+            if not moved or moved > max_moved or self.degenerate((new_up, new_dn), P.shape[0]):
                 break
             up, dn = new_up, new_dn
             taken += 1

@@ -82,6 +82,12 @@ class SolverSettings:
     reuse_retry_every : int
         The spacing of those tries, >= 1. A backend that picks its working set from the
         missed point (the ℓ1 row screening) tries every step.
+    reuse_repair_steps : int
+        Primal-dual active-set steps (a KKT solve each: violated rows join, wrong-signed
+        ones leave) from the reused active set when its own point fails, >= 0. Paced like
+        the reuse: after ``reuse_max_misses`` repairs in a row that did not end in a
+        certified point, only every ``reuse_retry_every`` steps (on a set that moves by
+        dozens of rows they seldom settle and cost their factorizations).
 
     Examples
     --------
@@ -96,6 +102,7 @@ class SolverSettings:
     screening: bool = True
     reuse_max_misses: int = 2
     reuse_retry_every: int = 8
+    reuse_repair_steps: int = 4
 
     def __post_init__(self) -> None:
         self.check_tol = validation.check_positive(self.check_tol, "check_tol")
@@ -110,6 +117,9 @@ class SolverSettings:
         )
         self.reuse_retry_every = validation.check_integer(
             self.reuse_retry_every, "reuse_retry_every", 1
+        )
+        self.reuse_repair_steps = validation.check_integer(
+            self.reuse_repair_steps, "reuse_repair_steps", 0
         )
 
     def replace(self, **changes) -> SolverSettings:

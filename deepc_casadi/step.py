@@ -31,6 +31,10 @@ _all = np.logical_and.reduce
 
 #: ``info["solver"]`` of a step answered by the KKT solve of the previous active set
 REUSED = "reused active set"
+#: the reused active set is repaired only when its KKT point moves at most this fraction of
+#: its rows: a set moving by dozens of rows (noisy closed loops) seldom settles in a few
+#: steps, and each costs a factorization of a KKT matrix of hundreds of rows
+REPAIR_MAX_MOVE = 0.1
 #: ``info["solver"]`` of a tiny window answered from the active set of its ℓ1 limit
 TINY = "ℓ1 limit of a tiny window"
 
@@ -93,11 +97,13 @@ class Stepper:
         self._bounded_u = bool(np.any(fin_u)) or self.spec.per_call_bounds
         # the backends were just set up: a reset would change their first start
         self._active, self._reuse_misses, self._step = None, 0, 0
+        self._repair_misses = 0  # failed repairs of the reused active set in a row
 
     def reset(self) -> None:
         """Forget the active set, the reuse pacing and the solvers' warm starts."""
         # the step counter paces the active-set retries: a run must not depend on earlier ones
         self._active, self._reuse_misses, self._step = None, 0, 0
+        self._repair_misses = 0
         for backend, _ in self.backends:
             backend.reset()
 
@@ -313,8 +319,11 @@ class Stepper:
         ):
             return None
         t0 = time.perf_counter()
-        pol = self.polisher(
-            self._Pd, q, b, lo, hi, None, None, self._P_version, active=self._active
+        # paced like the reuse itself: a set that moves by dozens of rows seldom settles
+        paced = self._repair_misses >= st.reuse_max_misses
+        steps = 0 if paced and self._step % st.reuse_retry_every else st.reuse_repair_steps
+        pol = self.polisher.from_guess(
+            self._Pd, q, b, lo, hi, self._P_version, self._active, steps, REPAIR_MAX_MOVE
         )
         t_kkt = time.perf_counter() - t0
         times["kkt_reuse"] += t_kkt
@@ -322,9 +331,10 @@ class Stepper:
             res = BackendResult(pol[0], pol[1], pol[2], True, "active set of the last step")
             att = self._evaluate(res, q, b, lo, hi, True, times)
             if att.verdict.ok:
-                self._reuse_misses = 0
+                self._reuse_misses = self._repair_misses = 0
                 att.verdict.info.update(polished=True, solver=REUSED, solver_time=t_kkt)
                 return att
+        self._repair_misses += steps > 0
         self._reuse_misses += 1
         if predicts and self.polisher.last_point is not None:
             backend.predict(*self.polisher.last_point)

@@ -126,3 +126,24 @@ def test_a_pinned_unit_row_is_kept_and_its_variable_set():
     whole._solve(P, q, b, lo, hi, 0, (up, dn))
     np.testing.assert_allclose(x, whole.last_point[0], rtol=1e-8, atol=1e-10)
     assert (out is None) == (ref is None)
+
+
+def test_every_variable_fixed_leaves_nothing_to_factor():
+    """A box QP with every variable on a bound: the reduced system is empty (LAPACK refuses a
+    0 x 0 factorization); the solve is the fixed values and their multipliers, equal to
+    ``scipy.linalg.solve`` of the whole KKT matrix."""
+    n = 4
+    P = np.diag([1.0, 2.0, 3.0, 4.0])
+    C = np.eye(n)
+    unit = (np.arange(n), np.arange(n), np.ones(n))
+    pol = ActiveSetPolisher(np.zeros((0, n)), C, unit)
+    up = np.array([True, False, True, False])
+    K, lu = pol._factor((0, up.tobytes(), (~up).tobytes()), P, up, ~up)
+    assert lu.lu is None and lu.R.size == 0
+    rhs = np.arange(1.0, 2 * n + 1)
+    np.testing.assert_allclose(lu.solve(rhs), sla.solve(K, rhs), rtol=1e-12, atol=1e-12)
+    # the polish of min ½xᵀPx + qᵀx on 0 <= x <= 1 with every bound reached (closed form)
+    q = np.array([-5.0, 1.0, -9.0, 2.0])
+    out = pol.from_guess(P, q, np.zeros(0), np.zeros(n), np.ones(n), 0, (up, ~up), steps=0)
+    assert out is not None, pol.last_reason
+    np.testing.assert_allclose(out[0], [1.0, 0.0, 1.0, 0.0], atol=1e-14)
