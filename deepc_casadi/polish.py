@@ -17,7 +17,13 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.linalg.lapack import dgetrf, dgetrs
 
+from .kkt_update import BorderedLU
+
 __all__ = ["ActiveSetPolisher"]
+
+#: an active set at most this fraction of its KKT size away from a factored one is solved
+#: by bordering that factorization (:mod:`.kkt_update`) instead of a new LU
+BORDER_MAX_MOVE = 0.125
 
 # the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
 # np.all add a Python frame per call on the step's path
@@ -74,6 +80,7 @@ class _ReducedLU:
         if not KR.shape[0]:
             # every variable fixed by its own row, no other row: nothing left to factor
             self.lu = self.piv = None
+            self.regularized = False
             return
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
@@ -82,7 +89,9 @@ class _ReducedLU:
         # LAPACK's getrf directly (scipy's wrapper costs more than these small factorizations);
         # a singular K is expected (degenerate active sets) and handled just below
         lu, piv, _ = dgetrf(KR)
-        if not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax:
+        #: a regularized LU solves a nearby matrix (refined against the exact one)
+        self.regularized = not _min(np.abs(np.diag(lu)), axis=None, initial=np.inf) >= 1e-13 * Kmax
+        if self.regularized:
             delta = 1e-11 * Kmax
             m = KR.shape[0]
             sign = np.where((self.R if ev.size else np.arange(m)) < n, 1.0, -1.0)
@@ -156,6 +165,13 @@ class ActiveSetPolisher:
         K[:n, :n] = P
         K[:n, n:] = E.T
         K[n:, :n] = E
+        lu = self._bordered(key[0], n, up, dn, K.shape[0])
+        if lu is not None:
+            entry = (K, lu)
+            self._cache[key] = entry
+            if len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+            return entry
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
@@ -166,11 +182,32 @@ class ActiveSetPolisher:
         # every active unit row's variable eliminated: an unrefined solve has set them all
         # exactly on their bounds already
         lu.sets_unit_rows = ev.size == n_act
+        # an exact factorization the next sets a few rows away are bordered from
+        lu.sets = None if lu.regularized or _any(up & dn) else (up.copy(), dn.copy())
         entry = (K, lu)
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return entry
+
+    def _bordered(self, version, n: int, up: np.ndarray, dn: np.ndarray, d: int):
+        """The KKT solves of ``(up, dn)`` bordered from the cached exact factorization of the
+        nearest set (:mod:`.kkt_update`), when one is at most ``BORDER_MAX_MOVE·d`` rows away;
+        None otherwise (or when the bordered system is singular)."""
+        best, moved = None, None
+        for key, (_, lu0) in self._cache.items():
+            sets = getattr(lu0, "sets", None)
+            if key[0] != version or sets is None or sets[0].size != up.size:
+                continue
+            k = int(np.count_nonzero(sets[0] ^ up) + np.count_nonzero(sets[1] ^ dn))
+            if best is None or k < moved:
+                best, moved = lu0, k
+        if best is None or not 0 < moved <= BORDER_MAX_MOVE * d or _any(up & dn):
+            return None
+        try:
+            return BorderedLU(best, best.sets, up, dn, self.C, n, self.A.shape[0])
+        except np.linalg.LinAlgError:
+            return None
 
     def _eliminated(self, up: np.ndarray, dn: np.ndarray, n: int):
         """Positions in the KKT matrix of the variables fixed by an active unit row and of

@@ -33,6 +33,7 @@ LAYERS = {
     "settings": 1,
     "backends": 1,
     "polish": 1,
+    "kkt_update": 1,  # KKT solves bordered from a nearby factored active set
     "problem": 1,
     "general": 1,  # the general problem's terms: user terms, the primal writer, term checks
     "checks": 1,
