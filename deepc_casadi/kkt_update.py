@@ -107,8 +107,18 @@ class BorderedLU:
         return int(self.freed.size + self.added1.size)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """The new KKT matrix's solution of ``rhs`` (one right-hand side or several, as
-        columns), in the new set's positions."""
+        """The new KKT matrix's solution of ``rhs``.
+
+        Parameters
+        ----------
+        rhs : ndarray, shape (d,) or (d, k)
+            One right-hand side or several (columns), in the new set's positions.
+
+        Returns
+        -------
+        ndarray
+            The solution, of ``rhs``'s shape.
+        """
         nf, n = self.nf, self.n
         r = np.zeros((self.d0,) + rhs.shape[1:])
         r[:nf] = rhs[:nf]

@@ -167,11 +167,7 @@ class ActiveSetPolisher:
         K[n:, :n] = E
         lu = self._bordered(key[0], n, up, dn, K.shape[0])
         if lu is not None:
-            entry = (K, lu)
-            self._cache[key] = entry
-            if len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-            return entry
+            return self._keep(key, (K, lu))
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality
@@ -184,11 +180,19 @@ class ActiveSetPolisher:
         lu.sets_unit_rows = ev.size == n_act
         # an exact factorization the next sets a few rows away are bordered from
         lu.sets = None if lu.regularized or _any(up & dn) else (up.copy(), dn.copy())
-        entry = (K, lu)
+        return self._keep(key, (K, lu))
+
+    def _keep(self, key, entry):
         self._cache[key] = entry
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return entry
+
+    def reset(self) -> None:
+        """Drop the cached factorizations: a bordered solve depends on which nearby set was
+        factored before (its last digits), and a run must not depend on earlier ones."""
+        self._cache.clear()
+        self.last_point = None
 
     def _bordered(self, version, n: int, up: np.ndarray, dn: np.ndarray, d: int):
         """The KKT solves of ``(up, dn)`` bordered from the cached exact factorization of the

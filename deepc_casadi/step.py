@@ -104,6 +104,7 @@ class Stepper:
         # the step counter paces the active-set retries: a run must not depend on earlier ones
         self._active, self._reuse_misses, self._step = None, 0, 0
         self._repair_misses = 0
+        self.polisher.reset()
         for backend, _ in self.backends:
             backend.reset()
 
