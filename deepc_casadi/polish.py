@@ -24,6 +24,9 @@ __all__ = ["ActiveSetPolisher"]
 #: an active set at most this fraction of its KKT size away from a factored one is solved
 #: by bordering that factorization (:mod:`.kkt_update`) instead of a new LU
 BORDER_MAX_MOVE = 0.125
+#: ... when its KKT matrix has at least this many rows: below, a new LU costs less than the
+#: bordering's gathers and extra solves (the paper system's ~110 rows: +30 % per polish)
+BORDER_MIN_SIZE = 200
 
 # the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
 # np.all add a Python frame per call on the step's path
@@ -196,8 +199,11 @@ class ActiveSetPolisher:
 
     def _bordered(self, version, n: int, up: np.ndarray, dn: np.ndarray, d: int):
         """The KKT solves of ``(up, dn)`` bordered from the cached exact factorization of the
-        nearest set (:mod:`.kkt_update`), when one is at most ``BORDER_MAX_MOVE·d`` rows away;
-        None otherwise (or when the bordered system is singular)."""
+        nearest set (:mod:`.kkt_update`), when one is at most ``BORDER_MAX_MOVE·d`` rows away
+        and ``d >= BORDER_MIN_SIZE``; None otherwise (or when the bordered system is
+        singular)."""
+        if d < BORDER_MIN_SIZE:
+            return None
         best, moved = None, None
         for key, (_, lu0) in self._cache.items():
             sets = getattr(lu0, "sets", None)

@@ -123,7 +123,9 @@ def test_the_polisher_borders_a_nearby_set_and_polishes_the_same_point(monkeypat
     q = -(P @ x + E.T @ np.concatenate([y, lam]))
     b = A @ x
     results = []
-    for limit in (1.0, 0.0):  # (7 rows moved of a KKT matrix of ~30: above the default)
+    # (7 rows moved of a KKT matrix of ~30: above the default move, below the default size)
+    monkeypatch.setattr(polish, "BORDER_MIN_SIZE", 0)
+    for limit in (1.0, 0.0):
         monkeypatch.setattr(polish, "BORDER_MAX_MOVE", limit)
         pol = ActiveSetPolisher(A, C, unit)
         pol._factor((0, up0.tobytes(), dn0.tobytes()), P, up0, dn0)  # the base in the cache
