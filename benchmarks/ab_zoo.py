@@ -2,7 +2,8 @@
 
 For each case, every tree's default controller (solver ``--solver``, ℓ1) solves each replayed
 window in turn, the order rotated window by window; with ``--closed-loop``, the windows of the
-case's closed loop driven by the first tree's controller instead (every tree solves each).
+case's closed loop (``plants.zoo.closed_loop``) driven by the first tree's controller instead
+(every tree solves each).
 Printed per case and tree: median, mean and largest ms per step (``Solution.solve_time``),
 certified steps, and the largest relative cost difference against the first tree on the
 windows both certify.
@@ -34,23 +35,6 @@ MODS = [load(f"dc_tree{i}", t) for i, t in enumerate(ARGS.trees)]
 from plants import zoo
 
 
-def closed_loop_windows(case, steps: int, solve, seed: int = 3):
-    """The case's closed loop (noise seeded as bench_zoo's), each window given to ``solve``,
-    which returns the input applied."""
-    A, B, C, _ = case.plant.matrices
-    rng = np.random.default_rng(seed)
-    Ti = case.T_ini
-    x = np.asarray(case.x0, dtype=float).copy()
-    us, ys = np.zeros((steps + Ti, case.m)), np.zeros((steps + Ti, case.p))
-    for t in range(steps + Ti):
-        ys[t] = C @ x
-        if case.noise is not None:
-            ys[t] += case.noise.sample(1, case.p, case.plant.dt, rng)[0]
-        if t >= Ti:
-            us[t] = solve(t - Ti, (us[t - Ti : t], ys[t - Ti : t], case.reference_at(t - Ti)))
-        x = A @ x + B @ us[t]
-
-
 def compare(name: str) -> None:
     """One case: every tree's controller on the same windows, the report lines."""
     case = zoo.build(name)
@@ -75,7 +59,7 @@ def compare(name: str) -> None:
         return u0
 
     if ARGS.closed_loop:
-        closed_loop_windows(case, n_w, solve_all)
+        zoo.closed_loop(case, n_w, solve_all)
     else:
         for k, w in enumerate(zoo.replay_windows(case, n_w)):
             solve_all(k, w)

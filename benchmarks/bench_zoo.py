@@ -253,21 +253,7 @@ def _short(status: str) -> str:
 
 def closed_loop(runner: Runner, case: zoo.ZooCase, steps: int, seed: int = 3):
     """The case's closed loop driven by the first controller; every solver on each window."""
-    A, B, C, D = case.plant.matrices
-    rng = np.random.default_rng(seed)
-    Ti = case.T_ini
-    x = np.asarray(case.x0, dtype=float).copy()
-    us, ys = np.zeros((steps + Ti, case.m)), np.zeros((steps + Ti, case.p))
-    # T_ini open-loop samples at rest input before control starts
-    for t in range(steps + Ti):
-        y = C @ x
-        if case.noise is not None:
-            y = y + case.noise.sample(1, case.p, case.plant.dt, rng)[0]
-        ys[t] = y
-        if t >= Ti:
-            us[t] = runner.window(us[t - Ti : t], ys[t - Ti : t], case.reference_at(t - Ti), True)
-        x = A @ x + B @ us[t]
-    return us, ys
+    return zoo.closed_loop(case, steps, lambda k, w: runner.window(*w, True), seed)
 
 
 def run_case(case: zoo.ZooCase, windows: int, steps: int, solvers=SOLVERS, caps=None) -> list[dict]:

@@ -861,6 +861,44 @@ def tiny_windows(*, seed=0, scales=(1e-9, 1e-7, 1e-5, 1e-4)) -> ZooCase:
 
 
 # ------------------------------------------------------------------ helpers
+def closed_loop(case: ZooCase, steps: int, policy, seed=3) -> tuple[np.ndarray, np.ndarray]:
+    """The case's plant in closed loop with ``policy`` (the benchmarks' closed loops).
+
+    ``T_ini`` samples at zero input first; then at each step ``k`` the measured output
+    (with the case's noise) closes the window ``(u_ini, y_ini, y_ref)`` given to
+    ``policy(k, window)``, which returns the input to apply.
+
+    Parameters
+    ----------
+    case : ZooCase
+        The case (its linear plant's matrices, ``x0``, noise and reference).
+    steps : int
+        Controlled steps.
+    policy : callable
+        ``policy(k, (u_ini (T_ini, m), y_ini (T_ini, p), y_ref (horizon, p))) -> u (m,)``.
+    seed : int or Generator
+        Seed of the measurement noise.
+
+    Returns
+    -------
+    u, y : ndarray
+        Inputs ``(steps + T_ini, m)`` and measured outputs ``(steps + T_ini, p)``.
+    """
+    A, B, C, _ = case.plant.matrices
+    rng = _rng(seed)
+    Ti = case.T_ini
+    x = np.asarray(case.x0, dtype=float).copy()
+    us, ys = np.zeros((steps + Ti, case.m)), np.zeros((steps + Ti, case.p))
+    for t in range(steps + Ti):
+        ys[t] = C @ x
+        if case.noise is not None:
+            ys[t] += case.noise.sample(1, case.p, case.plant.dt, rng)[0]
+        if t >= Ti:
+            us[t] = policy(t - Ti, (us[t - Ti : t], ys[t - Ti : t], case.reference_at(t - Ti)))
+        x = A @ x + B @ us[t]
+    return us, ys
+
+
 def replay_windows(case: ZooCase, k: int, seed=1) -> list:
     """``k`` windows ``(u_ini, y_ini, y_ref)`` of a fresh open-loop run of the case's plant.
 

@@ -292,3 +292,35 @@ def test_an_infeasible_window_is_reported_infeasible(reg):
 @pytest.mark.slow
 def test_the_ill_conditioned_rocket_closed_loop_is_certified():
     _closed_loop_certified("rocket-like", "l1", steps=3)
+
+
+def test_closed_loop_applies_the_policy_to_the_plant():
+    """``zoo.closed_loop`` against the plant's own recursion: a policy of a fixed input
+    sequence gives the outputs of ``x⁺ = Ax + Bu``, ``y = Cx`` plus the case's noise, and
+    each window handed to the policy holds the last ``T_ini`` samples."""
+    case = zoo.build("linear-3x3")
+    A, B, C, _ = case.plant.matrices
+    steps, Ti = 6, case.T_ini
+    rng = np.random.default_rng(0)
+    u_seq = rng.normal(size=(steps, case.m))
+    seen = []
+
+    def policy(k, w):
+        seen.append(w)
+        return u_seq[k]
+
+    us, ys = zoo.closed_loop(case, steps, policy, seed=4)
+    x = np.asarray(case.x0, dtype=float)
+    noise_rng = np.random.default_rng(4)
+    for t in range(steps + Ti):
+        y = C @ x
+        if case.noise is not None:
+            y = y + case.noise.sample(1, case.p, case.plant.dt, noise_rng)[0]
+        np.testing.assert_allclose(ys[t], y, rtol=0, atol=1e-12)
+        u = np.zeros(case.m) if t < Ti else u_seq[t - Ti]
+        np.testing.assert_array_equal(us[t], u)
+        x = A @ x + B @ u
+    for k, (u_ini, y_ini, y_ref) in enumerate(seen):
+        np.testing.assert_array_equal(u_ini, us[k : k + Ti])
+        np.testing.assert_array_equal(y_ini, ys[k : k + Ti])
+        np.testing.assert_array_equal(y_ref, case.reference_at(k))
