@@ -84,6 +84,9 @@ class ProxQPBackend(QPBackend):
         "threads": 1,
     }
 
+    #: proxsuite's primal infeasibility test on (:meth:`detect_primal_infeasibility`)
+    _detect_primal_inf = True
+
     option_checks = {
         "eps_abs": Option("real", low=0.0),
         "eps_rel": Option("real", low=0.0),
@@ -226,10 +229,10 @@ class ProxQPBackend(QPBackend):
         """Switch proxsuite's primal infeasibility test on (its default) or off from the next
         solve on.
 
-        The row screening's working sets of the ℓ1 dual are feasible whenever their warm
-        start is, yet proxsuite called such sets infeasible after 10-25 iterations
-        (docs/performance.md, "the tail of unstable-2x2"); off, a set runs to its solution
-        or its iteration limit.
+        The row screening's working sets and full problem of the ℓ1 dual are feasible (its
+        origin is), yet proxsuite called such sets infeasible after 10-25 iterations
+        (docs/performance.md, "the tail of unstable-2x2"), and a feasible full problem from
+        a cold start; off, a solve runs to its solution or its iteration limit.
 
         Parameters
         ----------
@@ -309,9 +312,7 @@ class ProxQPBackend(QPBackend):
     def _run(self) -> BackendResult:
         qp = self._qp
         # a tolerance no ray's residual reaches: the test never fires
-        qp.settings.eps_primal_inf = (
-            _EPS_INF if getattr(self, "_detect_primal_inf", True) else 1e-300
-        )
+        qp.settings.eps_primal_inf = _EPS_INF if self._detect_primal_inf else 1e-300
         with _OmpThreads(self.options["threads"]):
             if self.options["warm_start"] and self._warm is not None:
                 qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START

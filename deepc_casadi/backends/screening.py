@@ -367,12 +367,11 @@ class ScreenedBackend(QPBackend):
         moved = np.count_nonzero(now ^ last)
         return moved > self.restart * max(np.count_nonzero(now), 1)
 
-    def _predicted_move(self, pred_score, w_pred, w_prev) -> bool:
+    def _predicted_move(self, pred_score, w_pred, w_prev, act) -> bool:
         """Whether the screenable rows the prediction violates (``pred_score`` > 1, not active
-        now) and the active ones whose predicted multiplier changes sign outnumber
-        :attr:`restart` of the active ones."""
+        now) and the active ones (``act``, of the screenable rows) whose predicted multiplier
+        changes sign outnumber :attr:`restart` of the active ones."""
         r = self._rows
-        act = _active(w_prev[r])
         joins = np.count_nonzero((pred_score > 1.0 + 1e-9) & ~act)
         leaves = np.count_nonzero(act & (w_pred[r] * w_prev[r] <= 0.0))
         return joins + leaves > self.restart * max(np.count_nonzero(act), 1)
@@ -388,10 +387,8 @@ class ScreenedBackend(QPBackend):
             restart = self._moving and first
             warm = (x, y, np.zeros_like(w) if restart else w)
             self._full.warm_start(*warm)
-        switch = getattr(self._full, "detect_primal_infeasibility", None)
-        if switch is not None:
-            # proxsuite called a feasible full problem infeasible from a cold start too
-            switch(not self._feasible_start((P, q, self._Ad, b, self._Cd, l, u), warm))
+        # proxsuite called a feasible full problem infeasible from a cold start too
+        self._trust_infeasibility(self._full, (P, q, self._Ad, b, self._Cd, l, u), warm)
         res = self._full.solve(P, P_changed or self._P_dirty, q, b, l, u)
         self._P_dirty = False
         self.last_info = {"rounds": rounds, "rows": self._Cd.shape[0], "full": reason}
@@ -449,12 +446,13 @@ class ScreenedBackend(QPBackend):
             keep_v = np.zeros(vr.size, dtype=bool)
         else:
             x0, y0, w0 = self._prev
+            act = _active(w0[self._rows])
             if hint is not None and np.isfinite(hint[0]).all():
                 # the warm start stays the previous solution (feasible, right signs); with
                 # fixable variables (a dual with bounds) the rows near the previous solution
                 # join the predicted ones, since the set moves less than the prediction says
                 score, margin = self._closeness(hint[0], l, u), self.margin
-                self._moving = self._predicted_move(score, hint[2], w0)
+                self._moving = self._predicted_move(score, hint[2], w0, act)
                 if fixable:
                     prev = self._closeness(x0, l, u) * (self.margin / self.margin_previous)
                     score = np.maximum(score, prev)
@@ -462,7 +460,7 @@ class ScreenedBackend(QPBackend):
             else:
                 score, margin = self._closeness(x0, l, u), self.margin_previous
                 keep_v = self._near_vars(x0, y0, w0, q)
-            must = np.flatnonzero(_active(w0[self._rows]))
+            must = np.flatnonzero(act)
             if not fixable:
                 keep_v = np.ones(vr.size, dtype=bool)
         return self._rounds(P, q, b, l, u, (x0, y0, w0), score, margin, must, keep_v, fixable)
@@ -498,11 +496,16 @@ class ScreenedBackend(QPBackend):
             return False
         return not b.size or bool(_all(np.abs(A @ x - b) <= tol_b))
 
-    def _solve_qp(self, be, qp, warm) -> BackendResult:
-        """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
+    def _trust_infeasibility(self, be, qp, warm) -> None:
+        """The backend's primal infeasibility test off for a QP known feasible
+        (:meth:`_feasible_start`), on otherwise (backends without the switch: nothing)."""
         switch = getattr(be, "detect_primal_infeasibility", None)
         if switch is not None:
             switch(not self._feasible_start(qp, warm))
+
+    def _solve_qp(self, be, qp, warm) -> BackendResult:
+        """A set's QP by the crossover when it is on and wanted, else to the tolerance."""
+        self._trust_infeasibility(be, qp, warm)
         xo = self.crossover
         if xo is not None and xo.wanted():
             res = xo.solve(be, qp, warm)
