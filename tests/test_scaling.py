@@ -141,3 +141,25 @@ def test_screening_with_scaled_sets_gives_the_optimum():
                 sets.append("full" not in be.last_info)
     assert any(sets), "no step of the scaled screening was answered by a working set"
     assert backends[True]._eq is not None and backends[False]._eq is None
+
+
+@pytest.mark.parametrize(
+    "p_max, q_size, scaled",
+    [(1e-3, 1e-4, True), (1.0, 0.5, False), (1.0, 5.0, False), (0.2, 0.3, False), (1.0, 1e3, True)],
+)
+def test_cost_scale_only_when_far_from_one(p_max, q_size, scaled):
+    """A set's cost scale is ``1 / max(|DPD|, |Dq|)`` when that is at least COST_SCALE_FROM
+    away from 1 and 1 otherwise (both sides of 1, the Hessian's and the cost's part)."""
+    import dataclasses
+
+    from deepc_casadi.backends import scaling
+
+    P, _, A, _, C, _, _ = _badly_scaled_qp(5)
+    eq = dataclasses.replace(Equilibration.of(P, A, C), p_max=p_max)
+    cols, rows = np.arange(4), np.arange(6)
+    qw = np.full(4, q_size) / eq.D[cols]  # |D q| = q_size on every variable
+    c_full = 1.0 / max(p_max, q_size)
+    sc = eq.for_set(cols, rows, qw)
+    far = not (1.0 / scaling.COST_SCALE_FROM < c_full < scaling.COST_SCALE_FROM)
+    assert far == scaled, c_full  # the cases are on the sides they are meant for
+    assert sc.c == pytest.approx(c_full if scaled else 1.0, rel=1e-12)

@@ -25,6 +25,9 @@ __all__ = ["Equilibration", "SetScaling"]
 RUIZ_PASSES = 15
 #: cost scales kept within [1 / COST_CLAMP, COST_CLAMP]
 COST_CLAMP = 1e6
+#: a set's cost is scaled only when its scale is at least this factor away from 1: a large
+#: one saves proxsuite iterations, a mild one (~0.2) costs them (docs/performance.md)
+COST_SCALE_FROM = 8.0
 
 
 def _inv_sqrt_norms(M: np.ndarray, axis: int) -> np.ndarray:
@@ -94,8 +97,9 @@ class Equilibration:
     def for_set(self, cols, rows, q) -> SetScaling:
         """The scaling of the working set on variables ``cols`` and rows ``rows``: this
         equilibration restricted to it and a cost scale ``1 / max(|D P D|, |D q|)`` (the
-        whole Hessian's largest entry, the set's cost; clamped). Further Ruiz passes on the
-        set itself cost more than they saved (docs/performance.md).
+        whole Hessian's largest entry, the set's cost; clamped), or 1 when that is within a
+        factor :data:`COST_SCALE_FROM` of 1. Further Ruiz passes on the set itself cost more
+        than they saved (docs/performance.md).
 
         Parameters
         ----------
@@ -111,6 +115,8 @@ class Equilibration:
         D, e, E = self.D[cols], self.e, self.E[rows]
         top = max(self.p_max, float(np.abs(D * q).max(initial=0.0)))
         c = 1.0 if not (np.isfinite(top) and top > 0.0) else 1.0 / top
+        if 1.0 / COST_SCALE_FROM < c < COST_SCALE_FROM:
+            c = 1.0
         return SetScaling(D, e, E, float(np.clip(c, 1.0 / COST_CLAMP, COST_CLAMP)))
 
 
