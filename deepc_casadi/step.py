@@ -21,7 +21,7 @@ from .infeasibility import FarkasCertifier
 from .polish import ActiveSetPolisher
 from .problem import DeePCCost, symbol_for
 from .solution import Attempt, Certified, DeePCSolution
-from .tiny import TINY_WINDOW, l1_limit, window_scale
+from .tiny import TINY_WINDOW, L1Limit, window_scale
 
 __all__ = ["Stepper", "REUSED", "TINY"]
 
@@ -89,6 +89,7 @@ class Stepper:
         self._deadline = None  # clock.now() deadline of the current step, or None
         self._farkas_tried = False  # this step's infeasibility certificate was searched
         self._small = False  # this step's past window is tiny (deepc_casadi/tiny.py)
+        self._l1_limit = L1Limit()  # its LP, one HiGHS model kept between steps
         #: the last certified answer (for the sensitivities), None after a failed step
         self.last: Certified | None = None
         self._data_jac, self._data_jac_cache = None, (None, None)
@@ -100,11 +101,13 @@ class Stepper:
         self._repair_misses = 0  # failed repairs of the reused active set in a row
 
     def reset(self) -> None:
-        """Forget the active set, the reuse pacing and the solvers' warm starts."""
+        """Forget the active set, the reuse pacing, the solvers' warm starts and the ℓ1 limit's
+        model."""
         # the step counter paces the active-set retries: a run must not depend on earlier ones
         self._active, self._reuse_misses, self._step = None, 0, 0
         self._repair_misses = 0
         self.polisher.reset()
+        self._l1_limit.reset()
         for backend, _ in self.backends:
             backend.reset()
 
@@ -191,7 +194,7 @@ class Stepper:
         if self.spec.reg_g != "l1" or self._late():
             return None
         t0 = time.perf_counter()
-        limit = l1_limit(self.spec, prm, sl)
+        limit = self._l1_limit(self.spec, prm, sl)
         guess = None
         if limit is not None:
             g, g_side, sigma_side = limit

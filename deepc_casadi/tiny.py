@@ -6,16 +6,17 @@ dominate and the solvers' absolute tolerances (1e-9) are of the window's own siz
 ℓ1 dual is answered by a ν at which no ``|Mᵀν| <= λ_g`` row is active (``g = 0``, all of
 ``y_ini`` put into ``σ``, 10²–10⁴ times the optimum). The limit problem
 ``min λ_g‖g‖₁ + λ_y‖σ‖₁, Up g = u_ini, Yp g - σ = y_ini`` is positively homogeneous, so it is
-solved at unit scale (the window divided by ``α``, HiGHS); its support is a guess of the
-QP's active set, which the active-set polish turns into the exact KKT point of the full QP
-(tracking, bounds and all) and the checks certify or refuse like any other answer.
+solved at unit scale (the window divided by ``α``, HiGHS through highspy); its support is a
+guess of the QP's active set, which the active-set polish turns into the exact KKT point of
+the full QP (tracking, bounds and all) and the checks certify or refuse like any other answer.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
-__all__ = ["TINY_WINDOW", "window_scale", "l1_limit"]
+__all__ = ["TINY_WINDOW", "L1Limit", "window_scale", "l1_limit"]
 
 #: largest window entry, relative to its channel's data scale, that counts as tiny
 TINY_WINDOW = 1e-5
@@ -46,7 +47,7 @@ def window_scale(params: np.ndarray, sl: dict, u_sc: np.ndarray, y_sc: np.ndarra
 
 def l1_limit(spec, params: np.ndarray, sl: dict):
     """The ℓ1 limit of a window (module docstring), or None when it is unbounded or HiGHS
-    fails.
+    fails; a one-off :class:`L1Limit` (no model kept between calls).
 
     The limit keeps the tracking cost's gradient at ``g = 0`` (``-2 Yfᵀ Q y_ref - 2 Ufᵀ R
     u_ref``, linear, so the limit stays homogeneous in the window): a small past window with
@@ -72,29 +73,122 @@ def l1_limit(spec, params: np.ndarray, sl: dict):
         ``±1`` on the entries taken as active with that sign (``-1``: ``g_i < 0``), 0 else.
     None
         When the limit is unbounded or HiGHS does not solve it.
-    """
-    from scipy.optimize import linprog  # only on a failed step
 
-    lam_g, lam_y = float(params[sl["lambda_g"]][0]), float(params[sl["lambda_y"]][0])
-    Nc, ku, ks = spec.Up.shape[1], spec.Up.shape[0], spec.Yp.shape[0]
-    rhs = np.concatenate([params[sl["u_ini"]], params[sl["y_ini"]]])
-    alpha = float(np.abs(rhs).max(initial=0.0))
-    if not alpha > 0.0:
-        return None  # a zero past window: no direction to scale to
-    N = spec.N
-    Qb, Rb = np.kron(np.eye(N), spec.Q), np.kron(np.eye(N), spec.R)
-    d = -2.0 * (spec.Yf.T @ (Qb @ params[sl["y_ref"]]) + spec.Uf.T @ (Rb @ params[sl["u_ref"]]))
-    w_s = lam_y if spec.reg_y == "l1" else 0.0
-    c = np.concatenate([lam_g + d, lam_g - d, np.full(2 * ks, w_s)])
-    I, Z = np.eye(ks), np.zeros((ku, 2 * ks))
-    A = np.block([[spec.Up, -spec.Up, Z], [spec.Yp, -spec.Yp, -I, I]])
-    out = linprog(c, A_eq=A, b_eq=rhs / alpha, bounds=(0.0, None), method="highs")
-    if out.status != 0:
-        return None  # unbounded: the reference pulls harder than λ_g, curvature matters
-    x, rc = out.x * alpha, np.asarray(out.lower.marginals)  # reduced costs: tight where 0
-    tight = (x > 1e-9 * max(x.max(initial=0.0), 1e-300)) | (rc <= 1e-7 * (np.abs(c) + lam_g))
-    side = tight[:Nc].astype(float) - tight[Nc : 2 * Nc]
-    sigma_side = tight[2 * Nc : 2 * Nc + ks].astype(float) - tight[2 * Nc + ks :]
-    if spec.reg_y != "l1":
-        sigma_side[:] = 0.0
-    return x[:Nc] - x[Nc : 2 * Nc], side, sigma_side
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from deepc_casadi import DeePC
+    >>> from deepc_casadi.tiny import l1_limit
+    >>> from plants import zoo
+    >>> case = zoo.build("tiny-windows")
+    >>> ctrl = DeePC(**case.deepc_kwargs("l1"))
+    >>> sl = ctrl.spec.param_slices()
+    >>> p = np.zeros(ctrl.spec.n_params)
+    >>> u_ini, y_ini, y_ref = case.windows[0]
+    >>> p[sl["u_ini"]], p[sl["y_ini"]] = u_ini.ravel(), y_ini.ravel()
+    >>> p[sl["lambda_g"]], p[sl["lambda_y"]] = ctrl.lambda_g, ctrl.lambda_y
+    >>> g, g_side, sigma_side = l1_limit(ctrl.spec, p, sl)
+    >>> bool(np.all(g_side[g > 0] == 1.0))
+    True
+    """
+    return L1Limit()(spec, params, sl)
+
+
+class L1Limit:
+    """The ℓ1 limit LP of one problem in one HiGHS model kept between calls.
+
+    The LP's matrix is the data's (``Up``, ``Yp``); a call changes its costs (references,
+    weights) and right-hand side (the window) and re-solves from the previous basis: in a
+    closed loop that answers the limit in ~1/5 of a new model's time (docs/performance.md).
+    A new data set (another ``Up`` or ``Yp``) builds a new model. :meth:`reset` drops the
+    model, so that a run does not depend on the bases of earlier ones (a degenerate LP's
+    vertex may).
+    """
+
+    def __init__(self) -> None:
+        self._highs = None
+        self._data: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Drop the model and its basis."""
+        self._highs = self._data = None
+
+    def _model(self, Up: np.ndarray, Yp: np.ndarray, c: np.ndarray, rhs: np.ndarray):
+        """The kept model when it is of this data (its costs and right-hand side set), a new
+        one otherwise."""
+        h, data = self._highs, self._data
+        if h is not None and np.array_equal(data[0], Up) and np.array_equal(data[1], Yp):
+            n_col, n_row = c.size, rhs.size
+            h.changeColsCost(n_col, np.arange(n_col, dtype=np.int32), c)
+            h.changeRowsBounds(n_row, np.arange(n_row, dtype=np.int32), rhs, rhs)
+            return h
+        import highspy
+
+        ku, ks = Up.shape[0], Yp.shape[0]
+        I, Z = np.eye(ks), np.zeros((ku, 2 * ks))
+        A = sp.csc_matrix(np.block([[Up, -Up, Z], [Yp, -Yp, -I, I]]))
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = c.size, rhs.size
+        lp.col_cost_, lp.col_lower_ = c, np.zeros(c.size)
+        lp.col_upper_ = np.full(c.size, highspy.kHighsInf)
+        lp.row_lower_, lp.row_upper_ = rhs, rhs
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_ = A.indptr, A.indices
+        lp.a_matrix_.value_ = A.data
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        # the re-solves start from the last basis; presolve would only rebuild it
+        h.setOptionValue("presolve", "off")
+        h.passModel(lp)
+        self._highs, self._data = h, (Up.copy(), Yp.copy())
+        return h
+
+    def __call__(self, spec, params: np.ndarray, sl: dict):
+        """The limit of this window: as :func:`l1_limit`.
+
+        Parameters
+        ----------
+        spec : ProblemSpec
+            The problem (``reg_g = "l1"``).
+        params : ndarray
+            The step's parameter vector; ``sl`` its slices.
+        sl : dict
+            ``ProblemSpec.param_slices()``.
+
+        Returns
+        -------
+        tuple of ndarray or None
+            ``(g, g_side, sigma_side)`` as :func:`l1_limit`.
+        """
+        import highspy
+
+        lam_g, lam_y = float(params[sl["lambda_g"]][0]), float(params[sl["lambda_y"]][0])
+        Nc, ks = spec.Up.shape[1], spec.Yp.shape[0]
+        rhs = np.concatenate([params[sl["u_ini"]], params[sl["y_ini"]]])
+        alpha = float(np.abs(rhs).max(initial=0.0))
+        if not alpha > 0.0:
+            return None  # a zero past window: no direction to scale to
+        # the tracking gradient at g = 0, one (N, p) / (N, m) block product per weight
+        N = spec.N
+        q_y = (params[sl["y_ref"]].reshape(N, -1) @ spec.Q.T).reshape(-1)
+        q_u = (params[sl["u_ref"]].reshape(N, -1) @ spec.R.T).reshape(-1)
+        d = -2.0 * (spec.Yf.T @ q_y + spec.Uf.T @ q_u)
+        w_s = lam_y if spec.reg_y == "l1" else 0.0
+        c = np.concatenate([lam_g + d, lam_g - d, np.full(2 * ks, w_s)])
+        h = self._model(spec.Up, spec.Yp, c, rhs / alpha)
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            # unbounded: the reference pulls harder than λ_g, curvature matters; a model in
+            # an unknown state is not kept
+            if h.getModelStatus() != highspy.HighsModelStatus.kUnbounded:
+                self.reset()
+            return None
+        sol = h.getSolution()
+        x, rc = np.asarray(sol.col_value) * alpha, np.asarray(sol.col_dual)
+        # reduced costs: tight where 0
+        tight = (x > 1e-9 * max(x.max(initial=0.0), 1e-300)) | (rc <= 1e-7 * (np.abs(c) + lam_g))
+        side = tight[:Nc].astype(float) - tight[Nc : 2 * Nc]
+        sigma_side = tight[2 * Nc : 2 * Nc + ks].astype(float) - tight[2 * Nc + ks :]
+        if spec.reg_y != "l1":
+            sigma_side[:] = 0.0
+        return x[:Nc] - x[Nc : 2 * Nc], side, sigma_side

@@ -68,3 +68,55 @@ def test_tiny_windows_are_answered_from_the_limit(k):
     sol = DeePC(**case.deepc_kwargs("l1")).solve(*case.windows[k])
     assert sol.status == "solved" and sol.info["solver"] == TINY
     assert sol.info["times"]["l1_limit"] > 0.0
+
+
+def _limit_lp(ctrl, p, sl):
+    """The limit LP written out (``g = g⁺ - g⁻``, ``σ = σ⁺ - σ⁻``, unit scale): costs,
+    equality matrix and right-hand side, and the window's scale."""
+    s = ctrl.spec
+    kq, kr = np.kron(np.eye(s.N), s.Q), np.kron(np.eye(s.N), s.R)
+    d = -2.0 * (s.Yf.T @ (kq @ p[sl["y_ref"]]) + s.Uf.T @ (kr @ p[sl["u_ref"]]))
+    ks = s.Yp.shape[0]
+    c = np.r_[ctrl.lambda_g + d, ctrl.lambda_g - d, np.full(2 * ks, ctrl.lambda_y)]
+    Z, I = np.zeros((s.Up.shape[0], 2 * ks)), np.eye(ks)
+    A = np.block([[s.Up, -s.Up, Z], [s.Yp, -s.Yp, -I, I]])
+    rhs = np.r_[p[sl["u_ini"]], p[sl["y_ini"]]]
+    al = np.abs(rhs).max()
+    return c, A, rhs / al, al, d
+
+
+def test_the_kept_model_answers_as_a_new_one_and_is_dropped_by_reset():
+    """The limit from the model kept between calls (costs and window changed, the last basis
+    kept) has the value of scipy's linprog on the same LP, call after call; the same window
+    twice takes no simplex iteration; reset drops the model; other data build a new one."""
+    from scipy.optimize import linprog
+
+    from deepc_casadi.tiny import L1Limit
+
+    case = zoo.build("tiny-windows")
+    ctrl = DeePC(**case.deepc_kwargs("l1"))
+    s = ctrl.spec
+    limit = L1Limit()
+    rng = np.random.default_rng(0)
+    for k, window in enumerate(case.windows):
+        p, sl = _params(ctrl, window)
+        # a reference whose pull changes the LP's costs by up to half of λ_g (bounded)
+        p[sl["y_ref"]] = rng.normal(size=p[sl["y_ref"]].size)
+        pull = np.abs(_limit_lp(ctrl, p, sl)[4]).max()
+        p[sl["y_ref"]] *= 0.5 * k / (len(case.windows) - 1) * ctrl.lambda_g / pull
+        g, _, _ = limit(s, p, sl)
+        c, A, rhs, al, d = _limit_lp(ctrl, p, sl)
+        ref = linprog(c, A_eq=A, b_eq=rhs, method="highs")
+        assert ref.status == 0
+        sigma = s.Yp @ g - p[sl["y_ini"]]
+        value = ctrl.lambda_g * np.abs(g).sum() + d @ g + ctrl.lambda_y * np.abs(sigma).sum()
+        assert value == pytest.approx(al * ref.fun, rel=1e-9)
+    kept = limit._highs
+    limit(s, p, sl)
+    assert limit._highs is kept and kept.getInfo().simplex_iteration_count == 0
+    limit.reset()
+    assert limit._highs is None
+    limit(s, p, sl)
+    other = DeePC(**zoo.build("tiny-windows", seed=5).deepc_kwargs("l1")).spec
+    limit(other, p, sl)
+    assert limit._highs is not kept and np.array_equal(limit._data[0], other.Up)
