@@ -13,6 +13,7 @@ the full QP (tracking, bounds and all) and the checks certify or refuse like any
 
 from __future__ import annotations
 
+import highspy
 import numpy as np
 import scipy.sparse as sp
 
@@ -122,8 +123,6 @@ class L1Limit:
             h.changeColsCost(n_col, np.arange(n_col, dtype=np.int32), c)
             h.changeRowsBounds(n_row, np.arange(n_row, dtype=np.int32), rhs, rhs)
             return h
-        import highspy
-
         ku, ks = Up.shape[0], Yp.shape[0]
         I, Z = np.eye(ks), np.zeros((ku, 2 * ks))
         A = sp.csc_matrix(np.block([[Up, -Up, Z], [Yp, -Yp, -I, I]]))
@@ -160,8 +159,6 @@ class L1Limit:
         tuple of ndarray or None
             ``(g, g_side, sigma_side)`` as :func:`l1_limit`.
         """
-        import highspy
-
         lam_g, lam_y = float(params[sl["lambda_g"]][0]), float(params[sl["lambda_y"]][0])
         Nc, ks = spec.Up.shape[1], spec.Yp.shape[0]
         rhs = np.concatenate([params[sl["u_ini"]], params[sl["y_ini"]]])
