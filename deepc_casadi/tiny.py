@@ -126,19 +126,29 @@ class L1Limit:
         ku, ks = Up.shape[0], Yp.shape[0]
         I, Z = np.eye(ks), np.zeros((ku, 2 * ks))
         A = sp.csc_matrix(np.block([[Up, -Up, Z], [Yp, -Yp, -I, I]]))
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = c.size, rhs.size
-        lp.col_cost_, lp.col_lower_ = c, np.zeros(c.size)
-        lp.col_upper_ = np.full(c.size, highspy.kHighsInf)
-        lp.row_lower_, lp.row_upper_ = rhs, rhs
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_, lp.a_matrix_.index_ = A.indptr, A.indices
-        lp.a_matrix_.value_ = A.data
+        n_col = c.size
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         # the re-solves start from the last basis; presolve would only rebuild it
         h.setOptionValue("presolve", "off")
-        h.passModel(lp)
+        # the arrays' overload: a HighsLp's fields cost ~2 ms to fill on 577 columns
+        h.passModel(
+            n_col,
+            rhs.size,
+            A.nnz,
+            int(highspy.MatrixFormat.kColwise),
+            int(highspy.ObjSense.kMinimize),
+            0.0,
+            c,
+            np.zeros(n_col),
+            np.full(n_col, highspy.kHighsInf),
+            rhs,
+            rhs,
+            A.indptr.astype(np.int32),
+            A.indices.astype(np.int32),
+            A.data,
+            np.zeros(n_col, dtype=np.int32),  # every column continuous
+        )
         self._highs, self._data = h, (Up.copy(), Yp.copy())
         return h
 
