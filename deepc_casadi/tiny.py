@@ -73,7 +73,8 @@ def l1_limit(spec, params: np.ndarray, sl: dict):
     g_side, sigma_side : ndarray
         ``±1`` on the entries taken as active with that sign (``-1``: ``g_i < 0``), 0 else.
     None
-        When the limit is unbounded or HiGHS does not solve it.
+        When the limit is unbounded or HiGHS does not solve it, or the past window is zero
+        and a cost of the LP negative (a zero window with no such cost has ``g = 0``).
 
     Examples
     --------
@@ -173,8 +174,6 @@ class L1Limit:
         Nc, ks = spec.Up.shape[1], spec.Yp.shape[0]
         rhs = np.concatenate([params[sl["u_ini"]], params[sl["y_ini"]]])
         alpha = float(np.abs(rhs).max(initial=0.0))
-        if not alpha > 0.0:
-            return None  # a zero past window: no direction to scale to
         # the tracking gradient at g = 0, one (N, p) / (N, m) block product per weight
         N = spec.N
         q_y = (params[sl["y_ref"]].reshape(N, -1) @ spec.Q.T).reshape(-1)
@@ -182,16 +181,23 @@ class L1Limit:
         d = -2.0 * (spec.Yf.T @ q_y + spec.Uf.T @ q_u)
         w_s = lam_y if spec.reg_y == "l1" else 0.0
         c = np.concatenate([lam_g + d, lam_g - d, np.full(2 * ks, w_s)])
-        h = self._model(spec.Up, spec.Yp, c, rhs / alpha)
-        h.run()
-        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            # unbounded: the reference pulls harder than λ_g, curvature matters; a model in
-            # an unknown state is not kept
-            if h.getModelStatus() != highspy.HighsModelStatus.kUnbounded:
-                self.reset()
-            return None
-        sol = h.getSolution()
-        x, rc = np.asarray(sol.col_value) * alpha, np.asarray(sol.col_dual)
+        if not alpha > 0.0:
+            # a zero past window: the LP's right-hand side is 0, so x = 0 is optimal when no
+            # cost is negative (reduced costs c, dual 0); otherwise it may be unbounded
+            if np.any(c < 0.0):
+                return None
+            x, rc = np.zeros(c.size), c
+        else:
+            h = self._model(spec.Up, spec.Yp, c, rhs / alpha)
+            h.run()
+            if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+                # unbounded: the reference pulls harder than λ_g, curvature matters; a model
+                # in an unknown state is not kept
+                if h.getModelStatus() != highspy.HighsModelStatus.kUnbounded:
+                    self.reset()
+                return None
+            sol = h.getSolution()
+            x, rc = np.asarray(sol.col_value) * alpha, np.asarray(sol.col_dual)
         # reduced costs: tight where 0
         tight = (x > 1e-9 * max(x.max(initial=0.0), 1e-300)) | (rc <= 1e-7 * (np.abs(c) + lam_g))
         side = tight[:Nc].astype(float) - tight[Nc : 2 * Nc]

@@ -52,10 +52,21 @@ def test_the_limit_is_homogeneous_and_optimal():
     )
 
 
-def test_a_zero_past_window_has_no_limit_and_scales_are_relative():
+def test_a_zero_past_window_has_the_zero_limit_unless_the_reference_pulls():
+    """A zero past window with no reference: the limit is g = 0 with nothing tight, and the
+    controller answers it from there with cost 0 (the closed form: g = 0 costs nothing and no
+    cost is negative); a reference that makes an LP cost negative: no limit (the LP with a
+    zero right-hand side may be unbounded). Scales are relative to the channels'."""
     case = zoo.build("at-rest", offsets=(0.0,))
     ctrl = DeePC(**case.deepc_kwargs("l1"))
     p, sl = _params(ctrl, case.windows[0])
+    g, side, sigma_side = l1_limit(ctrl.spec, p, sl)
+    assert not g.any() and not side.any() and not sigma_side.any()
+    sol = ctrl.solve(*case.windows[0])
+    assert sol.status == "solved" and sol.info["solver"] == TINY
+    assert sol.cost == pytest.approx(0.0, abs=1e-12) and np.abs(sol.u).max() <= 1e-12
+    p[sl["y_ref"]] = 1e3
+    assert np.any(_limit_lp(ctrl, p, sl)[0] < 0.0)  # the reference makes a cost negative
     assert l1_limit(ctrl.spec, p, sl) is None
     sc = (np.ones(ctrl.spec.m), np.full(ctrl.spec.p, 1e-9))
     p[sl["y_ini"]] = 1e-12
@@ -81,7 +92,7 @@ def _limit_lp(ctrl, p, sl):
     Z, I = np.zeros((s.Up.shape[0], 2 * ks)), np.eye(ks)
     A = np.block([[s.Up, -s.Up, Z], [s.Yp, -s.Yp, -I, I]])
     rhs = np.r_[p[sl["u_ini"]], p[sl["y_ini"]]]
-    al = np.abs(rhs).max()
+    al = np.abs(rhs).max() or 1.0  # a zero window stays zero
     return c, A, rhs / al, al, d
 
 
