@@ -123,6 +123,32 @@ class _ReducedLU:
         return out
 
 
+class _KKTProducts:
+    """Products with the KKT matrix ``[[P, Eᵀ], [E, 0]]`` of an active set (``E``: the
+    equalities, then the rows active at their upper, then at their lower bound) from ``P``,
+    ``A`` and ``C`` themselves, without forming it."""
+
+    def __init__(self, P, A, C, up, dn) -> None:
+        self.P, self.A, self.C, self.up, self.dn = P, A, C, up, dn
+        self.n_up = int(np.count_nonzero(up))
+
+    def dot(self, v: np.ndarray) -> np.ndarray:
+        """``K v`` for one vector or several (columns)."""
+        P, A, C = self.P, self.A, self.C
+        n, n_eq = P.shape[0], A.shape[0]
+        x, y, lam = v[:n], v[n : n + n_eq], v[n + n_eq :]
+        w = np.zeros((C.shape[0],) + v.shape[1:])
+        w[self.up] = lam[: self.n_up]
+        w[self.dn] = lam[self.n_up :]
+        top = P.dot(x) + C.T.dot(w)
+        if n_eq:
+            top += A.T.dot(y)
+        Cx = C.dot(x)
+        return np.concatenate([top, A.dot(x), Cx[self.up], Cx[self.dn]])
+
+    __matmul__ = dot
+
+
 class ActiveSetPolisher:
     """Exact KKT solve on the active set of ``min ½xᵀPx + qᵀx, Ax = b, lo <= Cx <= hi``.
 
@@ -162,15 +188,17 @@ class ActiveSetPolisher:
             self._cache.move_to_end(key)
             return hit
         n = P.shape[0]
+        k = self.A.shape[0] + int(np.count_nonzero(up)) + int(np.count_nonzero(dn))
+        lu = self._bordered(key[0], n, up, dn, n + k)
+        if lu is not None:
+            # its solves need only products with the KKT matrix: writing the dense matrix
+            # (2.5 MB on two-tank) cost more than the bordered factorization
+            return self._keep(key, (_KKTProducts(P, self.A, self.C, up, dn), lu))
         E = np.vstack([self.A, self.C[up], self.C[dn]])
-        k = E.shape[0]
         K = np.zeros((n + k, n + k))
         K[:n, :n] = P
         K[:n, n:] = E.T
         K[n:, :n] = E
-        lu = self._bordered(key[0], n, up, dn, K.shape[0])
-        if lu is not None:
-            return self._keep(key, (K, lu))
         # plain LU when the KKT matrix is regular (LICQ holds on the active set); a regularized
         # one (OSQP's polish) plus iterative refinement on the exact system otherwise. A fixed
         # regularization is not harmless: with λ = 1e2 and λ_y = 1e4 it left equality

@@ -137,3 +137,22 @@ def test_the_polisher_borders_a_nearby_set_and_polishes_the_same_point(monkeypat
     for a, b_ in zip(results[0], results[1], strict=True):
         np.testing.assert_allclose(a, b_, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(results[0][0], x, atol=1e-10)
+
+
+@pytest.mark.parametrize("n_eq", [0, 3])
+def test_kkt_products_equal_the_dense_kkt_matrix(n_eq):
+    """The bordered sets' KKT products (no dense matrix formed) equal those of the KKT
+    matrix written out in the polisher's row order, for one vector and for several."""
+    rng = np.random.default_rng(n_eq)
+    n, n_in = 12, 20
+    F = rng.normal(size=(n, n))
+    P, A, C = F @ F.T, rng.normal(size=(n_eq, n)), rng.normal(size=(n_in, n))
+    up, dn = np.zeros(n_in, dtype=bool), np.zeros(n_in, dtype=bool)
+    up[[1, 4, 9]], dn[[0, 7]] = True, True
+    E = np.vstack([A, C[up], C[dn]])
+    k = E.shape[0]
+    K = np.block([[P, E.T], [E, np.zeros((k, k))]])
+    ops = polish._KKTProducts(P, A, C, up, dn)
+    v, V = rng.normal(size=n + k), rng.normal(size=(n + k, 4))
+    np.testing.assert_allclose(ops.dot(v), K @ v, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(ops @ V, K @ V, rtol=1e-13, atol=1e-13)
