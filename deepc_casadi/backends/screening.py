@@ -535,9 +535,10 @@ class ScreenedBackend(QPBackend):
                 be = self._by_size[W.size] = made or self._factory(W.size)
             Vs = np.sort(V)
             fixed = Vs.size < x0.size
-            Pw = self._Pfull[np.ix_(Vs, Vs)] if fixed else self._Pfull
+            # row then column gathers: np.ix_'s 2-d fancy index costs 3x more on these sizes
+            Pw = self._Pfull[Vs][:, Vs] if fixed else self._Pfull
             Aw = self._Ad[:, Vs] if fixed else self._Ad
-            Cw = self._Cd[np.ix_(W, Vs)] if fixed else self._Cd[W]
+            Cw = self._Cd[W][:, Vs] if fixed else self._Cd[W]
             warm = None
             if not cold:
                 restart = rounds == 1 and self._moving
