@@ -45,6 +45,11 @@ __all__ = ["ScreenedBackend"]
 
 _all, _any = np.logical_and.reduce, np.logical_or.reduce
 
+#: after steps answered by every row (or the full problem), a step's first working set is
+#: every row too, but every WIDE_RETRY-th such step, which tries a smaller set again, and as
+#: long as such wide starts took no more iterations than those smaller ones
+WIDE_RETRY = 4
+
 
 def _active(w: np.ndarray) -> np.ndarray:
     """Rows with a multiplier that is not round-off (proxsuite leaves ~1e-12 on inactive rows;
@@ -149,6 +154,9 @@ class ScreenedBackend(QPBackend):
         self.restart = float(restart)
         self._last_active = None  # active rows of the solution the last step started from
         self._moving = False
+        self._wide_steps = 0  # steps in a row answered by every row (or the full problem)
+        # mean iterations of the steps after such a step, started small [0] or wide [1]
+        self._start_iters: list[float | None] = [None, None]
         self._full = factory(None) if full is None else full
         self.name = self._full.name
         self._by_size: dict[int, QPBackend] = {}
@@ -293,6 +301,8 @@ class ScreenedBackend(QPBackend):
         self._prev = None
         self._hint = None
         self._last_active = None
+        self._wide_steps = 0
+        self._start_iters = [None, None]
         self._full.reset()
 
     def _closeness(self, x, l, u) -> np.ndarray:
@@ -393,6 +403,21 @@ class ScreenedBackend(QPBackend):
         self._P_dirty = False
         self.last_info = {"rounds": rounds, "rows": self._Cd.shape[0], "full": reason}
         return res
+
+    def _start_wide(self) -> bool:
+        """Whether this step's first working set is every row: after steps that needed every
+        row, but every WIDE_RETRY-th one, and while such wide starts took no more iterations
+        on average than the small ones."""
+        small, wide = self._start_iters
+        return self._wide_steps % WIDE_RETRY != 0 and (
+            small is None or wide is None or wide <= small
+        )
+
+    def _count_start(self, wide: bool, iters: int) -> None:
+        """A step after one that needed every row took ``iters`` iterations, started wide or
+        small: the running mean of its kind (halved weight per step)."""
+        old = self._start_iters[wide]
+        self._start_iters[wide] = float(iters) if old is None else 0.5 * (old + iters)
 
     def _out_of_time(self, x, y, w, rounds: int, iters: int) -> BackendResult:
         """The last reduced solution as a failed result: the deadline stopped the rounds."""
@@ -521,11 +546,13 @@ class ScreenedBackend(QPBackend):
             keep_v = np.ones_like(keep_v)  # a QP of no variable is not one for the solver
         iters, solved_any = 0, False
         cold = score is None  # the first round without a warm start
+        after_wide, start_wide = self._wide_steps > 0, self._start_wide()
         for rounds in range(1, self.max_rounds + 1):
             if solved_any and self._late():
                 return self._out_of_time(x0, y0, w0, rounds - 1, iters)
             V = np.concatenate([self._free, self._vars[keep_v]])
-            W = self._pick(score, must, margin, keep_v)
+            # after a step that needed every row, the first round may take them all (WIDE_RETRY)
+            W = self._pick(None if rounds == 1 and start_wide else score, must, margin, keep_v)
             if W is None:
                 break
             be = self._by_size.get(W.size)
@@ -562,6 +589,10 @@ class ScreenedBackend(QPBackend):
             bad_v = self._fixed_multipliers(x, r.y, w, q, keep_v)
             if not (bad.any() or bad_v.any()):
                 self._prev = (x, r.y, w)
+                every = W.size == self._rows.size + self._always_free.size + int(keep_v.sum())
+                self._wide_steps = self._wide_steps + 1 if every else 0
+                if after_wide:
+                    self._count_start(start_wide, iters)
                 info = {"rounds": rounds, "rows": int(W.size)}
                 if self._vars.size:
                     info["variables"] = int(Vs.size)
@@ -587,5 +618,10 @@ class ScreenedBackend(QPBackend):
         reason = "working set did not settle"
         res = self._solve_full(P, False, q, b, l, u, rounds, reason, first=not solved_any)
         res.iterations += iters
+        # without variables to fix the full problem is every row; with them, sets that did
+        # not settle say nothing of the next step's (rocket-like's windows: +15 % counted)
+        self._wide_steps = 0 if self._vars.size else self._wide_steps + 1
+        if after_wide:
+            self._count_start(start_wide, res.iterations)
         self._prev = (res.x, res.y, res.w) if res.ok else None
         return res
