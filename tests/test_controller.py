@@ -496,11 +496,15 @@ def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
     assert sum(n < n_rows for n in used) >= 3, used
 
 
-def test_l1_screening_prediction_is_used_and_exact(paper_data):
+def test_l1_screening_prediction_is_used_and_exact(paper_data, monkeypatch):
     """With active-set reuse on, the controller hands the screening the KKT point of the
     previous active set (a prediction) and the working set is picked around it; the answers
     equal the unscreened solve, also when the prediction is wrong (another window's point),
     which costs rounds, never correctness."""
+    from deepc_casadi.backends import screening
+
+    # the working sets under test, not the wide start after a full solve (its own test)
+    monkeypatch.setattr(screening, "WIDE_RETRY", 1)
     _, u, y = paper_data
     kw = dict(reg_g="l1", reg_y="l1", fallback_solver=None)
     scr, full = DeePC(u, y, **kw), DeePC(u, y, **kw, solver_options={"screening": False})

@@ -616,6 +616,8 @@ class ScreenedBackend(QPBackend):
         if solved_any and self._late():
             return self._out_of_time(x0, y0, w0, rounds, iters)
         reason = "working set did not settle"
+        if start_wide and not solved_any:
+            reason = "every row, as the last step needed"
         res = self._solve_full(P, False, q, b, l, u, rounds, reason, first=not solved_any)
         res.iterations += iters
         # without variables to fix the full problem is every row; with them, sets that did
