@@ -451,9 +451,14 @@ def _windows(u, y, starts, Ti=2):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("bounded", [False, True], ids=["free", "bounds"])
-def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded):
+def test_l1_screening_equals_full_problem_and_reference(paper_data, bounded, monkeypatch):
     """The screened ℓ1 dual (working set of rows, all rows checked) gives the optimum of the
     full problem: same cost as the unscreened solve and as the cvxpy reference."""
+    from deepc_casadi.backends import screening
+
+    # the working sets under test: after these independent windows' full solves the wide
+    # start (tests/test_screening_wide.py) would solve every row
+    monkeypatch.setattr(screening, "WIDE_RETRY", 1)
     _, u, y = paper_data
     kw = dict(T_ini=2, horizon=12, reg_g="l1", reg_y="l1")
     if bounded:
