@@ -81,7 +81,8 @@ class SolverSettings:
         ``reuse_retry_every`` steps (a miss costs a KKT solve), >= 1.
     reuse_retry_every : int
         The spacing of those tries, >= 1. A backend that picks its working set from the
-        missed point (the ℓ1 row screening) tries every step.
+        missed point (the ℓ1 row screening) tries every step, but on tiny windows (answered
+        by their ℓ1 limit before the solver).
     reuse_repair_steps : int
         Primal-dual active-set steps (a KKT solve each: violated rows join, wrong-signed
         ones leave) from the reused active set when its own point fails, >= 0. Paced like

@@ -308,7 +308,9 @@ class Stepper:
     def _reuse(self, backend, q, b, lo, hi, times: dict) -> Attempt | None:
         """The previous solved step's active set, when its KKT point passes every check."""
         st = self.settings
-        predicts = getattr(backend, "uses_prediction", False)
+        # a tiny window's step is answered by its ℓ1 limit before the solver: no prediction
+        # for the row screening to use, so the reuse is paced as for any other solver
+        predicts = getattr(backend, "uses_prediction", False) and not self._small
         if not (
             st.reuse_active_set
             and self._active is not None

@@ -92,3 +92,25 @@ def test_the_closed_loop_answers_are_the_same_with_and_without_the_steps():
             us[t] = sols[0].u[0]
         x = A @ x + B @ us[t]
     assert reused[0] > reused[1] + 5, reused
+
+
+def test_tiny_windows_pace_the_reuse_and_answer_as_without_it():
+    """rocket-like's closed loop is answered by the ℓ1 limit of its tiny windows, before the
+    row screening that would use the reuse's prediction: the reuse is paced (tried on fewer
+    steps than there are), and every step has the cost of a controller without the reuse."""
+    case = zoo.build("rocket-like")
+    ctrl = DeePC(**case.deepc_kwargs("l1"))
+    plain = DeePC(**case.deepc_kwargs("l1"))
+    plain.reuse_active_set = False
+    tried, steps = [0], 16
+
+    def policy(k, window):
+        sol, ref = ctrl.solve(*window), plain.solve(*window)
+        assert sol.solved and ref.solved, (sol.status, ref.status)
+        assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+        tried[0] += sol.info["times"].get("kkt_reuse", 0.0) > 0.0
+        return sol.u[0]
+
+    zoo.closed_loop(case, steps, policy)
+    st = ctrl.settings
+    assert tried[0] <= st.reuse_max_misses + steps // st.reuse_retry_every + 1, tried[0]
