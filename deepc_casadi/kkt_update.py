@@ -71,6 +71,8 @@ class BorderedLU:
 
     #: the unit-row variables are not set exactly by a solve (the polisher sets them)
     sets_unit_rows = False
+    #: not a base for further bordering (its solves are not one LU's)
+    sets = None
 
     def __init__(self, base, base_sets, up, dn, C: np.ndarray, n: int, n_eq: int) -> None:
         up0, dn0 = base_sets

@@ -25,7 +25,7 @@ __all__ = ["ActiveSetPolisher"]
 #: by bordering that factorization (:mod:`.kkt_update`) instead of a new LU
 BORDER_MAX_MOVE = 0.125
 #: ... when its KKT matrix has at least this many rows: below, a new LU costs less than the
-#: bordering's gathers and extra solves (the paper system's ~110 rows: +30 % per polish)
+#: bordering's gathers and extra solves (docs/performance.md, session 31)
 BORDER_MIN_SIZE = 200
 
 # the ufuncs' reductions called directly (axis=None: over every element): ndarray.max and
@@ -59,6 +59,10 @@ class _ReducedLU:
     The ℓ1 dual's bound multipliers at 0 are most of its active rows: its KKT systems are
     ~2-3x smaller this way (docs/performance.md, "The zoo").
     """
+
+    #: ``(up, dn)`` of an exact factorization that nearby sets are bordered from (the
+    #: polisher sets it), None otherwise
+    sets = None
 
     def __init__(self, K, n, ev, er, ce, Kmax) -> None:
         self.ev, self.er, self.ce = ev, er, ce
@@ -192,7 +196,7 @@ class ActiveSetPolisher:
         lu = self._bordered(key[0], n, up, dn, n + k)
         if lu is not None:
             # its solves need only products with the KKT matrix: writing the dense matrix
-            # (2.5 MB on two-tank) cost more than the bordered factorization
+            # cost more than the bordered factorization
             return self._keep(key, (_KKTProducts(P, self.A, self.C, up, dn), lu))
         E = np.vstack([self.A, self.C[up], self.C[dn]])
         K = np.zeros((n + k, n + k))
@@ -234,7 +238,7 @@ class ActiveSetPolisher:
             return None
         best, moved = None, None
         for key, (_, lu0) in self._cache.items():
-            sets = getattr(lu0, "sets", None)
+            sets = lu0.sets
             if key[0] != version or sets is None or sets[0].size != up.size:
                 continue
             k = int(np.count_nonzero(sets[0] ^ up) + np.count_nonzero(sets[1] ^ dn))

@@ -132,7 +132,7 @@ class L1Limit:
         h.setOptionValue("output_flag", False)
         # the re-solves start from the last basis; presolve would only rebuild it
         h.setOptionValue("presolve", "off")
-        # the arrays' overload: a HighsLp's fields cost ~2 ms to fill on 577 columns
+        # the arrays' overload: filling a HighsLp's fields cost more than the solve
         h.passModel(
             n_col,
             rhs.size,

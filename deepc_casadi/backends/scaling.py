@@ -26,7 +26,7 @@ RUIZ_PASSES = 15
 #: cost scales kept within [1 / COST_CLAMP, COST_CLAMP]
 COST_CLAMP = 1e6
 #: a set's cost is scaled only when its scale is at least this factor away from 1: a large
-#: one saves proxsuite iterations, a mild one (~0.2) costs them (docs/performance.md)
+#: one saves proxsuite iterations, a mild one costs them (docs/performance.md)
 COST_SCALE_FROM = 8.0
 
 

@@ -562,7 +562,7 @@ class ScreenedBackend(QPBackend):
                 be = self._by_size[W.size] = made or self._factory(W.size)
             Vs = np.sort(V)
             fixed = Vs.size < x0.size
-            # row then column gathers: np.ix_'s 2-d fancy index costs 3x more on these sizes
+            # row then column gathers: np.ix_'s 2-d fancy index is slower on these sizes
             Pw = self._Pfull[Vs][:, Vs] if fixed else self._Pfull
             Aw = self._Ad[:, Vs] if fixed else self._Ad
             Cw = self._Cd[W][:, Vs] if fixed else self._Cd[W]
@@ -621,7 +621,7 @@ class ScreenedBackend(QPBackend):
         res = self._solve_full(P, False, q, b, l, u, rounds, reason, first=not solved_any)
         res.iterations += iters
         # without variables to fix the full problem is every row; with them, sets that did
-        # not settle say nothing of the next step's (rocket-like's windows: +15 % counted)
+        # not settle say nothing of the next step's (docs/performance.md, session 32)
         self._wide_steps = 0 if self._vars.size else self._wide_steps + 1
         if after_wide:
             self._count_start(start_wide, res.iterations)
